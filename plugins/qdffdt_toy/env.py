@@ -1,0 +1,53 @@
+"""A deterministic MDP where sequence models must stitch (paper §2, DESIGN §7).
+
+States A, B, C, D, E, I, J, K (one-hot observations); actions 0 = up, 1 = down.
+A: up→B, down→I;  B→C, C→D, I→J, J→D (either action);  D: up→E, down→K;  E and K end the episode.
+Rewards (spec options): C→D = reward_cd, D→E = reward_de, D→K = reward_dk, all others 0.
+``info["success"]`` is True when the episode ends at E via B (the stitched path A-B-C-D-E).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+STATES = "ABCDEIJK"
+S = {c: i for i, c in enumerate(STATES)}
+UP, DOWN = 0, 1
+NEXT = {("A", UP): "B", ("A", DOWN): "I", ("D", UP): "E", ("D", DOWN): "K"}
+for s, n in (("B", "C"), ("C", "D"), ("I", "J"), ("J", "D")):
+    NEXT[(s, UP)] = NEXT[(s, DOWN)] = n
+TERMINAL = {"E", "K"}
+
+
+def one_hot(state: str) -> np.ndarray:
+    v = np.zeros(len(STATES), dtype=np.float32)
+    v[S[state]] = 1.0
+    return v
+
+
+class StitchToyEnv(gym.Env):
+    metadata = {"render_modes": []}
+
+    def __init__(self, reward_cd: float = 10.0, reward_de: float = 10.0, reward_dk: float = 1.0):
+        self.observation_space = spaces.Box(0.0, 1.0, shape=(len(STATES),), dtype=np.float32)
+        self.action_space = spaces.Discrete(2)
+        self.rewards = {("C", "D"): reward_cd, ("D", "E"): reward_de, ("D", "K"): reward_dk}
+        self.path = "A"
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.path = "A"
+        return one_hot("A"), {}
+
+    def step(self, action):
+        s = self.path[-1]
+        if s in TERMINAL:
+            raise RuntimeError("step() after the episode ended; call reset()")
+        nxt = NEXT[(s, int(action))]
+        self.path += nxt
+        reward = float(self.rewards.get((s, nxt), 0.0))
+        done = nxt in TERMINAL
+        info = {"success": self.path == "ABCDE"} if done else {}
+        return one_hot(nxt), reward, done, False, info

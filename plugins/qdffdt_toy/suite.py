@@ -1,0 +1,83 @@
+"""The toy suite: env, dataset (written and read as a real Minari dataset), Table 1 protocol."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from qdffdt_bench.data.minari_io import write_minari
+from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_bench.suite import Suite
+
+from .env import DOWN, NEXT, UP, StitchToyEnv, one_hot
+
+ENV_ID = "qdffdt_toy/StitchToy-v0"
+SPEC = Path(__file__).resolve().parents[2] / "specs" / "toy.toml"
+
+
+class ToyOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    reward_cd: float
+    """Reward of C→D."""
+    reward_de: float
+    """Reward of D→E."""
+    reward_dk: float
+    """Reward of D→K."""
+    copies: int = Field(gt=0)
+    """Copies of each of the two dataset trajectories (A-B-C-D-K and A-I-J-D-E)."""
+
+
+def _register_env() -> None:
+    if ENV_ID not in gym.registry:
+        gym.register(ENV_ID, entry_point="qdffdt_toy.env:StitchToyEnv", max_episode_steps=10)
+
+
+def dataset_trajectories(opts: ToyOptions, rng: np.random.Generator) -> list[Trajectory]:
+    """``copies`` × A-B-C-D-K (return cd + dk) and × A-I-J-D-E (return de). Where either action
+    leads to the same state (B, C, I, J) the recorded action is drawn uniformly."""
+    env = StitchToyEnv(opts.reward_cd, opts.reward_de, opts.reward_dk)
+    trajs = []
+    for path in ["ABCDK", "AIJDE"] * opts.copies:
+        obs, acts, rews = [one_hot("A")], [], []
+        env.reset()
+        for s, nxt in zip(path[:-1], path[1:], strict=True):
+            choices = [a for a in (UP, DOWN) if NEXT[(s, a)] == nxt]
+            a = int(rng.choice(choices))
+            o, r, *_ = env.step(a)
+            obs.append(o)
+            acts.append(a)
+            rews.append(r)
+        trajs.append(Trajectory(np.stack(obs), np.array(acts, dtype=np.int64), np.array(rews, np.float32), True))
+    return trajs
+
+
+class ToySuite(Suite):
+    name = "toy"
+    spec_path = SPEC
+    options_model = ToyOptions
+    description = "The stitching toy of §2 / Table 1 (success rate of A-B-C-D-E)"
+
+    def __init__(self) -> None:
+        _register_env()
+
+    def make_env(self, spec) -> gym.Env:
+        o = self.options(spec)
+        return StitchToyEnv(o.reward_cd, o.reward_de, o.reward_dk)
+
+    def collect(self, spec, steps: int, seed: int, progress=None) -> None:
+        """The two trajectories of Fig. 2, ``options.copies`` each (``steps`` is unused: the toy's
+        size is set by its copies)."""
+        o = self.options(spec)
+        trajs = dataset_trajectories(o, np.random.default_rng(seed))
+        env = gym.make(ENV_ID, reward_cd=o.reward_cd, reward_de=o.reward_de, reward_dk=o.reward_dk)
+        write_minari(
+            spec.data.dataset_id, trajs, env, algorithm_name="fixed trajectories ABCDK + AIJDE",
+            description="Stitching toy of QDFFDT §2: only A-B-C-D-K and A-I-J-D-E; A-B-C-D-E is never in the data.",
+            provenance={"stand_in": True, "generator": "qdffdt_toy.suite:dataset_trajectories",
+                        "behavior_policy": "the two fixed trajectories of Fig. 2", "seed": seed,
+                        "copies": o.copies, "rewards": [o.reward_cd, o.reward_de, o.reward_dk]},
+            seed=seed,
+        )

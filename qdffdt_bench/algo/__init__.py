@@ -1,0 +1,1 @@
+"""The QDFFDT algorithm: losses (how), the learner and trainer (when), variants (presets)."""

@@ -1,0 +1,1 @@
+"""Trajectories, returns-to-go, normalizers, window sampling and dataset I/O."""

@@ -1,0 +1,58 @@
+"""The D4RL HDF5 format: flat ``observations, actions, rewards, terminals, timeouts`` arrays.
+
+Episodes are split after every step with ``terminals`` or ``timeouts`` set (a trailing partial
+episode is kept, as a time-out). The state after an episode's last action comes from
+``next_observations`` when the file has it; otherwise (deviation, unavoidable) the last
+observation is repeated, which only matters for the bootstrap of a timed-out episode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DatasetError
+from .trajectories import Dataset, DatasetInfo, Trajectory
+
+REQUIRED = ("observations", "actions", "rewards", "terminals", "timeouts")
+
+
+def read_d4rl_hdf5(path: Path, obs_transform: Callable | None = None) -> Dataset:
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        missing = [k for k in REQUIRED if k not in f]
+        if missing:
+            raise DatasetError(f"{path}: missing D4RL field(s) {', '.join(missing)} (has {', '.join(f.keys())})")
+        d = {k: np.asarray(f[k]) for k in REQUIRED}
+        nxt = np.asarray(f["next_observations"]) if "next_observations" in f else None
+    n = len(d["rewards"])
+    for k in REQUIRED:
+        if len(d[k]) != n:
+            raise DatasetError(f"{path}: field {k} has {len(d[k])} rows, rewards has {n}")
+    obs = obs_transform(d["observations"]) if obs_transform else d["observations"]
+    if nxt is not None and obs_transform:
+        nxt = obs_transform(nxt)
+    ends = np.flatnonzero(d["terminals"].astype(bool) | d["timeouts"].astype(bool))
+    if len(ends) == 0 or ends[-1] != n - 1:
+        ends = np.append(ends, n - 1)
+    discrete = np.issubdtype(d["actions"].dtype, np.integer) and d["actions"].ndim == 1
+    trajs, start = [], 0
+    for end in ends:
+        sl = slice(start, end + 1)
+        last = nxt[end] if nxt is not None else obs[end]
+        act = d["actions"][sl]
+        trajs.append(
+            Trajectory(
+                observations=np.concatenate([obs[sl], last[None]]),
+                actions=act.astype(np.int64) if discrete else act.astype(np.float32).reshape(len(act), -1),
+                rewards=d["rewards"][sl].astype(np.float32),
+                terminated=bool(d["terminals"][end]),
+            )
+        )
+        start = end + 1
+    action_dim = int(d["actions"].max()) + 1 if discrete else int(np.prod(d["actions"].shape[1:]))
+    info = DatasetInfo(dataset_id=str(path), source="hdf5", stand_in=False, metadata={"path": str(path)})
+    return Dataset(trajectories=trajs, discrete=discrete, action_dim=action_dim, info=info)

@@ -1,0 +1,131 @@
+"""The trajectory container, returns-to-go and the window sampler (DESIGN §2.1).
+
+Layout: every trajectory keeps T+1 observations (the last is the state after the final action,
+as Minari stores it) and T actions/rewards. Flattened, every *observation* index i has:
+``rtg[i] = Σ_{j≥t} r_j / rtg_scale`` (0 at the final observation), ``timestep[i] = t``,
+the action and reward taken there (0 at the final observation), and ``term[i]`` = the transition
+from i ended the episode by termination (not a time-out).
+
+Windows are K+1 observation indices starting at a uniform step of a trajectory drawn ∝ its
+length, **right-padded** (CORL) past the end: the causal mask then keeps padding invisible to
+every valid position, and inference can left-align a growing context the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class Trajectory:
+    observations: np.ndarray  # (T+1, *obs_shape)
+    actions: np.ndarray  # (T, act_dim) float or (T,) int
+    rewards: np.ndarray  # (T,)
+    terminated: bool  # the last transition is terminal (no bootstrap from the final observation)
+
+    def __post_init__(self) -> None:
+        T = len(self.actions)
+        if T < 1 or len(self.rewards) != T or len(self.observations) != T + 1:
+            raise ValueError(
+                f"trajectory needs T+1 observations and T>=1 actions/rewards "
+                f"(got {len(self.observations)}, {len(self.actions)}, {len(self.rewards)})"
+            )
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+@dataclass
+class DatasetInfo:
+    dataset_id: str
+    source: str  # "minari" | "hdf5" | "collected"
+    stand_in: bool  # a locally generated stand-in for a published dataset
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Dataset:
+    trajectories: list[Trajectory]
+    discrete: bool
+    action_dim: int  # continuous: dimensions; discrete: number of actions
+    info: DatasetInfo
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        return tuple(self.trajectories[0].observations.shape[1:])
+
+    @property
+    def n_steps(self) -> int:
+        return sum(len(t) for t in self.trajectories)
+
+    def returns(self) -> np.ndarray:
+        return np.array([float(t.rewards.sum()) for t in self.trajectories])
+
+
+def returns_to_go(rewards: np.ndarray) -> np.ndarray:
+    """R̂_t = Σ_{j≥t} r_j (undiscounted, within the trajectory)."""
+    return np.cumsum(np.asarray(rewards, dtype=np.float64)[::-1])[::-1].astype(np.float32)
+
+
+class FlatData:
+    """All trajectories concatenated, indexed by observation (see module docstring)."""
+
+    def __init__(self, ds: Dataset, normalizer, rtg_scale: float, reward_scale: float):
+        trajs = ds.trajectories
+        self.discrete = ds.discrete
+        self.lengths = np.array([len(t) for t in trajs], dtype=np.int64)
+        self.starts = np.concatenate([[0], np.cumsum(self.lengths + 1)[:-1]]).astype(np.int64)
+        self.obs = normalizer.apply(np.concatenate([t.observations for t in trajs]))
+        zero_act = np.zeros((1,) if ds.discrete else (1, ds.action_dim), dtype=trajs[0].actions.dtype)
+        act = np.concatenate([np.concatenate([t.actions, zero_act]) for t in trajs])
+        self.act = act.astype(np.int64) if ds.discrete else act.astype(np.float32)
+        self.rew = np.concatenate([np.append(t.rewards, 0.0) for t in trajs]).astype(np.float32) * reward_scale
+        self.rtg = np.concatenate([np.append(returns_to_go(t.rewards), 0.0) for t in trajs]) / rtg_scale
+        self.rtg = self.rtg.astype(np.float32)
+        self.timestep = np.concatenate([np.arange(len(t) + 1) for t in trajs]).astype(np.int64)
+        self.term = np.zeros(len(self.obs), dtype=np.float32)
+        for s, n, t in zip(self.starts, self.lengths, trajs, strict=True):
+            self.term[s + n - 1] = float(t.terminated)
+        # Observation indices that start a transition (everything but each final observation).
+        self.step_index = np.concatenate([s + np.arange(n) for s, n in zip(self.starts, self.lengths, strict=True)])
+        self.alpha = np.ones(len(self.obs), dtype=np.float32)  # filled by stage 2 / fixed α̂
+
+
+class WindowSampler:
+    """Samples (B, K+1) windows; position K is only the bootstrap state s_{t+1} of Eq. 7."""
+
+    def __init__(self, flat: FlatData, context_len: int):
+        self.flat = flat
+        self.K = context_len
+        self.p = flat.lengths / flat.lengths.sum()
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        f, K = self.flat, self.K
+        traj = rng.choice(len(f.lengths), size=batch_size, p=self.p)
+        n = f.lengths[traj]
+        t0 = np.floor(rng.random(batch_size) * n).astype(np.int64)
+        j = np.arange(K + 1)
+        pos = t0[:, None] + j[None, :]  # step within the trajectory
+        step_mask = pos < n[:, None]  # a transition starts here
+        obs_mask = pos <= n[:, None]  # an observation exists here (incl. the final one)
+        idx = f.starts[traj][:, None] + np.minimum(pos, n[:, None])
+        out = {
+            "obs": f.obs[idx],
+            "act": f.act[idx],
+            "rew": f.rew[idx] * step_mask,
+            "rtg": f.rtg[idx] * obs_mask,
+            "timestep": f.timestep[idx] * obs_mask,
+            "term": f.term[idx] * step_mask,
+            "alpha": f.alpha[idx],
+            "step_mask": step_mask.astype(np.float32),
+            "obs_mask": obs_mask.astype(np.float32),
+        }
+        return out
+
+    def sample_states(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """Uniform transitions (s, R̂) for stages 1-2 of Algorithm 1."""
+        idx = self.flat.step_index[rng.integers(0, len(self.flat.step_index), size=batch_size)]
+        return {"obs": self.flat.obs[idx], "rtg": self.flat.rtg[idx]}

@@ -1,0 +1,74 @@
+"""MLPs, the causal transformer of the global branch, and fusion (Eq. 5 / Eq. 9)."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+ACTIVATIONS = {"gelu": nn.GELU, "relu": nn.ReLU, "mish": nn.Mish}
+
+
+def mlp(in_dim: int, hidden: int, out_dim: int, n_layers: int, activation: str) -> nn.Sequential:
+    """``n_layers`` Linear layers with the activation between them (none after the last)."""
+    act = ACTIVATIONS[activation]
+    dims = [in_dim] + [hidden] * (n_layers - 1) + [out_dim]
+    layers: list[nn.Module] = []
+    for i in range(n_layers):
+        layers.append(nn.Linear(dims[i], dims[i + 1]))
+        if i < n_layers - 1:
+            layers.append(act())
+    return nn.Sequential(*layers)
+
+
+class Block(nn.Module):
+    """Pre-LN transformer block with causal self-attention (as CORL's DT)."""
+
+    def __init__(self, dim: int, n_heads: int, dropout: float, activation: str):
+        super().__init__()
+        self.n_heads, self.dropout = n_heads, dropout
+        self.ln1, self.ln2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.proj = nn.Linear(dim, dim)
+        self.ff = nn.Sequential(nn.Linear(dim, 4 * dim), ACTIVATIONS[activation](), nn.Linear(4 * dim, dim))
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        B, T, D = x.shape
+        q, k, v = self.qkv(self.ln1(x)).view(B, T, 3, self.n_heads, D // self.n_heads).permute(2, 0, 3, 1, 4)
+        att = F.scaled_dot_product_attention(
+            q, k, v, is_causal=True, dropout_p=self.dropout if self.training else 0.0
+        )
+        x = x + self.drop(self.proj(att.transpose(1, 2).reshape(B, T, D)))
+        return x + self.drop(self.ff(self.ln2(x)))
+
+
+class CausalTransformer(nn.Module):
+    def __init__(self, dim: int, n_layers: int, n_heads: int, dropout: float, activation: str):
+        super().__init__()
+        if dim % n_heads:
+            raise ValueError(f"embed_dim {dim} is not divisible by n_heads {n_heads}")
+        self.blocks = nn.ModuleList(Block(dim, n_heads, dropout, activation) for _ in range(n_layers))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for blk in self.blocks:
+            x = blk(x)
+        return x
+
+
+def fuse_add(h_loc: torch.Tensor, h_glo: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+    """Eq. 5: h = (1 − α̂) h_loc + α̂ h_glo, per position (alpha: (..., ) → broadcast over features)."""
+    a = alpha.unsqueeze(-1).to(h_glo.dtype)
+    return (1.0 - a) * h_loc + a * h_glo
+
+
+class CatFusion(nn.Module):
+    """Eq. 9: h = Linear(Concat((1 − α̂) h_loc, α̂ h_glo))."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.proj = nn.Linear(2 * dim, dim)
+
+    def forward(self, h_loc: torch.Tensor, h_glo: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+        a = alpha.unsqueeze(-1).to(h_glo.dtype)
+        return self.proj(torch.cat([(1.0 - a) * h_loc, a * h_glo], dim=-1))

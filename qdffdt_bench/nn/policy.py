@@ -1,0 +1,104 @@
+"""The returns-conditioned policy of QDFFDT (Fig. 3, Eq. 4-5, Eq. 9) and every variant's branch set.
+
+Global branch: a causal transformer over interleaved tokens (R̂_i, s_i) — Eq. 4, no action
+tokens — read at each state token. Classic DT (variants ``dt``/``ssdt``) keeps (R̂, s, a) tokens.
+Local branch: an MLP on the single pair (R̂_i, s_i). Both are LayerNorm-ed and fused per position
+with α̂(s_i) (Eq. 5 "add" or Eq. 9 "cat"). Head: Linear → tanh (rescaled to the action bounds)
+for continuous actions, logits for discrete ones.
+
+α̂ is an *input* (B, K): the caller supplies the frozen alpha network's output or a constant,
+so the policy stays a plain module and single-branch variants never compute the other branch.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .layers import ACTIVATIONS, CatFusion, CausalTransformer, fuse_add, mlp
+
+
+class Policy(nn.Module):
+    def __init__(
+        self,
+        encoder: nn.Module,
+        action_dim: int,
+        discrete: bool,
+        *,
+        use_global: bool,
+        use_local: bool,
+        action_tokens: bool,
+        embed_dim: int,
+        n_layers: int,
+        n_heads: int,
+        dropout: float,
+        activation: str,
+        mlp_hidden: int,
+        mlp_layers: int,
+        fusion: str,
+        max_timestep: int,
+        action_low: torch.Tensor | None = None,
+        action_high: torch.Tensor | None = None,
+    ):
+        super().__init__()
+        if not (use_global or use_local):
+            raise ValueError("a policy needs at least one branch")
+        self.encoder, self.discrete = encoder, discrete
+        self.use_global, self.use_local, self.action_tokens = use_global, use_local, action_tokens
+        self.max_timestep = max_timestep
+        f, d = encoder.out_dim, embed_dim
+        if use_global:
+            # VARIANT: the sequence branch (qdffdt, dffdt, qrc-transformer, dt, ssdt)
+            self.rtg_emb = nn.Linear(1, d)
+            self.state_emb = nn.Linear(f, d)
+            self.time_emb = nn.Embedding(max_timestep + 1, d)
+            if action_tokens:  # VARIANT: classic DT's action tokens
+                self.action_emb = nn.Embedding(action_dim, d) if discrete else nn.Linear(action_dim, d)
+            self.emb_ln = nn.LayerNorm(d)
+            self.emb_drop = nn.Dropout(dropout)
+            self.transformer = CausalTransformer(d, n_layers, n_heads, dropout, activation)
+            self.ln_glo = nn.LayerNorm(d)
+        if use_local:
+            # VARIANT: the Markovian branch (qdffdt, dffdt, qrc-mlp, rc-mlp)
+            self.local = mlp(1 + f, mlp_hidden, d, mlp_layers, activation)
+            self.ln_loc = nn.LayerNorm(d)
+        self.cat = CatFusion(d) if (fusion == "cat" and use_global and use_local) else None
+        self.head = nn.Linear(d, action_dim)
+        self.act_fn = ACTIVATIONS[activation]
+        if not discrete:
+            low = torch.full((action_dim,), -1.0) if action_low is None else torch.as_tensor(action_low).float()
+            high = torch.full((action_dim,), 1.0) if action_high is None else torch.as_tensor(action_high).float()
+            self.register_buffer("act_scale", (high - low) / 2)
+            self.register_buffer("act_bias", (high + low) / 2)
+
+    def features(self, obs, rtg, timestep, alpha, actions=None) -> torch.Tensor:
+        """Fused per-position features h_i, (B, K, d)."""
+        f = self.encoder(obs)  # (B, K, F)
+        B, K = rtg.shape
+        h_glo = h_loc = None
+        if self.use_global:
+            t = self.time_emb(timestep.clamp(0, self.max_timestep))
+            toks = [self.rtg_emb(rtg.unsqueeze(-1)) + t, self.state_emb(f) + t]
+            if self.action_tokens:
+                if actions is None:
+                    actions = torch.zeros((B, K), dtype=torch.long, device=rtg.device) if self.discrete else \
+                        torch.zeros((B, K, self.head.out_features), device=rtg.device)
+                toks.append(self.action_emb(actions) + t)
+            n = len(toks)
+            x = torch.stack(toks, dim=2).reshape(B, n * K, -1)  # R̂_0, s_0, (a_0), R̂_1, ...
+            x = self.transformer(self.emb_drop(self.emb_ln(x)))
+            h_glo = self.ln_glo(x[:, 1::n])  # read at each state token
+        if self.use_local:
+            h_loc = self.ln_loc(self.local(torch.cat([rtg.unsqueeze(-1), f], dim=-1)))
+        if h_glo is None:
+            return h_loc
+        if h_loc is None:
+            return h_glo
+        return self.cat(h_loc, h_glo, alpha) if self.cat is not None else fuse_add(h_loc, h_glo, alpha)
+
+    def forward(self, obs, rtg, timestep, alpha, actions=None) -> torch.Tensor:
+        """Actions in the env's bounds (continuous) or logits (discrete), (B, K, A)."""
+        out = self.head(self.features(obs, rtg, timestep, alpha, actions))
+        if self.discrete:
+            return out
+        return torch.tanh(out) * self.act_scale + self.act_bias

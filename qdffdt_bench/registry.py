@@ -1,0 +1,157 @@
+"""Name → factory tables, filled by plugins discovered through entry points.
+
+Plugins are Python entry points in the group ``qdffdt_bench.plugins``; each names a
+``register(registry)`` function (a function, not a module, so that loading is explicit).
+:func:`load_plugins` runs them; nothing here runs on ``import qdffdt_bench``.
+
+Rules (DESIGN §5):
+- a plugin registers suites only under its own entry-point name (``toy`` or ``toy/...``), and
+  other components only as ``<plugin>/<name>``; built-ins (``vector``, ``nature_cnn``, ...) are
+  registered by the core itself;
+- a duplicate name, a failing import or a failing ``register`` raises :class:`PluginError`
+  naming the plugin and its entry point;
+- factories may be given as ``"module:attr"`` strings so heavy imports happen on first use.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import importlib.metadata as md
+import os
+from collections.abc import Callable, Iterator
+from typing import Any, Generic, TypeVar
+
+from .errors import PluginError, UnknownNameError
+
+GROUP = "qdffdt_bench.plugins"
+DISABLE_ENV = "QDFFDT_BENCH_DISABLE_PLUGIN_AUTOLOAD"
+T = TypeVar("T")
+
+
+def resolve(obj: Any) -> Any:
+    """Import ``"module:attr"`` strings; pass anything else through."""
+    if isinstance(obj, str):
+        mod, _, attr = obj.partition(":")
+        target = importlib.import_module(mod)
+        for part in attr.split("."):
+            target = getattr(target, part)
+        return target
+    return obj
+
+
+class Table(Generic[T]):
+    """One kind of registered component (suites, encoders, normalizers)."""
+
+    def __init__(self, registry: Registry, kind: str):
+        self._registry = registry
+        self.kind = kind
+        self._items: dict[str, Any] = {}
+        self.owner: dict[str, str] = {}
+
+    def add(self, name: str, factory: T | str) -> None:
+        owner = self._registry.current_plugin or "builtin"
+        if owner != "builtin":
+            allowed = name.startswith(owner + "/") or (self.kind == "suite" and name == owner)
+            if not allowed:
+                form = f"'{owner}' or '{owner}/...'" if self.kind == "suite" else f"'{owner}/...'"
+                raise PluginError(f"plugin '{owner}' may only register {self.kind}s named {form}, not '{name}'")
+        if name in self._items:
+            raise PluginError(
+                f"duplicate {self.kind} '{name}': registered by '{self.owner[name]}' and again by '{owner}'"
+            )
+        self._items[name] = factory
+        self.owner[name] = owner
+
+    def get(self, name: str) -> T:
+        if name not in self._items:
+            raise UnknownNameError(self.kind, name, self._items)
+        item = self._items[name]
+        if isinstance(item, str):
+            try:
+                item = resolve(item)
+            except Exception as exc:  # noqa: BLE001 - re-raised with the owner named
+                raise PluginError(
+                    f"{self.kind} '{name}' of plugin '{self.owner[name]}': cannot import '{item}': {exc}"
+                ) from exc
+            self._items[name] = item
+        return item
+
+    def names(self) -> list[str]:
+        return sorted(self._items)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._items
+
+
+class Registry:
+    """An instance-scoped registry: tests build fresh ones; the CLI uses :func:`default_registry`."""
+
+    def __init__(self, builtins: bool = True):
+        self.current_plugin: str | None = None
+        self.plugins: dict[str, str] = {}  # plugin name -> entry point value
+        self.suites: Table[Callable[[], Any]] = Table(self, "suite")
+        self.encoders: Table[Callable[..., Any]] = Table(self, "encoder")
+        self.normalizers: Table[Callable[..., Any]] = Table(self, "normalizer")
+        self._suite_cache: dict[str, Any] = {}
+        if builtins:
+            self.encoders.add("vector", "qdffdt_bench.nn.encoders:VectorEncoder")
+            self.encoders.add("nature_cnn", "qdffdt_bench.nn.encoders:NatureCNN")
+            self.normalizers.add("standard", "qdffdt_bench.data.normalizers:StandardNormalizer")
+            self.normalizers.add("identity", "qdffdt_bench.data.normalizers:IdentityNormalizer")
+            self.normalizers.add("image255", "qdffdt_bench.data.normalizers:ImageNormalizer")
+
+    @contextlib.contextmanager
+    def plugin_scope(self, name: str) -> Iterator[None]:
+        prev, self.current_plugin = self.current_plugin, name
+        try:
+            yield
+        finally:
+            self.current_plugin = prev
+
+    def register_plugin(self, name: str, register: Callable[[Registry], None], source: str = "") -> None:
+        """Run one plugin's ``register`` function inside its namespace."""
+        if name in self.plugins:
+            raise PluginError(f"duplicate plugin '{name}': {self.plugins[name]} and {source}")
+        self.plugins[name] = source or repr(register)
+        with self.plugin_scope(name):
+            try:
+                register(self)
+            except PluginError:
+                raise
+            except Exception as exc:  # noqa: BLE001
+                raise PluginError(f"plugin '{name}' ({source}) failed in register(): {exc!r}") from exc
+
+    def suite(self, name: str) -> Any:
+        """The suite object for ``name`` (built once, then cached)."""
+        if name not in self._suite_cache:
+            self._suite_cache[name] = self.suites.get(name)()
+        return self._suite_cache[name]
+
+
+def load_plugins(registry: Registry, entry_points: list[md.EntryPoint] | None = None) -> Registry:
+    """Discover and run every ``qdffdt_bench.plugins`` entry point."""
+    eps = list(md.entry_points(group=GROUP)) if entry_points is None else entry_points
+    for ep in sorted(eps, key=lambda e: e.name):
+        try:
+            fn = ep.load()
+        except Exception as exc:  # noqa: BLE001
+            raise PluginError(f"plugin '{ep.name}' ({ep.value}) failed to import: {exc!r}") from exc
+        if not callable(fn):
+            raise PluginError(f"plugin '{ep.name}' ({ep.value}) must name a register(registry) function")
+        registry.register_plugin(ep.name, fn, ep.value)
+    return registry
+
+
+_DEFAULT: Registry | None = None
+
+
+def default_registry() -> Registry:
+    """The process-wide registry with every installed plugin loaded (once)."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        reg = Registry()
+        if os.environ.get(DISABLE_ENV, "") not in ("1", "true", "yes"):
+            load_plugins(reg)
+        _DEFAULT = reg
+    return _DEFAULT

@@ -1,0 +1,106 @@
+"""Tables and plots generated from run outputs, never typed by hand (DESIGN §6.10).
+
+``report DIR`` finds every ``summary.json`` under DIR and renders, per (suite, task, label),
+mean ± std over seeds of the final score and of the best-during-training score (labelled as
+such), as Markdown and CSV, plus one learning-curve plot per (suite, task).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from . import runs
+from .scores import mean_std
+
+
+def collect_summaries(root: Path) -> list[dict]:
+    rows = []
+    for p in sorted(Path(root).rglob("summary.json")):
+        s = json.loads(p.read_text())
+        s["_dir"] = str(p.parent)
+        rows.append(s)
+    return rows
+
+
+def aggregate(summaries: list[dict]) -> list[dict]:
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for s in summaries:
+        groups[(s["suite"], s["task"], s["label"])].append(s)
+    out = []
+    for (suite, task, label), ss in sorted(groups.items()):
+        fm, fs = mean_std([s["final_score"] for s in ss])
+        bm, bs = mean_std([s["best_score_during_training"] for s in ss])
+        out.append({"suite": suite, "task": task, "variant": label, "seeds": len(ss), "final_mean": fm,
+                    "final_std": fs, "best_mean": bm, "best_std": bs, "data_score": float(ss[0]["data_score_mean"]),
+                    "steps": ss[0]["steps"], "episodes": ss[0]["episodes"], "stand_in": ss[0]["stand_in"]})
+    return out
+
+
+def to_markdown(rows: list[dict]) -> str:
+    lines = ["| suite | task | variant | seeds | final score | best during training | data score | steps |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        task = r["task"] + (" (local stand-in data)" if r["stand_in"] else "")
+        lines.append(f"| {r['suite']} | {task} | {r['variant']} | {r['seeds']} | {r['final_mean']:.1f} ± "
+                     f"{r['final_std']:.1f} | {r['best_mean']:.1f} ± {r['best_std']:.1f} | {r['data_score']:.1f} | "
+                     f"{r['steps']} |")
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return buf.getvalue()
+
+
+def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
+    """One PNG per (suite, task): mean eval score vs training step per variant (±std band)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by_task: dict[tuple, dict[str, list[list[dict]]]] = defaultdict(lambda: defaultdict(list))
+    for s in summaries:
+        by_task[(s["suite"], s["task"])][s["label"]].append(runs.read_jsonl(Path(s["_dir"]) / "eval.jsonl"))
+    paths = []
+    for (suite, task), labels in sorted(by_task.items()):
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for label, seed_curves in sorted(labels.items()):
+            per_step: dict[int, list[float]] = defaultdict(list)
+            for curve in seed_curves:
+                for e in curve:
+                    per_step[e["step"]].append(e["score_mean"])
+            steps = sorted(per_step)
+            mean = np.array([np.mean(per_step[st]) for st in steps])
+            std = np.array([np.std(per_step[st]) for st in steps])
+            ax.plot(steps, mean, label=f"{label} (n={len(seed_curves)})")
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.15)
+        ax.set(xlabel="training step", ylabel="score", title=f"{suite}/{task}: score vs training steps")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=110)
+        plt.close(fig)
+        path = Path(out_dir) / f"curves_{suite}_{task}.png"
+        runs.atomic_write_bytes(path, buf.getvalue())
+        paths.append(path)
+    return paths
+
+
+def write_report(root: Path) -> tuple[str, list[Path]]:
+    summaries = collect_summaries(root)
+    rows = aggregate(summaries)
+    md = to_markdown(rows)
+    runs.atomic_write_text(Path(root) / "report.md", md)
+    runs.atomic_write_text(Path(root) / "report.csv", to_csv(rows))
+    return md, plot_curves(summaries, root) if summaries else []

@@ -1,0 +1,26 @@
+"""Scores of the evaluation protocol (Table 2 caption, DESIGN §2.9).
+
+- ``normalized``: 100 · (return − ref_min) / (ref_max − ref_min) — D4RL; with random/gamer
+  references this is Atari's gamer-normalised score;
+- ``success``: 100 · 1[episode succeeded] (the toy's Table 1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def normalized_score(returns, ref_min: float, ref_max: float) -> np.ndarray:
+    return 100.0 * (np.asarray(returns, dtype=np.float64) - ref_min) / (ref_max - ref_min)
+
+
+def episode_scores(returns, successes, eval_spec) -> np.ndarray:
+    if eval_spec.score == "success":
+        return 100.0 * np.asarray(successes, dtype=np.float64)
+    return normalized_score(returns, eval_spec.ref_min, eval_spec.ref_max)
+
+
+def mean_std(values) -> tuple[float, float]:
+    """Mean and population std over seeds (std 0 for one seed)."""
+    v = np.asarray(values, dtype=np.float64)
+    return float(v.mean()), float(v.std()) if len(v) > 1 else 0.0

@@ -1,0 +1,48 @@
+"""What a domain plugin provides: a :class:`Suite` per benchmark suite.
+
+A plugin's ``register(registry)`` adds a factory: ``registry.suites.add("toy", ToySuite)``.
+The core asks the suite for its spec file, its evaluation env, how to flatten observations and
+how to collect a dataset locally; everything else (normalisers, sampling, training, evaluation,
+run directories) is the core's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from pydantic import BaseModel
+
+from .errors import DatasetError
+from .specs import TaskSpec, load_suite_file
+
+
+class Suite:
+    name: str = ""
+    """The suite's name (the plugin's entry-point name)."""
+    spec_path: Path
+    """Its ``specs/<suite>.toml``."""
+    options_model: type[BaseModel] | None = None
+    """pydantic model validating the spec's ``[defaults.options]`` table."""
+    description: str = ""
+
+    def tasks(self) -> list[str]:
+        return list(load_suite_file(self.spec_path).tasks)
+
+    def make_env(self, spec: TaskSpec) -> gym.Env:
+        """A fresh evaluation environment for ``spec.task`` (the core adds the time limit)."""
+        raise NotImplementedError
+
+    def obs_transform(self, spec: TaskSpec) -> Callable[[Any], np.ndarray] | None:
+        """Maps an episode's stored observations to a (T+1, ...) array (e.g. a dict key)."""
+        return None
+
+    def collect(self, spec: TaskSpec, steps: int, seed: int, progress=None) -> None:
+        """Generate ``spec.data.dataset_id`` locally as a Minari dataset (a stand-in)."""
+        raise DatasetError(f"suite '{self.name}' has no local collector; provide the dataset")
+
+    def options(self, spec: TaskSpec) -> Any:
+        return self.options_model.model_validate(spec.options) if self.options_model else spec.options
