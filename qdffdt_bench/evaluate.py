@@ -27,6 +27,22 @@ def candidate_rtgs(eval_spec, rtg_scale: float, m: int, gen: torch.Generator) ->
     return rows
 
 
+def candidate_values(learner, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """min_i Q'_i(s, ã) for each row (target critics, as in Algorithm 1)."""
+    if learner.discrete:
+        return learner.critic_target.min(obs).float().gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    return learner.critic_target.min(obs, actions).float()
+
+
+def select_candidates(actions: torch.Tensor, q: torch.Tensor | None) -> torch.Tensor:
+    """a_t = argmax_i q[e, i] per environment e; the first candidate when there is no Q.
+
+    Args: actions (E, M, ...), q (E, M) or None. Returns (E, ...).
+    """
+    best = torch.zeros(actions.shape[0], dtype=torch.long, device=actions.device) if q is None else q.argmax(1)
+    return actions[torch.arange(actions.shape[0], device=actions.device), best]
+
+
 def make_vector_env(suite, spec, n_envs: int) -> gym.vector.VectorEnv:
     def make():
         return gym.wrappers.TimeLimit(suite.make_env(spec), spec.eval.horizon)
@@ -95,16 +111,8 @@ def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None =
                 cand = out.argmax(-1)
         else:
             cand = out
-        if M > 1:  # argmax over candidates of min_i Q'_i(s_t, ã^i)
-            s_rep = s_now.repeat_interleave(M, 0)
-            if learner.discrete:
-                q = learner.critic_target.min(s_rep).float().gather(-1, cand.unsqueeze(-1)).squeeze(-1)
-            else:
-                q = learner.critic_target.min(s_rep, cand).float()
-            best = q.view(E, M).argmax(1)
-        else:
-            best = torch.zeros(E, dtype=torch.long, device=dev)
-        action = cand.view(E, M, *cand.shape[1:])[torch.arange(E, device=dev), best]
+        q = candidate_values(learner, s_now.repeat_interleave(M, 0), cand).view(E, M) if M > 1 else None
+        action = select_candidates(cand.view(E, M, *cand.shape[1:]), q)
         obs_np, rew, term, trunc, info = env.step(action.cpu().numpy())
         new_obs = norm(obs_np)
         alpha_new = learner.alpha_hat(new_obs)

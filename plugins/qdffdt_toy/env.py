@@ -4,6 +4,9 @@ States A, B, C, D, E, I, J, K (one-hot observations); actions 0 = up, 1 = down.
 A: up→B, down→I;  B→C, C→D, I→J, J→D (either action);  D: up→E, down→K;  E and K end the episode.
 Rewards (spec options): C→D = reward_cd, D→E = reward_de, D→K = reward_dk, all others 0.
 ``info["success"]`` is True when the episode ends at E via B (the stitched path A-B-C-D-E).
+
+``observation="image"`` renders each state as a 4×84×84 uint8 stack (a 12-px square at a
+state-dependent place), so the same MDP exercises the ``nature_cnn`` encoder.
 """
 
 from __future__ import annotations
@@ -27,11 +30,26 @@ def one_hot(state: str) -> np.ndarray:
     return v
 
 
+def frame(state: str) -> np.ndarray:
+    i = S[state]
+    img = np.zeros((4, 84, 84), dtype=np.uint8)
+    r, c = 8 + 24 * (i // 3), 8 + 24 * (i % 3)
+    img[:, r:r + 12, c:c + 12] = 255
+    return img
+
+
 class StitchToyEnv(gym.Env):
     metadata = {"render_modes": []}
 
-    def __init__(self, reward_cd: float = 10.0, reward_de: float = 10.0, reward_dk: float = 1.0):
-        self.observation_space = spaces.Box(0.0, 1.0, shape=(len(STATES),), dtype=np.float32)
+    def __init__(self, reward_cd: float = 10.0, reward_de: float = 10.0, reward_dk: float = 1.0,
+                 observation: str = "onehot"):
+        if observation not in ("onehot", "image"):
+            raise ValueError(f"observation must be 'onehot' or 'image' (got {observation!r})")
+        self.render_obs = frame if observation == "image" else one_hot
+        self.observation_space = (
+            spaces.Box(0, 255, shape=(4, 84, 84), dtype=np.uint8) if observation == "image"
+            else spaces.Box(0.0, 1.0, shape=(len(STATES),), dtype=np.float32)
+        )
         self.action_space = spaces.Discrete(2)
         self.rewards = {("C", "D"): reward_cd, ("D", "E"): reward_de, ("D", "K"): reward_dk}
         self.path = "A"
@@ -39,7 +57,7 @@ class StitchToyEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         self.path = "A"
-        return one_hot("A"), {}
+        return self.render_obs("A"), {}
 
     def step(self, action):
         s = self.path[-1]
@@ -50,4 +68,4 @@ class StitchToyEnv(gym.Env):
         reward = float(self.rewards.get((s, nxt), 0.0))
         done = nxt in TERMINAL
         info = {"success": self.path == "ABCDE"} if done else {}
-        return one_hot(nxt), reward, done, False, info
+        return self.render_obs(nxt), reward, done, False, info

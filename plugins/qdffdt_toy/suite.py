@@ -6,13 +6,15 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.suite import Suite
 
-from .env import DOWN, NEXT, UP, StitchToyEnv, one_hot
+from .env import DOWN, NEXT, UP, StitchToyEnv
 
 ENV_ID = "qdffdt_toy/StitchToy-v0"
 SPEC = Path(__file__).resolve().parents[2] / "specs" / "toy.toml"
@@ -28,6 +30,8 @@ class ToyOptions(BaseModel):
     """Reward of D→K."""
     copies: int = Field(gt=0)
     """Copies of each of the two dataset trajectories (A-B-C-D-K and A-I-J-D-E)."""
+    observation: Literal["onehot", "image"]
+    """One-hot state vectors, or 4×84×84 frames for the CNN encoder."""
 
 
 def _register_env() -> None:
@@ -38,11 +42,11 @@ def _register_env() -> None:
 def dataset_trajectories(opts: ToyOptions, rng: np.random.Generator) -> list[Trajectory]:
     """``copies`` × A-B-C-D-K (return cd + dk) and × A-I-J-D-E (return de). Where either action
     leads to the same state (B, C, I, J) the recorded action is drawn uniformly."""
-    env = StitchToyEnv(opts.reward_cd, opts.reward_de, opts.reward_dk)
+    env = StitchToyEnv(opts.reward_cd, opts.reward_de, opts.reward_dk, opts.observation)
     trajs = []
     for path in ["ABCDK", "AIJDE"] * opts.copies:
-        obs, acts, rews = [one_hot("A")], [], []
-        env.reset()
+        acts, rews = [], []
+        obs = [env.reset()[0]]
         for s, nxt in zip(path[:-1], path[1:], strict=True):
             choices = [a for a in (UP, DOWN) if NEXT[(s, a)] == nxt]
             a = int(rng.choice(choices))
@@ -65,19 +69,21 @@ class ToySuite(Suite):
 
     def make_env(self, spec) -> gym.Env:
         o = self.options(spec)
-        return StitchToyEnv(o.reward_cd, o.reward_de, o.reward_dk)
+        return StitchToyEnv(o.reward_cd, o.reward_de, o.reward_dk, o.observation)
 
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
         """The two trajectories of Fig. 2, ``options.copies`` each (``steps`` is unused: the toy's
         size is set by its copies)."""
         o = self.options(spec)
         trajs = dataset_trajectories(o, np.random.default_rng(seed))
-        env = gym.make(ENV_ID, reward_cd=o.reward_cd, reward_de=o.reward_de, reward_dk=o.reward_dk)
+        env = gym.make(ENV_ID, reward_cd=o.reward_cd, reward_de=o.reward_de, reward_dk=o.reward_dk,
+                       observation=o.observation)
         write_minari(
             spec.data.dataset_id, trajs, env, algorithm_name="fixed trajectories ABCDK + AIJDE",
             description="Stitching toy of QDFFDT §2: only A-B-C-D-K and A-I-J-D-E; A-B-C-D-E is never in the data.",
             provenance={"stand_in": True, "generator": "qdffdt_toy.suite:dataset_trajectories",
                         "behavior_policy": "the two fixed trajectories of Fig. 2", "seed": seed,
-                        "copies": o.copies, "rewards": [o.reward_cd, o.reward_de, o.reward_dk]},
-            seed=seed,
+                        "copies": o.copies, "rewards": [o.reward_cd, o.reward_de, o.reward_dk],
+                        "observation": o.observation},
+            seed=seed, eval_env=env,
         )

@@ -43,10 +43,12 @@ def write_minari(
     ref_max_score: float | None = None,
     eval_env: Any = None,
     seed: int | None = None,
+    jpeg_encoding: bool = False,
 ) -> None:
     """Write trajectories as a Minari dataset, with our provenance block in its metadata.
 
-    Uses ``create_dataset_from_buffers`` (no jax needed). ``provenance`` must say whether the
+    Uses ``create_dataset_from_buffers`` (no jax needed). Image observations are stored
+    losslessly by default (Minari's JPEG default can erase 1-2 px objects). ``provenance`` must say whether the
     data is a locally generated stand-in, its behaviour policy, seed and size.
     """
     import minari
@@ -78,6 +80,7 @@ def write_minari(
         code_permalink="https://github.com/qdffdt-bench/qdffdt-bench",
         description=description,
         data_format="hdf5",
+        jpeg_encoding=jpeg_encoding,
         **kwargs,
     )
     ds.storage.update_metadata({META_KEY: json.dumps(provenance, sort_keys=True)})

@@ -1,0 +1,48 @@
+"""Shared fixtures. Tests use 1 torch thread (2-thread jobs side by side are ~4× slower here) and a
+private Minari store, so they never touch ~/.minari."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+_STORE = tempfile.mkdtemp(prefix="qdffdt-minari-")
+os.environ.setdefault("MINARI_DATASETS_PATH", _STORE)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def registry():
+    from qdffdt_bench.registry import default_registry
+
+    return default_registry()
+
+
+@pytest.fixture(scope="session")
+def toy(registry):
+    return registry.suite("toy")
+
+
+def make_spec(suite, task="stitch", variant="qdffdt", preset="smoke", sets=(), alpha_fixed=None):
+    """Resolve a spec exactly as the CLI does."""
+    from qdffdt_bench.algo.variants import variant_structure
+    from qdffdt_bench.specs import parse_set, resolve_spec
+
+    structure, forced = variant_structure(variant, alpha_fixed)
+    return resolve_spec(suite.spec_path, task, structure, preset, parse_set(list(sets)), forced,
+                        suite.options_model)
+
+
+@pytest.fixture(scope="session")
+def toy_dataset(toy):
+    from qdffdt_bench.data.sources import load_dataset
+
+    return load_dataset(make_spec(toy), toy)

@@ -1,0 +1,125 @@
+"""Trajectories, RTG, windows and masks, normalisers, Minari and D4RL-HDF5 I/O."""
+
+import numpy as np
+import pytest
+
+from qdffdt_bench.data import minari_io
+from qdffdt_bench.data.hdf5_io import read_d4rl_hdf5
+from qdffdt_bench.data.normalizers import StandardNormalizer
+from qdffdt_bench.data.trajectories import Dataset, DatasetInfo, FlatData, Trajectory, WindowSampler, returns_to_go
+from qdffdt_bench.errors import DatasetError
+
+
+def test_returns_to_go():
+    assert np.allclose(returns_to_go(np.array([1.0, 2.0, 3.0])), [6.0, 5.0, 3.0])
+
+
+def small_dataset():
+    t1 = Trajectory(np.arange(3 * 2, dtype=np.float32).reshape(3, 2), np.array([[0.1], [0.2]], np.float32),
+                    np.array([1.0, 2.0], np.float32), terminated=True)
+    t2 = Trajectory(np.ones((6, 2), np.float32), np.zeros((5, 1), np.float32), np.ones(5, np.float32), False)
+    return Dataset([t1, t2], discrete=False, action_dim=1, info=DatasetInfo("x", "test", False))
+
+
+def test_flat_layout_rtg_terminal_and_scales():
+    f = FlatData(small_dataset(), StandardNormalizer(np.zeros(2, np.float32), np.ones(2, np.float32)),
+                 rtg_scale=2.0, reward_scale=10.0)
+    assert list(f.starts) == [0, 3] and list(f.lengths) == [2, 5]
+    assert np.allclose(f.rtg[:3], [1.5, 1.0, 0.0])  # (3, 2, 0) / 2
+    assert np.allclose(f.rew[:3], [10.0, 20.0, 0.0])
+    assert list(f.term[:3]) == [0, 1, 0] and f.term[3:].sum() == 0  # t2 timed out: no terminal
+    assert list(f.step_index) == [0, 1, 3, 4, 5, 6, 7]
+
+
+def test_window_padding_and_masks():
+    f = FlatData(small_dataset(), StandardNormalizer(np.zeros(2, np.float32), np.ones(2, np.float32)), 1.0, 1.0)
+    s = WindowSampler(f, context_len=4)
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(50):
+        b = s.sample(32, rng)
+        for i in range(32):
+            n_steps, n_obs = int(b["step_mask"][i].sum()), int(b["obs_mask"][i].sum())
+            assert b["step_mask"][i, :n_steps].all() and not b["step_mask"][i, n_steps:].any()  # a prefix
+            if n_steps < 5:  # the trajectory ends inside the window: its final observation follows
+                assert n_obs == n_steps + 1
+            assert (b["rew"][i, n_steps:] == 0).all() and (b["rtg"][i, n_obs:] == 0).all()
+            seen.add(n_steps)
+    # t1 (2 steps) only ever gives windows of 1-2 valid steps; t2 gives full ones
+    assert {1, 2, 5} <= seen
+    # the final observation of t1 sits right after its last step
+    b = s.sample(256, rng)
+    rows = np.flatnonzero((b["step_mask"].sum(1) == 2) & (b["timestep"][:, 0] == 0) & (b["obs"][:, 0, 0] == 0))
+    assert len(rows) and np.allclose(b["obs"][rows[0], 2], [4.0, 5.0])
+
+
+def test_trajectory_sampling_proportional_to_length():
+    f = FlatData(small_dataset(), StandardNormalizer().fit(np.zeros((1, 2))), 1.0, 1.0)
+    b = WindowSampler(f, 1).sample(20000, np.random.default_rng(1))
+    frac_t2 = (b["obs"][:, 0, 0] == (1 - 0) / (0 + 1e-6)).mean() if False else None  # noqa: F841
+    # t2's observations are all ones (normalised by mean 0, std 0 → large); t1's first column is 0, 2, 4
+    share = np.isin(b["timestep"][:, 0], [2, 3, 4]).mean()  # steps 2-4 exist only in t2 (5 of 7 steps)
+    assert share == pytest.approx(3 / 7, abs=0.02)
+
+
+def test_standard_normalizer():
+    x = np.array([[0.0, 10.0], [2.0, 10.0]])
+    n = StandardNormalizer().fit(x)
+    assert np.allclose(n.apply(x)[:, 0], [-1, 1], atol=1e-5) and np.allclose(n.apply(x)[:, 1], 0)
+
+
+def test_minari_round_trip(toy, tmp_path, monkeypatch):
+    """Collect → a real Minari dataset on disk → load → identical arrays, with our provenance."""
+    from conftest import make_spec
+    from qdffdt_toy.suite import dataset_trajectories
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    spec = make_spec(toy)
+    toy.collect(spec, steps=1, seed=3)
+    assert minari_io.exists_locally(spec.data.dataset_id)
+    import minari
+
+    raw = minari.load_dataset(spec.data.dataset_id)  # Minari itself can read it
+    assert raw.total_episodes == 2 * spec.options["copies"]
+    ds = minari_io.read_minari(spec.data.dataset_id)
+    ref = dataset_trajectories(toy.options(spec), np.random.default_rng(3))
+    assert len(ds.trajectories) == len(ref)
+    for a, b in zip(ds.trajectories, ref, strict=True):
+        assert np.array_equal(a.observations, b.observations) and np.array_equal(a.actions, b.actions)
+        assert np.array_equal(a.rewards, b.rewards) and a.terminated == b.terminated
+    assert ds.info.stand_in and ds.info.metadata["provenance"]["seed"] == 3
+    assert ds.discrete and ds.action_dim == 2
+
+
+def test_read_missing_minari_id_fails_clearly(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    with pytest.raises(DatasetError, match="not in the local store"):
+        minari_io.read_minari("qdffdt/none/missing-v0")
+
+
+def test_d4rl_hdf5_reader(tmp_path):
+    import h5py
+
+    n = 7
+    obs = np.arange(n * 3, dtype=np.float32).reshape(n, 3)
+    with h5py.File(tmp_path / "d.hdf5", "w") as f:
+        f["observations"] = obs
+        f["next_observations"] = obs + 100
+        f["actions"] = np.ones((n, 2), np.float32)
+        f["rewards"] = np.arange(n, dtype=np.float32)
+        f["terminals"] = np.array([0, 0, 1, 0, 0, 0, 0], bool)
+        f["timeouts"] = np.array([0, 0, 0, 0, 1, 0, 0], bool)
+    ds = read_d4rl_hdf5(tmp_path / "d.hdf5")
+    assert [len(t) for t in ds.trajectories] == [3, 2, 2]  # a trailing partial episode is kept
+    t0 = ds.trajectories[0]
+    assert t0.terminated and np.array_equal(t0.observations[-1], obs[2] + 100)
+    assert not ds.trajectories[1].terminated and np.array_equal(ds.trajectories[1].rewards, [3.0, 4.0])
+
+
+def test_d4rl_hdf5_missing_field(tmp_path):
+    import h5py
+
+    with h5py.File(tmp_path / "bad.hdf5", "w") as f:
+        f["observations"] = np.zeros((2, 1))
+    with pytest.raises(DatasetError, match=r"bad\.hdf5: missing D4RL field\(s\) actions"):
+        read_d4rl_hdf5(tmp_path / "bad.hdf5")

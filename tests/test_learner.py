@@ -1,0 +1,108 @@
+"""The learner's targets and updates against direct computations (Eq. 7, Polyak, stages 1-2)."""
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import make_spec
+from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.data.trajectories import FlatData, WindowSampler
+from qdffdt_bench.data.normalizers import IdentityNormalizer
+from qdffdt_bench.nn.encoders import VectorEncoder
+
+OBS, ACT = 5, 2
+
+
+def continuous_learner(toy, bellman, variant="qdffdt"):
+    spec = make_spec(toy, variant=variant, sets=[f"train.bellman={bellman!r}".replace("'", '"'),
+                                                 "train.gamma=0.9", "train.target_rho=0.5"])
+    torch.manual_seed(0)
+    return QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
+
+
+def random_batch(K, B=4, seed=0, lengths=None):
+    g = np.random.default_rng(seed)
+    step_mask = np.ones((B, K + 1), np.float32)
+    if lengths is not None:
+        for i, n in enumerate(lengths):
+            step_mask[i, n:] = 0
+    return {
+        "obs": g.normal(size=(B, K + 1, OBS)).astype(np.float32),
+        "act": g.uniform(-1, 1, size=(B, K + 1, ACT)).astype(np.float32),
+        "rew": (g.normal(size=(B, K + 1)) * step_mask).astype(np.float32),
+        "rtg": g.normal(size=(B, K + 1)).astype(np.float32),
+        "timestep": g.integers(0, 5, size=(B, K + 1)),
+        "term": np.zeros((B, K + 1), np.float32),
+        "alpha": g.uniform(0.3, 1, size=(B, K + 1)).astype(np.float32),
+        "step_mask": step_mask,
+        "obs_mask": np.ones((B, K + 1), np.float32),
+    }
+
+
+def test_one_step_target_in_one_pass_equals_prefix_passes(toy):
+    ln = continuous_learner(toy, "1step")
+    K = ln.K
+    b = ln.to_tensors(random_batch(K))
+    b["term"][:, 1] = 1.0
+    y = ln.q_targets(b)
+    with torch.no_grad():
+        for m in range(K):
+            sl = slice(1, m + 2)  # prefix of the shifted window up to m+1
+            a = ln.policy_target(b["obs"][:, sl], b["rtg"][:, sl], b["timestep"][:, sl], b["alpha"][:, sl])[:, -1]
+            q = ln.critic_target.min(b["obs"][:, m + 1], a)
+            expect = b["rew"][:, m] + 0.9 * (1 - b["term"][:, m]) * q
+            assert torch.allclose(y[:, m], expect, atol=1e-5)
+
+
+def test_nstep_target_bootstraps_after_last_valid_step(toy):
+    ln = continuous_learner(toy, "nstep")
+    K = ln.K
+    b = ln.to_tensors(random_batch(K, B=2, lengths=[K + 1, 2]))  # row 1 ends after 2 steps
+    y = ln.q_targets(b)
+    with torch.no_grad():
+        for row, L in ((0, K), (1, 2)):
+            sl = slice(1, L + 1)
+            a = ln.policy_target(b["obs"][row:row + 1, sl], b["rtg"][row:row + 1, sl],
+                                 b["timestep"][row:row + 1, sl], b["alpha"][row:row + 1, sl])[:, -1]
+            q = ln.critic_target.min(b["obs"][row:row + 1, L], a)[0]
+            for m in range(L):
+                ret = sum(0.9 ** (j - m) * b["rew"][row, j] for j in range(m, L))
+                assert torch.allclose(y[row, m], ret + 0.9 ** (L - m) * q, atol=1e-5)
+            assert (y[row, L:] == 0).all()
+
+
+def test_polyak_update(toy):
+    ln = continuous_learner(toy, "nstep")
+    before = [p.clone() for p in ln.critic_target.parameters()]
+    ln.update(random_batch(ln.K))
+    for old, tgt, src in zip(before, ln.critic_target.parameters(), ln.critic.parameters(), strict=True):
+        assert torch.allclose(tgt, 0.5 * old + 0.5 * src, atol=1e-6)
+
+
+def test_updates_reduce_losses(toy):
+    ln = continuous_learner(toy, "nstep")
+    batch = random_batch(ln.K, B=16)
+    first = ln.update(batch)
+    for _ in range(60):
+        last = ln.update(batch)
+    assert last["bc_loss"] < first["bc_loss"] and last["critic_loss"] < first["critic_loss"]
+
+
+def test_alpha_stage_lowers_alpha_where_data_is_suboptimal(toy, toy_dataset):
+    """After stages 1-2 on the toy, α̂ is lower at D (RTG 1 in A-B-C-D-K vs 10 in A-I-J-D-E: V(D) exceeds
+    the suboptimal RTG) than at B (one RTG only, so V(B) = R̂ and Eq. 3 vanishes)."""
+    spec = make_spec(toy, sets=["value.v_steps=400", "value.alpha_steps=400", "value.lr=1e-3"])
+    torch.manual_seed(0)
+    ln = QDFFDT(spec, toy_dataset.obs_shape, 2, True, VectorEncoder)
+    flat = FlatData(toy_dataset, IdentityNormalizer(), spec.data.rtg_scale, 1.0)
+    sampler = WindowSampler(flat, spec.model.context_len)
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        ln.update_v(sampler.sample_states(64, rng))
+    for _ in range(400):
+        ln.update_alpha(sampler.sample_states(64, rng))
+    from qdffdt_toy.env import one_hot
+
+    a = ln.alpha_hat(torch.as_tensor(np.stack([one_hot("B"), one_hot("D")])))
+    init = 0.3 + 0.7 / (1 + np.exp(-5))
+    assert a[1] < a[0] - 2e-3 and a[0] <= init  # the direction of Eq. 3; T = 1e5 keeps steps small

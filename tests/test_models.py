@@ -1,0 +1,126 @@
+"""The policy's structure: fusion (Eq. 5, 9), the causal mask, the one-pass 1-step target, α init."""
+
+import math
+
+import pytest
+import torch
+
+from qdffdt_bench.nn.encoders import NatureCNN, VectorEncoder
+from qdffdt_bench.nn.layers import CatFusion, fuse_add
+from qdffdt_bench.nn.policy import Policy
+from qdffdt_bench.nn.value import AlphaNetwork, TwinCritic
+
+OBS, ACT, K, B = 5, 2, 4, 3
+
+
+def make_policy(use_global=True, use_local=True, action_tokens=False, fusion="add", discrete=False, seed=0):
+    torch.manual_seed(seed)
+    return Policy(VectorEncoder((OBS,), 16), ACT, discrete, use_global=use_global, use_local=use_local,
+                  action_tokens=action_tokens, embed_dim=16, n_layers=2, n_heads=2, dropout=0.1,
+                  activation="gelu", mlp_hidden=32, mlp_layers=3, fusion=fusion, max_timestep=20).eval()
+
+
+def inputs(seed=1, k=K):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.randn(B, k, OBS, generator=g), torch.randn(B, k, generator=g),
+            torch.randint(0, 20, (B, k), generator=g), torch.rand(B, k, generator=g))
+
+
+def test_fuse_add_eq5():
+    h_loc, h_glo = torch.ones(1, 2, 3), 3 * torch.ones(1, 2, 3)
+    out = fuse_add(h_loc, h_glo, torch.tensor([[0.25, 1.0]]))
+    assert torch.allclose(out[0, 0], torch.full((3,), 1.5)) and torch.allclose(out[0, 1], torch.full((3,), 3.0))
+
+
+def test_cat_fusion_eq9():
+    cat = CatFusion(3)
+    h_loc, h_glo = torch.randn(2, 3), torch.randn(2, 3)
+    a = torch.tensor([0.0, 0.4])
+    expect = cat.proj(torch.cat([(1 - a[:, None]) * h_loc, a[:, None] * h_glo], -1))
+    assert torch.allclose(cat(h_loc, h_glo, a), expect)
+
+
+@pytest.mark.parametrize("alpha,single", [(1.0, "global"), (0.0, "local")])
+def test_fusion_at_alpha_extremes_equals_single_branch(alpha, single):
+    both = make_policy()
+    one = make_policy(use_global=single == "global", use_local=single == "local", seed=5)
+    missing, unexpected = one.load_state_dict(both.state_dict(), strict=False)
+    assert not missing  # every weight of the single-branch model comes from the fused one
+    obs, rtg, ts, _ = inputs()
+    a = torch.full((B, K), alpha)
+    assert torch.allclose(both(obs, rtg, ts, a), one(obs, rtg, ts, a), atol=1e-6)
+
+
+def test_fusion_in_between_differs_from_both_branches():
+    p = make_policy()
+    obs, rtg, ts, _ = inputs()
+    mid = p(obs, rtg, ts, torch.full((B, K), 0.5))
+    assert not torch.allclose(mid, p(obs, rtg, ts, torch.ones(B, K)))
+    assert not torch.allclose(mid, p(obs, rtg, ts, torch.zeros(B, K)))
+
+
+@pytest.mark.parametrize("action_tokens", [False, True])
+def test_no_future_leakage_through_causal_mask(action_tokens):
+    p = make_policy(use_local=False, action_tokens=action_tokens)
+    obs, rtg, ts, alpha = inputs()
+    act = torch.randn(B, K, ACT)
+    base = p(obs, rtg, ts, alpha, act if action_tokens else None)
+    j = 1
+    obs2, rtg2, act2 = obs.clone(), rtg.clone(), act.clone()
+    obs2[:, j + 1:] += 5.0
+    rtg2[:, j + 1:] -= 3.0
+    act2[:, j:] += 4.0  # a_j is *after* s_j in the (R̂, s, a) order: it must not reach position j
+    out = p(obs2, rtg2, ts, alpha, act2 if action_tokens else None)
+    assert torch.equal(out[:, : j + 1], base[:, : j + 1])
+    assert not torch.allclose(out[:, j + 1:], base[:, j + 1:])
+
+
+def test_one_pass_equals_k_prefix_passes():
+    """1-step target actions â_{m+1}: one forward of the shifted window == K prefix forwards."""
+    p = make_policy()
+    obs, rtg, ts, alpha = inputs(k=K)
+    full = p(obs, rtg, ts, alpha)
+    for m in range(K):
+        prefix = p(obs[:, : m + 1], rtg[:, : m + 1], ts[:, : m + 1], alpha[:, : m + 1])[:, -1]
+        assert torch.allclose(full[:, m], prefix, atol=1e-6)
+
+
+def test_continuous_head_respects_action_bounds():
+    torch.manual_seed(0)
+    p = Policy(VectorEncoder((OBS,), 8), 2, False, use_global=False, use_local=True, action_tokens=False,
+               embed_dim=8, n_layers=1, n_heads=1, dropout=0.0, activation="gelu", mlp_hidden=8, mlp_layers=2,
+               fusion="add", max_timestep=5, action_low=torch.tensor([0.0, -2.0]),
+               action_high=torch.tensor([1.0, 2.0]))
+    obs, rtg, ts, alpha = inputs()
+    out = p(100 * obs, 100 * rtg, ts, alpha)
+    assert (out[..., 0] >= 0).all() and (out[..., 0] <= 1).all() and (out[..., 1].abs() <= 2).all()
+
+
+def test_discrete_policy_outputs_logits():
+    p = make_policy(discrete=True, action_tokens=True, use_local=False)
+    obs, rtg, ts, alpha = inputs()
+    logits = p(obs, rtg, ts, alpha, torch.randint(0, ACT, (B, K)))
+    assert logits.shape == (B, K, ACT)
+
+
+def test_alpha_network_init_zero_weights_bias_5():
+    net = AlphaNetwork(VectorEncoder((OBS,), 8), 16)
+    assert torch.count_nonzero(net.net[-1].weight) == 0 and net.net[-1].bias.item() == 5.0
+    out = net(torch.randn(10, OBS) * 100)
+    assert torch.allclose(out, torch.full((10,), 1 / (1 + math.exp(-5))))
+
+
+def test_nature_cnn_shapes():
+    enc = NatureCNN((4, 84, 84), 32)
+    frames = torch.randint(0, 256, (2, 3, 4, 84, 84), dtype=torch.uint8)
+    assert enc(frames).shape == (2, 3, 32)
+
+
+def test_twin_critic_min_and_discrete_heads():
+    torch.manual_seed(0)
+    tc = TwinCritic(lambda: VectorEncoder((OBS,), 8), ACT, False, 16, 4)
+    s, a = torch.randn(6, OBS), torch.randn(6, ACT)
+    q1, q2 = tc(s, a)
+    assert torch.equal(tc.min(s, a), torch.minimum(q1, q2)) and not torch.equal(q1, q2)
+    td = TwinCritic(lambda: VectorEncoder((OBS,), 8), 3, True, 16, 4)
+    assert td(s)[0].shape == (6, 3)
