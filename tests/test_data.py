@@ -56,8 +56,6 @@ def test_window_padding_and_masks():
 def test_trajectory_sampling_proportional_to_length():
     f = FlatData(small_dataset(), StandardNormalizer().fit(np.zeros((1, 2))), 1.0, 1.0)
     b = WindowSampler(f, 1).sample(20000, np.random.default_rng(1))
-    frac_t2 = (b["obs"][:, 0, 0] == (1 - 0) / (0 + 1e-6)).mean() if False else None  # noqa: F841
-    # t2's observations are all ones (normalised by mean 0, std 0 → large); t1's first column is 0, 2, 4
     share = np.isin(b["timestep"][:, 0], [2, 3, 4]).mean()  # steps 2-4 exist only in t2 (5 of 7 steps)
     assert share == pytest.approx(3 / 7, abs=0.02)
 

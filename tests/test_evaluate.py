@@ -1,0 +1,55 @@
+"""Multi-candidate inference (Algorithm 1, end) and batched evaluation."""
+
+import numpy as np
+import torch
+
+from conftest import make_spec
+from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.data.normalizers import IdentityNormalizer
+from qdffdt_bench.evaluate import candidate_rtgs, candidate_values, evaluate, select_candidates
+from qdffdt_bench.nn.encoders import VectorEncoder
+
+
+def test_select_candidates_argmax_per_env():
+    acts = torch.tensor([[[0.1], [0.2], [0.3]], [[1.0], [2.0], [3.0]]])
+    q = torch.tensor([[1.0, 5.0, 2.0], [0.0, -1.0, -3.0]])
+    assert torch.equal(select_candidates(acts, q), torch.tensor([[0.2], [1.0]]))
+    assert torch.equal(select_candidates(acts, None), torch.tensor([[0.1], [1.0]]))  # no Q: first target
+
+
+def test_candidate_rtgs_tile_targets_and_noise_only_extra_rows(toy):
+    spec = make_spec(toy, sets=["eval.targets=[20.0, 10.0]", "eval.candidate_noise=0.5"])
+    rows = candidate_rtgs(spec.eval, 10.0, 5, torch.Generator().manual_seed(0))
+    assert torch.equal(rows[:2], torch.tensor([2.0, 1.0]))
+    assert not torch.equal(rows[2:], torch.tensor([2.0, 1.0, 2.0]))
+
+
+def test_candidates_scored_by_min_of_target_critics(toy):
+    spec = make_spec(toy, variant="qdffdt")
+    torch.manual_seed(0)
+    ln = QDFFDT(spec, (4,), 2, False, VectorEncoder)
+    s, a = torch.randn(7, 4), torch.rand(7, 2)
+    q1, q2 = ln.critic_target(s, a)
+    assert torch.equal(candidate_values(ln, s, a), torch.minimum(q1, q2))
+    ld = QDFFDT(spec, (4,), 3, True, VectorEncoder)
+    acts = torch.tensor([0, 2, 1, 1, 0, 2, 2])
+    q1, q2 = ld.critic_target(s)
+    assert torch.equal(candidate_values(ld, s, acts), torch.minimum(q1, q2).gather(1, acts[:, None])[:, 0])
+
+
+def test_batched_evaluation_matches_one_env_at_a_time(toy):
+    """Greedy actions in a deterministic env: E parallel envs × M candidates give the same episodes as
+    one env (contexts do not leak between rows; the K = 3 window slides on the 4-step episodes)."""
+    for variant, m in (("qdffdt", 4), ("dt", 1)):
+        spec = make_spec(toy, variant=variant, sets=["eval.sample_discrete=false", f"eval.n_candidates={m}",
+                                                     "eval.targets=[20.0, 11.0]", "eval.candidate_noise=0.3"])
+        torch.manual_seed(0)
+        ln = QDFFDT(spec, (8,), 2, True, VectorEncoder)
+        one = evaluate(ln, toy, spec.model_copy(update={"eval": spec.eval.model_copy(update={"n_envs": 1})}),
+                       IdentityNormalizer(), seed=0, episodes=6)
+        many = evaluate(ln, toy, spec, IdentityNormalizer(), seed=0, episodes=6)
+        assert len(one["returns"]) == len(many["returns"]) == 6
+        if m == 1:  # with candidate noise the per-episode RTG draws differ in order, not in kind
+            assert one["returns"] == many["returns"]
+        assert set(many["returns"]) <= {1.0, 10.0, 11.0, 20.0}
+        assert np.mean(many["scores"]) == 100 * np.mean(np.array(many["returns"]) == 20.0)

@@ -1,0 +1,67 @@
+"""Plugin discovery: entry points, namespaces, duplicates, failures, no loading on import."""
+
+import importlib.metadata as md
+import subprocess
+import sys
+
+import pytest
+
+from qdffdt_bench.errors import PluginError, UnknownNameError
+from qdffdt_bench.registry import Registry, load_plugins
+
+
+def ep(name, value):
+    return md.EntryPoint(name=name, value=value, group="qdffdt_bench.plugins")
+
+
+def test_in_tree_plugin_is_an_entry_point():
+    names = {e.name: e.value for e in md.entry_points(group="qdffdt_bench.plugins")}
+    assert names.get("toy") == "qdffdt_toy:register"
+
+
+def test_load_plugins_from_entry_points():
+    reg = load_plugins(Registry(), [ep("toy", "qdffdt_toy:register")])
+    assert reg.suites.names() == ["toy"] and reg.suites.owner["toy"] == "toy"
+    assert reg.suite("toy").name == "toy"
+
+
+def test_broken_plugin_fails_loudly_naming_it():
+    with pytest.raises(PluginError, match=r"plugin 'ghost' \(no_such_module:register\) failed to import"):
+        load_plugins(Registry(), [ep("ghost", "no_such_module:register")])
+
+    def boom(reg):
+        raise RuntimeError("kaput")
+
+    with pytest.raises(PluginError, match=r"plugin 'boom' .*failed in register\(\): RuntimeError\('kaput'\)"):
+        Registry().register_plugin("boom", boom)
+
+
+def test_duplicates_and_namespaces():
+    reg = Registry()
+    reg.register_plugin("toy", lambda r: r.suites.add("toy", object))
+    with pytest.raises(PluginError, match="duplicate plugin 'toy'"):
+        reg.register_plugin("toy", lambda r: None)
+    with pytest.raises(PluginError, match="duplicate suite 'toy2': registered by 'toy2' and again by 'toy2'"):
+        reg.register_plugin("toy2", lambda r: r.suites.add("toy2", object) or r.suites.add("toy2", object))
+    with pytest.raises(PluginError, match="plugin 'x' may only register suites named 'x' or 'x/...', not 'y'"):
+        reg.register_plugin("x", lambda r: r.suites.add("y", object))
+    with pytest.raises(PluginError, match="plugin 'z' may only register encoders named 'z/...'"):
+        reg.register_plugin("z", lambda r: r.encoders.add("vector", object))
+    reg.register_plugin("w", lambda r: r.encoders.add("w/tiny", object))
+    assert "w/tiny" in reg.encoders
+
+
+def test_lazy_factories_and_did_you_mean():
+    reg = Registry()
+    assert reg.encoders.get("vector").__name__ == "VectorEncoder"
+    reg.register_plugin("bad", lambda r: r.encoders.add("bad/enc", "nowhere.module:Thing"))
+    with pytest.raises(PluginError, match="encoder 'bad/enc' of plugin 'bad': cannot import"):
+        reg.encoders.get("bad/enc")
+    with pytest.raises(UnknownNameError, match="Did you mean: nature_cnn"):
+        reg.encoders.get("nature-cnn")
+
+
+def test_import_loads_no_plugin():
+    code = "import sys, qdffdt_bench, qdffdt_bench.cli; print('qdffdt_toy' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

@@ -1,0 +1,89 @@
+"""Spec loading: every key explicit, frozen models, one line per error naming file, field and value."""
+
+import pytest
+from pydantic import ValidationError
+
+from conftest import REPO, make_spec
+from qdffdt_bench.algo.variants import all_structures, variant_structure
+from qdffdt_bench.errors import BenchError, SpecError, UnknownNameError
+from qdffdt_bench.specs import SuiteFile, parse_set, resolve_spec, validate_file
+
+GOOD = (REPO / "specs" / "toy.toml").read_text()
+
+
+def test_repo_specs_validate(toy):
+    assert validate_file(REPO / "specs" / "toy.toml", all_structures(), toy.options_model) == []
+
+
+def test_layers_merge_in_order(toy):
+    paper = make_spec(toy, preset="paper")
+    smoke = make_spec(toy, preset="smoke", sets=["train.lambda_bc=0.25"])
+    assert paper.train.steps == 1000 and smoke.train.steps == 300
+    assert smoke.train.lambda_bc == 0.25 and paper.train.lambda_bc == 1.0
+    assert make_spec(toy, variant="ssdt").model.context_len == 1  # forced by the variant
+    pix = make_spec(toy, task="stitch-pixels")
+    assert pix.model.encoder == "nature_cnn" and pix.options["observation"] == "image"
+
+
+def test_specs_are_frozen(toy):
+    spec = make_spec(toy)
+    with pytest.raises(ValidationError):
+        spec.train.steps = 5
+
+
+def test_variant_options():
+    s, _ = variant_structure("qdffdt", alpha_fixed=0.25)
+    assert s["alpha"] == "fixed" and s["alpha_fixed"] == 0.25
+    with pytest.raises(BenchError, match="needs a variant with both branches"):
+        variant_structure("qrc-mlp", alpha_fixed=0.5)
+    with pytest.raises(UnknownNameError, match="Did you mean: qdffdt"):
+        variant_structure("qdfdt")
+
+
+def write(tmp_path, text):
+    p = tmp_path / "toy.toml"
+    p.write_text(text)
+    return p
+
+
+def test_bad_value_reports_file_layer_field_and_value(tmp_path, toy):
+    p = write(tmp_path, GOOD.replace("train = { steps = 300,", "train = { steps = -3,"))
+    with pytest.raises(SpecError) as e:
+        resolve_spec(p, "stitch", variant_structure("qdffdt")[0], "smoke")
+    assert e.value.lines == [f"{p}: presets.smoke.train.steps: Input should be greater than or equal to 1 (got -3)"]
+
+
+def test_unknown_key_and_missing_key(tmp_path):
+    p = write(tmp_path, GOOD.replace("lr = 3e-4\ncritic_lr", "lr = 3e-4\nlearning_rate = 1\ncritic_lr")
+              .replace("grad_clip = 5.0\n", ""))
+    with pytest.raises(SpecError) as e:
+        resolve_spec(p, "stitch", variant_structure("qdffdt")[0], "paper")
+    assert f"{p}: defaults.train.grad_clip: Field required" in e.value.lines
+    assert f"{p}: defaults.train.learning_rate: Extra inputs are not permitted (got 1)" in e.value.lines
+
+
+def test_options_validated_by_the_suite_model(tmp_path, toy):
+    p = write(tmp_path, GOOD.replace("copies = 50 }", "copies = 0 }"))
+    with pytest.raises(SpecError) as e:
+        resolve_spec(p, "stitch-pixels", variant_structure("qdffdt")[0], "paper", options_model=toy.options_model)
+    assert e.value.lines == [f"{p}: tasks.stitch-pixels.options.copies: Input should be greater than 0 (got 0)"]
+
+
+def test_invalid_toml_and_unknown_task(tmp_path):
+    p = write(tmp_path, "suite = \n")
+    with pytest.raises(SpecError, match=r"toy\.toml: invalid TOML"):
+        resolve_spec(p, "stitch", variant_structure("qdffdt")[0])
+    with pytest.raises(UnknownNameError, match="Did you mean: stitch"):
+        resolve_spec(REPO / "specs" / "toy.toml", "stich", variant_structure("qdffdt")[0])
+
+
+def test_parse_set():
+    assert parse_set(["train.steps=5", "eval.targets=[20, 10]", "model.fusion=cat"]) == {
+        "train": {"steps": 5}, "eval": {"targets": [20, 10]}, "model": {"fusion": "cat"}}
+    with pytest.raises(SpecError, match="expected KEY=VALUE"):
+        parse_set(["train.steps"])
+
+
+def test_suite_file_requires_all_tables():
+    with pytest.raises(ValidationError):
+        SuiteFile.model_validate({"suite": "x", "defaults": {}, "tasks": {"a": {}}})
