@@ -5,7 +5,6 @@ from __future__ import annotations
 import shutil
 import sys
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.console import Console
@@ -57,16 +56,16 @@ def _resolve(suite, task, variant, preset, alpha_fixed=None, fusion=None, bellma
 @app.command()
 def run(
     suite: str = typer.Option(..., help="Suite name (see `qdffdt-bench suites`)."),
-    task: Optional[str] = typer.Option(None, help="One task; default: every task of the suite."),
+    task: str | None = typer.Option(None, help="One task; default: every task of the suite."),
     variant: str = typer.Option("qdffdt", help=f"One of: {', '.join(VARIANTS)}."),
-    seeds: Optional[int] = typer.Option(None, help="Number of seeds (0..N-1); default: the spec's."),
+    seeds: int | None = typer.Option(None, help="Number of seeds (0..N-1); default: the spec's."),
     preset: str = typer.Option("paper", help="paper = the paper's hyperparameters; smoke = minutes on 2 CPUs."),
     out: Path = typer.Option(Path("runs"), help="Root of the run directories."),
     device: str = typer.Option("cpu", help="cpu | cuda | auto."),
-    alpha_fixed: Optional[float] = typer.Option(None, help="Fix α̂ to this value (Table 3)."),
-    fusion: Optional[str] = typer.Option(None, help="add (Eq. 5) | cat (Eq. 9)."),
-    bellman: Optional[str] = typer.Option(None, help="nstep | 1step (Eq. 7)."),
-    context: Optional[int] = typer.Option(None, help="Context length K."),
+    alpha_fixed: float | None = typer.Option(None, help="Fix α̂ to this value (Table 3)."),
+    fusion: str | None = typer.Option(None, help="add (Eq. 5) | cat (Eq. 9)."),
+    bellman: str | None = typer.Option(None, help="nstep | 1step (Eq. 7)."),
+    context: int | None = typer.Option(None, help="Context length K."),
     set_: list[str] = typer.Option([], "--set", help="Override any spec key: --set train.steps=500."),
     collect: bool = typer.Option(True, help="Generate the dataset locally if no source exists."),
 ) -> None:
@@ -106,9 +105,9 @@ def run(
 
 @app.command()
 def collect(
-    suite: str = typer.Option(...), task: Optional[str] = typer.Option(None),
-    steps: Optional[int] = typer.Option(None, help="Dataset size; default: the spec's data.collect_steps."),
-    seed: Optional[int] = typer.Option(None), force: bool = typer.Option(False, help="Overwrite an existing one."),
+    suite: str = typer.Option(...), task: str | None = typer.Option(None),
+    steps: int | None = typer.Option(None, help="Dataset size; default: the spec's data.collect_steps."),
+    seed: int | None = typer.Option(None), force: bool = typer.Option(False, help="Overwrite an existing one."),
 ) -> None:
     """Generate a suite's dataset(s) locally, as Minari datasets marked as local stand-ins."""
     from .data import minari_io

@@ -17,10 +17,10 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
+import tomllib
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .errors import SpecError, UnknownNameError
@@ -297,7 +297,7 @@ def validate_file(path: str | Path, variants: dict[str, tuple[dict, dict]],
         return exc.lines
     errors: list[str] = []
     for task in sf.tasks:
-        for name, (structure, forced) in variants.items():
+        for structure, forced in variants.values():
             for preset in sf.presets:
                 try:
                     resolve_spec(path, task, structure, preset, None, forced, options_model)

@@ -3,12 +3,13 @@
 import json
 
 import pytest
+from conftest import REPO
 from typer.testing import CliRunner
 
-from conftest import REPO
 from qdffdt_bench.cli import app
 
 runner = CliRunner()
+TOY = ["run", "--suite", "toy", "--task", "stitch"]
 FAST = ["--set", "train.steps=60", "--set", "train.eval_every=30", "--set", "value.v_steps=20",
         "--set", "value.alpha_steps=20", "--set", "eval.episodes=20"]
 
@@ -18,7 +19,7 @@ def invoke(*args):
 
 
 def test_run_prints_success_rate_writes_run_dir_and_skips_when_done(tmp_path):
-    res = invoke("run", "--suite", "toy", "--task", "stitch", "--variant", "qdffdt", "--preset", "smoke", "--out", tmp_path, *FAST)
+    res = invoke(*TOY, "--variant", "qdffdt", "--preset", "smoke", "--out", tmp_path, *FAST)
     assert res.exit_code == 0, res.output
     assert "success rate %" in res.output and "toy/stitch" in res.output
     d = next(tmp_path.glob("toy/stitch/*/seed0"))
@@ -28,7 +29,7 @@ def test_run_prints_success_rate_writes_run_dir_and_skips_when_done(tmp_path):
     prov = json.loads((d / "provenance.json").read_text())
     assert prov["dataset_id"] == "qdffdt/toy/stitch-v0" and prov["stand_in"] is True and prov["git_commit"]
     assert json.loads((d / "spec.json").read_text())["train"]["steps"] == 60
-    again = invoke("run", "--suite", "toy", "--task", "stitch", "--variant", "qdffdt", "--preset", "smoke", "--out", tmp_path, *FAST)
+    again = invoke(*TOY, "--variant", "qdffdt", "--preset", "smoke", "--out", tmp_path, *FAST)
     assert again.exit_code == 0 and "already complete, skipping" in again.output
 
     rep = invoke("report", tmp_path)
@@ -38,7 +39,7 @@ def test_run_prints_success_rate_writes_run_dir_and_skips_when_done(tmp_path):
 
 
 def test_run_options_change_the_spec_and_the_run_label(tmp_path):
-    res = invoke("run", "--suite", "toy", "--task", "stitch", "--variant", "dffdt", "--preset", "smoke", "--out", tmp_path, *FAST,
+    res = invoke(*TOY, "--variant", "dffdt", "--preset", "smoke", "--out", tmp_path, *FAST,
                  "--alpha-fixed", "0.5", "--fusion", "cat", "--bellman", "1step", "--context", "2")
     assert res.exit_code == 0, res.output
     d = next(tmp_path.glob("toy/stitch/*/seed0"))

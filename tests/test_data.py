@@ -6,7 +6,14 @@ import pytest
 from qdffdt_bench.data import minari_io
 from qdffdt_bench.data.hdf5_io import read_d4rl_hdf5
 from qdffdt_bench.data.normalizers import StandardNormalizer
-from qdffdt_bench.data.trajectories import Dataset, DatasetInfo, FlatData, Trajectory, WindowSampler, returns_to_go
+from qdffdt_bench.data.trajectories import (
+    Dataset,
+    DatasetInfo,
+    FlatData,
+    Trajectory,
+    WindowSampler,
+    returns_to_go,
+)
 from qdffdt_bench.errors import DatasetError
 
 

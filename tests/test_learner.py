@@ -1,13 +1,12 @@
 """The learner's targets and updates against direct computations (Eq. 7, Polyak, stages 1-2)."""
 
 import numpy as np
-import pytest
 import torch
-
 from conftest import make_spec
+
 from qdffdt_bench.algo.learner import QDFFDT
-from qdffdt_bench.data.trajectories import FlatData, WindowSampler
 from qdffdt_bench.data.normalizers import IdentityNormalizer
+from qdffdt_bench.data.trajectories import FlatData, WindowSampler
 from qdffdt_bench.nn.encoders import VectorEncoder
 
 OBS, ACT = 5, 2

@@ -6,11 +6,11 @@ import json
 import numpy as np
 import pytest
 import torch
-
 from conftest import make_spec
-from qdffdt_bench.algo.variants import VARIANTS
+
 from qdffdt_bench.algo import losses
 from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.algo.variants import VARIANTS
 from qdffdt_bench.data.sources import load_dataset
 from qdffdt_bench.data.trajectories import FlatData, WindowSampler
 from qdffdt_bench.runner import train_one
