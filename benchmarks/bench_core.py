@@ -1,0 +1,164 @@
+"""Core speed benchmark at the paper's sizes. Prints numbers; it is never a test.
+
+    python benchmarks/bench_core.py [--threads 2] [--steps 10] [--rounds 3]
+
+Sizes (defaults): K = 20, batch 256, embed 256, 3 layers, 1 head, state 17-d, action 6-d (Gym),
+critics 4 × 256. Variants are timed in interleaved blocks inside one process so background load
+hits each equally; every number is a median over blocks. Reported:
+
+1. ms per full training step for qdffdt, qrc-transformer and dt (fp32 and bf16 autocast), and
+   the qdffdt/dt ratio measured in the same run;
+2. the 1-step target's target-policy work: one causal pass of the shifted window vs K prefix passes;
+3. inference ms per environment step at m RTG candidates (E parallel envs in one forward);
+4. bf16 vs fp32 on one batch: max |Δaction| and the policy-gradient cosine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.algo.variants import variant_structure
+from qdffdt_bench.evaluate import candidate_values, select_candidates
+from qdffdt_bench.nn.encoders import VectorEncoder
+from qdffdt_bench.specs import resolve_spec
+
+SPEC = Path(__file__).resolve().parents[1] / "specs" / "toy.toml"
+
+
+def spec_for(variant: str, K: int, batch: int, embed: int, precision: str, bellman: str = "nstep"):
+    structure, forced = variant_structure(variant)
+    over = {
+        "model": {"context_len": K, "embed_dim": embed, "n_layers": 3, "n_heads": 1, "mlp_hidden": 256,
+                  "mlp_layers": 3, "critic_hidden": 256, "critic_layers": 4, "max_timestep": 1000},
+        "train": {"batch_size": batch, "precision": precision, "bellman": bellman},
+    }
+    return resolve_spec(SPEC, "stitch", structure, "paper", over, {k: v for k, v in forced.items() if k != "model"})
+
+
+def batch_for(K: int, B: int, S: int, A: int, seed: int = 0) -> dict:
+    g = np.random.default_rng(seed)
+    return {
+        "obs": g.normal(size=(B, K + 1, S)).astype(np.float32),
+        "act": g.uniform(-1, 1, size=(B, K + 1, A)).astype(np.float32),
+        "rew": g.normal(size=(B, K + 1)).astype(np.float32),
+        "rtg": g.normal(size=(B, K + 1)).astype(np.float32),
+        "timestep": g.integers(0, 1000, size=(B, K + 1)),
+        "term": np.zeros((B, K + 1), np.float32),
+        "alpha": g.uniform(0.3, 1.0, size=(B, K + 1)).astype(np.float32),
+        "step_mask": np.ones((B, K + 1), np.float32),
+        "obs_mask": np.ones((B, K + 1), np.float32),
+    }
+
+
+def timed(fn, n: int) -> float:
+    t = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return 1000 * (time.perf_counter() - t) / n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--K", type=int, default=20)
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--embed", type=int, default=256)
+    ap.add_argument("--state", type=int, default=17)
+    ap.add_argument("--action", type=int, default=6)
+    ap.add_argument("--steps", type=int, default=8, help="training steps per timed block")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved blocks per variant")
+    ap.add_argument("--device", default="cpu")
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    print(f"torch {torch.__version__}, {a.threads} threads, device {a.device}; K={a.K} batch={a.batch} "
+          f"embed={a.embed} state={a.state} action={a.action}")
+    batch = batch_for(a.K, a.batch, a.state, a.action)
+
+    # 1. training steps ------------------------------------------------------------------------------
+    configs = [(v, p) for p in ("fp32", "bf16") for v in ("qdffdt", "qrc-transformer", "dt")]
+    learners = {}
+    for v, p in configs:
+        torch.manual_seed(0)
+        learners[(v, p)] = QDFFDT(spec_for(v, a.K, a.batch, a.embed, p), (a.state,), a.action, False,
+                                  VectorEncoder, a.device)
+        learners[(v, p)].update(batch)  # warm-up
+    times: dict[tuple, list[float]] = {c: [] for c in configs}
+    for _ in range(a.rounds):
+        for c in configs:
+            times[c].append(timed(lambda c=c: learners[c].update(batch), a.steps))
+    med = {c: statistics.median(t) for c, t in times.items()}
+    print("\n1. ms per full training step (median of interleaved blocks)")
+    print("| variant | fp32 | bf16 autocast | bf16 speed-up |\n|---|---|---|---|")
+    for v in ("qdffdt", "qrc-transformer", "dt"):
+        print(f"| {v} | {med[(v, 'fp32')]:.0f} | {med[(v, 'bf16')]:.0f} | "
+              f"{med[(v, 'fp32')] / med[(v, 'bf16')]:.2f}x |")
+    print(f"qdffdt / dt step-time ratio: fp32 {med[('qdffdt', 'fp32')] / med[('dt', 'fp32')]:.2f}, "
+          f"bf16 {med[('qdffdt', 'bf16')] / med[('dt', 'bf16')]:.2f}  (target: <= 1.00)")
+
+    # 2. one pass vs K prefix passes ------------------------------------------------------------------
+    ln = learners[("qdffdt", "fp32")]
+    b = ln.to_tensors(batch)
+    nxt = slice(1, a.K + 1)
+
+    @torch.no_grad()
+    def one_pass():
+        ln.policy_target(b["obs"][:, nxt], b["rtg"][:, nxt], b["timestep"][:, nxt], b["alpha"][:, nxt])
+
+    @torch.no_grad()
+    def prefix_passes():
+        for m in range(1, a.K + 1):
+            sl = slice(1, m + 1)
+            ln.policy_target(b["obs"][:, sl], b["rtg"][:, sl], b["timestep"][:, sl], b["alpha"][:, sl])
+
+    t1 = statistics.median(timed(one_pass, 3) for _ in range(a.rounds))
+    tk = statistics.median(timed(prefix_passes, 1) for _ in range(a.rounds))
+    print(f"\n2. 1-step target actions: one causal pass {t1:.0f} ms vs {a.K} prefix passes {tk:.0f} ms "
+          f"({tk / t1:.1f}x)")
+
+    # 3. inference ---------------------------------------------------------------------------------------
+    print("\n3. inference ms per env-step (E parallel envs × m candidates in one forward, + min-Q scoring)")
+    print("| E envs | m | ms per batched step | ms per env-step |\n|---|---|---|---|")
+    ln.policy.eval()
+    for E in (1, 10):
+        for m in (1, 10, 50):
+            obs = torch.randn(E * m, a.K, a.state)
+            rtg, ts = torch.randn(E * m, a.K), torch.randint(0, 1000, (E * m, a.K))
+            al = torch.rand(E * m, a.K)
+
+            @torch.no_grad()
+            def infer(obs=obs, rtg=rtg, ts=ts, al=al, E=E, m=m):
+                act = ln.policy(obs, rtg, ts, al)[:, -1]
+                q = candidate_values(ln, obs[:, -1], act).view(E, m) if m > 1 else None
+                select_candidates(act.view(E, m, -1), q)
+
+            ms = statistics.median(timed(infer, 5) for _ in range(a.rounds))
+            print(f"| {E} | {m} | {ms:.1f} | {ms / E:.2f} |")
+    ln.policy.train()
+
+    # 4. bf16 numerics -----------------------------------------------------------------------------------
+    f32, b16 = learners[("qdffdt", "fp32")], learners[("qdffdt", "bf16")]
+    b16.load_state_dict(f32.state_dict())
+    outs, grads = [], []
+    for ln_ in (f32, b16):
+        ln_.policy.eval()
+        ln_.policy.zero_grad()
+        with ln_.autocast():
+            out = ln_.policy(b["obs"][:, :-1], b["rtg"][:, :-1], b["timestep"][:, :-1], b["alpha"][:, :-1]).float()
+        ((out - b["act"][:, :-1]) ** 2).mean().backward()
+        outs.append(out.detach())
+        grads.append(torch.cat([p.grad.flatten() for p in ln_.policy.parameters() if p.grad is not None]))
+        ln_.policy.train()
+    cos = torch.nn.functional.cosine_similarity(grads[0], grads[1], dim=0).item()
+    print(f"\n4. bf16 vs fp32 (same weights, one batch): max |Δaction| {(outs[0] - outs[1]).abs().max():.4f}, "
+          f"BC-gradient cosine {cos:.5f}")
+
+
+if __name__ == "__main__":
+    main()
