@@ -48,8 +48,17 @@ def objective(policy, learner, b) -> float:
 @pytest.mark.parametrize("task", ["stitch", "stitch-pixels"])
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_variant_trains_and_evaluates(toy, registry, tmp_path, variant, task):
+    check_variant(toy, registry, tmp_path, variant, task)
+
+
+def test_bf16_autocast_trains(toy, registry, tmp_path):
+    """The bf16 option (AMX CPUs) passes the same learning checks as fp32."""
+    check_variant(toy, registry, tmp_path, "qdffdt", "stitch", ['train.precision="bf16"'])
+
+
+def check_variant(toy, registry, tmp_path, variant, task, extra=()):
     spec = make_spec(toy, task=task, variant=variant, sets=SETS[task] + ["eval.n_candidates=3",
-                                                                       "eval.candidate_noise=0.1"])
+                                                                       "eval.candidate_noise=0.1", *extra])
     summary = train_one(spec, toy, registry, tmp_path, seed=0)
     assert json.loads((tmp_path / "summary.json").read_text()) == summary
     evals = read_jsonl(tmp_path / "eval.jsonl")
