@@ -38,17 +38,19 @@ def aggregate(summaries: list[dict]) -> list[dict]:
         bm, bs = mean_std([s["best_score_during_training"] for s in ss])
         out.append({"suite": suite, "task": task, "variant": label, "seeds": len(ss), "final_mean": fm,
                     "final_std": fs, "best_mean": bm, "best_std": bs, "data_score": float(ss[0]["data_score_mean"]),
+                    "behavior_score": ss[0].get("behavior", {}).get("behavior"),
                     "steps": ss[0]["steps"], "episodes": ss[0]["episodes"], "stand_in": ss[0]["stand_in"]})
     return out
 
 
 def to_markdown(rows: list[dict]) -> str:
-    lines = ["| suite | task | variant | seeds | final score | best during training | data score | steps |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| suite | task | variant | seeds | final score | best during training | behaviour policy | data score "
+             "| steps |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         task = r["task"] + (" (local stand-in data)" if r["stand_in"] else "")
+        beh = "—" if r["behavior_score"] is None else f"{r['behavior_score']:.1f}"
         lines.append(f"| {r['suite']} | {task} | {r['variant']} | {r['seeds']} | {r['final_mean']:.1f} ± "
-                     f"{r['final_std']:.1f} | {r['best_mean']:.1f} ± {r['best_std']:.1f} | {r['data_score']:.1f} | "
+                     f"{r['final_std']:.1f} | {r['best_mean']:.1f} ± {r['best_std']:.1f} | {beh} | {r['data_score']:.1f} | "
                      f"{r['steps']} |")
     return "\n".join(lines) + "\n"
 

@@ -215,6 +215,7 @@ def train_one(spec, suite, registry, out_dir: Path, seed: int, device: str = "cp
         "episodes": spec.eval.episodes, "data_score_mean": float(np.mean(data_scores)),
         "data_score_max": float(np.max(data_scores)), "dataset_id": ds.info.dataset_id,
         "stand_in": ds.info.stand_in, "alpha_hat_mean": alpha_stats["mean"], "train_wall_s": state["wall_s"],
+        "behavior": suite.behavior_score(spec) or {},
         "total_wall_s": time.time() - t_start,
     }
     runs.write_json(summary_path, summary)

@@ -32,7 +32,8 @@ class _Spec(BaseModel):
 
 class DataSpec(_Spec):
     dataset_id: str
-    """Minari dataset id, looked up in the local store ($MINARI_DATASETS_PATH)."""
+    """Minari dataset id, looked up in the local store ($MINARI_DATASETS_PATH); ``{task}`` is replaced by
+    the task's name (so a preset can give every task its own smaller dataset)."""
     hdf5_path: str
     """A D4RL-format HDF5 file to use instead ("" = none)."""
     collect: bool
@@ -276,6 +277,8 @@ def resolve_spec(
     for _, layer in layers:
         merged = deep_merge(merged, layer)
     merged.update(suite=sf.suite, task=task, variant=variant)
+    if isinstance(merged.get("data", {}).get("dataset_id"), str):
+        merged["data"]["dataset_id"] = merged["data"]["dataset_id"].replace("{task}", task)
     try:
         spec = TaskSpec.model_validate(merged)
     except ValidationError as exc:

@@ -44,5 +44,14 @@ class Suite:
         """Generate ``spec.data.dataset_id`` locally as a Minari dataset (a stand-in)."""
         raise DatasetError(f"suite '{self.name}' has no local collector; provide the dataset")
 
+    def postprocess(self, spec: TaskSpec, dataset):
+        """Applied to every loaded dataset, whatever its source (e.g. relabel rewards for a fixed goal)."""
+        return dataset
+
+    def behavior_score(self, spec: TaskSpec) -> dict[str, float] | None:
+        """Scores of the behaviour policy itself on the evaluation env (same score rule as the agent),
+        e.g. ``{"behavior": 41.0}``; None when the suite has no behaviour policy to run."""
+        return None
+
     def options(self, spec: TaskSpec) -> Any:
         return self.options_model.model_validate(spec.options) if self.options_model else spec.options

@@ -27,6 +27,11 @@ def dataset_status(spec) -> str:
 
 
 def load_dataset(spec, suite, allow_collect: bool = True) -> Dataset:
+    """The task's dataset from the first source present, passed through ``suite.postprocess``."""
+    return suite.postprocess(spec, _load(spec, suite, allow_collect))
+
+
+def _load(spec, suite, allow_collect: bool) -> Dataset:
     status = dataset_status(spec)
     if status == "minari":
         return minari_io.read_minari(spec.data.dataset_id, suite.obs_transform(spec))

@@ -21,17 +21,19 @@ import numpy as np
 
 @dataclass
 class Trajectory:
-    observations: np.ndarray  # (T+1, *obs_shape)
+    observations: np.ndarray  # (T+1, *obs_shape); a dict of such arrays only on the way into Minari
     actions: np.ndarray  # (T, act_dim) float or (T,) int
     rewards: np.ndarray  # (T,)
     terminated: bool  # the last transition is terminal (no bootstrap from the final observation)
 
     def __post_init__(self) -> None:
         T = len(self.actions)
-        if T < 1 or len(self.rewards) != T or len(self.observations) != T + 1:
+        obs = self.observations
+        n_obs = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
+        if T < 1 or len(self.rewards) != T or n_obs != T + 1:
             raise ValueError(
                 f"trajectory needs T+1 observations and T>=1 actions/rewards "
-                f"(got {len(self.observations)}, {len(self.actions)}, {len(self.rewards)})"
+                f"(got {n_obs}, {len(self.actions)}, {len(self.rewards)})"
             )
 
     def __len__(self) -> int:

@@ -1,0 +1,10 @@
+"""The Maze2D suite (PointMaze umaze / medium / large) as a qdffdt-bench plugin.
+
+``planner`` (grid BFS + waypoint PD controller) is shared with the antmaze suite.
+"""
+
+from __future__ import annotations
+
+
+def register(registry) -> None:
+    registry.suites.add("maze2d", "qdffdt_maze.suite:Maze2DSuite")
