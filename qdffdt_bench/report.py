@@ -50,8 +50,8 @@ def to_markdown(rows: list[dict]) -> str:
         task = r["task"] + (" (local stand-in data)" if r["stand_in"] else "")
         beh = "—" if r["behavior_score"] is None else f"{r['behavior_score']:.1f}"
         lines.append(f"| {r['suite']} | {task} | {r['variant']} | {r['seeds']} | {r['final_mean']:.1f} ± "
-                     f"{r['final_std']:.1f} | {r['best_mean']:.1f} ± {r['best_std']:.1f} | {beh} | {r['data_score']:.1f} | "
-                     f"{r['steps']} |")
+                     f"{r['final_std']:.1f} | {r['best_mean']:.1f} ± {r['best_std']:.1f} | {beh} | "
+                     f"{r['data_score']:.1f} | {r['steps']} |")
     return "\n".join(lines) + "\n"
 
 

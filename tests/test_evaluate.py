@@ -2,8 +2,8 @@
 
 import numpy as np
 import torch
-from conftest import make_spec
 
+from conftest import make_spec
 from qdffdt_bench.algo.learner import QDFFDT
 from qdffdt_bench.data.normalizers import IdentityNormalizer
 from qdffdt_bench.evaluate import candidate_rtgs, candidate_values, evaluate, select_candidates

@@ -1,9 +1,9 @@
 """Spec loading: every key explicit, frozen models, one line per error naming file, field and value."""
 
 import pytest
-from conftest import REPO, make_spec
 from pydantic import ValidationError
 
+from conftest import REPO, make_spec
 from qdffdt_bench.algo.variants import all_structures, variant_structure
 from qdffdt_bench.errors import BenchError, SpecError, UnknownNameError
 from qdffdt_bench.specs import SuiteFile, parse_set, resolve_spec, validate_file

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 import torch
-from conftest import make_spec
 
+from conftest import make_spec
 from qdffdt_bench.algo import losses
 from qdffdt_bench.algo.learner import QDFFDT
 from qdffdt_bench.algo.variants import VARIANTS

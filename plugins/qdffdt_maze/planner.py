@@ -9,7 +9,7 @@ the goal itself. The controller is a = kp·(waypoint − pos) − kd·vel + N(0,
 from __future__ import annotations
 
 from collections import deque
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -19,7 +19,7 @@ class GridPlanner:
         self.free = np.array([[c != 1 for c in row] for row in maze_map], dtype=bool)
         self.cells = [tuple(c) for c in np.argwhere(self.free)]
 
-    @lru_cache(maxsize=None)  # noqa: B019 - one planner per maze, a handful of goal cells
+    @cache  # noqa: B019 - one planner per maze, a handful of goal cells
     def distances(self, goal: tuple[int, int]) -> np.ndarray:
         """BFS distance (in cells) from every cell to ``goal``; -1 for walls/unreachable."""
         dist = np.full(self.free.shape, -1, dtype=np.int64)

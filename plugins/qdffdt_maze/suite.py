@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 from pathlib import Path
+from typing import Literal
 
 import gymnasium as gym
 import numpy as np
@@ -47,11 +48,24 @@ class MazeOptions(BaseModel):
     """Collector: cut an episode after this many steps without reaching its goal."""
     behavior_episodes: int = Field(gt=0)
     """Episodes for the behaviour policy's own score on the evaluation env."""
+    hdf5_frame: Literal["d4rl", "gymnasium"]
+    """Coordinates of flat HDF5 observations: D4RL's (x, y) = (row, col) of the maze grid, or
+    gymnasium-robotics' centred frame. ``d4rl`` files are converted on load."""
 
 
 def fixed_goal_reward(pos: np.ndarray, goal_xy: np.ndarray, radius: float) -> np.ndarray:
     """r = 1[‖pos − goal‖ ≤ radius] (D4RL's sparse maze2d reward for the fixed target)."""
     return (np.linalg.norm(np.asarray(pos) - goal_xy, axis=-1) <= radius).astype(np.float32)
+
+
+def d4rl_to_gymnasium(obs: np.ndarray, height: int, width: int, scaling: float = 1.0) -> np.ndarray:
+    """D4RL maze2d observations (x, y, vx, vy) with (x, y) = (row, col) of the grid → gymnasium-robotics'
+    frame, whose cell (r, c) centre is ((c + 0.5)·s − W·s/2, H·s/2 − (r + 0.5)·s)."""
+    out = np.empty_like(obs)
+    out[..., 0] = (obs[..., 1] + 0.5) * scaling - width * scaling / 2
+    out[..., 1] = height * scaling / 2 - (obs[..., 0] + 0.5) * scaling
+    out[..., 2], out[..., 3] = obs[..., 3], -obs[..., 2]
+    return out
 
 
 class FixedGoalEnv(gym.Wrapper):
@@ -115,7 +129,19 @@ class Maze2DSuite(Suite):
         return FixedGoalEnv(self.raw_eval_env(spec), self.goal_xy(spec), self.options(spec).goal_radius)
 
     def obs_transform(self, spec):
-        return lambda obs: np.asarray(obs["observation"], dtype=np.float32)
+        # Minari stores the dict observation; D4RL HDF5 files hold the flat 4-d one in D4RL's frame
+        o = self.options(spec)
+        height, width = np.array(self.base_map(o.env_id)).shape
+
+        def transform(obs):
+            if isinstance(obs, dict):
+                return np.asarray(obs["observation"], dtype=np.float32)
+            obs = np.asarray(obs, dtype=np.float32)
+            if o.hdf5_frame == "gymnasium":
+                return obs
+            return d4rl_to_gymnasium(obs, height, width)
+
+        return transform
 
     def postprocess(self, spec, dataset):
         """Relabel every transition's reward for the fixed evaluation goal: r_t = 1[‖pos_{t+1} − g‖ ≤ 0.5]."""
@@ -126,6 +152,22 @@ class Maze2DSuite(Suite):
 
     # -------------------------------------------------------------------- behaviour data
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
+        o = self.options(spec)
+        trajs, goals_reached = self.generate(spec, steps, seed, progress)
+        write_minari(
+            spec.data.dataset_id, trajs, gym.make(o.env_id, continuing_task=True, reset_target=True),
+            eval_env=self.raw_eval_env(spec), algorithm_name="grid BFS waypoints + PD controller, N(0, 0.5) noise",
+            description=f"qdffdt-bench local stand-in for D4RL maze2d-{spec.task}: random goals, rewards "
+                        "relabelled for the fixed evaluation goal",
+            provenance={"stand_in": True, "stand_in_for": f"maze2d-{spec.task}-v1",
+                        "behavior_policy": "qdffdt_maze.planner:WaypointController", "action_noise": o.action_noise,
+                        "seed": seed, "steps": steps, "goals_reached": goals_reached, "episodes": len(trajs)},
+            ref_min_score=spec.eval.ref_min, ref_max_score=spec.eval.ref_max, seed=seed,
+        )
+
+    def generate(self, spec, steps: int, seed: int, progress=None) -> tuple[list[Trajectory], int]:
+        """``steps`` environment steps of the behaviour policy: (trajectories with dict observations, goals
+        reached). Deterministic given ``seed``."""
         o = self.options(spec)
         rng = np.random.default_rng(seed)
         env = gym.make(o.env_id, continuing_task=True, reset_target=True, max_episode_steps=steps + 1)
@@ -154,16 +196,9 @@ class Maze2DSuite(Suite):
             if task is not None and (t % 1000 == 0 or t == steps - 1):
                 progress.update(task, completed=t + 1, info=f"{goals_reached} goals, {len(trajs)} episodes")
         env.close()
-        write_minari(
-            spec.data.dataset_id, trajs, gym.make(o.env_id, continuing_task=True, reset_target=True),
-            eval_env=self.raw_eval_env(spec), algorithm_name="grid BFS waypoints + PD controller, N(0, 0.5) noise",
-            description=f"qdffdt-bench local stand-in for D4RL maze2d-{spec.task}: random goals, rewards "
-                        "relabelled for the fixed evaluation goal",
-            provenance={"stand_in": True, "stand_in_for": f"maze2d-{spec.task}-v1",
-                        "behavior_policy": "qdffdt_maze.planner:WaypointController", "action_noise": o.action_noise,
-                        "seed": seed, "steps": steps, "goals_reached": goals_reached, "episodes": len(trajs)},
-            ref_min_score=spec.eval.ref_min, ref_max_score=spec.eval.ref_max, seed=seed,
-        )
+        if task is not None:
+            progress.remove_task(task)
+        return trajs, goals_reached
 
     def behavior_score(self, spec) -> dict[str, float]:
         """The data's behaviour policy (noisy planner to random goals, continuing) run on the evaluation env,

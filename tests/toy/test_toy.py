@@ -4,12 +4,12 @@ import json
 
 import numpy as np
 import pytest
-from conftest import make_spec
-from qdffdt_toy.env import DOWN, UP, StitchToyEnv, frame
-from qdffdt_toy.suite import dataset_trajectories
 from typer.testing import CliRunner
 
+from conftest import make_spec
 from qdffdt_bench.cli import app
+from qdffdt_toy.env import DOWN, UP, StitchToyEnv, frame
+from qdffdt_toy.suite import dataset_trajectories
 
 pytestmark = pytest.mark.toy
 

@@ -1,0 +1,118 @@
+"""Maze2D: planner, collector, Minari round trip, D4RL HDF5, fixed-goal relabelling, CLI train+eval."""
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import make_spec
+from qdffdt_bench.cli import app
+from qdffdt_bench.data import minari_io
+from qdffdt_bench.data.sources import dataset_status, load_dataset
+from qdffdt_maze.planner import GridPlanner
+from qdffdt_maze.suite import fixed_goal_reward
+
+pytestmark = pytest.mark.maze2d
+
+
+@pytest.fixture(scope="module")
+def maze(registry):
+    return registry.suite("maze2d")
+
+
+def test_grid_planner_shortest_paths():
+    from gymnasium_robotics.envs.maze.maps import U_MAZE
+
+    p = GridPlanner(U_MAZE)
+    d = p.distances((1, 1))
+    assert d[1, 1] == 0 and d[1, 3] == 2 and d[3, 1] == 6 and d[0, 0] == -1
+    path, cell = [], (3, 1)
+    while cell != (1, 1):
+        cell = p.next_cell(cell, (1, 1))
+        path.append(cell)
+    assert path == [(3, 2), (3, 3), (2, 3), (1, 3), (1, 2), (1, 1)]
+
+
+@pytest.mark.parametrize("task", ["umaze", "medium", "large"])
+def test_collector_reaches_goals(maze, task):
+    """The noisy behaviour controller reaches random goals from random starts (measured: 20/20 on each)."""
+    spec = make_spec(maze, task=task)
+    assert maze.reach_rate(spec, episodes=20) >= 0.9
+
+
+def test_minari_round_trip_and_relabelled_rewards(maze, tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    spec = make_spec(maze, task="umaze", sets=['data.dataset_id="qdffdt/maze2d/test-v0"'])
+    maze.collect(spec, steps=3000, seed=7)
+    ref, goals = maze.generate(spec, steps=3000, seed=7)
+    ds = load_dataset(spec, maze)
+    assert ds.info.stand_in and ds.info.metadata["provenance"]["goals_reached"] == goals > 0
+    assert len(ds.trajectories) == len(ref) and sum(len(t) for t in ds.trajectories) == 3000
+    goal = maze.goal_xy(spec)
+    for a, b in zip(ds.trajectories, ref, strict=True):
+        assert np.array_equal(a.observations, b.observations["observation"].astype(np.float32))
+        assert np.array_equal(a.actions, b.actions)
+        # the stored and the loaded rewards both follow the fixed evaluation goal
+        assert np.array_equal(a.rewards, b.rewards)
+        assert np.array_equal(a.rewards, (np.linalg.norm(a.observations[1:, :2] - goal, axis=1) <= 0.5))
+    import minari
+
+    assert minari.load_dataset("qdffdt/maze2d/test-v0").storage.metadata["ref_max_score"] == 161.86
+
+
+def test_eval_env_rewards_the_fixed_goal(maze):
+    spec = make_spec(maze, task="medium")
+    env = maze.make_env(spec)
+    obs, _ = env.reset(seed=0, options={"reset_cell": np.array([6, 6]), "goal_cell": None})
+    assert obs.shape == (4,) and obs.dtype == np.float32
+    _, r, term, _, _ = env.step(np.zeros(2, np.float32))
+    assert r == float(fixed_goal_reward(env.unwrapped.data.qpos[:2], maze.goal_xy(spec), 0.5)) == 1.0
+    assert not term  # a continuing task: the ball may stay and keep collecting reward
+    obs, _ = env.reset(seed=0, options={"reset_cell": np.array([1, 1]), "goal_cell": None})
+    assert env.step(np.zeros(2, np.float32))[1] == 0.0
+
+
+def test_d4rl_hdf5_source(maze, tmp_path, monkeypatch):
+    import h5py
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "empty"))
+    n = 50
+    g = np.random.default_rng(0)
+    obs = g.normal(size=(n, 4)).astype(np.float32)
+    obs[5:10, :2] = [1.0, 1.0]  # D4RL frame: (row, col) = the goal cell of umaze
+    with h5py.File(tmp_path / "maze2d-umaze-v1.hdf5", "w") as f:
+        f["observations"] = obs
+        f["actions"] = g.uniform(-1, 1, size=(n, 2)).astype(np.float32)
+        f["rewards"] = np.full(n, 7.0, np.float32)  # wrong on purpose: relabelling replaces it
+        f["terminals"] = np.zeros(n, bool)
+        f["timeouts"] = np.arange(n) % 10 == 9
+    spec = make_spec(maze, task="umaze", sets=[f'data.hdf5_path="{tmp_path / "maze2d-umaze-v1.hdf5"}"'])
+    assert dataset_status(spec) == "hdf5"
+    ds = load_dataset(spec, maze)
+    assert ds.info.source == "hdf5" and [len(t) for t in ds.trajectories] == [10] * 5
+    assert np.allclose(ds.trajectories[0].observations[5, :2], maze.goal_xy(spec))  # converted frame
+    assert list(ds.trajectories[0].rewards[4:9]) == [1.0] * 5  # r_t rewards arriving at s_{t+1}
+    assert set(np.concatenate([t.rewards for t in ds.trajectories])) <= {0.0, 1.0}
+
+
+def test_missing_dataset_without_collection(maze, tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    res = CliRunner().invoke(app, ["run", "--suite", "maze2d", "--task", "umaze", "--no-collect",
+                                   "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "qdffdt-bench collect --suite maze2d --task umaze" in res.output
+    assert not minari_io.exists_locally("qdffdt/maze2d/umaze-v0")
+
+
+def test_train_and_eval_through_the_cli(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
+    sets = ["data.collect_steps=5000", "train.steps=300", "train.eval_every=300", "value.v_steps=100",
+            "value.alpha_steps=100", "eval.episodes=4", "eval.n_envs=4", "options.behavior_episodes=2"]
+    res = CliRunner().invoke(app, ["run", "--suite", "maze2d", "--task", "umaze", "--variant", "qdffdt",
+                                   "--preset", "smoke", "--seeds", "1", "--out", str(tmp_path / "runs"),
+                                   *[x for s in sets for x in ("--set", s)]])
+    assert res.exit_code == 0, res.output
+    assert "normalized score" in res.output and "maze2d/umaze" in res.output
+    import json
+
+    summary = json.loads(next((tmp_path / "runs").rglob("summary.json")).read_text())
+    assert summary["stand_in"] and summary["dataset_id"] == "qdffdt/maze2d/umaze-smoke-v0"
+    assert set(summary["behavior"]) == {"behavior", "planner_to_goal"}
