@@ -11,10 +11,10 @@ from rich.console import Console
 from rich.table import Table
 
 from . import runs
-from .algo.variants import VARIANTS, all_structures, variant_structure
+from .algo.variants import VARIANTS, all_structures
 from .errors import BenchError, SpecError
 from .registry import default_registry
-from .specs import load_suite_file, parse_set, resolve_spec, validate_file
+from .specs import load_suite_file, parse_set, validate_file
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Train, evaluate and compare QDFFDT and its ablations on offline-RL suites.")
@@ -43,8 +43,7 @@ def _resolve(suite, task, variant, preset, alpha_fixed=None, fusion=None, bellma
         overrides.setdefault("model", {})["context_len"] = context
     if bellman:
         overrides.setdefault("train", {})["bellman"] = bellman
-    structure, forced = variant_structure(variant, alpha_fixed)
-    spec = resolve_spec(suite.spec_path, task, structure, preset, overrides, forced, suite.options_model)
+    spec = suite.spec(task, variant, preset, overrides, alpha_fixed)
     extra = {k: v for k, v in (("alpha", alpha_fixed), ("fusion", fusion), ("bellman", bellman),
                                ("K", context)) if v is not None}
     extra.update({s.partition("=")[0].split(".")[-1]: s.partition("=")[2] for s in sets})

@@ -118,34 +118,36 @@ def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None =
         alpha_new = learner.alpha_hat(new_obs)
         ended = term | trunc
         final_info = info.get("final_info", {})
-        for i in range(E):
-            ep_ret[i] += float(rew[i])
-            if ended[i]:
-                if done[i] < quota[i]:
-                    returns.append(ep_ret[i])
-                    ok = "success" in final_info and final_info.get("_success", np.ones(E, bool))[i]
-                    successes.append(bool(final_info["success"][i]) if ok else False)
-                    if task is not None:
-                        progress.advance(task)
-                done[i] += 1
-                start(i, new_obs[i])  # same-step autoreset: obs is the next episode's first
-                continue
-            act_buf[i, length[i] - 1] = action[i]
-            t[i] += 1
-            new_rtg = rtg_buf[i, :, length[i] - 1] - float(rew[i]) / spec.data.rtg_scale
-            if length[i] == K:  # slide the window
+        ep_ret += rew
+        for i in np.flatnonzero(ended):
+            if done[i] < quota[i]:
+                returns.append(float(ep_ret[i]))
+                ok = "success" in final_info and final_info.get("_success", np.ones(E, bool))[i]
+                successes.append(bool(final_info["success"][i]) if ok else False)
+                if task is not None:
+                    progress.advance(task)
+            done[i] += 1
+            start(i, new_obs[i])  # same-step autoreset: obs is the next episode's first
+        live = torch.as_tensor(~ended, device=dev)
+        if live.any():  # vectorised context update of the environments that go on
+            rows_all = torch.arange(E, device=dev)
+            last = length - 1
+            act_buf[rows_all[live], last[live]] = action[live].to(act_buf.dtype)
+            new_rtg = rtg_buf[rows_all, :, last] - torch.as_tensor(rew, dtype=torch.float32, device=dev)[:, None] \
+                / spec.data.rtg_scale
+            slide = live & (length == K)
+            if slide.any():
                 for buf in (obs_buf, ts_buf, alpha_buf, act_buf):
-                    buf[i] = torch.roll(buf[i], -1, 0)
-                rtg_buf[i] = torch.roll(rtg_buf[i], -1, 1)
-            else:
-                length[i] += 1
-            j = length[i] - 1
-            obs_buf[i, j], rtg_buf[i, :, j] = new_obs[i], new_rtg
-            ts_buf[i, j], alpha_buf[i, j] = min(int(t[i]), spec.model.max_timestep), alpha_new[i]
-            if learner.discrete:
-                act_buf[i, j] = 0
-            else:
-                act_buf[i, j].zero_()
+                    buf[slide] = torch.roll(buf[slide], -1, 1)
+                rtg_buf[slide] = torch.roll(rtg_buf[slide], -1, 2)
+            length = torch.where(live & (length < K), length + 1, length)
+            t[~ended] += 1
+            r, j = rows_all[live], (length - 1)[live]
+            obs_buf[r, j] = new_obs[live]
+            rtg_buf[r, :, j] = new_rtg[live]
+            ts_buf[r, j] = torch.as_tensor(np.minimum(t, spec.model.max_timestep), device=dev)[live]
+            alpha_buf[r, j] = alpha_new[live].to(alpha_buf.dtype)
+            act_buf[r, j] = 0
     env.close()
     if task is not None:
         progress.remove_task(task)

@@ -110,6 +110,10 @@ def train_one(spec, suite, registry, out_dir: Path, seed: int, device: str = "cp
     t_start = time.time()
     set_seed(seed)
     ds = load_dataset(spec, suite, allow_collect=allow_collect)
+    made_steps = ds.info.metadata.get("provenance", {}).get("steps")
+    if made_steps is not None and made_steps != spec.data.collect_steps:
+        console.print(f"[yellow]warning: {ds.info.dataset_id} was collected with {made_steps} steps, the spec asks "
+                      f"for {spec.data.collect_steps}; `qdffdt-bench collect --force` regenerates it[/yellow]")
     normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
     normalizer.fit(np.concatenate([t.observations for t in ds.trajectories]))
     flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale)

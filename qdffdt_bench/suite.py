@@ -17,7 +17,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from .errors import DatasetError
-from .specs import TaskSpec, load_suite_file
+from .specs import TaskSpec, load_suite_file, resolve_spec
 
 
 class Suite:
@@ -31,6 +31,14 @@ class Suite:
 
     def tasks(self) -> list[str]:
         return list(load_suite_file(self.spec_path).tasks)
+
+    def spec(self, task: str, variant: str = "qdffdt", preset: str = "paper", overrides: dict | None = None,
+             alpha_fixed: float | None = None) -> TaskSpec:
+        """The resolved spec of ``task`` for ``variant`` under ``preset`` (what ``run`` trains)."""
+        from .algo.variants import variant_structure
+
+        structure, forced = variant_structure(variant, alpha_fixed)
+        return resolve_spec(self.spec_path, task, structure, preset, overrides, forced, self.options_model)
 
     def make_env(self, spec: TaskSpec) -> gym.Env:
         """A fresh evaluation environment for ``spec.task`` (the core adds the time limit)."""

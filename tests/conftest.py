@@ -32,13 +32,10 @@ def toy(registry):
 
 
 def make_spec(suite, task="stitch", variant="qdffdt", preset="smoke", sets=(), alpha_fixed=None):
-    """Resolve a spec exactly as the CLI does."""
-    from qdffdt_bench.algo.variants import variant_structure
-    from qdffdt_bench.specs import parse_set, resolve_spec
+    """Resolve a spec exactly as the CLI does (``sets`` as given to ``--set``)."""
+    from qdffdt_bench.specs import parse_set
 
-    structure, forced = variant_structure(variant, alpha_fixed)
-    return resolve_spec(suite.spec_path, task, structure, preset, parse_set(list(sets)), forced,
-                        suite.options_model)
+    return suite.spec(task, variant, preset, parse_set(list(sets)), alpha_fixed)
 
 
 @pytest.fixture(scope="session")

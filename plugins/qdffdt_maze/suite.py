@@ -100,6 +100,7 @@ class Maze2DSuite(Suite):
 
         gym.register_envs(gymnasium_robotics)
         self._behavior: dict[tuple, dict] = {}
+        self._goal_xy: dict[tuple, np.ndarray] = {}
 
     # -------------------------------------------------------------------- environments
     @staticmethod
@@ -120,10 +121,14 @@ class Maze2DSuite(Suite):
                         max_episode_steps=spec.eval.horizon)
 
     def goal_xy(self, spec) -> np.ndarray:
-        env = self.raw_eval_env(spec)
-        xy = env.unwrapped.maze.cell_rowcol_to_xy(np.array(self.options(spec).goal_cell))
-        env.close()
-        return np.asarray(xy, dtype=np.float64)
+        """Centre of the evaluation goal cell (cached: building a maze model costs ~80 ms)."""
+        o = self.options(spec)
+        key = (o.env_id, o.goal_cell)
+        if key not in self._goal_xy:
+            env = self.raw_eval_env(spec)
+            self._goal_xy[key] = np.asarray(env.unwrapped.maze.cell_rowcol_to_xy(np.array(o.goal_cell)), np.float64)
+            env.close()
+        return self._goal_xy[key]
 
     def make_env(self, spec) -> gym.Env:
         return FixedGoalEnv(self.raw_eval_env(spec), self.goal_xy(spec), self.options(spec).goal_radius)
