@@ -55,7 +55,7 @@ def _resolve(suite, task, variant, preset, alpha_fixed=None, fusion=None, bellma
 @app.command()
 def run(
     suite: str = typer.Option(..., help="Suite name (see `qdffdt-bench suites`)."),
-    task: str | None = typer.Option(None, help="One task; default: every task of the suite."),
+    task: str | None = typer.Option(None, help="One task; default: the suite's default_tasks."),
     variant: str = typer.Option("qdffdt", help=f"One of: {', '.join(VARIANTS)}."),
     seeds: int | None = typer.Option(None, help="Number of seeds (0..N-1); default: the spec's."),
     preset: str = typer.Option("paper", help="paper = the paper's hyperparameters; smoke = minutes on 2 CPUs."),
@@ -77,7 +77,7 @@ def run(
             raise BenchError(f"--device: expected cpu, cuda or auto (got {device!r})")
         dev = resolve_device(device)
         s = _suite(suite)
-        tasks = [task] if task else s.tasks()
+        tasks = [task] if task else s.default_tasks()
         specs = [(t, *_resolve(s, t, variant, preset, alpha_fixed, fusion, bellman, context, set_)) for t in tasks]
         results = []
         with make_progress(console) as progress:

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import tomllib
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .errors import SpecError, UnknownNameError
 
@@ -164,10 +164,19 @@ class TaskSpec(_Spec):
 
 class SuiteFile(_Spec):
     suite: str
+    default_tasks: list[str] = Field(min_length=1)
+    """Tasks that ``run`` trains when no ``--task`` is given."""
     defaults: dict[str, Any]
     tasks: dict[str, dict[str, Any]] = Field(min_length=1)
     variants: dict[str, dict[str, Any]]
     presets: dict[str, dict[str, Any]]
+
+    @model_validator(mode="after")
+    def _known_default_tasks(self) -> SuiteFile:
+        unknown = [t for t in self.default_tasks if t not in self.tasks]
+        if unknown:
+            raise ValueError(f"default_tasks names unknown task(s) {unknown} (tasks: {sorted(self.tasks)})")
+        return self
 
 
 def spec_hash(spec: BaseModel) -> str:

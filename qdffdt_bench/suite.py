@@ -32,6 +32,10 @@ class Suite:
     def tasks(self) -> list[str]:
         return list(load_suite_file(self.spec_path).tasks)
 
+    def default_tasks(self) -> list[str]:
+        """What ``run`` trains without ``--task`` (the spec file's ``default_tasks``)."""
+        return list(load_suite_file(self.spec_path).default_tasks)
+
     def spec(self, task: str, variant: str = "qdffdt", preset: str = "paper", overrides: dict | None = None,
              alpha_fixed: float | None = None) -> TaskSpec:
         """The resolved spec of ``task`` for ``variant`` under ``preset`` (what ``run`` trains)."""

@@ -87,3 +87,14 @@ def test_parse_set():
 def test_suite_file_requires_all_tables():
     with pytest.raises(ValidationError):
         SuiteFile.model_validate({"suite": "x", "defaults": {}, "tasks": {"a": {}}})
+
+
+def test_default_tasks_must_name_tasks(tmp_path):
+    p = write(tmp_path, GOOD.replace('default_tasks = ["stitch"]', 'default_tasks = ["stich"]'))
+    with pytest.raises(SpecError) as e:
+        resolve_spec(p, "stitch", variant_structure("qdffdt")[0])
+    assert len(e.value.lines) == 1 and "default_tasks names unknown task(s) ['stich']" in e.value.lines[0]
+
+
+def test_run_without_task_uses_default_tasks(toy):
+    assert toy.default_tasks() == ["stitch"] and set(toy.tasks()) == {"stitch", "stitch-pixels"}
