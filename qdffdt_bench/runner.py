@@ -143,6 +143,8 @@ def train_one(spec, suite, registry, out_dir: Path, seed: int, device: str = "cp
         normalizer.load_state_dict(ck["normalizer"])
         rng.bit_generator.state = ck["rng"]
         torch.set_rng_state(ck["torch_rng"])
+        if ck.get("cuda_rng") is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(ck["cuda_rng"])
         state = ck["state"]
         console.print(f"[yellow]resuming {out_dir} at stage {state['stage']} step {state['step']}[/yellow]")
         # rows logged after the checkpoint will be produced again; drop them so nothing is duplicated
@@ -157,7 +159,8 @@ def train_one(spec, suite, registry, out_dir: Path, seed: int, device: str = "cp
         t_mark = time.time()
         runs.save_checkpoint(ckpt_path, {"learner": learner.state_dict(), "normalizer": normalizer.state_dict(),
                                          "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                                         "state": state})
+                                         "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available()
+                                         else None, "state": state})
 
     own_progress = progress is None
     progress = progress or make_progress(console)
