@@ -72,6 +72,7 @@ def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     by_task: dict[tuple, dict[str, list[list[dict]]]] = defaultdict(lambda: defaultdict(list))
+    metrics = {(s["suite"], s["task"]): s.get("metric", "normalized") for s in summaries}
     for s in summaries:
         by_task[(s["suite"], s["task"])][s["label"]].append(runs.read_jsonl(Path(s["_dir"]) / "eval.jsonl"))
     paths = []
@@ -87,7 +88,8 @@ def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
             std = np.array([np.std(per_step[st]) for st in steps])
             ax.plot(steps, mean, label=f"{label} (n={len(seed_curves)})")
             ax.fill_between(steps, mean - std, mean + std, alpha=0.15)
-        ax.set(xlabel="training step", ylabel="score", title=f"{suite}/{task}: score vs training steps")
+        ylabel = "success rate (%)" if metrics.get((suite, task)) == "success" else "normalised score"
+        ax.set(xlabel="training step", ylabel=ylabel, title=f"{suite}/{task}: score vs training steps")
         ax.legend(fontsize=7)
         fig.tight_layout()
         buf = io.BytesIO()

@@ -219,7 +219,7 @@ def train_one(spec, suite, registry, out_dir: Path, seed: int, device: str = "cp
         "suite": spec.suite, "task": spec.task, "variant": spec.variant.name, "label": out_dir.parent.name,
         "seed": seed, "spec_hash": spec_hash, "final_score": final["score"], "final_return": final["return"],
         "best_score_during_training": best["score"], "best_step": best["step"], "steps": tr.steps,
-        "episodes": spec.eval.episodes, "data_score_mean": float(np.mean(data_scores)),
+        "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": float(np.mean(data_scores)),
         "data_score_max": float(np.max(data_scores)), "dataset_id": ds.info.dataset_id,
         "stand_in": ds.info.stand_in, "alpha_hat_mean": alpha_stats["mean"], "train_wall_s": state["wall_s"],
         "behavior": suite.behavior_score(spec) or {},
