@@ -23,8 +23,6 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import torch
-
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
@@ -60,12 +58,16 @@ def write_jsonl(path: Path, rows: list[dict]) -> None:
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
+    import torch  # here, not at import: the CLI's --help and spec commands need no torch
+
     buf = io.BytesIO()
     torch.save(state, buf)
     atomic_write_bytes(path, buf.getvalue())
 
 
 def load_checkpoint(path: Path) -> dict:
+    import torch
+
     return torch.load(path, map_location="cpu", weights_only=False)
 
 

@@ -208,9 +208,9 @@ class Maze2DSuite(Suite):
     def behavior_score(self, spec) -> dict[str, float]:
         """The data's behaviour policy (noisy planner to random goals, continuing) run on the evaluation env,
         and the same controller steering to the evaluation goal (≈ D4RL's expert), both normalised."""
-        key = (spec.task, spec.eval.horizon, spec.eval.ref_min, spec.eval.ref_max, spec.hash())
+        o = self.options(spec)
+        key = (o, spec.eval.horizon, spec.eval.ref_min, spec.eval.ref_max)  # not the variant: same for all
         if key not in self._behavior:
-            o = self.options(spec)
             rets = {"behavior": [], "planner_to_goal": []}
             for mode in rets:
                 rng = np.random.default_rng(12345)
