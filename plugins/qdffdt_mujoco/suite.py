@@ -1,0 +1,123 @@
+"""MuJoCo locomotion (HalfCheetah / Hopper / Walker2d-v5) with locally generated D4RL-style data.
+
+Issue 4, in progress. Behaviour policies are SAC actors we trained (``behavior.py``) and
+committed under ``behavior/mujoco/<env>/`` with a manifest of their checkpoint scores:
+- ``medium``: the committed checkpoint whose normalised score is closest to
+  ``options.medium_normalized`` (one third of D4RL's expert reference);
+- ``expert``: the best committed checkpoint;
+- ``medium-expert``: medium data followed by expert data, as in D4RL.
+Data are rollouts of the *stochastic* actor (as Minari's generation scripts used SB3's
+``predict``), full episodes with resets, written as Minari datasets marked as stand-ins.
+Not yet here: medium-replay (needs the training run's replay buffer) and the cpu preset.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal
+
+import gymnasium as gym
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from qdffdt_bench.data.minari_io import write_minari
+from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_bench.errors import DatasetError
+from qdffdt_bench.suite import Suite
+
+from .behavior import ENVS
+from .policy import SACActor
+
+ROOT = Path(__file__).resolve().parents[2]
+SPEC = ROOT / "specs" / "mujoco.toml"
+
+
+class MujocoOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    env: Literal["halfcheetah", "hopper", "walker2d"]
+    quality: Literal["medium", "expert", "medium-expert"]
+    policy_dir: str
+    """Directory (relative to the repository) of the committed actors and their manifest."""
+    medium_normalized: float = Field(gt=0)
+    """Target normalised score of the "medium" checkpoint (D4RL: about a third of expert)."""
+
+
+class MujocoSuite(Suite):
+    name = "mujoco"
+    spec_path = SPEC
+    options_model = MujocoOptions
+    description = "HalfCheetah/Hopper/Walker2d-v5 with our SAC behaviour policies (local stand-ins for D4RL)"
+
+    def make_env(self, spec) -> gym.Env:
+        return gym.make(ENVS[self.options(spec).env])
+
+    def checkpoints(self, spec) -> tuple[dict, list[dict]]:
+        """The manifest and its checkpoints whose policy file is committed."""
+        o = self.options(spec)
+        d = ROOT / o.policy_dir / o.env
+        if not (d / "manifest.json").exists():
+            raise DatasetError(
+                f"no behaviour policy for {o.env}: {d / 'manifest.json'} is missing; train one with "
+                f"`python -m qdffdt_mujoco.behavior --env {o.env} --out {o.policy_dir}/{o.env}`")
+        manifest = json.loads((d / "manifest.json").read_text())
+        have = [c for c in manifest["checkpoints"] if (d / f"policy_{c['steps']}.pt").exists()]
+        if not have:
+            raise DatasetError(f"{d}: manifest.json lists no committed policy_<steps>.pt file")
+        return manifest, have
+
+    def pick(self, spec, which: str) -> dict:
+        _, have = self.checkpoints(spec)
+        if which == "expert":
+            return max(have, key=lambda c: c["normalized"])
+        target = self.options(spec).medium_normalized
+        return min(have, key=lambda c: abs(c["normalized"] - target))
+
+    def rollouts(self, spec, which: str, steps: int, seed: int, progress=None) -> tuple[list[Trajectory], dict]:
+        o = self.options(spec)
+        ck = self.pick(spec, which)
+        actor = SACActor.load(ROOT / o.policy_dir / o.env / f"policy_{ck['steps']}.pt")
+        env, rng = self.make_env(spec), np.random.default_rng(seed)
+        trajs, done_steps, ep = [], 0, 0
+        task = progress.add_task(f"collect mujoco/{spec.task} ({which})", total=steps, info="") if progress else None
+        while done_steps < steps:
+            obs, _ = env.reset(seed=seed + ep)
+            ob, ac, rw, terminated = [obs], [], [], False
+            while done_steps < steps:
+                a = actor.act(obs, deterministic=False, rng=rng)
+                obs, r, term, trunc, _ = env.step(a)
+                ob.append(obs)
+                ac.append(a)
+                rw.append(r)
+                done_steps += 1
+                if term or trunc:
+                    terminated = bool(term)
+                    break
+            trajs.append(Trajectory(np.stack(ob).astype(np.float32), np.stack(ac).astype(np.float32),
+                                    np.array(rw, np.float32), terminated))
+            ep += 1
+            if task is not None:
+                progress.update(task, completed=done_steps, info=f"{ep} episodes")
+        env.close()
+        if task is not None:
+            progress.remove_task(task)
+        return trajs, {"checkpoint_steps": ck["steps"], "checkpoint_normalized": ck["normalized"]}
+
+    def collect(self, spec, steps: int, seed: int, progress=None) -> None:
+        o = self.options(spec)
+        parts = ["medium", "expert"] if o.quality == "medium-expert" else [o.quality]
+        trajs, used = [], {}
+        for i, which in enumerate(parts):
+            t, info = self.rollouts(spec, which, steps, seed + 1_000_000 * i, progress)
+            trajs += t
+            used[which] = info
+        manifest, _ = self.checkpoints(spec)
+        write_minari(
+            spec.data.dataset_id, trajs, self.make_env(spec), eval_env=self.make_env(spec),
+            algorithm_name=manifest["algorithm"],
+            description=f"qdffdt-bench local stand-in for D4RL {o.env}-{o.quality}: rollouts of our SAC actors",
+            provenance={"stand_in": True, "stand_in_for": f"{o.env}-{o.quality}-v2", "behavior_policy": used,
+                        "policy_manifest": f"{o.policy_dir}/{o.env}/manifest.json", "seed": seed,
+                        "steps": steps, "episodes": len(trajs)},
+            ref_min_score=spec.eval.ref_min, ref_max_score=spec.eval.ref_max, seed=seed,
+        )

@@ -1,0 +1,61 @@
+"""MuJoCo suite: collection from the committed actors, Minari round trip, missing policies, CLI runs."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import make_spec
+from qdffdt_bench.cli import app
+from qdffdt_bench.data.sources import load_dataset
+from qdffdt_bench.errors import DatasetError
+
+pytestmark = pytest.mark.mujoco
+
+
+@pytest.fixture(scope="module")
+def mujoco(registry):
+    return registry.suite("mujoco")
+
+
+def test_collect_round_trip_from_committed_actor(mujoco, tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    spec = make_spec(mujoco, task="hopper-medium", sets=["data.collect_steps=1500"])
+    mujoco.collect(spec, steps=1500, seed=3)
+    ref, info = mujoco.rollouts(spec, "medium", 1500, seed=3)
+    ds = load_dataset(spec, mujoco)
+    assert sum(len(t) for t in ds.trajectories) == 1500 and len(ds.trajectories) == len(ref)
+    for a, b in zip(ds.trajectories, ref, strict=True):
+        assert np.array_equal(a.observations, b.observations) and np.array_equal(a.actions, b.actions)
+        assert np.array_equal(a.rewards, b.rewards) and a.terminated == b.terminated
+    prov = ds.info.metadata["provenance"]
+    assert ds.info.stand_in and prov["stand_in_for"] == "hopper-medium-v2"
+    assert prov["behavior_policy"]["medium"]["checkpoint_steps"] == info["checkpoint_steps"]
+
+
+def test_medium_expert_holds_both_parts(mujoco, tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    spec = make_spec(mujoco, task="hopper-medium-expert")
+    mujoco.collect(spec, steps=500, seed=0)
+    ds = load_dataset(spec, mujoco)
+    assert sum(len(t) for t in ds.trajectories) == 1000
+    assert set(ds.info.metadata["provenance"]["behavior_policy"]) == {"medium", "expert"}
+
+
+def test_missing_behaviour_policy_says_how_to_train_it(mujoco, tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    spec = make_spec(mujoco, task="walker2d-medium", sets=['options.policy_dir="nowhere"'])
+    with pytest.raises(DatasetError, match=r"no behaviour policy for walker2d: .*python -m qdffdt_mujoco.behavior"):
+        mujoco.collect(spec, steps=10, seed=0)
+
+
+@pytest.mark.parametrize("variant", ["qdffdt", "qrc-mlp", "dt"])
+def test_smoke_train_and_eval_through_the_cli(variant, tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
+    res = CliRunner().invoke(app, ["run", "--suite", "mujoco", "--task", "hopper-medium", "--variant", variant,
+                                   "--preset", "smoke", "--out", str(tmp_path / "runs")])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(next((tmp_path / "runs").rglob("summary.json")).read_text())
+    assert summary["steps"] == 300 and summary["episodes"] == 2 and summary["stand_in"]
+    assert np.isfinite(summary["final_score"]) and np.isfinite(summary["data_score_mean"])
