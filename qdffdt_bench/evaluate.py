@@ -97,13 +97,14 @@ def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None =
         start(i, first[i])
     task = progress.add_task(f"eval {spec.suite}/{spec.task}", total=episodes, info="") if progress else None
     rows = torch.arange(E * M, device=dev)
+    env_rows = torch.arange(E, device=dev)
     while (done < quota).any():
         last = (length - 1).repeat_interleave(M)
         out = policy(
             obs_buf.repeat_interleave(M, 0), rtg_buf.reshape(E * M, K), ts_buf.repeat_interleave(M, 0),
             alpha_buf.repeat_interleave(M, 0), act_buf.repeat_interleave(M, 0) if v.action_tokens else None,
         )[rows, last].float()
-        s_now = obs_buf[torch.arange(E, device=dev), length - 1]
+        s_now = obs_buf[env_rows, length - 1]
         if learner.discrete:
             if es.sample_discrete:
                 cand = torch.multinomial(torch.softmax(out, -1).cpu(), 1, generator=gen).squeeze(-1).to(dev)
@@ -130,10 +131,9 @@ def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None =
             start(i, new_obs[i])  # same-step autoreset: obs is the next episode's first
         live = torch.as_tensor(~ended, device=dev)
         if live.any():  # vectorised context update of the environments that go on
-            rows_all = torch.arange(E, device=dev)
             last = length - 1
-            act_buf[rows_all[live], last[live]] = action[live].to(act_buf.dtype)
-            new_rtg = rtg_buf[rows_all, :, last] - torch.as_tensor(rew, dtype=torch.float32, device=dev)[:, None] \
+            act_buf[env_rows[live], last[live]] = action[live].to(act_buf.dtype)
+            new_rtg = rtg_buf[env_rows, :, last] - torch.as_tensor(rew, dtype=torch.float32, device=dev)[:, None] \
                 / spec.data.rtg_scale
             slide = live & (length == K)
             if slide.any():
@@ -142,7 +142,7 @@ def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None =
                 rtg_buf[slide] = torch.roll(rtg_buf[slide], -1, 2)
             length = torch.where(live & (length < K), length + 1, length)
             t[~ended] += 1
-            r, j = rows_all[live], (length - 1)[live]
+            r, j = env_rows[live], (length - 1)[live]
             obs_buf[r, j] = new_obs[live]
             rtg_buf[r, :, j] = new_rtg[live]
             ts_buf[r, j] = torch.as_tensor(np.minimum(t, spec.model.max_timestep), device=dev)[live]

@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .layers import ACTIVATIONS, CatFusion, CausalTransformer, fuse_add, mlp
+from .layers import CatFusion, CausalTransformer, fuse_add, mlp
 
 
 class Policy(nn.Module):
@@ -64,7 +64,6 @@ class Policy(nn.Module):
             self.ln_loc = nn.LayerNorm(d)
         self.cat = CatFusion(d) if (fusion == "cat" and use_global and use_local) else None
         self.head = nn.Linear(d, action_dim)
-        self.act_fn = ACTIVATIONS[activation]
         if not discrete:
             low = torch.full((action_dim,), -1.0) if action_low is None else torch.as_tensor(action_low).float()
             high = torch.full((action_dim,), 1.0) if action_high is None else torch.as_tensor(action_high).float()
