@@ -20,6 +20,8 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Train, evaluate and compare QDFFDT and its ablations on offline-RL suites.")
 spec_app = typer.Typer(no_args_is_help=True, help="Validate and show task specs.")
 app.add_typer(spec_app, name="spec")
+behavior_app = typer.Typer(no_args_is_help=True, help="Train behaviour policies and export their replay buffers.")
+app.add_typer(behavior_app, name="behavior")
 console = Console()
 err_console = Console(stderr=True)
 
@@ -126,6 +128,43 @@ def collect(
                 s.collect(spec, steps or spec.data.collect_steps,
                           spec.data.collect_seed if seed is None else seed, progress)
             console.print(f"{did}: written to {minari_io.local_path(did)}")
+    except BenchError as exc:
+        _fail(exc)
+
+
+@behavior_app.command("train")
+def behavior_train(
+    suite: str = typer.Option(...), env: str = typer.Option(..., help="The suite's environment name, e.g. hopper."),
+    steps: int = typer.Option(1_000_000, help="Total environment steps (a re-run resumes and continues)."),
+    out: Path | None = typer.Option(None, help="Checkpoint directory; default: the suite's committed one."),
+    seed: int = typer.Option(0), every: int = typer.Option(25_000, help="Checkpoint (and evaluate) every N steps."),
+) -> None:
+    """Train (or resume) a behaviour policy, checkpointing along the way (hours on a CPU: run it in the background)."""
+    from .runner import make_progress
+
+    try:
+        s = _suite(suite)
+        if env not in s.behavior_envs():
+            raise BenchError(f"suite '{suite}': --env {env!r} is not one of {s.behavior_envs()}")
+        with make_progress(console) as progress:
+            d = s.train_behavior(env, steps, out, seed, every, progress)
+        console.print(f"{d}: checkpoints and manifest.json")
+    except BenchError as exc:
+        _fail(exc)
+
+
+@behavior_app.command("export-replay")
+def behavior_export_replay(
+    suite: str = typer.Option(...), env: str = typer.Option(...),
+    upto: int = typer.Option(..., help="Number of transitions from the start of training (the medium checkpoint)."),
+    out: Path | None = typer.Option(None, help="The training run's directory; default: the suite's committed one."),
+) -> None:
+    """Write the first --upto transitions of a training run's replay buffer as a compact, library-free file."""
+    try:
+        s = _suite(suite)
+        if env not in s.behavior_envs():
+            raise BenchError(f"suite '{suite}': --env {env!r} is not one of {s.behavior_envs()}")
+        console.print(f"written: {s.export_replay(env, upto, out)}")
     except BenchError as exc:
         _fail(exc)
 

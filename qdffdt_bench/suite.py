@@ -56,6 +56,19 @@ class Suite:
         """Generate ``spec.data.dataset_id`` locally as a Minari dataset (a stand-in)."""
         raise DatasetError(f"suite '{self.name}' has no local collector; provide the dataset")
 
+    def behavior_envs(self) -> list[str]:
+        """Environments this suite can train behaviour policies for (``behavior train --env``)."""
+        return []
+
+    def train_behavior(self, env: str, steps: int, out: Path | None, seed: int, every: int,
+                       progress=None) -> Path:
+        """Train (or resume) a behaviour policy with checkpoints; returns its directory."""
+        raise DatasetError(f"suite '{self.name}' has no behaviour-policy trainer (its behaviour policies are scripted)")
+
+    def export_replay(self, env: str, upto: int, out: Path | None) -> Path:
+        """Export the first ``upto`` transitions of a training run's replay buffer; returns the file."""
+        raise DatasetError(f"suite '{self.name}' has no replay buffers to export")
+
     def postprocess(self, spec: TaskSpec, dataset):
         """Applied to every loaded dataset, whatever its source (e.g. relabel rewards for a fixed goal)."""
         return dataset

@@ -1,12 +1,17 @@
 """Behaviour policies for the MuJoCo suite: SAC (stable-baselines3) trained by us, with checkpoints.
 
-    python -m qdffdt_mujoco.behavior --env hopper --steps 1000000 --out behavior/mujoco/hopper
+    qdffdt-bench behavior train --suite mujoco --env hopper          # = python -m qdffdt_mujoco.behavior ...
+    qdffdt-bench behavior export-replay --suite mujoco --env hopper --upto 300000
 
 Every ``--every`` steps the run saves the SB3 model and replay buffer (``last.zip``,
 ``replay.pkl``: for resuming, not for committing), evaluates the deterministic policy for 10
 episodes, writes the actor alone as ``policy_<steps>.pt`` (small: these are the files to commit)
 and appends ``{steps, score, normalized}`` to ``manifest.json``. Re-running the same command
-resumes from the last checkpoint. torch runs on 1 thread (SAC's small MLPs are ~6x faster so here).
+resumes from the last checkpoint (runs before 2026-12-12 09:30 checkpointed one step early, so each
+of their resumes lost one transition). torch runs on 1 thread (SAC's small MLPs are ~6x faster so here).
+
+``export_replay`` turns the first N transitions of the SB3 buffer into ``replay_<N>.npz``, an
+SB3-free file (D4RL's float32 layout) that the medium-replay dataset is built from.
 """
 
 from __future__ import annotations
@@ -39,7 +44,8 @@ def evaluate_policy(predict, env_id: str, episodes: int, seed: int) -> float:
     return float(np.mean(rets))
 
 
-def train(env: str, steps: int, out: Path, every: int, seed: int) -> None:
+def train(env: str, steps: int, out: Path, every: int = 25_000, seed: int = 0, progress=None) -> None:
+    """Train (or resume) SAC on ``env`` up to ``steps`` environment steps, checkpointing into ``out``."""
     from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -49,7 +55,7 @@ def train(env: str, steps: int, out: Path, every: int, seed: int) -> None:
     manifest_path = out / "manifest.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {
         "env": env_id, "algorithm": "SAC (stable-baselines3, default hyperparameters)", "seed": seed,
-        "command": f"python -m qdffdt_mujoco.behavior --env {env} --steps {steps} --out {out}",
+        "command": f"qdffdt-bench behavior train --suite mujoco --env {env} --steps {steps} --out {out}",
         "d4rl_ref": REF[env], "checkpoints": [],
         "note": "locally trained stand-ins for D4RL's behaviour policies, not D4RL's"}
     train_env = gym.make(env_id)
@@ -60,8 +66,17 @@ def train(env: str, steps: int, out: Path, every: int, seed: int) -> None:
     else:
         model = SAC("MlpPolicy", train_env, seed=seed, device="cpu", verbose=0)
 
+    bar = progress.add_task(f"SAC {env_id}", total=steps, completed=model.num_timesteps, info="") if progress else None
+
     class Checkpoint(BaseCallback):
         def _on_step(self) -> bool:
+            if bar is not None and self.model.num_timesteps % 100 == 0:
+                progress.update(bar, completed=self.model.num_timesteps)
+            return True
+
+        def _on_rollout_end(self) -> None:
+            # After the step's transition is stored (SAC collects one step per rollout), so a
+            # resumed run's buffer has no gap; _on_step runs before the store.
             n = self.model.num_timesteps
             if n % every == 0:
                 actor = self.model.policy.actor
@@ -74,13 +89,61 @@ def train(env: str, steps: int, out: Path, every: int, seed: int) -> None:
                                                 "normalized": 100 * (score - lo) / (hi - lo),
                                                 "time": time.strftime("%Y-%m-%dT%H:%M:%S")})
                 manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
-                print(f"{env} {n} steps: return {score:.1f} ({manifest['checkpoints'][-1]['normalized']:.1f})",
-                      flush=True)
-            return True
+                msg = f"{env} {n} steps: return {score:.1f} ({manifest['checkpoints'][-1]['normalized']:.1f})"
+                if bar is not None:
+                    progress.update(bar, info=msg)
+                else:
+                    print(msg, flush=True)
 
     remaining = steps - model.num_timesteps
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=Checkpoint(), reset_num_timesteps=False)
+
+
+def export_replay(out: Path, upto: int) -> Path:
+    """Write the first ``upto`` transitions of ``out/replay.pkl`` (SB3's buffer) to ``out/replay_<upto>.npz``.
+
+    Arrays (D4RL's float32 layout, one row per transition): observations, actions, rewards,
+    terminals (true termination), timeouts (episode cut without termination); plus
+    ``final_observations``, the next observation of every episode-ending row in order. An
+    episode ends where SB3 recorded ``done`` *or* where the next row does not continue it (a
+    resumed run starts from a fresh reset; the interrupted episode counts as cut). SB3 stores a
+    checkpoint step's transition after the checkpoint callback, so a buffer saved at checkpoint
+    N holds N - 1 rows; asking for more rows than the buffer holds is an error.
+    """
+    import pickle
+
+    buf = pickle.loads((out / "replay.pkl").read_bytes())  # needs stable-baselines3 importable
+    held = buf.buffer_size if buf.full else buf.pos
+    if upto > held:
+        raise ValueError(f"{out / 'replay.pkl'}: holds {held} transitions, fewer than --upto {upto}")
+    obs, nxt = buf.observations[:upto, 0], buf.next_observations[:upto, 0]
+    done = buf.dones[:upto, 0] > 0
+    timeout = buf.timeouts[:upto, 0] > 0
+    cut = np.zeros(upto, bool)
+    cut[:-1] = np.any(nxt[:-1] != obs[1:], axis=1) & ~done[:-1]
+    cut[-1] = not done[-1]  # the prefix ends mid-episode
+    ends = done | cut
+    path = out / f"replay_{upto}.npz"
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(
+        tmp, observations=obs.astype(np.float32), actions=buf.actions[:upto, 0].astype(np.float32),
+        rewards=buf.rewards[:upto, 0].astype(np.float32), terminals=done & ~timeout,
+        timeouts=(done & timeout) | cut, final_observations=nxt[ends].astype(np.float32))
+    tmp.replace(path)
+    return path
+
+
+def load_replay(path: Path) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, bool]]:
+    """Episodes of an exported buffer as (observations (T+1, d), actions, rewards, terminated)."""
+    z = np.load(path)
+    ends = np.flatnonzero(z["terminals"] | z["timeouts"])
+    episodes, start = [], 0
+    for i, end in enumerate(ends):
+        obs = np.concatenate([z["observations"][start:end + 1], z["final_observations"][i:i + 1]])
+        episodes.append((obs, z["actions"][start:end + 1], z["rewards"][start:end + 1], bool(z["terminals"][end])))
+        start = end + 1
+    return episodes
 
 
 def main() -> None:

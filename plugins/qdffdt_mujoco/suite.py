@@ -5,10 +5,11 @@ committed under ``behavior/mujoco/<env>/`` with a manifest of their checkpoint s
 - ``medium``: the committed checkpoint whose normalised score is closest to
   ``options.medium_normalized`` (one third of D4RL's expert reference);
 - ``expert``: the best committed checkpoint;
-- ``medium-expert``: medium data followed by expert data, as in D4RL.
-Data are rollouts of the *stochastic* actor (as Minari's generation scripts used SB3's
-``predict``), full episodes with resets, written as Minari datasets marked as stand-ins.
-Not yet here: medium-replay (needs the training run's replay buffer) and the cpu preset.
+- ``medium-expert``: medium data followed by expert data, as in D4RL;
+- ``medium-replay``: SAC's replay buffer up to the medium checkpoint (``replay_<steps>.npz``,
+  exported by ``qdffdt-bench behavior export-replay``), as in D4RL: not rollouts at all.
+medium/expert data are rollouts of the *stochastic* actor (as Minari's generation scripts used
+SB3's ``predict``), full episodes with resets, written as Minari datasets marked as stand-ins.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
 from qdffdt_bench.suite import Suite
 
-from .behavior import ENVS
+from .behavior import ENVS, load_replay
 from .policy import SACActor
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -36,7 +37,7 @@ SPEC = ROOT / "specs" / "mujoco.toml"
 class MujocoOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     env: Literal["halfcheetah", "hopper", "walker2d"]
-    quality: Literal["medium", "expert", "medium-expert"]
+    quality: Literal["medium", "expert", "medium-expert", "medium-replay"]
     policy_dir: str
     """Directory (relative to the repository) of the committed actors and their manifest."""
     medium_normalized: float = Field(gt=0)
@@ -49,6 +50,41 @@ class MujocoSuite(Suite):
     options_model = MujocoOptions
     description = "HalfCheetah/Hopper/Walker2d-v5 with our SAC behaviour policies (local stand-ins for D4RL)"
 
+    def behavior_envs(self) -> list[str]:
+        return sorted(ENVS)
+
+    def _policy_dir(self, env: str, out: Path | None) -> Path:
+        if out is not None:
+            return out
+        from qdffdt_bench.specs import load_suite_file
+
+        return ROOT / load_suite_file(SPEC).defaults["options"]["policy_dir"] / env
+
+    def train_behavior(self, env: str, steps: int, out: Path | None, seed: int, every: int = 25_000,
+                       progress=None) -> Path:
+        try:
+            import stable_baselines3  # noqa: F401
+
+            from .behavior import train
+        except ImportError as exc:
+            raise DatasetError("training behaviour policies needs stable-baselines3: "
+                               "pip install -e '.[behavior]'") from exc
+        d = self._policy_dir(env, out)
+        train(env, steps, d, every=every, seed=seed, progress=progress)
+        return d
+
+    def export_replay(self, env: str, upto: int, out: Path | None) -> Path:
+        from .behavior import export_replay
+
+        d = self._policy_dir(env, out)
+        if not (d / "replay.pkl").exists():
+            raise DatasetError(f"{d / 'replay.pkl'}: no replay buffer; it is written by `qdffdt-bench behavior train` "
+                               "(and not committed)")
+        try:
+            return export_replay(d, upto)
+        except ValueError as exc:
+            raise DatasetError(str(exc)) from exc
+
     def make_env(self, spec) -> gym.Env:
         return gym.make(ENVS[self.options(spec).env])
 
@@ -59,7 +95,7 @@ class MujocoSuite(Suite):
         if not (d / "manifest.json").exists():
             raise DatasetError(
                 f"no behaviour policy for {o.env}: {d / 'manifest.json'} is missing; train one with "
-                f"`python -m qdffdt_mujoco.behavior --env {o.env} --out {o.policy_dir}/{o.env}`")
+                f"`qdffdt-bench behavior train --suite mujoco --env {o.env}`")
         manifest = json.loads((d / "manifest.json").read_text())
         have = [c for c in manifest["checkpoints"] if (d / f"policy_{c['steps']}.pt").exists()]
         if not have:
@@ -103,21 +139,43 @@ class MujocoSuite(Suite):
             progress.remove_task(task)
         return trajs, {"checkpoint_steps": ck["steps"], "checkpoint_normalized": ck["normalized"]}
 
+    def replay(self, spec, steps: int) -> tuple[list[Trajectory], dict]:
+        """The first ``steps`` transitions (at most) of SAC's buffer up to the medium checkpoint."""
+        o = self.options(spec)
+        ck = self.pick(spec, "medium")
+        path = ROOT / o.policy_dir / o.env / f"replay_{ck['steps']}.npz"
+        if not path.exists():
+            raise DatasetError(
+                f"no replay buffer for {o.env}-medium-replay: {path} is missing; export it from a training run with "
+                f"`qdffdt-bench behavior export-replay --suite mujoco --env {o.env} --upto {ck['steps']}`")
+        trajs, n = [], 0
+        for obs, act, rew, term in load_replay(path):
+            if n >= steps:
+                break
+            k = min(len(act), steps - n)  # a shorter --steps keeps the buffer's first transitions
+            trajs.append(Trajectory(obs[:k + 1], act[:k], rew[:k], term and k == len(act)))
+            n += k
+        return trajs, {"checkpoint_steps": ck["steps"], "checkpoint_normalized": ck["normalized"],
+                       "replay_file": f"{o.policy_dir}/{o.env}/{path.name}", "transitions": n}
+
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
         o = self.options(spec)
-        parts = ["medium", "expert"] if o.quality == "medium-expert" else [o.quality]
         trajs, used = [], {}
+        if o.quality == "medium-replay":
+            trajs, used["medium-replay"] = self.replay(spec, steps)
+        parts = {"medium-expert": ["medium", "expert"], "medium-replay": []}.get(o.quality, [o.quality])
         for i, which in enumerate(parts):
             t, info = self.rollouts(spec, which, steps, seed + 1_000_000 * i, progress)
             trajs += t
             used[which] = info
         manifest, _ = self.checkpoints(spec)
+        what = "our SAC run's replay buffer" if o.quality == "medium-replay" else "rollouts of our SAC actors"
         write_minari(
             spec.data.dataset_id, trajs, self.make_env(spec), eval_env=self.make_env(spec),
             algorithm_name=manifest["algorithm"],
-            description=f"qdffdt-bench local stand-in for D4RL {o.env}-{o.quality}: rollouts of our SAC actors",
+            description=f"qdffdt-bench local stand-in for D4RL {o.env}-{o.quality}: {what}",
             provenance={"stand_in": True, "stand_in_for": f"{o.env}-{o.quality}-v2", "behavior_policy": used,
                         "policy_manifest": f"{o.policy_dir}/{o.env}/manifest.json", "seed": seed,
-                        "steps": steps, "episodes": len(trajs)},
+                        "steps": steps, "transitions": sum(len(t) for t in trajs), "episodes": len(trajs)},
             ref_min_score=spec.eval.ref_min, ref_max_score=spec.eval.ref_max, seed=seed,
         )

@@ -1,0 +1,98 @@
+"""`behavior train` / `behavior export-replay` through the CLI on a real (tiny) SAC run, and the
+medium-replay dataset built from the exported buffer."""
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import make_spec
+from qdffdt_bench.cli import app
+from qdffdt_bench.data.sources import load_dataset
+from qdffdt_bench.errors import DatasetError
+from qdffdt_mujoco.behavior import load_replay
+from qdffdt_mujoco.policy import SACActor
+
+pytestmark = pytest.mark.mujoco
+pytest.importorskip("stable_baselines3")
+
+
+@pytest.fixture(scope="module")
+def sac_run(tmp_path_factory):
+    """600 SAC steps on Hopper-v5 in two sittings (400, then resumed to 600), checkpoints every 200."""
+    out = tmp_path_factory.mktemp("behavior") / "hopper"
+    cli = CliRunner()
+    for steps in (400, 600):
+        res = cli.invoke(app, ["behavior", "train", "--suite", "mujoco", "--env", "hopper", "--steps", str(steps),
+                               "--every", "200", "--out", str(out)])
+        assert res.exit_code == 0, res.output
+    return out
+
+
+def test_training_checkpoints_and_resumes(sac_run):
+    manifest = json.loads((sac_run / "manifest.json").read_text())
+    assert [c["steps"] for c in manifest["checkpoints"]] == [200, 400, 600]  # the re-run continued, not restarted
+    for c in manifest["checkpoints"]:
+        assert (sac_run / f"policy_{c['steps']}.pt").exists()
+        lo, hi = manifest["d4rl_ref"]
+        assert c["normalized"] == pytest.approx(100 * (c["score"] - lo) / (hi - lo))
+    actor = SACActor.load(sac_run / "policy_600.pt")
+    assert actor.act(np.zeros(11), deterministic=True).shape == (3,)
+
+
+def test_export_replay_round_trip(sac_run, tmp_path, monkeypatch, registry):
+    cli = CliRunner()
+    res = cli.invoke(app, ["behavior", "export-replay", "--suite", "mujoco", "--env", "hopper", "--upto", "601",
+                           "--out", str(sac_run)])
+    assert res.exit_code == 2 and "holds 600 transitions, fewer than --upto 601" in res.output
+    res = cli.invoke(app, ["behavior", "export-replay", "--suite", "mujoco", "--env", "hopper", "--upto", "600",
+                           "--out", str(sac_run)])
+    assert res.exit_code == 0, res.output
+    buf = pickle.loads((sac_run / "replay.pkl").read_bytes())
+    episodes = load_replay(sac_run / "replay_600.npz")
+    # No transition lost across the resume: rows are the buffer's, in order, and episodes chain.
+    assert sum(len(a) for _, a, _, _ in episodes) == 600
+    assert np.array_equal(np.concatenate([o[:-1] for o, _, _, _ in episodes]),
+                          buf.observations[:600, 0].astype(np.float32))
+    assert np.array_equal(np.concatenate([r for _, _, r, _ in episodes]), buf.rewards[:600, 0])
+    last_rows = np.cumsum([len(a) for _, a, _, _ in episodes]) - 1
+    assert np.array_equal(np.stack([o[-1] for o, _, _, _ in episodes]),
+                          buf.next_observations[last_rows, 0].astype(np.float32))
+    # Episodes end at SB3's dones, plus one cut where the resumed run started from a fresh reset.
+    assert set(np.flatnonzero(buf.dones[:600, 0])) <= set(last_rows)
+    assert len(last_rows) - (buf.dones[:600, 0] > 0).sum() in (1, 2)  # the resume cut, the prefix's end
+    assert not episodes[-1][3]  # the prefix ends mid-episode: cut, not terminal
+
+    # medium-replay from this run: the buffer up to the checkpoint closest to the medium target.
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    suite = registry.suite("mujoco")
+    (sac_run / "replay_200.npz").unlink(missing_ok=True)
+    spec = make_spec(suite, task="hopper-medium-replay", sets=[f'options.policy_dir="{sac_run.parent}"'])
+    picked = suite.pick(spec, "medium")["steps"]
+    if picked != 600:
+        cli.invoke(app, ["behavior", "export-replay", "--suite", "mujoco", "--env", "hopper", "--upto", str(picked),
+                         "--out", str(sac_run)])
+    suite.collect(spec, steps=10**6, seed=0)
+    ds = load_dataset(spec, suite)
+    want = load_replay(sac_run / f"replay_{picked}.npz")
+    assert len(ds.trajectories) == len(want)
+    for t, (o, a, r, term) in zip(ds.trajectories, want, strict=True):
+        assert np.array_equal(t.observations, o) and np.array_equal(t.actions, a)
+        assert np.array_equal(t.rewards, r) and t.terminated == term
+    prov = ds.info.metadata["provenance"]
+    assert prov["stand_in_for"] == "hopper-medium-replay-v2"
+    assert prov["behavior_policy"]["medium-replay"]["transitions"] == picked
+
+
+def test_missing_replay_export_says_how_to_make_it(registry, tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    suite = registry.suite("mujoco")
+    spec = make_spec(suite, task="walker2d-medium-replay", sets=[f'options.policy_dir="{tmp_path}"'])
+    (tmp_path / "walker2d").mkdir()
+    (tmp_path / "walker2d" / "manifest.json").write_text(json.dumps(
+        {"algorithm": "SAC", "checkpoints": [{"steps": 5, "score": 1.0, "normalized": 1.0}]}))
+    (tmp_path / "walker2d" / "policy_5.pt").write_bytes(b"")
+    with pytest.raises(DatasetError, match=r"behavior export-replay --suite mujoco --env walker2d --upto 5"):
+        suite.collect(spec, steps=10, seed=0)
