@@ -183,7 +183,7 @@ def suites() -> None:
             s = reg.suite(name)
             for t in s.tasks():
                 spec, _ = _resolve(s, t, "qdffdt", "paper")
-                table.add_row(name, reg.suites.owner[name], t, spec.data.dataset_id, dataset_status(spec))
+                table.add_row(name, reg.suites.owner[name], t, spec.data.dataset_id, dataset_status(spec, s))
         console.print(table)
     except BenchError as exc:
         _fail(exc)

@@ -133,8 +133,8 @@ def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None =
         if live.any():  # vectorised context update of the environments that go on
             last = length - 1
             act_buf[env_rows[live], last[live]] = action[live].to(act_buf.dtype)
-            new_rtg = rtg_buf[env_rows, :, last] - torch.as_tensor(rew, dtype=torch.float32, device=dev)[:, None] \
-                / spec.data.rtg_scale
+            spent = torch.as_tensor(suite.rtg_reward(spec, np.asarray(rew)), dtype=torch.float32, device=dev)
+            new_rtg = rtg_buf[env_rows, :, last] - spent[:, None] / spec.data.rtg_scale
             slide = live & (length == K)
             if slide.any():
                 for buf in (obs_buf, ts_buf, alpha_buf, act_buf):

@@ -116,14 +116,14 @@ def train_one(spec, suite, registry, out_dir: Path, seed: int, device: str = "cp
                       f"for {spec.data.collect_steps}; `qdffdt-bench collect --force` regenerates it[/yellow]")
     normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
     normalizer.fit(np.concatenate([t.observations for t in ds.trajectories]))
-    flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale)
+    flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack)
     sampler = WindowSampler(flat, spec.model.context_len)
     env = suite.make_env(spec)
     low = high = None
     if not ds.discrete:
         low, high = env.action_space.low, env.action_space.high
     env.close()
-    learner = QDFFDT(spec, ds.obs_shape, ds.action_dim, ds.discrete, registry.encoders.get(spec.model.encoder),
+    learner = QDFFDT(spec, flat.obs_shape, ds.action_dim, ds.discrete, registry.encoders.get(spec.model.encoder),
                      device, action_low=low, action_high=high)
     rng = np.random.default_rng(seed)
     data_scores = episode_scores(ds.returns(), np.zeros(len(ds.trajectories), bool), spec.eval)
@@ -185,8 +185,9 @@ def train_one(spec, suite, registry, out_dir: Path, seed: int, device: str = "cp
         state["stage"] = "policy"
         # α̂ per dataset observation (frozen from here on)
         with torch.no_grad():
-            chunks = [learner.alpha_hat(torch.as_tensor(flat.obs[i:i + 4096], device=learner.device)).cpu()
-                      for i in range(0, len(flat.obs), 4096)]
+            n = len(flat.obs)
+            chunks = [learner.alpha_hat(torch.as_tensor(flat.observations(np.arange(i, min(i + 4096, n))),
+                                                        device=learner.device)).cpu() for i in range(0, n, 4096)]
         flat.alpha = torch.cat(chunks).numpy().astype(np.float32)
         alpha_stats = alpha_histogram(flat.alpha[flat.step_index], out_dir, f"α̂ over {spec.suite}/{spec.task}")
 

@@ -48,6 +48,9 @@ class DataSpec(_Spec):
     """Returns-to-go are divided by this before they enter the policy / V network."""
     reward_scale: float = Field(gt=0)
     """Rewards are multiplied by this for the critic (1 = raw rewards, as in QT)."""
+    frame_stack: int = Field(ge=1)
+    """> 1: stored observations are single frames; the sampler stacks the last ``frame_stack`` of them
+    (repeating an episode's first frame before its start, as gymnasium's FrameStackObservation does)."""
 
 
 class ModelSpec(_Spec):
@@ -100,6 +103,10 @@ class TrainSpec(_Spec):
     grad_clip: float = Field(gt=0)
     lr_schedule: Literal["constant", "cosine"]
     warmup_steps: int = Field(ge=0)
+    lr_decay_steps: int = Field(ge=0)
+    """Step at which the cosine reaches its floor (Atari, Table 7: 2·500000·K tokens); 0 = train.steps."""
+    lr_floor: float = Field(ge=0, le=1)
+    """The cosine decays to ``lr_floor · lr`` and stays there (DT: 0.1)."""
     lambda_bc: float = Field(ge=0)
     """λ of Eq. 8 (weights the BC term; Table 5)."""
     gamma: float = Field(gt=0, le=1)
@@ -253,6 +260,20 @@ def parse_set(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def _apply_fused_alpha(path: Path, fusion: Any, variant: dict[str, Any]) -> dict[str, Any]:
+    """A spec's ``fused_alpha = {alpha = "fixed", alpha_fixed = X}`` table (e.g. Atari's Table 7 α̂ = 0.9)
+    sets how fused variants (both branches) get α̂; other variants ignore it, and ``--alpha-fixed``
+    (already in ``variant``) wins over it."""
+    if fusion is None:
+        return variant
+    allowed = {"alpha", "alpha_fixed"}
+    if not isinstance(fusion, dict) or not set(fusion) <= allowed:
+        raise SpecError([f"{path}: fused_alpha: only {sorted(allowed)} may be set (got {fusion!r})"])
+    if not (variant["use_global"] and variant["use_local"]) or variant["alpha"] == "fixed":
+        return variant
+    return {**variant, **fusion}
+
+
 def resolve_spec(
     path: str | Path,
     task: str,
@@ -285,6 +306,7 @@ def resolve_spec(
     merged: dict[str, Any] = {}
     for _, layer in layers:
         merged = deep_merge(merged, layer)
+    variant = _apply_fused_alpha(path, merged.pop("fused_alpha", None), variant)
     merged.update(suite=sf.suite, task=task, variant=variant)
     if isinstance(merged.get("data", {}).get("dataset_id"), str):
         merged["data"]["dataset_id"] = merged["data"]["dataset_id"].replace("{task}", task)

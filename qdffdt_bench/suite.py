@@ -69,6 +69,16 @@ class Suite:
         """Export the first ``upto`` transitions of a training run's replay buffer; returns the file."""
         raise DatasetError(f"suite '{self.name}' has no replay buffers to export")
 
+    def external_source(self, spec: TaskSpec) -> tuple[str, Callable[[], Any]] | None:
+        """A suite-specific dataset format present for ``spec`` (tried after Minari and D4RL HDF5):
+        ``(name, load)`` where ``load()`` returns a Dataset; None when absent."""
+        return None
+
+    def rtg_reward(self, spec: TaskSpec, reward: np.ndarray) -> np.ndarray:
+        """The reward that decrements the RTG token at evaluation: the dataset's reward units
+        (e.g. clipped Atari rewards), while the score keeps the environment's raw reward."""
+        return reward
+
     def postprocess(self, spec: TaskSpec, dataset):
         """Applied to every loaded dataset, whatever its source (e.g. relabel rewards for a fixed goal)."""
         return dataset

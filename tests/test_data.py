@@ -60,6 +60,28 @@ def test_window_padding_and_masks():
     assert len(rows) and np.allclose(b["obs"][rows[0], 2], [4.0, 5.0])
 
 
+def test_frame_stacking_at_sample_time():
+    """Frames t-3..t of the same trajectory; before its start the first frame repeats (as
+    gymnasium's FrameStackObservation pads at reset). Frame value = its flat index."""
+    from qdffdt_bench.data.normalizers import ImageNormalizer
+
+    frames = [np.full((3, 2, 2), 0, np.uint8), np.full((5, 2, 2), 0, np.uint8)]
+    frames[0][:, :, :] = np.arange(3)[:, None, None]
+    frames[1][:, :, :] = 10 + np.arange(5)[:, None, None]
+    ds = Dataset([Trajectory(frames[0], np.zeros(2, np.int64), np.zeros(2, np.float32), True),
+                  Trajectory(frames[1], np.zeros(4, np.int64), np.zeros(4, np.float32), False)],
+                 discrete=True, action_dim=2, info=DatasetInfo("x", "test", False))
+    f = FlatData(ds, ImageNormalizer(), 1.0, 1.0, frame_stack=4)
+    assert f.obs_shape == (4, 2, 2) and f.obs.dtype == np.uint8
+    stacked = f.observations(np.array([0, 2, 3, 5, 7]))[:, :, 0, 0]
+    assert stacked.tolist() == [[0, 0, 0, 0], [0, 0, 1, 2], [10, 10, 10, 10], [10, 10, 11, 12], [11, 12, 13, 14]]
+    b = WindowSampler(f, 2).sample(64, np.random.default_rng(0))
+    assert b["obs"].shape == (64, 3, 4, 2, 2)
+    newest = b["obs"][:, :, -1, 0, 0]
+    assert (np.diff(b["obs"][:, :, :, 0, 0], axis=2) >= 0).all()  # stacks run forward in time
+    assert ((newest < 10) | (b["obs"][:, :, 0, 0, 0] >= 10)).all()  # never across trajectories
+
+
 def test_trajectory_sampling_proportional_to_length():
     f = FlatData(small_dataset(), StandardNormalizer().fit(np.zeros((1, 2))), 1.0, 1.0)
     b = WindowSampler(f, 1).sample(20000, np.random.default_rng(1))

@@ -13,7 +13,7 @@ Choices the paper leaves open, and deviations (also in docs/method.md):
 - discrete actions: Q(s, ·) heads; the Q term is E_{a∼softmax π}[min_i Q_i(s, a)], the bootstrap is
   E_{a∼softmax π'}[min_i Q'_i(s', a)]; no conservatism term is added (none in the paper);
 - optimiser: AdamW with the spec's weight decay (0 = Adam, as Table 4), linear warm-up, then
-  constant or cosine decay to 0 over train.steps.
+  constant or cosine decay to lr_floor·lr at lr_decay_steps (0 = train.steps).
 """
 
 from __future__ import annotations
@@ -30,13 +30,15 @@ from ..nn.value import AlphaNetwork, TwinCritic, VNetwork
 from . import losses
 
 
-def _lr_lambda(warmup: int, total: int, schedule: str):
+def _lr_lambda(warmup: int, total: int, schedule: str, floor: float = 0.0):
+    """lr multiplier: linear warm-up over ``warmup`` steps, then constant or
+    floor + (1 − floor)·½(1 + cos(π·progress)), progress reaching 1 at step ``total``."""
     def f(step: int) -> float:
         if warmup and step < warmup:
             return (step + 1) / warmup
         if schedule == "cosine":
             progress = min(1.0, (step - warmup) / max(1, total - warmup))
-            return 0.5 * (1.0 + math.cos(math.pi * progress))
+            return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
         return 1.0
 
     return f
@@ -75,7 +77,7 @@ class QDFFDT:
         self.policy_opt = torch.optim.AdamW(self.policy.parameters(), lr=tr.lr, betas=tr.betas,
                                             weight_decay=tr.weight_decay)
         self.policy_sched = torch.optim.lr_scheduler.LambdaLR(
-            self.policy_opt, _lr_lambda(tr.warmup_steps, tr.steps, tr.lr_schedule))
+            self.policy_opt, _lr_lambda(tr.warmup_steps, tr.lr_decay_steps or tr.steps, tr.lr_schedule, tr.lr_floor))
         self.modules = {"policy": self.policy}
         self.optims = {"policy_opt": self.policy_opt, "policy_sched": self.policy_sched}
         if v.q_learning:  # VARIANT: Q-augmented variants (qdffdt, qrc-*)

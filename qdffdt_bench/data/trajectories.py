@@ -75,8 +75,9 @@ def returns_to_go(rewards: np.ndarray) -> np.ndarray:
 class FlatData:
     """All trajectories concatenated, indexed by observation (see module docstring)."""
 
-    def __init__(self, ds: Dataset, normalizer, rtg_scale: float, reward_scale: float):
+    def __init__(self, ds: Dataset, normalizer, rtg_scale: float, reward_scale: float, frame_stack: int = 1):
         trajs = ds.trajectories
+        self.frame_stack = frame_stack
         self.discrete = ds.discrete
         self.lengths = np.array([len(t) for t in trajs], dtype=np.int64)
         self.starts = np.concatenate([[0], np.cumsum(self.lengths + 1)[:-1]]).astype(np.int64)
@@ -94,6 +95,21 @@ class FlatData:
         # Observation indices that start a transition (everything but each final observation).
         self.step_index = np.concatenate([s + np.arange(n) for s, n in zip(self.starts, self.lengths, strict=True)])
         self.alpha = np.ones(len(self.obs), dtype=np.float32)  # filled by stage 2 / fixed α̂
+        self.traj_start = np.repeat(self.starts, self.lengths + 1)  # each observation's trajectory start
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        """Shape of one (stacked) observation as the networks see it."""
+        frame = self.obs.shape[1:]
+        return (self.frame_stack, *frame) if self.frame_stack > 1 else frame
+
+    def observations(self, idx: np.ndarray) -> np.ndarray:
+        """Observations at flat indices ``idx`` (any shape); with frame stacking, frames
+        idx − S + 1 … idx, the trajectory's first frame repeated before its start."""
+        if self.frame_stack == 1:
+            return self.obs[idx]
+        back = np.arange(self.frame_stack - 1, -1, -1)
+        return self.obs[np.maximum(idx[..., None] - back, self.traj_start[idx][..., None])]
 
 
 class WindowSampler:
@@ -115,7 +131,7 @@ class WindowSampler:
         obs_mask = pos <= n[:, None]  # an observation exists here (incl. the final one)
         idx = f.starts[traj][:, None] + np.minimum(pos, n[:, None])
         out = {
-            "obs": f.obs[idx],
+            "obs": f.observations(idx),
             "act": f.act[idx],
             "rew": f.rew[idx] * step_mask,
             "rtg": f.rtg[idx] * obs_mask,
@@ -130,4 +146,4 @@ class WindowSampler:
     def sample_states(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Uniform transitions (s, R̂) for stages 1-2 of Algorithm 1."""
         idx = self.flat.step_index[rng.integers(0, len(self.flat.step_index), size=batch_size)]
-        return {"obs": self.flat.obs[idx], "rtg": self.flat.rtg[idx]}
+        return {"obs": self.flat.observations(idx), "rtg": self.flat.rtg[idx]}

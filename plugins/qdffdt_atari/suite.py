@@ -1,0 +1,143 @@
+"""Atari from pixels: Pong, Breakout, Qbert, Seaquest on ALE/*-v5 (paper §6.2, App. C.3, Table 7).
+
+Data without DQN-Replay: the scripted RAM players of ``players.py`` with ε-random actions,
+collected with sticky actions on (as DQN-Replay was). A task's ``options.epsilon`` is either one
+value (a tier) or ``[start, end]``, annealed linearly over the collected steps (the "replay-like"
+mix: a learning curve from random play to the player's best). Stored as one 84×84 uint8 frame per
+step in a real Minari dataset, losslessly (no JPEG), and stacked 4-deep at sample time
+(``data.frame_stack = 4``): 84·84 B per step, ~706 MB per 100k steps (Minari's HDF5 writer does not
+compress). Users with DQN-Replay's Dopamine buffers set ``options.dqn_replay_dir`` (``dqn_replay.py``).
+
+Rewards: stored raw; clipped to [−1, 1] on load when ``options.clip_rewards`` (DQN-Replay's, and so
+DT's, reward units). At evaluation the RTG is decremented by the clipped reward too, while the
+score is the raw game score, gamer-normalised: 100·(score − random)/(gamer − random).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import gymnasium as gym
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from qdffdt_bench.data.minari_io import write_minari
+from qdffdt_bench.data.trajectories import Dataset, Trajectory
+from qdffdt_bench.suite import Suite
+
+from .env import GAMES, make_eval_env, make_frames_env, ram
+from .players import PLAYERS, EpsilonPlayer
+
+ROOT = Path(__file__).resolve().parents[2]
+SPEC = ROOT / "specs" / "atari.toml"
+
+
+class AtariOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    game: Literal["pong", "breakout", "qbert", "seaquest"]
+    epsilon: float | tuple[float, float]
+    """ε of the collecting player: one value (a tier), or [start, end] annealed over the dataset."""
+    collect_sticky: float = Field(ge=0, le=1)
+    """repeat_action_probability while collecting (DQN-Replay: 0.25)."""
+    eval_sticky: float = Field(ge=0, le=1)
+    """repeat_action_probability at evaluation (DT: 0)."""
+    clip_rewards: bool
+    dqn_replay_dir: str
+    """A directory of Dopamine replay logs (``$store$_observation_ckpt.N.gz`` ...); "" = none."""
+    dqn_replay_checkpoints: list[int]
+
+
+class AtariSuite(Suite):
+    name = "atari"
+    spec_path = SPEC
+    options_model = AtariOptions
+    description = "ALE Pong/Breakout/Qbert/Seaquest from pixels; RAM-scripted players (local stand-ins for DQN-Replay)"
+
+    def make_env(self, spec) -> gym.Env:
+        o = self.options(spec)
+        return make_eval_env(o.game, o.eval_sticky, spec.data.frame_stack)
+
+    def rtg_reward(self, spec, reward: np.ndarray) -> np.ndarray:
+        return np.clip(reward, -1, 1) if self.options(spec).clip_rewards else reward
+
+    def postprocess(self, spec, dataset: Dataset) -> Dataset:
+        if not self.options(spec).clip_rewards:
+            return dataset
+        trajs = [Trajectory(t.observations, t.actions, np.clip(t.rewards, -1, 1).astype(np.float32), t.terminated)
+                 for t in dataset.trajectories]
+        return Dataset(trajs, dataset.discrete, dataset.action_dim, dataset.info)
+
+    def external_source(self, spec):
+        o = self.options(spec)
+        if not o.dqn_replay_dir:
+            return None
+        from .dqn_replay import has_replay, read_dqn_replay
+
+        d = Path(o.dqn_replay_dir).expanduser()
+        if not has_replay(d, o.dqn_replay_checkpoints):
+            return None
+        n_actions = int(make_frames_env(o.game, 0.0).action_space.n)
+        return "dqn-replay", lambda: read_dqn_replay(d, o.dqn_replay_checkpoints, n_actions)
+
+    def epsilon_at(self, spec, step: int, steps: int) -> float:
+        eps = self.options(spec).epsilon
+        if isinstance(eps, float | int):
+            return float(eps)
+        start, end = eps
+        return start + (end - start) * min(1.0, step / max(1, steps - 1))
+
+    def play(self, spec, steps: int, seed: int, progress=None, label: str = "collect") -> list[Trajectory]:
+        """``steps`` agent steps of the ε-player on the collection env, as single-frame trajectories
+        (the last episode is cut at ``steps``)."""
+        o = self.options(spec)
+        env = make_frames_env(o.game, o.collect_sticky)
+        rng = np.random.default_rng(seed)
+        player = EpsilonPlayer(o.game, int(env.action_space.n), rng)
+        trajs, n, ep = [], 0, 0
+        task = progress.add_task(f"{label} atari/{spec.task}", total=steps, info="") if progress else None
+        while n < steps:
+            frame, _ = env.reset(seed=seed + ep)
+            env.action_space.seed(seed + ep)
+            player.reset()
+            frames, acts, rews, terminated = [frame], [], [], False
+            while n < steps:
+                a = player.act(ram(env), self.epsilon_at(spec, n, steps))
+                frame, r, term, trunc, _ = env.step(a)
+                frames.append(frame)
+                acts.append(a)
+                rews.append(r)
+                n += 1
+                if term or trunc:
+                    terminated = bool(term)
+                    break
+            trajs.append(Trajectory(np.stack(frames), np.array(acts, np.int64), np.array(rews, np.float32), terminated))
+            ep += 1
+            if task is not None:
+                progress.update(task, completed=n, info=f"{ep} episodes, last return {sum(rews):.0f}")
+        env.close()
+        if task is not None:
+            progress.remove_task(task)
+        return trajs
+
+    def collect(self, spec, steps: int, seed: int, progress=None) -> None:
+        o = self.options(spec)
+        trajs = self.play(spec, steps, seed, progress)
+        returns = [float(t.rewards.sum()) for t in trajs if t.terminated]
+        write_minari(
+            spec.data.dataset_id, trajs, make_frames_env(o.game, o.collect_sticky),
+            eval_env=make_frames_env(o.game, o.eval_sticky),
+            algorithm_name=f"scripted RAM player {PLAYERS[o.game].__name__} with epsilon-random actions",
+            description=f"qdffdt-bench local stand-in for DQN-Replay {GAMES[o.game]}: single 84x84 frames, "
+                        "stack 4 at sample time",
+            provenance={"stand_in": True, "stand_in_for": f"DQN-Replay {GAMES[o.game]}",
+                        "behavior_policy": {"player": PLAYERS[o.game].__name__, "epsilon": o.epsilon,
+                                            "sticky": o.collect_sticky},
+                        "seed": seed, "steps": steps, "episodes": len(trajs),
+                        "finished_episode_returns_mean": float(np.mean(returns)) if returns else None,
+                        "frame_storage": "uint8 84x84 per step, lossless, frame_stack at sample time"},
+            ref_min_score=spec.eval.ref_min, ref_max_score=spec.eval.ref_max, seed=seed,
+        )
+
+    def behavior_score(self, spec) -> dict[str, float] | None:
+        return None  # the data's own returns are reported (finished episodes); see benchmarks/atari_tiers.py
