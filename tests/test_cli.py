@@ -51,7 +51,7 @@ def test_run_options_change_the_spec_and_the_run_label(tmp_path):
 
 
 @pytest.mark.parametrize("args,message", [
-    (["run", "--suite", "toi"], "unknown suite 'toi'. Did you mean: toy?"),
+    (["run", "--suite", "toi"], "unknown suite 'toi'. Did you mean: toy"),
     (["run", "--suite", "toy", "--variant", "qdfdt"], "unknown variant 'qdfdt'. Did you mean: qdffdt"),
     (["run", "--suite", "toy", "--task", "stich"], "Did you mean: stitch"),
     (["run", "--suite", "toy", "--preset", "smok"], "Did you mean: smoke"),

@@ -136,7 +136,8 @@ def export_replay(out: Path, upto: int) -> Path:
 
 def load_replay(path: Path) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, bool]]:
     """Episodes of an exported buffer as (observations (T+1, d), actions, rewards, terminated)."""
-    z = np.load(path)
+    with np.load(path) as f:
+        z = {k: f[k] for k in f.files}  # an NpzFile decompresses on every access: read each array once
     ends = np.flatnonzero(z["terminals"] | z["timeouts"])
     episodes, start = [], 0
     for i, end in enumerate(ends):
