@@ -105,3 +105,15 @@ def test_alpha_stage_lowers_alpha_where_data_is_suboptimal(toy, toy_dataset):
     a = ln.alpha_hat(torch.as_tensor(np.stack([one_hot("B"), one_hot("D")])))
     init = 0.3 + 0.7 / (1 + np.exp(-5))
     assert a[1] < a[0] - 2e-3 and a[0] <= init  # the direction of Eq. 3; T = 1e5 keeps steps small
+
+
+def test_lr_schedule_warmup_cosine_and_floor():
+    """Table 7 / DT: linear warm-up, then floor + (1 − floor)·½(1 + cos(π·progress)), flat after the horizon."""
+    from qdffdt_bench.algo.learner import _lr_lambda
+
+    f = _lr_lambda(warmup=2, total=10, schedule="cosine", floor=0.1)
+    assert [f(0), f(1)] == [0.5, 1.0]
+    assert f(2) == 1.0 and abs(f(6) - (0.1 + 0.9 * 0.5)) < 1e-12  # progress (6 − 2)/(10 − 2) = ½
+    assert abs(f(10) - 0.1) < 1e-12 and abs(f(50) - 0.1) < 1e-12
+    assert _lr_lambda(0, 10, "constant")(7) == 1.0
+    assert _lr_lambda(0, 10, "cosine")(10) == 0.0  # floor 0: decays to zero at train.steps
