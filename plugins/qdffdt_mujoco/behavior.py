@@ -107,15 +107,22 @@ def export_replay(out: Path, upto: int) -> Path:
     terminals (true termination), timeouts (episode cut without termination); plus
     ``final_observations``, the next observation of every episode-ending row in order. An
     episode ends where SB3 recorded ``done`` *or* where the next row does not continue it (a
-    resumed run starts from a fresh reset; the interrupted episode counts as cut). SB3 stores a
-    checkpoint step's transition after the checkpoint callback, so a buffer saved at checkpoint
-    N holds N - 1 rows; asking for more rows than the buffer holds is an error.
+    resumed run starts from a fresh reset; the interrupted episode counts as cut). The file is
+    named after the checkpoint it ends at; asking for more rows than the buffer holds is an
+    error, unless the run was saved at exactly ``upto`` steps (then the whole buffer is meant).
     """
     import pickle
+    import zipfile
 
     buf = pickle.loads((out / "replay.pkl").read_bytes())  # needs stable-baselines3 importable
     held = buf.buffer_size if buf.full else buf.pos
-    if upto > held:
+    saved_at = json.loads(zipfile.ZipFile(out / "last.zip").read("data"))["num_timesteps"]
+    path = out / f"replay_{upto}.npz"  # named after the checkpoint it ends at
+    if upto > held and saved_at == upto:
+        # The run stopped at this very checkpoint, so all it stored is "up to" it. Runs checkpointed
+        # by the code before 2026-12-12 09:30 stored N - 1 - (their resumes) rows by step N.
+        upto = held
+    elif upto > held:
         raise ValueError(f"{out / 'replay.pkl'}: holds {held} transitions, fewer than --upto {upto}")
     obs, nxt = buf.observations[:upto, 0], buf.next_observations[:upto, 0]
     done = buf.dones[:upto, 0] > 0
@@ -124,7 +131,6 @@ def export_replay(out: Path, upto: int) -> Path:
     cut[:-1] = np.any(nxt[:-1] != obs[1:], axis=1) & ~done[:-1]
     cut[-1] = not done[-1]  # the prefix ends mid-episode
     ends = done | cut
-    path = out / f"replay_{upto}.npz"
     tmp = path.with_suffix(".tmp.npz")
     np.savez_compressed(
         tmp, observations=obs.astype(np.float32), actions=buf.actions[:upto, 0].astype(np.float32),
