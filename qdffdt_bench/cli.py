@@ -132,6 +132,13 @@ def collect(
         _fail(exc)
 
 
+def _behavior_suite(name: str, env: str):
+    s = _suite(name)
+    if env not in s.behavior_envs():
+        raise BenchError(f"suite '{name}': --env {env!r} is not one of {s.behavior_envs()}")
+    return s
+
+
 @behavior_app.command("train")
 def behavior_train(
     suite: str = typer.Option(...), env: str = typer.Option(..., help="The suite's environment name, e.g. hopper."),
@@ -143,9 +150,7 @@ def behavior_train(
     from .runner import make_progress
 
     try:
-        s = _suite(suite)
-        if env not in s.behavior_envs():
-            raise BenchError(f"suite '{suite}': --env {env!r} is not one of {s.behavior_envs()}")
+        s = _behavior_suite(suite, env)
         with make_progress(console) as progress:
             d = s.train_behavior(env, steps, out, seed, every, progress)
         console.print(f"{d}: checkpoints and manifest.json")
@@ -161,9 +166,7 @@ def behavior_export_replay(
 ) -> None:
     """Write the first --upto transitions of a training run's replay buffer as a compact, library-free file."""
     try:
-        s = _suite(suite)
-        if env not in s.behavior_envs():
-            raise BenchError(f"suite '{suite}': --env {env!r} is not one of {s.behavior_envs()}")
+        s = _behavior_suite(suite, env)
         console.print(f"written: {s.export_replay(env, upto, out)}")
     except BenchError as exc:
         _fail(exc)

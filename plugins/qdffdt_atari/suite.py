@@ -23,6 +23,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from qdffdt_bench.data.minari_io import write_minari
+from qdffdt_bench.data.rollouts import record_episodes
 from qdffdt_bench.data.trajectories import Dataset, Trajectory
 from qdffdt_bench.suite import Suite
 
@@ -46,6 +47,14 @@ class AtariOptions(BaseModel):
     dqn_replay_dir: str
     """A directory of Dopamine replay logs (``$store$_observation_ckpt.N.gz`` ...); "" = none."""
     dqn_replay_checkpoints: list[int]
+
+
+def epsilon_at(epsilon: float | tuple[float, float], step: int, steps: int) -> float:
+    """ε at collected step ``step`` of ``steps``: one value, or [start, end] annealed linearly."""
+    if isinstance(epsilon, float | int):
+        return float(epsilon)
+    start, end = epsilon
+    return start + (end - start) * min(1.0, step / max(1, steps - 1))
 
 
 class AtariSuite(Suite):
@@ -77,48 +86,24 @@ class AtariSuite(Suite):
         d = Path(o.dqn_replay_dir).expanduser()
         if not has_replay(d, o.dqn_replay_checkpoints):
             return None
-        n_actions = int(make_frames_env(o.game, 0.0).action_space.n)
-        return "dqn-replay", lambda: read_dqn_replay(d, o.dqn_replay_checkpoints, n_actions)
 
-    def epsilon_at(self, spec, step: int, steps: int) -> float:
-        eps = self.options(spec).epsilon
-        if isinstance(eps, float | int):
-            return float(eps)
-        start, end = eps
-        return start + (end - start) * min(1.0, step / max(1, steps - 1))
+        def load():
+            env = make_frames_env(o.game, 0.0)  # for its action count only: the logs do not record it
+            n_actions = int(env.action_space.n)
+            env.close()
+            return read_dqn_replay(d, o.dqn_replay_checkpoints, n_actions)
 
-    def play(self, spec, steps: int, seed: int, progress=None, label: str = "collect") -> list[Trajectory]:
+        return "dqn-replay", load
+
+    def play(self, spec, steps: int, seed: int, progress=None) -> list[Trajectory]:
         """``steps`` agent steps of the ε-player on the collection env, as single-frame trajectories
         (the last episode is cut at ``steps``)."""
         o = self.options(spec)
         env = make_frames_env(o.game, o.collect_sticky)
-        rng = np.random.default_rng(seed)
-        player = EpsilonPlayer(o.game, int(env.action_space.n), rng)
-        trajs, n, ep = [], 0, 0
-        task = progress.add_task(f"{label} atari/{spec.task}", total=steps, info="") if progress else None
-        while n < steps:
-            frame, _ = env.reset(seed=seed + ep)
-            env.action_space.seed(seed + ep)
-            player.reset()
-            frames, acts, rews, terminated = [frame], [], [], False
-            while n < steps:
-                a = player.act(ram(env), self.epsilon_at(spec, n, steps))
-                frame, r, term, trunc, _ = env.step(a)
-                frames.append(frame)
-                acts.append(a)
-                rews.append(r)
-                n += 1
-                if term or trunc:
-                    terminated = bool(term)
-                    break
-            trajs.append(Trajectory(np.stack(frames), np.array(acts, np.int64), np.array(rews, np.float32), terminated))
-            ep += 1
-            if task is not None:
-                progress.update(task, completed=n, info=f"{ep} episodes, last return {sum(rews):.0f}")
-        env.close()
-        if task is not None:
-            progress.remove_task(task)
-        return trajs
+        player = EpsilonPlayer(o.game, int(env.action_space.n), np.random.default_rng(seed))
+        return record_episodes(env, lambda _, n: player.act(ram(env), epsilon_at(o.epsilon, n, steps)), steps, seed,
+                               act_dtype=np.int64, on_reset=player.reset, progress=progress,
+                               label=f"collect atari/{spec.task}")
 
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
         o = self.options(spec)
@@ -138,6 +123,3 @@ class AtariSuite(Suite):
                         "frame_storage": "uint8 84x84 per step, lossless, frame_stack at sample time"},
             ref_min_score=spec.eval.ref_min, ref_max_score=spec.eval.ref_max, seed=seed,
         )
-
-    def behavior_score(self, spec) -> dict[str, float] | None:
-        return None  # the data's own returns are reported (finished episodes); see benchmarks/atari_tiers.py

@@ -23,6 +23,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from qdffdt_bench.data.minari_io import write_minari
+from qdffdt_bench.data.rollouts import record_episodes
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
 from qdffdt_bench.suite import Suite
@@ -113,30 +114,10 @@ class MujocoSuite(Suite):
         o = self.options(spec)
         ck = self.pick(spec, which)
         actor = SACActor.load(ROOT / o.policy_dir / o.env / f"policy_{ck['steps']}.pt")
-        env, rng = self.make_env(spec), np.random.default_rng(seed)
-        trajs, done_steps, ep = [], 0, 0
-        task = progress.add_task(f"collect mujoco/{spec.task} ({which})", total=steps, info="") if progress else None
-        while done_steps < steps:
-            obs, _ = env.reset(seed=seed + ep)
-            ob, ac, rw, terminated = [obs], [], [], False
-            while done_steps < steps:
-                a = actor.act(obs, deterministic=False, rng=rng)
-                obs, r, term, trunc, _ = env.step(a)
-                ob.append(obs)
-                ac.append(a)
-                rw.append(r)
-                done_steps += 1
-                if term or trunc:
-                    terminated = bool(term)
-                    break
-            trajs.append(Trajectory(np.stack(ob).astype(np.float32), np.stack(ac).astype(np.float32),
-                                    np.array(rw, np.float32), terminated))
-            ep += 1
-            if task is not None:
-                progress.update(task, completed=done_steps, info=f"{ep} episodes")
-        env.close()
-        if task is not None:
-            progress.remove_task(task)
+        rng = np.random.default_rng(seed)
+        trajs = record_episodes(self.make_env(spec), lambda obs, _: actor.act(obs, deterministic=False, rng=rng),
+                                steps, seed, obs_dtype=np.float32, act_dtype=np.float32, progress=progress,
+                                label=f"collect mujoco/{spec.task} ({which})")
         return trajs, {"checkpoint_steps": ck["steps"], "checkpoint_normalized": ck["normalized"]}
 
     def replay(self, spec, steps: int) -> tuple[list[Trajectory], dict]:
