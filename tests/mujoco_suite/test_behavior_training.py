@@ -96,3 +96,11 @@ def test_missing_replay_export_says_how_to_make_it(registry, tmp_path, monkeypat
     (tmp_path / "walker2d" / "policy_5.pt").write_bytes(b"")
     with pytest.raises(DatasetError, match=r"behavior export-replay --suite mujoco --env walker2d --upto 5"):
         suite.collect(spec, steps=10, seed=0)
+
+
+@pytest.mark.parametrize("command", [["train"], ["export-replay", "--upto", "10"]])
+def test_behavior_commands_reject_an_unknown_env_in_one_line(command):
+    res = CliRunner().invoke(app, ["behavior", *command, "--suite", "mujoco", "--env", "ant"])
+    assert res.exit_code == 2
+    want = "error: suite 'mujoco': --env 'ant' is not one of ['halfcheetah', 'hopper', 'walker2d']"
+    assert res.output.strip() == want
