@@ -115,8 +115,8 @@ def train_one(spec, suite, registry, out_dir: Path, seed: int, device: str = "cp
         console.print(f"[yellow]warning: {ds.info.dataset_id} was collected with {made_steps} steps, the spec asks "
                       f"for {spec.data.collect_steps}; `qdffdt-bench collect --force` regenerates it[/yellow]")
     normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
-    normalizer.fit(np.concatenate([t.observations for t in ds.trajectories]))
-    flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack)
+    flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
+                    fit_normalizer=True)
     sampler = WindowSampler(flat, spec.model.context_len)
     env = suite.make_env(spec)
     low = high = None

@@ -89,6 +89,15 @@ def test_trajectory_sampling_proportional_to_length():
     assert share == pytest.approx(3 / 7, abs=0.02)
 
 
+def test_flatdata_fits_normalizer_on_the_dataset():
+    ds = small_dataset()
+    n = StandardNormalizer()
+    f = FlatData(ds, n, 1.0, 1.0, fit_normalizer=True)
+    raw = np.concatenate([t.observations for t in ds.trajectories])
+    assert np.allclose(n.mean, raw.mean(0)) and np.allclose(n.std, raw.std(0))
+    assert np.allclose(f.obs, (raw - raw.mean(0)) / (raw.std(0) + 1e-6), atol=1e-5)
+
+
 def test_standard_normalizer():
     x = np.array([[0.0, 10.0], [2.0, 10.0]])
     n = StandardNormalizer().fit(x)

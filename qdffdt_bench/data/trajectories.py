@@ -75,13 +75,20 @@ def returns_to_go(rewards: np.ndarray) -> np.ndarray:
 class FlatData:
     """All trajectories concatenated, indexed by observation (see module docstring)."""
 
-    def __init__(self, ds: Dataset, normalizer, rtg_scale: float, reward_scale: float, frame_stack: int = 1):
+    def __init__(self, ds: Dataset, normalizer, rtg_scale: float, reward_scale: float, frame_stack: int = 1,
+                 fit_normalizer: bool = False):
+        """``fit_normalizer`` fits ``normalizer`` on the concatenated observations before applying it, so the
+        dataset is concatenated once (a second copy of a 500k-frame Atari set is 3.5 GB)."""
         trajs = ds.trajectories
         self.frame_stack = frame_stack
         self.discrete = ds.discrete
         self.lengths = np.array([len(t) for t in trajs], dtype=np.int64)
         self.starts = np.concatenate([[0], np.cumsum(self.lengths + 1)[:-1]]).astype(np.int64)
-        self.obs = normalizer.apply(np.concatenate([t.observations for t in trajs]))
+        raw = np.concatenate([t.observations for t in trajs])
+        if fit_normalizer:
+            normalizer.fit(raw)
+        self.obs = normalizer.apply(raw)
+        del raw
         zero_act = np.zeros((1,) if ds.discrete else (1, ds.action_dim), dtype=trajs[0].actions.dtype)
         act = np.concatenate([np.concatenate([t.actions, zero_act]) for t in trajs])
         self.act = act.astype(np.int64) if ds.discrete else act.astype(np.float32)
