@@ -18,12 +18,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
+
+from qdffdt_bench.runs import atomic_write_text
 
 ENVS = {"halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "Walker2d-v5"}
 REF = {"halfcheetah": (-280.178953, 12135.0), "hopper": (-20.272305, 3234.3), "walker2d": (1.629008, 4592.3)}
@@ -82,13 +85,17 @@ def train(env: str, steps: int, out: Path, every: int = 25_000, seed: int = 0, p
                 actor = self.model.policy.actor
                 score = evaluate_policy(lambda o: self.model.predict(o, deterministic=True)[0], env_id, 10, 10_000)
                 lo, hi = REF[env]
-                torch.save(actor.state_dict(), out / f"policy_{n}.pt")
-                self.model.save(out / "last.zip")
-                self.model.save_replay_buffer(out / "replay.pkl")
+                # Each file is written beside its target and renamed over it, so a run killed while
+                # saving (300 MB of buffer) resumes from the previous checkpoint, never a torn one.
+                for name, save in (("replay.pkl", self.model.save_replay_buffer), ("last.zip", self.model.save),
+                                   (f"policy_{n}.pt", lambda f: torch.save(actor.state_dict(), f))):
+                    tmp = out / f"{Path(name).stem}.tmp{Path(name).suffix}"  # SB3 keeps a given suffix
+                    save(tmp)
+                    os.replace(tmp, out / name)
                 manifest["checkpoints"].append({"steps": n, "score": score,
                                                 "normalized": 100 * (score - lo) / (hi - lo),
                                                 "time": time.strftime("%Y-%m-%dT%H:%M:%S")})
-                manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
+                atomic_write_text(manifest_path, json.dumps(manifest, indent=2) + "\n")
                 msg = f"{env} {n} steps: return {score:.1f} ({manifest['checkpoints'][-1]['normalized']:.1f})"
                 if bar is not None:
                     progress.update(bar, info=msg)
