@@ -1,6 +1,6 @@
 """MuJoCo locomotion (HalfCheetah / Hopper / Walker2d-v5) with locally generated D4RL-style data.
 
-Issue 4, in progress. Behaviour policies are SAC actors we trained (``behavior.py``) and
+Behaviour policies are SAC actors we trained (``behavior.py``) and
 committed under ``behavior/mujoco/<env>/`` with a manifest of their checkpoint scores:
 - ``medium``: the committed checkpoint whose normalised score is closest to
   ``options.medium_normalized`` (one third of D4RL's expert reference);
