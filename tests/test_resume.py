@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import torch
 
 from qdffdt_bench.runs import read_jsonl
@@ -49,3 +50,23 @@ def test_kill_and_resume_matches_uninterrupted(tmp_path):
     assert read_jsonl(a / "metrics.jsonl") == read_jsonl(b / "metrics.jsonl")
     pa, pb = (torch.load(d / "checkpoint.pt", weights_only=False)["learner"]["policy"] for d in (a, b))
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
+
+
+def test_atomic_save_keeps_the_old_file_when_the_writer_fails(tmp_path):
+    from qdffdt_bench.runs import atomic_save
+
+    path = tmp_path / "replay.npz"
+    path.write_bytes(b"old")
+    seen = []
+
+    def failing(tmp):
+        seen.append(tmp)
+        tmp.write_bytes(b"half")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        atomic_save(path, failing)
+    assert path.read_bytes() == b"old" and list(tmp_path.iterdir()) == [path]  # no torn file, no temp left
+    assert seen[0].parent == tmp_path and seen[0].suffix == ".npz"  # beside the target, with its suffix
+    atomic_save(path, lambda tmp: tmp.write_bytes(b"new"))
+    assert path.read_bytes() == b"new" and list(tmp_path.iterdir()) == [path]

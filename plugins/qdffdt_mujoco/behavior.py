@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from qdffdt_bench.runs import atomic_write_text
+from qdffdt_bench.runs import atomic_save, atomic_write_text
 
 ENVS = {"halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "Walker2d-v5"}
 REF = {"halfcheetah": (-280.178953, 12135.0), "hopper": (-20.272305, 3234.3), "walker2d": (1.629008, 4592.3)}
@@ -85,13 +84,11 @@ def train(env: str, steps: int, out: Path, every: int = 25_000, seed: int = 0, p
                 actor = self.model.policy.actor
                 score = evaluate_policy(lambda o: self.model.predict(o, deterministic=True)[0], env_id, 10, 10_000)
                 lo, hi = REF[env]
-                # Each file is written beside its target and renamed over it, so a run killed while
-                # saving (300 MB of buffer) resumes from the previous checkpoint, never a torn one.
-                for name, save in (("replay.pkl", self.model.save_replay_buffer), ("last.zip", self.model.save),
-                                   (f"policy_{n}.pt", lambda f: torch.save(actor.state_dict(), f))):
-                    tmp = out / f"{Path(name).stem}.tmp{Path(name).suffix}"  # SB3 keeps a given suffix
-                    save(tmp)
-                    os.replace(tmp, out / name)
+                # Atomic per file, so a run killed while saving (300 MB of buffer) resumes from the
+                # previous checkpoint, never a torn one.
+                atomic_save(out / "replay.pkl", self.model.save_replay_buffer)
+                atomic_save(out / "last.zip", self.model.save)
+                atomic_save(out / f"policy_{n}.pt", lambda f: torch.save(actor.state_dict(), f))
                 manifest["checkpoints"].append({"steps": n, "score": score,
                                                 "normalized": 100 * (score - lo) / (hi - lo),
                                                 "time": time.strftime("%Y-%m-%dT%H:%M:%S")})
@@ -138,12 +135,10 @@ def export_replay(out: Path, upto: int) -> Path:
     cut[:-1] = np.any(nxt[:-1] != obs[1:], axis=1) & ~done[:-1]
     cut[-1] = not done[-1]  # the prefix ends mid-episode
     ends = done | cut
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(
+    atomic_save(path, lambda tmp: np.savez_compressed(
         tmp, observations=obs.astype(np.float32), actions=buf.actions[:upto, 0].astype(np.float32),
         rewards=buf.rewards[:upto, 0].astype(np.float32), terminals=done & ~timeout,
-        timeouts=(done & timeout) | cut, final_observations=nxt[ends].astype(np.float32))
-    tmp.replace(path)
+        timeouts=(done & timeout) | cut, final_observations=nxt[ends].astype(np.float32)))
     return path
 
 
