@@ -14,17 +14,17 @@ import numpy as np
 import torch
 
 from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.data.trajectories import Batch
 from qdffdt_bench.nn.encoders import NatureCNN
 from qdffdt_bench.registry import default_registry
 
 
-def batch(B: int, K: int, n_actions: int, rng) -> dict:
-    return {"obs": rng.integers(0, 255, (B, K + 1, 4, 84, 84), dtype=np.uint8),
-            "act": rng.integers(0, n_actions, (B, K + 1)),
-            "rew": rng.choice([-1.0, 0.0, 1.0], (B, K + 1)).astype(np.float32),
-            "rtg": rng.normal(size=(B, K + 1)).astype(np.float32), "timestep": rng.integers(0, 3000, (B, K + 1)),
-            "term": np.zeros((B, K + 1), np.float32), "alpha": np.full((B, K + 1), 0.9, np.float32),
-            "step_mask": np.ones((B, K + 1), np.float32), "obs_mask": np.ones((B, K + 1), np.float32)}
+def batch(B: int, K: int, n_actions: int, rng) -> Batch:
+    return Batch(obs=rng.integers(0, 255, (B, K + 1, 4, 84, 84), dtype=np.uint8),
+                 act=rng.integers(0, n_actions, (B, K + 1)),
+                 rew=rng.choice([-1.0, 0.0, 1.0], (B, K + 1)).astype(np.float32),
+                 rtg=rng.normal(size=(B, K + 1)).astype(np.float32), timestep=rng.integers(0, 3000, (B, K + 1)),
+                 term=np.zeros((B, K + 1), np.float32), step_mask=np.ones((B, K + 1), np.float32))
 
 
 def main() -> None:

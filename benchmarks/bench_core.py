@@ -25,11 +25,11 @@ import torch
 
 from qdffdt_bench.algo.learner import QDFFDT
 from qdffdt_bench.algo.variants import variant_structure
-from qdffdt_bench.evaluate import candidate_values, select_candidates
+from qdffdt_bench.data.trajectories import Batch
 from qdffdt_bench.nn.encoders import VectorEncoder
 from qdffdt_bench.specs import resolve_spec
 
-SPEC = Path(__file__).resolve().parents[1] / "specs" / "toy.toml"
+SPEC = Path(__file__).resolve().parents[1] / "specs" / "toy.toml"  # benchmarks run from a checkout
 
 
 def spec_for(variant: str, K: int, batch: int, embed: int, precision: str, bellman: str = "nstep"):
@@ -42,19 +42,17 @@ def spec_for(variant: str, K: int, batch: int, embed: int, precision: str, bellm
     return resolve_spec(SPEC, "stitch", structure, "paper", over, {k: v for k, v in forced.items() if k != "model"})
 
 
-def batch_for(K: int, B: int, S: int, A: int, seed: int = 0) -> dict:
+def batch_for(K: int, B: int, S: int, A: int, seed: int = 0) -> Batch:
     g = np.random.default_rng(seed)
-    return {
-        "obs": g.normal(size=(B, K + 1, S)).astype(np.float32),
-        "act": g.uniform(-1, 1, size=(B, K + 1, A)).astype(np.float32),
-        "rew": g.normal(size=(B, K + 1)).astype(np.float32),
-        "rtg": g.normal(size=(B, K + 1)).astype(np.float32),
-        "timestep": g.integers(0, 1000, size=(B, K + 1)),
-        "term": np.zeros((B, K + 1), np.float32),
-        "alpha": g.uniform(0.3, 1.0, size=(B, K + 1)).astype(np.float32),
-        "step_mask": np.ones((B, K + 1), np.float32),
-        "obs_mask": np.ones((B, K + 1), np.float32),
-    }
+    return Batch(
+        obs=g.normal(size=(B, K + 1, S)).astype(np.float32),
+        act=g.uniform(-1, 1, size=(B, K + 1, A)).astype(np.float32),
+        rew=g.normal(size=(B, K + 1)).astype(np.float32),
+        rtg=g.normal(size=(B, K + 1)).astype(np.float32),
+        timestep=g.integers(0, 1000, size=(B, K + 1)),
+        term=np.zeros((B, K + 1), np.float32),
+        step_mask=np.ones((B, K + 1), np.float32),
+    )
 
 
 def timed(fn, n: int) -> float:
@@ -104,18 +102,19 @@ def main() -> None:
 
     # 2. one pass vs K prefix passes ------------------------------------------------------------------
     ln = learners[("qdffdt", "fp32")]
-    b = ln.to_tensors(batch)
+    b = batch.to(ln.device)
+    alpha = ln.alpha_hat(b.obs)
     nxt = slice(1, a.K + 1)
 
     @torch.no_grad()
     def one_pass():
-        ln.policy_target(b["obs"][:, nxt], b["rtg"][:, nxt], b["timestep"][:, nxt], b["alpha"][:, nxt])
+        ln.policy_target(b.obs[:, nxt], b.rtg[:, nxt], b.timestep[:, nxt], alpha[:, nxt])
 
     @torch.no_grad()
     def prefix_passes():
         for m in range(1, a.K + 1):
             sl = slice(1, m + 1)
-            ln.policy_target(b["obs"][:, sl], b["rtg"][:, sl], b["timestep"][:, sl], b["alpha"][:, sl])
+            ln.policy_target(b.obs[:, sl], b.rtg[:, sl], b.timestep[:, sl], alpha[:, sl])
 
     t1 = statistics.median(timed(one_pass, 3) for _ in range(a.rounds))
     tk = statistics.median(timed(prefix_passes, 1) for _ in range(a.rounds))
@@ -125,22 +124,17 @@ def main() -> None:
     # 3. inference ---------------------------------------------------------------------------------------
     print("\n3. inference ms per env-step (E parallel envs × m candidates in one forward, + min-Q scoring)")
     print("| E envs | m | ms per batched step | ms per env-step |\n|---|---|---|---|")
-    ln.policy.eval()
     for E in (1, 10):
         for m in (1, 10, 50):
-            obs = torch.randn(E * m, a.K, a.state)
-            rtg, ts = torch.randn(E * m, a.K), torch.randint(0, 1000, (E * m, a.K))
-            al = torch.rand(E * m, a.K)
+            obs = torch.randn(E, a.K, a.state)
+            rtg, ts = torch.randn(E, m, a.K), torch.randint(0, 1000, (E, a.K))
+            acts, length = torch.zeros(E, a.K, a.action), torch.full((E,), a.K)
 
-            @torch.no_grad()
-            def infer(obs=obs, rtg=rtg, ts=ts, al=al, E=E, m=m):
-                act = ln.policy(obs, rtg, ts, al)[:, -1]
-                q = candidate_values(ln, obs[:, -1], act).view(E, m) if m > 1 else None
-                select_candidates(act.view(E, m, -1), q)
+            def infer(obs=obs, rtg=rtg, ts=ts, acts=acts, length=length):
+                ln.act(obs, rtg, ts, acts, length)
 
             ms = statistics.median(timed(infer, 5) for _ in range(a.rounds))
             print(f"| {E} | {m} | {ms:.1f} | {ms / E:.2f} |")
-    ln.policy.train()
 
     # 4. bf16 numerics -----------------------------------------------------------------------------------
     f32, b16 = learners[("qdffdt", "fp32")], learners[("qdffdt", "bf16")]
@@ -150,8 +144,8 @@ def main() -> None:
         ln_.policy.eval()
         ln_.policy.zero_grad()
         with ln_.autocast():
-            out = ln_.policy(b["obs"][:, :-1], b["rtg"][:, :-1], b["timestep"][:, :-1], b["alpha"][:, :-1]).float()
-        ((out - b["act"][:, :-1]) ** 2).mean().backward()
+            out = ln_.policy(b.obs[:, :-1], b.rtg[:, :-1], b.timestep[:, :-1], alpha[:, :-1]).float()
+        ((out - b.act[:, :-1]) ** 2).mean().backward()
         outs.append(out.detach())
         grads.append(torch.cat([p.grad.flatten() for p in ln_.policy.parameters() if p.grad is not None]))
         ln_.policy.train()

@@ -1,7 +1,23 @@
 """qdffdt-bench: one QDFFDT core, its ablations, and domain plugins.
 
-Importing this package loads no plugins (DESIGN §5); the CLI and runner call
-:func:`qdffdt_bench.registry.load_plugins` when they need them.
+    from qdffdt_bench import train, load
+
+Importing this package loads no plugins and no torch (DESIGN §5): ``train`` and ``load`` are
+imported from :mod:`qdffdt_bench.api` on first use, and plugins are loaded by the registry when a
+suite is first asked for.
 """
 
+from __future__ import annotations
+
+from typing import Any
+
 __version__ = "0.1.0"
+__all__ = ["train", "load"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in __all__:
+        from . import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'qdffdt_bench' has no attribute {name!r}")

@@ -1,16 +1,21 @@
-"""The ``qdffdt-bench`` command line (Typer). Commands stay thin: parse, resolve, call the runner."""
+"""The ``qdffdt-bench`` command line (Typer). Commands stay thin: parse, then call :mod:`qdffdt_bench.api`.
+
+Plugins may add a command group of their own (``registry.commands``), mounted as
+``qdffdt-bench <plugin> ...`` by :func:`app_with_plugins` when the program starts; importing this
+module loads no plugin.
+"""
 
 from __future__ import annotations
 
 import shutil
 import sys
+from collections import defaultdict
 from pathlib import Path
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
-from . import runs
 from .algo.variants import VARIANTS, all_structures
 from .errors import BenchError, SpecError
 from .registry import default_registry
@@ -20,13 +25,12 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Train, evaluate and compare QDFFDT and its ablations on offline-RL suites.")
 spec_app = typer.Typer(no_args_is_help=True, help="Validate and show task specs.")
 app.add_typer(spec_app, name="spec")
-behavior_app = typer.Typer(no_args_is_help=True, help="Train behaviour policies and export their replay buffers.")
-app.add_typer(behavior_app, name="behavior")
 console = Console()
 err_console = Console(stderr=True)
 
 
-def _fail(exc: BenchError) -> None:
+def fail(exc: BenchError) -> None:
+    """Print a user-facing error (one line per problem) and exit with code 2."""
     for line in (exc.lines if isinstance(exc, SpecError) else [str(exc)]):
         err_console.print(f"[red]error:[/red] {line}", highlight=False, soft_wrap=True)
     raise typer.Exit(2)
@@ -36,22 +40,14 @@ def _suite(name: str):
     return default_registry().suite(name)
 
 
-def _resolve(suite, task, variant, preset, alpha_fixed=None, fusion=None, bellman=None, context=None,
-             sets=()):
+def _overrides(sets, fusion=None, bellman=None, context=None) -> dict:
+    """``--set`` items plus the named options, as one nested override dict."""
     overrides = parse_set(list(sets))
-    if fusion:
-        overrides.setdefault("model", {})["fusion"] = fusion
-    if context:
-        overrides.setdefault("model", {})["context_len"] = context
-    if bellman:
-        overrides.setdefault("train", {})["bellman"] = bellman
-    spec = suite.spec(task, variant, preset, overrides, alpha_fixed)
-    extra = {k: v for k, v in (("alpha", alpha_fixed), ("fusion", fusion), ("bellman", bellman),
-                               ("K", context)) if v is not None}
-    extra.update({s.partition("=")[0].split(".")[-1]: s.partition("=")[2] for s in sets})
-    if preset != "paper":
-        extra["preset"] = preset
-    return spec, runs.run_label(variant, extra)
+    for key, value in (("model.fusion", fusion), ("train.bellman", bellman), ("model.context_len", context)):
+        if value is not None:
+            section, _, field = key.partition(".")
+            overrides.setdefault(section, {})[field] = value
+    return overrides
 
 
 @app.command()
@@ -71,37 +67,55 @@ def run(
     collect: bool = typer.Option(True, help="Generate the dataset locally if no source exists."),
 ) -> None:
     """Train and evaluate VARIANT on every (task, seed); prints the scores (mean ± std over seeds)."""
-    from .runner import make_progress, resolve_device, train_one
+    from .api import train
     from .scores import mean_std
 
+    def line(s: dict) -> None:
+        console.print(f"{s['suite']}/{s['task']} {s['label']} seed {s['seed']}: score {s['final_score']:.1f} "
+                      f"(best during training {s['best_score_during_training']:.1f}, data {s['data_score_mean']:.1f})")
+
     try:
-        if device not in ("cpu", "cuda", "auto"):
-            raise BenchError(f"--device: expected cpu, cuda or auto (got {device!r})")
-        dev = resolve_device(device)
-        s = _suite(suite)
-        tasks = [task] if task else s.default_tasks()
-        specs = [(t, *_resolve(s, t, variant, preset, alpha_fixed, fusion, bellman, context, set_)) for t in tasks]
-        results = []
-        with make_progress(console) as progress:
-            for t, spec, label in specs:
-                finals = []
-                for seed in range(seeds or spec.seeds):
-                    d = runs.run_dir(out, suite, t, label, seed)
-                    summ = train_one(spec, s, default_registry(), d, seed, dev, progress, console, collect)
-                    finals.append(summ["final_score"])
-                    console.print(f"{suite}/{t} {label} seed {seed}: score {summ['final_score']:.1f} "
-                                  f"(best during training {summ['best_score_during_training']:.1f}, "
-                                  f"data {summ['data_score_mean']:.1f})")
-                results.append((t, label, spec.eval.score, *mean_std(finals), len(finals)))
+        summaries = train(suite, task, variant, seeds, preset, out, _overrides(set_, fusion, bellman, context),
+                          alpha_fixed=alpha_fixed, device=device, allow_collect=collect, console=console,
+                          on_result=line)
     except BenchError as exc:
-        _fail(exc)
+        fail(exc)
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for s in summaries:
+        groups[(s["task"], s["label"], s["metric"])].append(s)
     table = Table(title=f"{suite} — {variant}")
     for col in ("task", "variant", "metric", "final score (mean ± std)", "seeds"):
         table.add_column(col)
-    for t, label, metric, m, sd, n in results:
+    for (t, label, metric), ss in groups.items():
+        m, sd = mean_std([s["final_score"] for s in ss])
         name = "success rate %" if metric == "success" else "normalized score"
-        table.add_row(t, label, name, f"{m:.1f} ± {sd:.1f}", str(n))
+        table.add_row(t, label, name, f"{m:.1f} ± {sd:.1f}", str(len(ss)))
     console.print(table)
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    run_dir: Path = typer.Argument(..., help="A run directory (…/seed<k>) with a checkpoint."),
+    episodes: int | None = typer.Option(None, help="Episodes; default: the run's eval.episodes."),
+    seed: int = typer.Option(0, help="Seed of the evaluation envs and RTG candidates."),
+    video: Path | None = typer.Option(None, help="Write every episode as an MP4 into this directory."),
+    device: str = typer.Option("cpu", help="cpu | cuda | auto."),
+) -> None:
+    """Re-evaluate a finished or checkpointed run; prints its score (and writes videos with --video)."""
+    from .api import load
+    from .progress import make_progress
+
+    try:
+        agent = load(run_dir, device=device)
+        with make_progress(console) as progress:
+            res = agent.evaluate(episodes=episodes, seed=seed, video_dir=video, progress=progress)
+    except BenchError as exc:
+        fail(exc)
+    metric = "success rate %" if agent.spec.eval.score == "success" else "normalized score"
+    console.print(f"{run_dir}: {metric} {res['score_mean']:.1f} over {len(res['scores'])} episodes "
+                  f"(return {res['return_mean']:.2f})")
+    if video is not None:
+        console.print(f"videos: {video}")
 
 
 @app.command()
@@ -112,12 +126,12 @@ def collect(
 ) -> None:
     """Generate a suite's dataset(s) locally, as Minari datasets marked as local stand-ins."""
     from .data import minari_io
-    from .runner import make_progress
+    from .progress import make_progress
 
     try:
         s = _suite(suite)
         for t in [task] if task else s.tasks():
-            spec, _ = _resolve(s, t, "qdffdt", "paper")
+            spec = s.spec(t)
             did = spec.data.dataset_id
             if minari_io.exists_locally(did):
                 if not force:
@@ -129,47 +143,7 @@ def collect(
                           spec.data.collect_seed if seed is None else seed, progress)
             console.print(f"{did}: written to {minari_io.local_path(did)}")
     except BenchError as exc:
-        _fail(exc)
-
-
-def _behavior_suite(name: str, env: str):
-    s = _suite(name)
-    if env not in s.behavior_envs():
-        raise BenchError(f"suite '{name}': --env {env!r} is not one of {s.behavior_envs()}")
-    return s
-
-
-@behavior_app.command("train")
-def behavior_train(
-    suite: str = typer.Option(...), env: str = typer.Option(..., help="The suite's environment name, e.g. hopper."),
-    steps: int = typer.Option(1_000_000, help="Total environment steps (a re-run resumes and continues)."),
-    out: Path | None = typer.Option(None, help="Checkpoint directory; default: the suite's committed one."),
-    seed: int = typer.Option(0), every: int = typer.Option(25_000, help="Checkpoint (and evaluate) every N steps."),
-) -> None:
-    """Train (or resume) a behaviour policy, checkpointing along the way (hours on a CPU: run it in the background)."""
-    from .runner import make_progress
-
-    try:
-        s = _behavior_suite(suite, env)
-        with make_progress(console) as progress:
-            d = s.train_behavior(env, steps, out, seed, every, progress)
-        console.print(f"{d}: checkpoints and manifest.json")
-    except BenchError as exc:
-        _fail(exc)
-
-
-@behavior_app.command("export-replay")
-def behavior_export_replay(
-    suite: str = typer.Option(...), env: str = typer.Option(...),
-    upto: int = typer.Option(..., help="Number of transitions from the start of training (the medium checkpoint)."),
-    out: Path | None = typer.Option(None, help="The training run's directory; default: the suite's committed one."),
-) -> None:
-    """Write the first --upto transitions of a training run's replay buffer as a compact, library-free file."""
-    try:
-        s = _behavior_suite(suite, env)
-        console.print(f"written: {s.export_replay(env, upto, out)}")
-    except BenchError as exc:
-        _fail(exc)
+        fail(exc)
 
 
 @app.command()
@@ -185,11 +159,11 @@ def suites() -> None:
         for name in reg.suites.names():
             s = reg.suite(name)
             for t in s.tasks():
-                spec, _ = _resolve(s, t, "qdffdt", "paper")
+                spec = s.spec(t)
                 table.add_row(name, reg.suites.owner[name], t, spec.data.dataset_id, dataset_status(spec, s))
         console.print(table)
     except BenchError as exc:
-        _fail(exc)
+        fail(exc)
 
 
 @spec_app.command("validate")
@@ -221,9 +195,9 @@ def spec_show(
     import json
 
     try:
-        spec, _ = _resolve(_suite(suite), task, variant, preset, sets=set_)
+        spec = _suite(suite).spec(task, variant, preset, parse_set(list(set_)))
     except BenchError as exc:
-        _fail(exc)
+        fail(exc)
     sys.stdout.write(json.dumps(spec.model_dump(mode="json"), indent=2) + "\n")
 
 
@@ -233,12 +207,35 @@ def report(root: Path = typer.Argument(Path("runs"), help="A directory of runs."
     from .report import write_report
 
     if not root.exists():
-        _fail(BenchError(f"{root}: no such directory"))
+        fail(BenchError(f"{root}: no such directory"))
     md, plots = write_report(root)
     sys.stdout.write(md)
     for p in plots:
         console.print(f"plot: {p}")
 
 
+_mounted: set[str] = set()
+
+
+def app_with_plugins(registry=None) -> typer.Typer:
+    """``app`` with every plugin's command group mounted under the plugin's name (idempotent)."""
+    reg = registry or default_registry()
+    for name in reg.commands.names():
+        if name not in _mounted:
+            app.add_typer(reg.commands.get(name), name=name)
+            _mounted.add(name)
+    return app
+
+
+def main() -> None:
+    """The ``qdffdt-bench`` program: plugins' commands mounted, then the command line parsed."""
+    try:
+        cli = app_with_plugins()
+    except BenchError as exc:
+        err_console.print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
+        raise SystemExit(2) from None
+    cli()
+
+
 if __name__ == "__main__":
-    app()
+    main()

@@ -1,20 +1,25 @@
 """Rollouts with multi-candidate RTG inference (Algorithm 1, end; DESIGN §2.7).
 
 Each of E parallel environments (a gymnasium ``SyncVectorEnv``, same-step autoreset) carries M
-RTG candidates, each with its own RTG history, decremented by the reward each step. Every step
-runs the policy once on all E·M rows, scores each candidate's action with min_i Q'_i(s_t, ã^i),
-and acts with the argmax per environment. Variants without Q use the first target only (M = 1).
+RTG candidates, each with its own RTG history, decremented by the reward each step (in the
+units the agent trained on: ``Suite.reward_units``). Every step the learner's ``act`` runs the
+policy once on all E·M rows, scores each candidate's action with min_i Q'_i(s_t, ã^i) and acts with
+the argmax per environment. Variants without Q use the first target only (M = 1).
 
-Contexts are right-padded buffers of K positions, read at each row's last valid position — the
-same layout training uses, so the causal mask hides the padding.
+Contexts (:class:`Contexts`) are right-padded buffers of K positions, read at each row's last valid
+position — the same layout training uses, so the causal mask hides the padding. The same class
+serves a loaded run acting one step at a time (:class:`qdffdt_bench.api.Agent`).
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
 
+from .errors import BenchError
 from .scores import episode_scores
 
 
@@ -27,96 +32,152 @@ def candidate_rtgs(eval_spec, rtg_scale: float, m: int, gen: torch.Generator) ->
     return rows
 
 
-def candidate_values(learner, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """min_i Q'_i(s, ã) for each row (target critics, as in Algorithm 1)."""
-    if learner.discrete:
-        return learner.critic_target.min(obs).float().gather(-1, actions.unsqueeze(-1)).squeeze(-1)
-    return learner.critic_target.min(obs, actions).float()
+def n_candidates(spec) -> int:
+    """m of Algorithm 1 for this variant: the spec's for Q-augmented variants, else 1 (the first target)."""
+    return spec.eval.n_candidates if spec.variant.q_learning else 1
 
 
-def select_candidates(actions: torch.Tensor, q: torch.Tensor | None) -> torch.Tensor:
-    """a_t = argmax_i q[e, i] per environment e; the first candidate when there is no Q.
+class Contexts:
+    """Algorithm 1's inference state for E environments: right-padded K-step contexts of (normalised)
+    observations, timesteps and past actions, and M RTG histories (the candidates) per environment."""
 
-    Args: actions (E, M, ...), q (E, M) or None. Returns (E, ...).
-    """
-    best = torch.zeros(actions.shape[0], dtype=torch.long, device=actions.device) if q is None else q.argmax(1)
-    return actions[torch.arange(actions.shape[0], device=actions.device), best]
+    def __init__(self, learner, spec, n_envs: int, n_cand: int, obs_example: torch.Tensor,
+                 generator: torch.Generator):
+        E, M, K, dev = n_envs, n_cand, learner.K, learner.device
+        self.learner, self.spec, self.gen, self.K, self.M = learner, spec, generator, K, M
+        self.obs = torch.zeros((E, K, *obs_example.shape), dtype=obs_example.dtype, device=dev)
+        self.rtg = torch.zeros((E, M, K), device=dev)
+        self.timestep = torch.zeros((E, K), dtype=torch.long, device=dev)
+        self.actions = torch.zeros((E, K), dtype=torch.long, device=dev) if learner.discrete else \
+            torch.zeros((E, K, learner.action_dim), device=dev)
+        self.length = torch.ones(E, dtype=torch.long, device=dev)
+        self.t = torch.zeros(E, dtype=torch.long, device=dev)
+        self.rows = torch.arange(E, device=dev)
+
+    def start(self, i: int, obs: torch.Tensor) -> None:
+        """A new episode in environment ``i`` from its first (normalised) observation."""
+        for buf in (self.obs, self.rtg, self.timestep, self.actions):
+            buf[i].zero_()
+        self.obs[i, 0] = obs
+        self.rtg[i, :, 0] = candidate_rtgs(self.spec.eval, self.spec.data.rtg_scale, self.M, self.gen).to(obs.device)
+        self.length[i], self.t[i] = 1, 0
+
+    def act(self) -> torch.Tensor:
+        """(E, ...) actions for the current contexts (see ``QDFFDT.act``)."""
+        return self.learner.act(self.obs, self.rtg, self.timestep, self.actions, self.length,
+                                sample=self.spec.eval.sample_discrete, generator=self.gen)
+
+    def push(self, action: torch.Tensor, reward: np.ndarray, obs: torch.Tensor, ended: np.ndarray) -> None:
+        """After a step: environments that ended start anew from ``obs`` (same-step autoreset); the others
+        append (s_{t+1}, R̂ − r_t/rtg_scale, t + 1) and remember the action they took."""
+        for i in np.flatnonzero(ended):
+            self.start(int(i), obs[i])
+        live = torch.as_tensor(~ended, device=self.obs.device)
+        if not live.any():
+            return
+        K, rows, last = self.K, self.rows, self.length - 1
+        self.actions[rows[live], last[live]] = action[live].to(self.actions.dtype)
+        spent = torch.as_tensor(reward, dtype=torch.float32, device=self.obs.device)
+        new_rtg = self.rtg[rows, :, last] - spent[:, None] / self.spec.data.rtg_scale
+        slide = live & (self.length == K)
+        if slide.any():
+            for buf in (self.obs, self.timestep, self.actions):
+                buf[slide] = torch.roll(buf[slide], -1, 1)
+            self.rtg[slide] = torch.roll(self.rtg[slide], -1, 2)
+        self.length = torch.where(live & (self.length < K), self.length + 1, self.length)
+        self.t[live] += 1
+        r, j = rows[live], (self.length - 1)[live]
+        self.obs[r, j] = obs[live]
+        self.rtg[r, :, j] = new_rtg[live]
+        self.timestep[r, j] = self.t.clamp(max=self.spec.model.max_timestep)[live]
+        self.actions[r, j] = 0
 
 
-def make_vector_env(suite, spec, n_envs: int) -> gym.vector.VectorEnv:
-    def make():
-        return gym.wrappers.TimeLimit(suite.make_env(spec), spec.eval.horizon)
+class VideoRecorder(gym.Wrapper):
+    """Writes each of the first ``max_episodes`` episodes of one env as ``<dir>/<prefix>-episode<k>.mp4``.
 
-    return gym.vector.SyncVectorEnv([make] * n_envs, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    imageio (with imageio-ffmpeg's bundled ffmpeg) rather than gymnasium's RecordVideo: RecordVideo
+    needs moviepy and its dependencies for the same ffmpeg call; the final frame of each episode is
+    kept even under the vector env's same-step autoreset, because frames are taken inside ``step``."""
+
+    def __init__(self, env: gym.Env, out_dir: Path, prefix: str, max_episodes: int):
+        super().__init__(env)
+        self.out_dir, self.prefix, self.max_episodes = Path(out_dir), prefix, max_episodes
+        self.episode, self.frames = 0, []
+        self.fps = int(env.metadata.get("render_fps") or 30)
+
+    def reset(self, **kw):
+        out = self.env.reset(**kw)
+        self.frames = [self.env.render()] if self.episode < self.max_episodes else []
+        return out
+
+    def step(self, action):
+        out = self.env.step(action)
+        if self.episode < self.max_episodes:
+            self.frames.append(self.env.render())
+            if out[2] or out[3]:
+                self._write()
+        if out[2] or out[3]:
+            self.episode += 1
+        return out
+
+    def _write(self) -> None:
+        import imageio.v2 as imageio
+
+        from .runs import atomic_save
+
+        path = self.out_dir / f"{self.prefix}-episode{self.episode}.mp4"
+        atomic_save(path, lambda tmp: imageio.mimwrite(tmp, self.frames, fps=self.fps, format="FFMPEG"))
+        self.frames = []
+
+
+def make_vector_env(suite, spec, n_envs: int, video_dir: Path | None = None,
+                    quota: list[int] | None = None) -> gym.vector.VectorEnv:
+    def make(i: int):
+        def thunk():
+            if video_dir is None:
+                return gym.wrappers.TimeLimit(suite.make_env(spec), spec.eval.horizon)
+            try:
+                env = suite.make_env(spec, render_mode="rgb_array")
+            except TypeError as exc:
+                raise BenchError(f"suite '{spec.suite}' cannot record video: its make_env takes no render_mode "
+                                 f"({exc})") from exc
+            return VideoRecorder(gym.wrappers.TimeLimit(env, spec.eval.horizon), video_dir, f"env{i}", quota[i])
+        return thunk
+
+    return gym.vector.SyncVectorEnv([make(i) for i in range(n_envs)],
+                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
 @torch.no_grad()
-def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None = None, progress=None) -> dict:
-    """Run ``episodes`` episodes; returns per-episode returns, successes and scores."""
-    es, K, v = spec.eval, learner.K, spec.variant
+def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None = None, progress=None,
+             video_dir: Path | None = None) -> dict:
+    """Run ``episodes`` episodes; returns per-episode returns, successes and scores. ``video_dir``: also
+    write every episode there as an MP4 (needs the ``video`` extra)."""
+    es = spec.eval
     episodes = episodes or es.episodes
-    E = min(es.n_envs, episodes)
-    M = es.n_candidates if v.q_learning else 1
+    E, M = min(es.n_envs, episodes), n_candidates(spec)
     quota = np.array([episodes // E + (i < episodes % E) for i in range(E)])
-    dev, policy = learner.device, learner.policy
+    dev = learner.device
     gen = torch.Generator().manual_seed(seed)
-    was_training = policy.training
-    policy.eval()
-    env = make_vector_env(suite, spec, E)
+    env = make_vector_env(suite, spec, E, video_dir, quota.tolist())
     obs_np, _ = env.reset(seed=[seed * 1000 + i for i in range(E)])
 
     def norm(o):
         return torch.as_tensor(normalizer.apply(np.asarray(o)), device=dev)
 
     first = norm(obs_np)
-    obs_buf = torch.zeros((E, K, *first.shape[1:]), dtype=first.dtype, device=dev)
-    rtg_buf = torch.zeros((E, M, K), device=dev)
-    ts_buf = torch.zeros((E, K), dtype=torch.long, device=dev)
-    alpha_buf = torch.zeros((E, K), device=dev)
-    act_buf = torch.zeros((E, K), dtype=torch.long, device=dev) if learner.discrete else \
-        torch.zeros((E, K, policy.head.out_features), device=dev)
-    length = torch.ones(E, dtype=torch.long, device=dev)
-    t = np.zeros(E, dtype=np.int64)
+    ctx = Contexts(learner, spec, E, M, first[0], gen)
+    for i in range(E):
+        ctx.start(i, first[i])
     ep_ret = np.zeros(E)
     done = np.zeros(E, dtype=np.int64)
     returns: list[float] = []
     successes: list[bool] = []
-
-    def start(i: int, o: torch.Tensor) -> None:
-        obs_buf[i].zero_()
-        rtg_buf[i].zero_()
-        ts_buf[i].zero_()
-        alpha_buf[i].zero_()
-        act_buf[i].zero_()
-        obs_buf[i, 0] = o
-        rtg_buf[i, :, 0] = candidate_rtgs(es, spec.data.rtg_scale, M, gen).to(dev)
-        alpha_buf[i, 0] = learner.alpha_hat(o.unsqueeze(0))[0]
-        length[i], t[i], ep_ret[i] = 1, 0, 0.0
-
-    for i in range(E):
-        start(i, first[i])
     task = progress.add_task(f"eval {spec.suite}/{spec.task}", total=episodes, info="") if progress else None
-    rows = torch.arange(E * M, device=dev)
-    env_rows = torch.arange(E, device=dev)
     while (done < quota).any():
-        last = (length - 1).repeat_interleave(M)
-        out = policy(
-            obs_buf.repeat_interleave(M, 0), rtg_buf.reshape(E * M, K), ts_buf.repeat_interleave(M, 0),
-            alpha_buf.repeat_interleave(M, 0), act_buf.repeat_interleave(M, 0) if v.action_tokens else None,
-        )[rows, last].float()
-        s_now = obs_buf[env_rows, length - 1]
-        if learner.discrete:
-            if es.sample_discrete:
-                cand = torch.multinomial(torch.softmax(out, -1).cpu(), 1, generator=gen).squeeze(-1).to(dev)
-            else:
-                cand = out.argmax(-1)
-        else:
-            cand = out
-        q = candidate_values(learner, s_now.repeat_interleave(M, 0), cand).view(E, M) if M > 1 else None
-        action = select_candidates(cand.view(E, M, *cand.shape[1:]), q)
+        action = ctx.act()
         obs_np, rew, term, trunc, info = env.step(action.cpu().numpy())
-        new_obs = norm(obs_np)
-        alpha_new = learner.alpha_hat(new_obs)
         ended = term | trunc
         final_info = info.get("final_info", {})
         ep_ret += rew
@@ -128,30 +189,11 @@ def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None =
                 if task is not None:
                     progress.advance(task)
             done[i] += 1
-            start(i, new_obs[i])  # same-step autoreset: obs is the next episode's first
-        live = torch.as_tensor(~ended, device=dev)
-        if live.any():  # vectorised context update of the environments that go on
-            last = length - 1
-            act_buf[env_rows[live], last[live]] = action[live].to(act_buf.dtype)
-            spent = torch.as_tensor(suite.rtg_reward(spec, np.asarray(rew)), dtype=torch.float32, device=dev)
-            new_rtg = rtg_buf[env_rows, :, last] - spent[:, None] / spec.data.rtg_scale
-            slide = live & (length == K)
-            if slide.any():
-                for buf in (obs_buf, ts_buf, alpha_buf, act_buf):
-                    buf[slide] = torch.roll(buf[slide], -1, 1)
-                rtg_buf[slide] = torch.roll(rtg_buf[slide], -1, 2)
-            length = torch.where(live & (length < K), length + 1, length)
-            t[~ended] += 1
-            r, j = env_rows[live], (length - 1)[live]
-            obs_buf[r, j] = new_obs[live]
-            rtg_buf[r, :, j] = new_rtg[live]
-            ts_buf[r, j] = torch.as_tensor(np.minimum(t, spec.model.max_timestep), device=dev)[live]
-            alpha_buf[r, j] = alpha_new[live].to(alpha_buf.dtype)
-            act_buf[r, j] = 0
+            ep_ret[i] = 0.0
+        ctx.push(action, suite.reward_units(spec, np.asarray(rew)), norm(obs_np), ended)
     env.close()
     if task is not None:
         progress.remove_task(task)
-    policy.train(was_training)
     scores = episode_scores(returns, successes, es)
     return {
         "returns": [float(x) for x in returns],

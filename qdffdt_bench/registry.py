@@ -5,7 +5,8 @@ Plugins are Python entry points in the group ``qdffdt_bench.plugins``; each name
 :func:`load_plugins` runs them; nothing here runs on ``import qdffdt_bench``.
 
 Rules (DESIGN §5):
-- a plugin registers suites only under its own entry-point name (``toy`` or ``toy/...``), and
+- a plugin registers suites only under its own entry-point name (``toy`` or ``toy/...``), its
+  command group (a Typer app, mounted as ``qdffdt-bench <plugin> ...``) only as ``<plugin>``, and
   other components only as ``<plugin>/<name>``; built-ins (``vector``, ``nature_cnn``, ...) are
   registered by the core itself;
 - a duplicate name, a failing import or a failing ``register`` raises :class:`PluginError`
@@ -52,9 +53,11 @@ class Table(Generic[T]):
     def add(self, name: str, factory: T | str) -> None:
         owner = self._registry.current_plugin or "builtin"
         if owner != "builtin":
-            allowed = name.startswith(owner + "/") or (self.kind == "suite" and name == owner)
+            exact = self.kind in ("suite", "command")  # may take the plugin's own name
+            nested = self.kind != "command"  # may take '<plugin>/...'
+            allowed = (exact and name == owner) or (nested and name.startswith(owner + "/"))
             if not allowed:
-                form = f"'{owner}' or '{owner}/...'" if self.kind == "suite" else f"'{owner}/...'"
+                form = " or ".join(f for f, ok in ((f"'{owner}'", exact), (f"'{owner}/...'", nested)) if ok)
                 raise PluginError(f"plugin '{owner}' may only register {self.kind}s named {form}, not '{name}'")
         if name in self._items:
             raise PluginError(
@@ -93,6 +96,7 @@ class Registry:
         self.suites: Table[Callable[[], Any]] = Table(self, "suite")
         self.encoders: Table[Callable[..., Any]] = Table(self, "encoder")
         self.normalizers: Table[Callable[..., Any]] = Table(self, "normalizer")
+        self.commands: Table[Any] = Table(self, "command")  # plugin name -> typer.Typer
         self._suite_cache: dict[str, Any] = {}
         if builtins:
             self.encoders.add("vector", "qdffdt_bench.nn.encoders:VectorEncoder")

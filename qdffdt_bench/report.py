@@ -2,7 +2,8 @@
 
 ``report DIR`` finds every ``summary.json`` under DIR and renders, per (suite, task, label),
 mean ± std over seeds of the final score and of the best-during-training score (labelled as
-such), as Markdown and CSV, plus one learning-curve plot per (suite, task).
+such), as Markdown and CSV, plus one learning-curve plot per (suite, task). The per-run α̂
+histogram (alpha_hist.json / .png) is drawn here too.
 """
 
 from __future__ import annotations
@@ -64,13 +65,39 @@ def to_csv(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
-def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
-    """One PNG per (suite, task): mean eval score vs training step per variant (±std band)."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _png(fig, dpi: int) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    _pyplot().close(fig)
+    return buf.getvalue()
+
+
+def alpha_histogram(values: np.ndarray, title: str) -> tuple[dict, bytes]:
+    """α̂ over the dataset's states: (numbers for alpha_hist.json, the PNG's bytes)."""
+    counts, edges = np.histogram(values, bins=20, range=(0.0, 1.0))
+    q = np.quantile(values, [0.05, 0.25, 0.5, 0.75, 0.95])
+    stats = {"bin_edges": edges.tolist(), "counts": counts.tolist(), "mean": float(values.mean()),
+             "std": float(values.std()), "min": float(values.min()), "max": float(values.max()),
+             "quantiles": dict(zip(["q05", "q25", "q50", "q75", "q95"], q.tolist(), strict=True))}
+    fig, ax = _pyplot().subplots(figsize=(5, 3))
+    ax.bar(edges[:-1], counts, width=np.diff(edges), align="edge", edgecolor="black")
+    ax.set(xlabel="α̂(s) (weight of the sequence branch)", ylabel="dataset states", title=title)
+    fig.tight_layout()
+    return stats, _png(fig, 100)
+
+
+def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
+    """One PNG per (suite, task): mean eval score vs training step per variant (±std band)."""
+    plt = _pyplot()
     by_task: dict[tuple, dict[str, list[list[dict]]]] = defaultdict(lambda: defaultdict(list))
     metrics = {(s["suite"], s["task"]): s.get("metric", "normalized") for s in summaries}
     for s in summaries:
@@ -92,11 +119,8 @@ def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
         ax.set(xlabel="training step", ylabel=ylabel, title=f"{suite}/{task}: score vs training steps")
         ax.legend(fontsize=7)
         fig.tight_layout()
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=110)
-        plt.close(fig)
         path = Path(out_dir) / f"curves_{suite}_{task}.png"
-        runs.atomic_write_bytes(path, buf.getvalue())
+        runs.atomic_write_bytes(path, _png(fig, 110))
         paths.append(path)
     return paths
 

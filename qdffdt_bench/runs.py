@@ -1,8 +1,9 @@
-"""Run directories, atomic writes, provenance and checkpoints.
+"""Run directories (:class:`RunDir`), atomic writes, provenance and checkpoints.
 
     <out>/<suite>/<task>/<label>/seed<k>/
         spec.json          the resolved spec (every key)
-        provenance.json    git commit, spec hash, seed, dataset id and whether it is a local stand-in
+        provenance.json    git commit, spec hash, seed, dataset id and whether it is a local stand-in, and
+                           one record per session (start and every resume: commit, time, stage and step)
         metrics.jsonl      training metrics every train.log_every steps
         eval.jsonl         every evaluation: step, score, returns
         alpha_hist.json / alpha_hist.png   the distribution of α̂ over the dataset
@@ -93,10 +94,95 @@ def git_commit() -> str:
 
 
 def run_label(variant: str, extra: dict[str, Any]) -> str:
-    """Directory name of a variant with its options, e.g. ``qdffdt`` or ``qrc-transformer_lambda_bc=100``."""
+    """Directory name of a variant with its options, e.g. ``qdffdt`` or ``qrc-transformer_train.lambda_bc=100``.
+
+    Spec overrides keep their whole dotted key, so two keys with the same last segment never collide;
+    a label that still maps two different specs to one directory is caught by :class:`RunDir`'s spec
+    hash check."""
     parts = [variant] + [f"{k}={v}" for k, v in sorted(extra.items())]
     return "_".join(str(p).replace("/", "-").replace(" ", "") for p in parts)
 
 
 def run_dir(out: Path, suite: str, task: str, label: str, seed: int) -> Path:
     return Path(out) / suite / task / label / f"seed{seed}"
+
+
+class RunDir:
+    """Every file of one run (suite, task, variant, seed): resume, checkpoints, logs, summary, provenance.
+
+    A run directory belongs to one spec: opening it with another spec's hash is an error. It is *done*
+    once summary.json exists; otherwise a checkpoint, if any, is where a re-run resumes."""
+
+    SPEC, PROVENANCE, METRICS, EVAL = "spec.json", "provenance.json", "metrics.jsonl", "eval.jsonl"
+    CHECKPOINT, SUMMARY, ALPHA_HIST = "checkpoint.pt", "summary.json", "alpha_hist"
+
+    def __init__(self, path: Path, spec_hash: str | None = None):
+        self.path = Path(path)
+        if spec_hash is not None and self.provenance():
+            held = self.provenance().get("spec_hash")
+            if held != spec_hash:
+                from .errors import BenchError
+
+                raise BenchError(f"{self.path}: holds a run of a different spec (hash {held} vs {spec_hash}); "
+                                 "use another --out or delete it")
+
+    def file(self, name: str) -> Path:
+        return self.path / name
+
+    # ---------------------------------------------------------------- state
+    @property
+    def done(self) -> bool:
+        return self.file(self.SUMMARY).exists()
+
+    def summary(self) -> dict:
+        return json.loads(self.file(self.SUMMARY).read_text())
+
+    def provenance(self) -> dict:
+        p = self.file(self.PROVENANCE)
+        return json.loads(p.read_text()) if p.exists() else {}
+
+    def read_spec(self):
+        """The run's resolved spec (a TaskSpec; suite options are revalidated by the suite when used)."""
+        from .errors import BenchError
+        from .specs import TaskSpec
+
+        p = self.file(self.SPEC)
+        if not p.exists():
+            raise BenchError(f"{self.path}: not a run directory (no {self.SPEC})")
+        return TaskSpec.model_validate_json(p.read_text())
+
+    # ---------------------------------------------------------------- writing
+    def begin(self, spec, provenance: dict[str, Any], session: dict[str, Any]) -> None:
+        """Record the spec and this session: the first session writes ``provenance``; every later one
+        (a resume) appends its ``session`` record, so each commit that touched the run stays visible."""
+        write_json(self.file(self.SPEC), spec.model_dump(mode="json"))
+        prov = self.provenance() or dict(provenance, sessions=[])
+        prov.setdefault("sessions", []).append(session)
+        write_json(self.file(self.PROVENANCE), prov)
+
+    def save_checkpoint(self, state: dict) -> None:
+        save_checkpoint(self.file(self.CHECKPOINT), state)
+
+    def load_checkpoint(self) -> dict | None:
+        p = self.file(self.CHECKPOINT)
+        return load_checkpoint(p) if p.exists() else None
+
+    def append(self, name: str, rows: list[dict]) -> None:
+        """Append rows to a JSONL file atomically (rewritten whole: these files are small)."""
+        if rows:
+            write_jsonl(self.file(name), read_jsonl(self.file(name)) + rows)
+
+    def read(self, name: str) -> list[dict]:
+        return read_jsonl(self.file(name))
+
+    def truncate_logs(self, step: int) -> None:
+        """Drop log rows past ``step`` (the resumed checkpoint's): they will be produced again."""
+        for name in (self.METRICS, self.EVAL):
+            write_jsonl(self.file(name), [r for r in self.read(name) if r["step"] <= step])
+
+    def write_alpha_hist(self, stats: dict, png: bytes) -> None:
+        write_json(self.file(self.ALPHA_HIST + ".json"), stats)
+        atomic_write_bytes(self.file(self.ALPHA_HIST + ".png"), png)
+
+    def write_summary(self, summary: dict) -> None:
+        write_json(self.file(self.SUMMARY), summary)

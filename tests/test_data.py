@@ -46,18 +46,18 @@ def test_window_padding_and_masks():
     for _ in range(50):
         b = s.sample(32, rng)
         for i in range(32):
-            n_steps, n_obs = int(b["step_mask"][i].sum()), int(b["obs_mask"][i].sum())
-            assert b["step_mask"][i, :n_steps].all() and not b["step_mask"][i, n_steps:].any()  # a prefix
-            if n_steps < 5:  # the trajectory ends inside the window: its final observation follows
-                assert n_obs == n_steps + 1
-            assert (b["rew"][i, n_steps:] == 0).all() and (b["rtg"][i, n_obs:] == 0).all()
+            n_steps = int(b.step_mask[i].sum())
+            assert b.step_mask[i, :n_steps].all() and not b.step_mask[i, n_steps:].any()  # a prefix
+            n_obs = min(n_steps + 1, 5)  # the trajectory ends inside the window: its final observation follows
+            assert (b.rew[i, n_steps:] == 0).all() and (b.rtg[i, n_obs:] == 0).all()
+            assert (b.timestep[i, n_obs:] == 0).all() and (b.term[i, n_steps:] == 0).all()
             seen.add(n_steps)
     # t1 (2 steps) only ever gives windows of 1-2 valid steps; t2 gives full ones
     assert {1, 2, 5} <= seen
     # the final observation of t1 sits right after its last step
     b = s.sample(256, rng)
-    rows = np.flatnonzero((b["step_mask"].sum(1) == 2) & (b["timestep"][:, 0] == 0) & (b["obs"][:, 0, 0] == 0))
-    assert len(rows) and np.allclose(b["obs"][rows[0], 2], [4.0, 5.0])
+    rows = np.flatnonzero((b.step_mask.sum(1) == 2) & (b.timestep[:, 0] == 0) & (b.obs[:, 0, 0] == 0))
+    assert len(rows) and np.allclose(b.obs[rows[0], 2], [4.0, 5.0])
 
 
 def test_frame_stacking_at_sample_time():
@@ -76,16 +76,16 @@ def test_frame_stacking_at_sample_time():
     stacked = f.observations(np.array([0, 2, 3, 5, 7]))[:, :, 0, 0]
     assert stacked.tolist() == [[0, 0, 0, 0], [0, 0, 1, 2], [10, 10, 10, 10], [10, 10, 11, 12], [11, 12, 13, 14]]
     b = WindowSampler(f, 2).sample(64, np.random.default_rng(0))
-    assert b["obs"].shape == (64, 3, 4, 2, 2)
-    newest = b["obs"][:, :, -1, 0, 0]
-    assert (np.diff(b["obs"][:, :, :, 0, 0], axis=2) >= 0).all()  # stacks run forward in time
-    assert ((newest < 10) | (b["obs"][:, :, 0, 0, 0] >= 10)).all()  # never across trajectories
+    assert b.obs.shape == (64, 3, 4, 2, 2)
+    newest = b.obs[:, :, -1, 0, 0]
+    assert (np.diff(b.obs[:, :, :, 0, 0], axis=2) >= 0).all()  # stacks run forward in time
+    assert ((newest < 10) | (b.obs[:, :, 0, 0, 0] >= 10)).all()  # never across trajectories
 
 
 def test_trajectory_sampling_proportional_to_length():
     f = FlatData(small_dataset(), StandardNormalizer().fit(np.zeros((1, 2))), 1.0, 1.0)
     b = WindowSampler(f, 1).sample(20000, np.random.default_rng(1))
-    share = np.isin(b["timestep"][:, 0], [2, 3, 4]).mean()  # steps 2-4 exist only in t2 (5 of 7 steps)
+    share = np.isin(b.timestep[:, 0], [2, 3, 4]).mean()  # steps 2-4 exist only in t2 (5 of 7 steps)
     assert share == pytest.approx(3 / 7, abs=0.02)
 
 

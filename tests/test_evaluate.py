@@ -4,9 +4,9 @@ import numpy as np
 import torch
 
 from conftest import make_spec
-from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.algo.learner import QDFFDT, select_candidates
 from qdffdt_bench.data.normalizers import IdentityNormalizer
-from qdffdt_bench.evaluate import candidate_rtgs, candidate_values, evaluate, select_candidates
+from qdffdt_bench.evaluate import candidate_rtgs, evaluate
 from qdffdt_bench.nn.encoders import VectorEncoder
 
 
@@ -30,11 +30,11 @@ def test_candidates_scored_by_min_of_target_critics(toy):
     ln = QDFFDT(spec, (4,), 2, False, VectorEncoder)
     s, a = torch.randn(7, 4), torch.rand(7, 2)
     q1, q2 = ln.critic_target(s, a)
-    assert torch.equal(candidate_values(ln, s, a), torch.minimum(q1, q2))
+    assert torch.equal(ln.candidate_values(s, a), torch.minimum(q1, q2))
     ld = QDFFDT(spec, (4,), 3, True, VectorEncoder)
     acts = torch.tensor([0, 2, 1, 1, 0, 2, 2])
     q1, q2 = ld.critic_target(s)
-    assert torch.equal(candidate_values(ld, s, acts), torch.minimum(q1, q2).gather(1, acts[:, None])[:, 0])
+    assert torch.equal(ld.candidate_values(s, acts), torch.minimum(q1, q2).gather(1, acts[:, None])[:, 0])
 
 
 def test_batched_evaluation_matches_one_env_at_a_time(toy):

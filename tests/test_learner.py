@@ -6,7 +6,7 @@ import torch
 from conftest import make_spec
 from qdffdt_bench.algo.learner import QDFFDT
 from qdffdt_bench.data.normalizers import IdentityNormalizer
-from qdffdt_bench.data.trajectories import FlatData, WindowSampler
+from qdffdt_bench.data.trajectories import Batch, FlatData, WindowSampler
 from qdffdt_bench.nn.encoders import VectorEncoder
 
 OBS, ACT = 5, 2
@@ -25,47 +25,45 @@ def random_batch(K, B=4, seed=0, lengths=None):
     if lengths is not None:
         for i, n in enumerate(lengths):
             step_mask[i, n:] = 0
-    return {
-        "obs": g.normal(size=(B, K + 1, OBS)).astype(np.float32),
-        "act": g.uniform(-1, 1, size=(B, K + 1, ACT)).astype(np.float32),
-        "rew": (g.normal(size=(B, K + 1)) * step_mask).astype(np.float32),
-        "rtg": g.normal(size=(B, K + 1)).astype(np.float32),
-        "timestep": g.integers(0, 5, size=(B, K + 1)),
-        "term": np.zeros((B, K + 1), np.float32),
-        "alpha": g.uniform(0.3, 1, size=(B, K + 1)).astype(np.float32),
-        "step_mask": step_mask,
-        "obs_mask": np.ones((B, K + 1), np.float32),
-    }
+    return Batch(
+        obs=g.normal(size=(B, K + 1, OBS)).astype(np.float32),
+        act=g.uniform(-1, 1, size=(B, K + 1, ACT)).astype(np.float32),
+        rew=(g.normal(size=(B, K + 1)) * step_mask).astype(np.float32),
+        rtg=g.normal(size=(B, K + 1)).astype(np.float32),
+        timestep=g.integers(0, 5, size=(B, K + 1)),
+        term=np.zeros((B, K + 1), np.float32),
+        step_mask=step_mask,
+    )
 
 
 def test_one_step_target_in_one_pass_equals_prefix_passes(toy):
     ln = continuous_learner(toy, "1step")
     K = ln.K
-    b = ln.to_tensors(random_batch(K))
-    b["term"][:, 1] = 1.0
+    b = random_batch(K).to(ln.device)
+    b.term[:, 1] = 1.0
     y = ln.q_targets(b)
     with torch.no_grad():
         for m in range(K):
             sl = slice(1, m + 2)  # prefix of the shifted window up to m+1
-            a = ln.policy_target(b["obs"][:, sl], b["rtg"][:, sl], b["timestep"][:, sl], b["alpha"][:, sl])[:, -1]
-            q = ln.critic_target.min(b["obs"][:, m + 1], a)
-            expect = b["rew"][:, m] + 0.9 * (1 - b["term"][:, m]) * q
+            a = ln.policy_target(b.obs[:, sl], b.rtg[:, sl], b.timestep[:, sl], ln.alpha_hat(b.obs[:, sl]))[:, -1]
+            q = ln.critic_target.min(b.obs[:, m + 1], a)
+            expect = b.rew[:, m] + 0.9 * (1 - b.term[:, m]) * q
             assert torch.allclose(y[:, m], expect, atol=1e-5)
 
 
 def test_nstep_target_bootstraps_after_last_valid_step(toy):
     ln = continuous_learner(toy, "nstep")
     K = ln.K
-    b = ln.to_tensors(random_batch(K, B=2, lengths=[K + 1, 2]))  # row 1 ends after 2 steps
+    b = random_batch(K, B=2, lengths=[K + 1, 2]).to(ln.device)  # row 1 ends after 2 steps
     y = ln.q_targets(b)
     with torch.no_grad():
         for row, L in ((0, K), (1, 2)):
             sl = slice(1, L + 1)
-            a = ln.policy_target(b["obs"][row:row + 1, sl], b["rtg"][row:row + 1, sl],
-                                 b["timestep"][row:row + 1, sl], b["alpha"][row:row + 1, sl])[:, -1]
-            q = ln.critic_target.min(b["obs"][row:row + 1, L], a)[0]
+            obs = b.obs[row:row + 1, sl]
+            a = ln.policy_target(obs, b.rtg[row:row + 1, sl], b.timestep[row:row + 1, sl], ln.alpha_hat(obs))[:, -1]
+            q = ln.critic_target.min(b.obs[row:row + 1, L], a)[0]
             for m in range(L):
-                ret = sum(0.9 ** (j - m) * b["rew"][row, j] for j in range(m, L))
+                ret = sum(0.9 ** (j - m) * b.rew[row, j] for j in range(m, L))
                 assert torch.allclose(y[row, m], ret + 0.9 ** (L - m) * q, atol=1e-5)
             assert (y[row, L:] == 0).all()
 

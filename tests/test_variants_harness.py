@@ -11,9 +11,9 @@ from conftest import make_spec
 from qdffdt_bench.algo import losses
 from qdffdt_bench.algo.learner import QDFFDT
 from qdffdt_bench.algo.variants import VARIANTS
+from qdffdt_bench.api import train_one
 from qdffdt_bench.data.sources import load_dataset
 from qdffdt_bench.data.trajectories import FlatData, WindowSampler
-from qdffdt_bench.runner import train_one
 from qdffdt_bench.runs import read_jsonl
 
 SETS = {
@@ -35,13 +35,13 @@ def objective(policy, learner, b) -> float:
     """What stage 3 minimises, on batch ``b``: L_BC (Eq. 6), or λ·L_BC + L_Q (Eq. 8) with learner's critic."""
     K, spec = learner.K, learner.spec
     policy.eval()
-    pred = policy(b["obs"][:, :K], b["rtg"][:, :K], b["timestep"][:, :K], b["alpha"][:, :K],
-                  b["act"][:, :K] if spec.variant.action_tokens else None)
-    mask = b["step_mask"][:, :K]
-    bc = losses.bc_loss(pred, b["act"][:, :K], mask, True)
+    pred = policy(b.obs[:, :K], b.rtg[:, :K], b.timestep[:, :K], learner.alpha_hat(b.obs[:, :K]),
+                  b.act[:, :K] if spec.variant.action_tokens else None)
+    mask = b.step_mask[:, :K]
+    bc = losses.bc_loss(pred, b.act[:, :K], mask, True)
     if not spec.variant.q_learning:
         return bc.item()
-    q = losses.q_improvement(learner._value_of(learner.critic, b["obs"][:, :K], pred), mask)
+    q = losses.q_improvement(learner._value_of(learner.critic, b.obs[:, :K], pred), mask)
     return losses.policy_loss(bc, q, spec.train.lambda_bc).item()
 
 
@@ -72,8 +72,7 @@ def check_variant(toy, registry, tmp_path, variant, task, extra=()):
     trained.load_state_dict(torch.load(tmp_path / "checkpoint.pt", weights_only=False)["learner"])
     ds = load_dataset(spec, toy)
     flat = FlatData(ds, registry.normalizers.get(spec.data.obs_normalizer)(), spec.data.rtg_scale, 1.0)
-    flat.alpha = trained.alpha_hat(torch.as_tensor(flat.obs)).numpy()
-    batch = trained.to_tensors(WindowSampler(flat, trained.K).sample(256, np.random.default_rng(1)))
+    batch = WindowSampler(flat, trained.K).sample(256, np.random.default_rng(1)).to(trained.device)
     assert objective(trained.policy, trained, batch) < objective(fresh.policy, trained, batch) - 0.05
     assert ("critic_loss" in rows[0]) == VARIANTS[variant]["q_learning"]
     assert all(np.isfinite(r["policy_loss"]) for r in rows)

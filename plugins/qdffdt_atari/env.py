@@ -18,20 +18,20 @@ GAMES = {"pong": "Pong", "breakout": "Breakout", "qbert": "Qbert", "seaquest": "
 MAX_FRAMES = 108_000  # 30 minutes of play; 27k agent steps at frame skip 4
 
 
-def make_frames_env(game: str, sticky: float) -> gym.Env:
+def make_frames_env(game: str, sticky: float, render_mode: str | None = None) -> gym.Env:
     """Single 84×84 frames per agent step; ``sticky`` = ALE's repeat_action_probability."""
     import ale_py
 
     gym.register_envs(ale_py)
     env = gym.make(f"ALE/{GAMES[game]}-v5", frameskip=1, repeat_action_probability=sticky,
-                   max_num_frames_per_episode=MAX_FRAMES)
+                   max_num_frames_per_episode=MAX_FRAMES, render_mode=render_mode)
     return AtariPreprocessing(env, noop_max=30, frame_skip=4, screen_size=84, grayscale_obs=True,
                               terminal_on_life_loss=False)
 
 
-def make_eval_env(game: str, sticky: float = 0.0, stack: int = 4) -> gym.Env:
+def make_eval_env(game: str, sticky: float = 0.0, stack: int = 4, render_mode: str | None = None) -> gym.Env:
     """The agent's env: ``stack`` frames (4, 84, 84) uint8; sticky actions off, as DT evaluated."""
-    return FrameStackObservation(make_frames_env(game, sticky), stack, padding_type="reset")
+    return FrameStackObservation(make_frames_env(game, sticky, render_mode), stack, padding_type="reset")
 
 
 def ram(env: gym.Env):

@@ -8,9 +8,10 @@ step in a real Minari dataset, losslessly (no JPEG), and stacked 4-deep at sampl
 (``data.frame_stack = 4``): 84·84 B per step, ~706 MB per 100k steps (Minari's HDF5 writer does not
 compress). Users with DQN-Replay's Dopamine buffers set ``options.dqn_replay_dir`` (``dqn_replay.py``).
 
-Rewards: stored raw; clipped to [−1, 1] on load when ``options.clip_rewards`` (DQN-Replay's, and so
-DT's, reward units). At evaluation the RTG is decremented by the clipped reward too, while the
-score is the raw game score, gamer-normalised: 100·(score − random)/(gamer − random).
+Rewards: stored raw; with ``options.clip_rewards`` the agent's reward units (``reward_units``) are
+clipped to [−1, 1] (DQN-Replay's, and so DT's): the core applies them to the loaded data and to the
+RTG decrement at evaluation alike, while the score is the raw game score, gamer-normalised:
+100·(score − random)/(gamer − random).
 """
 
 from __future__ import annotations
@@ -24,14 +25,13 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.rollouts import record_episodes
-from qdffdt_bench.data.trajectories import Dataset, Trajectory
+from qdffdt_bench.data.sources import Source
+from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_bench.resources import spec_path
 from qdffdt_bench.suite import Suite
 
 from .env import GAMES, make_eval_env, make_frames_env, ram
 from .players import PLAYERS, EpsilonPlayer
-
-ROOT = Path(__file__).resolve().parents[2]
-SPEC = ROOT / "specs" / "atari.toml"
 
 
 class AtariOptions(BaseModel):
@@ -59,33 +59,26 @@ def epsilon_at(epsilon: float | tuple[float, float], step: int, steps: int) -> f
 
 class AtariSuite(Suite):
     name = "atari"
-    spec_path = SPEC
     options_model = AtariOptions
-    description = "ALE Pong/Breakout/Qbert/Seaquest from pixels; RAM-scripted players (local stand-ins for DQN-Replay)"
 
-    def make_env(self, spec) -> gym.Env:
+    def __init__(self) -> None:
+        self.spec_path = spec_path("atari")
+
+    def make_env(self, spec, render_mode=None) -> gym.Env:
         o = self.options(spec)
-        return make_eval_env(o.game, o.eval_sticky, spec.data.frame_stack)
+        return make_eval_env(o.game, o.eval_sticky, spec.data.frame_stack, render_mode)
 
-    def rtg_reward(self, spec, reward: np.ndarray) -> np.ndarray:
+    def reward_units(self, spec, reward: np.ndarray) -> np.ndarray:
         return np.clip(reward, -1, 1) if self.options(spec).clip_rewards else reward
 
-    def postprocess(self, spec, dataset: Dataset) -> Dataset:
-        if not self.options(spec).clip_rewards:
-            return dataset
-        trajs = [Trajectory(t.observations, t.actions, np.clip(t.rewards, -1, 1).astype(np.float32), t.terminated)
-                 for t in dataset.trajectories]
-        return Dataset(trajs, dataset.discrete, dataset.action_dim, dataset.info)
-
-    def external_source(self, spec):
+    def sources(self, spec, obs_transform) -> list[Source]:
+        """DQN-Replay's Dopamine logs in ``options.dqn_replay_dir`` (when set)."""
         o = self.options(spec)
         if not o.dqn_replay_dir:
-            return None
+            return []
         from .dqn_replay import has_replay, read_dqn_replay
 
         d = Path(o.dqn_replay_dir).expanduser()
-        if not has_replay(d, o.dqn_replay_checkpoints):
-            return None
 
         def load():
             env = make_frames_env(o.game, 0.0)  # for its action count only: the logs do not record it
@@ -93,7 +86,7 @@ class AtariSuite(Suite):
             env.close()
             return read_dqn_replay(d, o.dqn_replay_checkpoints, n_actions)
 
-        return "dqn-replay", load
+        return [Source("dqn-replay", lambda: has_replay(d, o.dqn_replay_checkpoints), load)]
 
     def play(self, spec, steps: int, seed: int, progress=None) -> list[Trajectory]:
         """``steps`` agent steps of the ε-player on the collection env, as single-frame trajectories

@@ -1,6 +1,7 @@
 """The Maze2D suite (PointMaze umaze / medium / large) as a qdffdt-bench plugin.
 
-``planner`` (grid BFS + waypoint PD controller) is shared with the antmaze suite.
+``planner`` (grid BFS + waypoint PD controller) drives the behaviour data; it knows only the maze
+grid, so other maze suites can reuse it.
 """
 
 from __future__ import annotations

@@ -17,7 +17,6 @@
 from __future__ import annotations
 
 import copy
-from pathlib import Path
 from typing import Literal
 
 import gymnasium as gym
@@ -26,12 +25,11 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_bench.resources import spec_path
 from qdffdt_bench.scores import normalized_score
 from qdffdt_bench.suite import Suite
 
 from .planner import WaypointController
-
-SPEC = Path(__file__).resolve().parents[2] / "specs" / "maze2d.toml"
 
 
 class MazeOptions(BaseModel):
@@ -91,13 +89,12 @@ class FixedGoalEnv(gym.Wrapper):
 
 class Maze2DSuite(Suite):
     name = "maze2d"
-    spec_path = SPEC
     options_model = MazeOptions
-    description = "PointMaze umaze/medium/large with D4RL's fixed goals (locally generated stand-in data)"
 
     def __init__(self) -> None:
         import gymnasium_robotics
 
+        self.spec_path = spec_path("maze2d")
         gym.register_envs(gymnasium_robotics)
         self._behavior: dict[tuple, dict] = {}
         self._goal_xy: dict[tuple, np.ndarray] = {}
@@ -115,10 +112,10 @@ class Maze2DSuite(Suite):
         m[r][c] = "G"
         return m
 
-    def raw_eval_env(self, spec) -> gym.Env:
+    def raw_eval_env(self, spec, render_mode: str | None = None) -> gym.Env:
         o = self.options(spec)
         return gym.make(o.env_id, maze_map=self.eval_map(o), continuing_task=True, reset_target=False,
-                        max_episode_steps=spec.eval.horizon)
+                        max_episode_steps=spec.eval.horizon, render_mode=render_mode)
 
     def goal_xy(self, spec) -> np.ndarray:
         """Centre of the evaluation goal cell (cached: building a maze model costs ~80 ms)."""
@@ -130,8 +127,8 @@ class Maze2DSuite(Suite):
             env.close()
         return self._goal_xy[key]
 
-    def make_env(self, spec) -> gym.Env:
-        return FixedGoalEnv(self.raw_eval_env(spec), self.goal_xy(spec), self.options(spec).goal_radius)
+    def make_env(self, spec, render_mode=None) -> gym.Env:
+        return FixedGoalEnv(self.raw_eval_env(spec, render_mode), self.goal_xy(spec), self.options(spec).goal_radius)
 
     def obs_transform(self, spec):
         # Minari stores the dict observation; D4RL HDF5 files hold the flat 4-d one in D4RL's frame

@@ -1,5 +1,6 @@
-"""MuJoCo locomotion (issue 4, in progress): SAC behaviour policies trained by us (``behavior``), an
-SB3-free loader of the committed actors (``policy``) and the suite (``suite``).
+"""MuJoCo locomotion: SAC behaviour policies trained by us (``behavior``), an SB3-free loader of the
+committed actors (``policy``), the suite (``suite``) and its own commands (``commands``:
+``qdffdt-bench mujoco behavior train | export-replay``).
 """
 
 from __future__ import annotations
@@ -7,3 +8,4 @@ from __future__ import annotations
 
 def register(registry) -> None:
     registry.suites.add("mujoco", "qdffdt_mujoco.suite:MujocoSuite")
+    registry.commands.add("mujoco", "qdffdt_mujoco.commands:app")

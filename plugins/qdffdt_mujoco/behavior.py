@@ -1,7 +1,7 @@
 """Behaviour policies for the MuJoCo suite: SAC (stable-baselines3) trained by us, with checkpoints.
 
-    qdffdt-bench behavior train --suite mujoco --env hopper          # = python -m qdffdt_mujoco.behavior ...
-    qdffdt-bench behavior export-replay --suite mujoco --env hopper --upto 300000
+    qdffdt-bench mujoco behavior train --env hopper          # = python -m qdffdt_mujoco.behavior ...
+    qdffdt-bench mujoco behavior export-replay --env hopper --upto 300000
 
 Every ``--every`` steps the run saves the SB3 model and replay buffer (``last.zip``,
 ``replay.pkl``: for resuming, not for committing), evaluates the deterministic policy for 10
@@ -57,7 +57,7 @@ def train(env: str, steps: int, out: Path, every: int = 25_000, seed: int = 0, p
     manifest_path = out / "manifest.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {
         "env": env_id, "algorithm": "SAC (stable-baselines3, default hyperparameters)", "seed": seed,
-        "command": f"qdffdt-bench behavior train --suite mujoco --env {env} --steps {steps} --out {out}",
+        "command": f"qdffdt-bench mujoco behavior train --env {env} --steps {steps} --out {out}",
         "d4rl_ref": REF[env], "checkpoints": [],
         "note": "locally trained stand-ins for D4RL's behaviour policies, not D4RL's"}
     train_env = gym.make(env_id)

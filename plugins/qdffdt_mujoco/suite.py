@@ -1,13 +1,14 @@
 """MuJoCo locomotion (HalfCheetah / Hopper / Walker2d-v5) with locally generated D4RL-style data.
 
-Behaviour policies are SAC actors we trained (``behavior.py``) and
-committed under ``behavior/mujoco/<env>/`` with a manifest of their checkpoint scores:
+Behaviour policies are SAC actors we trained (``behavior.py``, run by ``qdffdt-bench mujoco behavior
+train``, see ``commands.py``) and committed under ``behavior/mujoco/<env>/`` with a manifest of their
+checkpoint scores:
 - ``medium``: the committed checkpoint whose normalised score is closest to
   ``options.medium_normalized`` (one third of D4RL's expert reference);
 - ``expert``: the best committed checkpoint;
 - ``medium-expert``: medium data followed by expert data, as in D4RL;
 - ``medium-replay``: SAC's replay buffer up to the medium checkpoint (``replay_<steps>.npz``,
-  exported by ``qdffdt-bench behavior export-replay``), as in D4RL: not rollouts at all.
+  exported by ``qdffdt-bench mujoco behavior export-replay``), as in D4RL: not rollouts at all.
 medium/expert data are rollouts of the *stochastic* actor (as Minari's generation scripts used
 SB3's ``predict``), full episodes with resets, written as Minari datasets marked as stand-ins.
 """
@@ -26,13 +27,16 @@ from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.rollouts import record_episodes
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
+from qdffdt_bench.resources import resource, spec_path
 from qdffdt_bench.suite import Suite
 
 from .behavior import ENVS, load_replay
 from .policy import SACActor
 
-ROOT = Path(__file__).resolve().parents[2]
-SPEC = ROOT / "specs" / "mujoco.toml"
+
+def policy_dir(base: str, env: str) -> Path:
+    """``<base>/<env>`` under the data root (``qdffdt_bench.resources``): the committed actors of ``env``."""
+    return resource(base) / env
 
 
 class MujocoOptions(BaseModel):
@@ -40,63 +44,30 @@ class MujocoOptions(BaseModel):
     env: Literal["halfcheetah", "hopper", "walker2d"]
     quality: Literal["medium", "expert", "medium-expert", "medium-replay"]
     policy_dir: str
-    """Directory (relative to the repository) of the committed actors and their manifest."""
+    """Directory (relative to the data root: the repository, or ``$QDFFDT_BENCH_HOME``) of the committed
+    actors and their manifests, one sub-directory per env."""
     medium_normalized: float = Field(gt=0)
     """Target normalised score of the "medium" checkpoint (D4RL: about a third of expert)."""
 
 
 class MujocoSuite(Suite):
     name = "mujoco"
-    spec_path = SPEC
     options_model = MujocoOptions
-    description = "HalfCheetah/Hopper/Walker2d-v5 with our SAC behaviour policies (local stand-ins for D4RL)"
 
-    def behavior_envs(self) -> list[str]:
-        return sorted(ENVS)
+    def __init__(self) -> None:
+        self.spec_path = spec_path("mujoco")
 
-    def _policy_dir(self, env: str, out: Path | None) -> Path:
-        if out is not None:
-            return out
-        from qdffdt_bench.specs import load_suite_file
-
-        return ROOT / load_suite_file(SPEC).defaults["options"]["policy_dir"] / env
-
-    def train_behavior(self, env: str, steps: int, out: Path | None, seed: int, every: int = 25_000,
-                       progress=None) -> Path:
-        try:
-            import stable_baselines3  # noqa: F401
-
-            from .behavior import train
-        except ImportError as exc:
-            raise DatasetError("training behaviour policies needs stable-baselines3: "
-                               "pip install -e '.[behavior]'") from exc
-        d = self._policy_dir(env, out)
-        train(env, steps, d, every=every, seed=seed, progress=progress)
-        return d
-
-    def export_replay(self, env: str, upto: int, out: Path | None) -> Path:
-        from .behavior import export_replay
-
-        d = self._policy_dir(env, out)
-        if not (d / "replay.pkl").exists():
-            raise DatasetError(f"{d / 'replay.pkl'}: no replay buffer; it is written by `qdffdt-bench behavior train` "
-                               "(and not committed)")
-        try:
-            return export_replay(d, upto)
-        except ValueError as exc:
-            raise DatasetError(str(exc)) from exc
-
-    def make_env(self, spec) -> gym.Env:
-        return gym.make(ENVS[self.options(spec).env])
+    def make_env(self, spec, render_mode=None) -> gym.Env:
+        return gym.make(ENVS[self.options(spec).env], render_mode=render_mode)
 
     def checkpoints(self, spec) -> tuple[dict, list[dict]]:
         """The manifest and its checkpoints whose policy file is committed."""
         o = self.options(spec)
-        d = ROOT / o.policy_dir / o.env
+        d = policy_dir(o.policy_dir, o.env)
         if not (d / "manifest.json").exists():
             raise DatasetError(
                 f"no behaviour policy for {o.env}: {d / 'manifest.json'} is missing; train one with "
-                f"`qdffdt-bench behavior train --suite mujoco --env {o.env}`")
+                f"`qdffdt-bench mujoco behavior train --env {o.env}`")
         manifest = json.loads((d / "manifest.json").read_text())
         have = [c for c in manifest["checkpoints"] if (d / f"policy_{c['steps']}.pt").exists()]
         if not have:
@@ -113,7 +84,7 @@ class MujocoSuite(Suite):
     def rollouts(self, spec, which: str, steps: int, seed: int, progress=None) -> tuple[list[Trajectory], dict]:
         o = self.options(spec)
         ck = self.pick(spec, which)
-        actor = SACActor.load(ROOT / o.policy_dir / o.env / f"policy_{ck['steps']}.pt")
+        actor = SACActor.load(policy_dir(o.policy_dir, o.env) / f"policy_{ck['steps']}.pt")
         rng = np.random.default_rng(seed)
         trajs = record_episodes(self.make_env(spec), lambda obs, _: actor.act(obs, deterministic=False, rng=rng),
                                 steps, seed, obs_dtype=np.float32, act_dtype=np.float32, progress=progress,
@@ -124,11 +95,11 @@ class MujocoSuite(Suite):
         """The first ``steps`` transitions (at most) of SAC's buffer up to the medium checkpoint."""
         o = self.options(spec)
         ck = self.pick(spec, "medium")
-        path = ROOT / o.policy_dir / o.env / f"replay_{ck['steps']}.npz"
+        path = policy_dir(o.policy_dir, o.env) / f"replay_{ck['steps']}.npz"
         if not path.exists():
             raise DatasetError(
                 f"no replay buffer for {o.env}-medium-replay: {path} is missing; export it from a training run with "
-                f"`qdffdt-bench behavior export-replay --suite mujoco --env {o.env} --upto {ck['steps']}`")
+                f"`qdffdt-bench mujoco behavior export-replay --env {o.env} --upto {ck['steps']}`")
         trajs, n = [], 0
         for obs, act, rew, term in load_replay(path):
             if n >= steps:

@@ -6,7 +6,8 @@ Rewards (spec options): C→D = reward_cd, D→E = reward_de, D→K = reward_dk,
 ``info["success"]`` is True when the episode ends at E via B (the stitched path A-B-C-D-E).
 
 ``observation="image"`` renders each state as a 4×84×84 uint8 stack (a 12-px square at a
-state-dependent place), so the same MDP exercises the ``nature_cnn`` encoder.
+state-dependent place), so the same MDP exercises the ``nature_cnn`` encoder. ``render_mode=
+"rgb_array"`` draws that frame as a 336×336 RGB picture (for ``qdffdt-bench evaluate --video``).
 """
 
 from __future__ import annotations
@@ -39,12 +40,15 @@ def frame(state: str) -> np.ndarray:
 
 
 class StitchToyEnv(gym.Env):
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
     def __init__(self, reward_cd: float = 10.0, reward_de: float = 10.0, reward_dk: float = 1.0,
-                 observation: str = "onehot"):
+                 observation: str = "onehot", render_mode: str | None = None):
         if observation not in ("onehot", "image"):
             raise ValueError(f"observation must be 'onehot' or 'image' (got {observation!r})")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array' (got {render_mode!r})")
+        self.render_mode = render_mode
         self.render_obs = frame if observation == "image" else one_hot
         self.observation_space = (
             spaces.Box(0, 255, shape=(4, 84, 84), dtype=np.uint8) if observation == "image"
@@ -69,3 +73,9 @@ class StitchToyEnv(gym.Env):
         done = nxt in TERMINAL
         info = {"success": self.path == "ABCDE"} if done else {}
         return self.render_obs(nxt), reward, done, False, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        gray = frame(self.path[-1])[0].repeat(4, 0).repeat(4, 1)  # 336×336
+        return np.stack([gray, gray // 2, gray // 4], axis=-1)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Literal
 
 import gymnasium as gym
@@ -11,12 +10,12 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_bench.resources import spec_path
 from qdffdt_bench.suite import Suite
 
 from .env import DOWN, NEXT, UP, StitchToyEnv
 
 ENV_ID = "qdffdt_toy/StitchToy-v0"
-SPEC = Path(__file__).resolve().parents[2] / "specs" / "toy.toml"
 
 
 class ToyOptions(BaseModel):
@@ -59,16 +58,15 @@ def dataset_trajectories(opts: ToyOptions, rng: np.random.Generator) -> list[Tra
 
 class ToySuite(Suite):
     name = "toy"
-    spec_path = SPEC
     options_model = ToyOptions
-    description = "The stitching toy of §2 / Table 1 (success rate of A-B-C-D-E)"
 
     def __init__(self) -> None:
+        self.spec_path = spec_path("toy")
         _register_env()
 
-    def make_env(self, spec) -> gym.Env:
+    def make_env(self, spec, render_mode=None) -> gym.Env:
         o = self.options(spec)
-        return StitchToyEnv(o.reward_cd, o.reward_de, o.reward_dk, o.observation)
+        return StitchToyEnv(o.reward_cd, o.reward_de, o.reward_dk, o.observation, render_mode=render_mode)
 
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
         """The two trajectories of Fig. 2, ``options.copies`` each (``steps`` is unused: the toy's

@@ -1,10 +1,13 @@
-"""The QDFFDT learner: networks, optimisers and one update of each stage (the *how*).
+"""The QDFFDT learner: networks, optimisers, one update of each stage and inference (the *how*).
 
 Algorithm 1, App. A.1. Stage 1 fits V (Eq. 2), stage 2 fits α (Eq. 3) against the frozen V; both
-are then frozen and α̂ is looked up per dataset state. Stage 3, per step: the twin critics on the
-n-step or 1-step target (Eq. 7), then the policy on λ·BC − Q/mean|Q| (Eq. 8), then Polyak
-averaging of the target policy and target critics. The trainer (:mod:`qdffdt_bench.runner`)
-decides when each runs.
+are then frozen. Stage 3, per step: the twin critics on the n-step or 1-step target (Eq. 7), then
+the policy on λ·BC − Q/mean|Q| (Eq. 8), then Polyak averaging of the target policy and target
+critics. :meth:`QDFFDT.act` is Algorithm 1's inference step over E envs × M RTG candidates. The
+trainer (:mod:`qdffdt_bench.trainer`) decides when each runs.
+
+α̂ has one owner, :meth:`QDFFDT.alpha_hat`: the frozen alpha network (or the variant's constant)
+applied to the observations of a batch in training and of the context at evaluation.
 
 Choices the paper leaves open, and deviations (also in docs/method.md):
 - the target policy runs in eval mode (no dropout) so the bootstrap action is deterministic
@@ -25,6 +28,7 @@ import math
 import torch
 import torch.nn.functional as F
 
+from ..data.trajectories import Batch, StateBatch
 from ..nn.policy import Policy
 from ..nn.value import AlphaNetwork, TwinCritic, VNetwork
 from . import losses
@@ -60,7 +64,11 @@ def frozen(module: torch.nn.Module):
 class QDFFDT:
     def __init__(self, spec, obs_shape, action_dim: int, discrete: bool, encoder_factory, device="cpu",
                  action_low=None, action_high=None):
-        self.spec, self.device, self.discrete = spec, torch.device(device), discrete
+        self.spec, self.device, self.discrete, self.action_dim = spec, torch.device(device), discrete, action_dim
+        # what a checkpoint needs besides the spec to rebuild this learner (see load())
+        self.init_args = {"obs_shape": list(obs_shape), "action_dim": action_dim, "discrete": discrete,
+                          "action_low": None if action_low is None else [float(x) for x in action_low],
+                          "action_high": None if action_high is None else [float(x) for x in action_high]}
         m, v, tr = spec.model, spec.variant, spec.train
         self.K = m.context_len
         self.autocast_dtype = torch.bfloat16 if tr.precision == "bf16" else None
@@ -102,12 +110,10 @@ class QDFFDT:
             return contextlib.nullcontext()
         return torch.autocast(self.device.type, dtype=self.autocast_dtype)
 
-    def to_tensors(self, batch: dict) -> dict[str, torch.Tensor]:
-        return {k: torch.as_tensor(x, device=self.device) for k, x in batch.items()}
-
     @torch.no_grad()
     def alpha_hat(self, obs: torch.Tensor) -> torch.Tensor:
-        """α̂(s) for a batch of (normalised) observations: learned (frozen) or the variant's constant."""
+        """α̂(s) = α_min + (1 − α_min)·α_ω(s) (Eq. 3, frozen after stage 2) or the variant's constant, for
+        (normalised) observations of any leading shape; fp32, outside autocast."""
         v = self.spec.variant
         if v.alpha == "learned":
             return losses.alpha_hat(self.alphanet(obs), self.spec.value.alpha_min)
@@ -122,41 +128,41 @@ class QDFFDT:
         return norm
 
     # ------------------------------------------------------------------ stages 1-2
-    def update_v(self, batch: dict) -> float:
-        b = self.to_tensors(batch)
+    def update_v(self, batch: StateBatch) -> float:
+        b = batch.to(self.device)
         with self.autocast():
-            u = b["rtg"] - self.vnet(b["obs"]).float()
+            u = b.rtg - self.vnet(b.obs).float()
             loss = losses.expectile_loss(u, self.spec.value.sigma)
         self._step(self.v_opt, loss, self.vnet.parameters(), None)
         return loss.item()
 
-    def update_alpha(self, batch: dict) -> float:
-        b = self.to_tensors(batch)
+    def update_alpha(self, batch: StateBatch) -> float:
+        b = batch.to(self.device)
         with self.autocast():
             with torch.no_grad():
-                v = self.vnet(b["obs"]).float()
-            loss = losses.alpha_loss(self.alphanet(b["obs"]).float(), v, b["rtg"], self.spec.value.temperature)
+                v = self.vnet(b.obs).float()
+            loss = losses.alpha_loss(self.alphanet(b.obs).float(), v, b.rtg, self.spec.value.temperature)
         self._step(self.alpha_opt, loss, self.alphanet.parameters(), None)
         return loss.item()
 
     # ------------------------------------------------------------------ stage 3
-    def q_targets(self, b: dict) -> torch.Tensor:
-        """Eq. 7 targets for the K window positions; one target-policy forward of the shifted window."""
+    def q_targets(self, b: Batch, alpha: torch.Tensor | None = None) -> torch.Tensor:
+        """Eq. 7 targets for the K window positions; one target-policy forward of the shifted window.
+        ``alpha``: α̂ of the window's K+1 observations (computed here when not given)."""
         K, tr = self.K, self.spec.train
         nxt = slice(1, K + 1)
+        alpha = self.alpha_hat(b.obs) if alpha is None else alpha
         with torch.no_grad(), self.autocast():
-            out_next = self.policy_target(b["obs"][:, nxt], b["rtg"][:, nxt], b["timestep"][:, nxt],
-                                          b["alpha"][:, nxt]).float()
+            out_next = self.policy_target(b.obs[:, nxt], b.rtg[:, nxt], b.timestep[:, nxt], alpha[:, nxt]).float()
             if tr.bellman == "nstep":
-                L = b["step_mask"][:, :K].sum(1).long().clamp_min(1)
+                L = b.step_mask[:, :K].sum(1).long().clamp_min(1)
                 bi = torch.arange(L.shape[0], device=L.device)
-                s_boot, a_boot = b["obs"][bi, L], out_next[bi, L - 1]
+                s_boot, a_boot = b.obs[bi, L], out_next[bi, L - 1]
                 q_boot = self._value_of(self.critic_target, s_boot, a_boot)
-                y = losses.nstep_targets(b["rew"][:, :K], b["step_mask"][:, :K], b["term"][bi, L - 1],
-                                         q_boot, tr.gamma)
+                y = losses.nstep_targets(b.rew[:, :K], b.step_mask[:, :K], b.term[bi, L - 1], q_boot, tr.gamma)
             else:
-                q_next = self._value_of(self.critic_target, b["obs"][:, nxt], out_next)
-                y = losses.onestep_targets(b["rew"][:, :K], b["term"][:, :K], q_next, tr.gamma)
+                q_next = self._value_of(self.critic_target, b.obs[:, nxt], out_next)
+                y = losses.onestep_targets(b.rew[:, :K], b.term[:, :K], q_next, tr.gamma)
         return y.float()
 
     def _value_of(self, critic: TwinCritic, obs, policy_out) -> torch.Tensor:
@@ -165,30 +171,31 @@ class QDFFDT:
             return (F.softmax(policy_out.float(), -1) * critic.min(obs).float()).sum(-1)
         return critic.min(obs, policy_out).float()
 
-    def update(self, batch: dict) -> dict[str, float]:
-        b = self.to_tensors(batch)
+    def update(self, batch: Batch) -> dict[str, float]:
+        b = batch.to(self.device)
         K, tr, v = self.K, self.spec.train, self.spec.variant
         cur = slice(0, K)
-        mask = b["step_mask"][:, cur]
+        mask = b.step_mask[:, cur]
+        alpha = self.alpha_hat(b.obs)  # (B, K+1), frozen
         metrics: dict[str, float] = {}
         if v.q_learning:
-            y = self.q_targets(b)
+            y = self.q_targets(b, alpha)
             with self.autocast():
-                q1, q2 = self.critic(b["obs"][:, cur], None if self.discrete else b["act"][:, cur])
+                q1, q2 = self.critic(b.obs[:, cur], None if self.discrete else b.act[:, cur])
                 if self.discrete:
-                    idx = b["act"][:, cur].unsqueeze(-1)
+                    idx = b.act[:, cur].unsqueeze(-1)
                     q1, q2 = q1.gather(-1, idx).squeeze(-1), q2.gather(-1, idx).squeeze(-1)
                 c_loss = losses.critic_loss(q1.float(), q2.float(), y, mask)
             self._step(self.critic_opt, c_loss, self.critic.parameters(), tr.grad_clip)
             metrics.update(critic_loss=c_loss.item(), q_mean=losses.masked_mean(q1.detach().float(), mask).item())
         with self.autocast():
-            pred = self.policy(b["obs"][:, cur], b["rtg"][:, cur], b["timestep"][:, cur], b["alpha"][:, cur],
-                               b["act"][:, cur] if v.action_tokens else None)
-            bc = losses.bc_loss(pred.float(), b["act"][:, cur], mask, self.discrete)
+            pred = self.policy(b.obs[:, cur], b.rtg[:, cur], b.timestep[:, cur], alpha[:, cur],
+                               b.act[:, cur] if v.action_tokens else None)
+            bc = losses.bc_loss(pred.float(), b.act[:, cur], mask, self.discrete)
             q_term = None
             if v.q_learning:
                 with frozen(self.critic):
-                    q_term = losses.q_improvement(self._value_of(self.critic, b["obs"][:, cur], pred), mask)
+                    q_term = losses.q_improvement(self._value_of(self.critic, b.obs[:, cur], pred), mask)
             p_loss = losses.policy_loss(bc, q_term, tr.lambda_bc)
         self._step(self.policy_opt, p_loss, self.policy.parameters(), tr.grad_clip)
         self.policy_sched.step()
@@ -206,6 +213,49 @@ class QDFFDT:
         for tgt, src in ((self.policy_target, self.policy), (self.critic_target, self.critic)):
             torch._foreach_lerp_(list(tgt.parameters()), list(src.parameters()), w)
 
+    # ------------------------------------------------------------------ inference (Algorithm 1, end)
+    @torch.no_grad()
+    def candidate_values(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """min_i Q'_i(s, ã) for each row (target critics, as in Algorithm 1)."""
+        if self.discrete:
+            return self.critic_target.min(obs).float().gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        return self.critic_target.min(obs, actions).float()
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, rtg: torch.Tensor, timestep: torch.Tensor, actions: torch.Tensor,
+            length: torch.Tensor, sample: bool = False, generator: torch.Generator | None = None) -> torch.Tensor:
+        """One inference step for E environments with M RTG candidates each, in one batched forward.
+
+        Args: right-padded contexts ``obs`` (E, K, *obs_shape) (normalised), ``rtg`` (E, M, K) (scaled, one
+        history per candidate), ``timestep`` (E, K), ``actions`` (E, K[, A]) (the action tokens of ``dt``),
+        ``length`` (E,) valid positions; ``sample``: discrete actions drawn from the softmax (else argmax).
+        Returns (E, ...) actions: per environment, the candidate whose action ã^i maximises
+        min_i Q'_i(s_t, ã^i); the first candidate when there is one or the variant has no critics.
+        """
+        E, M, K = rtg.shape
+        was_training = self.policy.training
+        self.policy.eval()
+        alpha = self.alpha_hat(obs)
+
+        def rows(x):  # (E, ...) → (E·M, ...), candidate-major within each environment
+            return x.repeat_interleave(M, 0)
+
+        out = self.policy(rows(obs), rtg.reshape(E * M, K), rows(timestep), rows(alpha),
+                          rows(actions) if self.spec.variant.action_tokens else None)
+        self.policy.train(was_training)
+        out = out[torch.arange(E * M, device=out.device), rows(length - 1)].float()
+        if not self.discrete:
+            cand = out
+        elif sample:
+            cand = torch.multinomial(torch.softmax(out, -1).cpu(), 1, generator=generator).squeeze(-1).to(out.device)
+        else:
+            cand = out.argmax(-1)
+        q = None
+        if M > 1 and self.spec.variant.q_learning:
+            s_now = obs[torch.arange(E, device=obs.device), length - 1]
+            q = self.candidate_values(rows(s_now), cand).view(E, M)
+        return select_candidates(cand.view(E, M, *cand.shape[1:]), q)
+
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         return {k: m.state_dict() for k, m in {**self.modules, **self.optims}.items()}
@@ -213,3 +263,32 @@ class QDFFDT:
     def load_state_dict(self, state: dict) -> None:
         for k, m in {**self.modules, **self.optims}.items():
             m.load_state_dict(state[k])
+
+    @classmethod
+    def load(cls, run_dir, registry=None, device: str = "cpu") -> tuple[QDFFDT, dict]:
+        """The learner of a run directory's latest checkpoint, and that checkpoint (which also holds the
+        normaliser's state). ``registry`` resolves the spec's encoder (default: every installed plugin)."""
+        from ..errors import BenchError
+        from ..registry import default_registry
+        from ..runs import RunDir
+
+        run = RunDir(run_dir)
+        spec, ck = run.read_spec(), run.load_checkpoint()
+        if ck is None or "learner_init" not in ck:
+            raise BenchError(f"{run.path}: no checkpoint to load (checkpoint.pt is missing or predates "
+                             "qdffdt-bench's load API)")
+        encoder = (registry or default_registry()).encoders.get(spec.model.encoder)
+        init = ck["learner_init"]
+        learner = cls(spec, tuple(init["obs_shape"]), init["action_dim"], init["discrete"], encoder, device,
+                      action_low=init["action_low"], action_high=init["action_high"])
+        learner.load_state_dict(ck["learner"])
+        return learner, ck
+
+
+def select_candidates(actions: torch.Tensor, q: torch.Tensor | None) -> torch.Tensor:
+    """a_t = argmax_i q[e, i] per environment e; the first candidate when there is no Q.
+
+    Args: actions (E, M, ...), q (E, M) or None. Returns (E, ...).
+    """
+    best = torch.zeros(actions.shape[0], dtype=torch.long, device=actions.device) if q is None else q.argmax(1)
+    return actions[torch.arange(actions.shape[0], device=actions.device), best]

@@ -12,6 +12,11 @@
 
 Hyperparameters that a variant changes (e.g. DFFDT's Table 6) live in the suite's spec file
 under ``[variants.<name>]`` so they stay visible; only structure lives here.
+
+α̂ is decided here, once per spec, in this order: ``--alpha-fixed`` (Table 3), then a spec's
+``fused_alpha`` table (Atari's Table 7 α̂ per game), then the variant's own kind. Both options
+apply to *fused* variants only (:func:`is_fused`); at run time the learner's ``alpha_hat`` is the
+one function that turns the result into α̂(s), in training and at evaluation alike.
 """
 
 from __future__ import annotations
@@ -20,25 +25,31 @@ from typing import Any
 
 from ..errors import BenchError, UnknownNameError
 
+
+def _v(use_global: bool, use_local: bool, action_tokens: bool, q_learning: bool,
+       alpha_fixed: float | None) -> dict[str, Any]:
+    """A variant's structure; ``alpha_fixed=None`` means α̂ is learned (Eq. 3)."""
+    return dict(use_global=use_global, use_local=use_local, action_tokens=action_tokens, q_learning=q_learning,
+                alpha="learned" if alpha_fixed is None else "fixed", alpha_fixed=alpha_fixed)
+
+
 VARIANTS: dict[str, dict[str, Any]] = {
-    "qdffdt": dict(use_global=True, use_local=True, action_tokens=False, q_learning=True, alpha="learned",
-                   alpha_fixed=1.0),
-    "dffdt": dict(use_global=True, use_local=True, action_tokens=False, q_learning=False, alpha="learned",
-                  alpha_fixed=1.0),
-    "qrc-transformer": dict(use_global=True, use_local=False, action_tokens=False, q_learning=True,
-                            alpha="fixed", alpha_fixed=1.0),
-    "qrc-mlp": dict(use_global=False, use_local=True, action_tokens=False, q_learning=True, alpha="fixed",
-                    alpha_fixed=0.0),
-    "rc-mlp": dict(use_global=False, use_local=True, action_tokens=False, q_learning=False, alpha="fixed",
-                   alpha_fixed=0.0),
-    "dt": dict(use_global=True, use_local=False, action_tokens=True, q_learning=False, alpha="fixed",
-               alpha_fixed=1.0),
-    "ssdt": dict(use_global=True, use_local=False, action_tokens=True, q_learning=False, alpha="fixed",
-                 alpha_fixed=1.0),
+    "qdffdt": _v(True, True, False, True, None),
+    "dffdt": _v(True, True, False, False, None),
+    "qrc-transformer": _v(True, False, False, True, 1.0),  # single branch: the fusion weight is moot
+    "qrc-mlp": _v(False, True, False, True, 0.0),
+    "rc-mlp": _v(False, True, False, False, 0.0),
+    "dt": _v(True, False, True, False, 1.0),
+    "ssdt": _v(True, False, True, False, 1.0),
 }
 
 # Spec values a variant forces, applied after [variants.<name>] and before the preset.
 FORCED: dict[str, dict[str, Any]] = {"ssdt": {"model": {"context_len": 1}}}
+
+
+def is_fused(structure: dict[str, Any]) -> bool:
+    """The one rule for "fused": both branches, so α̂ actually weighs one against the other."""
+    return bool(structure["use_global"] and structure["use_local"])
 
 
 def variant_structure(name: str, alpha_fixed: float | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -47,10 +58,24 @@ def variant_structure(name: str, alpha_fixed: float | None = None) -> tuple[dict
         raise UnknownNameError("variant", name, VARIANTS)
     structure = dict(VARIANTS[name], name=name)
     if alpha_fixed is not None:
-        if not (structure["use_global"] and structure["use_local"]):
+        if not is_fused(structure):
             raise BenchError(f"--alpha-fixed needs a variant with both branches (qdffdt, dffdt), not '{name}'")
         structure.update(alpha="fixed", alpha_fixed=float(alpha_fixed))
     return structure, FORCED.get(name, {})
+
+
+def with_fused_alpha(structure: dict[str, Any], table: Any) -> dict[str, Any]:
+    """Apply a spec's ``fused_alpha = {alpha = "fixed", alpha_fixed = X}`` table: it sets α̂ of fused
+    variants whose α̂ is still learned; ``--alpha-fixed`` (already in ``structure``) wins over it and
+    single-branch variants ignore it."""
+    if table is None:
+        return structure
+    allowed = {"alpha", "alpha_fixed"}
+    if not isinstance(table, dict) or not set(table) <= allowed:
+        raise BenchError(f"fused_alpha: only {sorted(allowed)} may be set (got {table!r})")
+    if not is_fused(structure) or structure["alpha"] == "fixed":
+        return structure
+    return {**structure, **table}
 
 
 def all_structures() -> dict[str, tuple[dict[str, Any], dict[str, Any]]]:

@@ -1,59 +1,75 @@
-"""Dataset sources, tried in order for every task (DESIGN §3):
+"""Dataset sources, tried in order for every task (DESIGN §3), in one pass:
 
 1. a Minari dataset id in the local store;
 2. a D4RL-format HDF5 file (``data.hdf5_path``);
-3. a suite-specific file format the user points the spec at (``Suite.external_source``, e.g.
-   Atari's DQN-Replay buffers);
+3. formats of the suite's own (``Suite.sources``, e.g. Atari's DQN-Replay logs);
 4. the suite's own collector, which writes a Minari dataset under our namespace, marked as a
    locally generated stand-in, and is reused on the next run.
 
-Nothing reaches the network; a missing dataset with collection disabled fails with one line.
+The first source present is loaded, with the suite's ``obs_transform`` (asked once); then
+``Suite.postprocess`` and ``Suite.reward_units`` are applied, whatever the source. Nothing reaches
+the network; a missing dataset with collection disabled fails with one line.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from ..errors import DatasetError
 from . import minari_io
-from .trajectories import Dataset
+from .trajectories import Dataset, Trajectory
 
 
-def dataset_status(spec, suite=None) -> str:
-    """Which source would be used: 'minari', 'hdf5', the suite's external source name, 'collect' or 'missing'."""
-    if minari_io.exists_locally(spec.data.dataset_id):
-        return "minari"
-    if spec.data.hdf5_path and Path(spec.data.hdf5_path).expanduser().exists():
-        return "hdf5"
-    external = suite.external_source(spec) if suite is not None else None
-    if external is not None:
-        return external[0]
-    return "collect" if spec.data.collect else "missing"
+@dataclass(frozen=True)
+class Source:
+    """One place a task's dataset may come from: ``present()`` is cheap (a file check), ``load()`` reads it."""
+
+    name: str
+    present: Callable[[], bool]
+    load: Callable[[], Dataset]
+
+
+def source_chain(spec, suite, allow_collect: bool = True) -> list[Source]:
+    """The task's sources, in the order they are tried."""
+    obs_transform = suite.obs_transform(spec)
+    did, h5 = spec.data.dataset_id, Path(spec.data.hdf5_path).expanduser() if spec.data.hdf5_path else None
+
+    def read_hdf5() -> Dataset:
+        from .hdf5_io import read_d4rl_hdf5
+
+        return read_d4rl_hdf5(h5, obs_transform)
+
+    def collect() -> Dataset:
+        suite.collect(spec, steps=spec.data.collect_steps, seed=spec.data.collect_seed)
+        return minari_io.read_minari(did, obs_transform, source="collected")
+
+    return [
+        Source("minari", lambda: minari_io.exists_locally(did), lambda: minari_io.read_minari(did, obs_transform)),
+        Source("hdf5", lambda: h5 is not None and h5.exists(), read_hdf5),
+        *suite.sources(spec, obs_transform),
+        Source("collect", lambda: spec.data.collect and allow_collect, collect),
+    ]
+
+
+def dataset_status(spec, suite) -> str:
+    """Which source would be used: 'minari', 'hdf5', a suite source's name, 'collect' or 'missing'."""
+    return next((s.name for s in source_chain(spec, suite) if s.present()), "missing")
 
 
 def load_dataset(spec, suite, allow_collect: bool = True) -> Dataset:
-    """The task's dataset from the first source present, passed through ``suite.postprocess``."""
-    return suite.postprocess(spec, _load(spec, suite, allow_collect))
-
-
-def _load(spec, suite, allow_collect: bool) -> Dataset:
-    status = dataset_status(spec, suite)
-    if status == "minari":
-        return minari_io.read_minari(spec.data.dataset_id, suite.obs_transform(spec))
-    if status == "hdf5":
-        from .hdf5_io import read_d4rl_hdf5
-
-        return read_d4rl_hdf5(Path(spec.data.hdf5_path).expanduser(), suite.obs_transform(spec))
-    external = suite.external_source(spec)
-    if external is not None and status == external[0]:
-        return external[1]()
-    if status == "collect" and allow_collect:
-        suite.collect(spec, steps=spec.data.collect_steps, seed=spec.data.collect_seed)
-        ds = minari_io.read_minari(spec.data.dataset_id, suite.obs_transform(spec), source="collected")
-        ds.info.source = "collected"
-        return ds
-    raise DatasetError(
-        f"dataset for {spec.suite}/{spec.task} not found: Minari id '{spec.data.dataset_id}' is not in "
-        f"{minari_io.local_path(spec.data.dataset_id).parent}, no data.hdf5_path is set; generate it with "
-        f"`qdffdt-bench collect --suite {spec.suite} --task {spec.task}` or set data.hdf5_path"
-    )
+    """The task's dataset from the first source present, then ``postprocess`` and ``reward_units``."""
+    src = next((s for s in source_chain(spec, suite, allow_collect) if s.present()), None)
+    if src is None:
+        raise DatasetError(
+            f"dataset for {spec.suite}/{spec.task} not found: Minari id '{spec.data.dataset_id}' is not in "
+            f"{minari_io.local_path(spec.data.dataset_id).parent}, no data.hdf5_path is set; generate it with "
+            f"`qdffdt-bench collect --suite {spec.suite} --task {spec.task}` or set data.hdf5_path"
+        )
+    ds = suite.postprocess(spec, src.load())
+    trajs = [Trajectory(t.observations, t.actions, np.asarray(suite.reward_units(spec, t.rewards), np.float32),
+                        t.terminated) for t in ds.trajectories]
+    return Dataset(trajs, ds.discrete, ds.action_dim, ds.info)

@@ -8,12 +8,14 @@ from i ended the episode by termination (not a time-out).
 
 Windows are K+1 observation indices starting at a uniform step of a trajectory drawn ∝ its
 length, **right-padded** (CORL) past the end: the causal mask then keeps padding invisible to
-every valid position, and inference can left-align a growing context the same way.
+every valid position, and inference can left-align a growing context the same way. A sampled
+window is a :class:`Batch`; α̂ is not part of it: the learner computes it from the observations
+(its one owner, in training and at evaluation alike).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -81,7 +83,6 @@ class FlatData:
         dataset is concatenated once (a second copy of a 500k-frame Atari set is 3.5 GB)."""
         trajs = ds.trajectories
         self.frame_stack = frame_stack
-        self.discrete = ds.discrete
         self.lengths = np.array([len(t) for t in trajs], dtype=np.int64)
         self.starts = np.concatenate([[0], np.cumsum(self.lengths + 1)[:-1]]).astype(np.int64)
         raw = np.concatenate([t.observations for t in trajs])
@@ -101,7 +102,6 @@ class FlatData:
             self.term[s + n - 1] = float(t.terminated)
         # Observation indices that start a transition (everything but each final observation).
         self.step_index = np.concatenate([s + np.arange(n) for s, n in zip(self.starts, self.lengths, strict=True)])
-        self.alpha = np.ones(len(self.obs), dtype=np.float32)  # filled by stage 2 / fixed α̂
         self.traj_start = np.repeat(self.starts, self.lengths + 1)  # each observation's trajectory start
 
     @property
@@ -119,15 +119,49 @@ class FlatData:
         return self.obs[np.maximum(idx[..., None] - back, self.traj_start[idx][..., None])]
 
 
+@dataclass
+class Batch:
+    """(B, K+1) windows (numpy, or torch after :meth:`to`); position K is only the bootstrap state
+    s_{t+1} of Eq. 7. ``step_mask`` marks positions where a transition starts; ``rtg`` and
+    ``timestep`` are zero past a trajectory's final observation, ``rew`` and ``term`` past its last
+    transition."""
+
+    obs: Any  # (B, K+1, *obs_shape)
+    act: Any  # (B, K+1, A) float or (B, K+1) int
+    rew: Any  # (B, K+1)
+    rtg: Any  # (B, K+1), scaled by rtg_scale
+    timestep: Any  # (B, K+1) int
+    term: Any  # (B, K+1): the transition from this position ended the episode by termination
+    step_mask: Any  # (B, K+1)
+
+    def to(self, device) -> Batch:
+        import torch
+
+        return Batch(**{f.name: torch.as_tensor(getattr(self, f.name), device=device) for f in fields(self)})
+
+
+@dataclass
+class StateBatch:
+    """Uniform dataset transitions (s, R̂) for stages 1-2 of Algorithm 1, shapes (B, *obs_shape), (B,)."""
+
+    obs: Any
+    rtg: Any
+
+    def to(self, device) -> StateBatch:
+        import torch
+
+        return StateBatch(torch.as_tensor(self.obs, device=device), torch.as_tensor(self.rtg, device=device))
+
+
 class WindowSampler:
-    """Samples (B, K+1) windows; position K is only the bootstrap state s_{t+1} of Eq. 7."""
+    """Samples (B, K+1) windows (:class:`Batch`) and uniform states (:class:`StateBatch`)."""
 
     def __init__(self, flat: FlatData, context_len: int):
         self.flat = flat
         self.K = context_len
         self.p = flat.lengths / flat.lengths.sum()
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         f, K = self.flat, self.K
         traj = rng.choice(len(f.lengths), size=batch_size, p=self.p)
         n = f.lengths[traj]
@@ -137,20 +171,17 @@ class WindowSampler:
         step_mask = pos < n[:, None]  # a transition starts here
         obs_mask = pos <= n[:, None]  # an observation exists here (incl. the final one)
         idx = f.starts[traj][:, None] + np.minimum(pos, n[:, None])
-        out = {
-            "obs": f.observations(idx),
-            "act": f.act[idx],
-            "rew": f.rew[idx] * step_mask,
-            "rtg": f.rtg[idx] * obs_mask,
-            "timestep": f.timestep[idx] * obs_mask,
-            "term": f.term[idx] * step_mask,
-            "alpha": f.alpha[idx],
-            "step_mask": step_mask.astype(np.float32),
-            "obs_mask": obs_mask.astype(np.float32),
-        }
-        return out
+        return Batch(
+            obs=f.observations(idx),
+            act=f.act[idx],
+            rew=f.rew[idx] * step_mask,
+            rtg=f.rtg[idx] * obs_mask,
+            timestep=f.timestep[idx] * obs_mask,
+            term=f.term[idx] * step_mask,
+            step_mask=step_mask.astype(np.float32),
+        )
 
-    def sample_states(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample_states(self, batch_size: int, rng: np.random.Generator) -> StateBatch:
         """Uniform transitions (s, R̂) for stages 1-2 of Algorithm 1."""
         idx = self.flat.step_index[rng.integers(0, len(self.flat.step_index), size=batch_size)]
-        return {"obs": self.flat.observations(idx), "rtg": self.flat.rtg[idx]}
+        return StateBatch(self.flat.observations(idx), self.flat.rtg[idx])

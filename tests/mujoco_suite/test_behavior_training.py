@@ -1,5 +1,5 @@
-"""`behavior train` / `behavior export-replay` through the CLI on a real (tiny) SAC run, and the
-medium-replay dataset built from the exported buffer."""
+"""The plugin's `mujoco behavior train` / `mujoco behavior export-replay` through the CLI on a real (tiny)
+SAC run, and the medium-replay dataset built from the exported buffer."""
 
 import json
 import pickle
@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import make_spec
-from qdffdt_bench.cli import app
+from qdffdt_bench.cli import app_with_plugins
 from qdffdt_bench.data.sources import load_dataset
 from qdffdt_bench.errors import DatasetError
 from qdffdt_mujoco.behavior import load_replay
@@ -17,6 +17,7 @@ from qdffdt_mujoco.policy import SACActor
 
 pytestmark = pytest.mark.mujoco
 pytest.importorskip("stable_baselines3")
+app = app_with_plugins()  # the mujoco plugin's command group mounted, as `qdffdt-bench` does
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +26,7 @@ def sac_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("behavior") / "hopper"
     cli = CliRunner()
     for steps in (400, 600):
-        res = cli.invoke(app, ["behavior", "train", "--suite", "mujoco", "--env", "hopper", "--steps", str(steps),
+        res = cli.invoke(app, ["mujoco", "behavior", "train", "--env", "hopper", "--steps", str(steps),
                                "--every", "200", "--out", str(out)])
         assert res.exit_code == 0, res.output
     return out
@@ -44,10 +45,10 @@ def test_training_checkpoints_and_resumes(sac_run):
 
 def test_export_replay_round_trip(sac_run, tmp_path, monkeypatch, registry):
     cli = CliRunner()
-    res = cli.invoke(app, ["behavior", "export-replay", "--suite", "mujoco", "--env", "hopper", "--upto", "601",
+    res = cli.invoke(app, ["mujoco", "behavior", "export-replay", "--env", "hopper", "--upto", "601",
                            "--out", str(sac_run)])
     assert res.exit_code == 2 and "holds 600 transitions, fewer than --upto 601" in res.output
-    res = cli.invoke(app, ["behavior", "export-replay", "--suite", "mujoco", "--env", "hopper", "--upto", "600",
+    res = cli.invoke(app, ["mujoco", "behavior", "export-replay", "--env", "hopper", "--upto", "600",
                            "--out", str(sac_run)])
     assert res.exit_code == 0, res.output
     buf = pickle.loads((sac_run / "replay.pkl").read_bytes())
@@ -72,7 +73,7 @@ def test_export_replay_round_trip(sac_run, tmp_path, monkeypatch, registry):
     spec = make_spec(suite, task="hopper-medium-replay", sets=[f'options.policy_dir="{sac_run.parent}"'])
     picked = suite.pick(spec, "medium")["steps"]
     if picked != 600:
-        cli.invoke(app, ["behavior", "export-replay", "--suite", "mujoco", "--env", "hopper", "--upto", str(picked),
+        cli.invoke(app, ["mujoco", "behavior", "export-replay", "--env", "hopper", "--upto", str(picked),
                          "--out", str(sac_run)])
     suite.collect(spec, steps=10**6, seed=0)
     ds = load_dataset(spec, suite)
@@ -94,13 +95,13 @@ def test_missing_replay_export_says_how_to_make_it(registry, tmp_path, monkeypat
     (tmp_path / "walker2d" / "manifest.json").write_text(json.dumps(
         {"algorithm": "SAC", "checkpoints": [{"steps": 5, "score": 1.0, "normalized": 1.0}]}))
     (tmp_path / "walker2d" / "policy_5.pt").write_bytes(b"")
-    with pytest.raises(DatasetError, match=r"behavior export-replay --suite mujoco --env walker2d --upto 5"):
+    with pytest.raises(DatasetError, match=r"qdffdt-bench mujoco behavior export-replay --env walker2d --upto 5"):
         suite.collect(spec, steps=10, seed=0)
 
 
 @pytest.mark.parametrize("command", [["train"], ["export-replay", "--upto", "10"]])
 def test_behavior_commands_reject_an_unknown_env_in_one_line(command):
-    res = CliRunner().invoke(app, ["behavior", *command, "--suite", "mujoco", "--env", "ant"])
+    res = CliRunner().invoke(app, ["mujoco", "behavior", *command, "--env", "ant"])
     assert res.exit_code == 2
     want = "error: suite 'mujoco': --env 'ant' is not one of ['halfcheetah', 'hopper', 'walker2d']"
     assert res.output.strip() == want

@@ -1,0 +1,220 @@
+"""The Python API, and the one path every run takes (the CLI is a thin door onto it).
+
+    from qdffdt_bench import train, load
+    summaries = train(suite="toy", task="stitch", variant="qdffdt", seeds=2, preset="smoke", out="runs")
+    agent = load("runs/toy/stitch/qdffdt_preset=smoke/seed0")
+    agent.evaluate(episodes=10)                  # the run's evaluation protocol
+    agent.reset(); action = agent.predict(obs)   # or act in an env yourself, one step at a time
+
+The flow of one run (DESIGN §5): spec → dataset (``data.sources``) → sampler → learner → Trainer →
+RunDir → report.
+"""
+
+from __future__ import annotations
+
+import datetime
+import platform
+import time
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from rich.console import Console
+
+from . import runs
+from .algo.learner import QDFFDT
+from .data.sources import load_dataset
+from .data.trajectories import FlatData, WindowSampler
+from .errors import BenchError
+from .evaluate import Contexts, evaluate, n_candidates
+from .registry import Registry, default_registry
+from .scores import episode_scores
+from .specs import flatten, parse_set
+from .trainer import Trainer, set_seed
+
+
+def resolve_device(device: str) -> str:
+    if device not in ("cpu", "cuda", "auto"):
+        raise BenchError(f"--device: expected cpu, cuda or auto (got {device!r})")
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise BenchError("--device cuda: no CUDA device is available (torch.cuda.is_available() is False)")
+    return device
+
+
+def _overrides(overrides: Mapping[str, Any] | Iterable[str] | None) -> dict[str, Any]:
+    """``{"train.steps": 5}``, ``{"train": {"steps": 5}}`` or ``["train.steps=5"]`` → a nested dict."""
+    if overrides is None:
+        return {}
+    if not isinstance(overrides, Mapping):
+        return parse_set(list(overrides))
+    nested: dict[str, Any] = {}
+    for key, value in flatten(dict(overrides)).items():
+        node = nested
+        *head, last = key.split(".")
+        for part in head:
+            node = node.setdefault(part, {})
+        node[last] = value
+    return nested
+
+
+def resolve(suite, task: str, variant: str = "qdffdt", preset: str = "paper", overrides=None,
+            alpha_fixed: float | None = None):
+    """(spec, run label) of one task: the label names the variant, ``alpha=X``, every override by its
+    whole dotted key and a non-default preset, e.g. ``qdffdt_model.fusion=cat_preset=smoke``."""
+    nested = _overrides(overrides)
+    spec = suite.spec(task, variant, preset, nested, alpha_fixed)
+    extra: dict[str, Any] = dict(flatten(nested))
+    if alpha_fixed is not None:
+        extra["alpha"] = alpha_fixed
+    if preset != "paper":
+        extra["preset"] = preset
+    return spec, runs.run_label(variant, extra)
+
+
+def build_learner(spec, dataset, flat: FlatData, suite, registry: Registry, device: str) -> QDFFDT:
+    low = high = None
+    if not dataset.discrete:
+        space = suite.action_space(spec)
+        low, high = space.low, space.high
+    return QDFFDT(spec, flat.obs_shape, dataset.action_dim, dataset.discrete,
+                  registry.encoders.get(spec.model.encoder), device, action_low=low, action_high=high)
+
+
+def train_one(spec, suite, registry: Registry, out_dir: Path, seed: int, device: str = "cpu", progress=None,
+              console: Console | None = None, allow_collect: bool = True) -> dict:
+    """Train and evaluate one (suite, task, variant, seed) into ``out_dir``; resume or skip if the run exists.
+    Returns the run's summary (also in summary.json)."""
+    console = console or Console()
+    run = runs.RunDir(out_dir, spec.hash())
+    if run.done:
+        console.print(f"[dim]{run.path}: already complete, skipping[/dim]")
+        return run.summary()
+    if spec.train.threads:
+        torch.set_num_threads(spec.train.threads)
+    t_start = time.time()
+    set_seed(seed)
+    ds = load_dataset(spec, suite, allow_collect=allow_collect)
+    made_steps = ds.info.metadata.get("provenance", {}).get("steps")
+    if made_steps is not None and made_steps != spec.data.collect_steps:
+        console.print(f"[yellow]warning: {ds.info.dataset_id} was collected with {made_steps} steps, the spec asks "
+                      f"for {spec.data.collect_steps}; `qdffdt-bench collect --force` regenerates it[/yellow]")
+    normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
+    flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
+                    fit_normalizer=True)
+    learner = build_learner(spec, ds, flat, suite, registry, device)
+    trainer = Trainer(spec, suite, learner, WindowSampler(flat, spec.model.context_len), normalizer, run, seed,
+                      progress, console)
+    resumed = trainer.resume()
+    run.begin(spec, provenance={
+        "git_commit": runs.git_commit(), "spec_hash": spec.hash(), "seed": seed, "device": device,
+        "dataset_id": ds.info.dataset_id, "dataset_source": ds.info.source, "stand_in": ds.info.stand_in,
+        "dataset_provenance": ds.info.metadata.get("provenance", {}), "dataset_steps": ds.n_steps,
+        "dataset_episodes": len(ds.trajectories), "torch": torch.__version__,
+    }, session={
+        "git_commit": runs.git_commit(), "started": datetime.datetime.now(datetime.timezone.utc).isoformat(
+            timespec="seconds"), "host": platform.node(), "device": device, "torch": torch.__version__,
+        "resumed_from": {"stage": trainer.state["stage"], "step": trainer.state["step"]} if resumed else None,
+    })
+    result = trainer.fit()
+    data_scores = episode_scores(ds.returns(), np.zeros(len(ds.trajectories), bool), spec.eval)
+    evals = result["evals"]
+    final, best = evals[-1], max(evals, key=lambda e: e["score"])
+    summary = {
+        "suite": spec.suite, "task": spec.task, "variant": spec.variant.name, "label": run.path.parent.name,
+        "seed": seed, "spec_hash": spec.hash(), "final_score": final["score"], "final_return": final["return"],
+        "best_score_during_training": best["score"], "best_step": best["step"], "steps": spec.train.steps,
+        "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": float(np.mean(data_scores)),
+        "data_score_max": float(np.max(data_scores)), "dataset_id": ds.info.dataset_id,
+        "stand_in": ds.info.stand_in, "alpha_hat_mean": result["alpha"]["mean"], "train_wall_s": result["wall_s"],
+        "behavior": suite.behavior_score(spec) or {},
+        "total_wall_s": time.time() - t_start,
+    }
+    run.write_summary(summary)
+    return summary
+
+
+def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: int | None = None,
+          preset: str = "paper", out: str | Path = "runs", overrides=None, *, alpha_fixed: float | None = None,
+          device: str = "cpu", allow_collect: bool = True, registry: Registry | None = None,
+          console: Console | None = None, on_result=None) -> list[dict]:
+    """Train ``variant`` on every task (``task`` or the suite's ``default_tasks``) × seed 0..seeds−1 (default:
+    the spec's ``seeds``) under ``out/<suite>/<task>/<label>/seed<k>``; finished runs are skipped, killed ones
+    resume. ``overrides``: spec keys, as ``{"train.steps": 500}``, a nested dict or ``["train.steps=500"]``.
+    ``on_result(summary)`` is called after each run. Returns every run's summary."""
+    from .progress import make_progress
+
+    registry = registry or default_registry()
+    console = console or Console()
+    dev = resolve_device(device)
+    s = registry.suite(suite)
+    tasks = [task] if task else s.default_tasks()
+    resolved = [(t, *resolve(s, t, variant, preset, overrides, alpha_fixed)) for t in tasks]
+    summaries = []
+    with make_progress(console) as progress:
+        for t, spec, label in resolved:
+            for seed in range(seeds or spec.seeds):
+                summary = train_one(spec, s, registry, runs.run_dir(out, suite, t, label, seed), seed, dev, progress,
+                                    console, allow_collect)
+                summaries.append(summary)
+                if on_result is not None:
+                    on_result(summary)
+    return summaries
+
+
+class Agent:
+    """A trained run that acts. ``predict(obs, reward)`` one env step at a time (it keeps the K-step context
+    and the M RTG candidates of Algorithm 1, decremented by ``reward``, the reward received on arriving at
+    ``obs``); ``reset()`` before each episode; ``evaluate()`` runs the run's evaluation protocol."""
+
+    def __init__(self, path: Path, spec, suite, learner: QDFFDT, normalizer, seed: int = 0):
+        self.path, self.spec, self.suite, self.learner, self.normalizer = Path(path), spec, suite, learner, normalizer
+        self.seed = seed
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the context; the next ``predict`` starts an episode (``seed`` draws the candidate noise)."""
+        self._gen = torch.Generator().manual_seed(self.seed if seed is None else seed)
+        self._ctx: Contexts | None = None
+        self._last: torch.Tensor | None = None
+
+    def make_env(self, render_mode: str | None = None):
+        """The run's evaluation env with its time limit."""
+        import gymnasium as gym
+
+        env = self.suite.make_env(self.spec, render_mode=render_mode) if render_mode else self.suite.make_env(self.spec)
+        return gym.wrappers.TimeLimit(env, self.spec.eval.horizon)
+
+    def predict(self, obs, reward: float = 0.0):
+        """The action for raw observation ``obs`` (a numpy array, or an int for discrete actions)."""
+        o = torch.as_tensor(self.normalizer.apply(np.asarray(obs)[None]), device=self.learner.device)
+        if self._ctx is None:
+            self._ctx = Contexts(self.learner, self.spec, 1, n_candidates(self.spec), o[0], self._gen)
+            self._ctx.start(0, o[0])
+        else:
+            units = self.suite.reward_units(self.spec, np.asarray([reward], dtype=np.float64))
+            self._ctx.push(self._last, units, o, np.array([False]))
+        self._last = self._ctx.act()
+        a = self._last[0].cpu().numpy()
+        return int(a) if self.learner.discrete else a
+
+    def evaluate(self, episodes: int | None = None, seed: int = 0, video_dir: Path | None = None,
+                 progress=None) -> dict:
+        """``episodes`` episodes (default: the spec's) of the run's evaluation; ``video_dir``: MP4s there."""
+        return evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=seed, episodes=episodes,
+                        progress=progress, video_dir=video_dir)
+
+
+def load(run_dir: str | Path, device: str = "cpu", registry: Registry | None = None) -> Agent:
+    """The policy of a finished or checkpointed run directory, ready to act (see :class:`Agent`)."""
+    registry = registry or default_registry()
+    learner, ck = QDFFDT.load(run_dir, registry, resolve_device(device))
+    spec = learner.spec
+    suite = registry.suite(spec.suite)
+    spec.with_options_model(suite.options_model)
+    normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
+    normalizer.load_state_dict(ck["normalizer"])
+    return Agent(Path(run_dir), spec, suite, learner, normalizer)

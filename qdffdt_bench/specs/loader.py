@@ -1,0 +1,123 @@
+"""Loading a suite's spec file and merging its layers into one :class:`TaskSpec` (DESIGN §4).
+
+A suite's spec file has four kinds of tables, merged in this order:
+
+    [defaults]            every key, written out (no field has a default in code)
+    [tasks.<task>]        per-task overrides (λ from Table 5, reference scores, ...)
+    [variants.<variant>]  per-variant overrides (e.g. DFFDT's Table 6 hyperparameters)
+    (the variant's forced values, e.g. ssdt's K = 1)
+    [presets.<preset>]    ``paper`` (the paper's values), ``smoke`` (minutes on 2 CPU cores), ...
+
+then the command line's overrides (``--context``, ``--bellman``, ``--set a.b=c`` ...). A validation
+error is reported against the layer that supplied the bad value (:mod:`.render`).
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import tomllib
+from pydantic import BaseModel, ValidationError
+
+from ..errors import BenchError, SpecError, UnknownNameError
+from .render import error_lines
+from .schema import SuiteFile, TaskSpec
+
+
+def deep_merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def load_suite_file(path: str | Path) -> SuiteFile:
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SpecError([f"{path}: file not found"]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError([f"{path}: invalid TOML: {exc}"]) from None
+    try:
+        return SuiteFile.model_validate(raw)
+    except ValidationError as exc:
+        raise SpecError(error_lines(path, exc, [("", raw)])) from None
+
+
+def resolve_spec(
+    path: str | Path,
+    task: str,
+    variant: dict[str, Any],
+    preset: str = "paper",
+    overrides: dict[str, Any] | None = None,
+    variant_overrides: dict[str, Any] | None = None,
+    options_model: type[BaseModel] | None = None,
+) -> TaskSpec:
+    """Merge defaults ← task ← variant ← preset ← CLI overrides and validate the result.
+
+    Args:
+        variant: the variant's structure (``VariantSpec`` fields), from ``algo.variants``.
+        variant_overrides: spec overrides the variant itself forces (e.g. ssdt's K = 1).
+        options_model: the suite's model of ``options``; the validated instance stays on the spec
+            (``spec.suite_options``).
+    """
+    from ..algo.variants import with_fused_alpha
+
+    path = Path(path)
+    sf = load_suite_file(path)
+    if task not in sf.tasks:
+        raise UnknownNameError(f"task of suite '{sf.suite}'", task, sf.tasks)
+    if preset not in sf.presets:
+        raise UnknownNameError(f"preset of suite '{sf.suite}'", preset, sf.presets)
+    layers = [
+        ("defaults", sf.defaults),
+        (f"tasks.{task}", sf.tasks[task]),
+        (f"variants.{variant['name']}", sf.variants.get(variant["name"], {})),
+        (f"variant '{variant['name']}'", variant_overrides or {}),
+        (f"presets.{preset}", sf.presets[preset]),
+        ("command line", overrides or {}),
+    ]
+    merged: dict[str, Any] = {}
+    for _, layer in layers:
+        merged = deep_merge(merged, layer)
+    try:
+        variant = with_fused_alpha(variant, merged.pop("fused_alpha", None))
+    except BenchError as exc:
+        raise SpecError([f"{path}: {exc}"]) from None
+    merged.update(suite=sf.suite, task=task, variant=variant)
+    if isinstance(merged.get("data", {}).get("dataset_id"), str):
+        merged["data"]["dataset_id"] = merged["data"]["dataset_id"].replace("{task}", task)
+    try:
+        spec = TaskSpec.model_validate(merged)
+    except ValidationError as exc:
+        raise SpecError(error_lines(path, exc, layers)) from None
+    try:
+        return spec.with_options_model(options_model)
+    except ValidationError as exc:
+        raise SpecError(error_lines(path, exc, layers, prefix=("options",))) from None
+
+
+def validate_file(path: str | Path, variants: dict[str, tuple[dict, dict]],
+                  options_model: type[BaseModel] | None = None) -> list[str]:
+    """Resolve every task × variant × preset of a spec file; return all error lines (empty = valid)."""
+    try:
+        sf = load_suite_file(path)
+    except SpecError as exc:
+        return exc.lines
+    errors: list[str] = []
+    for task in sf.tasks:
+        for structure, forced in variants.values():
+            for preset in sf.presets:
+                try:
+                    resolve_spec(path, task, structure, preset, None, forced, options_model)
+                except SpecError as exc:
+                    errors.extend(line for line in exc.lines if line not in errors)
+    unknown = sorted(set(sf.variants) - set(variants))
+    errors += [f"{path}: variants.{v}: unknown variant (known: {', '.join(sorted(variants))})" for v in unknown]
+    return errors

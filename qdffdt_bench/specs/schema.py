@@ -1,0 +1,203 @@
+"""The spec schema: frozen pydantic models with ``extra="forbid"`` and no defaults (DESIGN §4).
+
+Every key of a resolved :class:`TaskSpec` is written out in the suite's spec file; how the layers
+of that file are merged lives in :mod:`.loader`, how errors are rendered in :mod:`.render`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
+
+
+class DataSpec(_Spec):
+    dataset_id: str
+    """Minari dataset id, looked up in the local store ($MINARI_DATASETS_PATH); ``{task}`` is replaced by
+    the task's name (so a preset can give every task its own smaller dataset)."""
+    hdf5_path: str
+    """A D4RL-format HDF5 file to use instead ("" = none)."""
+    collect: bool
+    """Generate the dataset with the suite's own collector when no other source exists."""
+    collect_steps: int = Field(gt=0)
+    """Size of a locally collected dataset (environment steps)."""
+    collect_seed: int
+    """Seed of the local collector."""
+    obs_normalizer: str
+    """Registered observation normalizer (standard = dataset mean/std; image255; identity)."""
+    rtg_scale: float = Field(gt=0)
+    """Returns-to-go are divided by this before they enter the policy / V network."""
+    reward_scale: float = Field(gt=0)
+    """Rewards are multiplied by this for the critic (1 = raw rewards, as in QT)."""
+    frame_stack: int = Field(ge=1)
+    """> 1: stored observations are single frames; the sampler stacks the last ``frame_stack`` of them
+    (repeating an episode's first frame before its start, as gymnasium's FrameStackObservation does)."""
+
+
+class ModelSpec(_Spec):
+    encoder: str
+    """Registered observation encoder: vector or nature_cnn."""
+    context_len: int = Field(ge=1)
+    """K, the number of (R̂, s) steps the global branch sees."""
+    embed_dim: int = Field(ge=1)
+    n_layers: int = Field(ge=1)
+    n_heads: int = Field(ge=1)
+    dropout: float = Field(ge=0, lt=1)
+    activation: Literal["gelu", "relu"]
+    """Nonlinearity of the transformer and local branch (GeLU in Table 4, ReLU in Table 6)."""
+    mlp_hidden: int = Field(ge=1)
+    """Width of the local (Markovian) MLP branch."""
+    mlp_layers: int = Field(ge=1)
+    fusion: Literal["add", "cat"]
+    """Eq. 5 (add) or Eq. 9 (cat)."""
+    max_timestep: int = Field(ge=1)
+    """Size of the timestep embedding table (episode horizon)."""
+    critic_hidden: int = Field(ge=1)
+    critic_layers: int = Field(ge=2)
+    value_hidden: int = Field(ge=1)
+    alpha_hidden: int = Field(ge=1)
+
+
+class ValueSpec(_Spec):
+    """Stages 1-2 of Algorithm 1: the expectile V network and the alpha network."""
+
+    sigma: float = Field(gt=0, lt=1)
+    """Expectile level σ of Eq. 2."""
+    temperature: float = Field(gt=0)
+    """T of Eq. 3."""
+    alpha_min: float = Field(ge=0, le=1)
+    v_steps: int = Field(ge=0)
+    """Open in the paper: number of V updates."""
+    alpha_steps: int = Field(ge=0)
+    """Open in the paper: number of alpha updates (this is what sets α̂; see the histogram)."""
+    batch_size: int = Field(gt=0)
+    lr: float = Field(gt=0)
+
+
+class TrainSpec(_Spec):
+    steps: int = Field(ge=1)
+    batch_size: int = Field(gt=0)
+    lr: float = Field(gt=0)
+    critic_lr: float = Field(gt=0)
+    weight_decay: float = Field(ge=0)
+    betas: tuple[float, float]
+    grad_clip: float = Field(gt=0)
+    lr_schedule: Literal["constant", "cosine"]
+    warmup_steps: int = Field(ge=0)
+    lr_decay_steps: int = Field(ge=0)
+    """Step at which the cosine reaches its floor (Atari, Table 7: 2·500000·K tokens); 0 = train.steps."""
+    lr_floor: float = Field(ge=0, le=1)
+    """The cosine decays to ``lr_floor · lr`` and stays there (DT: 0.1)."""
+    lambda_bc: float = Field(ge=0)
+    """λ of Eq. 8 (weights the BC term; Table 5)."""
+    gamma: float = Field(gt=0, le=1)
+    bellman: Literal["nstep", "1step"]
+    target_rho: float = Field(ge=0, lt=1)
+    """Polyak factor: θ' ← ρθ' + (1 − ρ)θ every step."""
+    precision: Literal["fp32", "bf16"]
+    """bf16 autocast (AMX CPUs, GPUs); fp32 is the reference."""
+    threads: int = Field(ge=0)
+    """torch threads (0 = leave torch's default)."""
+    log_every: int = Field(ge=1)
+    eval_every: int = Field(ge=1)
+    checkpoint_every: int = Field(ge=1)
+
+
+class EvalSpec(_Spec):
+    episodes: int = Field(ge=1)
+    n_envs: int = Field(ge=1)
+    """Parallel environments, batched into one policy forward with the candidates."""
+    targets: list[float] = Field(min_length=1)
+    """Target returns (raw reward units) for the RTG candidates."""
+    n_candidates: int = Field(ge=1)
+    """m of Algorithm 1; variants without Q use the first target only."""
+    candidate_noise: float = Field(ge=0)
+    """Std of Gaussian noise on the scaled RTG of candidates beyond len(targets)."""
+    horizon: int = Field(ge=1)
+    score: Literal["normalized", "success"]
+    ref_min: float
+    ref_max: float
+    sample_discrete: bool
+    """Discrete actions: sample from the softmax (True) or take its argmax."""
+
+
+class VariantSpec(_Spec):
+    """Structure of a variant; see :mod:`qdffdt_bench.algo.variants`."""
+
+    name: str
+    use_global: bool
+    use_local: bool
+    action_tokens: bool
+    q_learning: bool
+    alpha: Literal["learned", "fixed"]
+    """learned: α̂(s) = α_min + (1 − α_min)·α_ω(s) (Eq. 3); fixed: α̂ ≡ ``alpha_fixed``."""
+    alpha_fixed: float | None = Field(ge=0, le=1)
+    """The constant α̂ of a fixed-α̂ variant; None when α̂ is learned."""
+
+    @model_validator(mode="after")
+    def _alpha_value_matches_kind(self) -> VariantSpec:
+        if (self.alpha == "fixed") != (self.alpha_fixed is not None):
+            raise ValueError(f"alpha = {self.alpha!r} needs alpha_fixed "
+                             f"{'set' if self.alpha == 'fixed' else 'null'} (got {self.alpha_fixed!r})")
+        return self
+
+
+class TaskSpec(_Spec):
+    suite: str
+    task: str
+    seeds: int = Field(ge=1)
+    data: DataSpec
+    model: ModelSpec
+    value: ValueSpec
+    train: TrainSpec
+    eval: EvalSpec
+    variant: VariantSpec
+    options: dict[str, Any]
+    """Suite-specific options, validated by the suite's own pydantic model."""
+    _options_model: BaseModel | None = PrivateAttr(default=None)
+
+    def hash(self) -> str:
+        return spec_hash(self)
+
+    @property
+    def suite_options(self) -> Any:
+        """``options`` as the suite's validated model (set once, when the spec is resolved), or the raw
+        dict for a suite without an options model."""
+        return self.options if self._options_model is None else self._options_model
+
+    def with_options_model(self, model: type[BaseModel] | None) -> TaskSpec:
+        """Validate ``options`` with the suite's model and keep the result on this spec (raises
+        pydantic's ValidationError)."""
+        if model is not None:
+            self._options_model = model.model_validate(self.options)
+        return self
+
+
+class SuiteFile(_Spec):
+    suite: str
+    default_tasks: list[str] = Field(min_length=1)
+    """Tasks that ``run`` trains when no ``--task`` is given."""
+    defaults: dict[str, Any]
+    tasks: dict[str, dict[str, Any]] = Field(min_length=1)
+    variants: dict[str, dict[str, Any]]
+    presets: dict[str, dict[str, Any]]
+
+    @model_validator(mode="after")
+    def _known_default_tasks(self) -> SuiteFile:
+        unknown = [t for t in self.default_tasks if t not in self.tasks]
+        if unknown:
+            raise ValueError(f"default_tasks names unknown task(s) {unknown} (tasks: {sorted(self.tasks)})")
+        return self
+
+
+def spec_hash(spec: BaseModel) -> str:
+    blob = json.dumps(spec.model_dump(mode="json"), sort_keys=True).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+

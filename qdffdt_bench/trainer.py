@@ -1,0 +1,144 @@
+"""The trainer: *when* each stage runs (DESIGN §6.3); the learner decides *how*.
+
+    stage 1  V network, value.v_steps updates          (Eq. 2)      — learned-α̂ variants only
+    stage 2  alpha network, value.alpha_steps updates  (Eq. 3)      — then frozen
+    stage 3  policy (+ critics), train.steps updates   (Eq. 6-8)    — eval every train.eval_every
+
+Checkpoints (every train.checkpoint_every steps and at the end of each stage) hold the learner,
+optimisers, the normaliser, the sampler's and torch's RNG states and the eval history, so a killed
+run re-run with the same command resumes and ends with the same numbers as an uninterrupted one.
+Evaluation uses its own seeded generators and never touches the training RNG streams.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import random
+import time
+
+import numpy as np
+import torch
+from rich.console import Console
+from rich.progress import Progress
+
+from .evaluate import evaluate
+from .progress import make_progress
+from .report import alpha_histogram
+from .runs import RunDir
+
+
+def set_seed(seed: int) -> None:
+    """The one place seeds are set (python, numpy's legacy global, torch)."""
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+class Trainer:
+    """Runs the stages of Algorithm 1 for one (spec, seed) into one :class:`RunDir`."""
+
+    def __init__(self, spec, suite, learner, sampler, normalizer, run: RunDir, seed: int,
+                 progress: Progress | None = None, console: Console | None = None):
+        self.spec, self.suite, self.learner, self.sampler, self.normalizer = spec, suite, learner, sampler, normalizer
+        self.run, self.seed = run, seed
+        self.console = console or Console()
+        self.progress = progress
+        self.rng = np.random.default_rng(seed)
+        self.state = {"stage": "v", "step": 0, "evals": [], "wall_s": 0.0}
+        self._t_mark = time.time()
+        self.label = f"{spec.suite}/{spec.task} {spec.variant.name} seed{seed}"
+
+    # ---------------------------------------------------------------- checkpoints
+    def resume(self) -> bool:
+        """Restore the run's checkpoint, if any (and drop log rows written after it)."""
+        ck = self.run.load_checkpoint()
+        if ck is None:
+            return False
+        self.learner.load_state_dict(ck["learner"])
+        self.normalizer.load_state_dict(ck["normalizer"])
+        self.rng.bit_generator.state = ck["rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        if ck.get("cuda_rng") is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(ck["cuda_rng"])
+        self.state = ck["state"]
+        self.console.print(f"[yellow]resuming {self.run.path} at stage {self.state['stage']} step "
+                           f"{self.state['step']}[/yellow]")
+        self.run.truncate_logs(self.state["step"] if self.state["stage"] == "policy" else 0)
+        return True
+
+    def checkpoint(self) -> None:
+        now = time.time()
+        self.state["wall_s"] += now - self._t_mark
+        self._t_mark = now
+        self.run.save_checkpoint({
+            "learner": self.learner.state_dict(), "learner_init": self.learner.init_args,
+            "normalizer": self.normalizer.state_dict(), "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None, "state": self.state,
+        })
+
+    # ---------------------------------------------------------------- stages
+    def fit(self) -> dict:
+        """Run (or finish) every stage; returns the final state (``evals``, ``wall_s``) and α̂'s statistics."""
+        self._t_mark = time.time()
+        own = self.progress is None
+        self.progress = self.progress or make_progress(self.console)
+        with self.progress if own else contextlib.nullcontext():
+            if self.spec.variant.alpha == "learned":
+                self._value_stages()
+            self.state["stage"] = "policy"
+            alpha_stats = self._alpha_report()
+            self._policy_stage()
+        return {**self.state, "alpha": alpha_stats}
+
+    def _value_stages(self) -> None:
+        """Stages 1-2: V (Eq. 2), then α (Eq. 3) against the frozen V; a checkpoint after each."""
+        vs, ln = self.spec.value, self.learner
+        for stage, n, update, nxt in (("v", vs.v_steps, ln.update_v, "alpha"),
+                                      ("alpha", vs.alpha_steps, ln.update_alpha, "policy")):
+            if self.state["stage"] != stage:
+                continue
+            task = self.progress.add_task(f"{self.label} {stage}", total=n, info="")
+            for i in range(n):
+                loss = update(self.sampler.sample_states(vs.batch_size, self.rng))
+                self.progress.update(task, advance=1)
+                if i % 50 == 0:
+                    self.progress.update(task, info=f"loss {loss:.4g}")
+            self.progress.remove_task(task)
+            self.state["stage"] = nxt
+            self.checkpoint()
+
+    def _alpha_report(self) -> dict:
+        """α̂ (frozen from here on) over every dataset state that starts a transition: alpha_hist.json/.png."""
+        flat, ln = self.sampler.flat, self.learner
+        idx = flat.step_index
+        with torch.no_grad():
+            values = torch.cat([ln.alpha_hat(torch.as_tensor(flat.observations(idx[i:i + 4096]), device=ln.device))
+                                .cpu() for i in range(0, len(idx), 4096)]).numpy().astype(np.float32)
+        stats, png = alpha_histogram(values, f"α̂ over {self.spec.suite}/{self.spec.task}")
+        self.run.write_alpha_hist(stats, png)
+        return stats
+
+    def _policy_stage(self) -> None:
+        """Stage 3: policy (+ critics) updates, evaluation every eval_every, checkpoints every checkpoint_every."""
+        tr, state, run = self.spec.train, self.state, self.run
+        task = self.progress.add_task(f"{self.label} train", total=tr.steps, completed=state["step"], info="")
+        log_rows: list[dict] = []
+        while state["step"] < tr.steps:
+            metrics = self.learner.update(self.sampler.sample(tr.batch_size, self.rng))
+            state["step"] += 1
+            step = state["step"]
+            if step % tr.log_every == 0 or step == tr.steps:
+                log_rows.append({"step": step, **{k: round(float(x), 6) for k, x in metrics.items()}})
+            if step % tr.eval_every == 0 or step == tr.steps:
+                res = evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=self.seed * 100_003 + step,
+                               progress=self.progress)
+                state["evals"].append({"step": step, "score": res["score_mean"], "return": res["return_mean"]})
+                run.append(run.EVAL, [{"step": step, **res}])
+                self.progress.update(task, info=f"score {res['score_mean']:.1f}")
+            if step % tr.checkpoint_every == 0 or step == tr.steps:
+                run.append(run.METRICS, log_rows)
+                log_rows = []
+                self.checkpoint()
+            self.progress.update(task, advance=1)
+        self.progress.remove_task(task)
