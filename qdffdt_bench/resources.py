@@ -34,12 +34,15 @@ def roots() -> list[Path]:
     return out
 
 
-def resource(relpath: str | Path) -> Path:
-    """The first ``root/relpath`` that exists; a one-line error naming every place tried otherwise."""
+def resource(relpath: str | Path, missing_ok: bool = False) -> Path:
+    """The first ``root/relpath`` that exists; otherwise a one-line error naming every place tried, or with
+    ``missing_ok`` the first candidate (where a writer would create it, e.g. a new behaviour policy)."""
     tried = [r / relpath for r in roots()]
     for p in tried:
         if p.exists():
             return p
+    if missing_ok:
+        return tried[0]
     raise BenchError(f"{relpath}: not found in any data root ({', '.join(map(str, tried))}); set ${HOME_ENV} "
                      "to a directory holding specs/ and behavior/ (e.g. a clone of the repository)")
 

@@ -65,3 +65,46 @@ def test_import_loads_no_plugin():
     code = "import sys, qdffdt_bench, qdffdt_bench.cli; print('qdffdt_toy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_plugin_command_groups_are_named_after_the_plugin_and_mounted_by_the_program():
+    reg = Registry()
+    with pytest.raises(PluginError, match="plugin 'p' may only register commands named 'p', not 'p/x'"):
+        reg.register_plugin("p", lambda r: r.commands.add("p/x", object))
+    import typer
+    from typer.testing import CliRunner
+
+    from qdffdt_bench.cli import app_with_plugins
+
+    group = typer.Typer()
+
+    @group.command()
+    def hello(name: str = "world") -> None:
+        print(f"hello {name}")
+
+    @group.command()
+    def bye() -> None:
+        print("bye")
+
+    reg.register_plugin("greeter", lambda r: r.commands.add("greeter", group))
+    res = CliRunner().invoke(app_with_plugins(reg), ["greeter", "hello", "--name", "plugin"])
+    assert res.exit_code == 0 and res.output.strip() == "hello plugin"
+    # the real program: the mujoco plugin's group is on `qdffdt-bench --help`, loaded at start-up
+    out = subprocess.run([sys.executable, "-m", "qdffdt_bench.cli", "mujoco", "behavior", "--help"],
+                         capture_output=True, text=True, check=True).stdout
+    assert "export-replay" in out and "train" in out
+
+
+def test_data_files_search_order(tmp_path, monkeypatch):
+    """$QDFFDT_BENCH_HOME first, then the checkout; a missing file names every place tried."""
+    from conftest import REPO
+    from qdffdt_bench import resources
+    from qdffdt_bench.errors import BenchError
+
+    assert resources.spec_path("toy") == REPO / "specs" / "toy.toml"  # tests run from the checkout
+    (tmp_path / "specs").mkdir()
+    (tmp_path / "specs" / "toy.toml").write_text("")
+    monkeypatch.setenv(resources.HOME_ENV, str(tmp_path))
+    assert resources.spec_path("toy") == tmp_path / "specs" / "toy.toml"
+    with pytest.raises(BenchError, match=r"specs/nope\.toml: not found in any data root \(" + str(tmp_path)):
+        resources.spec_path("nope")

@@ -35,8 +35,9 @@ from .policy import SACActor
 
 
 def policy_dir(base: str, env: str) -> Path:
-    """``<base>/<env>`` under the data root (``qdffdt_bench.resources``): the committed actors of ``env``."""
-    return resource(base) / env
+    """``<base>/<env>`` under the data root (``qdffdt_bench.resources``): the committed actors of ``env``
+    (a directory not there yet is reported by the caller, with how to train one)."""
+    return resource(base, missing_ok=True) / env
 
 
 class MujocoOptions(BaseModel):

@@ -86,7 +86,7 @@ def test_d4rl_hdf5_source(maze, tmp_path, monkeypatch):
         f["terminals"] = np.zeros(n, bool)
         f["timeouts"] = np.arange(n) % 10 == 9
     spec = make_spec(maze, task="umaze", sets=[f'data.hdf5_path="{tmp_path / "maze2d-umaze-v1.hdf5"}"'])
-    assert dataset_status(spec) == "hdf5"
+    assert dataset_status(spec, maze) == "hdf5"
     ds = load_dataset(spec, maze)
     assert ds.info.source == "hdf5" and [len(t) for t in ds.trajectories] == [10] * 5
     assert np.allclose(ds.trajectories[0].observations[5, :2], maze.goal_xy(spec))  # converted frame

@@ -46,7 +46,7 @@ def test_medium_expert_holds_both_parts(mujoco, tmp_path, monkeypatch):
 def test_missing_behaviour_policy_says_how_to_train_it(mujoco, tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     spec = make_spec(mujoco, task="walker2d-medium", sets=['options.policy_dir="nowhere"'])
-    want = r"no behaviour policy for walker2d: .*qdffdt-bench behavior train --suite mujoco --env walker2d"
+    want = r"no behaviour policy for walker2d: .*qdffdt-bench mujoco behavior train --env walker2d"
     with pytest.raises(DatasetError, match=want):
         mujoco.collect(spec, steps=10, seed=0)
 

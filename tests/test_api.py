@@ -1,0 +1,106 @@
+"""The Python API (train, load) and `qdffdt-bench evaluate`, on real toy runs."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import qdffdt_bench
+from qdffdt_bench.cli import app
+from qdffdt_bench.runs import RunDir
+
+FAST = {"train.steps": 60, "train.eval_every": 30, "value.v_steps": 20, "value.alpha_steps": 20,
+        "eval.episodes": 20}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("api")
+    summaries = qdffdt_bench.train(suite="toy", task="stitch", variant="qdffdt", seeds=1, preset="smoke", out=out,
+                                   overrides=FAST)
+    return out, summaries
+
+
+def test_train_returns_summaries_and_writes_the_run(trained):
+    out, summaries = trained
+    assert len(summaries) == 1 and summaries[0]["seed"] == 0 and summaries[0]["label"].startswith("qdffdt_")
+    d = next(out.glob("toy/stitch/*/seed0"))
+    assert json.loads((d / "summary.json").read_text()) == summaries[0]
+    spec = json.loads((d / "spec.json").read_text())
+    assert spec["train"]["steps"] == 60 and spec["eval"]["episodes"] == 20
+    assert d.parent.name == "qdffdt_eval.episodes=20_preset=smoke_train.eval_every=30_train.steps=60_" \
+                            "value.alpha_steps=20_value.v_steps=20"
+
+
+def test_load_evaluates_like_the_trainer_and_acts_in_an_env(trained):
+    out, summaries = trained
+    d = next(out.glob("toy/stitch/*/seed0"))
+    agent = qdffdt_bench.load(d)
+    step = agent.spec.train.steps
+    # the run's own last evaluation, reproduced from the checkpoint with the trainer's seed
+    res = agent.evaluate(seed=0 * 100_003 + step)
+    assert res["score_mean"] == summaries[0]["final_score"] and len(res["scores"]) == 20
+    # one step at a time, in an env of our own: a whole episode of valid actions
+    env = agent.make_env()
+    obs, _ = env.reset(seed=0)
+    agent.reset()
+    reward, done, length = 0.0, False, 0
+    while not done:
+        action = agent.predict(obs, reward)
+        assert action in (0, 1)
+        obs, reward, term, trunc, _ = env.step(action)
+        done, length = term or trunc, length + 1
+    assert length == 4  # every toy episode is A → … → E or K
+
+
+def test_evaluate_command_rescoring_and_video(trained, tmp_path):
+    out, _ = trained
+    d = next(out.glob("toy/stitch/*/seed0"))
+    res = CliRunner().invoke(app, ["evaluate", str(d), "--episodes", "3", "--video", str(tmp_path / "video")])
+    assert res.exit_code == 0, res.output
+    assert "success rate %" in res.output and "over 3 episodes" in res.output
+    videos = sorted((tmp_path / "video").glob("*.mp4"))
+    assert len(videos) == 3 and all(v.stat().st_size > 1000 for v in videos)
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(videos[0])
+    assert len(frames) == 5 and frames[0].shape == (336, 336, 3)  # reset + 4 steps, the final state included
+
+
+def test_evaluate_command_on_a_directory_without_a_run(tmp_path):
+    res = CliRunner().invoke(app, ["evaluate", str(tmp_path)])
+    assert res.exit_code == 2 and f"{tmp_path}: not a run directory (no spec.json)" in res.output
+
+
+def test_a_resume_appends_a_provenance_record(trained, tmp_path):
+    """Each session that worked on a run keeps its record (commit, time, where it resumed from)."""
+    out, _ = trained
+    src = next(out.glob("toy/stitch/*/seed0"))
+    d = tmp_path / src.parent.name / "seed0"
+    import shutil
+
+    shutil.copytree(src, d)
+    (d / "summary.json").unlink()  # as if killed after its last checkpoint
+    spec = qdffdt_bench.load(d).spec
+    from qdffdt_bench.api import train_one
+    from qdffdt_bench.registry import default_registry
+
+    reg = default_registry()
+    train_one(spec, reg.suite("toy"), reg, d, seed=0)
+    sessions = RunDir(d).provenance()["sessions"]
+    assert len(sessions) == 2 and sessions[0]["resumed_from"] is None
+    assert sessions[1]["resumed_from"] == {"stage": "policy", "step": 60} and sessions[1]["git_commit"]
+
+
+def test_labels_keep_the_whole_key():
+    """Two overrides with the same last segment land in different run directories."""
+    from qdffdt_bench.api import resolve
+    from qdffdt_bench.registry import default_registry
+
+    toy = default_registry().suite("toy")
+    _, a = resolve(toy, "stitch", "qdffdt", "smoke", ["train.lr=0.001"])
+    _, b = resolve(toy, "stitch", "qdffdt", "smoke", ["value.lr=0.001"])
+    assert a != b and "train.lr=0.001" in a and "value.lr=0.001" in b
+    _, c = resolve(toy, "stitch", "qdffdt", "paper", {"train": {"lr": 0.001}}, alpha_fixed=0.5)
+    assert c == "qdffdt_alpha=0.5_train.lr=0.001"
