@@ -31,15 +31,32 @@ def toy(registry):
     return registry.suite("toy")
 
 
-def make_spec(suite, task="stitch", variant="qdffdt", preset="smoke", sets=(), alpha_fixed=None):
-    """Resolve a spec exactly as the CLI does (``sets`` as given to ``--set``)."""
-    from qdffdt_bench.specs import parse_set
+@pytest.fixture(scope="session")
+def fake_registry():
+    """A fresh registry holding only the core tests' own suite (tests/fake), registered as a plugin."""
+    import fake
+    from qdffdt_bench.registry import Registry
 
-    return suite.spec(task, variant, preset, parse_set(list(sets)), alpha_fixed)
+    reg = Registry()
+    reg.register_plugin("fake", fake.register, "tests/fake")
+    return reg
 
 
 @pytest.fixture(scope="session")
-def toy_dataset(toy):
+def fake(fake_registry):
+    return fake_registry.suite("fake")
+
+
+def make_spec(suite, task=None, variant="qdffdt", preset="smoke", sets=(), alpha_fixed=None):
+    """Resolve a spec exactly as the CLI does (``sets`` as given to ``--set``); ``task`` defaults to the
+    suite's first default task."""
+    from qdffdt_bench.specs import parse_set
+
+    return suite.spec(task or suite.default_tasks()[0], variant, preset, parse_set(list(sets)), alpha_fixed)
+
+
+@pytest.fixture(scope="session")
+def fake_dataset(fake):
     from qdffdt_bench.data.sources import load_dataset
 
-    return load_dataset(make_spec(toy), toy)
+    return load_dataset(make_spec(fake), fake)

@@ -104,21 +104,21 @@ def test_standard_normalizer():
     assert np.allclose(n.apply(x)[:, 0], [-1, 1], atol=1e-5) and np.allclose(n.apply(x)[:, 1], 0)
 
 
-def test_minari_round_trip(toy, tmp_path, monkeypatch):
+def test_minari_round_trip(fake, tmp_path, monkeypatch):
     """Collect → a real Minari dataset on disk → load → identical arrays, with our provenance."""
     from conftest import make_spec
-    from qdffdt_toy.suite import dataset_trajectories
+    from fake import fork_trajectories
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
-    spec = make_spec(toy)
-    toy.collect(spec, steps=1, seed=3)
+    spec = make_spec(fake)
+    fake.collect(spec, steps=1, seed=3)
     assert minari_io.exists_locally(spec.data.dataset_id)
     import minari
 
     raw = minari.load_dataset(spec.data.dataset_id)  # Minari itself can read it
     assert raw.total_episodes == 2 * spec.options["copies"]
     ds = minari_io.read_minari(spec.data.dataset_id)
-    ref = dataset_trajectories(toy.options(spec), np.random.default_rng(3))
+    ref = fork_trajectories(fake.options(spec), np.random.default_rng(3))
     assert len(ds.trajectories) == len(ref)
     for a, b in zip(ds.trajectories, ref, strict=True):
         assert np.array_equal(a.observations, b.observations) and np.array_equal(a.actions, b.actions)

@@ -17,15 +17,15 @@ def test_select_candidates_argmax_per_env():
     assert torch.equal(select_candidates(acts, None), torch.tensor([[0.1], [1.0]]))  # no Q: first target
 
 
-def test_candidate_rtgs_tile_targets_and_noise_only_extra_rows(toy):
-    spec = make_spec(toy, sets=["eval.targets=[20.0, 10.0]", "eval.candidate_noise=0.5"])
+def test_candidate_rtgs_tile_targets_and_noise_only_extra_rows(fake):
+    spec = make_spec(fake, sets=["eval.targets=[20.0, 10.0]", "eval.candidate_noise=0.5"])
     rows = candidate_rtgs(spec.eval, 10.0, 5, torch.Generator().manual_seed(0))
     assert torch.equal(rows[:2], torch.tensor([2.0, 1.0]))
     assert not torch.equal(rows[2:], torch.tensor([2.0, 1.0, 2.0]))
 
 
-def test_candidates_scored_by_min_of_target_critics(toy):
-    spec = make_spec(toy, variant="qdffdt")
+def test_candidates_scored_by_min_of_target_critics(fake):
+    spec = make_spec(fake, variant="qdffdt")
     torch.manual_seed(0)
     ln = QDFFDT(spec, (4,), 2, False, VectorEncoder)
     s, a = torch.randn(7, 4), torch.rand(7, 2)
@@ -37,19 +37,21 @@ def test_candidates_scored_by_min_of_target_critics(toy):
     assert torch.equal(ld.candidate_values(s, acts), torch.minimum(q1, q2).gather(1, acts[:, None])[:, 0])
 
 
-def test_batched_evaluation_matches_one_env_at_a_time(toy):
+def test_batched_evaluation_matches_one_env_at_a_time(fake):
     """Greedy actions in a deterministic env: E parallel envs × M candidates give the same episodes as
-    one env (contexts do not leak between rows; the K = 3 window slides on the 4-step episodes)."""
+    one env (contexts do not leak between rows; the K = 3 window slides on the 4-step episodes of the
+    fork with branches of 3 cells)."""
     for variant, m in (("qdffdt", 4), ("dt", 1)):
-        spec = make_spec(toy, variant=variant, sets=["eval.sample_discrete=false", f"eval.n_candidates={m}",
-                                                     "eval.targets=[20.0, 11.0]", "eval.candidate_noise=0.3"])
+        spec = make_spec(fake, variant=variant, sets=["eval.sample_discrete=false", f"eval.n_candidates={m}",
+                                                      "eval.targets=[1.0, 0.5]", "eval.candidate_noise=0.3",
+                                                      "options.branch_len=3"])
         torch.manual_seed(0)
-        ln = QDFFDT(spec, (8,), 2, True, VectorEncoder)
-        one = evaluate(ln, toy, spec.model_copy(update={"eval": spec.eval.model_copy(update={"n_envs": 1})}),
+        ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+        one = evaluate(ln, fake, spec.model_copy(update={"eval": spec.eval.model_copy(update={"n_envs": 1})}),
                        IdentityNormalizer(), seed=0, episodes=6)
-        many = evaluate(ln, toy, spec, IdentityNormalizer(), seed=0, episodes=6)
+        many = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6)
         assert len(one["returns"]) == len(many["returns"]) == 6
         if m == 1:  # with candidate noise the per-episode RTG draws differ in order, not in kind
             assert one["returns"] == many["returns"]
-        assert set(many["returns"]) <= {1.0, 10.0, 11.0, 20.0}
-        assert np.mean(many["scores"]) == 100 * np.mean(np.array(many["returns"]) == 20.0)
+        assert set(many["returns"]) <= {0.0, 1.0}
+        assert np.mean(many["scores"]) == 100 * np.mean(np.array(many["returns"]) == 1.0)

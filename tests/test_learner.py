@@ -12,8 +12,8 @@ from qdffdt_bench.nn.encoders import VectorEncoder
 OBS, ACT = 5, 2
 
 
-def continuous_learner(toy, bellman, variant="qdffdt"):
-    spec = make_spec(toy, variant=variant, sets=[f"train.bellman={bellman!r}".replace("'", '"'),
+def continuous_learner(fake, bellman, variant="qdffdt"):
+    spec = make_spec(fake, variant=variant, sets=[f"train.bellman={bellman!r}".replace("'", '"'),
                                                  "train.gamma=0.9", "train.target_rho=0.5"])
     torch.manual_seed(0)
     return QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
@@ -36,8 +36,8 @@ def random_batch(K, B=4, seed=0, lengths=None):
     )
 
 
-def test_one_step_target_in_one_pass_equals_prefix_passes(toy):
-    ln = continuous_learner(toy, "1step")
+def test_one_step_target_in_one_pass_equals_prefix_passes(fake):
+    ln = continuous_learner(fake, "1step")
     K = ln.K
     b = random_batch(K).to(ln.device)
     b.term[:, 1] = 1.0
@@ -51,8 +51,8 @@ def test_one_step_target_in_one_pass_equals_prefix_passes(toy):
             assert torch.allclose(y[:, m], expect, atol=1e-5)
 
 
-def test_nstep_target_bootstraps_after_last_valid_step(toy):
-    ln = continuous_learner(toy, "nstep")
+def test_nstep_target_bootstraps_after_last_valid_step(fake):
+    ln = continuous_learner(fake, "nstep")
     K = ln.K
     b = random_batch(K, B=2, lengths=[K + 1, 2]).to(ln.device)  # row 1 ends after 2 steps
     y = ln.q_targets(b)
@@ -68,16 +68,16 @@ def test_nstep_target_bootstraps_after_last_valid_step(toy):
             assert (y[row, L:] == 0).all()
 
 
-def test_polyak_update(toy):
-    ln = continuous_learner(toy, "nstep")
+def test_polyak_update(fake):
+    ln = continuous_learner(fake, "nstep")
     before = [p.clone() for p in ln.critic_target.parameters()]
     ln.update(random_batch(ln.K))
     for old, tgt, src in zip(before, ln.critic_target.parameters(), ln.critic.parameters(), strict=True):
         assert torch.allclose(tgt, 0.5 * old + 0.5 * src, atol=1e-6)
 
 
-def test_updates_reduce_losses(toy):
-    ln = continuous_learner(toy, "nstep")
+def test_updates_reduce_losses(fake):
+    ln = continuous_learner(fake, "nstep")
     batch = random_batch(ln.K, B=16)
     first = ln.update(batch)
     for _ in range(60):
@@ -85,22 +85,22 @@ def test_updates_reduce_losses(toy):
     assert last["bc_loss"] < first["bc_loss"] and last["critic_loss"] < first["critic_loss"]
 
 
-def test_alpha_stage_lowers_alpha_where_data_is_suboptimal(toy, toy_dataset):
-    """After stages 1-2 on the toy, α̂ is lower at D (RTG 1 in A-B-C-D-K vs 10 in A-I-J-D-E: V(D) exceeds
-    the suboptimal RTG) than at B (one RTG only, so V(B) = R̂ and Eq. 3 vanishes)."""
-    spec = make_spec(toy, sets=["value.v_steps=400", "value.alpha_steps=400", "value.lr=1e-3"])
+def test_alpha_stage_lowers_alpha_where_data_is_suboptimal(fake, fake_dataset):
+    """After stages 1-2 on the fork, α̂ is lower at the start (RTG 1 on the upper branch vs 0 on the lower:
+    V(start) exceeds the suboptimal RTG) than on the upper branch (one RTG only, so V = R̂ and Eq. 3
+    vanishes)."""
+    spec = make_spec(fake, sets=["value.v_steps=400", "value.alpha_steps=400", "value.lr=1e-3"])
     torch.manual_seed(0)
-    ln = QDFFDT(spec, toy_dataset.obs_shape, 2, True, VectorEncoder)
-    flat = FlatData(toy_dataset, IdentityNormalizer(), spec.data.rtg_scale, 1.0)
+    ln = QDFFDT(spec, fake_dataset.obs_shape, 2, True, VectorEncoder)
+    flat = FlatData(fake_dataset, IdentityNormalizer(), spec.data.rtg_scale, 1.0)
     sampler = WindowSampler(flat, spec.model.context_len)
     rng = np.random.default_rng(0)
     for _ in range(400):
         ln.update_v(sampler.sample_states(64, rng))
     for _ in range(400):
         ln.update_alpha(sampler.sample_states(64, rng))
-    from qdffdt_toy.env import one_hot
-
-    a = ln.alpha_hat(torch.as_tensor(np.stack([one_hot("B"), one_hot("D")])))
+    upper, start = np.eye(fake_dataset.obs_shape[0], dtype=np.float32)[[1, 0]]  # cell 1: the upper branch
+    a = ln.alpha_hat(torch.as_tensor(np.stack([upper, start])))
     init = 0.3 + 0.7 / (1 + np.exp(-5))
     assert a[1] < a[0] - 2e-3 and a[0] <= init  # the direction of Eq. 3; T = 1e5 keeps steps small
 

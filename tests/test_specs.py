@@ -8,25 +8,32 @@ from qdffdt_bench.algo.variants import all_structures, variant_structure
 from qdffdt_bench.errors import BenchError, SpecError, UnknownNameError
 from qdffdt_bench.specs import SuiteFile, parse_set, resolve_spec, validate_file
 
-GOOD = (REPO / "specs" / "toy.toml").read_text()
+FAKE = REPO / "tests" / "fake" / "fake.toml"  # the core tests' own suite (tests/fake)
+GOOD = FAKE.read_text()
 
 
-def test_repo_specs_validate(toy):
-    assert validate_file(REPO / "specs" / "toy.toml", all_structures(), toy.options_model) == []
+def test_repo_specs_validate(registry):
+    """Every in-tree suite's spec file, every task × variant × preset (the repository's specs, with their
+    plugins' options models)."""
+    assert validate_file(FAKE, all_structures(), None) == []
+    for name in ("toy", "maze2d", "mujoco", "atari"):
+        suite = registry.suite(name)
+        assert validate_file(suite.spec_path, all_structures(), suite.options_model) == [], name
 
 
-def test_layers_merge_in_order(toy):
-    paper = make_spec(toy, preset="paper")
-    smoke = make_spec(toy, preset="smoke", sets=["train.lambda_bc=0.25"])
+def test_layers_merge_in_order(fake):
+    paper = make_spec(fake, preset="paper")
+    smoke = make_spec(fake, preset="smoke", sets=["train.lambda_bc=0.25"])
     assert paper.train.steps == 1000 and smoke.train.steps == 300
     assert smoke.train.lambda_bc == 0.25 and paper.train.lambda_bc == 1.0
-    assert make_spec(toy, variant="ssdt").model.context_len == 1  # forced by the variant
-    pix = make_spec(toy, task="stitch-pixels")
+    assert make_spec(fake, variant="ssdt").model.context_len == 1  # forced by the variant
+    pix = make_spec(fake, task="fork-pixels")
     assert pix.model.encoder == "nature_cnn" and pix.options["observation"] == "image"
+    assert fake.options(pix).observation == "image" and fake.options(pix) is pix.suite_options  # validated once
 
 
-def test_specs_are_frozen(toy):
-    spec = make_spec(toy)
+def test_specs_are_frozen(fake):
+    spec = make_spec(fake)
     with pytest.raises(ValidationError):
         spec.train.steps = 5
 
@@ -41,15 +48,15 @@ def test_variant_options():
 
 
 def write(tmp_path, text):
-    p = tmp_path / "toy.toml"
+    p = tmp_path / "fake.toml"
     p.write_text(text)
     return p
 
 
-def test_bad_value_reports_file_layer_field_and_value(tmp_path, toy):
+def test_bad_value_reports_file_layer_field_and_value(tmp_path):
     p = write(tmp_path, GOOD.replace("train = { steps = 300,", "train = { steps = -3,"))
     with pytest.raises(SpecError) as e:
-        resolve_spec(p, "stitch", variant_structure("qdffdt")[0], "smoke")
+        resolve_spec(p, "fork", variant_structure("qdffdt")[0], "smoke")
     assert e.value.lines == [f"{p}: presets.smoke.train.steps: Input should be greater than or equal to 1 (got -3)"]
 
 
@@ -57,24 +64,24 @@ def test_unknown_key_and_missing_key(tmp_path):
     p = write(tmp_path, GOOD.replace("lr = 3e-4\ncritic_lr", "lr = 3e-4\nlearning_rate = 1\ncritic_lr")
               .replace("grad_clip = 5.0\n", ""))
     with pytest.raises(SpecError) as e:
-        resolve_spec(p, "stitch", variant_structure("qdffdt")[0], "paper")
+        resolve_spec(p, "fork", variant_structure("qdffdt")[0], "paper")
     assert f"{p}: defaults.train.grad_clip: Field required" in e.value.lines
     assert f"{p}: defaults.train.learning_rate: Extra inputs are not permitted (got 1)" in e.value.lines
 
 
-def test_options_validated_by_the_suite_model(tmp_path, toy):
-    p = write(tmp_path, GOOD.replace("copies = 50 }", "copies = 0 }"))
+def test_options_validated_by_the_suite_model(tmp_path, fake):
+    p = write(tmp_path, GOOD.replace("copies = 20 }", "copies = 0 }"))
     with pytest.raises(SpecError) as e:
-        resolve_spec(p, "stitch-pixels", variant_structure("qdffdt")[0], "paper", options_model=toy.options_model)
-    assert e.value.lines == [f"{p}: tasks.stitch-pixels.options.copies: Input should be greater than 0 (got 0)"]
+        resolve_spec(p, "fork-pixels", variant_structure("qdffdt")[0], "paper", options_model=fake.options_model)
+    assert e.value.lines == [f"{p}: tasks.fork-pixels.options.copies: Input should be greater than 0 (got 0)"]
 
 
 def test_invalid_toml_and_unknown_task(tmp_path):
     p = write(tmp_path, "suite = \n")
-    with pytest.raises(SpecError, match=r"toy\.toml: invalid TOML"):
-        resolve_spec(p, "stitch", variant_structure("qdffdt")[0])
-    with pytest.raises(UnknownNameError, match="Did you mean: stitch"):
-        resolve_spec(REPO / "specs" / "toy.toml", "stich", variant_structure("qdffdt")[0])
+    with pytest.raises(SpecError, match=r"fake\.toml: invalid TOML"):
+        resolve_spec(p, "fork", variant_structure("qdffdt")[0])
+    with pytest.raises(UnknownNameError, match="Did you mean: fork"):
+        resolve_spec(FAKE, "frok", variant_structure("qdffdt")[0])
 
 
 def test_parse_set():
@@ -90,11 +97,11 @@ def test_suite_file_requires_all_tables():
 
 
 def test_default_tasks_must_name_tasks(tmp_path):
-    p = write(tmp_path, GOOD.replace('default_tasks = ["stitch"]', 'default_tasks = ["stich"]'))
+    p = write(tmp_path, GOOD.replace('default_tasks = ["fork"]', 'default_tasks = ["frok"]'))
     with pytest.raises(SpecError) as e:
-        resolve_spec(p, "stitch", variant_structure("qdffdt")[0])
-    assert len(e.value.lines) == 1 and "default_tasks names unknown task(s) ['stich']" in e.value.lines[0]
+        resolve_spec(p, "fork", variant_structure("qdffdt")[0])
+    assert len(e.value.lines) == 1 and "default_tasks names unknown task(s) ['frok']" in e.value.lines[0]
 
 
-def test_run_without_task_uses_default_tasks(toy):
-    assert toy.default_tasks() == ["stitch"] and set(toy.tasks()) == {"stitch", "stitch-pixels"}
+def test_run_without_task_uses_default_tasks(fake):
+    assert fake.default_tasks() == ["fork"] and set(fake.tasks()) == {"fork", "fork-pixels"}

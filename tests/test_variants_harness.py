@@ -1,5 +1,6 @@
 """The shared harness: every variant trains a few hundred real steps, on vector and on image observations,
-through the real runner (dataset written and read by Minari, real env rollouts)."""
+through the real run path (dataset written and read by Minari, real env rollouts), on the core tests'
+own fork suite (tests/fake)."""
 
 import json
 
@@ -17,16 +18,16 @@ from qdffdt_bench.data.trajectories import FlatData, WindowSampler
 from qdffdt_bench.runs import read_jsonl
 
 SETS = {
-    "stitch": ["train.steps=200", "value.v_steps=100", "value.alpha_steps=100", "train.eval_every=100",
+    "fork": ["train.steps=200", "value.v_steps=100", "value.alpha_steps=100", "train.eval_every=100",
                "train.log_every=20", "eval.episodes=20", "train.batch_size=32"],
-    "stitch-pixels": ["train.steps=400", "value.v_steps=40", "value.alpha_steps=40", "train.eval_every=400",
+    "fork-pixels": ["train.steps=400", "value.v_steps=40", "value.alpha_steps=40", "train.eval_every=400",
                       "train.log_every=20", "eval.episodes=10", "eval.n_envs=10", "train.batch_size=8", "train.lr=1e-3",
                       "value.batch_size=16", "model.embed_dim=32"],
 }
 
 
-def build_learner(spec, registry, toy):
-    obs_shape = (4, 84, 84) if spec.model.encoder == "nature_cnn" else (8,)
+def build_learner(spec, registry, dataset):
+    obs_shape = dataset.obs_shape
     return QDFFDT(spec, obs_shape, 2, True, registry.encoders.get(spec.model.encoder))
 
 
@@ -45,21 +46,21 @@ def objective(policy, learner, b) -> float:
     return losses.policy_loss(bc, q, spec.train.lambda_bc).item()
 
 
-@pytest.mark.parametrize("task", ["stitch", "stitch-pixels"])
+@pytest.mark.parametrize("task", ["fork", "fork-pixels"])
 @pytest.mark.parametrize("variant", list(VARIANTS))
-def test_variant_trains_and_evaluates(toy, registry, tmp_path, variant, task):
-    check_variant(toy, registry, tmp_path, variant, task)
+def test_variant_trains_and_evaluates(fake, fake_registry, tmp_path, variant, task):
+    check_variant(fake, fake_registry, tmp_path, variant, task)
 
 
-def test_bf16_autocast_trains(toy, registry, tmp_path):
+def test_bf16_autocast_trains(fake, fake_registry, tmp_path):
     """The bf16 option (AMX CPUs) passes the same learning checks as fp32."""
-    check_variant(toy, registry, tmp_path, "qdffdt", "stitch", ['train.precision="bf16"'])
+    check_variant(fake, fake_registry, tmp_path, "qdffdt", "fork", ['train.precision="bf16"'])
 
 
-def check_variant(toy, registry, tmp_path, variant, task, extra=()):
-    spec = make_spec(toy, task=task, variant=variant, sets=SETS[task] + ["eval.n_candidates=3",
-                                                                       "eval.candidate_noise=0.1", *extra])
-    summary = train_one(spec, toy, registry, tmp_path, seed=0)
+def check_variant(suite, registry, tmp_path, variant, task, extra=()):
+    spec = make_spec(suite, task=task, variant=variant, sets=SETS[task] + ["eval.n_candidates=3",
+                                                                         "eval.candidate_noise=0.1", *extra])
+    summary = train_one(spec, suite, registry, tmp_path, seed=0)
     assert json.loads((tmp_path / "summary.json").read_text()) == summary
     evals = read_jsonl(tmp_path / "eval.jsonl")
     assert [e["step"] for e in evals] == list(range(spec.train.eval_every, spec.train.steps + 1, spec.train.eval_every))
@@ -68,16 +69,16 @@ def check_variant(toy, registry, tmp_path, variant, task, extra=()):
     rows = read_jsonl(tmp_path / "metrics.jsonl")
     assert len(rows) == spec.train.steps // 20
     # learning: on one fixed batch of 256 windows the trained policy's objective beats an untrained one's
-    trained, fresh = build_learner(spec, registry, toy), build_learner(spec, registry, toy)
+    ds = load_dataset(spec, suite)
+    trained, fresh = build_learner(spec, registry, ds), build_learner(spec, registry, ds)
     trained.load_state_dict(torch.load(tmp_path / "checkpoint.pt", weights_only=False)["learner"])
-    ds = load_dataset(spec, toy)
     flat = FlatData(ds, registry.normalizers.get(spec.data.obs_normalizer)(), spec.data.rtg_scale, 1.0)
     batch = WindowSampler(flat, trained.K).sample(256, np.random.default_rng(1)).to(trained.device)
     assert objective(trained.policy, trained, batch) < objective(fresh.policy, trained, batch) - 0.05
     assert ("critic_loss" in rows[0]) == VARIANTS[variant]["q_learning"]
     assert all(np.isfinite(r["policy_loss"]) for r in rows)
     hist = json.loads((tmp_path / "alpha_hist.json").read_text())
-    assert sum(hist["counts"]) == spec.options["copies"] * 2 * 4  # every dataset state
+    assert sum(hist["counts"]) == ds.n_steps == spec.options["copies"] * 2 * 3  # every dataset state
     if VARIANTS[variant]["alpha"] == "fixed":
         assert hist["min"] == hist["max"] == VARIANTS[variant]["alpha_fixed"]
     else:
