@@ -31,7 +31,7 @@ from .errors import BenchError
 from .evaluate import Contexts, evaluate, n_candidates
 from .registry import Registry, default_registry
 from .scores import episode_scores
-from .specs import flatten, parse_set
+from .specs import flatten, nest, parse_set
 from .trainer import Trainer, set_seed
 
 
@@ -49,16 +49,7 @@ def _overrides(overrides: Mapping[str, Any] | Iterable[str] | None) -> dict[str,
     """``{"train.steps": 5}``, ``{"train": {"steps": 5}}`` or ``["train.steps=5"]`` → a nested dict."""
     if overrides is None:
         return {}
-    if not isinstance(overrides, Mapping):
-        return parse_set(list(overrides))
-    nested: dict[str, Any] = {}
-    for key, value in flatten(dict(overrides)).items():
-        node = nested
-        *head, last = key.split(".")
-        for part in head:
-            node = node.setdefault(part, {})
-        node[last] = value
-    return nested
+    return nest(dict(overrides)) if isinstance(overrides, Mapping) else parse_set(list(overrides))
 
 
 def resolve(suite, task: str, variant: str = "qdffdt", preset: str = "paper", overrides=None,

@@ -19,7 +19,7 @@ from rich.table import Table
 from .algo.variants import VARIANTS, all_structures
 from .errors import BenchError, SpecError
 from .registry import default_registry
-from .specs import load_suite_file, parse_set, validate_file
+from .specs import flatten, load_suite_file, parse_set, validate_file
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Train, evaluate and compare QDFFDT and its ablations on offline-RL suites.")
@@ -38,16 +38,6 @@ def fail(exc: BenchError) -> None:
 
 def _suite(name: str):
     return default_registry().suite(name)
-
-
-def _overrides(sets, fusion=None, bellman=None, context=None) -> dict:
-    """``--set`` items plus the named options, as one nested override dict."""
-    overrides = parse_set(list(sets))
-    for key, value in (("model.fusion", fusion), ("train.bellman", bellman), ("model.context_len", context)):
-        if value is not None:
-            section, _, field = key.partition(".")
-            overrides.setdefault(section, {})[field] = value
-    return overrides
 
 
 @app.command()
@@ -74,10 +64,11 @@ def run(
         console.print(f"{s['suite']}/{s['task']} {s['label']} seed {s['seed']}: score {s['final_score']:.1f} "
                       f"(best during training {s['best_score_during_training']:.1f}, data {s['data_score_mean']:.1f})")
 
+    named = {"model.fusion": fusion, "train.bellman": bellman, "model.context_len": context}
     try:
-        summaries = train(suite, task, variant, seeds, preset, out, _overrides(set_, fusion, bellman, context),
-                          alpha_fixed=alpha_fixed, device=device, allow_collect=collect, console=console,
-                          on_result=line)
+        overrides = {**flatten(parse_set(list(set_))), **{k: v for k, v in named.items() if v is not None}}
+        summaries = train(suite, task, variant, seeds, preset, out, overrides, alpha_fixed=alpha_fixed,
+                          device=device, allow_collect=collect, console=console, on_result=line)
     except BenchError as exc:
         fail(exc)
     groups: dict[tuple, list[dict]] = defaultdict(list)

@@ -25,6 +25,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from .errors import BenchError
+
 
 def atomic_save(path: Path, save: Callable[[Path], None]) -> None:
     """Write ``path`` by ``save(tmp)`` on a temporary file beside it, then rename it over ``path``: a
@@ -118,13 +120,10 @@ class RunDir:
 
     def __init__(self, path: Path, spec_hash: str | None = None):
         self.path = Path(path)
-        if spec_hash is not None and self.provenance():
-            held = self.provenance().get("spec_hash")
-            if held != spec_hash:
-                from .errors import BenchError
-
-                raise BenchError(f"{self.path}: holds a run of a different spec (hash {held} vs {spec_hash}); "
-                                 "use another --out or delete it")
+        held = self.provenance().get("spec_hash") if spec_hash is not None else None
+        if held is not None and held != spec_hash:
+            raise BenchError(f"{self.path}: holds a run of a different spec (hash {held} vs {spec_hash}); "
+                             "use another --out or delete it")
 
     def file(self, name: str) -> Path:
         return self.path / name
@@ -143,7 +142,6 @@ class RunDir:
 
     def read_spec(self):
         """The run's resolved spec (a TaskSpec; suite options are revalidated by the suite when used)."""
-        from .errors import BenchError
         from .specs import TaskSpec
 
         p = self.file(self.SPEC)

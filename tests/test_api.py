@@ -103,3 +103,18 @@ def test_labels_keep_the_whole_key():
     assert a != b and "train.lr=0.001" in a and "value.lr=0.001" in b
     _, c = resolve(toy, "stitch", "qdffdt", "paper", {"train": {"lr": 0.001}}, alpha_fixed=0.5)
     assert c == "qdffdt_alpha=0.5_train.lr=0.001"
+
+
+def test_a_run_directory_holds_one_spec(trained):
+    """Re-running into a finished run's directory with another spec is an error, not a silent overwrite."""
+    out, _ = trained
+    d = next(out.glob("toy/stitch/*/seed0"))
+    from qdffdt_bench.api import train_one
+    from qdffdt_bench.errors import BenchError
+    from qdffdt_bench.registry import default_registry
+
+    reg = default_registry()
+    toy = reg.suite("toy")
+    other = toy.spec("stitch", "qdffdt", "smoke", {"train": {"steps": 61}})
+    with pytest.raises(BenchError, match=r"holds a run of a different spec .*use another --out or delete it"):
+        train_one(other, toy, reg, d, seed=0)

@@ -2,7 +2,7 @@
 (:mod:`.loader`), one-line error rendering (:mod:`.render`) and ``--set`` parsing (:mod:`.overrides`)."""
 
 from .loader import deep_merge, load_suite_file, resolve_spec, validate_file
-from .overrides import flatten, parse_set
+from .overrides import flatten, nest, parse_set
 from .schema import (
     DataSpec,
     EvalSpec,
@@ -17,5 +17,5 @@ from .schema import (
 
 __all__ = [
     "DataSpec", "EvalSpec", "ModelSpec", "SuiteFile", "TaskSpec", "TrainSpec", "ValueSpec", "VariantSpec",
-    "deep_merge", "flatten", "load_suite_file", "parse_set", "resolve_spec", "spec_hash", "validate_file",
+    "deep_merge", "flatten", "load_suite_file", "nest", "parse_set", "resolve_spec", "spec_hash", "validate_file",
 ]

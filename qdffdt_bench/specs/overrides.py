@@ -11,20 +11,28 @@ from ..errors import SpecError
 
 def parse_set(items: list[str]) -> dict[str, Any]:
     """``["train.steps=300", "eval.targets=[20, 10]"]`` → nested dict (values parsed as TOML)."""
-    out: dict[str, Any] = {}
+    flat: dict[str, Any] = {}
     for item in items:
         key, sep, val = item.partition("=")
         if not sep or not key.strip():
             raise SpecError([f"--set: expected KEY=VALUE (got {item!r})"])
         try:
-            value = tomllib.loads(f"v = {val.strip()}")["v"]
+            flat[key.strip()] = tomllib.loads(f"v = {val.strip()}")["v"]
         except tomllib.TOMLDecodeError:
-            value = val.strip()  # bare strings need no quotes
+            flat[key.strip()] = val.strip()  # bare strings need no quotes
+    return nest(flat)
+
+
+def nest(flat: dict[str, Any]) -> dict[str, Any]:
+    """``{"train.steps": 5}`` → ``{"train": {"steps": 5}}``; nested values merge in (``{"train": {...}}``
+    passes through)."""
+    out: dict[str, Any] = {}
+    for key, value in flatten(flat).items():
         node = out
-        parts = key.strip().split(".")
-        for part in parts[:-1]:
+        *head, last = key.split(".")
+        for part in head:
             node = node.setdefault(part, {})
-        node[parts[-1]] = value
+        node[last] = value
     return out
 
 
