@@ -25,10 +25,11 @@ from rich.console import Console
 
 from . import runs
 from .algo.learner import QDFFDT
-from .data.sources import load_dataset
+from .data.sources import dataset_location, load_dataset
 from .data.trajectories import FlatData, WindowSampler
 from .errors import BenchError
 from .evaluate import Contexts, evaluate, n_candidates
+from .loggers import Loggers
 from .registry import Registry, default_registry
 from .scores import episode_scores
 from .specs import flatten, nest, parse_set
@@ -75,10 +76,23 @@ def build_learner(spec, dataset, flat: FlatData, suite, registry: Registry, devi
                   registry.encoders.get(spec.model.encoder), device, action_low=low, action_high=high)
 
 
+def data_score(spec, suite, dataset) -> tuple[float | None, float | None]:
+    """Mean and max over the dataset's trajectories of the evaluation's own score: normalised returns, or
+    for ``score = "success"`` the suite's verdict on each trajectory (None, None when it has none)."""
+    successes = np.zeros(len(dataset.trajectories), bool)
+    if spec.eval.score == "success":
+        successes = suite.episode_successes(spec, dataset)
+        if successes is None:
+            return None, None
+    scores = episode_scores(dataset.returns(), successes, spec.eval)
+    return float(np.mean(scores)), float(np.max(scores))
+
+
 def train_one(spec, suite, registry: Registry, out_dir: Path, seed: int, device: str = "cpu", progress=None,
-              console: Console | None = None, allow_collect: bool = True) -> dict:
+              console: Console | None = None, allow_collect: bool = True, loggers: tuple[str, ...] = ("csv",)) -> dict:
     """Train and evaluate one (suite, task, variant, seed) into ``out_dir``; resume or skip if the run exists.
-    Returns the run's summary (also in summary.json)."""
+    ``loggers``: metric sinks besides the JSONL files (:mod:`qdffdt_bench.loggers`). Returns the run's
+    summary (also in summary.json)."""
     console = console or Console()
     run = runs.RunDir(out_dir, spec.hash())
     if run.done:
@@ -88,7 +102,11 @@ def train_one(spec, suite, registry: Registry, out_dir: Path, seed: int, device:
         torch.set_num_threads(spec.train.threads)
     t_start = time.time()
     set_seed(seed)
-    ds = load_dataset(spec, suite, allow_collect=allow_collect)
+    console.print(f"run directory: {run.path}", highlight=False, soft_wrap=True)
+    ds = load_dataset(spec, suite, allow_collect=allow_collect, progress=progress)
+    where = "collected, written to" if ds.info.source == "collected" else f"{ds.info.source},"
+    console.print(f"dataset {ds.info.dataset_id}: {where} {dataset_location(ds.info)}", highlight=False,
+                  soft_wrap=True)
     made_steps = ds.info.metadata.get("provenance", {}).get("steps")
     if made_steps is not None and made_steps != spec.data.collect_steps:
         console.print(f"[yellow]warning: {ds.info.dataset_id} was collected with {made_steps} steps, the spec asks "
@@ -98,7 +116,7 @@ def train_one(spec, suite, registry: Registry, out_dir: Path, seed: int, device:
                     fit_normalizer=True)
     learner = build_learner(spec, ds, flat, suite, registry, device)
     trainer = Trainer(spec, suite, learner, WindowSampler(flat, spec.model.context_len), normalizer, run, seed,
-                      progress, console)
+                      progress, console, loggers)
     resumed = trainer.resume()
     run.begin(spec, provenance={
         "git_commit": runs.git_commit(), "spec_hash": spec.hash(), "seed": seed, "device": device,
@@ -111,15 +129,15 @@ def train_one(spec, suite, registry: Registry, out_dir: Path, seed: int, device:
         "resumed_from": {"stage": trainer.state["stage"], "step": trainer.state["step"]} if resumed else None,
     })
     result = trainer.fit()
-    data_scores = episode_scores(ds.returns(), np.zeros(len(ds.trajectories), bool), spec.eval)
+    data_mean, data_max = data_score(spec, suite, ds)
     evals = result["evals"]
     final, best = evals[-1], max(evals, key=lambda e: e["score"])
     summary = {
         "suite": spec.suite, "task": spec.task, "variant": spec.variant.name, "label": run.path.parent.name,
         "seed": seed, "spec_hash": spec.hash(), "final_score": final["score"], "final_return": final["return"],
         "best_score_during_training": best["score"], "best_step": best["step"], "steps": spec.train.steps,
-        "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": float(np.mean(data_scores)),
-        "data_score_max": float(np.max(data_scores)), "dataset_id": ds.info.dataset_id,
+        "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": data_mean,
+        "data_score_max": data_max, "dataset_id": ds.info.dataset_id,
         "stand_in": ds.info.stand_in, "alpha_hat_mean": result["alpha"]["mean"], "train_wall_s": result["wall_s"],
         "behavior": suite.behavior_score(spec) or {},
         "total_wall_s": time.time() - t_start,
@@ -131,28 +149,35 @@ def train_one(spec, suite, registry: Registry, out_dir: Path, seed: int, device:
 def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: int | None = None,
           preset: str = "paper", out: str | Path = "runs", overrides=None, *, alpha_fixed: float | None = None,
           device: str = "cpu", allow_collect: bool = True, registry: Registry | None = None,
-          console: Console | None = None, on_result=None) -> list[dict]:
+          console: Console | None = None, on_result=None, loggers: tuple[str, ...] = ("csv",)) -> list[dict]:
     """Train ``variant`` on every task (``task`` or the suite's ``default_tasks``) × seed 0..seeds−1 (default:
     the spec's ``seeds``) under ``out/<suite>/<task>/<label>/seed<k>``; finished runs are skipped, killed ones
     resume. ``overrides``: spec keys, as ``{"train.steps": 500}``, a nested dict or ``["train.steps=500"]``.
-    ``on_result(summary)`` is called after each run. Returns every run's summary."""
+    ``on_result(summary, run_dir)`` is called after each run; ``loggers``: ``("csv",)`` or
+    ``("csv", "tensorboard")``. Returns every run's summary."""
     from .progress import make_progress
 
     registry = registry or default_registry()
     console = console or Console()
     dev = resolve_device(device)
+    Loggers.check(loggers)
     s = registry.suite(suite)
     tasks = [task] if task else s.default_tasks()
     resolved = [(t, *resolve(s, t, variant, preset, overrides, alpha_fixed)) for t in tasks]
+    cells = [(t, spec, label, seed) for t, spec, label in resolved for seed in range(seeds or spec.seeds)]
     summaries = []
     with make_progress(console) as progress:
-        for t, spec, label in resolved:
-            for seed in range(seeds or spec.seeds):
-                summary = train_one(spec, s, registry, runs.run_dir(out, suite, t, label, seed), seed, dev, progress,
-                                    console, allow_collect)
-                summaries.append(summary)
-                if on_result is not None:
-                    on_result(summary)
+        overall = progress.add_task(f"{suite} {variant}: runs", total=len(cells), info="") if len(cells) > 1 else None
+        for t, spec, label, seed in cells:
+            d = runs.run_dir(out, suite, t, label, seed)
+            summary = train_one(spec, s, registry, d, seed, dev, progress, console, allow_collect, loggers)
+            summaries.append(summary)
+            if on_result is not None:
+                on_result(summary, d)
+            if overall is not None:
+                progress.update(overall, advance=1, info=f"last: {t} seed {seed} score {summary['final_score']:.1f}")
+        if overall is not None:
+            progress.remove_task(overall)
     return summaries
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from .algo.variants import VARIANTS, all_structures
@@ -32,7 +33,7 @@ err_console = Console(stderr=True)
 def fail(exc: BenchError) -> None:
     """Print a user-facing error (one line per problem) and exit with code 2."""
     for line in (exc.lines if isinstance(exc, SpecError) else [str(exc)]):
-        err_console.print(f"[red]error:[/red] {line}", highlight=False, soft_wrap=True)
+        err_console.print(f"[red]error:[/red] {escape(line)}", highlight=False, soft_wrap=True)
     raise typer.Exit(2)
 
 
@@ -46,7 +47,9 @@ def run(
     task: str | None = typer.Option(None, help="One task; default: the suite's default_tasks."),
     variant: str = typer.Option("qdffdt", help=f"One of: {', '.join(VARIANTS)}."),
     seeds: int | None = typer.Option(None, help="Number of seeds (0..N-1); default: the spec's."),
-    preset: str = typer.Option("paper", help="paper = the paper's hyperparameters; smoke = minutes on 2 CPUs."),
+    preset: str = typer.Option("paper", help="A preset of the suite's spec file: paper = the paper's hyperparameters, "
+                               "smoke = minutes on 2 CPUs; some suites have more (mujoco: cpu). "
+                               "`qdffdt-bench suites` lists each suite's."),
     out: Path = typer.Option(Path("runs"), help="Root of the run directories."),
     device: str = typer.Option("cpu", help="cpu | cuda | auto."),
     alpha_fixed: float | None = typer.Option(None, help="Fix α̂ to this value (Table 3)."),
@@ -55,20 +58,26 @@ def run(
     context: int | None = typer.Option(None, help="Context length K."),
     set_: list[str] = typer.Option([], "--set", help="Override any spec key: --set train.steps=500."),
     collect: bool = typer.Option(True, help="Generate the dataset locally if no source exists."),
+    logger: list[str] = typer.Option([], "--logger", help="Also log to: tensorboard (CSV beside the JSONL always)."),
 ) -> None:
     """Train and evaluate VARIANT on every (task, seed); prints the scores (mean ± std over seeds)."""
     from .api import train
     from .scores import mean_std
 
-    def line(s: dict) -> None:
+    def line(s: dict, run_dir: Path) -> None:
+        data = "—" if s["data_score_mean"] is None else f"{s['data_score_mean']:.1f}"
+        behavior = ", ".join(f"{k} {v:.1f}" for k, v in s["behavior"].items()) or "—"
         console.print(f"{s['suite']}/{s['task']} {s['label']} seed {s['seed']}: score {s['final_score']:.1f} "
-                      f"(best during training {s['best_score_during_training']:.1f}, data {s['data_score_mean']:.1f})")
+                      f"(best during training {s['best_score_during_training']:.1f})\n"
+                      f"  data score {data}; behaviour policy {behavior}\n  results in {run_dir}",
+                      highlight=False, soft_wrap=True)
 
     named = {"model.fusion": fusion, "train.bellman": bellman, "model.context_len": context}
     try:
         overrides = {**flatten(parse_set(list(set_))), **{k: v for k, v in named.items() if v is not None}}
         summaries = train(suite, task, variant, seeds, preset, out, overrides, alpha_fixed=alpha_fixed,
-                          device=device, allow_collect=collect, console=console, on_result=line)
+                          device=device, allow_collect=collect, console=console, on_result=line,
+                          loggers=("csv", *[name for name in logger if name != "csv"]))
     except BenchError as exc:
         fail(exc)
     groups: dict[tuple, list[dict]] = defaultdict(list)
@@ -139,19 +148,21 @@ def collect(
 
 @app.command()
 def suites() -> None:
-    """List suites, their tasks and which dataset source each task would use."""
+    """List suites, their presets and tasks, and which dataset source each task would use."""
     from .data.sources import dataset_status
 
     try:
         reg = default_registry()
         table = Table(title="suites")
-        for col in ("suite", "plugin", "task", "dataset", "source"):
+        for col in ("suite", "plugin", "presets", "task", "dataset", "source"):
             table.add_column(col)
         for name in reg.suites.names():
             s = reg.suite(name)
-            for t in s.tasks():
+            presets = ", ".join(s.presets())
+            for i, t in enumerate(s.tasks()):
                 spec = s.spec(t)
-                table.add_row(name, reg.suites.owner[name], t, spec.data.dataset_id, dataset_status(spec, s))
+                table.add_row(name if i == 0 else "", reg.suites.owner[name] if i == 0 else "", presets if i == 0
+                              else "", t, spec.data.dataset_id, dataset_status(spec, s))
         console.print(table)
     except BenchError as exc:
         fail(exc)
@@ -162,18 +173,24 @@ def spec_validate(paths: list[Path] = typer.Argument(..., help="Spec files (spec
     """Resolve every task × variant × preset of each file; one line per error, exit code 2."""
     reg = default_registry()
     errors: list[str] = []
+    unchecked: list[str] = []
     for path in paths:
         try:
             name = load_suite_file(path).suite
         except SpecError as exc:
             errors += exc.lines
             continue
+        if name not in reg.suites:
+            unchecked.append(f"{path}: suite '{name}' is not installed, so its [options] were not checked "
+                             "against the suite's options model")
         options_model = reg.suite(name).options_model if name in reg.suites else None
         errors += validate_file(path, all_structures(), options_model)
     if errors:
         for line in errors:
-            err_console.print(line, highlight=False, soft_wrap=True)
+            err_console.print(line, highlight=False, soft_wrap=True, markup=False)
         raise typer.Exit(2)
+    for line in unchecked:
+        err_console.print(f"[yellow]note:[/yellow] {escape(line)}", highlight=False, soft_wrap=True)
     console.print(f"ok: {', '.join(map(str, paths))}")
 
 
@@ -218,12 +235,27 @@ def app_with_plugins(registry=None) -> typer.Typer:
     return app
 
 
+def quiet_third_party() -> None:
+    """Silence what third-party packages print that a user of the harness cannot act on (our own warnings
+    stay): gymnasium-robotics' notice about AdroitHand v1 rewards, printed whenever it is imported."""
+    import warnings
+
+    try:
+        from farama_notifications import notifications
+
+        notifications.pop("gymnasium_robotics", None)
+    except ImportError:
+        pass
+    warnings.filterwarnings("ignore", module=r"gymnasium_robotics(\.|$)")
+
+
 def main() -> None:
     """The ``qdffdt-bench`` program: plugins' commands mounted, then the command line parsed."""
+    quiet_third_party()
     try:
         cli = app_with_plugins()
     except BenchError as exc:
-        err_console.print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
+        err_console.print(f"[red]error:[/red] {escape(str(exc))}", highlight=False, soft_wrap=True)
         raise SystemExit(2) from None
     cli()
 

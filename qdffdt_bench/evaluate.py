@@ -174,7 +174,8 @@ def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None =
     done = np.zeros(E, dtype=np.int64)
     returns: list[float] = []
     successes: list[bool] = []
-    task = progress.add_task(f"eval {spec.suite}/{spec.task}", total=episodes, info="") if progress else None
+    task = None if progress is None else progress.add_task(f"eval {spec.suite}/{spec.task}", total=episodes, info="",
+                                                           quiet=True)
     while (done < quota).any():
         action = ctx.act()
         obs_np, rew, term, trunc, info = env.step(action.cpu().numpy())

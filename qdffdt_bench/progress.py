@@ -1,6 +1,15 @@
-"""The one progress display of the harness (rich), shared by training, evaluation and collectors."""
+"""The one progress display of the harness, shared by training, evaluation and collectors.
+
+On a terminal: rich's live bars. Otherwise (output redirected to a file, CI, a cluster job's log):
+:class:`LineProgress`, plain lines with the same information — phase, step/N, the latest loss or
+score, elapsed time and ETA — when a phase starts, every ``QDFFDT_BENCH_PROGRESS_EVERY`` seconds
+(default 30) and when it ends.
+"""
 
 from __future__ import annotations
+
+import os
+import time
 
 from rich.console import Console
 from rich.progress import (
@@ -12,9 +21,85 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
+EVERY_ENV = "QDFFDT_BENCH_PROGRESS_EVERY"
 
-def make_progress(console: Console | None = None) -> Progress:
+
+def make_progress(console: Console | None = None):
+    """rich bars on a terminal, :class:`LineProgress` otherwise."""
+    console = console or Console()
+    if not console.is_terminal:
+        return LineProgress(console, float(os.environ.get(EVERY_ENV, "30")))
     return Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
         TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=True,
     )
+
+
+def _hms(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class _Task:
+    def __init__(self, description: str, total: float | None, completed: float, info: str, quiet: bool):
+        self.description, self.total, self.completed, self.info = description, total, completed, info
+        self.quiet = quiet
+        self.start, self.start_completed, self.last_print = time.time(), completed, time.time()
+
+
+class LineProgress:
+    """The part of ``rich.progress.Progress``'s API the harness uses, printing plain lines."""
+
+    def __init__(self, console: Console, every: float = 30.0):
+        self.console, self.every = console, every
+        self.tasks: dict[int, _Task] = {}
+        self._next = 0
+
+    def __enter__(self) -> LineProgress:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def add_task(self, description: str, total: float | None = None, completed: float = 0, info: str = "",
+                 quiet: bool = False, **_) -> int:
+        """``quiet``: no start and end lines, only the periodic ones (short sub-phases such as evaluations)."""
+        tid, self._next = self._next, self._next + 1
+        self.tasks[tid] = _Task(description, total, completed, info, quiet)
+        if not quiet:
+            self._print(self.tasks[tid])
+        return tid
+
+    def update(self, task_id: int, advance: float | None = None, completed: float | None = None,
+               info: str | None = None, **_) -> None:
+        t = self.tasks[task_id]
+        if completed is not None:
+            t.completed = completed
+        if advance:
+            t.completed += advance
+        if info is not None:
+            t.info = info
+        if time.time() - t.last_print >= self.every:
+            self._print(t)
+
+    def advance(self, task_id: int, advance: float = 1) -> None:
+        self.update(task_id, advance=advance)
+
+    def remove_task(self, task_id: int) -> None:
+        t = self.tasks.pop(task_id)
+        if not t.quiet:
+            self._print(t)
+
+    def _print(self, t: _Task) -> None:
+        t.last_print = time.time()
+        elapsed = t.last_print - t.start
+        parts = [t.description]
+        if t.total:
+            parts.append(f"{t.completed:.0f}/{t.total:.0f}")
+        if t.info:
+            parts.append(t.info)
+        parts.append(f"elapsed {_hms(elapsed)}")
+        done = t.completed - t.start_completed
+        if t.total and 0 < done and t.completed < t.total:
+            parts.append(f"ETA {_hms(elapsed / done * (t.total - t.completed))}")
+        self.console.print("  ".join(parts), highlight=False, soft_wrap=True)

@@ -2,8 +2,9 @@
 
 ``report DIR`` finds every ``summary.json`` under DIR and renders, per (suite, task, label),
 mean ± std over seeds of the final score and of the best-during-training score (labelled as
-such), as Markdown and CSV, plus one learning-curve plot per (suite, task). The per-run α̂
-histogram (alpha_hist.json / .png) is drawn here too.
+such), as Markdown and CSV, plus per (suite, task) one learning-curve plot (score against
+training steps) and one loss plot (BC, critic, q_mean from metrics.jsonl; V and alpha losses from
+value.jsonl). The per-run α̂ histogram (alpha_hist.json / .png) is drawn here too.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ def aggregate(summaries: list[dict]) -> list[dict]:
         fm, fs = mean_std([s["final_score"] for s in ss])
         bm, bs = mean_std([s["best_score_during_training"] for s in ss])
         out.append({"suite": suite, "task": task, "variant": label, "seeds": len(ss), "final_mean": fm,
-                    "final_std": fs, "best_mean": bm, "best_std": bs, "data_score": float(ss[0]["data_score_mean"]),
+                    "final_std": fs, "best_mean": bm, "best_std": bs, "data_score": ss[0]["data_score_mean"],
                     "behavior_score": ss[0].get("behavior", {}).get("behavior"),
                     "steps": ss[0]["steps"], "episodes": ss[0]["episodes"], "stand_in": ss[0]["stand_in"]})
     return out
@@ -50,9 +51,10 @@ def to_markdown(rows: list[dict]) -> str:
     for r in rows:
         task = r["task"] + (" (local stand-in data)" if r["stand_in"] else "")
         beh = "—" if r["behavior_score"] is None else f"{r['behavior_score']:.1f}"
+        data = "—" if r["data_score"] is None else f"{r['data_score']:.1f}"
         lines.append(f"| {r['suite']} | {task} | {r['variant']} | {r['seeds']} | {r['final_mean']:.1f} ± "
                      f"{r['final_std']:.1f} | {r['best_mean']:.1f} ± {r['best_std']:.1f} | {beh} | "
-                     f"{r['data_score']:.1f} | {r['steps']} |")
+                     f"{data} | {r['steps']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -125,10 +127,64 @@ def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
     return paths
 
 
+LOSS_PANELS = [("metrics.jsonl", "bc_loss", "BC loss (Eq. 6)"), ("metrics.jsonl", "critic_loss", "critic loss (Eq. 7)"),
+               ("metrics.jsonl", "q_mean", "mean Q"), ("value.jsonl", "v", "V loss (Eq. 2)"),
+               ("value.jsonl", "alpha", "alpha loss (Eq. 3)")]
+
+
+def _mean_curve(curves: list[list[tuple[int, float]]]) -> tuple[list[int], np.ndarray]:
+    per_step: dict[int, list[float]] = defaultdict(list)
+    for curve in curves:
+        for step, value in curve:
+            per_step[step].append(value)
+    steps = sorted(per_step)
+    return steps, np.array([np.mean(per_step[st]) for st in steps])
+
+
+def plot_losses(summaries: list[dict], out_dir: Path) -> list[Path]:
+    """One PNG per (suite, task): a panel per loss, mean over seeds per variant. Panels no run logged
+    (critic loss of variants without Q, V/alpha of fixed-α̂ variants) are left out."""
+    plt = _pyplot()
+    by_task: dict[tuple, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
+    for s in summaries:
+        by_task[(s["suite"], s["task"])][s["label"]].append(s["_dir"])
+    paths = []
+    for (suite, task), labels in sorted(by_task.items()):
+        series = {}  # (panel, label) -> (steps, mean)
+        for label, dirs in labels.items():
+            for fname, key, title in LOSS_PANELS:
+                rows = [runs.read_jsonl(Path(d) / fname) for d in dirs]
+                if fname == "value.jsonl":
+                    curves = [[(r["step"], r["loss"]) for r in rr if r["stage"] == key] for rr in rows]
+                else:
+                    curves = [[(r["step"], r[key]) for r in rr if key in r] for rr in rows]
+                if any(curves):
+                    series[(title, label)] = _mean_curve(curves)
+        panels = [title for _, _, title in LOSS_PANELS if any(t == title for t, _ in series)]
+        if not panels:
+            continue
+        fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.2), squeeze=False)
+        for ax, title in zip(axes[0], panels, strict=True):
+            for (t, label), (steps, mean) in sorted(series.items()):
+                if t == title:
+                    ax.plot(steps, mean, label=label)
+            xlabel = "update (stage 1-2)" if title.startswith(("V", "alpha")) else "training step"
+            ax.set(title=title, xlabel=xlabel)
+        axes[0][0].legend(fontsize=6)
+        fig.suptitle(f"{suite}/{task}: losses (mean over seeds)")
+        fig.tight_layout()
+        path = Path(out_dir) / f"losses_{suite}_{task}.png"
+        runs.atomic_write_bytes(path, _png(fig, 100))
+        paths.append(path)
+    return paths
+
+
 def write_report(root: Path) -> tuple[str, list[Path]]:
     summaries = collect_summaries(root)
     rows = aggregate(summaries)
     md = to_markdown(rows)
     runs.atomic_write_text(Path(root) / "report.md", md)
     runs.atomic_write_text(Path(root) / "report.csv", to_csv(rows))
-    return md, plot_curves(summaries, root) if summaries else []
+    if not summaries:
+        return md, []
+    return md, plot_curves(summaries, root) + plot_losses(summaries, root)

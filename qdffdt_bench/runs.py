@@ -4,8 +4,10 @@
         spec.json          the resolved spec (every key)
         provenance.json    git commit, spec hash, seed, dataset id and whether it is a local stand-in, and
                            one record per session (start and every resume: commit, time, stage and step)
-        metrics.jsonl      training metrics every train.log_every steps
+        metrics.jsonl      training metrics every train.log_every steps (metrics.csv: the same, as CSV)
+        value.jsonl        V and alpha losses of stages 1-2, every train.log_every updates (value.csv)
         eval.jsonl         every evaluation: step, score, returns
+        tb/                TensorBoard event files (with --logger tensorboard)
         alpha_hist.json / alpha_hist.png   the distribution of α̂ over the dataset
         checkpoint.pt      the latest checkpoint (everything needed to resume bit-for-bit)
         summary.json       written last: final and best-during-training score
@@ -115,7 +117,8 @@ class RunDir:
     A run directory belongs to one spec: opening it with another spec's hash is an error. It is *done*
     once summary.json exists; otherwise a checkpoint, if any, is where a re-run resumes."""
 
-    SPEC, PROVENANCE, METRICS, EVAL = "spec.json", "provenance.json", "metrics.jsonl", "eval.jsonl"
+    SPEC, PROVENANCE, METRICS, EVAL, VALUE = "spec.json", "provenance.json", "metrics.jsonl", "eval.jsonl", \
+        "value.jsonl"
     CHECKPOINT, SUMMARY, ALPHA_HIST = "checkpoint.pt", "summary.json", "alpha_hist"
 
     def __init__(self, path: Path, spec_hash: str | None = None):
@@ -172,6 +175,10 @@ class RunDir:
 
     def read(self, name: str) -> list[dict]:
         return read_jsonl(self.file(name))
+
+    def write_stage_rows(self, stage: str, rows: list[dict]) -> None:
+        """value.jsonl: replace the rows of ``stage`` (a stage re-run after a kill writes them anew)."""
+        write_jsonl(self.file(self.VALUE), [r for r in self.read(self.VALUE) if r["stage"] != stage] + rows)
 
     def truncate_logs(self, step: int) -> None:
         """Drop log rows past ``step`` (the resumed checkpoint's): they will be produced again."""

@@ -19,7 +19,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from .errors import DatasetError
-from .specs import TaskSpec, load_suite_file, resolve_spec
+from .specs import TaskSpec, load_suite_file, nest, resolve_spec
 
 
 class Suite:
@@ -42,11 +42,13 @@ class Suite:
 
     def spec(self, task: str, variant: str = "qdffdt", preset: str = "paper", overrides: dict | None = None,
              alpha_fixed: float | None = None) -> TaskSpec:
-        """The resolved spec of ``task`` for ``variant`` under ``preset`` (what ``run`` trains)."""
+        """The resolved spec of ``task`` for ``variant`` under ``preset`` (what ``run`` trains); ``overrides``
+        as a nested dict or with dotted keys (``{"train.steps": 500}``)."""
         from .algo.variants import variant_structure
 
         structure, forced = variant_structure(variant, alpha_fixed)
-        return resolve_spec(self.spec_path, task, structure, preset, overrides, forced, self.options_model)
+        return resolve_spec(self.spec_path, task, structure, preset, nest(overrides or {}), forced,
+                            self.options_model)
 
     def options(self, spec: TaskSpec) -> Any:
         """The spec's ``options`` as this suite's validated model (validated once, when resolved)."""
@@ -92,6 +94,12 @@ class Suite:
     def collect(self, spec: TaskSpec, steps: int, seed: int, progress=None) -> None:
         """Generate ``spec.data.dataset_id`` locally as a Minari dataset (a stand-in)."""
         raise DatasetError(f"suite '{self.name}' has no local collector; provide the dataset")
+
+    def episode_successes(self, spec: TaskSpec, dataset) -> np.ndarray | None:
+        """For ``eval.score = "success"``: whether each dataset trajectory succeeded by the same rule as
+        ``info["success"]`` at evaluation (the data's own success rate is reported beside results).
+        None = unknown: the data score is then not reported."""
+        return None
 
     def behavior_score(self, spec: TaskSpec) -> dict[str, float] | None:
         """Scores of the behaviour policy itself on the evaluation env (same score rule as the agent),

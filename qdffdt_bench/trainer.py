@@ -22,6 +22,7 @@ from rich.console import Console
 from rich.progress import Progress
 
 from .evaluate import evaluate
+from .loggers import Loggers
 from .progress import make_progress
 from .report import alpha_histogram
 from .runs import RunDir
@@ -38,9 +39,9 @@ class Trainer:
     """Runs the stages of Algorithm 1 for one (spec, seed) into one :class:`RunDir`."""
 
     def __init__(self, spec, suite, learner, sampler, normalizer, run: RunDir, seed: int,
-                 progress: Progress | None = None, console: Console | None = None):
+                 progress: Progress | None = None, console: Console | None = None, loggers: tuple[str, ...] = ("csv",)):
         self.spec, self.suite, self.learner, self.sampler, self.normalizer = spec, suite, learner, sampler, normalizer
-        self.run, self.seed = run, seed
+        self.run, self.seed, self.logger_names = run, seed, loggers
         self.console = console or Console()
         self.progress = progress
         self.rng = np.random.default_rng(seed)
@@ -83,12 +84,16 @@ class Trainer:
         self._t_mark = time.time()
         own = self.progress is None
         self.progress = self.progress or make_progress(self.console)
-        with self.progress if own else contextlib.nullcontext():
-            if self.spec.variant.alpha == "learned":
-                self._value_stages()
-            self.state["stage"] = "policy"
-            alpha_stats = self._alpha_report()
-            self._policy_stage()
+        self.log = Loggers(self.run, self.logger_names, self.state["step"])
+        try:
+            with self.progress if own else contextlib.nullcontext():
+                if self.spec.variant.alpha == "learned":
+                    self._value_stages()
+                self.state["stage"] = "policy"
+                alpha_stats = self._alpha_report()
+                self._policy_stage()
+        finally:
+            self.log.close()
         return {**self.state, "alpha": alpha_stats}
 
     def _value_stages(self) -> None:
@@ -99,12 +104,16 @@ class Trainer:
             if self.state["stage"] != stage:
                 continue
             task = self.progress.add_task(f"{self.label} {stage}", total=n, info="")
-            for i in range(n):
+            rows = []
+            for i in range(1, n + 1):
                 loss = update(self.sampler.sample_states(vs.batch_size, self.rng))
                 self.progress.update(task, advance=1)
-                if i % 50 == 0:
+                if i % self.spec.train.log_every == 0 or i == n:
+                    rows.append({"stage": stage, "step": i, "loss": round(float(loss), 6)})
                     self.progress.update(task, info=f"loss {loss:.4g}")
             self.progress.remove_task(task)
+            self.run.write_stage_rows(stage, rows)
+            self.log.value(stage, rows)
             self.state["stage"] = nxt
             self.checkpoint()
 
@@ -128,6 +137,7 @@ class Trainer:
             metrics = self.learner.update(self.sampler.sample(tr.batch_size, self.rng))
             state["step"] += 1
             step = state["step"]
+            self.progress.update(task, advance=1)  # before the step's evaluation: the bar shows N/N during it
             if step % tr.log_every == 0 or step == tr.steps:
                 log_rows.append({"step": step, **{k: round(float(x), 6) for k, x in metrics.items()}})
             if step % tr.eval_every == 0 or step == tr.steps:
@@ -135,10 +145,11 @@ class Trainer:
                                progress=self.progress)
                 state["evals"].append({"step": step, "score": res["score_mean"], "return": res["return_mean"]})
                 run.append(run.EVAL, [{"step": step, **res}])
+                self.log.evaluation(step, res["score_mean"], res["return_mean"])
                 self.progress.update(task, info=f"score {res['score_mean']:.1f}")
             if step % tr.checkpoint_every == 0 or step == tr.steps:
                 run.append(run.METRICS, log_rows)
+                self.log.metrics(log_rows)
                 log_rows = []
                 self.checkpoint()
-            self.progress.update(task, advance=1)
         self.progress.remove_task(task)

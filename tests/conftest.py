@@ -1,5 +1,5 @@
 """Shared fixtures. Tests use 1 torch thread (2-thread jobs side by side are ~4× slower here) and a
-private Minari store, so they never touch ~/.minari."""
+private Minari store, always: neither ~/.minari nor a $MINARI_DATASETS_PATH the user has set is touched."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import tempfile
 from pathlib import Path
 
 _STORE = tempfile.mkdtemp(prefix="qdffdt-minari-")
-os.environ.setdefault("MINARI_DATASETS_PATH", _STORE)
+os.environ["MINARI_DATASETS_PATH"] = _STORE  # not setdefault: a user's own store stays untouched
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import pytest  # noqa: E402

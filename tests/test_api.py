@@ -17,7 +17,7 @@ FAST = {"train.steps": 60, "train.eval_every": 30, "value.v_steps": 20, "value.a
 def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("api")
     summaries = qdffdt_bench.train(suite="toy", task="stitch", variant="qdffdt", seeds=1, preset="smoke", out=out,
-                                   overrides=FAST)
+                                   overrides=FAST, loggers=("csv", "tensorboard"))
     return out, summaries
 
 
@@ -118,3 +118,31 @@ def test_a_run_directory_holds_one_spec(trained):
     other = toy.spec("stitch", "qdffdt", "smoke", {"train": {"steps": 61}})
     with pytest.raises(BenchError, match=r"holds a run of a different spec .*use another --out or delete it"):
         train_one(other, toy, reg, d, seed=0)
+
+
+def test_metrics_go_to_csv_and_tensorboard(trained):
+    """CSV mirrors of the JSONL logs always; TensorBoard event files with --logger tensorboard."""
+    import csv
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out, _ = trained
+    d = next(out.glob("toy/stitch/*/seed0"))
+    rows = list(csv.DictReader((d / "metrics.csv").open()))
+    assert [int(r["step"]) for r in rows] == [r["step"] for r in RunDir(d).read("metrics.jsonl")]
+    assert {"bc_loss", "critic_loss", "q_mean"} <= set(rows[0])
+    value = list(csv.DictReader((d / "value.csv").open()))
+    assert {r["stage"] for r in value} == {"v", "alpha"} and value[-1]["step"] == "20"
+    (events,) = (d / "tb").glob("events.out.tfevents.*")
+    acc = EventAccumulator(str(events.parent))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"train/bc_loss", "train/critic_loss", "value/v_loss", "value/alpha_loss", "eval/score"} <= tags
+    assert [e.step for e in acc.Scalars("eval/score")] == [30, 60]
+
+
+def test_report_draws_loss_curves(trained):
+    out, _ = trained
+    res = CliRunner().invoke(app, ["report", str(out)])
+    assert res.exit_code == 0, res.output
+    assert (out / "losses_toy_stitch.png").stat().st_size > 1000 and "losses_toy_stitch.png" in res.output

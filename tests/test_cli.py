@@ -98,3 +98,30 @@ def test_missing_dataset_without_collection_fails_with_how_to(tmp_path, monkeypa
     res = invoke("run", "--suite", "toy", "--task", "stitch", "--no-collect", "--out", tmp_path)
     assert res.exit_code == 2
     assert "qdffdt-bench collect --suite toy --task stitch" in res.output
+
+
+def test_progress_lines_when_output_is_not_a_terminal(tmp_path, monkeypatch):
+    """Redirected output (CliRunner's is not a TTY) gets plain progress lines instead of rich bars, and the
+    run says where its results and its dataset went."""
+    monkeypatch.setenv("QDFFDT_BENCH_PROGRESS_EVERY", "0")  # a line at every update
+    res = invoke(*TOY, "--variant", "qdffdt", "--preset", "smoke", "--out", tmp_path, *FAST, "--seeds", "2")
+    assert res.exit_code == 0, res.output
+    lines = res.output.splitlines()
+    assert any(line.startswith("toy/stitch qdffdt seed0 train  60/60  score") for line in lines)
+    assert any(line.startswith("toy/stitch qdffdt seed1 v  20/20  loss") for line in lines)
+    assert any("train  30/60" in line and "ETA 0:" in line for line in lines)
+    assert any(line.startswith("toy qdffdt: runs  1/2") and "ETA" in line for line in lines)  # across runs
+    d = next(tmp_path.glob("toy/stitch/*/seed0"))
+    assert f"run directory: {d}" in lines and f"  results in {d}" in lines
+    assert any(line.startswith("dataset qdffdt/toy/stitch-v0: ") for line in lines)
+    assert "  data score 0.0; behaviour policy —" in lines
+    assert not any("\x1b[" in line for line in lines)  # no terminal control codes
+
+
+def test_third_party_notices_are_silenced():
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-m", "qdffdt_bench.cli", "suites"], capture_output=True, text=True)
+    assert res.returncode == 0 and "maze2d" in res.stdout
+    assert "AdroitHand" not in res.stderr  # gymnasium-robotics' import-time notice

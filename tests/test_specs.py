@@ -105,3 +105,19 @@ def test_default_tasks_must_name_tasks(tmp_path):
 
 def test_run_without_task_uses_default_tasks(fake):
     assert fake.default_tasks() == ["fork"] and set(fake.tasks()) == {"fork", "fork-pixels"}
+
+
+def test_suite_spec_takes_nested_or_dotted_overrides(fake):
+    nested = fake.spec("fork", "qdffdt", "smoke", {"train": {"steps": 7}})
+    dotted = fake.spec("fork", "qdffdt", "smoke", {"train.steps": 7})
+    assert nested == dotted and dotted.train.steps == 7
+
+
+def test_validating_a_spec_of_a_suite_that_is_not_installed_says_what_was_not_checked():
+    from typer.testing import CliRunner
+
+    from qdffdt_bench.cli import app
+
+    res = CliRunner().invoke(app, ["spec", "validate", str(FAKE)])
+    assert res.exit_code == 0 and f"ok: {FAKE}" in res.output
+    assert f"note: {FAKE}: suite 'fake' is not installed, so its [options] were not checked" in res.output

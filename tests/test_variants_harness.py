@@ -66,6 +66,7 @@ def check_variant(suite, registry, tmp_path, variant, task, extra=()):
     assert [e["step"] for e in evals] == list(range(spec.train.eval_every, spec.train.steps + 1, spec.train.eval_every))
     assert len(evals[-1]["returns"]) == spec.eval.episodes
     assert 0.0 <= summary["final_score"] <= 100.0
+    assert summary["data_score_mean"] == 50.0  # success rate of the data: half its episodes reach the goal
     rows = read_jsonl(tmp_path / "metrics.jsonl")
     assert len(rows) == spec.train.steps // 20
     # learning: on one fixed batch of 256 windows the trained policy's objective beats an untrained one's

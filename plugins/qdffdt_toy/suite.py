@@ -68,6 +68,10 @@ class ToySuite(Suite):
         o = self.options(spec)
         return StitchToyEnv(o.reward_cd, o.reward_de, o.reward_dk, o.observation, render_mode=render_mode)
 
+    def episode_successes(self, spec, dataset) -> np.ndarray:
+        """A-B-C-D-E, read from the actions: up at A (to B) and up at D (to E), in a 4-step episode."""
+        return np.array([len(t) == 4 and t.actions[0] == UP and t.actions[3] == UP for t in dataset.trajectories])
+
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
         """The two trajectories of Fig. 2, ``options.copies`` each (``steps`` is unused: the toy's
         size is set by its copies)."""

@@ -13,6 +13,7 @@ the network; a missing dataset with collection disabled fails with one line.
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,8 +34,8 @@ class Source:
     load: Callable[[], Dataset]
 
 
-def source_chain(spec, suite, allow_collect: bool = True) -> list[Source]:
-    """The task's sources, in the order they are tried."""
+def source_chain(spec, suite, allow_collect: bool = True, progress=None) -> list[Source]:
+    """The task's sources, in the order they are tried (``progress`` is handed to the collector)."""
     obs_transform = suite.obs_transform(spec)
     did, h5 = spec.data.dataset_id, Path(spec.data.hdf5_path).expanduser() if spec.data.hdf5_path else None
 
@@ -44,7 +45,14 @@ def source_chain(spec, suite, allow_collect: bool = True) -> list[Source]:
         return read_d4rl_hdf5(h5, obs_transform)
 
     def collect() -> Dataset:
-        suite.collect(spec, steps=spec.data.collect_steps, seed=spec.data.collect_seed)
+        shutil.rmtree(minari_io.local_path(did), ignore_errors=True)  # a partial one (no metadata) is not a source
+        try:
+            suite.collect(spec, steps=spec.data.collect_steps, seed=spec.data.collect_seed, progress=progress)
+        except BaseException:
+            # a collector that fails half-way must not leave a partial dataset that blocks the next try
+            # (Minari refuses to overwrite an id); the source was absent before, so all of it is ours
+            shutil.rmtree(minari_io.local_path(did), ignore_errors=True)
+            raise
         return minari_io.read_minari(did, obs_transform, source="collected")
 
     return [
@@ -60,9 +68,9 @@ def dataset_status(spec, suite) -> str:
     return next((s.name for s in source_chain(spec, suite) if s.present()), "missing")
 
 
-def load_dataset(spec, suite, allow_collect: bool = True) -> Dataset:
+def load_dataset(spec, suite, allow_collect: bool = True, progress=None) -> Dataset:
     """The task's dataset from the first source present, then ``postprocess`` and ``reward_units``."""
-    src = next((s for s in source_chain(spec, suite, allow_collect) if s.present()), None)
+    src = next((s for s in source_chain(spec, suite, allow_collect, progress) if s.present()), None)
     if src is None:
         raise DatasetError(
             f"dataset for {spec.suite}/{spec.task} not found: Minari id '{spec.data.dataset_id}' is not in "
@@ -73,3 +81,10 @@ def load_dataset(spec, suite, allow_collect: bool = True) -> Dataset:
     trajs = [Trajectory(t.observations, t.actions, np.asarray(suite.reward_units(spec, t.rewards), np.float32),
                         t.terminated) for t in ds.trajectories]
     return Dataset(trajs, ds.discrete, ds.action_dim, ds.info)
+
+
+def dataset_location(info) -> str:
+    """Where a loaded dataset lives on disk (for the console and the provenance)."""
+    if info.source in ("minari", "collected"):
+        return str(minari_io.local_path(info.dataset_id))
+    return str(info.metadata.get("path", info.dataset_id))

@@ -18,9 +18,9 @@ class _Spec(BaseModel):
 
 
 class DataSpec(_Spec):
-    dataset_id: str
-    """Minari dataset id, looked up in the local store ($MINARI_DATASETS_PATH); ``{task}`` is replaced by
-    the task's name (so a preset can give every task its own smaller dataset)."""
+    dataset_id: str = Field(pattern=r"^([\w.\-]+/)*[\w.\-]+-v\d+$")
+    """Minari dataset id ``namespace/name-vN``, looked up in the local store ($MINARI_DATASETS_PATH);
+    ``{task}`` is replaced by the task's name (so a preset can give every task its own smaller dataset)."""
     hdf5_path: str
     """A D4RL-format HDF5 file to use instead ("" = none)."""
     collect: bool

@@ -107,6 +107,10 @@ class FakeSuite(Suite):
         o = self.options(spec)
         return ForkEnv(o.branch_len, o.reward_goal, o.observation)
 
+    def episode_successes(self, spec, dataset) -> np.ndarray:
+        """Reached the goal: the last reward is the goal's."""
+        return np.array([t.rewards[-1] == self.options(spec).reward_goal for t in dataset.trajectories])
+
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
         o = self.options(spec)
         env = gym.make(ENV_ID, branch_len=o.branch_len, reward_goal=o.reward_goal, observation=o.observation)
