@@ -84,7 +84,7 @@ def data_score(spec, suite, dataset) -> tuple[float | None, float | None]:
         successes = suite.episode_successes(spec, dataset)
         if successes is None:
             return None, None
-    scores = episode_scores(dataset.returns(), successes, spec.eval)
+    scores = episode_scores(dataset.score_returns(), successes, spec.eval)
     return float(np.mean(scores)), float(np.max(scores))
 
 

@@ -197,3 +197,21 @@ def test_a_failed_collection_leaves_no_partial_dataset(fake, tmp_path, monkeypat
     assert not minari_io.local_path(spec.data.dataset_id).exists()
     monkeypatch.setattr(type(fake), "collect", real)
     assert load_dataset(spec, fake).info.source == "collected"
+
+
+def test_reward_units_apply_to_training_data_but_not_to_the_data_score(fake):
+    """Suite.reward_units (Atari's clipping) changes the rewards the agent trains on; the data's score is
+    computed from the env's own returns, as an agent's episodes are."""
+    from conftest import make_spec
+    from qdffdt_bench.api import data_score
+    from qdffdt_bench.data.sources import load_dataset
+
+    class Doubled(type(fake)):
+        def reward_units(self, spec, reward):
+            return 2.0 * np.asarray(reward)
+
+    suite = Doubled()
+    spec = make_spec(suite, sets=['eval.score="normalized"'])
+    ds = load_dataset(spec, suite)
+    assert sorted(set(ds.returns())) == [0.0, 2.0] and sorted(set(ds.score_returns())) == [0.0, 1.0]
+    assert data_score(spec, suite, ds) == (50.0, 100.0)  # half the episodes reach the goal (return 1 of 1)

@@ -80,7 +80,7 @@ def load_dataset(spec, suite, allow_collect: bool = True, progress=None) -> Data
     ds = suite.postprocess(spec, src.load())
     trajs = [Trajectory(t.observations, t.actions, np.asarray(suite.reward_units(spec, t.rewards), np.float32),
                         t.terminated) for t in ds.trajectories]
-    return Dataset(trajs, ds.discrete, ds.action_dim, ds.info)
+    return Dataset(trajs, ds.discrete, ds.action_dim, ds.info, env_returns=ds.returns())
 
 
 def dataset_location(info) -> str:

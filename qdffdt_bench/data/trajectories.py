@@ -56,6 +56,9 @@ class Dataset:
     discrete: bool
     action_dim: int  # continuous: dimensions; discrete: number of actions
     info: DatasetInfo
+    env_returns: np.ndarray | None = None
+    """Episode returns in the env's own reward units, when ``Suite.reward_units`` changed the trajectories'
+    rewards (Atari's clipping): what the data's score is computed from, like an agent's."""
 
     @property
     def obs_shape(self) -> tuple[int, ...]:
@@ -66,7 +69,12 @@ class Dataset:
         return sum(len(t) for t in self.trajectories)
 
     def returns(self) -> np.ndarray:
+        """Episode returns in the trajectories' reward units (the agent's)."""
         return np.array([float(t.rewards.sum()) for t in self.trajectories])
+
+    def score_returns(self) -> np.ndarray:
+        """Episode returns in the env's units, as an agent's episodes are scored."""
+        return self.returns() if self.env_returns is None else self.env_returns
 
 
 def returns_to_go(rewards: np.ndarray) -> np.ndarray:
