@@ -70,7 +70,7 @@ def resolve(suite, task: str, variant: str = "qdffdt", preset: str = "paper", ov
 def build_learner(spec, dataset, flat: FlatData, suite, registry: Registry, device: str) -> QDFFDT:
     low = high = None
     if not dataset.discrete:
-        space = suite.action_space(spec)
+        space = suite.env_spaces(spec)[1]
         low, high = space.low, space.high
     return QDFFDT(spec, flat.obs_shape, dataset.action_dim, dataset.discrete,
                   registry.encoders.get(spec.model.encoder), device, action_low=low, action_high=high)
@@ -98,6 +98,12 @@ def train_one(spec, suite, registry: Registry, out_dir: Path, seed: int, device:
     if run.done:
         console.print(f"[dim]{run.path}: already complete, skipping[/dim]")
         return run.summary()
+    with run.writer():  # one writer per run directory
+        return _train_one(spec, suite, registry, run, seed, device, progress, console, allow_collect, loggers)
+
+
+def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, device: str, progress, console: Console,
+               allow_collect: bool, loggers: tuple[str, ...]) -> dict:
     if spec.train.threads:
         torch.set_num_threads(spec.train.threads)
     t_start = time.time()
@@ -159,6 +165,8 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
 
     registry = registry or default_registry()
     console = console or Console()
+    if seeds is not None and seeds < 1:
+        raise BenchError(f"--seeds: expected a number of seeds >= 1 (got {seeds})")
     dev = resolve_device(device)
     Loggers.check(loggers)
     s = registry.suite(suite)

@@ -20,6 +20,7 @@ import contextlib
 import importlib
 import importlib.metadata as md
 import os
+import sys
 from collections.abc import Callable, Iterator
 from typing import Any, Generic, TypeVar
 
@@ -98,6 +99,7 @@ class Registry:
         self.normalizers: Table[Callable[..., Any]] = Table(self, "normalizer")
         self.commands: Table[Any] = Table(self, "command")  # plugin name -> typer.Typer
         self._suite_cache: dict[str, Any] = {}
+        self.broken: dict[str, str] = {}  # plugin name -> why it failed to load (load_plugins(skip_broken=True))
         if builtins:
             self.encoders.add("vector", "qdffdt_bench.nn.encoders:VectorEncoder")
             self.encoders.add("nature_cnn", "qdffdt_bench.nn.encoders:NatureCNN")
@@ -128,22 +130,33 @@ class Registry:
 
     def suite(self, name: str) -> Any:
         """The suite object for ``name`` (built once, then cached)."""
+        plugin = name.split("/")[0]
+        if name not in self.suites and plugin in self.broken:
+            raise PluginError(self.broken[plugin])
         if name not in self._suite_cache:
             self._suite_cache[name] = self.suites.get(name)()
         return self._suite_cache[name]
 
 
-def load_plugins(registry: Registry, entry_points: list[md.EntryPoint] | None = None) -> Registry:
-    """Discover and run every ``qdffdt_bench.plugins`` entry point."""
+def load_plugins(registry: Registry, entry_points: list[md.EntryPoint] | None = None,
+                 skip_broken: bool = False) -> Registry:
+    """Discover and run every ``qdffdt_bench.plugins`` entry point. ``skip_broken``: a plugin that fails to
+    load is left out (its error kept in ``registry.broken``, and raised when one of its names is asked for)
+    instead of failing the whole registry."""
     eps = list(md.entry_points(group=GROUP)) if entry_points is None else entry_points
     for ep in sorted(eps, key=lambda e: e.name):
         try:
-            fn = ep.load()
-        except Exception as exc:  # noqa: BLE001
-            raise PluginError(f"plugin '{ep.name}' ({ep.value}) failed to import: {exc!r}") from exc
-        if not callable(fn):
-            raise PluginError(f"plugin '{ep.name}' ({ep.value}) must name a register(registry) function")
-        registry.register_plugin(ep.name, fn, ep.value)
+            try:
+                fn = ep.load()
+            except Exception as exc:  # noqa: BLE001
+                raise PluginError(f"plugin '{ep.name}' ({ep.value}) failed to import: {exc!r}") from exc
+            if not callable(fn):
+                raise PluginError(f"plugin '{ep.name}' ({ep.value}) must name a register(registry) function")
+            registry.register_plugin(ep.name, fn, ep.value)
+        except PluginError as exc:
+            if not skip_broken:
+                raise
+            registry.broken[ep.name] = str(exc)
     return registry
 
 
@@ -156,6 +169,9 @@ def default_registry() -> Registry:
     if _DEFAULT is None:
         reg = Registry()
         if os.environ.get(DISABLE_ENV, "") not in ("1", "true", "yes"):
-            load_plugins(reg)
+            # one broken third-party plugin must not take every other suite down: skip it, say so once
+            load_plugins(reg, skip_broken=True)
+            for msg in reg.broken.values():
+                print(f"warning: {msg}; its suites are unavailable", file=sys.stderr)
         _DEFAULT = reg
     return _DEFAULT

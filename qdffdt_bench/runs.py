@@ -18,6 +18,9 @@ killed run never leaves a half-written file.
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import hashlib
 import io
 import json
 import os
@@ -43,8 +46,11 @@ def atomic_save(path: Path, save: Callable[[Path], None]) -> None:
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
+            raise BenchError(f"{path}: disk full while writing it; the previous version of the file (if any) is "
+                             "intact") from None
         raise
 
 
@@ -57,17 +63,34 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def write_json(path: Path, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+    """Strict JSON (a NaN or inf is an error here, never an invalid file)."""
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n")
+
+
+def read_json(path: Path) -> Any:
+    """A JSON file, or a one-line error naming it."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BenchError(f"{path}: not valid JSON ({exc}); delete it (or the run directory) to start over") from None
 
 
 def read_jsonl(path: Path) -> list[dict]:
     if not Path(path).exists():
         return []
-    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+    rows = []
+    for n, line in enumerate(Path(path).read_text(errors="replace").splitlines(), 1):
+        if line.strip():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as exc:
+                raise BenchError(f"{path}: line {n} is not valid JSON ({exc}); delete the file (or the run "
+                                 "directory) to start over") from None
+    return rows
 
 
 def write_jsonl(path: Path, rows: list[dict]) -> None:
-    atomic_write_text(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))
+    atomic_write_text(path, "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rows))
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
@@ -79,9 +102,19 @@ def save_checkpoint(path: Path, state: dict) -> None:
 
 
 def load_checkpoint(path: Path) -> dict:
+    import zipfile
+
     import torch
 
-    return torch.load(path, map_location="cpu", weights_only=False)
+    # torch.load aborts the whole process on some truncated files: check the zip container first
+    if not zipfile.is_zipfile(path):
+        raise BenchError(f"{path}: not a readable checkpoint (empty or truncated, {Path(path).stat().st_size} bytes); "
+                         "delete it to restart the run from its beginning")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure is the same user-facing problem
+        raise BenchError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc}); delete it to restart "
+                         "the run from its beginning") from None
 
 
 def git_commit() -> str:
@@ -97,6 +130,9 @@ def git_commit() -> str:
         return "unknown"
 
 
+MAX_LABEL = 200
+
+
 def run_label(variant: str, extra: dict[str, Any]) -> str:
     """Directory name of a variant with its options, e.g. ``qdffdt`` or ``qrc-transformer_train.lambda_bc=100``.
 
@@ -104,7 +140,11 @@ def run_label(variant: str, extra: dict[str, Any]) -> str:
     a label that still maps two different specs to one directory is caught by :class:`RunDir`'s spec
     hash check."""
     parts = [variant] + [f"{k}={v}" for k, v in sorted(extra.items())]
-    return "_".join(str(p).replace("/", "-").replace(" ", "") for p in parts)
+    label = "_".join(str(p).replace("/", "-").replace(" ", "") for p in parts)
+    if len(label.encode()) > MAX_LABEL:  # a file name is at most 255 bytes: keep a prefix and a hash of the whole
+        digest = hashlib.sha256(label.encode()).hexdigest()[:12]
+        label = label.encode()[:MAX_LABEL - 13].decode(errors="ignore") + "~" + digest
+    return label
 
 
 def run_dir(out: Path, suite: str, task: str, label: str, seed: int) -> Path:
@@ -137,22 +177,63 @@ class RunDir:
         return self.file(self.SUMMARY).exists()
 
     def summary(self) -> dict:
-        return json.loads(self.file(self.SUMMARY).read_text())
+        return read_json(self.file(self.SUMMARY))
 
     def provenance(self) -> dict:
         p = self.file(self.PROVENANCE)
-        return json.loads(p.read_text()) if p.exists() else {}
+        return read_json(p) if p.exists() else {}
 
     def read_spec(self):
         """The run's resolved spec (a TaskSpec; suite options are revalidated by the suite when used)."""
+        from pydantic import ValidationError
+
         from .specs import TaskSpec
 
         p = self.file(self.SPEC)
         if not p.exists():
             raise BenchError(f"{self.path}: not a run directory (no {self.SPEC})")
-        return TaskSpec.model_validate_json(p.read_text())
+        try:
+            return TaskSpec.model_validate(read_json(p))
+        except ValidationError as exc:
+            first = exc.errors(include_url=False)[0]
+            raise BenchError(f"{p}: not a spec this version can read ({'.'.join(map(str, first['loc']))}: "
+                             f"{first['msg']})") from None
 
     # ---------------------------------------------------------------- writing
+    @contextlib.contextmanager
+    def writer(self):
+        """Hold the run directory's lock (``.lock``, an flock: released when this process exits, however it
+        exits, so it is never stale) while writing it; a second writer fails in one line naming the
+        holder. Temporary files a killed writer left behind are removed. A directory this call created
+        and nothing else wrote into (e.g. the dataset failed to load) is removed again."""
+        import fcntl
+
+        created = not self.path.exists()
+        self.path.mkdir(parents=True, exist_ok=True)
+        f = open(self.file(".lock"), "a+")
+        try:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                f.seek(0)
+                holder = f.read().strip() or "unknown"
+                raise BenchError(f"{self.path}: another process (pid {holder}) is writing this run; wait for it to "
+                                 "finish or stop it") from None
+            f.seek(0)
+            f.truncate()
+            f.write(f"{os.getpid()}\n")
+            f.flush()
+            for tmp in self.path.glob(".*.tmp*"):
+                tmp.unlink(missing_ok=True)
+            try:
+                yield self
+            finally:
+                if created and [q.name for q in self.path.iterdir()] == [".lock"]:
+                    self.file(".lock").unlink()
+                    self.path.rmdir()
+        finally:
+            f.close()
+
     def begin(self, spec, provenance: dict[str, Any], session: dict[str, Any]) -> None:
         """Record the spec and this session: the first session writes ``provenance``; every later one
         (a resume) appends its ``session`` record, so each commit that touched the run stays visible."""

@@ -62,11 +62,12 @@ class Suite:
         is passed only when video is recorded (``"rgb_array"``)."""
         raise NotImplementedError
 
-    def action_space(self, spec: TaskSpec) -> gym.Space:
-        """The evaluation env's action space (its bounds scale the policy's tanh head)."""
+    def env_spaces(self, spec: TaskSpec) -> tuple[gym.Space, gym.Space]:
+        """The evaluation env's (observation space, action space): every dataset is checked against them, and
+        the action bounds scale the policy's tanh head. The default builds ``make_env`` once."""
         env = self.make_env(spec)
         try:
-            return env.action_space
+            return env.observation_space, env.action_space
         finally:
             env.close()
 

@@ -13,6 +13,7 @@ Evaluation uses its own seeded generators and never touches the training RNG str
 from __future__ import annotations
 
 import contextlib
+import math
 import random
 import time
 
@@ -21,6 +22,7 @@ import torch
 from rich.console import Console
 from rich.progress import Progress
 
+from .errors import BenchError
 from .evaluate import evaluate
 from .loggers import Loggers
 from .progress import make_progress
@@ -47,6 +49,7 @@ class Trainer:
         self.rng = np.random.default_rng(seed)
         self.state = {"stage": "v", "step": 0, "evals": [], "wall_s": 0.0}
         self._t_mark = time.time()
+        self._ckpt: tuple[str, int] | None = None  # (stage, step) of the last checkpoint written or resumed
         self.label = f"{spec.suite}/{spec.task} {spec.variant.name} seed{seed}"
 
     # ---------------------------------------------------------------- checkpoints
@@ -62,12 +65,23 @@ class Trainer:
         if ck.get("cuda_rng") is not None and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(ck["cuda_rng"])
         self.state = ck["state"]
+        self._ckpt = (self.state["stage"], self.state["step"])
         self.console.print(f"[yellow]resuming {self.run.path} at stage {self.state['stage']} step "
                            f"{self.state['step']}[/yellow]")
         self.run.truncate_logs(self.state["step"] if self.state["stage"] == "policy" else 0)
         return True
 
+    def diverged(self, stage: str, step: int, values: dict[str, float]) -> None:
+        """Stop on the first NaN or inf loss: the run keeps its last good checkpoint (nothing after it is
+        written), so a re-run with other settings, or after a fix, resumes from there."""
+        bad = [k for k, x in values.items() if not math.isfinite(x)]
+        if bad:
+            where = f"stage {self._ckpt[0]} step {self._ckpt[1]}" if self._ckpt else "none yet"
+            raise BenchError(f"{self.run.path}: training diverged at {stage} step {step}: {bad[0]} = {values[bad[0]]}; "
+                             f"the last good checkpoint ({where}) is kept; lower the learning rate or check the data")
+
     def checkpoint(self) -> None:
+        self._ckpt = (self.state["stage"], self.state["step"])
         now = time.time()
         self.state["wall_s"] += now - self._t_mark
         self._t_mark = now
@@ -107,6 +121,7 @@ class Trainer:
             rows = []
             for i in range(1, n + 1):
                 loss = update(self.sampler.sample_states(vs.batch_size, self.rng))
+                self.diverged(stage, i, {f"{stage}_loss": loss})
                 self.progress.update(task, advance=1)
                 if i % self.spec.train.log_every == 0 or i == n:
                     rows.append({"stage": stage, "step": i, "loss": round(float(loss), 6)})
@@ -137,6 +152,7 @@ class Trainer:
             metrics = self.learner.update(self.sampler.sample(tr.batch_size, self.rng))
             state["step"] += 1
             step = state["step"]
+            self.diverged("policy", step, metrics)
             self.progress.update(task, advance=1)  # before the step's evaluation: the bar shows N/N during it
             if step % tr.log_every == 0 or step == tr.steps:
                 log_rows.append({"step": step, **{k: round(float(x), 6) for k, x in metrics.items()}})

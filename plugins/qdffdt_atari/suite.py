@@ -86,7 +86,9 @@ class AtariSuite(Suite):
             env.close()
             return read_dqn_replay(d, o.dqn_replay_checkpoints, n_actions)
 
-        return [Source("dqn-replay", lambda: has_replay(d, o.dqn_replay_checkpoints), load)]
+        return [Source("dqn-replay", lambda: has_replay(d, o.dqn_replay_checkpoints), load, named=True,
+                       missing=f"options.dqn_replay_dir: {d} holds no DQN-Replay logs for checkpoints "
+                               f"{o.dqn_replay_checkpoints}")]
 
     def play(self, spec, steps: int, seed: int, progress=None) -> list[Trajectory]:
         """``steps`` agent steps of the ε-player on the collection env, as single-frame trajectories

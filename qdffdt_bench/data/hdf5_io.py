@@ -22,7 +22,13 @@ REQUIRED = ("observations", "actions", "rewards", "terminals", "timeouts")
 def read_d4rl_hdf5(path: Path, obs_transform: Callable | None = None) -> Dataset:
     import h5py
 
-    with h5py.File(path, "r") as f:
+    if Path(path).is_dir():
+        raise DatasetError(f"{path}: a directory, not a D4RL HDF5 file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:  # truncated, or not HDF5 at all
+        raise DatasetError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0]})") from None
+    with f:
         missing = [k for k in REQUIRED if k not in f]
         if missing:
             raise DatasetError(f"{path}: missing D4RL field(s) {', '.join(missing)} (has {', '.join(f.keys())})")

@@ -102,7 +102,12 @@ def read_minari(
 
     if not exists_locally(dataset_id):
         raise DatasetError(f"Minari dataset '{dataset_id}' is not in the local store ({local_path(dataset_id)})")
-    ds = minari.load_dataset(dataset_id)
+    try:
+        ds = minari.load_dataset(dataset_id)
+    except Exception as exc:  # noqa: BLE001 - a damaged store entry, whatever Minari raises for it
+        raise DatasetError(f"{local_path(dataset_id)}: Minari dataset '{dataset_id}' is unreadable "
+                           f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); `qdffdt-bench "
+                           "collect --force` rebuilds one of ours") from None
     discrete = isinstance(ds.action_space, spaces.Discrete)
     action_dim = int(ds.action_space.n) if discrete else int(np.prod(ds.action_space.shape))
     trajs = []

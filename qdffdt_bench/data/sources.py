@@ -7,8 +7,14 @@
    locally generated stand-in, and is reused on the next run.
 
 The first source present is loaded, with the suite's ``obs_transform`` (asked once); then
-``Suite.postprocess`` and ``Suite.reward_units`` are applied, whatever the source. Nothing reaches
-the network; a missing dataset with collection disabled fails with one line.
+``Suite.postprocess`` and ``Suite.reward_units`` are applied and the result is validated against the
+evaluation env's spaces (:mod:`.validate`), whatever the source. Nothing reaches the network.
+
+A source the user *named* is never silently replaced: when the spec names an HDF5 file
+(``data.hdf5_path``), a Minari id outside the harness's own namespaces (``qdffdt/`` and the suite's
+own ``<suite>/``), or a suite source of the user's (``Source.named``, e.g. Atari's
+``options.dqn_replay_dir``), only named sources are tried, and a missing one is a one-line error
+naming it. Collection fills only our own namespaces (never ``D4RL/...``).
 """
 
 from __future__ import annotations
@@ -24,14 +30,24 @@ from ..errors import DatasetError
 from . import minari_io
 from .trajectories import Dataset, Trajectory
 
+OWN_NAMESPACE = "qdffdt/"
+
+
+def own_namespaces(spec) -> tuple[str, ...]:
+    """Minari namespaces a collector may fill: ours, and the suite's (its plugin's) own."""
+    return OWN_NAMESPACE, spec.suite.split("/")[0] + "/"
+
 
 @dataclass(frozen=True)
 class Source:
-    """One place a task's dataset may come from: ``present()`` is cheap (a file check), ``load()`` reads it."""
+    """One place a task's dataset may come from: ``present()`` is cheap (a file check), ``load()`` reads it.
+    ``named``: the user pointed the spec at this source, so its absence is an error (``missing`` says what)."""
 
     name: str
     present: Callable[[], bool]
     load: Callable[[], Dataset]
+    named: bool = False
+    missing: str = ""
 
 
 def source_chain(spec, suite, allow_collect: bool = True, progress=None) -> list[Source]:
@@ -55,22 +71,40 @@ def source_chain(spec, suite, allow_collect: bool = True, progress=None) -> list
             raise
         return minari_io.read_minari(did, obs_transform, source="collected")
 
+    own = did.startswith(own_namespaces(spec))
     return [
-        Source("minari", lambda: minari_io.exists_locally(did), lambda: minari_io.read_minari(did, obs_transform)),
-        Source("hdf5", lambda: h5 is not None and h5.exists(), read_hdf5),
+        Source("minari", lambda: minari_io.exists_locally(did), lambda: minari_io.read_minari(did, obs_transform),
+               named=not own, missing=f"data.dataset_id: Minari dataset '{did}' is not in the local store "
+                                      f"({minari_io.local_path(did)}); only ids under "
+                                      f"{' or '.join(own_namespaces(spec))} are collected here"),
+        Source("hdf5", lambda: h5 is not None and h5.exists(), read_hdf5, named=h5 is not None,
+               missing=f"data.hdf5_path: {h5}: no such file"),
         *suite.sources(spec, obs_transform),
-        Source("collect", lambda: spec.data.collect and allow_collect, collect),
+        Source("collect", lambda: own and spec.data.collect and allow_collect, collect),
     ]
+
+
+def _pick(chain: list[Source]) -> tuple[Source | None, list[Source]]:
+    """(the source to load, the named sources that are missing); named sources, when any, exclude the rest."""
+    named = [s for s in chain if s.named]
+    candidates = named or chain
+    return next((s for s in candidates if s.present()), None), [s for s in named if not s.present()]
 
 
 def dataset_status(spec, suite) -> str:
     """Which source would be used: 'minari', 'hdf5', a suite source's name, 'collect' or 'missing'."""
-    return next((s.name for s in source_chain(spec, suite) if s.present()), "missing")
+    src, _ = _pick(source_chain(spec, suite))
+    return src.name if src is not None else "missing"
 
 
 def load_dataset(spec, suite, allow_collect: bool = True, progress=None) -> Dataset:
-    """The task's dataset from the first source present, then ``postprocess`` and ``reward_units``."""
-    src = next((s for s in source_chain(spec, suite, allow_collect, progress) if s.present()), None)
+    """The task's dataset from the first source present, then ``postprocess``, ``reward_units`` and the checks
+    of :mod:`.validate`."""
+    from .validate import validate_dataset
+
+    src, missing = _pick(source_chain(spec, suite, allow_collect, progress))
+    if src is None and missing:
+        raise DatasetError(f"{spec.suite}/{spec.task}: {missing[0].missing}")
     if src is None:
         raise DatasetError(
             f"dataset for {spec.suite}/{spec.task} not found: Minari id '{spec.data.dataset_id}' is not in "
@@ -80,7 +114,9 @@ def load_dataset(spec, suite, allow_collect: bool = True, progress=None) -> Data
     ds = suite.postprocess(spec, src.load())
     trajs = [Trajectory(t.observations, t.actions, np.asarray(suite.reward_units(spec, t.rewards), np.float32),
                         t.terminated) for t in ds.trajectories]
-    return Dataset(trajs, ds.discrete, ds.action_dim, ds.info, env_returns=ds.returns())
+    ds = Dataset(trajs, ds.discrete, ds.action_dim, ds.info, env_returns=ds.returns())
+    validate_dataset(ds, spec, *suite.env_spaces(spec), where=dataset_location(ds.info))
+    return ds
 
 
 def dataset_location(info) -> str:

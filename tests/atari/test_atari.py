@@ -134,3 +134,15 @@ def test_short_train_and_eval_through_the_cli(variant, store, tmp_path, monkeypa
     assert np.isfinite(summary["final_score"])
     metrics = [json.loads(line) for line in next(tmp_path.rglob("metrics.jsonl")).read_text().splitlines()]
     assert metrics[-1]["bc_loss"] < metrics[0]["bc_loss"]  # it learned something from the frames
+
+
+def test_a_named_dqn_replay_directory_that_is_missing_is_an_error(atari, tmp_path):
+    """options.dqn_replay_dir names the user's source: without its logs the run stops, it is not collected."""
+    from qdffdt_bench.errors import DatasetError
+
+    spec = make_spec(atari, task="pong", sets=[f'options.dqn_replay_dir="{tmp_path}"',
+                                                "options.dqn_replay_checkpoints=[3]"])
+    assert dataset_status(spec, atari) == "missing"
+    with pytest.raises(DatasetError, match=rf"options.dqn_replay_dir: {tmp_path} holds no DQN-Replay logs for "
+                                           r"checkpoints \[3\]"):
+        load_dataset(spec, atari)

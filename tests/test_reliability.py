@@ -1,0 +1,196 @@
+"""Bad data never trains silently, a named source is never replaced, one run directory has one writer, and
+every corrupt file a run reads is one line (exit code 2), not a traceback."""
+
+import errno
+import json
+import os
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import make_spec
+from qdffdt_bench.api import train_one
+from qdffdt_bench.cli import app
+from qdffdt_bench.errors import BenchError, PluginError
+from qdffdt_bench.runs import RunDir, run_label
+
+TOY = ["run", "--suite", "toy", "--task", "stitch", "--variant", "qdffdt", "--preset", "smoke",
+       "--set", "train.steps=20", "--set", "train.eval_every=20", "--set", "value.v_steps=5",
+       "--set", "value.alpha_steps=5", "--set", "eval.episodes=5"]
+
+
+def one_error_line(res, *parts):
+    assert res.exit_code == 2, res.output
+    errors = [line for line in res.output.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1, res.output
+    for part in parts:
+        assert part in errors[0], errors[0]
+    return errors[0]
+
+
+def toy_hdf5(path, toy, mutate=None):
+    """The toy's own data as a D4RL-format file (one row per transition), after ``mutate(arrays)``."""
+    from qdffdt_toy.suite import dataset_trajectories
+
+    trajs = dataset_trajectories(toy.options(make_spec(toy)), np.random.default_rng(0))[:20]
+    d = {"observations": np.concatenate([t.observations[:-1] for t in trajs]).astype(np.float32),
+         "next_observations": np.concatenate([t.observations[1:] for t in trajs]).astype(np.float32),
+         "actions": np.concatenate([t.actions for t in trajs]),
+         "rewards": np.concatenate([t.rewards for t in trajs]),
+         "terminals": np.concatenate([[False] * (len(t) - 1) + [True] for t in trajs]),
+         "timeouts": np.zeros(sum(len(t) for t in trajs), bool)}
+    if mutate:
+        mutate(d)
+    with h5py.File(path, "w") as f:
+        for k, v in d.items():
+            f[k] = v
+    return path
+
+
+def run_with_hdf5(tmp_path, path):
+    return CliRunner().invoke(app, [*TOY, "--out", str(tmp_path / "runs"), "--set", f'data.hdf5_path="{path}"'])
+
+
+@pytest.mark.parametrize("mutate,parts", [
+    (lambda d: d["observations"].__setitem__((2, 3), np.inf), ["observations: not finite (inf) at episode 0, step 2"]),
+    (lambda d: d["rewards"].__setitem__(5, np.nan), ["rewards: not finite (nan) at episode 1, step 1"]),
+    (lambda d: d["actions"].__setitem__(1, 5), ["actions: 5 at episode 0, step 1 is not one of the env's 2 actions"]),
+    (lambda d: d.update(observations=np.zeros((80, 9), np.float32), next_observations=np.zeros((80, 9), np.float32)),
+     ["observations: shape (9,) per step, but the env's observation space is (8,)"]),
+    (lambda d: d.update(terminals=np.zeros(80, bool)),
+     ["terminals/timeouts: the data form one episode of 80 steps", "no episode ends are marked"]),
+])
+def test_bad_data_is_one_line_and_writes_no_run_directory(toy, tmp_path, mutate, parts):
+    path = toy_hdf5(tmp_path / "toy.hdf5", toy, mutate)
+    one_error_line(run_with_hdf5(tmp_path, path), str(path), *parts)
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").rglob("*.json"))
+
+
+@pytest.mark.parametrize("kind", ["truncated", "not hdf5", "directory"])
+def test_unreadable_hdf5_is_one_line(toy, tmp_path, kind):
+    path = toy_hdf5(tmp_path / "toy.hdf5", toy)
+    if kind == "truncated":
+        path.write_bytes(path.read_bytes()[:1000])
+    elif kind == "not hdf5":
+        path.write_text("observations,actions\n1,2\n")
+    else:
+        path.unlink()
+        path.mkdir()
+    want = "a directory, not a D4RL HDF5 file" if kind == "directory" else "not a readable HDF5 file"
+    one_error_line(run_with_hdf5(tmp_path, path), str(path), want)
+
+
+def test_a_named_source_is_never_replaced_by_collection(tmp_path, monkeypatch):
+    """A mistyped data.hdf5_path, or a Minari id outside our namespaces, is an error — not a stand-in."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
+    res = run_with_hdf5(tmp_path, tmp_path / "typo.hdf5")
+    one_error_line(res, f"data.hdf5_path: {tmp_path / 'typo.hdf5'}: no such file")
+    res = CliRunner().invoke(app, [*TOY, "--out", str(tmp_path / "runs"), "--set",
+                                   'data.dataset_id="D4RL/toy/stitch-v0"'])
+    one_error_line(res, "data.dataset_id: Minari dataset 'D4RL/toy/stitch-v0' is not in the local store",
+                   "only ids under qdffdt/ or toy/ are collected here")
+    assert not (tmp_path / "store").exists() or not any((tmp_path / "store").rglob("metadata.json"))
+
+
+def test_a_diverging_run_stops_naming_the_step_and_keeps_its_checkpoint(fake, fake_registry, tmp_path):
+    spec = make_spec(fake, sets=["train.steps=50", "train.checkpoint_every=10", "value.v_steps=10",
+                                 "value.alpha_steps=10", "data.reward_scale=1e38"])  # the critic overflows at once
+    with pytest.raises(BenchError, match=r"training diverged at policy step 1: critic_loss = inf; the last good "
+                                         r"checkpoint \(stage policy step 0\) is kept"):
+        train_one(spec, fake, fake_registry, tmp_path, seed=0)
+    ck = RunDir(tmp_path).load_checkpoint()
+    assert ck["state"]["stage"] == "policy" and ck["state"]["step"] == 0
+    assert not (tmp_path / "summary.json").exists() and not (tmp_path / "eval.jsonl").exists()
+    with pytest.raises(ValueError, match="Out of range float values are not JSON compliant"):
+        RunDir(tmp_path).write_summary({"final_score": float("nan")})  # never an invalid summary.json
+
+
+def test_one_writer_per_run_directory(fake, fake_registry, tmp_path):
+    spec = make_spec(fake, sets=["train.steps=10"])
+    with RunDir(tmp_path).writer():  # as if another process were training this run
+        with pytest.raises(BenchError, match=rf"{tmp_path}: another process \(pid {os.getpid()}\) is writing this run"):
+            train_one(spec, fake, fake_registry, tmp_path, seed=0)
+    (tmp_path / ".stale.1234.tmp.json").write_text("{")  # left by a killed writer
+    train_one(spec, fake, fake_registry, tmp_path, seed=0)  # the lock went with its holder
+    assert RunDir(tmp_path).done and not list(tmp_path.glob(".*.tmp*"))
+
+
+@pytest.fixture(scope="module")
+def finished_toy_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    res = CliRunner().invoke(app, [*TOY, "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    return next(out.glob("toy/stitch/*/seed0"))
+
+
+@pytest.mark.parametrize("name,damage,want", [
+    ("checkpoint.pt", lambda p: p.write_bytes(b""), "not a readable checkpoint (empty or truncated, 0 bytes)"),
+    ("checkpoint.pt", lambda p: p.write_bytes(p.read_bytes()[: p.stat().st_size // 2]), "not a readable checkpoint"),
+    ("provenance.json", lambda p: p.write_text('{"spec_hash": '), "not valid JSON"),
+    ("eval.jsonl", lambda p: p.write_text('{"step": 20}\n{"ste'), "line 2 is not valid JSON"),
+])
+def test_a_corrupt_run_file_is_one_line(finished_toy_run, tmp_path, name, damage, want):
+    import shutil
+
+    d = tmp_path / "toy" / "stitch" / finished_toy_run.parent.name / "seed0"
+    shutil.copytree(finished_toy_run, d)
+    (d / "summary.json").unlink()  # so the re-run reads the rest
+    damage(d / name)
+    res = CliRunner().invoke(app, [*TOY, "--out", str(tmp_path)])
+    one_error_line(res, str(d / name), want)
+
+
+def test_corrupt_summary_and_spec_are_one_line(finished_toy_run, tmp_path):
+    import shutil
+
+    d = tmp_path / "toy" / "stitch" / finished_toy_run.parent.name / "seed0"
+    shutil.copytree(finished_toy_run, d)
+    (d / "summary.json").write_text("{")
+    one_error_line(CliRunner().invoke(app, [*TOY, "--out", str(tmp_path)]), str(d / "summary.json"), "not valid JSON")
+    (d / "spec.json").write_text(json.dumps({"suite": "toy"}))
+    one_error_line(CliRunner().invoke(app, ["evaluate", str(d)]), str(d / "spec.json"),
+                   "not a spec this version can read")
+
+
+def test_a_full_disk_names_the_file_and_keeps_the_old_one(tmp_path):
+    from qdffdt_bench.runs import atomic_save
+
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes(b"old")
+
+    def full(tmp):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(BenchError, match=rf"{path}: disk full while writing it; the previous version .* is intact"):
+        atomic_save(path, full)
+    assert path.read_bytes() == b"old"
+
+
+def test_long_labels_are_shortened_deterministically():
+    a = run_label("qdffdt", {"eval.targets": "[" + ", ".join(["1000.0"] * 60) + "]"})
+    b = run_label("qdffdt", {"eval.targets": "[" + ", ".join(["1000.0"] * 61) + "]"})
+    assert len(a.encode()) <= 200 and a.startswith("qdffdt_eval.targets=[1000.0,") and "~" in a
+    assert a != b and a == run_label("qdffdt", {"eval.targets": "[" + ", ".join(["1000.0"] * 60) + "]"})
+
+
+@pytest.mark.parametrize("args,want", [
+    (["--seeds", "-1"], "--seeds: expected a number of seeds >= 1 (got -1)"),
+    (["--context", "0"], "model.context_len: Input should be greater than or equal to 1 (got 0)"),
+])
+def test_out_of_range_options_are_one_line(tmp_path, args, want):
+    one_error_line(CliRunner().invoke(app, [*TOY, "--out", str(tmp_path), *args]), want)
+
+
+def test_a_broken_plugin_does_not_take_the_others_down():
+    import importlib.metadata as md
+
+    from qdffdt_bench.registry import Registry, load_plugins
+
+    eps = [md.EntryPoint(name="ghost", value="no_such_module:register", group="qdffdt_bench.plugins"),
+           md.EntryPoint(name="toy", value="qdffdt_toy:register", group="qdffdt_bench.plugins")]
+    reg = load_plugins(Registry(), eps, skip_broken=True)
+    assert reg.suite("toy").name == "toy" and "ghost" in reg.broken
+    with pytest.raises(PluginError, match=r"plugin 'ghost' \(no_such_module:register\) failed to import"):
+        reg.suite("ghost")  # asked for by name: its own error, in one line
