@@ -194,3 +194,25 @@ def test_a_broken_plugin_does_not_take_the_others_down():
     assert reg.suite("toy").name == "toy" and "ghost" in reg.broken
     with pytest.raises(PluginError, match=r"plugin 'ghost' \(no_such_module:register\) failed to import"):
         reg.suite("ghost")  # asked for by name: its own error, in one line
+
+
+def test_a_dataset_write_that_dies_leaves_nothing_that_looks_complete(fake, tmp_path, monkeypatch):
+    """Minari's files and our provenance are written into a private store and moved into place whole: a write
+    that fails half-way (here: while stamping the provenance) leaves no dataset, and the next run collects."""
+    from qdffdt_bench.data import minari_io
+    from qdffdt_bench.data.sources import load_dataset
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    spec = make_spec(fake)
+
+    def dies(ds, provenance):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    real = minari_io._stamp
+    monkeypatch.setattr(minari_io, "_stamp", dies)
+    with pytest.raises(OSError):
+        load_dataset(spec, fake)
+    assert not minari_io.exists_locally(spec.data.dataset_id) and list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(minari_io, "_stamp", real)
+    ds = load_dataset(spec, fake)
+    assert ds.info.source == "collected" and ds.info.stand_in  # the provenance came with the data

@@ -7,7 +7,11 @@ unset). Nothing here downloads: a missing id is reported, never fetched.
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import tempfile
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -69,20 +73,49 @@ def write_minari(
     kwargs: dict[str, Any] = {}
     if ref_max_score is not None:
         kwargs.update(ref_min_score=ref_min_score, ref_max_score=ref_max_score)
-    ds = minari.create_dataset_from_buffers(
-        dataset_id=dataset_id,
-        buffer=buffers,
-        env=env,
-        eval_env=eval_env,
-        algorithm_name=algorithm_name,
-        author="qdffdt-bench",
-        author_email="qdffdt-bench@localhost",
-        code_permalink="https://github.com/qdffdt-bench/qdffdt-bench",
-        description=description,
-        data_format="hdf5",
-        jpeg_encoding=jpeg_encoding,
-        **kwargs,
-    )
+    final = local_path(dataset_id)
+    if final.exists():
+        raise DatasetError(f"{final}: Minari dataset '{dataset_id}' already exists; `qdffdt-bench collect --force` "
+                           "replaces it")
+    # Written whole into a private store beside the real one, provenance included, then moved into place by
+    # one rename: a kill or a full disk mid-write never leaves a dataset that looks complete (or one without
+    # its stand-in flag). A killed write leaves only a hidden .tmp-* directory in the store.
+    from minari.storage import get_dataset_path
+
+    store = Path(get_dataset_path())
+    store.mkdir(parents=True, exist_ok=True)
+    tmp_store = Path(tempfile.mkdtemp(prefix=".tmp-", dir=store))
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    try:
+        os.environ["MINARI_DATASETS_PATH"] = str(tmp_store)
+        ds = minari.create_dataset_from_buffers(
+            dataset_id=dataset_id,
+            buffer=buffers,
+            env=env,
+            eval_env=eval_env,
+            algorithm_name=algorithm_name,
+            author="qdffdt-bench",
+            author_email="qdffdt-bench@localhost",
+            code_permalink="https://github.com/qdffdt-bench/qdffdt-bench",
+            description=description,
+            data_format="hdf5",
+            jpeg_encoding=jpeg_encoding,
+            **kwargs,
+        )
+        _stamp(ds, provenance)
+        os.environ["MINARI_DATASETS_PATH"] = str(store)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(tmp_store / dataset_id, final)
+    finally:
+        if previous is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+        shutil.rmtree(tmp_store, ignore_errors=True)
+
+
+def _stamp(ds, provenance: dict[str, Any]) -> None:
+    """Our provenance block in the dataset's metadata."""
     ds.storage.update_metadata({META_KEY: json.dumps(provenance, sort_keys=True)})
 
 
