@@ -121,3 +121,8 @@ def test_validating_a_spec_of_a_suite_that_is_not_installed_says_what_was_not_ch
     res = CliRunner().invoke(app, ["spec", "validate", str(FAKE)])
     assert res.exit_code == 0 and f"ok: {FAKE}" in res.output
     assert f"note: {FAKE}: suite 'fake' is not installed, so its [options] were not checked" in res.output
+
+
+def test_the_plugin_spec_template_validates():
+    """docs/spec-template.toml, the starting point docs/plugins.md gives a new suite, is a valid spec file."""
+    assert validate_file(REPO / "docs" / "spec-template.toml", all_structures(), None) == []

@@ -114,7 +114,7 @@ class EvalSpec(_Spec):
     n_envs: int = Field(ge=1)
     """Parallel environments, batched into one policy forward with the candidates."""
     targets: list[float] = Field(min_length=1)
-    """Target returns (raw reward units) for the RTG candidates."""
+    """Target returns for the RTG candidates, in the agent's reward units (``Suite.reward_units``)."""
     n_candidates: int = Field(ge=1)
     """m of Algorithm 1; variants without Q use the first target only."""
     candidate_noise: float = Field(ge=0)
