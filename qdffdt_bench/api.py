@@ -172,6 +172,10 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
     s = registry.suite(suite)
     tasks = [task] if task else s.default_tasks()
     resolved = [(t, *resolve(s, t, variant, preset, overrides, alpha_fixed)) for t in tasks]
+    for t, spec, _ in resolved:
+        problems = s.check(spec)
+        if problems:
+            raise BenchError(f"{s.spec_path}: tasks.{t}: {problems[0]}")
     cells = [(t, spec, label, seed) for t, spec, label in resolved for seed in range(seeds or spec.seeds)]
     summaries = []
     with make_progress(console) as progress:

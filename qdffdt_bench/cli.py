@@ -19,7 +19,7 @@ from rich.table import Table
 
 from .algo.variants import VARIANTS, all_structures
 from .errors import BenchError, SpecError
-from .registry import default_registry
+from .registry import default_registry, quiet_third_party
 from .specs import flatten, load_suite_file, parse_set, validate_file
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -184,7 +184,10 @@ def spec_validate(paths: list[Path] = typer.Argument(..., help="Spec files (spec
             unchecked.append(f"{path}: suite '{name}' is not installed, so its [options] were not checked "
                              "against the suite's options model")
         options_model = reg.suite(name).options_model if name in reg.suites else None
-        errors += validate_file(path, all_structures(), options_model)
+        found = validate_file(path, all_structures(), options_model)
+        if not found and name in reg.suites:  # the suite's own static checks, on every task × preset
+            found = suite_check_lines(reg.suite(name), path)
+        errors += found
     if errors:
         for line in errors:
             err_console.print(line, highlight=False, soft_wrap=True, markup=False)
@@ -192,6 +195,21 @@ def spec_validate(paths: list[Path] = typer.Argument(..., help="Spec files (spec
     for line in unchecked:
         err_console.print(f"[yellow]note:[/yellow] {escape(line)}", highlight=False, soft_wrap=True)
     console.print(f"ok: {', '.join(map(str, paths))}")
+
+
+def suite_check_lines(suite, path) -> list[str]:
+    """``Suite.check`` on every task × preset of ``path`` (qdffdt's structure), one line per problem."""
+    from .algo.variants import variant_structure
+    from .specs import resolve_spec
+
+    sf, lines = load_suite_file(path), []
+    structure, forced = variant_structure("qdffdt")
+    for task in sf.tasks:
+        for preset in sf.presets:
+            spec = resolve_spec(path, task, structure, preset, None, forced, suite.options_model)
+            lines += [f"{path}: tasks.{task} (preset {preset}): {msg}" for msg in suite.check(spec)
+                      if f"{path}: tasks.{task} (preset {preset}): {msg}" not in lines]
+    return lines
 
 
 @spec_app.command("show")
@@ -233,20 +251,6 @@ def app_with_plugins(registry=None) -> typer.Typer:
             app.add_typer(reg.commands.get(name), name=name)
             _mounted.add(name)
     return app
-
-
-def quiet_third_party() -> None:
-    """Silence what third-party packages print that a user of the harness cannot act on (our own warnings
-    stay): gymnasium-robotics' notice about AdroitHand v1 rewards, printed whenever it is imported."""
-    import warnings
-
-    try:
-        from farama_notifications import notifications
-
-        notifications.pop("gymnasium_robotics", None)
-    except ImportError:
-        pass
-    warnings.filterwarnings("ignore", module=r"gymnasium_robotics(\.|$)")
 
 
 def main() -> None:

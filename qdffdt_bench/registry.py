@@ -160,6 +160,20 @@ def load_plugins(registry: Registry, entry_points: list[md.EntryPoint] | None = 
     return registry
 
 
+def quiet_third_party() -> None:
+    """Silence what third-party packages print that a user of the harness cannot act on (our own warnings
+    stay): gymnasium-robotics' notice about AdroitHand v1 rewards, printed whenever it is imported."""
+    import warnings
+
+    try:
+        from farama_notifications import notifications
+
+        notifications.pop("gymnasium_robotics", None)
+    except ImportError:
+        pass
+    warnings.filterwarnings("ignore", module=r"gymnasium_robotics(\.|$)")
+
+
 _DEFAULT: Registry | None = None
 
 
@@ -168,6 +182,7 @@ def default_registry() -> Registry:
     global _DEFAULT
     if _DEFAULT is None:
         reg = Registry()
+        quiet_third_party()  # the in-tree plugins import gymnasium-robotics
         if os.environ.get(DISABLE_ENV, "") not in ("1", "true", "yes"):
             # one broken third-party plugin must not take every other suite down: skip it, say so once
             load_plugins(reg, skip_broken=True)

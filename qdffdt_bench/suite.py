@@ -56,6 +56,12 @@ class Suite:
             spec.with_options_model(self.options_model)  # a spec read back from spec.json
         return spec.suite_options
 
+    def check(self, spec: TaskSpec) -> list[str]:
+        """What a resolved spec gets wrong that only this suite can tell, without running anything (an env
+        id that is not registered, a goal inside a wall): one message per problem, naming the field and
+        value. ``spec validate`` reports them and ``run`` refuses to start."""
+        return []
+
     # ---------------------------------------------------------------- environment
     def make_env(self, spec: TaskSpec, render_mode: str | None = None) -> gym.Env:
         """A fresh evaluation environment for ``spec.task`` (the core adds the time limit). ``render_mode``

@@ -99,6 +99,18 @@ class Maze2DSuite(Suite):
         self._behavior: dict[tuple, dict] = {}
         self._goal_xy: dict[tuple, np.ndarray] = {}
 
+    def check(self, spec) -> list[str]:
+        o = self.options(spec)
+        if o.env_id not in gym.registry:
+            return [f"options.env_id: {o.env_id!r} is not a registered gymnasium env"]
+        m = self.base_map(o.env_id)
+        r, c = o.goal_cell
+        if not (0 <= r < len(m) and 0 <= c < len(m[0])):
+            return [f"options.goal_cell: {list(o.goal_cell)} is outside the {len(m)}×{len(m[0])} maze of {o.env_id}"]
+        if m[r][c] == 1:
+            return [f"options.goal_cell: {list(o.goal_cell)} is a wall of {o.env_id}"]
+        return []
+
     # -------------------------------------------------------------------- environments
     @staticmethod
     def base_map(env_id: str) -> list[list]:

@@ -116,3 +116,21 @@ def test_train_and_eval_through_the_cli(tmp_path, monkeypatch):
     summary = json.loads(next((tmp_path / "runs").rglob("summary.json")).read_text())
     assert summary["stand_in"] and summary["dataset_id"] == "qdffdt/maze2d/umaze-smoke-v0"
     assert set(summary["behavior"]) == {"behavior", "planner_to_goal"}
+
+
+def test_a_goal_inside_a_wall_is_caught_without_running(tmp_path):
+    """Suite.check: `spec validate` and `run` name the option and value in one line, exit 2."""
+    from conftest import REPO
+
+    bad = tmp_path / "maze2d.toml"
+    bad.write_text((REPO / "specs" / "maze2d.toml").read_text().replace("goal_cell = [1, 1]", "goal_cell = [0, 0]"))
+    res = CliRunner().invoke(app, ["spec", "validate", str(bad)])
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines() == [
+        f"{bad}: tasks.umaze (preset paper): options.goal_cell: [0, 0] is a wall of PointMaze_UMaze-v3",
+        f"{bad}: tasks.umaze (preset smoke): options.goal_cell: [0, 0] is a wall of PointMaze_UMaze-v3"]
+    res = CliRunner().invoke(app, ["run", "--suite", "maze2d", "--task", "umaze", "--out", str(tmp_path),
+                                   "--set", "options.goal_cell=[0, 0]"])
+    assert res.exit_code == 2 and "options.goal_cell: [0, 0] is a wall of PointMaze_UMaze-v3" in res.output
+    assert [line for line in res.output.splitlines() if line.startswith("error:")] == res.output.strip().splitlines()
+    assert CliRunner().invoke(app, ["spec", "validate", str(REPO / "specs" / "maze2d.toml")]).exit_code == 0
