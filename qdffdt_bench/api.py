@@ -144,7 +144,9 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
         "best_score_during_training": best["score"], "best_step": best["step"], "steps": spec.train.steps,
         "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": data_mean,
         "data_score_max": data_max, "dataset_id": ds.info.dataset_id,
-        "stand_in": ds.info.stand_in, "alpha_hat_mean": result["alpha"]["mean"], "train_wall_s": result["wall_s"],
+        "stand_in": ds.info.stand_in, "alpha_hat_mean": result["alpha"]["mean"],
+        "alpha_hat": {k: result["alpha"][k] for k in ("mean", "std", "min", "max", "quantiles", "frac_below_0.9")},
+        "train_wall_s": result["wall_s"],
         "behavior": suite.behavior_score(spec) or {},
         "total_wall_s": time.time() - t_start,
     }

@@ -89,7 +89,8 @@ def alpha_histogram(values: np.ndarray, title: str) -> tuple[dict, bytes]:
     q = np.quantile(values, [0.05, 0.25, 0.5, 0.75, 0.95])
     stats = {"bin_edges": edges.tolist(), "counts": counts.tolist(), "mean": float(values.mean()),
              "std": float(values.std()), "min": float(values.min()), "max": float(values.max()),
-             "quantiles": dict(zip(["q05", "q25", "q50", "q75", "q95"], q.tolist(), strict=True))}
+             "quantiles": dict(zip(["q05", "q25", "q50", "q75", "q95"], q.tolist(), strict=True)),
+             "frac_below_0.9": float((values < 0.9).mean())}
     fig, ax = _pyplot().subplots(figsize=(5, 3))
     ax.bar(edges[:-1], counts, width=np.diff(edges), align="edge", edgecolor="black")
     ax.set(xlabel="α̂(s) (weight of the sequence branch)", ylabel="dataset states", title=title)

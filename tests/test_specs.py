@@ -126,3 +126,21 @@ def test_validating_a_spec_of_a_suite_that_is_not_installed_says_what_was_not_ch
 def test_the_plugin_spec_template_validates():
     """docs/spec-template.toml, the starting point docs/plugins.md gives a new suite, is a valid spec file."""
     assert validate_file(REPO / "docs" / "spec-template.toml", all_structures(), None) == []
+
+
+def test_a_preset_can_set_a_variants_own_values_and_forced_values_win(tmp_path):
+    """[presets.P.variants.V] applies after the preset (DT's own budget at the preset's scale); a variant's
+    forced values (ssdt: K = 1) apply after both, so a preset's K does not undo SSDT."""
+    text = GOOD.replace('''train = { steps = 300, eval_every = 100, checkpoint_every = 100 }''',
+                        '''train = { steps = 300, eval_every = 100, checkpoint_every = 100 }
+model = { context_len = 4 }
+variants.dt = { train = { steps = 75 } }''')
+    p = write(tmp_path, text)
+    dt = resolve_spec(p, "fork", variant_structure("dt")[0], "smoke")
+    qd = resolve_spec(p, "fork", variant_structure("qdffdt")[0], "smoke")
+    ss = resolve_spec(p, "fork", variant_structure("ssdt")[0], "smoke", None, variant_structure("ssdt")[1])
+    assert (dt.train.steps, qd.train.steps) == (75, 300) and (dt.model.context_len, qd.model.context_len) == (4, 4)
+    assert ss.model.context_len == 1
+    bad = write(tmp_path, text.replace("variants.dt = {", "variants.dtt = {"))
+    assert validate_file(bad, all_structures()) == [
+        f"{bad}: presets.smoke.variants.dtt: unknown variant (known: {', '.join(sorted(all_structures()))})"]

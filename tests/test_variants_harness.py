@@ -79,6 +79,8 @@ def check_variant(suite, registry, tmp_path, variant, task, extra=()):
     assert ("critic_loss" in rows[0]) == VARIANTS[variant]["q_learning"]
     assert all(np.isfinite(r["policy_loss"]) for r in rows)
     hist = json.loads((tmp_path / "alpha_hist.json").read_text())
+    assert summary["alpha_hat"]["quantiles"] == hist["quantiles"] and summary["alpha_hat"]["mean"] == hist["mean"]
+    assert 0.0 <= summary["alpha_hat"]["frac_below_0.9"] <= 1.0
     assert sum(hist["counts"]) == ds.n_steps == spec.options["copies"] * 2 * 3  # every dataset state
     if VARIANTS[variant]["alpha"] == "fixed":
         assert hist["min"] == hist["max"] == VARIANTS[variant]["alpha_fixed"]

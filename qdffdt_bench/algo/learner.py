@@ -153,7 +153,8 @@ class QDFFDT:
         nxt = slice(1, K + 1)
         alpha = self.alpha_hat(b.obs) if alpha is None else alpha
         with torch.no_grad(), self.autocast():
-            out_next = self.policy_target(b.obs[:, nxt], b.rtg[:, nxt], b.timestep[:, nxt], alpha[:, nxt]).float()
+            out_next = self.policy_target(b.obs[:, nxt], b.rtg[:, nxt], b.timestep[:, nxt], alpha[:, nxt],
+                                          b.act[:, nxt] if self.spec.variant.action_tokens else None).float()
             if tr.bellman == "nstep":
                 L = b.step_mask[:, :K].sum(1).long().clamp_min(1)
                 bi = torch.arange(L.shape[0], device=L.device)

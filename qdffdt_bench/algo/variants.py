@@ -8,7 +8,12 @@
 | qrc-mlp         | local                      | ≡ 0           | yes        |
 | rc-mlp          | local                      | ≡ 0           | no         |
 | dt              | global, with action tokens | —             | no         |
+| dt-noact        | global (DT without actions, Fig. 5) | —    | no         |
 | ssdt            | dt with K = 1              | —             | no         |
+| qt              | global, with action tokens | —             | yes        |
+
+``qrc-transformer`` is our QT re-implementation on (R̂, s) tokens, as QDFFDT's global branch is; ``qt``
+keeps QT's own (R̂, s, a) tokens (the paper's "unified codebase" allows either).
 
 Hyperparameters that a variant changes (e.g. DFFDT's Table 6) live in the suite's spec file
 under ``[variants.<name>]`` so they stay visible; only structure lives here.
@@ -40,10 +45,13 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "qrc-mlp": _v(False, True, False, True, 0.0),
     "rc-mlp": _v(False, True, False, False, 0.0),
     "dt": _v(True, False, True, False, 1.0),
+    "dt-noact": _v(True, False, False, False, 1.0),  # App. C.1: the fair baseline of SSDT
     "ssdt": _v(True, False, True, False, 1.0),
+    "qt": _v(True, False, True, True, 1.0),  # QT's tokens: (R̂, s, a)
 }
 
-# Spec values a variant forces, applied after [variants.<name>] and before the preset.
+# Spec values a variant forces, applied after the presets (a preset's K does not undo what defines SSDT)
+# and before the command line.
 FORCED: dict[str, dict[str, Any]] = {"ssdt": {"model": {"context_len": 1}}}
 
 

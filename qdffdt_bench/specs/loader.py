@@ -5,8 +5,10 @@ A suite's spec file has four kinds of tables, merged in this order:
     [defaults]            every key, written out (no field has a default in code)
     [tasks.<task>]        per-task overrides (λ from Table 5, reference scores, ...)
     [variants.<variant>]  per-variant overrides (e.g. DFFDT's Table 6 hyperparameters)
-    (the variant's forced values, e.g. ssdt's K = 1)
     [presets.<preset>]    ``paper`` (the paper's values), ``smoke`` (minutes on 2 CPU cores), ...
+    [presets.<preset>.variants.<variant>]   a variant's values under that preset (e.g. DT's own budget,
+                          scaled like the preset's)
+    (the variant's forced values, e.g. ssdt's K = 1: a preset's K does not undo what defines SSDT)
 
 then the command line's overrides (``--context``, ``--bellman``, ``--set a.b=c`` ...). A validation
 error is reported against the layer that supplied the bad value (:mod:`.render`).
@@ -59,7 +61,7 @@ def resolve_spec(
     variant_overrides: dict[str, Any] | None = None,
     options_model: type[BaseModel] | None = None,
 ) -> TaskSpec:
-    """Merge defaults ← task ← variant ← preset ← CLI overrides and validate the result.
+    """Merge defaults ← task ← variant ← preset ← preset's variant ← forced ← CLI overrides and validate.
 
     Args:
         variant: the variant's structure (``VariantSpec`` fields), from ``algo.variants``.
@@ -75,12 +77,17 @@ def resolve_spec(
         raise UnknownNameError(f"task of suite '{sf.suite}'", task, sf.tasks)
     if preset not in sf.presets:
         raise UnknownNameError(f"preset of suite '{sf.suite}'", preset, sf.presets)
+    preset_layer = {k: v for k, v in sf.presets[preset].items() if k != "variants"}
+    preset_variants = sf.presets[preset].get("variants", {})
+    if not isinstance(preset_variants, dict):
+        raise SpecError([f"{path}: presets.{preset}.variants: expected a table of variants (got {preset_variants!r})"])
     layers = [
         ("defaults", sf.defaults),
         (f"tasks.{task}", sf.tasks[task]),
         (f"variants.{variant['name']}", sf.variants.get(variant["name"], {})),
+        (f"presets.{preset}", preset_layer),
+        (f"presets.{preset}.variants.{variant['name']}", preset_variants.get(variant["name"], {})),
         (f"variant '{variant['name']}'", variant_overrides or {}),
-        (f"presets.{preset}", sf.presets[preset]),
         ("command line", overrides or {}),
     ]
     merged: dict[str, Any] = {}
@@ -118,6 +125,9 @@ def validate_file(path: str | Path, variants: dict[str, tuple[dict, dict]],
                     resolve_spec(path, task, structure, preset, None, forced, options_model)
                 except SpecError as exc:
                     errors.extend(line for line in exc.lines if line not in errors)
-    unknown = sorted(set(sf.variants) - set(variants))
-    errors += [f"{path}: variants.{v}: unknown variant (known: {', '.join(sorted(variants))})" for v in unknown]
+    named = [(f"variants.{v}", v) for v in sf.variants] + [
+        (f"presets.{p}.variants.{v}", v) for p, table in sf.presets.items()
+        if isinstance(table.get("variants"), dict) for v in table["variants"]]
+    errors += [f"{path}: {where}: unknown variant (known: {', '.join(sorted(variants))})"
+               for where, v in named if v not in variants]
     return errors
