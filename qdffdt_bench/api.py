@@ -142,6 +142,7 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
         "suite": spec.suite, "task": spec.task, "variant": spec.variant.name, "label": run.path.parent.name,
         "seed": seed, "spec_hash": spec.hash(), "final_score": final["score"], "final_return": final["return"],
         "best_score_during_training": best["score"], "best_step": best["step"], "steps": spec.train.steps,
+        "final_per_target": final.get("per_target"),
         "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": data_mean,
         "data_score_max": data_max, "dataset_id": ds.info.dataset_id,
         "stand_in": ds.info.stand_in, "alpha_hat_mean": result["alpha"]["mean"],

@@ -149,11 +149,30 @@ def make_vector_env(suite, spec, n_envs: int, video_dir: Path | None = None,
                                     autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
-@torch.no_grad()
 def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None = None, progress=None,
              video_dir: Path | None = None) -> dict:
     """Run ``episodes`` episodes; returns per-episode returns, successes and scores. ``video_dir``: also
-    write every episode there as an MP4 (needs the ``video`` extra)."""
+    write every episode there as an MP4 (needs the ``video`` extra).
+
+    Variants without Q have no candidates to choose among, so, as DT's own evaluation does, they are
+    evaluated once per target of ``eval.targets`` (same seeds): ``per_target`` holds each target's
+    ``score_mean`` and ``return_mean``; the top-level numbers are the first target's (the spec's primary
+    one), so they mean the same for every variant."""
+    targets = spec.eval.targets
+    if spec.variant.q_learning or len(targets) == 1:
+        return _evaluate(learner, suite, spec, normalizer, seed, episodes, progress, video_dir)
+    results = []
+    for i, target in enumerate(targets):
+        one = spec.model_copy(update={"eval": spec.eval.model_copy(update={"targets": [target]})})
+        results.append(_evaluate(learner, suite, one, normalizer, seed, episodes, progress,
+                                 video_dir if i == 0 else None))
+    return {**results[0], "per_target": [{"target": t, "score_mean": r["score_mean"], "return_mean": r["return_mean"]}
+                                         for t, r in zip(targets, results, strict=True)]}
+
+
+@torch.no_grad()
+def _evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None, progress,
+              video_dir: Path | None) -> dict:
     es = spec.eval
     episodes = episodes or es.episodes
     E, M = min(es.n_envs, episodes), n_candidates(spec)

@@ -159,7 +159,8 @@ class Trainer:
             if step % tr.eval_every == 0 or step == tr.steps:
                 res = evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=self.seed * 100_003 + step,
                                progress=self.progress)
-                state["evals"].append({"step": step, "score": res["score_mean"], "return": res["return_mean"]})
+                state["evals"].append({"step": step, "score": res["score_mean"], "return": res["return_mean"],
+                                       **({"per_target": res["per_target"]} if "per_target" in res else {})})
                 run.append(run.EVAL, [{"step": step, **res}])
                 self.log.evaluation(step, res["score_mean"], res["return_mean"])
                 self.progress.update(task, info=f"score {res['score_mean']:.1f}")

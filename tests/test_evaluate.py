@@ -55,3 +55,21 @@ def test_batched_evaluation_matches_one_env_at_a_time(fake):
             assert one["returns"] == many["returns"]
         assert set(many["returns"]) <= {0.0, 1.0}
         assert np.mean(many["scores"]) == 100 * np.mean(np.array(many["returns"]) == 1.0)
+
+
+def test_variants_without_q_are_evaluated_once_per_target(fake):
+    """As DT's own evaluation: every target of eval.targets, same seeds; the headline is the first target's.
+    Q variants choose among candidates instead, in one evaluation."""
+    sets = ["eval.targets=[1.0, 0.0]", "eval.sample_discrete=false"]
+    spec = make_spec(fake, variant="dt", sets=sets)
+    torch.manual_seed(0)
+    ln = QDFFDT(spec, (7,), 2, True, VectorEncoder)
+    res = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=4)
+    assert [r["target"] for r in res["per_target"]] == [1.0, 0.0]
+    first = evaluate(ln, fake, spec.model_copy(update={"eval": spec.eval.model_copy(update={"targets": [1.0]})}),
+                     IdentityNormalizer(), seed=0, episodes=4)
+    assert res["per_target"][0]["score_mean"] == res["score_mean"] == first["score_mean"]
+    assert res["returns"] == first["returns"]
+    q = make_spec(fake, variant="qdffdt", sets=sets)
+    assert "per_target" not in evaluate(QDFFDT(q, (7,), 2, True, VectorEncoder), fake, q, IdentityNormalizer(),
+                                        seed=0, episodes=4)
