@@ -93,6 +93,47 @@ def run(
     console.print(table)
 
 
+def _csv(value: str | None) -> list[str] | None:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else None
+
+
+@app.command("sweep")
+def sweep_cmd(
+    sweep_file: Path | None = typer.Argument(None, help="A sweep file (specs/sweeps/*.toml); or give the grid below."),
+    suites: str | None = typer.Option(None, help="Comma-separated suites."),
+    tasks: str | None = typer.Option(None, help="Comma-separated tasks; default: each suite's default_tasks."),
+    variants: str | None = typer.Option(None, help="Comma-separated variants."),
+    seeds: int | None = typer.Option(None, help="Seeds per cell; default: each spec's (overrides a sweep file's)."),
+    preset: str | None = typer.Option(None, help="Comma-separated presets; default: paper."),
+    set_: list[str] = typer.Option([], "--set", help="A spec override for every cell of the command-line grid."),
+    out: Path = typer.Option(Path("runs"), help="Root of the run directories."),
+    backend: str = typer.Option("local", help="local (a process pool here) | ray (an existing Ray cluster)."),
+    jobs: int | None = typer.Option(None, help="local: parallel workers; default: cores // threads."),
+    threads: int = typer.Option(1, help="torch threads per cell (and Ray CPUs per task)."),
+    address: str | None = typer.Option(None, help="ray: the cluster's address, e.g. 127.0.0.1:6379."),
+) -> None:
+    """Run a grid of suites × tasks × variants × options × presets × seeds; every cell is an ordinary run
+    directory (finished cells are skipped, killed ones resume), one line per finished cell."""
+    from .specs import flatten
+    from .sweep import Grid, load_sweep, sweep
+
+    try:
+        if sweep_file is not None:
+            grids = list(load_sweep(sweep_file).grid)
+            if seeds is not None:
+                grids = [g.model_copy(update={"seeds": seeds}) for g in grids]
+        else:
+            if not suites or not variants:
+                raise BenchError("sweep: give a SWEEP_FILE, or --suites and --variants")
+            grids = [Grid(suites=_csv(suites), tasks=_csv(tasks), variants=_csv(variants),
+                          presets=_csv(preset) or ["paper"], seeds=seeds, options=[flatten(parse_set(list(set_)))])]
+        results = sweep(grids, out, backend, jobs, threads, address, console=console)
+    except BenchError as exc:
+        fail(exc)
+    if any(not r["ok"] for r in results):
+        raise typer.Exit(1)
+
+
 @app.command("evaluate")
 def evaluate_cmd(
     run_dir: Path = typer.Argument(..., help="A run directory (…/seed<k>) with a checkpoint."),

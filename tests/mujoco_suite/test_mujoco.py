@@ -58,7 +58,8 @@ def test_smoke_train_and_eval_through_the_cli(variant, tmp_path, monkeypatch):
                                    "--preset", "smoke", "--out", str(tmp_path / "runs")])
     assert res.exit_code == 0, res.output
     summary = json.loads(next((tmp_path / "runs").rglob("summary.json")).read_text())
-    assert summary["steps"] == 300 and summary["episodes"] == 2 and summary["stand_in"]
+    # the smoke preset's 300 steps; dt keeps App. C.1's own budget at that scale (25k of 100k → 75)
+    assert summary["steps"] == {"dt": 75}.get(variant, 300) and summary["episodes"] == 2 and summary["stand_in"]
     assert np.isfinite(summary["final_score"]) and np.isfinite(summary["data_score_mean"])
 
 

@@ -1,0 +1,254 @@
+"""Sweeps: a grid of suites × tasks × variants × option sets × presets × seeds, every cell an ordinary run.
+
+A sweep is one or more *grids*, from the command line or a sweep file (``specs/sweeps/*.toml``,
+validated like the specs: frozen pydantic models, ``extra="forbid"``, one line per error)::
+
+    name = "table1"
+    [[grid]]
+    suites = ["toy"]
+    tasks = ["stitch"]                 # optional: each suite's default_tasks
+    variants = ["dt", "ssdt"]
+    presets = ["paper"]
+    seeds = 10                         # optional: each spec's seeds
+    options = [{}]                     # option sets: spec overrides by dotted key, and "alpha_fixed"
+    [[grid]]
+    ...
+
+Every cell runs through :func:`qdffdt_bench.api.train_one` into
+``<out>/<suite>/<task>/<label>/seed<k>``, so a finished cell is skipped, a killed one resumes, and two
+workers can never write one cell (RunDir's lock). Each task's dataset is prepared once, in the
+driver, before any cell is dispatched. Backends:
+
+- ``local``: a process pool here (``jobs`` workers, ``threads`` torch threads each; by default as many
+  1-thread workers as there are cores: two 2-thread jobs on 2 cores run 4× slower each);
+- ``ray``: every cell a Ray task (``num_cpus = threads``) on an existing cluster; the output directory
+  must be a filesystem every worker shares (results are not shipped back).
+
+A failed cell is reported with its log (``<out>/logs/<cell>.log``) and does not stop the others.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import tomllib
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .errors import BenchError, SpecError
+
+
+class Grid(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    suites: list[str] = Field(min_length=1)
+    tasks: list[str] | None = None
+    """Tasks of every suite in the grid; None = each suite's default_tasks."""
+    variants: list[str] = Field(min_length=1)
+    presets: list[str] = Field(default=["paper"], min_length=1)
+    seeds: int | None = Field(default=None, ge=1)
+    """Seeds 0..seeds-1 of every cell; None = each spec's own."""
+    options: list[dict[str, Any]] = Field(default=[{}], min_length=1)
+    """Option sets, each crossed with every variant: spec overrides by dotted key (``"train.lambda_bc" = 10``),
+    and ``alpha_fixed`` for ``--alpha-fixed``."""
+
+
+class SweepFile(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    name: str
+    description: str = ""
+    grid: list[Grid] = Field(min_length=1)
+
+
+def load_sweep(path: Path) -> SweepFile:
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SpecError([f"{path}: file not found"]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError([f"{path}: invalid TOML: {exc}"]) from None
+    try:
+        return SweepFile.model_validate(raw)
+    except ValidationError as exc:
+        from .specs.render import error_lines
+
+        raise SpecError(error_lines(path, exc, [("", raw)])) from None
+
+
+@dataclass(frozen=True)
+class Cell:
+    suite: str
+    task: str
+    variant: str
+    preset: str
+    overrides: tuple[tuple[str, Any], ...]
+    alpha_fixed: float | None
+    seed: int
+    run_dir: str
+    label: str
+
+    @property
+    def name(self) -> str:
+        return f"{self.suite}/{self.task} {self.label} seed{self.seed}"
+
+
+def expand(grids: list[Grid], out: Path, registry) -> list[Cell]:
+    """Every cell of the grids, in order, without duplicates (a cell named twice runs once)."""
+    from . import runs
+    from .api import resolve
+
+    cells: dict[str, Cell] = {}
+    for g in grids:
+        for suite_name in g.suites:
+            suite = registry.suite(suite_name)
+            for task in g.tasks or suite.default_tasks():
+                for preset in g.presets:
+                    for variant in g.variants:
+                        for opts in g.options:
+                            opts = dict(opts)
+                            alpha = opts.pop("alpha_fixed", None)
+                            spec, label = resolve(suite, task, variant, preset, opts, alpha)
+                            for seed in range(g.seeds or spec.seeds):
+                                d = str(runs.run_dir(out, suite_name, task, label, seed))
+                                cells.setdefault(d, Cell(suite_name, task, variant, preset, tuple(sorted(opts.items())),
+                                                         alpha, seed, d, label))
+    return list(cells.values())
+
+
+def _spec(cell: Cell, registry):
+    from .api import resolve
+
+    return resolve(registry.suite(cell.suite), cell.task, cell.variant, cell.preset, dict(cell.overrides),
+                   cell.alpha_fixed)[0]
+
+
+def prepare_datasets(cells: list[Cell], registry, console) -> None:
+    """Load (collecting where needed) each distinct dataset once, before any worker starts."""
+    from .data.sources import load_dataset
+
+    seen = set()
+    for cell in cells:
+        spec = _spec(cell, registry)
+        key = (cell.suite, spec.data.dataset_id, spec.data.hdf5_path, str(spec.options))
+        if key not in seen:
+            seen.add(key)
+            ds = load_dataset(spec, registry.suite(cell.suite))
+            console.print(f"dataset {ds.info.dataset_id}: ready ({ds.n_steps} steps)", highlight=False, soft_wrap=True)
+
+
+def log_path(out: Path, cell: Cell) -> Path:
+    flat = f"{cell.suite}-{cell.task}-{cell.label}-seed{cell.seed}".replace("/", "-")
+    return Path(out) / "logs" / f"{flat[:200]}.log"
+
+
+def run_cell(cell: Cell, out: str, threads: int) -> dict:
+    """One cell in this process (a local worker or a Ray task): its summary, or its error and log path."""
+    import io
+
+    import torch
+    from rich.console import Console
+
+    from .api import train_one
+    from .registry import default_registry
+
+    if threads:
+        torch.set_num_threads(threads)
+    log = log_path(Path(out), cell)
+    log.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    console = Console(file=buf, width=120)
+    try:
+        reg = default_registry()
+        summary = train_one(_spec(cell, reg), reg.suite(cell.suite), reg, Path(cell.run_dir), cell.seed,
+                            console=console, allow_collect=False)
+        result = {"ok": True, "summary": summary}
+    except BaseException as exc:  # noqa: BLE001 - reported, the sweep goes on
+        console.print(traceback.format_exc())
+        result = {"ok": False, "error": str(exc).splitlines()[0] if str(exc) else type(exc).__name__}
+    log.write_text(buf.getvalue())
+    return {**result, "cell": cell.name, "log": str(log)}
+
+
+def default_jobs(threads: int) -> int:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, cores // max(1, threads))
+
+
+def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None = None, threads: int = 1,
+          address: str | None = None, registry=None, console=None) -> list[dict]:
+    """Run every cell of ``grids`` not done yet; returns one result per cell (``ok``, ``summary`` or ``error``,
+    ``log``). Finished cells are skipped by the run directories themselves."""
+    from rich.console import Console
+
+    from .progress import make_progress
+    from .registry import default_registry
+
+    registry = registry or default_registry()
+    console = console or Console()
+    if backend not in ("local", "ray"):
+        raise BenchError(f"--backend: expected local or ray (got {backend!r})")
+    if threads < 1 or (jobs is not None and jobs < 1):
+        raise BenchError(f"--jobs and --threads: expected >= 1 (got jobs={jobs}, threads={threads})")
+    cells = expand(grids, Path(out), registry)
+    prepare_datasets(cells, registry, console)
+    results: list[dict] = []
+    t0 = time.time()
+    with make_progress(console) as progress:
+        task = progress.add_task(f"sweep: {len(cells)} cells", total=len(cells), info="")
+
+        def finished(res: dict) -> None:
+            results.append(res)
+            if res["ok"]:
+                s = res["summary"]
+                console.print(f"done {res['cell']}: score {s['final_score']:.1f}", highlight=False, soft_wrap=True)
+            else:
+                console.print(f"[red]failed[/red] {res['cell']}: {res['error']} (log: {res['log']})",
+                              highlight=False, soft_wrap=True)
+            progress.update(task, advance=1, info=f"{sum(not r['ok'] for r in results)} failed")
+
+        if backend == "local":
+            _local(cells, str(out), jobs or default_jobs(threads), threads, finished)
+        else:
+            _ray(cells, str(out), threads, address, finished)
+        progress.remove_task(task)
+    failed = [r for r in results if not r["ok"]]
+    console.print(f"sweep: {len(results) - len(failed)} of {len(cells)} cells done, {len(failed)} failed, "
+                  f"{time.time() - t0:.0f} s; runs in {out}", highlight=False, soft_wrap=True)
+    return results
+
+
+def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished) -> None:
+    if jobs == 1:
+        for cell in cells:
+            finished(run_cell(cell, out, threads))
+        return
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    # spawn: a fresh interpreter per worker (torch and forked thread pools do not mix)
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(run_cell, cell, out, threads) for cell in cells]
+        for f in cf.as_completed(futures):
+            finished(f.result())
+
+
+def _ray(cells: list[Cell], out: str, threads: int, address: str | None, finished) -> None:
+    try:
+        import ray
+    except ImportError as exc:
+        raise BenchError("--backend ray needs Ray: pip install -e '.[sweep]'") from exc
+    if not address:
+        raise BenchError("--backend ray: give the cluster's --address (e.g. 127.0.0.1:6379, from `ray start --head`)")
+    ray.init(address=address, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=threads)(run_cell)
+        pending = [remote.remote(cell, out, threads) for cell in cells]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            finished(ray.get(ready[0]))
+    finally:
+        ray.shutdown()

@@ -1,0 +1,125 @@
+"""Sweeps: the shipped sweep files resolve; a local sweep killed mid-way and re-run ends with every cell done
+once and identical to the cells run one by one; a failed cell is reported and the others go on; a Ray sweep
+runs on a real local Ray cluster."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO
+from qdffdt_bench.errors import SpecError
+from qdffdt_bench.runs import read_jsonl
+from qdffdt_bench.sweep import Grid, expand, load_sweep, sweep
+
+TINY = {"train.steps": 20, "train.eval_every": 10, "train.checkpoint_every": 10, "value.v_steps": 5,
+        "value.alpha_steps": 5, "eval.episodes": 5}
+
+
+def grid_file(tmp_path) -> Path:
+    """2 variants × 2 option sets × 2 seeds of the toy."""
+    tiny = ", ".join(f'"{k}" = {v}' for k, v in TINY.items())
+    p = tmp_path / "grid.toml"
+    p.write_text(f'''name = "tiny"
+[[grid]]
+suites = ["toy"]
+tasks = ["stitch"]
+variants = ["dt", "qrc-mlp"]
+presets = ["smoke"]
+seeds = 2
+options = [{{ {tiny} }}, {{ {tiny}, "train.lambda_bc" = 10.0 }}]
+''')
+    return p
+
+
+def test_shipped_sweep_files_resolve_to_their_cells(registry, tmp_path):
+    files = sorted((REPO / "specs" / "sweeps").glob("*.toml"))
+    assert {f.stem for f in files} >= {"table1", "fig4", "fig5"}
+    for f in files:
+        assert expand(list(load_sweep(f).grid), tmp_path, registry), f
+    cells = expand(list(load_sweep(REPO / "specs" / "sweeps" / "table1.toml").grid), tmp_path, registry)
+    assert len(cells) == 2 * 10 + 2 * 4 * 10  # DT, SSDT; QT-style variants at four λ (η = 1/λ); 10 seeds each
+    assert len({c.run_dir for c in cells}) == len(cells)
+
+
+def test_a_bad_sweep_file_is_one_line_per_error(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text('name = "x"\n[[grid]]\nsuites = ["toy"]\nvariant = ["dt"]\n')
+    with pytest.raises(SpecError) as e:
+        load_sweep(p)
+    assert e.value.lines == [f"{p}: grid.0.variants: Field required", f"{p}: grid.0.variant: Extra inputs are not "
+                                                                      'permitted (got ["dt"])']
+
+
+def test_local_sweep_killed_and_rerun_matches_the_cells_run_one_by_one(tmp_path, registry):
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cli = [sys.executable, "-m", "qdffdt_bench.cli", "sweep", str(grid_file(tmp_path)), "--out", str(tmp_path / "a"),
+           "--jobs", "2"]
+    proc = subprocess.Popen(cli, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list((tmp_path / "a").glob("toy/stitch/*/seed*/summary.json"))) < 2:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert len(list((tmp_path / "a").glob("toy/stitch/*/seed*/summary.json"))) < 8, "finished before the kill"
+    res = subprocess.run(cli, env=env, capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "sweep: 8 of 8 cells done, 0 failed" in res.stdout
+    done = sorted((tmp_path / "a").glob("toy/stitch/*/seed*/summary.json"))
+    assert len(done) == 8
+    # the same cells, one by one, in this process
+    one = sweep(list(load_sweep(grid_file(tmp_path)).grid), tmp_path / "b", jobs=1, registry=registry)
+    assert all(r["ok"] for r in one) and len(one) == 8
+    for s in done:
+        twin = tmp_path / "b" / s.relative_to(tmp_path / "a")
+        a, b = json.loads(s.read_text()), json.loads(twin.read_text())
+        for key in ("final_score", "best_score_during_training", "alpha_hat_mean"):
+            assert a[key] == b[key], key
+        assert read_jsonl(s.parent / "eval.jsonl") == read_jsonl(twin.parent / "eval.jsonl")
+        steps = [r["step"] for r in read_jsonl(s.parent / "metrics.jsonl")]
+        assert steps == sorted(set(steps))  # every row once, in order
+
+
+def test_a_failed_cell_is_reported_with_its_log_and_the_others_go_on(tmp_path, registry, capsys):
+    grids = [Grid(suites=["toy"], tasks=["stitch"], variants=["qrc-mlp"], presets=["smoke"], seeds=1,
+                  options=[TINY, {**TINY, "data.reward_scale": 1e38}])]  # the second one's critic overflows
+    results = sweep(grids, tmp_path, jobs=1, registry=registry)
+    ok, bad = [r for r in results if r["ok"]], [r for r in results if not r["ok"]]
+    assert len(ok) == 1 and len(bad) == 1 and "training diverged at policy step 1" in bad[0]["error"]
+    assert "training diverged" in Path(bad[0]["log"]).read_text()
+    out = capsys.readouterr().out
+    assert f"(log: {bad[0]['log']})" in out and "sweep: 1 of 2 cells done, 1 failed" in out
+
+
+def test_ray_sweep_on_a_local_cluster(tmp_path):
+    pytest.importorskip("ray")
+    import shutil
+    import tempfile
+
+    ray_cli = str(Path(sys.executable).with_name("ray"))
+    short = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # Ray's sockets live here: AF_UNIX paths are short
+    token = Path(short) / "token"  # Ray's token authentication: the head and the driver share this file
+    token.write_text(os.urandom(16).hex())
+    env = dict(os.environ, OMP_NUM_THREADS="1", RAY_AUTH_TOKEN_PATH=str(token))
+    port = "6391"
+    start = subprocess.run([ray_cli, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", port, "--num-cpus",
+                            "2", "--include-dashboard=false", "--disable-usage-stats", "--temp-dir", short],
+                           env=env, capture_output=True, text=True)
+    assert start.returncode == 0, start.stdout + start.stderr
+    try:
+        tiny = [arg for k, v in TINY.items() for arg in ("--set", f"{k}={v}")]
+        res = subprocess.run([sys.executable, "-m", "qdffdt_bench.cli", "sweep", "--suites", "toy", "--tasks", "stitch",
+                              "--variants", "dt,qrc-mlp", "--preset", "smoke", "--seeds", "1", *tiny, "--out",
+                              str(tmp_path / "runs"), "--backend", "ray", "--address", f"127.0.0.1:{port}"],
+                             env=env, capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert "sweep: 2 of 2 cells done, 0 failed" in res.stdout
+        assert len(list((tmp_path / "runs").glob("toy/stitch/*/seed0/summary.json"))) == 2
+    finally:
+        subprocess.run([ray_cli, "stop", "--force"], env=env, capture_output=True)
+        shutil.rmtree(short, ignore_errors=True)
