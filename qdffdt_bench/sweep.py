@@ -221,6 +221,18 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
     return results
 
 
+def _die_with_parent() -> None:
+    """A worker is killed with its driver (Linux's PR_SET_PDEATHSIG): a killed sweep leaves no orphan still
+    writing a cell, so its re-run finds every cell free to resume."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: orphans finish their cell, and the run lock keeps it safe
+        pass
+
+
 def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished) -> None:
     if jobs == 1:
         for cell in cells:
@@ -230,7 +242,8 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished) -> No
     import multiprocessing as mp
 
     # spawn: a fresh interpreter per worker (torch and forked thread pools do not mix)
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                                initializer=_die_with_parent) as pool:
         futures = [pool.submit(run_cell, cell, out, threads) for cell in cells]
         for f in cf.as_completed(futures):
             finished(f.result())

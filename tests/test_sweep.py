@@ -67,6 +67,10 @@ def test_local_sweep_killed_and_rerun_matches_the_cells_run_one_by_one(tmp_path,
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert len(list((tmp_path / "a").glob("toy/stitch/*/seed*/summary.json"))) < 8, "finished before the kill"
+    time.sleep(1)  # the workers die with the driver (PR_SET_PDEATHSIG): nothing is writing now
+    before = {p: p.stat().st_mtime_ns for p in (tmp_path / "a").rglob("*") if p.is_file()}
+    time.sleep(1)
+    assert before == {p: p.stat().st_mtime_ns for p in (tmp_path / "a").rglob("*") if p.is_file()}
     res = subprocess.run(cli, env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "sweep: 8 of 8 cells done, 0 failed" in res.stdout
