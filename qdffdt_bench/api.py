@@ -67,11 +67,10 @@ def resolve(suite, task: str, variant: str = "qdffdt", preset: str = "paper", ov
     return spec, runs.run_label(variant, extra)
 
 
-def build_learner(spec, dataset, flat: FlatData, suite, registry: Registry, device: str) -> QDFFDT:
+def build_learner(spec, dataset, flat: FlatData, registry: Registry, device: str, action_space) -> QDFFDT:
     low = high = None
-    if not dataset.discrete:
-        space = suite.env_spaces(spec)[1]
-        low, high = space.low, space.high
+    if not dataset.discrete:  # the tanh head is scaled to the env's action bounds
+        low, high = action_space.low, action_space.high
     return QDFFDT(spec, flat.obs_shape, dataset.action_dim, dataset.discrete,
                   registry.encoders.get(spec.model.encoder), device, action_low=low, action_high=high)
 
@@ -109,7 +108,8 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
     t_start = time.time()
     set_seed(seed)
     console.print(f"run directory: {run.path}", highlight=False, soft_wrap=True)
-    ds = load_dataset(spec, suite, allow_collect=allow_collect, progress=progress)
+    spaces = suite.env_spaces(spec)  # once: the dataset's checks and the policy's action bounds
+    ds = load_dataset(spec, suite, allow_collect=allow_collect, progress=progress, spaces=spaces)
     where = "collected, written to" if ds.info.source == "collected" else f"{ds.info.source},"
     console.print(f"dataset {ds.info.dataset_id}: {where} {dataset_location(ds.info)}", highlight=False,
                   soft_wrap=True)
@@ -120,7 +120,7 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
     normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
     flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
                     fit_normalizer=True)
-    learner = build_learner(spec, ds, flat, suite, registry, device)
+    learner = build_learner(spec, ds, flat, registry, device, spaces[1])
     trainer = Trainer(spec, suite, learner, WindowSampler(flat, spec.model.context_len), normalizer, run, seed,
                       progress, console, loggers)
     resumed = trainer.resume()

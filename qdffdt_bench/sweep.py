@@ -127,17 +127,19 @@ def _spec(cell: Cell, registry):
 
 
 def prepare_datasets(cells: list[Cell], registry, console) -> None:
-    """Load (collecting where needed) each distinct dataset once, before any worker starts."""
-    from .data.sources import load_dataset
+    """Each distinct dataset made sure of once (collected where that is its source), before any worker starts,
+    so no two workers ever collect the same one; workers load (and validate) their own."""
+    from .data.sources import prepare_dataset
 
     seen = set()
     for cell in cells:
         spec = _spec(cell, registry)
-        key = (cell.suite, spec.data.dataset_id, spec.data.hdf5_path, str(spec.options))
+        key = (cell.suite, spec.data.dataset_id, spec.data.hdf5_path)
         if key not in seen:
             seen.add(key)
-            ds = load_dataset(spec, registry.suite(cell.suite))
-            console.print(f"dataset {ds.info.dataset_id}: ready ({ds.n_steps} steps)", highlight=False, soft_wrap=True)
+            source = prepare_dataset(spec, registry.suite(cell.suite))
+            console.print(f"dataset {spec.data.dataset_id}: {'collected' if source == 'collect' else source}",
+                          highlight=False, soft_wrap=True)
 
 
 def log_path(out: Path, cell: Cell) -> Path:

@@ -61,14 +61,7 @@ def source_chain(spec, suite, allow_collect: bool = True, progress=None) -> list
         return read_d4rl_hdf5(h5, obs_transform)
 
     def collect() -> Dataset:
-        shutil.rmtree(minari_io.local_path(did), ignore_errors=True)  # a partial one (no metadata) is not a source
-        try:
-            suite.collect(spec, steps=spec.data.collect_steps, seed=spec.data.collect_seed, progress=progress)
-        except BaseException:
-            # a collector that fails half-way must not leave a partial dataset that blocks the next try
-            # (Minari refuses to overwrite an id); the source was absent before, so all of it is ours
-            shutil.rmtree(minari_io.local_path(did), ignore_errors=True)
-            raise
+        collect_dataset(spec, suite, progress)
         return minari_io.read_minari(did, obs_transform, source="collected")
 
     own = did.startswith(own_namespaces(spec))
@@ -84,6 +77,19 @@ def source_chain(spec, suite, allow_collect: bool = True, progress=None) -> list
     ]
 
 
+def collect_dataset(spec, suite, progress=None) -> None:
+    """Run the suite's collector into ``spec.data.dataset_id`` (absent: a partial leftover is removed first)."""
+    did = spec.data.dataset_id
+    shutil.rmtree(minari_io.local_path(did), ignore_errors=True)  # a partial one (no metadata) is not a source
+    try:
+        suite.collect(spec, steps=spec.data.collect_steps, seed=spec.data.collect_seed, progress=progress)
+    except BaseException:
+        # a collector that fails after writing must not leave a dataset that blocks the next try (Minari
+        # refuses to overwrite an id); the id was absent before, so all of it is ours
+        shutil.rmtree(minari_io.local_path(did), ignore_errors=True)
+        raise
+
+
 def _pick(chain: list[Source]) -> tuple[Source | None, list[Source]]:
     """(the source to load, the named sources that are missing); named sources, when any, exclude the rest."""
     named = [s for s in chain if s.named]
@@ -97,11 +103,16 @@ def dataset_status(spec, suite) -> str:
     return src.name if src is not None else "missing"
 
 
-def load_dataset(spec, suite, allow_collect: bool = True, progress=None) -> Dataset:
-    """The task's dataset from the first source present, then ``postprocess``, ``reward_units`` and the checks
-    of :mod:`.validate`."""
-    from .validate import validate_dataset
+def prepare_dataset(spec, suite, progress=None) -> str:
+    """Make sure the task's dataset exists, collecting it if that is its source, without loading it (a sweep's
+    driver does this once per dataset before dispatching cells). Returns the source's name."""
+    src = _source(spec, suite, True, progress)
+    if src.name == "collect":
+        collect_dataset(spec, suite, progress)
+    return src.name
 
+
+def _source(spec, suite, allow_collect: bool, progress) -> Source:
     src, missing = _pick(source_chain(spec, suite, allow_collect, progress))
     if src is None and missing:
         raise DatasetError(f"{spec.suite}/{spec.task}: {missing[0].missing}")
@@ -111,11 +122,20 @@ def load_dataset(spec, suite, allow_collect: bool = True, progress=None) -> Data
             f"{minari_io.local_path(spec.data.dataset_id).parent}, no data.hdf5_path is set; generate it with "
             f"`qdffdt-bench collect --suite {spec.suite} --task {spec.task}` or set data.hdf5_path"
         )
+    return src
+
+
+def load_dataset(spec, suite, allow_collect: bool = True, progress=None, spaces=None) -> Dataset:
+    """The task's dataset from the first source present, then ``postprocess``, ``reward_units`` and the checks
+    of :mod:`.validate` against the env's ``spaces`` (``Suite.env_spaces``, computed here when not given)."""
+    from .validate import validate_dataset
+
+    src = _source(spec, suite, allow_collect, progress)
     ds = suite.postprocess(spec, src.load())
     trajs = [Trajectory(t.observations, t.actions, np.asarray(suite.reward_units(spec, t.rewards), np.float32),
                         t.terminated) for t in ds.trajectories]
     ds = Dataset(trajs, ds.discrete, ds.action_dim, ds.info, env_returns=ds.returns())
-    validate_dataset(ds, spec, *suite.env_spaces(spec), where=dataset_location(ds.info))
+    validate_dataset(ds, spec, *(spaces or suite.env_spaces(spec)), where=dataset_location(ds.info))
     return ds
 
 
