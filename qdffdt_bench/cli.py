@@ -269,16 +269,24 @@ def spec_show(
 
 
 @app.command()
-def report(root: Path = typer.Argument(Path("runs"), help="A directory of runs.")) -> None:
-    """Mean ± std over seeds as Markdown (report.md) and CSV (report.csv), plus learning-curve plots."""
-    from .report import write_report
+def report(
+    root: Path = typer.Argument(Path("runs"), help="A directory of runs."),
+    layout: str | None = typer.Option(None, help="A paper layout: table2 (ours beside the paper's Table 2)."),
+    out: Path | None = typer.Option(None, help="Where the layout's files go; default: ROOT."),
+) -> None:
+    """Mean ± std over seeds as Markdown (report.md) and CSV (report.csv), plus learning-curve plots; with
+    --layout, one of the paper's tables as Markdown, CSV and LaTeX."""
+    from .report import write_layout, write_report
 
     if not root.exists():
         fail(BenchError(f"{root}: no such directory"))
-    md, plots = write_report(root)
+    try:
+        md, paths = write_layout(root, layout, out) if layout else write_report(root)
+    except BenchError as exc:
+        fail(exc)
     sys.stdout.write(md)
-    for p in plots:
-        console.print(f"plot: {p}")
+    for p in paths:
+        console.print(f"{'written' if layout else 'plot'}: {p}")
 
 
 _mounted: set[str] = set()

@@ -189,3 +189,98 @@ def write_report(root: Path) -> tuple[str, list[Path]]:
     if not summaries:
         return md, []
     return md, plot_curves(summaries, root) + plot_losses(summaries, root)
+
+
+# ---------------------------------------------------------------------------------------------- paper layouts
+PAPER_DIR = "specs/paper"
+ABBREV = {"medium": "m", "replay": "r", "expert": "e", "umaze": "u", "large": "l", "diverse": "d", "play": "p"}
+
+
+def paper_dataset_name(suite: str, task: str) -> str:
+    """Our (suite, task) as the paper's Table 2 spells it: hopper-medium-replay → hopper-m-r, maze2d umaze →
+    maze2d-u, antmaze umaze-diverse → antmaze-u-d."""
+    parts = [ABBREV.get(p, p) for p in task.split("-")]
+    name = "-".join(parts)
+    return f"{suite}-{name}" if suite in ("maze2d", "antmaze") else name
+
+
+def paper_rows(table: str) -> list[dict]:
+    """The paper's own numbers for ``table`` (``specs/paper/table<N>.csv``, transcribed from the paper)."""
+    from .resources import resource
+
+    with open(resource(f"{PAPER_DIR}/table{table}.csv")) as f:
+        return [r for r in csv.DictReader(f) if r["table"] == table]
+
+
+def _cell(mean, std) -> str:
+    """``mean ± std``; a missing value is "—", never a zero."""
+    if mean in (None, ""):
+        return "—"
+    return f"{float(mean):.1f}" + ("" if std in (None, "") else f" ± {float(std):.1f}")
+
+
+def table2_rows(summaries: list[dict]) -> list[dict]:
+    """Table 2's layout, long form: per dataset (in the paper's order), our variants (final score mean ± std
+    over seeds, best during training, seeds, data provenance), then the paper's methods (marked as such)."""
+    ours = aggregate(summaries)
+    by_dataset: dict[str, list[dict]] = defaultdict(list)
+    for r in ours:
+        by_dataset[paper_dataset_name(r["suite"], r["task"])].append(r)
+    paper = paper_rows("2")
+    order = list(dict.fromkeys([p["dataset"] for p in paper] + sorted(by_dataset)))
+    rows = []
+    for dataset in order:
+        domain = next((p["domain"] for p in paper if p["dataset"] == dataset), "")
+        for r in by_dataset.get(dataset, []):
+            rows.append({"dataset": dataset, "domain": domain, "method": r["variant"], "source": "ours",
+                         "final score": _cell(r["final_mean"], r["final_std"]),
+                         "best during training": _cell(r["best_mean"], r["best_std"]), "seeds": str(r["seeds"]),
+                         "data": "local stand-in" if r["stand_in"] else "Minari/D4RL"})
+        if dataset in by_dataset:  # the paper's numbers beside ours, for the datasets we ran
+            for p in (p for p in paper if p["dataset"] == dataset):
+                rows.append({"dataset": dataset, "domain": domain, "method": p["method"], "source": "paper, Table 2",
+                             "final score": _cell(p["mean"], p["std"]), "best during training": "—",
+                             "seeds": "5" if p["method"] == "QDFFDT" else "—", "data": "D4RL"})
+    return rows
+
+
+def _markdown(rows: list[dict]) -> str:
+    cols = list(rows[0]) if rows else ["dataset"]
+    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    out += ["| " + " | ".join(r[c] for c in cols) + " |" for r in rows]
+    return "\n".join(out) + "\n"
+
+
+def _latex(rows: list[dict], caption: str) -> str:
+    def esc(s: str) -> str:
+        return s.replace("\\", "\\textbackslash{}").replace("_", "\\_").replace("%", "\\%").replace("&", "\\&") \
+            .replace("#", "\\#").replace("±", "$\\pm$").replace("—", "--").replace("α̂", "$\\hat\\alpha$")
+
+    cols = list(rows[0]) if rows else ["dataset"]
+    lines = ["\\begin{table}[t]", "\\centering", f"\\caption{{{esc(caption)}}}",
+             "\\begin{tabular}{" + "l" * len(cols) + "}", "\\hline", " & ".join(esc(c) for c in cols) + " \\\\",
+             "\\hline"]
+    lines += [" & ".join(esc(r[c]) for c in cols) + " \\\\" for r in rows]
+    lines += ["\\hline", "\\end{tabular}", "\\end{table}"]
+    return "\n".join(lines) + "\n"
+
+
+LAYOUTS = {"table2": (table2_rows, "Normalised scores on the D4RL tasks, ours (final evaluation, mean ± std over "
+                                   "seeds) beside the paper's Table 2")}
+
+
+def write_layout(root: Path, layout: str, out: Path | None = None) -> tuple[str, list[Path]]:
+    """One of the paper's layouts from the runs under ``root``: ``<layout>.md``, ``.csv`` and ``.tex`` in ``out``."""
+    from .errors import UnknownNameError
+
+    if layout not in LAYOUTS:
+        raise UnknownNameError("report layout", layout, LAYOUTS)
+    build, caption = LAYOUTS[layout]
+    rows = build(collect_summaries(root))
+    out = Path(out or root)
+    md = _markdown(rows)
+    paths = [out / f"{layout}.md", out / f"{layout}.csv", out / f"{layout}.tex"]
+    runs.atomic_write_text(paths[0], md)
+    runs.atomic_write_text(paths[1], to_csv(rows))
+    runs.atomic_write_text(paths[2], _latex(rows, caption))
+    return md, paths
