@@ -36,10 +36,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import tomllib
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from .errors import BenchError, SpecError
+from .errors import BenchError
 
 
 class Grid(BaseModel):
@@ -64,19 +63,9 @@ class SweepFile(BaseModel):
 
 
 def load_sweep(path: Path) -> SweepFile:
-    path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise SpecError([f"{path}: file not found"]) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError([f"{path}: invalid TOML: {exc}"]) from None
-    try:
-        return SweepFile.model_validate(raw)
-    except ValidationError as exc:
-        from .specs.render import error_lines
+    from .specs.loader import load_toml_model
 
-        raise SpecError(error_lines(path, exc, [("", raw)])) from None
+    return load_toml_model(path, SweepFile)
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import copy
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import tomllib
 from pydantic import BaseModel, ValidationError
@@ -26,6 +26,8 @@ from pydantic import BaseModel, ValidationError
 from ..errors import BenchError, SpecError, UnknownNameError
 from .render import error_lines
 from .schema import SuiteFile, TaskSpec
+
+M = TypeVar("M", bound=BaseModel)
 
 
 def deep_merge(base: dict, over: dict) -> dict:
@@ -38,7 +40,8 @@ def deep_merge(base: dict, over: dict) -> dict:
     return out
 
 
-def load_suite_file(path: str | Path) -> SuiteFile:
+def load_toml_model(path: str | Path, model: type[M]) -> M:
+    """A TOML file validated by ``model``; one line per problem (file not found, invalid TOML, each field)."""
     path = Path(path)
     try:
         raw = tomllib.loads(path.read_text())
@@ -47,9 +50,13 @@ def load_suite_file(path: str | Path) -> SuiteFile:
     except tomllib.TOMLDecodeError as exc:
         raise SpecError([f"{path}: invalid TOML: {exc}"]) from None
     try:
-        return SuiteFile.model_validate(raw)
+        return model.model_validate(raw)
     except ValidationError as exc:
         raise SpecError(error_lines(path, exc, [("", raw)])) from None
+
+
+def load_suite_file(path: str | Path) -> SuiteFile:
+    return load_toml_model(path, SuiteFile)
 
 
 def resolve_spec(
