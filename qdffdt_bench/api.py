@@ -56,9 +56,13 @@ def _overrides(overrides: Mapping[str, Any] | Iterable[str] | None) -> dict[str,
 def resolve(suite, task: str, variant: str = "qdffdt", preset: str = "paper", overrides=None,
             alpha_fixed: float | None = None):
     """(spec, run label) of one task: the label names the variant, ``alpha=X``, every override by its
-    whole dotted key and a non-default preset, e.g. ``qdffdt_model.fusion=cat_preset=smoke``."""
+    whole dotted key and a non-default preset, e.g. ``qdffdt_model.fusion=cat_preset=smoke``. A spec the
+    suite's own checks (``Suite.check``) refuse is an error here, before anything runs."""
     nested = _overrides(overrides)
     spec = suite.spec(task, variant, preset, nested, alpha_fixed)
+    problems = suite.check(spec)
+    if problems:
+        raise BenchError(f"{suite.spec_path}: tasks.{task}: {problems[0]}")
     extra: dict[str, Any] = dict(flatten(nested))
     if alpha_fixed is not None:
         extra["alpha"] = alpha_fixed
@@ -124,13 +128,14 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
     trainer = Trainer(spec, suite, learner, WindowSampler(flat, spec.model.context_len), normalizer, run, seed,
                       progress, console, loggers)
     resumed = trainer.resume()
+    commit = runs.git_commit()
     run.begin(spec, provenance={
-        "git_commit": runs.git_commit(), "spec_hash": spec.hash(), "seed": seed, "device": device,
+        "git_commit": commit, "spec_hash": spec.hash(), "seed": seed, "device": device,
         "dataset_id": ds.info.dataset_id, "dataset_source": ds.info.source, "stand_in": ds.info.stand_in,
         "dataset_provenance": ds.info.metadata.get("provenance", {}), "dataset_steps": ds.n_steps,
         "dataset_episodes": len(ds.trajectories), "torch": torch.__version__,
     }, session={
-        "git_commit": runs.git_commit(), "started": datetime.datetime.now(datetime.timezone.utc).isoformat(
+        "git_commit": commit, "started": datetime.datetime.now(datetime.timezone.utc).isoformat(
             timespec="seconds"), "host": platform.node(), "device": device, "torch": torch.__version__,
         "resumed_from": {"stage": trainer.state["stage"], "step": trainer.state["step"]} if resumed else None,
     })
@@ -175,10 +180,6 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
     s = registry.suite(suite)
     tasks = [task] if task else s.default_tasks()
     resolved = [(t, *resolve(s, t, variant, preset, overrides, alpha_fixed)) for t in tasks]
-    for t, spec, _ in resolved:
-        problems = s.check(spec)
-        if problems:
-            raise BenchError(f"{s.spec_path}: tasks.{t}: {problems[0]}")
     cells = [(t, spec, label, seed) for t, spec, label in resolved for seed in range(seeds or spec.seeds)]
     summaries = []
     with make_progress(console) as progress:

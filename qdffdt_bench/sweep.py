@@ -73,9 +73,7 @@ class Cell:
     suite: str
     task: str
     variant: str
-    preset: str
-    overrides: tuple[tuple[str, Any], ...]
-    alpha_fixed: float | None
+    spec: Any  # the resolved TaskSpec (pickled to workers as it is: no cell is resolved twice)
     seed: int
     run_dir: str
     label: str
@@ -103,16 +101,8 @@ def expand(grids: list[Grid], out: Path, registry) -> list[Cell]:
                             spec, label = resolve(suite, task, variant, preset, opts, alpha)
                             for seed in range(g.seeds or spec.seeds):
                                 d = str(runs.run_dir(out, suite_name, task, label, seed))
-                                cells.setdefault(d, Cell(suite_name, task, variant, preset, tuple(sorted(opts.items())),
-                                                         alpha, seed, d, label))
+                                cells.setdefault(d, Cell(suite_name, task, variant, spec, seed, d, label))
     return list(cells.values())
-
-
-def _spec(cell: Cell, registry):
-    from .api import resolve
-
-    return resolve(registry.suite(cell.suite), cell.task, cell.variant, cell.preset, dict(cell.overrides),
-                   cell.alpha_fixed)[0]
 
 
 def prepare_datasets(cells: list[Cell], registry, console) -> None:
@@ -122,7 +112,7 @@ def prepare_datasets(cells: list[Cell], registry, console) -> None:
 
     seen = set()
     for cell in cells:
-        spec = _spec(cell, registry)
+        spec = cell.spec
         key = (cell.suite, spec.data.dataset_id, spec.data.hdf5_path)
         if key not in seen:
             seen.add(key)
@@ -154,7 +144,7 @@ def run_cell(cell: Cell, out: str, threads: int) -> dict:
     console = Console(file=buf, width=120)
     try:
         reg = default_registry()
-        summary = train_one(_spec(cell, reg), reg.suite(cell.suite), reg, Path(cell.run_dir), cell.seed,
+        summary = train_one(cell.spec, reg.suite(cell.suite), reg, Path(cell.run_dir), cell.seed,
                             console=console, allow_collect=False)
         result = {"ok": True, "summary": summary}
     except BaseException as exc:  # noqa: BLE001 - reported, the sweep goes on
