@@ -74,12 +74,6 @@ class Loggers:
             self.tb.add_scalar("eval/score", score, step)
             self.tb.add_scalar("eval/return", ret, step)
 
-    def flush(self) -> None:
-        """At every checkpoint: the CSVs match the JSONL files again (after a resume's truncation too)."""
-        self._mirror(RunDir.METRICS)
-        if self.tb is not None:
-            self.tb.flush()
-
     def close(self) -> None:
         if self.tb is not None:
             self.tb.close()
