@@ -1,0 +1,344 @@
+"""AntMaze: gymnasium-robotics ``AntMaze_{UMaze, Medium, Large}-v4`` with D4RL's fixed evaluation tasks.
+
+- **Version**: ``-v4`` — the version Minari's ``D4RL/antmaze/*-v1`` datasets were generated with, so
+  a user holding them loads them by id (``data.dataset_id = "D4RL/antmaze/umaze-v1"``).
+- **State**: D4RL's 29-d one, ``achieved_goal ‖ observation`` = the torso's xy, then qpos[2:] and
+  qvel. The goal is not an input.
+- **Evaluation**: as D4RL — a fixed start cell and goal cell per maze, reward 1 once the torso is
+  within ``goal_radius`` (0.5) of the goal cell's centre, which ends the episode; horizons 700 / 1000
+  / 1000; normalised score = 100 × success rate (references 0 / 1).
+- **Behaviour data** (our stand-in for D4RL's): the maze plugin's grid planner gives the next cell
+  as a waypoint to our goal-reaching ant (``ant.py``, trained by ``behavior.py``), with N(0, σ²)
+  action noise; 1000-step episodes; goals by ``options.data_mode``: ``fixed`` (umaze: fixed start
+  and goal), ``diverse`` (random starts and goals), ``play`` (hand-picked starts and goals). A
+  reached goal is replaced by the next one (``fixed`` keeps it). Rewards are relabelled for the fixed
+  evaluation goal, for every source (``postprocess``), as D4RL did.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Literal
+
+import gymnasium as gym
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from qdffdt_bench.data.minari_io import write_minari
+from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_bench.errors import DatasetError
+from qdffdt_bench.resources import resource, spec_path
+from qdffdt_bench.suite import Suite
+from qdffdt_maze.planner import WaypointController
+
+from .ant import AntActor, features
+
+Cell = tuple[int, int]
+
+
+class AntMazeOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    env_id: str
+    """gymnasium-robotics env id (``AntMaze_*-v4``)."""
+    start_cell: Cell
+    """(row, col) of D4RL's evaluation start."""
+    goal_cell: Cell
+    """(row, col) of D4RL's evaluation goal."""
+    goal_radius: float = Field(gt=0)
+    """Success (and the sparse reward): the torso within this distance of the goal cell's centre."""
+    data_mode: Literal["fixed", "diverse", "play"]
+    """How the collector picks starts and goals (see the module docstring)."""
+    play_cells: list[Cell] = []
+    """``play``: the hand-picked cells starts and goals are drawn from."""
+    action_noise: float = Field(ge=0)
+    """Std of the Gaussian noise added to the controller's actions (D4RL's generation script: 0.2)."""
+    episode_steps: int = Field(gt=0)
+    """Collector: every episode lasts this many steps (a timeout, as D4RL's data)."""
+    policy_file: str
+    """The goal-reaching ant (an ``AntActor`` file), relative to the data root (the repository or
+    ``$QDFFDT_BENCH_HOME``); its directory's ``manifest.json`` records how it was trained and gated."""
+    gate: float = Field(ge=0, le=1)
+    """Collection refuses unless the planner + ant reaches the evaluation goal in at least this
+    fraction of evaluation episodes (measured by ``qdffdt-bench antmaze behavior gate``, in the manifest)."""
+    behavior_episodes: int = Field(gt=0)
+    """Episodes for the behaviour policy's own score on the evaluation env."""
+
+
+def fixed_goal_reward(xy: np.ndarray, goal_xy: np.ndarray, radius: float) -> np.ndarray:
+    """r = 1[‖xy − goal‖ ≤ radius] (D4RL's sparse antmaze reward for the fixed goal)."""
+    return (np.linalg.norm(np.asarray(xy) - goal_xy, axis=-1) <= radius).astype(np.float32)
+
+
+def flat_state(obs: dict) -> np.ndarray:
+    """D4RL's 29-d antmaze state from gymnasium-robotics' dict: xy (``achieved_goal``) ‖ ``observation``."""
+    return np.concatenate([obs["achieved_goal"], obs["observation"]], axis=-1).astype(np.float32)
+
+
+class FixedGoalAntEnv(gym.Wrapper):
+    """29-d flat observations; reward 1 and termination within ``radius`` of the fixed goal."""
+
+    def __init__(self, env: gym.Env, goal_xy: np.ndarray, radius: float):
+        super().__init__(env)
+        self.goal_xy, self.radius = goal_xy, radius
+        n = env.observation_space["observation"].shape[0] + 2
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
+
+    def reset(self, **kw):
+        obs, info = self.env.reset(**kw)
+        return flat_state(obs), info
+
+    def step(self, action):
+        obs, _, _, trunc, info = self.env.step(action)
+        success = bool(fixed_goal_reward(obs["achieved_goal"], self.goal_xy, self.radius))
+        return flat_state(obs), float(success), success, trunc, dict(info, success=success)
+
+
+class Navigator:
+    """The behaviour policy: grid-planner waypoints followed by the goal-reaching ant, plus action noise."""
+
+    def __init__(self, maze, actor: AntActor, noise: float, rng: np.random.Generator):
+        self.planner = WaypointController(maze, 0.0, rng)
+        self.actor, self.noise, self.rng = actor, noise, rng
+
+    def __call__(self, state: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
+        xy = state[:2]
+        waypoint = self.planner.waypoint(xy, goal_xy)
+        return self.actor.act(features(xy, state[2:15], state[15:29], waypoint), self.noise, self.rng)
+
+
+class AntMazeSuite(Suite):
+    name = "antmaze"
+    options_model = AntMazeOptions
+
+    def __init__(self) -> None:
+        import gymnasium_robotics
+
+        self.spec_path = spec_path("antmaze")
+        gym.register_envs(gymnasium_robotics)
+        self._goal_xy: dict[tuple, np.ndarray] = {}
+        self._behavior: dict[tuple, dict] = {}
+
+    # -------------------------------------------------------------------- checks
+    def check(self, spec) -> list[str]:
+        o = self.options(spec)
+        if o.env_id not in gym.registry:
+            return [f"options.env_id: {o.env_id!r} is not a registered gymnasium env"]
+        m = self.base_map(o.env_id)
+        errors = []
+        for field, cells in (("start_cell", [o.start_cell]), ("goal_cell", [o.goal_cell]), ("play_cells", o.play_cells)):
+            for r, c in cells:
+                if not (0 <= r < len(m) and 0 <= c < len(m[0])):
+                    errors.append(f"options.{field}: {[r, c]} is outside the {len(m)}×{len(m[0])} maze of {o.env_id}")
+                elif m[r][c] == 1:
+                    errors.append(f"options.{field}: {[r, c]} is a wall of {o.env_id}")
+        if o.data_mode == "play" and len(o.play_cells) < 2:
+            errors.append(f"options.play_cells: data_mode 'play' needs at least 2 cells, got {len(o.play_cells)}")
+        return errors
+
+    # -------------------------------------------------------------------- environments
+    @staticmethod
+    def base_map(env_id: str) -> list[list]:
+        return [[0 if c != 1 else 1 for c in row] for row in copy.deepcopy(gym.spec(env_id).kwargs["maze_map"])]
+
+    def eval_map(self, o: AntMazeOptions) -> list[list]:
+        m = self.base_map(o.env_id)
+        m[o.start_cell[0]][o.start_cell[1]] = "r"
+        m[o.goal_cell[0]][o.goal_cell[1]] = "g"
+        return m
+
+    def raw_eval_env(self, spec, render_mode: str | None = None) -> gym.Env:
+        o = self.options(spec)
+        # continuing + reset_target: the underlying env never ends an episode nor moves the goal; the
+        # wrapper ends it at the first success (D4RL's evaluation)
+        return gym.make(o.env_id, maze_map=self.eval_map(o), continuing_task=True, reset_target=True,
+                        max_episode_steps=spec.eval.horizon, render_mode=render_mode)
+
+    def data_env(self, spec, episode_steps: int | None = None) -> gym.Env:
+        o = self.options(spec)
+        return gym.make(o.env_id, maze_map=self.base_map(o.env_id), continuing_task=True, reset_target=True,
+                        max_episode_steps=episode_steps or o.episode_steps)
+
+    def goal_xy(self, spec) -> np.ndarray:
+        o = self.options(spec)
+        key = (o.env_id, o.goal_cell)
+        if key not in self._goal_xy:
+            env = self.data_env(spec)
+            self._goal_xy[key] = np.asarray(env.unwrapped.maze.cell_rowcol_to_xy(np.array(o.goal_cell)), np.float64)
+            env.close()
+        return self._goal_xy[key]
+
+    def make_env(self, spec, render_mode=None) -> gym.Env:
+        return FixedGoalAntEnv(self.raw_eval_env(spec, render_mode), self.goal_xy(spec), self.options(spec).goal_radius)
+
+    def obs_transform(self, spec):
+        def transform(obs):
+            if isinstance(obs, dict):  # Minari's dict observations (ours and D4RL/antmaze/*)
+                return flat_state(obs)
+            obs = np.asarray(obs, dtype=np.float32)
+            if obs.shape[-1] != 29:
+                raise DatasetError(f"antmaze observations must be 29-d (xy ‖ qpos[2:] ‖ qvel), got {obs.shape[-1]}")
+            return obs
+
+        return transform
+
+    def postprocess(self, spec, dataset):
+        """Relabel every transition for the fixed evaluation goal: r_t = 1[‖xy_{t+1} − g‖ ≤ 0.5]."""
+        goal, radius = self.goal_xy(spec), self.options(spec).goal_radius
+        for t in dataset.trajectories:
+            t.rewards = fixed_goal_reward(t.observations[1:, :2], goal, radius)
+        return dataset
+
+    # -------------------------------------------------------------------- behaviour policy
+    def policy_path(self, spec) -> Path:
+        return resource(self.options(spec).policy_file, missing_ok=True)
+
+    def actor(self, spec) -> AntActor:
+        path = self.policy_path(spec)
+        if not path.exists():
+            raise DatasetError(f"no goal-reaching ant at {path}; train one with `qdffdt-bench antmaze behavior train`")
+        return AntActor.load(path)
+
+    def manifest(self, spec) -> dict:
+        path = self.policy_path(spec).parent / "manifest.json"
+        return json.loads(path.read_text()) if path.exists() else {}
+
+    def navigate(self, spec, episodes: int, seed: int, mode: str = "goal", progress=None) -> list[bool]:
+        """Run the behaviour policy on the evaluation env: ``mode = "goal"`` commands the evaluation goal (the
+        gate, ≈ D4RL's expert); ``"data"`` commands goals as the collector does. Success per episode."""
+        o = self.options(spec)
+        rng = np.random.default_rng(seed)
+        env = self.make_env(spec)
+        maze = env.unwrapped.maze
+        nav = Navigator(maze, self.actor(spec), o.action_noise if mode == "data" else 0.0, rng)
+        picker = GoalPicker(maze, o, rng)
+        task = progress.add_task(f"antmaze/{spec.task} {mode}", total=episodes, info="") if progress else None
+        out = []
+        for ep in range(episodes):
+            state, _ = env.reset(seed=seed + ep)
+            goal = self.goal_xy(spec) if mode == "goal" else picker.goal(state[:2])
+            success = False
+            for _ in range(spec.eval.horizon):
+                state, _, term, trunc, info = env.step(nav(state, goal))
+                if term or trunc:
+                    success = bool(info.get("success"))
+                    break
+                if mode == "data" and np.linalg.norm(state[:2] - goal) <= o.goal_radius:
+                    goal = picker.goal(state[:2])
+            out.append(success)
+            if task is not None:
+                progress.update(task, completed=ep + 1, info=f"{100 * np.mean(out):.0f}% reached")
+        env.close()
+        if task is not None:
+            progress.remove_task(task)
+        return out
+
+    def behavior_score(self, spec) -> dict[str, float]:
+        """The data's controller on the evaluation env (goals as in its data) and the same controller
+        commanded to the evaluation goal without noise (the gate's number), both as 100 × success rate."""
+        o = self.options(spec)
+        key = (o, spec.eval.horizon)
+        if key not in self._behavior:
+            self._behavior[key] = {m: 100.0 * float(np.mean(self.navigate(spec, o.behavior_episodes, 12345, mode)))
+                                   for m in ("data", "goal")}
+            self._behavior[key] = {"behavior": self._behavior[key]["data"],
+                                   "planner_to_goal": self._behavior[key]["goal"]}
+        return self._behavior[key]
+
+    def check_gate(self, spec) -> float:
+        """The gate's measured rate for this maze from the policy's manifest; refuses below ``options.gate``."""
+        o = self.options(spec)
+        gates = self.manifest(spec).get("gate", {})
+        maze = o.env_id
+        if maze not in gates:
+            raise DatasetError(f"{self.policy_path(spec).parent / 'manifest.json'}: no gate measured for {maze}; run "
+                               f"`qdffdt-bench antmaze behavior gate --task {spec.task}` before collecting")
+        rate = gates[maze]["rate"]
+        if rate < o.gate:
+            raise DatasetError(f"options.gate: the planner + ant reaches the {maze} goal in {100 * rate:.0f}% of "
+                               f"episodes, below the required {100 * o.gate:.0f}%; train the ant further")
+        return rate
+
+    # -------------------------------------------------------------------- behaviour data
+    def generate(self, spec, steps: int, seed: int, progress=None) -> tuple[list[Trajectory], dict]:
+        """``steps`` environment steps of the behaviour policy in ``episode_steps``-long episodes."""
+        o = self.options(spec)
+        rng = np.random.default_rng(seed)
+        env = self.data_env(spec)
+        maze = env.unwrapped.maze
+        nav = Navigator(maze, self.actor(spec), o.action_noise, rng)
+        picker = GoalPicker(maze, o, rng)
+        goal_eval, radius = self.goal_xy(spec), o.goal_radius
+        trajs, reached, t = [], 0, 0
+        task = progress.add_task(f"collect antmaze/{spec.task}", total=steps, info="") if progress else None
+        while t < steps:
+            n = min(o.episode_steps, steps - t)
+            obs, _ = env.reset(seed=int(rng.integers(2**31)), options={"reset_cell": np.array(picker.start())})
+            goal = picker.goal(obs["achieved_goal"])
+            buf, acts = [dict(obs, desired_goal=goal.copy())], []
+            for _ in range(n):
+                a = nav(flat_state(obs), goal)
+                obs, *_ = env.step(a)
+                acts.append(a)
+                if np.linalg.norm(obs["achieved_goal"] - goal) <= radius:
+                    reached += 1
+                    goal = picker.next_goal(obs["achieved_goal"], goal)
+                buf.append(dict(obs, desired_goal=goal.copy()))
+            observations = {k: np.stack([x[k] for x in buf]).astype(np.float64) for k in buf[0]}
+            trajs.append(Trajectory(observations, np.stack(acts),
+                                    fixed_goal_reward(observations["achieved_goal"][1:], goal_eval, radius), False))
+            t += n
+            if task is not None:
+                progress.update(task, completed=t, info=f"{reached} goals, {len(trajs)} episodes")
+        env.close()
+        if task is not None:
+            progress.remove_task(task)
+        return trajs, {"goals_reached": reached, "episodes": len(trajs)}
+
+    def collect(self, spec, steps: int, seed: int, progress=None) -> None:
+        o = self.options(spec)
+        gate = self.check_gate(spec)
+        trajs, stats = self.generate(spec, steps, seed, progress)
+        manifest = self.manifest(spec)
+        write_minari(
+            spec.data.dataset_id, trajs, self.data_env(spec), eval_env=self.raw_eval_env(spec),
+            algorithm_name=f"grid BFS waypoints + goal-reaching ant ({manifest.get('algorithm', '?')}), "
+                           f"N(0, {o.action_noise}²) action noise",
+            description=f"qdffdt-bench local stand-in for D4RL antmaze-{spec.task}: {o.data_mode} goals, rewards "
+                        "relabelled for the fixed evaluation goal",
+            provenance={"stand_in": True, "stand_in_for": f"antmaze-{spec.task}-v2",
+                        "behavior_policy": o.policy_file, "planner": "qdffdt_maze.planner:WaypointController",
+                        "action_noise": o.action_noise, "data_mode": o.data_mode,
+                        "play_cells": [list(c) for c in o.play_cells], "start_cell": list(o.start_cell),
+                        "goal_cell": list(o.goal_cell), "gate_rate": gate, "seed": seed, "steps": steps, **stats},
+            ref_min_score=spec.eval.ref_min, ref_max_score=spec.eval.ref_max, seed=seed,
+        )
+
+
+class GoalPicker:
+    """Starts and goals of the collector by ``data_mode`` (cells as (row, col); goals as xy of a cell centre)."""
+
+    def __init__(self, maze, o: AntMazeOptions, rng: np.random.Generator):
+        self.maze, self.o, self.rng = maze, o, rng
+        free = [(r, c) for r, row in enumerate(maze.maze_map) for c, v in enumerate(row) if v != 1]
+        self.cells = {"fixed": free, "diverse": free, "play": list(o.play_cells)}[o.data_mode]
+
+    def _xy(self, cell: Cell) -> np.ndarray:
+        return np.asarray(self.maze.cell_rowcol_to_xy(np.array(cell)), np.float64)
+
+    def start(self) -> Cell:
+        if self.o.data_mode == "fixed":
+            return tuple(self.o.start_cell)
+        return tuple(self.cells[self.rng.integers(len(self.cells))])
+
+    def goal(self, xy: np.ndarray) -> np.ndarray:
+        """A goal cell other than the one ``xy`` is in (``fixed``: the evaluation goal)."""
+        if self.o.data_mode == "fixed":
+            return self._xy(self.o.goal_cell)
+        here = tuple(int(v) for v in self.maze.cell_xy_to_rowcol(np.asarray(xy)))
+        options = [c for c in self.cells if c != here]
+        return self._xy(options[self.rng.integers(len(options))])
+
+    def next_goal(self, xy: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        return goal if self.o.data_mode == "fixed" else self.goal(xy)

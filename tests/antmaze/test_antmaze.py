@@ -1,0 +1,194 @@
+"""AntMaze: the committed goal-reaching ant, the planner driving it, collection, Minari round trips
+(ours and D4RL's layout), the fixed-goal rule, and train + eval through the CLI."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import REPO, make_spec
+from qdffdt_antmaze.ant import AntActor, features, quat_yaw
+from qdffdt_antmaze.behavior import waypoint_eval
+from qdffdt_antmaze.suite import fixed_goal_reward, flat_state
+from qdffdt_bench.cli import app
+from qdffdt_bench.data.sources import load_dataset
+
+pytestmark = pytest.mark.antmaze
+
+COMMITTED = REPO / "behavior" / "antmaze"
+
+
+@pytest.fixture(scope="module")
+def antmaze(registry):
+    return registry.suite("antmaze")
+
+
+def _yaw_quat(a):
+    return np.array([np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])
+
+
+def _qmul(p, q):
+    w1, x1, y1, z1 = p
+    w2, x2, y2, z2 = q
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def test_features_do_not_see_the_heading():
+    """Rotating the whole world (torso, velocities, waypoint) about z leaves the controller's input unchanged,
+    and a pure yaw quaternion's yaw is read back."""
+    g = np.random.default_rng(0)
+    q = np.concatenate([[0.6], _qmul(_yaw_quat(0.3), [0.99, 0.05, -0.08, 0.0]), g.normal(size=8)])
+    q[1:5] /= np.linalg.norm(q[1:5])
+    v, xy, wp = g.normal(size=14), np.array([1.0, -2.0]), np.array([3.0, 0.5])
+    f1 = features(xy, q, v, wp)
+    for a in (0.7, -2.5, np.pi):
+        rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        q2, v2 = q.copy(), v.copy()
+        q2[1:5] = _qmul(_yaw_quat(a), q[1:5])
+        v2[:2] = rot @ v[:2]
+        assert np.allclose(features(rot @ xy, q2, v2, rot @ wp), f1, atol=1e-5)
+    assert np.isclose(quat_yaw(_yaw_quat(1.2)), 1.2)
+    assert f1.shape == (28,) and np.isclose(np.linalg.norm(f1[-2:]), 2.0)  # 3 m away: clipped to 2 m
+
+
+def test_committed_ant_reaches_waypoints_on_open_ground():
+    """The committed actor, loaded without stable-baselines3, walks to waypoints in random directions (the
+    manifest records the full measurement: see its ``selected`` entry)."""
+    manifest = json.loads((COMMITTED / "manifest.json").read_text())
+    actor = AntActor.load(COMMITTED / "actor.pt")
+    m = waypoint_eval(lambda f: actor.act(f), episodes=3, legs=3)
+    assert m["waypoint_rate"] >= 0.75 and m["speed"] > 0.5, m
+    assert manifest["selected"]["waypoint_rate"] >= 0.8
+
+
+def test_planner_and_ant_reach_the_umaze_goal(antmaze):
+    """The gate's experiment on a few episodes: fixed start → fixed goal round the U, no noise."""
+    spec = make_spec(antmaze, task="umaze")
+    hits = antmaze.navigate(spec, episodes=4, seed=0, mode="goal")
+    assert sum(hits) >= 3, hits
+    gate = antmaze.manifest(spec)["gate"]
+    assert gate["AntMaze_UMaze-v4"]["rate"] >= 0.8 and gate["AntMaze_Medium-v4"]["rate"] >= 0.6
+
+
+def test_eval_env_is_d4rls(antmaze):
+    spec = make_spec(antmaze, task="medium-play")
+    env = antmaze.make_env(spec)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (29,) and obs.dtype == np.float32
+    start = env.unwrapped.maze.cell_rowcol_to_xy(np.array([1, 1]))
+    assert (np.abs(obs[:2] - start) <= 1.0 + 1e-6).all()  # the fixed start cell (±0.25 cell of noise per axis)
+    assert np.allclose(antmaze.goal_xy(spec), env.unwrapped.maze.cell_rowcol_to_xy(np.array([6, 6])))
+    # teleport the torso next to the goal: reward 1 and the episode ends (success)
+    u = env.unwrapped
+    qpos, qvel = u.data.qpos.copy(), u.data.qvel.copy()
+    qpos[:2] = antmaze.goal_xy(spec) + [0.3, 0.0]
+    u.ant_env.set_state(qpos, qvel)
+    _, r, term, _, info = env.step(np.zeros(8, np.float32))
+    assert r == 1.0 and term and info["success"]
+    assert spec.eval.horizon == 1000 and make_spec(antmaze, task="umaze").eval.horizon == 700
+    assert spec.train.gamma == 0.995 and spec.model.context_len == 5 and spec.train.lambda_bc == 0.3
+    assert make_spec(antmaze, task="large-diverse").value.sigma == 0.9
+
+
+def test_collection_round_trip_with_relabelled_rewards(antmaze, tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    spec = make_spec(antmaze, task="umaze-diverse", sets=['data.dataset_id="qdffdt/antmaze/test-v0"',
+                                                          "options.episode_steps=400"])
+    antmaze.collect(spec, steps=1000, seed=3)
+    ref, stats = antmaze.generate(spec, steps=1000, seed=3)
+    ds = load_dataset(spec, antmaze)
+    assert ds.info.stand_in and ds.info.metadata["provenance"]["data_mode"] == "diverse"
+    assert [len(t) for t in ds.trajectories] == [400, 400, 200] == [len(t) for t in ref]
+    goal = antmaze.goal_xy(spec)
+    for a, b in zip(ds.trajectories, ref, strict=True):
+        assert a.observations.shape[1] == 29
+        assert np.array_equal(a.observations, flat_state(b.observations))
+        assert np.array_equal(a.rewards, fixed_goal_reward(a.observations[1:, :2], goal, 0.5))
+        assert not a.terminated  # episodes end by timeout, as D4RL's
+    # the ant walks: over 1000 steps the torso covers metres, and it never flips over
+    xy = np.concatenate([t.observations[:, :2] for t in ds.trajectories])
+    assert np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() > 10
+    assert (np.concatenate([t.observations[:, 2] for t in ds.trajectories]) > 0.2).all()
+
+
+def test_collection_refuses_an_ungated_maze(antmaze, tmp_path, monkeypatch):
+    from qdffdt_bench.errors import DatasetError
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    spec = make_spec(antmaze, task="umaze", sets=["options.gate=1.0"])
+    with pytest.raises(DatasetError, match="below the required 100% .*train the ant further"):
+        antmaze.collect(spec, steps=100, seed=0)
+
+
+def test_a_minari_dataset_in_d4rls_layout_loads_by_id(antmaze, tmp_path, monkeypatch):
+    """A tiny ``D4RL/antmaze/umaze-v1`` written with Minari's own API from AntMaze_UMaze-v4 rollouts (the
+    layout of Minari's D4RL datasets: dict observations, the env's own goal rewards, no qdffdt provenance)
+    loads by id, flattened to 29-d and relabelled for the fixed goal."""
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    env = gym.make("AntMaze_UMaze-v4", continuing_task=True, max_episode_steps=150)
+    buffers = []
+    for ep in range(2):
+        obs, _ = env.reset(seed=ep)
+        steps = [obs]
+        acts, rews = [], []
+        for _ in range(150):
+            a = env.action_space.sample()
+            obs, r, *_ = env.step(a)
+            steps.append(obs)
+            acts.append(a)
+            rews.append(r)
+        buffers.append(EpisodeBuffer(
+            id=ep, observations={k: np.stack([o[k] for o in steps]) for k in obs}, actions=np.stack(acts),
+            rewards=rews, terminations=[False] * 150, truncations=[False] * 149 + [True]))
+    minari.create_dataset_from_buffers("D4RL/antmaze/umaze-v1", buffers, env=env, algorithm_name="random",
+                                       author="test", author_email="t@e.st", code_permalink="https://example.org")
+    spec = make_spec(antmaze, task="umaze", sets=['data.dataset_id="D4RL/antmaze/umaze-v1"', "data.collect=false"])
+    ds = load_dataset(spec, antmaze)
+    assert ds.info.source == "minari" and not ds.info.stand_in
+    assert [len(t) for t in ds.trajectories] == [150, 150]
+    raw = minari.load_dataset("D4RL/antmaze/umaze-v1")[0]
+    assert np.allclose(ds.trajectories[0].observations[:, :2], raw.observations["achieved_goal"])
+    assert np.allclose(ds.trajectories[0].observations[:, 2:], raw.observations["observation"])
+    goal = antmaze.goal_xy(spec)
+    for t in ds.trajectories:
+        assert np.array_equal(t.rewards, fixed_goal_reward(t.observations[1:, :2], goal, 0.5))
+
+
+def test_train_and_eval_through_the_cli_from_an_empty_store(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
+    sets = ["data.collect_steps=3000", "train.steps=100", "train.eval_every=100", "value.v_steps=50",
+            "value.alpha_steps=50", "eval.episodes=2", "eval.n_envs=2", "eval.horizon=150",
+            "options.behavior_episodes=2"]
+    res = CliRunner().invoke(app, ["run", "--suite", "antmaze", "--task", "umaze", "--variant", "qdffdt",
+                                   "--preset", "smoke", "--out", str(tmp_path / "runs"),
+                                   *[x for s in sets for x in ("--set", s)]])
+    assert res.exit_code == 0, res.output
+    assert "normalized score" in res.output and "antmaze/umaze" in res.output
+    summary = json.loads(next((tmp_path / "runs").rglob("summary.json")).read_text())
+    assert summary["stand_in"] and summary["dataset_id"] == "qdffdt/antmaze/umaze-smoke-v0"
+    assert set(summary["behavior"]) == {"behavior", "planner_to_goal"}
+    assert 0.0 <= summary["final_score"] <= 100.0
+
+
+def test_a_play_cell_inside_a_wall_is_caught(tmp_path):
+    res = CliRunner().invoke(app, ["run", "--suite", "antmaze", "--task", "medium-play", "--out", str(tmp_path),
+                                   "--set", "options.play_cells=[[1, 1], [0, 3]]"])
+    assert res.exit_code == 2 and "options.play_cells: [0, 3] is a wall of AntMaze_Medium-v4" in res.output
+
+
+@pytest.mark.slow
+def test_the_mission_command_runs_all_six_at_the_smoke_preset(tmp_path, monkeypatch):
+    """`qdffdt-bench run --suite antmaze --variant qdffdt --preset smoke`: collects, trains and evaluates all six."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
+    res = CliRunner().invoke(app, ["run", "--suite", "antmaze", "--variant", "qdffdt", "--preset", "smoke",
+                                   "--out", str(tmp_path / "runs")])
+    assert res.exit_code == 0, res.output
+    summaries = [json.loads(p.read_text()) for p in (tmp_path / "runs").rglob("summary.json")]
+    assert sorted(s["task"] for s in summaries) == sorted(["umaze", "umaze-diverse", "medium-play",
+                                                          "medium-diverse", "large-play", "large-diverse"])
