@@ -1,7 +1,9 @@
 """Test sessions. `nox -s tests` is the README's test command (and CI's).
 
     nox -s lint             ruff
-    nox -s tests            every test (unit, shared variant harness, CLI, resume, plugins, domains)
+    nox -s tests            every test but the long end-to-end ones (unit, variant harness, CLI, resume,
+                            plugins, domains): the README's test command
+    nox -s slow             the long end-to-end tests (pytest -m slow; CI runs them after `tests`)
     nox -s "domain(toy)"    one domain's tests (pytest -m toy)
     nox -s bench            the core benchmark (prints numbers; never a test)
 """
@@ -32,9 +34,16 @@ def lint(session: nox.Session) -> None:
 
 @nox.session
 def tests(session: nox.Session) -> None:
-    """The whole test suite."""
+    """The test suite without the long end-to-end tests (marked ``slow``)."""
     install(session)
-    session.run("pytest", "-q", *session.posargs, env=ENV)
+    session.run("pytest", "-q", "-m", "not slow", *session.posargs, env=ENV)
+
+
+@nox.session(default=False)
+def slow(session: nox.Session) -> None:
+    """The long end-to-end tests (e.g. a suite's whole smoke preset through the CLI)."""
+    install(session)
+    session.run("pytest", "-q", "-m", "slow", *session.posargs, env=ENV)
 
 
 @nox.session(default=False)

@@ -35,7 +35,8 @@ def make_progress(console: Console | None = None):
     )
 
 
-def _hms(seconds: float) -> str:
+def hms(seconds: float) -> str:
+    """h:mm:ss"""
     s = int(round(seconds))
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
 
@@ -98,8 +99,8 @@ class LineProgress:
             parts.append(f"{t.completed:.0f}/{t.total:.0f}")
         if t.info:
             parts.append(t.info)
-        parts.append(f"elapsed {_hms(elapsed)}")
+        parts.append(f"elapsed {hms(elapsed)}")
         done = t.completed - t.start_completed
         if t.total and 0 < done and t.completed < t.total:
-            parts.append(f"ETA {_hms(elapsed / done * (t.total - t.completed))}")
+            parts.append(f"ETA {hms(elapsed / done * (t.total - t.completed))}")
         self.console.print("  ".join(parts), highlight=False, soft_wrap=True)

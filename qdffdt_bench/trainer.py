@@ -25,7 +25,7 @@ from rich.progress import Progress
 from .errors import BenchError
 from .evaluate import evaluate
 from .loggers import Loggers
-from .progress import make_progress
+from .progress import hms, make_progress
 from .report import alpha_histogram
 from .runs import RunDir
 
@@ -35,6 +35,43 @@ def set_seed(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)
     torch.manual_seed(seed)
+
+
+ESTIMATE_AFTER = (3, 20)
+"""Time steps 3..23 of a stage (after warm-up: allocator, autocast caches) to estimate its duration."""
+ESTIMATE_MIN_S = 120.0
+"""Only stages estimated to take longer than this print an estimate (a smoke run stays quiet)."""
+
+
+class StageClock:
+    """Estimates a stage's duration from its first few timed steps, and once more after its first
+    evaluation (which the step rate cannot know): prints one line each time when it is long."""
+
+    def __init__(self, console: Console, label: str, stage: str, total: int, done: int):
+        self.console, self.label, self.stage, self.total, self.done0 = console, label, stage, total, done
+        self.t0: float | None = None
+        self.step_s = 0.0
+        self.eval_s: float | None = None
+
+    def tick(self, step: int) -> None:
+        k = step - self.done0
+        if k == ESTIMATE_AFTER[0]:
+            self.t0 = time.perf_counter()
+        elif k == sum(ESTIMATE_AFTER) and self.t0 is not None:
+            self.step_s = (time.perf_counter() - self.t0) / ESTIMATE_AFTER[1]
+            self._say(step, "from its first steps; evaluation not included" if self.stage == "train" else
+                      "from its first steps")
+
+    def evaluated(self, step: int, seconds: float, n_evals_left: int) -> None:
+        if self.eval_s is None and self.step_s:
+            self.eval_s = seconds
+            self._say(step, f"with {n_evals_left} more evaluations at {hms(seconds)} each", seconds * n_evals_left)
+
+    def _say(self, step: int, how: str, extra: float = 0.0) -> None:
+        left = self.step_s * (self.total - step) + extra
+        if left >= ESTIMATE_MIN_S:
+            self.console.print(f"{self.label} {self.stage}: about {hms(left)} left "
+                               f"({1 / self.step_s:.0f} steps/s, {how})")
 
 
 class Trainer:
@@ -118,11 +155,13 @@ class Trainer:
             if self.state["stage"] != stage:
                 continue
             task = self.progress.add_task(f"{self.label} {stage}", total=n, info="")
+            clock = StageClock(self.console, self.label, stage, n, 0)
             rows = []
             for i in range(1, n + 1):
                 loss = update(self.sampler.sample_states(vs.batch_size, self.rng))
                 self.diverged(stage, i, {f"{stage}_loss": loss})
                 self.progress.update(task, advance=1)
+                clock.tick(i)
                 if i % self.spec.train.log_every == 0 or i == n:
                     rows.append({"stage": stage, "step": i, "loss": round(float(loss), 6)})
                     self.progress.update(task, info=f"loss {loss:.4g}")
@@ -147,6 +186,7 @@ class Trainer:
         """Stage 3: policy (+ critics) updates, evaluation every eval_every, checkpoints every checkpoint_every."""
         tr, state, run = self.spec.train, self.state, self.run
         task = self.progress.add_task(f"{self.label} train", total=tr.steps, completed=state["step"], info="")
+        clock = StageClock(self.console, self.label, "train", tr.steps, state["step"])
         log_rows: list[dict] = []
         while state["step"] < tr.steps:
             metrics = self.learner.update(self.sampler.sample(tr.batch_size, self.rng))
@@ -154,11 +194,15 @@ class Trainer:
             step = state["step"]
             self.diverged("policy", step, metrics)
             self.progress.update(task, advance=1)  # before the step's evaluation: the bar shows N/N during it
+            clock.tick(step)
             if step % tr.log_every == 0 or step == tr.steps:
                 log_rows.append({"step": step, **{k: round(float(x), 6) for k, x in metrics.items()}})
             if step % tr.eval_every == 0 or step == tr.steps:
+                t_eval = time.perf_counter()
                 res = evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=self.seed * 100_003 + step,
                                progress=self.progress)
+                clock.evaluated(step, time.perf_counter() - t_eval,
+                                (tr.steps - 1) // tr.eval_every - step // tr.eval_every + 1)
                 state["evals"].append({"step": step, "score": res["score_mean"], "return": res["return_mean"],
                                        **({"per_target": res["per_target"]} if "per_target" in res else {})})
                 run.append(run.EVAL, [{"step": step, **res}])

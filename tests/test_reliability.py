@@ -216,3 +216,23 @@ def test_a_dataset_write_that_dies_leaves_nothing_that_looks_complete(fake, tmp_
     monkeypatch.setattr(minari_io, "_stamp", real)
     ds = load_dataset(spec, fake)
     assert ds.info.source == "collected" and ds.info.stand_in  # the provenance came with the data
+
+
+def test_a_long_stage_prints_its_estimated_duration_up_front():
+    """From its first timed steps (3..23), a stage that will take long says how long; a short one stays quiet."""
+    import time
+
+    from rich.console import Console
+
+    from qdffdt_bench.trainer import StageClock
+
+    for total, expect in ((1_000_000, True), (40, False)):
+        console = Console(record=True, width=200)
+        clock = StageClock(console, "antmaze/umaze qdffdt seed0", "train", total, 0)
+        for step in range(1, 25):
+            time.sleep(0.002)
+            clock.tick(step)
+        clock.evaluated(24, 30.0, 9)
+        out = console.export_text()
+        assert ("antmaze/umaze qdffdt seed0 train: about " in out and "steps/s, from its first steps" in out
+                and "with 9 more evaluations at 0:00:30 each" in out) == expect, out

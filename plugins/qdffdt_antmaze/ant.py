@@ -71,14 +71,17 @@ class WaypointAntEnv(gym.Env):
     r_t = (Δxy · unit(waypoint − xy)) / dt + 1[healthy] − 0.5 ‖a‖² (+ 5 on reaching a waypoint),
     i.e. Ant-v4's own reward with "forward" replaced by "towards the waypoint". Episodes end when
     the torso leaves Ant-v4's healthy height range (a flipped ant) or after ``max_steps``.
+    ``action_noise`` adds N(0, σ²) to every action before it is applied (then clips to the bounds):
+    training under the data collector's noise teaches a gait that does not flip under it.
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(self, max_steps: int = 1000, reach: float = 0.5, reach_bonus: float = 5.0):
+    def __init__(self, max_steps: int = 1000, reach: float = 0.5, reach_bonus: float = 5.0,
+                 action_noise: float = 0.0):
         self.ant = gym.make("Ant-v4", exclude_current_positions_from_observation=False,
                             reset_noise_scale=0.1).unwrapped
-        self.max_steps, self.reach, self.reach_bonus = max_steps, reach, reach_bonus
+        self.max_steps, self.reach, self.reach_bonus, self.action_noise = max_steps, reach, reach_bonus, action_noise
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (FEATURE_DIM,), np.float32)
         self.action_space = self.ant.action_space
         self.waypoints_reached = 0
@@ -107,6 +110,8 @@ class WaypointAntEnv(gym.Env):
         before = self.ant.data.qpos[:2].copy()
         direction = self.waypoint - before
         direction /= max(np.linalg.norm(direction), 1e-8)
+        if self.action_noise:
+            action = np.clip(action + self.action_noise * self.np_random.normal(size=action.shape), -1.0, 1.0)
         _, _, terminated, _, _ = self.ant.step(action)
         after = self.ant.data.qpos[:2].copy()
         toward = float((after - before) @ direction / self.ant.dt)

@@ -26,16 +26,18 @@ ALGOS = ("ppo", "sac")
 
 
 def waypoint_eval(act, episodes: int = 10, seed: int = 10_000, legs: int = 5, dist: float = 4.0,
-                  leg_steps: int = 200) -> dict[str, float]:
+                  leg_steps: int = 200, noise: float = 0.0) -> dict[str, float]:
     """The controller on open ground: ``legs`` waypoints in a row, each ``dist`` m from where the ant
     stands in a random direction, ``leg_steps`` steps (10 s) each. Returns the fraction of waypoints
     reached (within 0.5 m), the mean speed over reached legs (dist / time, m/s) and the fraction of
-    episodes that ended with the ant flipped (Ant-v4's unhealthy height)."""
+    episodes that ended with the ant flipped (Ant-v4's unhealthy height). ``noise``: N(0, σ²) added to
+    every action, as the data collector adds it."""
     env = WaypointAntEnv(max_steps=legs * leg_steps)
     reached, times, flipped = 0, [], 0
     for ep in range(episodes):
         env.reset(seed=seed + ep)
         rng = np.random.default_rng(seed + ep)
+        noise_rng = np.random.default_rng(seed + ep + 1_000_000)
         done = False
         for _ in range(legs):
             xy = env.ant.data.qpos[:2].copy()
@@ -43,7 +45,10 @@ def waypoint_eval(act, episodes: int = 10, seed: int = 10_000, legs: int = 5, di
             goal = xy + dist * np.array([np.cos(angle), np.sin(angle)])
             for t in range(leg_steps):
                 q, v = env.ant.data.qpos, env.ant.data.qvel
-                _, _, term, _, _ = env.ant.step(act(features(q[:2], q[2:], v, goal)))
+                a = act(features(q[:2], q[2:], v, goal))
+                if noise:
+                    a = np.clip(a + noise * noise_rng.normal(size=a.shape), -1.0, 1.0)
+                _, _, term, _, _ = env.ant.step(a)
                 if term:
                     flipped += 1
                     done = True
@@ -82,8 +87,10 @@ def export_actor(model, algo: str, vecnorm=None) -> AntActor:
 
 
 def train(algo: str, steps: int, out: Path, every: int, seed: int = 0, device: str = "cpu", progress=None,
-          n_envs: int = 16) -> None:
-    """Train (or resume) the waypoint controller with PPO or SAC up to ``steps`` env steps, into ``out``."""
+          n_envs: int = 16, action_noise: float = 0.0) -> None:
+    """Train (or resume) the waypoint controller with PPO or SAC up to ``steps`` env steps, into ``out``.
+    ``action_noise``: train under N(0, σ²) action noise (a resumed run may change it; the manifest's
+    checkpoints record the value each was trained under)."""
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -95,11 +102,12 @@ def train(algo: str, steps: int, out: Path, every: int, seed: int = 0, device: s
         "task": "WaypointAntEnv (Ant-v4 on open ground, reward = velocity towards the waypoint)",
         "algorithm": f"{algo.upper()} (stable-baselines3)", "seed": seed, "checkpoints": [],
         "command": f"qdffdt-bench antmaze behavior train --algo {algo} --steps {steps} --out {out}",
-        "eval": "waypoint_eval: 10 episodes × 5 waypoints 4 m apart in random directions, 200 steps each",
+        "eval": "waypoint_eval: 10 episodes × 5 waypoints 4 m apart in random directions, 200 steps each; "
+                "noise_0.2: the same with N(0, 0.2²) action noise",
         "note": "a locally trained stand-in for D4RL's goal-reaching ant, not D4RL's"}
     vecnorm = None
     if algo == "ppo":
-        venv = DummyVecEnv([lambda: WaypointAntEnv() for _ in range(n_envs)])
+        venv = DummyVecEnv([lambda: WaypointAntEnv(action_noise=action_noise) for _ in range(n_envs)])
         if (out / "last.zip").exists():
             vecnorm = VecNormalize.load(str(out / "vecnormalize.pkl"), venv)
             model = PPO.load(out / "last.zip", env=vecnorm, device=device)
@@ -109,7 +117,7 @@ def train(algo: str, steps: int, out: Path, every: int, seed: int = 0, device: s
                         n_epochs=10, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95,
                         policy_kwargs={"net_arch": {"pi": [256, 256], "vf": [256, 256]}, "log_std_init": -0.5})
     else:
-        env = WaypointAntEnv()
+        env = WaypointAntEnv(action_noise=action_noise)
         if (out / "last.zip").exists():
             model = SAC.load(out / "last.zip", env=env, device=device)
             model.load_replay_buffer(out / "replay.pkl")
@@ -117,6 +125,10 @@ def train(algo: str, steps: int, out: Path, every: int, seed: int = 0, device: s
             model = SAC("MlpPolicy", env, seed=seed, device=device, verbose=0, learning_starts=5000)
     if model.num_timesteps:
         print(f"resuming at {model.num_timesteps} steps", flush=True)
+    manifest.setdefault("sessions", []).append({
+        "from_steps": model.num_timesteps, "to_steps": steps, "action_noise": action_noise,
+        "command": f"qdffdt-bench antmaze behavior train --algo {algo} --steps {steps} --action-noise {action_noise}",
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S")})
     bar = progress.add_task(f"{algo.upper()} waypoint ant", total=steps, completed=model.num_timesteps,
                             info="") if progress else None
     started, start_steps = time.time(), model.num_timesteps
@@ -126,17 +138,20 @@ def train(algo: str, steps: int, out: Path, every: int, seed: int = 0, device: s
         n = model.num_timesteps
         actor = export_actor(model, algo, vecnorm)
         m = waypoint_eval(lambda f: actor.act(f))
+        noisy = waypoint_eval(lambda f: actor.act(f), noise=0.2)
         if algo == "sac":
             atomic_save(out / "replay.pkl", model.save_replay_buffer)
         else:
             atomic_save(out / "vecnormalize.pkl", lambda f: vecnorm.save(f))
         atomic_save(out / "last.zip", model.save)
         atomic_save(out / f"actor_{n}.pt", lambda f: actor.save(f, steps=n, algo=algo))
-        manifest["checkpoints"].append({"steps": n, **m, "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        manifest["checkpoints"].append({"steps": n, **m, "noise_0.2": noisy, "trained_with_noise": action_noise,
+                                        "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
                                         "steps_per_s": (n - start_steps) / max(time.time() - started, 1e-9)})
         atomic_write_text(manifest_path, json.dumps(manifest, indent=2) + "\n")
         msg = (f"{algo} {n} steps: waypoints {100 * m['waypoint_rate']:.0f}%, {m['speed']:.2f} m/s, "
-               f"flipped {100 * m['flip_rate']:.0f}%")
+               f"flipped {100 * m['flip_rate']:.0f}%; under N(0, 0.2²) noise {100 * noisy['waypoint_rate']:.0f}%, "
+               f"flipped {100 * noisy['flip_rate']:.0f}%")
         if bar is not None:
             progress.update(bar, info=msg)
         print(msg, flush=True)

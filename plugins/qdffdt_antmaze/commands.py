@@ -42,6 +42,7 @@ def train(
     every: int = typer.Option(0, help="Checkpoint (and measure) every N steps; 0 = 200k for PPO, 10k for SAC."),
     seed: int = typer.Option(0),
     device: str = typer.Option("cpu", help="torch device for the networks (cuda where a GPU is available)."),
+    action_noise: float = typer.Option(0.0, help="Train under N(0, σ²) action noise (the collector's is 0.2)."),
 ) -> None:
     """Train (or resume) the waypoint-following ant on open ground; each checkpoint is measured (waypoints
     reached, speed) in the run's manifest.json."""
@@ -60,7 +61,7 @@ def train(
         d = out or _committed().parent / "runs" / algo
         with make_progress(console) as progress:
             train_ant(algo, steps, d, every or (200_000 if algo == "ppo" else 10_000), seed=seed, device=device,
-                      progress=progress)
+                      progress=progress, action_noise=action_noise)
         console.print(f"{d}: checkpoints and manifest.json")
     except BenchError as exc:
         fail(exc)
@@ -70,8 +71,10 @@ def train(
 def select(
     run: Path = typer.Option(..., help="A training run's directory (holds manifest.json and actor_<steps>.pt)."),
     steps: int = typer.Option(..., help="The checkpoint to commit."),
+    compare: list[Path] = typer.Option([], help="Other training runs (e.g. SAC's) whose curves the manifest keeps."),
 ) -> None:
-    """Copy one checkpoint's actor to the committed ant and record its training and measurement."""
+    """Copy one checkpoint's actor to the committed ant and record its training and measurement (and the
+    curves of the runs it was compared with)."""
     from qdffdt_bench.cli import fail
     from qdffdt_bench.runs import atomic_write_text
 
@@ -89,6 +92,10 @@ def select(
         manifest = {k: v for k, v in trained.items() if k != "checkpoints"}
         manifest.update(selected=ck, training_curve=trained["checkpoints"], gate={},
                         selected_at=time.strftime("%Y-%m-%dT%H:%M:%S"))
+        for other in compare:
+            m = json.loads((other / "manifest.json").read_text())
+            manifest.setdefault("compared", {})[m["algorithm"]] = {
+                k: m.get(k) for k in ("command", "sessions", "checkpoints")}
         atomic_write_text(dst.parent / "manifest.json", json.dumps(manifest, indent=2) + "\n")
         console.print(f"{dst}: actor at {steps} steps (waypoints {100 * ck['waypoint_rate']:.0f}%, "
                       f"{ck['speed']:.2f} m/s); now run `qdffdt-bench antmaze behavior gate`")

@@ -11,8 +11,14 @@
   as a waypoint to our goal-reaching ant (``ant.py``, trained by ``behavior.py``), with N(0, σ²)
   action noise; 1000-step episodes; goals by ``options.data_mode``: ``fixed`` (umaze: fixed start
   and goal), ``diverse`` (random starts and goals), ``play`` (hand-picked starts and goals). A
-  reached goal is replaced by the next one (``fixed`` keeps it). Rewards are relabelled for the fixed
-  evaluation goal, for every source (``postprocess``), as D4RL did.
+  reached goal is replaced by the next one (``fixed`` keeps it). Stored as D4RL stores them: whole
+  1000-step episodes (timeouts), rewards relabelled for the fixed evaluation goal.
+- **Loading** (``postprocess``, every source alike, Minari's ``D4RL/antmaze/*`` included): rewards
+  are relabelled for the fixed goal, and each episode is cut into *goal segments* — a segment ends
+  with its first transition into the goal (reward 1, terminal), and the steps the ant then spends
+  inside the goal region are dropped. This is ours, not D4RL's: the evaluation ends at the first
+  success (return 0 or 1), so a return-conditioned policy should learn returns with the same
+  meaning; on D4RL's uncut episodes an RTG counts the steps spent lingering at the goal.
 """
 
 from __future__ import annotations
@@ -69,6 +75,25 @@ class AntMazeOptions(BaseModel):
 def fixed_goal_reward(xy: np.ndarray, goal_xy: np.ndarray, radius: float) -> np.ndarray:
     """r = 1[‖xy − goal‖ ≤ radius] (D4RL's sparse antmaze reward for the fixed goal)."""
     return (np.linalg.norm(np.asarray(xy) - goal_xy, axis=-1) <= radius).astype(np.float32)
+
+
+def goal_segments(traj: Trajectory, goal_xy: np.ndarray, radius: float) -> list[Trajectory]:
+    """``traj`` cut at every arrival at the goal: r_t = 1[‖xy_{t+1} − g‖ ≤ radius]; a segment ends with
+    its first r_t = 1 (terminated), and transitions that start inside the goal region are dropped."""
+    inside = fixed_goal_reward(traj.observations[:, :2], goal_xy, radius).astype(bool)
+    T, out, start = len(traj), [], 0
+    while start < T:
+        while start < T and inside[start]:
+            start += 1
+        if start >= T:
+            break
+        hits = np.flatnonzero(inside[start + 1:])
+        end = start + int(hits[0]) + 1 if len(hits) else T
+        out.append(Trajectory(traj.observations[start:end + 1], traj.actions[start:end],
+                              inside[start + 1:end + 1].astype(np.float32),
+                              bool(len(hits)) or (traj.terminated and end == T)))
+        start = end
+    return out
 
 
 def flat_state(obs: dict) -> np.ndarray:
@@ -184,10 +209,11 @@ class AntMazeSuite(Suite):
         return transform
 
     def postprocess(self, spec, dataset):
-        """Relabel every transition for the fixed evaluation goal: r_t = 1[‖xy_{t+1} − g‖ ≤ 0.5]."""
+        """Relabel for the fixed evaluation goal and cut into goal segments (``goal_segments``)."""
         goal, radius = self.goal_xy(spec), self.options(spec).goal_radius
-        for t in dataset.trajectories:
-            t.rewards = fixed_goal_reward(t.observations[1:, :2], goal, radius)
+        dataset.trajectories = [s for t in dataset.trajectories for s in goal_segments(t, goal, radius)]
+        if not dataset.trajectories:
+            raise DatasetError(f"{dataset.info.dataset_id}: no transition starts outside the goal region")
         return dataset
 
     # -------------------------------------------------------------------- behaviour policy
@@ -238,12 +264,10 @@ class AntMazeSuite(Suite):
         """The data's controller on the evaluation env (goals as in its data) and the same controller
         commanded to the evaluation goal without noise (the gate's number), both as 100 × success rate."""
         o = self.options(spec)
-        key = (o, spec.eval.horizon)
+        key = (o.model_dump_json(), spec.eval.horizon)
         if key not in self._behavior:
-            self._behavior[key] = {m: 100.0 * float(np.mean(self.navigate(spec, o.behavior_episodes, 12345, mode)))
-                                   for m in ("data", "goal")}
-            self._behavior[key] = {"behavior": self._behavior[key]["data"],
-                                   "planner_to_goal": self._behavior[key]["goal"]}
+            self._behavior[key] = {name: 100.0 * float(np.mean(self.navigate(spec, o.behavior_episodes, 12345, mode)))
+                                   for name, mode in (("behavior", "data"), ("planner_to_goal", "goal"))}
         return self._behavior[key]
 
     def check_gate(self, spec) -> float:
@@ -276,14 +300,16 @@ class AntMazeSuite(Suite):
             n = min(o.episode_steps, steps - t)
             obs, _ = env.reset(seed=int(rng.integers(2**31)), options={"reset_cell": np.array(picker.start())})
             goal = picker.goal(obs["achieved_goal"])
-            buf, acts = [dict(obs, desired_goal=goal.copy())], []
+            buf, acts, inside = [dict(obs, desired_goal=goal.copy())], [], False
             for _ in range(n):
                 a = nav(flat_state(obs), goal)
                 obs, *_ = env.step(a)
                 acts.append(a)
-                if np.linalg.norm(obs["achieved_goal"] - goal) <= radius:
+                was_inside, inside = inside, bool(np.linalg.norm(obs["achieved_goal"] - goal) <= radius)
+                if inside and not was_inside:  # an arrival (``fixed`` keeps its goal: the ant stays there)
                     reached += 1
                     goal = picker.next_goal(obs["achieved_goal"], goal)
+                    inside = inside and self.options(spec).data_mode == "fixed"
                 buf.append(dict(obs, desired_goal=goal.copy()))
             observations = {k: np.stack([x[k] for x in buf]).astype(np.float64) for k in buf[0]}
             trajs.append(Trajectory(observations, np.stack(acts),

@@ -11,7 +11,8 @@ from typer.testing import CliRunner
 from conftest import REPO, make_spec
 from qdffdt_antmaze.ant import AntActor, features, quat_yaw
 from qdffdt_antmaze.behavior import waypoint_eval
-from qdffdt_antmaze.suite import fixed_goal_reward, flat_state
+from qdffdt_antmaze.suite import fixed_goal_reward, flat_state, goal_segments
+from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.cli import app
 from qdffdt_bench.data.sources import load_dataset
 
@@ -93,33 +94,65 @@ def test_eval_env_is_d4rls(antmaze):
     assert make_spec(antmaze, task="large-diverse").value.sigma == 0.9
 
 
+def test_goal_segments_end_at_each_arrival():
+    """Cut at every arrival at the goal (r = 1, terminal); steps that start inside the goal are dropped."""
+    x = np.array([5.0, 4.0, 0.2, 0.1, 3.0, 2.0, 0.3, 4.0, 6.0])  # distance to the goal along x
+    obs = np.zeros((9, 29), np.float32)
+    obs[:, 0] = x
+    t = Trajectory(obs, np.arange(8, dtype=np.float32)[:, None], np.full(8, 7.0, np.float32), False)
+    segs = goal_segments(t, np.zeros(2), 0.5)
+    assert [list(s.observations[:, 0]) for s in segs] == [[5, 4, 0.2], [3, 2, 0.3], [4, 6]]
+    assert [list(s.actions[:, 0]) for s in segs] == [[0, 1], [4, 5], [7]]
+    assert [list(s.rewards) for s in segs] == [[0, 1], [0, 1], [0]]
+    assert [s.terminated for s in segs] == [True, True, False]
+
+
 def test_collection_round_trip_with_relabelled_rewards(antmaze, tmp_path, monkeypatch):
+    import minari
+
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     spec = make_spec(antmaze, task="umaze-diverse", sets=['data.dataset_id="qdffdt/antmaze/test-v0"',
                                                           "options.episode_steps=400"])
     antmaze.collect(spec, steps=1000, seed=3)
     ref, stats = antmaze.generate(spec, steps=1000, seed=3)
+    goal = antmaze.goal_xy(spec)
+    # stored as D4RL stores it: whole episodes (timeouts), rewards for the fixed goal
+    stored = minari.load_dataset("qdffdt/antmaze/test-v0")
+    assert [len(e) for e in stored] == [400, 400, 200] == [len(t) for t in ref]
+    for e, b in zip(stored, ref, strict=True):
+        assert np.array_equal(e.observations["achieved_goal"], b.observations["achieved_goal"])
+        assert np.array_equal(e.rewards, fixed_goal_reward(b.observations["achieved_goal"][1:], goal, 0.5))
+        assert not e.terminations.any() and e.truncations[-1]
+    # loaded as goal segments of the same transitions
     ds = load_dataset(spec, antmaze)
     assert ds.info.stand_in and ds.info.metadata["provenance"]["data_mode"] == "diverse"
-    assert [len(t) for t in ds.trajectories] == [400, 400, 200] == [len(t) for t in ref]
-    goal = antmaze.goal_xy(spec)
-    for a, b in zip(ds.trajectories, ref, strict=True):
-        assert a.observations.shape[1] == 29
-        assert np.array_equal(a.observations, flat_state(b.observations))
+    want = [s for b in ref for s in goal_segments(Trajectory(flat_state(b.observations), b.actions, b.rewards, False),
+                                                   goal, 0.5)]
+    assert len(ds.trajectories) == len(want)
+    for a, b in zip(ds.trajectories, want, strict=True):
+        assert a.observations.shape[1] == 29 and np.array_equal(a.observations, b.observations)
         assert np.array_equal(a.rewards, fixed_goal_reward(a.observations[1:, :2], goal, 0.5))
-        assert not a.terminated  # episodes end by timeout, as D4RL's
-    # the ant walks: over 1000 steps the torso covers metres, and it never flips over
-    xy = np.concatenate([t.observations[:, :2] for t in ds.trajectories])
+        assert a.terminated == bool(a.rewards[-1]) and not a.rewards[:-1].any()
+    # the ant walks: over 1000 steps the torso covers metres, and it stays upright
+    xy = np.concatenate([t.observations["achieved_goal"] for t in ref])
     assert np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() > 10
-    assert (np.concatenate([t.observations[:, 2] for t in ds.trajectories]) > 0.2).all()
+    assert (np.concatenate([t.observations["observation"][:, 0] for t in ref]) > 0.2).all()
 
 
 def test_collection_refuses_an_ungated_maze(antmaze, tmp_path, monkeypatch):
+    """No gate measured for the maze, or one below ``options.gate``: collection refuses, saying what to do."""
+    import shutil
+
     from qdffdt_bench.errors import DatasetError
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
-    spec = make_spec(antmaze, task="umaze", sets=["options.gate=1.0"])
-    with pytest.raises(DatasetError, match="below the required 100% .*train the ant further"):
+    shutil.copyfile(COMMITTED / "actor.pt", tmp_path / "actor.pt")
+    spec = make_spec(antmaze, task="umaze", sets=[f'options.policy_file="{tmp_path / "actor.pt"}"'])
+    (tmp_path / "manifest.json").write_text(json.dumps({"gate": {}}))
+    with pytest.raises(DatasetError, match="no gate measured for AntMaze_UMaze-v4; run `qdffdt-bench antmaze behavior"):
+        antmaze.collect(spec, steps=100, seed=0)
+    (tmp_path / "manifest.json").write_text(json.dumps({"gate": {"AntMaze_UMaze-v4": {"rate": 0.5}}}))
+    with pytest.raises(DatasetError, match="in 50% of episodes, below the required 80%; train the ant further"):
         antmaze.collect(spec, steps=100, seed=0)
 
 
@@ -134,7 +167,8 @@ def test_a_minari_dataset_in_d4rls_layout_loads_by_id(antmaze, tmp_path, monkeyp
     env = gym.make("AntMaze_UMaze-v4", continuing_task=True, max_episode_steps=150)
     buffers = []
     for ep in range(2):
-        obs, _ = env.reset(seed=ep)
+        obs, _ = env.reset(seed=ep, options={"reset_cell": np.array([1, 3])})  # far from the goal cell (3, 1)
+        env.action_space.seed(ep)
         steps = [obs]
         acts, rews = [], []
         for _ in range(150):
@@ -151,7 +185,7 @@ def test_a_minari_dataset_in_d4rls_layout_loads_by_id(antmaze, tmp_path, monkeyp
     spec = make_spec(antmaze, task="umaze", sets=['data.dataset_id="D4RL/antmaze/umaze-v1"', "data.collect=false"])
     ds = load_dataset(spec, antmaze)
     assert ds.info.source == "minari" and not ds.info.stand_in
-    assert [len(t) for t in ds.trajectories] == [150, 150]
+    assert [len(t) for t in ds.trajectories] == [150, 150]  # random actions never reach the goal: uncut
     raw = minari.load_dataset("D4RL/antmaze/umaze-v1")[0]
     assert np.allclose(ds.trajectories[0].observations[:, :2], raw.observations["achieved_goal"])
     assert np.allclose(ds.trajectories[0].observations[:, 2:], raw.observations["observation"])
