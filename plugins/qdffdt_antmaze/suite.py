@@ -11,7 +11,8 @@
   as a waypoint to our goal-reaching ant (``ant.py``, trained by ``behavior.py``), with N(0, σ²)
   action noise; 1000-step episodes; goals by ``options.data_mode``: ``fixed`` (umaze: fixed start
   and goal), ``diverse`` (random starts and goals), ``play`` (hand-picked starts and goals). A
-  reached goal is replaced by the next one (``fixed`` keeps it). Stored as D4RL stores them: whole
+  reached goal is replaced by the next one (``fixed`` keeps it). An episode in which the ant flips
+  over ends there (ours: D4RL's data kept the helpless ant). Stored as D4RL stores them: whole
   1000-step episodes (timeouts), rewards relabelled for the fixed evaluation goal.
 - **Loading** (``postprocess``, every source alike, Minari's ``D4RL/antmaze/*`` included): rewards
   are relabelled for the fixed goal, and each episode is cut into *goal segments* — a segment ends
@@ -39,7 +40,7 @@ from qdffdt_bench.resources import resource, spec_path
 from qdffdt_bench.suite import Suite
 from qdffdt_maze.planner import WaypointController
 
-from .ant import AntActor, features
+from .ant import AntActor, features, is_flipped
 
 Cell = tuple[int, int]
 
@@ -294,7 +295,7 @@ class AntMazeSuite(Suite):
         nav = Navigator(maze, self.actor(spec), o.action_noise, rng)
         picker = GoalPicker(maze, o, rng)
         goal_eval, radius = self.goal_xy(spec), o.goal_radius
-        trajs, reached, t = [], 0, 0
+        trajs, reached, flips, t = [], 0, 0, 0
         task = progress.add_task(f"collect antmaze/{spec.task}", total=steps, info="") if progress else None
         while t < steps:
             n = min(o.episode_steps, steps - t)
@@ -311,16 +312,19 @@ class AntMazeSuite(Suite):
                     goal = picker.next_goal(obs["achieved_goal"], goal)
                     inside = inside and self.options(spec).data_mode == "fixed"
                 buf.append(dict(obs, desired_goal=goal.copy()))
+                if is_flipped(obs["observation"]):  # a helpless ant: end the episode (timeout), start anew
+                    flips += 1
+                    break
             observations = {k: np.stack([x[k] for x in buf]).astype(np.float64) for k in buf[0]}
             trajs.append(Trajectory(observations, np.stack(acts),
                                     fixed_goal_reward(observations["achieved_goal"][1:], goal_eval, radius), False))
-            t += n
+            t += len(acts)
             if task is not None:
-                progress.update(task, completed=t, info=f"{reached} goals, {len(trajs)} episodes")
+                progress.update(task, completed=t, info=f"{reached} goals, {len(trajs)} episodes, {flips} flipped")
         env.close()
         if task is not None:
             progress.remove_task(task)
-        return trajs, {"goals_reached": reached, "episodes": len(trajs)}
+        return trajs, {"goals_reached": reached, "episodes": len(trajs), "flipped_episodes": flips}
 
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
         o = self.options(spec)
