@@ -109,6 +109,7 @@ def prepare_datasets(cells: list[Cell], registry, console) -> None:
     """Each distinct dataset made sure of once (collected where that is its source), before any worker starts,
     so no two workers ever collect the same one; workers load (and validate) their own."""
     from .data.sources import prepare_dataset
+    from .progress import make_progress
 
     seen = set()
     for cell in cells:
@@ -116,7 +117,8 @@ def prepare_datasets(cells: list[Cell], registry, console) -> None:
         key = (cell.suite, spec.data.dataset_id, spec.data.hdf5_path)
         if key not in seen:
             seen.add(key)
-            source = prepare_dataset(spec, registry.suite(cell.suite))
+            with make_progress(console) as progress:  # a collection takes minutes: show it
+                source = prepare_dataset(spec, registry.suite(cell.suite), progress)
             console.print(f"dataset {spec.data.dataset_id}: {'collected' if source == 'collect' else source}",
                           highlight=False, soft_wrap=True)
 

@@ -39,10 +39,10 @@ def quat_rotate_inverse(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def is_flipped(qpos_rest: np.ndarray) -> bool:
-    """The ant is down: its torso's up axis points below the horizon (R(q)₂₂ = 1 − 2(x² + y²) < 0) or the
-    torso left Ant-v4's healthy height range [0.2, 1.0] (m)."""
-    z, (_, x, y, _) = qpos_rest[0], qpos_rest[1:5]
-    return bool(1 - 2 * (x * x + y * y) < 0 or not 0.2 <= z <= 1.0)
+    """The ant is down: its torso's up axis points below the horizon, R(q)₂₂ = 1 − 2(x² + y²) < 0. (Not
+    Ant-v4's height range: in a maze the torso rises above 1 m where the ant scrambles against a wall.)"""
+    _, x, y, _ = qpos_rest[1:5]
+    return bool(1 - 2 * (x * x + y * y) < 0)
 
 
 def features(xy: np.ndarray, qpos_rest: np.ndarray, qvel: np.ndarray, waypoint: np.ndarray) -> np.ndarray:

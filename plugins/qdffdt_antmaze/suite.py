@@ -60,7 +60,8 @@ class AntMazeOptions(BaseModel):
     play_cells: list[Cell] = []
     """``play``: the hand-picked cells starts and goals are drawn from."""
     action_noise: float = Field(ge=0)
-    """Std of the Gaussian noise added to the controller's actions (D4RL's generation script: 0.2)."""
+    """Std of the Gaussian noise added to the controller's actions (0.1: at 0.2 our ant flips over against the
+    walls in about two thirds of medium-maze episodes, at 0.1 in about a quarter, at 0 in a sixth)."""
     episode_steps: int = Field(gt=0)
     """Collector: every episode lasts this many steps (a timeout, as D4RL's data)."""
     policy_file: str
@@ -153,7 +154,8 @@ class AntMazeSuite(Suite):
             return [f"options.env_id: {o.env_id!r} is not a registered gymnasium env"]
         m = self.base_map(o.env_id)
         errors = []
-        for field, cells in (("start_cell", [o.start_cell]), ("goal_cell", [o.goal_cell]), ("play_cells", o.play_cells)):
+        named = (("start_cell", [o.start_cell]), ("goal_cell", [o.goal_cell]), ("play_cells", o.play_cells))
+        for field, cells in named:
             for r, c in cells:
                 if not (0 <= r < len(m) and 0 <= c < len(m[0])):
                     errors.append(f"options.{field}: {[r, c]} is outside the {len(m)}×{len(m[0])} maze of {o.env_id}")

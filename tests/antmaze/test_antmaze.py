@@ -9,12 +9,12 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import REPO, make_spec
-from qdffdt_antmaze.ant import AntActor, features, quat_yaw
+from qdffdt_antmaze.ant import AntActor, features, is_flipped, quat_yaw
 from qdffdt_antmaze.behavior import waypoint_eval
 from qdffdt_antmaze.suite import fixed_goal_reward, flat_state, goal_segments
-from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.cli import app
 from qdffdt_bench.data.sources import load_dataset
+from qdffdt_bench.data.trajectories import Trajectory
 
 pytestmark = pytest.mark.antmaze
 
@@ -118,7 +118,9 @@ def test_collection_round_trip_with_relabelled_rewards(antmaze, tmp_path, monkey
     goal = antmaze.goal_xy(spec)
     # stored as D4RL stores it: whole episodes (timeouts), rewards for the fixed goal
     stored = minari.load_dataset("qdffdt/antmaze/test-v0")
-    assert [len(e) for e in stored] == [400, 400, 200] == [len(t) for t in ref]
+    lengths = [len(e) for e in stored]
+    assert lengths == [len(t) for t in ref] and sum(lengths) == 1000 and max(lengths) == 400
+    assert stats["episodes"] == len(lengths) and stats["flipped_episodes"] == sum(n < 400 for n in lengths[:-1])
     for e, b in zip(stored, ref, strict=True):
         assert np.array_equal(e.observations["achieved_goal"], b.observations["achieved_goal"])
         assert np.array_equal(e.rewards, fixed_goal_reward(b.observations["achieved_goal"][1:], goal, 0.5))
@@ -133,10 +135,12 @@ def test_collection_round_trip_with_relabelled_rewards(antmaze, tmp_path, monkey
         assert a.observations.shape[1] == 29 and np.array_equal(a.observations, b.observations)
         assert np.array_equal(a.rewards, fixed_goal_reward(a.observations[1:, :2], goal, 0.5))
         assert a.terminated == bool(a.rewards[-1]) and not a.rewards[:-1].any()
-    # the ant walks: over 1000 steps the torso covers metres, and it stays upright
+    # the ant walks: over 1000 steps the torso covers metres; an episode ends where (and only where) it flips
     xy = np.concatenate([t.observations["achieved_goal"] for t in ref])
     assert np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() > 10
-    assert (np.concatenate([t.observations["observation"][:, 0] for t in ref]) > 0.2).all()
+    for t in ref:
+        flipped = [is_flipped(q) for q in t.observations["observation"]]
+        assert not any(flipped[:-1]) and flipped[-1] == (len(t) < 400 and t is not ref[-1])
 
 
 def test_collection_refuses_an_ungated_maze(antmaze, tmp_path, monkeypatch):
