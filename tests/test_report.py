@@ -15,11 +15,21 @@ def summary(suite, task, label, seed, final, best, stand_in=True):
             "steps": 100, "episodes": 10, "stand_in": stand_in, "metric": "normalized"}
 
 
-def write_tree(root, rows):
-    for s in rows:
+def spec(name, alpha_fixed=None, fusion="add", K=5, bellman="nstep"):
+    """The fields of a run's spec.json the ablation layouts read (single-branch variants fix α̂, as ours do)."""
+    fixed = alpha_fixed if alpha_fixed is not None else {"dt": 1.0, "dt-noact": 1.0, "ssdt": 1.0, "rc-mlp": 0.0,
+                                                         "qrc-mlp": 0.0, "qrc-transformer": 1.0}.get(name)
+    return {"variant": {"name": name, "alpha": "learned" if fixed is None else "fixed", "alpha_fixed": fixed},
+            "model": {"fusion": fusion, "context_len": K}, "train": {"bellman": bellman}}
+
+
+def write_tree(root, rows, specs=None):
+    for i, s in enumerate(rows):
         d = root / s["suite"] / s["task"] / s["label"] / f"seed{s['seed']}"
         d.mkdir(parents=True)
         (d / "summary.json").write_text(json.dumps(s))
+        if specs is not None:
+            (d / "spec.json").write_text(json.dumps(specs[i]))
         (d / "eval.jsonl").write_text(json.dumps({"step": 100, "score_mean": s["final_score"]}) + "\n")
 
 
@@ -64,3 +74,81 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
     assert "qdffdt_preset" not in tex  # underscores escaped
     bad = CliRunner().invoke(app, ["report", str(runs), "--layout", "tabel2"])
     assert bad.exit_code == 2 and "unknown report layout 'tabel2'. Did you mean: table2" in bad.output
+
+
+def test_ablation_tables_read_each_runs_spec(tmp_path):
+    """table3 (fixed vs learned α̂), table8 (add vs cat) and table9 (K × Bellman) group runs by what their
+    spec.json says, list ours first in the paper's row order, then the paper's rows for the same datasets."""
+    runs = tmp_path / "runs"
+    rows, specs = [], []
+    for seed in (0, 1):
+        for label, sp, score in (("qdffdt", spec("qdffdt"), 80.0), ("qdffdt_alpha=0.5", spec("qdffdt", 0.5), 60.0),
+                                 ("qdffdt_alpha=0", spec("qdffdt", 0.0), 40.0), ("dffdt", spec("dffdt"), 1.0)):
+            rows.append(summary("antmaze", "medium-play", label, seed, score + seed, score))
+            specs.append(sp)
+        for label, sp in (("qdffdt", spec("qdffdt", K=20)), ("qdffdt_model.fusion=cat", spec("qdffdt", fusion="cat",
+                                                                                                  K=20))):
+            rows.append(summary("mujoco", "hopper-medium-replay", label, seed, 10.0 + seed, 12.0))
+            specs.append(sp)
+        for label, sp in (("qdffdt_model.context_len=5", spec("qdffdt", K=5, bellman="1step")),
+                          ("qdffdt_model.context_len=10_train.bellman=nstep", spec("qdffdt", K=10))):
+            rows.append(summary("mujoco", "halfcheetah-medium", label, seed, 30.0, 31.0))
+            specs.append(sp)
+    write_tree(runs, rows, specs)
+    out = tmp_path / "tables"
+    for layout in ("table3", "table8", "table9"):
+        res = CliRunner().invoke(app, ["report", str(runs), "--layout", layout, "--out", str(out)])
+        assert res.exit_code == 0, res.output
+    t3 = list(csv.DictReader((out / "table3.csv").open()))
+    ours = [(r["setting"], r["final score"], r["seeds"]) for r in t3 if r["source"] == "ours"
+            and r["dataset"] == "antmaze-m-p"]
+    assert ours == [("QDFFDT(α̂=0)", "40.5 ± 0.5", "2"), ("QDFFDT(α̂=0.5)", "60.5 ± 0.5", "2"),
+                    ("QDFFDT", "80.5 ± 0.5", "2")]  # the paper's row order; dffdt is not part of Table 3
+    paper = [r for r in t3 if r["source"] == "paper, Table 3"]
+    # hopper's default qdffdt runs are QDFFDT's cell there; the cat and K/Bellman runs are not Table 3's
+    assert [(r["dataset"], r["setting"]) for r in t3 if r["dataset"] != "antmaze-m-p"] == [("hopper-m-r", "QDFFDT")]
+    assert len(paper) == 6
+    assert next(r for r in paper if r["setting"] == "QDFFDT(α̂=1)")["final score"] == "95.0 ± 1.6"
+    t8 = list(csv.DictReader((out / "table8.csv").open()))
+    assert [(r["dataset"], r["setting"], r["source"]) for r in t8] == [  # the paper's datasets first
+        ("hopper-m-r", "QDFFDT(add)", "ours"), ("hopper-m-r", "QDFFDT(cat)", "ours"),
+        ("hopper-m-r", "QDFFDT(add)", "paper, Table 8"), ("hopper-m-r", "QDFFDT(cat)", "paper, Table 8"),
+        ("antmaze-m-p", "QDFFDT(add)", "ours")]
+    t9 = list(csv.DictReader((out / "table9.csv").open()))
+    assert [r["setting"] for r in t9 if r["source"] == "ours" and r["dataset"] == "halfcheetah-m"] == [
+        "QDFFDT(K=10 n-step)", "QDFFDT(K=5 1-step)"]
+    assert len([r for r in t9 if r["source"] != "ours"]) == 6  # halfcheetah-m only: Table 10's rows are not ours
+    from qdffdt_bench.report import label_keys
+
+    assert label_keys("qdffdt_alpha=0.5_preset=cpu_train.lambda_bc=0.3", "qdffdt") == {"alpha", "preset",
+                                                                                       "train.lambda_bc"}
+
+
+def test_figure_layouts_average_each_domain_and_draw_bars(tmp_path):
+    """fig4: per domain, the mean over its datasets of each variant at its own settings (runs with --set or
+    --alpha-fixed are left out), missing variants as "—"; fig5 per dataset; each with a PNG."""
+    runs = tmp_path / "runs"
+    rows, specs = [], []
+    for task, base in (("umaze", 10.0), ("medium", 30.0)):
+        for name, bonus in (("dt", 0.0), ("qdffdt", 20.0)):
+            for seed in (0, 1, 2):
+                rows.append(summary("maze2d", task, f"{name}_preset=smoke", seed, base + bonus + seed, 0.0))
+                specs.append(spec(name))
+    rows.append(summary("maze2d", "umaze", "qdffdt_alpha=0.5_preset=smoke", 0, 999.0, 0.0))
+    specs.append(spec("qdffdt", 0.5))
+    for name, score in (("dt", 5.0), ("dt-noact", 7.0), ("ssdt", 9.0)):
+        rows.append(summary("mujoco", "hopper-medium-replay", f"{name}_preset=cpu", 0, score, score))
+        specs.append(spec(name))
+    write_tree(runs, rows, specs)
+    out = tmp_path / "figs"
+    for layout in ("fig4", "fig5"):
+        res = CliRunner().invoke(app, ["report", str(runs), "--layout", layout, "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        assert (out / f"{layout}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    f4 = {(r["group"], r["method"]): r for r in csv.DictReader((out / "fig4.csv").open())}
+    assert f4[("maze2d", "DT")]["score"] == "21.0 ± 0.8" and f4[("maze2d", "DT")]["datasets"] == "2"
+    assert f4[("maze2d", "QDFFDT")]["score"] == "41.0 ± 0.8"  # the α̂ = 0.5 run (999) is not QDFFDT's cell
+    assert f4[("maze2d", "RC-MLP")]["score"] == "—" and ("mujoco", "SSDT") not in f4  # SSDT: not in Fig. 4
+    assert f4[("mujoco", "DT")]["score"] == "5.0 ± 0.0"
+    f5 = [(r["group"], r["method"], r["score"]) for r in csv.DictReader((out / "fig5.csv").open())]
+    assert ("hopper-m-r", "DT (remove actions)", "7.0 ± 0.0") in f5 and ("maze2d-u", "SSDT", "—") in f5
