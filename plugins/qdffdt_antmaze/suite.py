@@ -123,16 +123,36 @@ class FixedGoalAntEnv(gym.Wrapper):
 
 
 class Navigator:
-    """The behaviour policy: grid-planner waypoints followed by the goal-reaching ant, plus action noise."""
+    """The behaviour policy: grid-planner waypoints followed by the goal-reaching ant, plus action noise.
 
-    def __init__(self, maze, actor: AntActor, noise: float, rng: np.random.Generator):
+    The planner's waypoint is the next cell's centre. Aimed at straight from the edge of a cell where the
+    path turns, the ant would cut the wall's corner (and flip over against it); so while the ant is more
+    than ``lane`` m off the line from its cell's centre towards the next cell, it aims ``lookahead`` m
+    along that line instead, and turns the corner from the middle of the corridor."""
+
+    def __init__(self, maze, actor: AntActor, noise: float, rng: np.random.Generator, lane: float = 0.75,
+                 lookahead: float = 1.0):
         self.planner = WaypointController(maze, 0.0, rng)
-        self.actor, self.noise, self.rng = actor, noise, rng
+        self.maze, self.actor, self.noise, self.rng = maze, actor, noise, rng
+        self.lane, self.lookahead = lane, lookahead
+
+    def waypoint(self, xy: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
+        here, goal = self.planner.cell(xy), self.planner.cell(goal_xy)
+        if here == goal:
+            return np.asarray(goal_xy, dtype=np.float64)
+        centre = np.asarray(self.maze.cell_rowcol_to_xy(np.array(here)), np.float64)
+        nxt = np.asarray(self.maze.cell_rowcol_to_xy(np.array(self.planner.planner.next_cell(here, goal))), np.float64)
+        d = (nxt - centre) / np.linalg.norm(nxt - centre)
+        off = xy - centre
+        lateral = off - (off @ d) * d
+        if np.linalg.norm(lateral) > self.lane:
+            return centre + self.lookahead * d
+        return nxt
 
     def __call__(self, state: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
         xy = state[:2]
-        waypoint = self.planner.waypoint(xy, goal_xy)
-        return self.actor.act(features(xy, state[2:15], state[15:29], waypoint), self.noise, self.rng)
+        return self.actor.act(features(xy, state[2:15], state[15:29], self.waypoint(xy, goal_xy)), self.noise,
+                              self.rng)
 
 
 class AntMazeSuite(Suite):
