@@ -338,7 +338,8 @@ def setting_rows(summaries: list[dict], setting, keys: set[str], table: str) -> 
                          "final score": _cell(fm, fs), "best during training": _cell(bm, bs), "seeds": str(len(ss)),
                          "data": "local stand-in" if ss[0]["stand_in"] else "Minari/D4RL"})
         for p in (p for p in paper if p["dataset"] == dataset):
-            rows.append({"dataset": dataset, "domain": domain, "setting": p["method"], "source": f"paper, Table {table}",
+            rows.append({"dataset": dataset, "domain": domain, "setting": p["method"],
+                         "source": f"paper, Table {table}",
                          "final score": _cell(p["mean"], p["std"]), "best during training": "—", "seeds": "5",
                          "data": "D4RL"})
     return rows

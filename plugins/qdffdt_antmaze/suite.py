@@ -24,7 +24,6 @@
 
 from __future__ import annotations
 
-import copy
 import json
 from pathlib import Path
 from typing import Literal
@@ -36,13 +35,14 @@ from pydantic import BaseModel, ConfigDict, Field
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
-from qdffdt_bench.resources import resource, spec_path
-from qdffdt_bench.suite import Suite
-from qdffdt_maze.planner import WaypointController
+from qdffdt_bench.resources import resource
+from qdffdt_maze.base import GridMazeSuite
+from qdffdt_maze.planner import WaypointController, cell_centre
 
 from .ant import AntActor, features, is_flipped
 
 Cell = tuple[int, int]
+MAZE_SCALING = 4.0  # gymnasium-robotics' AntMaze cell size (maze_size_scaling), m
 
 
 class AntMazeOptions(BaseModel):
@@ -155,41 +155,22 @@ class Navigator:
                               self.rng)
 
 
-class AntMazeSuite(Suite):
+class AntMazeSuite(GridMazeSuite):
     name = "antmaze"
     options_model = AntMazeOptions
 
-    def __init__(self) -> None:
-        import gymnasium_robotics
-
-        self.spec_path = spec_path("antmaze")
-        gym.register_envs(gymnasium_robotics)
-        self._goal_xy: dict[tuple, np.ndarray] = {}
-        self._behavior: dict[tuple, dict] = {}
-
     # -------------------------------------------------------------------- checks
+    def spec_cells(self, o: AntMazeOptions):
+        return (("start_cell", [o.start_cell]), ("goal_cell", [o.goal_cell]), ("play_cells", o.play_cells))
+
     def check(self, spec) -> list[str]:
+        errors = super().check(spec)
         o = self.options(spec)
-        if o.env_id not in gym.registry:
-            return [f"options.env_id: {o.env_id!r} is not a registered gymnasium env"]
-        m = self.base_map(o.env_id)
-        errors = []
-        named = (("start_cell", [o.start_cell]), ("goal_cell", [o.goal_cell]), ("play_cells", o.play_cells))
-        for field, cells in named:
-            for r, c in cells:
-                if not (0 <= r < len(m) and 0 <= c < len(m[0])):
-                    errors.append(f"options.{field}: {[r, c]} is outside the {len(m)}×{len(m[0])} maze of {o.env_id}")
-                elif m[r][c] == 1:
-                    errors.append(f"options.{field}: {[r, c]} is a wall of {o.env_id}")
         if o.data_mode == "play" and len(o.play_cells) < 2:
             errors.append(f"options.play_cells: data_mode 'play' needs at least 2 cells, got {len(o.play_cells)}")
         return errors
 
     # -------------------------------------------------------------------- environments
-    @staticmethod
-    def base_map(env_id: str) -> list[list]:
-        return [[0 if c != 1 else 1 for c in row] for row in copy.deepcopy(gym.spec(env_id).kwargs["maze_map"])]
-
     def eval_map(self, o: AntMazeOptions) -> list[list]:
         m = self.base_map(o.env_id)
         m[o.start_cell[0]][o.start_cell[1]] = "r"
@@ -209,13 +190,9 @@ class AntMazeSuite(Suite):
                         max_episode_steps=episode_steps or o.episode_steps)
 
     def goal_xy(self, spec) -> np.ndarray:
+        """Centre of the evaluation goal cell (AntMaze cells are 4 m wide)."""
         o = self.options(spec)
-        key = (o.env_id, o.goal_cell)
-        if key not in self._goal_xy:
-            env = self.data_env(spec)
-            self._goal_xy[key] = np.asarray(env.unwrapped.maze.cell_rowcol_to_xy(np.array(o.goal_cell)), np.float64)
-            env.close()
-        return self._goal_xy[key]
+        return cell_centre(self.base_map(o.env_id), o.goal_cell, MAZE_SCALING)
 
     def make_env(self, spec, render_mode=None) -> gym.Env:
         return FixedGoalAntEnv(self.raw_eval_env(spec, render_mode), self.goal_xy(spec), self.options(spec).goal_radius)
@@ -332,7 +309,7 @@ class AntMazeSuite(Suite):
                 if inside and not was_inside:  # an arrival (``fixed`` keeps its goal: the ant stays there)
                     reached += 1
                     goal = picker.next_goal(obs["achieved_goal"], goal)
-                    inside = inside and self.options(spec).data_mode == "fixed"
+                    inside = inside and o.data_mode == "fixed"
                 buf.append(dict(obs, desired_goal=goal.copy()))
                 if is_flipped(obs["observation"]):  # a helpless ant: end the episode (timeout), start anew
                     flips += 1
@@ -360,7 +337,8 @@ class AntMazeSuite(Suite):
             description=f"qdffdt-bench local stand-in for D4RL antmaze-{spec.task}: {o.data_mode} goals, rewards "
                         "relabelled for the fixed evaluation goal",
             provenance={"stand_in": True, "stand_in_for": f"antmaze-{spec.task}-v2",
-                        "behavior_policy": o.policy_file, "planner": "qdffdt_maze.planner:WaypointController",
+                        "behavior_policy": o.policy_file,
+                        "planner": "qdffdt_antmaze.suite:Navigator (grid BFS waypoints, corridor rule)",
                         "action_noise": o.action_noise, "data_mode": o.data_mode,
                         "play_cells": [list(c) for c in o.play_cells], "start_cell": list(o.start_cell),
                         "goal_cell": list(o.goal_cell), "gate_rate": gate, "seed": seed, "steps": steps, **stats},

@@ -14,6 +14,29 @@ from functools import cache
 import numpy as np
 
 
+def cell_centre(maze_map: list[list], cell: tuple[int, int], scaling: float) -> np.ndarray:
+    """Centre of grid cell (row, col) in gymnasium-robotics' maze frame, without building the env:
+    ((c + ½)·s − W·s/2, H·s/2 − (r + ½)·s) for an H × W map with cells of side s (``maze_size_scaling``:
+    1 for PointMaze, 4 for AntMaze)."""
+    height, width = len(maze_map), len(maze_map[0])
+    r, c = cell
+    return np.array([(c + 0.5) * scaling - width * scaling / 2, height * scaling / 2 - (r + 0.5) * scaling])
+
+
+def cell_errors(env_id: str, maze_map: list[list], named: tuple[tuple[str, list], ...]) -> list[str]:
+    """One message per spec cell that is outside the map or a wall, naming the option and the cell:
+    ``named`` = ((option name, [(row, col), ...]), ...)."""
+    errors = []
+    for field, cells in named:
+        for r, c in cells:
+            if not (0 <= r < len(maze_map) and 0 <= c < len(maze_map[0])):
+                errors.append(f"options.{field}: {[r, c]} is outside the {len(maze_map)}×{len(maze_map[0])} maze "
+                              f"of {env_id}")
+            elif maze_map[r][c] == 1:
+                errors.append(f"options.{field}: {[r, c]} is a wall of {env_id}")
+    return errors
+
+
 class GridPlanner:
     def __init__(self, maze_map: list[list]):
         self.free = np.array([[c != 1 for c in row] for row in maze_map], dtype=bool)

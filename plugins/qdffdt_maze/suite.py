@@ -16,7 +16,6 @@
 
 from __future__ import annotations
 
-import copy
 from typing import Literal
 
 import gymnasium as gym
@@ -25,11 +24,10 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.resources import spec_path
 from qdffdt_bench.scores import normalized_score
-from qdffdt_bench.suite import Suite
 
-from .planner import WaypointController
+from .base import GridMazeSuite
+from .planner import WaypointController, cell_centre
 
 
 class MazeOptions(BaseModel):
@@ -87,35 +85,14 @@ class FixedGoalEnv(gym.Wrapper):
         return obs["observation"].astype(np.float32), r, term, trunc, info
 
 
-class Maze2DSuite(Suite):
+class Maze2DSuite(GridMazeSuite):
     name = "maze2d"
     options_model = MazeOptions
 
-    def __init__(self) -> None:
-        import gymnasium_robotics
-
-        self.spec_path = spec_path("maze2d")
-        gym.register_envs(gymnasium_robotics)
-        self._behavior: dict[tuple, dict] = {}
-        self._goal_xy: dict[tuple, np.ndarray] = {}
-
-    def check(self, spec) -> list[str]:
-        o = self.options(spec)
-        if o.env_id not in gym.registry:
-            return [f"options.env_id: {o.env_id!r} is not a registered gymnasium env"]
-        m = self.base_map(o.env_id)
-        r, c = o.goal_cell
-        if not (0 <= r < len(m) and 0 <= c < len(m[0])):
-            return [f"options.goal_cell: {list(o.goal_cell)} is outside the {len(m)}×{len(m[0])} maze of {o.env_id}"]
-        if m[r][c] == 1:
-            return [f"options.goal_cell: {list(o.goal_cell)} is a wall of {o.env_id}"]
-        return []
+    def spec_cells(self, o: MazeOptions):
+        return (("goal_cell", [o.goal_cell]),)
 
     # -------------------------------------------------------------------- environments
-    @staticmethod
-    def base_map(env_id: str) -> list[list]:
-        return copy.deepcopy(gym.spec(env_id).kwargs["maze_map"])
-
     def eval_map(self, o: MazeOptions) -> list[list]:
         m = self.base_map(o.env_id)
         r, c = o.goal_cell
@@ -130,14 +107,9 @@ class Maze2DSuite(Suite):
                         max_episode_steps=spec.eval.horizon, render_mode=render_mode)
 
     def goal_xy(self, spec) -> np.ndarray:
-        """Centre of the evaluation goal cell (cached: building a maze model costs ~80 ms)."""
+        """Centre of the evaluation goal cell (PointMaze cells are 1 × 1)."""
         o = self.options(spec)
-        key = (o.env_id, o.goal_cell)
-        if key not in self._goal_xy:
-            env = self.raw_eval_env(spec)
-            self._goal_xy[key] = np.asarray(env.unwrapped.maze.cell_rowcol_to_xy(np.array(o.goal_cell)), np.float64)
-            env.close()
-        return self._goal_xy[key]
+        return cell_centre(self.base_map(o.env_id), o.goal_cell, 1.0)
 
     def make_env(self, spec, render_mode=None) -> gym.Env:
         return FixedGoalEnv(self.raw_eval_env(spec, render_mode), self.goal_xy(spec), self.options(spec).goal_radius)

@@ -134,3 +134,18 @@ def test_a_goal_inside_a_wall_is_caught_without_running(tmp_path):
     assert res.exit_code == 2 and "options.goal_cell: [0, 0] is a wall of PointMaze_UMaze-v3" in res.output
     assert [line for line in res.output.splitlines() if line.startswith("error:")] == res.output.strip().splitlines()
     assert CliRunner().invoke(app, ["spec", "validate", str(REPO / "specs" / "maze2d.toml")]).exit_code == 0
+
+
+@pytest.mark.parametrize("env_id", ["PointMaze_UMaze-v3", "PointMaze_Large-v3", "AntMaze_Medium-v4"])
+def test_cell_centres_match_the_envs_own_maze(env_id):
+    """planner.cell_centre (no env built) is gymnasium-robotics' Maze.cell_rowcol_to_xy for every free cell."""
+    import gymnasium as gym
+
+    from qdffdt_maze.planner import cell_centre
+
+    env = gym.make(env_id)
+    maze = env.unwrapped.maze
+    for cell in GridPlanner(maze.maze_map).cells:
+        assert np.allclose(cell_centre(maze.maze_map, cell, maze.maze_size_scaling),
+                           maze.cell_rowcol_to_xy(np.array(cell)))
+    env.close()
