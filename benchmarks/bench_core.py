@@ -135,6 +135,17 @@ def main() -> None:
 
             ms = statistics.median(timed(infer, 5) for _ in range(a.rounds))
             print(f"| {E} | {m} | {ms:.1f} | {ms / E:.2f} |")
+    # the policy forward alone, reading one position (what act does) against the full forward then indexing
+    E, m = 10, 50
+    obs, rtg = torch.randn(E * m, a.K, a.state), torch.randn(E * m, a.K)
+    ts, al, pos = torch.randint(0, 1000, (E * m, a.K)), torch.rand(E * m, a.K), torch.full((E * m,), a.K - 1)
+    ln.policy.eval()
+    with torch.no_grad():
+        t_full = statistics.median(timed(lambda: ln.policy(obs, rtg, ts, al)[torch.arange(E * m), pos], 3)
+                                   for _ in range(a.rounds))
+        t_read = statistics.median(timed(lambda: ln.policy(obs, rtg, ts, al, read=pos), 3) for _ in range(a.rounds))
+    print(f"policy forward at E = {E}, m = {m}: full {t_full:.1f} ms, reading the last position {t_read:.1f} ms "
+          f"(ratio {t_read / t_full:.2f})")
 
     # 4. bf16 numerics -----------------------------------------------------------------------------------
     f32, b16 = learners[("qdffdt", "fp32")], learners[("qdffdt", "bf16")]

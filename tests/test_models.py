@@ -85,6 +85,22 @@ def test_one_pass_equals_k_prefix_passes():
         assert torch.allclose(full[:, m], prefix, atol=1e-6)
 
 
+@pytest.mark.parametrize("kw", [{}, {"use_local": False}, {"use_global": False}, {"fusion": "cat"},
+                                {"use_local": False, "action_tokens": True}, {"discrete": True}])
+def test_reading_one_position_equals_the_full_forward(kw):
+    """Inference's ``read=``: the last layer, local branch and fusion at one position per row give the full
+    forward's output there (within fp32 rounding: the matmuls run at other shapes), for every variant."""
+    p = make_policy(**kw)
+    obs, rtg, ts, alpha = inputs(seed=3)
+    act = torch.randn(B, K, ACT) if not kw.get("discrete") else torch.randint(0, ACT, (B, K))
+    actions = act if kw.get("action_tokens") else None
+    full = p(obs, rtg, ts, alpha, actions)
+    for read in (torch.tensor([0, 1, 3]), torch.tensor([3, 3, 2]), torch.zeros(B, dtype=torch.long)):
+        one = p(obs, rtg, ts, alpha, actions, read=read)
+        assert one.shape == (B, ACT)
+        assert torch.allclose(one, full[torch.arange(B), read], atol=1e-6, rtol=1e-5)
+
+
 def test_continuous_head_respects_action_bounds():
     torch.manual_seed(0)
     p = Policy(VectorEncoder((OBS,), 8), 2, False, use_global=False, use_local=True, action_tokens=False,

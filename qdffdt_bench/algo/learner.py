@@ -241,10 +241,11 @@ class QDFFDT:
         def rows(x):  # (E, ...) → (E·M, ...), candidate-major within each environment
             return x.repeat_interleave(M, 0)
 
+        # read=: the policy computes only the position read (length − 1), not all K
         out = self.policy(rows(obs), rtg.reshape(E * M, K), rows(timestep), rows(alpha),
-                          rows(actions) if self.spec.variant.action_tokens else None)
+                          rows(actions) if self.spec.variant.action_tokens else None, read=rows(length - 1))
         self.policy.train(was_training)
-        out = out[torch.arange(E * M, device=out.device), rows(length - 1)].float()
+        out = out.float()
         if not self.discrete:
             cand = out
         elif sample:

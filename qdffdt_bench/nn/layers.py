@@ -42,6 +42,19 @@ class Block(nn.Module):
         x = x + self.drop(self.proj(att.transpose(1, 2).reshape(B, T, D)))
         return x + self.drop(self.ff(self.ln2(x)))
 
+    def forward_at(self, x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        """The block's output at one position per row, (B, D): ``forward(x)[b, pos[b]]`` without computing the
+        other positions' attention output and feed-forward (keys and values still come from every position up
+        to ``pos``: the causal mask as a boolean one). Inference only (no dropout)."""
+        B, T, D = x.shape
+        rows = torch.arange(B, device=x.device)
+        q, k, v = self.qkv(self.ln1(x)).view(B, T, 3, self.n_heads, D // self.n_heads).permute(2, 0, 3, 1, 4)
+        q = q[rows, :, pos].unsqueeze(2)  # (B, H, 1, hd)
+        visible = (torch.arange(T, device=x.device) <= pos[:, None])[:, None, None, :]  # (B, 1, 1, T)
+        att = F.scaled_dot_product_attention(q, k, v, attn_mask=visible)
+        h = x[rows, pos] + self.proj(att.reshape(B, D))
+        return h + self.ff(self.ln2(h))
+
 
 class CausalTransformer(nn.Module):
     def __init__(self, dim: int, n_layers: int, n_heads: int, dropout: float, activation: str):
@@ -54,6 +67,14 @@ class CausalTransformer(nn.Module):
         for blk in self.blocks:
             x = blk(x)
         return x
+
+    def forward_at(self, x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        """``forward(x)[b, pos[b]]``, (B, D): every layer but the last at every position (the last one reads
+        them all), the last layer at ``pos`` only — what inference reads, for about (n_layers − 1)/n_layers
+        of the work."""
+        for blk in self.blocks[:-1]:
+            x = blk(x)
+        return self.blocks[-1].forward_at(x, pos)
 
 
 def fuse_add(h_loc: torch.Tensor, h_glo: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:

@@ -70,10 +70,12 @@ class Policy(nn.Module):
             self.register_buffer("act_scale", (high - low) / 2)
             self.register_buffer("act_bias", (high + low) / 2)
 
-    def features(self, obs, rtg, timestep, alpha, actions=None) -> torch.Tensor:
-        """Fused per-position features h_i, (B, K, d)."""
+    def features(self, obs, rtg, timestep, alpha, actions=None, read=None) -> torch.Tensor:
+        """Fused per-position features h_i, (B, K, d); with ``read`` (B,) positions, only h_read, (B, d) (what
+        inference reads: the last transformer layer, the local branch and the fusion run there alone)."""
         f = self.encoder(obs)  # (B, K, F)
         B, K = rtg.shape
+        rows = torch.arange(B, device=rtg.device)
         h_glo = h_loc = None
         if self.use_global:
             t = self.time_emb(timestep.clamp(0, self.max_timestep))
@@ -85,8 +87,13 @@ class Policy(nn.Module):
                 toks.append(self.action_emb(actions) + t)
             n = len(toks)
             x = torch.stack(toks, dim=2).reshape(B, n * K, -1)  # R̂_0, s_0, (a_0), R̂_1, ...
-            x = self.transformer(self.emb_drop(self.emb_ln(x)))
-            h_glo = self.ln_glo(x[:, 1::n])  # read at each state token
+            x = self.emb_drop(self.emb_ln(x))
+            if read is None:
+                h_glo = self.ln_glo(self.transformer(x)[:, 1::n])  # read at each state token
+            else:
+                h_glo = self.ln_glo(self.transformer.forward_at(x, n * read + 1))
+        if read is not None:
+            rtg, f, alpha = rtg[rows, read], f[rows, read], alpha[rows, read]
         if self.use_local:
             h_loc = self.ln_loc(self.local(torch.cat([rtg.unsqueeze(-1), f], dim=-1)))
         if h_glo is None:
@@ -95,9 +102,9 @@ class Policy(nn.Module):
             return h_glo
         return self.cat(h_loc, h_glo, alpha) if self.cat is not None else fuse_add(h_loc, h_glo, alpha)
 
-    def forward(self, obs, rtg, timestep, alpha, actions=None) -> torch.Tensor:
-        """Actions in the env's bounds (continuous) or logits (discrete), (B, K, A)."""
-        out = self.head(self.features(obs, rtg, timestep, alpha, actions))
+    def forward(self, obs, rtg, timestep, alpha, actions=None, read=None) -> torch.Tensor:
+        """Actions in the env's bounds (continuous) or logits (discrete), (B, K, A); at ``read`` only, (B, A)."""
+        out = self.head(self.features(obs, rtg, timestep, alpha, actions, read))
         if self.discrete:
             return out
         return torch.tanh(out) * self.act_scale + self.act_bias
