@@ -272,7 +272,8 @@ def spec_show(
 def report(
     root: Path = typer.Argument(Path("runs"), help="A directory of runs."),
     layout: str | None = typer.Option(None, help="A paper layout: table2, table3, table8, table9 (ours beside the "
-                                      "paper's numbers), fig4, fig5 (a table and a PNG figure)."),
+                                      "paper's numbers), fig4, fig5 (a table and a PNG), fig7 (per run with a learned "
+                                      "α̂: statistics and a PNG each)."),
     out: Path | None = typer.Option(None, help="Where the layout's files go; default: ROOT."),
 ) -> None:
     """Mean ± std over seeds as Markdown (report.md) and CSV (report.csv), plus learning-curve plots; with

@@ -146,3 +146,21 @@ def test_report_draws_loss_curves(trained):
     res = CliRunner().invoke(app, ["report", str(out)])
     assert res.exit_code == 0, res.output
     assert (out / "losses_toy_stitch.png").stat().st_size > 1000 and "losses_toy_stitch.png" in res.output
+
+
+def test_fig7_view_of_a_trained_run(trained):
+    """report --layout fig7: per run with a learned α̂, α̂ against the RTG around fixed states (a PNG) and
+    its statistics; α̂'s mean over the dataset's states is the one the run's summary recorded."""
+    out, summaries = trained
+    res = CliRunner().invoke(app, ["report", str(out), "--layout", "fig7", "--out", str(out / "fig7")])
+    assert res.exit_code == 0, res.output
+    import csv
+
+    rows = list(csv.DictReader((out / "fig7" / "fig7.csv").open()))
+    assert len(rows) == 1 and rows[0]["suite"] == "toy" and rows[0]["seed"] == "0"
+    assert abs(float(rows[0]["α̂ mean"]) - summaries[0]["alpha_hat"]["mean"]) < 1e-3
+    for key in ("Spearman(α̂, RTG std)", "Spearman(α̂, R̂ − V)"):
+        value = float(rows[0][key])
+        # a rank correlation, or NaN when α̂ is one value over the anchors (then its std is 0)
+        assert -1.0 <= value <= 1.0 or (value != value and float(rows[0]["α̂ std"]) == 0)
+    assert (out / "fig7" / rows[0]["figure"]).read_bytes()[:4] == b"\x89PNG"

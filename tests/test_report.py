@@ -152,3 +152,14 @@ def test_figure_layouts_average_each_domain_and_draw_bars(tmp_path):
     assert f4[("mujoco", "DT")]["score"] == "5.0 ± 0.0"
     f5 = [(r["group"], r["method"], r["score"]) for r in csv.DictReader((out / "fig5.csv").open())]
     assert ("hopper-m-r", "DT (remove actions)", "7.0 ± 0.0") in f5 and ("maze2d-u", "SSDT", "—") in f5
+
+
+def test_spearman_rank_correlation():
+    import math
+
+    from qdffdt_bench.report import spearman
+
+    assert spearman([1, 2, 3, 4], [10, 20, 30, 45]) == 1.0 and spearman([1, 2, 3], [3, 2, 1]) == -1.0
+    assert spearman([1, 1, 2, 3], [5, 5, 6, 7]) == 1.0  # ties share their rank
+    assert abs(spearman([1, 2, 3, 4, 5], [2, 1, 4, 3, 5]) - 0.8) < 1e-12  # 1 − 6·Σd²/(n(n²−1)) = 1 − 6·4/120
+    assert math.isnan(spearman([1, 1, 1], [1, 2, 3]))
