@@ -184,10 +184,11 @@ class AntMazeSuite(GridMazeSuite):
         return gym.make(o.env_id, maze_map=self.eval_map(o), continuing_task=True, reset_target=True,
                         max_episode_steps=spec.eval.horizon, render_mode=render_mode)
 
-    def data_env(self, spec, episode_steps: int | None = None) -> gym.Env:
+    def data_env(self, spec) -> gym.Env:
+        """The collector's env: the plain maze; the collector picks starts and goals itself."""
         o = self.options(spec)
         return gym.make(o.env_id, maze_map=self.base_map(o.env_id), continuing_task=True, reset_target=True,
-                        max_episode_steps=episode_steps or o.episode_steps)
+                        max_episode_steps=o.episode_steps)
 
     def goal_xy(self, spec) -> np.ndarray:
         """Centre of the evaluation goal cell (AntMaze cells are 4 m wide)."""
