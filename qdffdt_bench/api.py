@@ -71,12 +71,14 @@ def resolve(suite, task: str, variant: str = "qdffdt", preset: str = "paper", ov
     return spec, runs.run_label(variant, extra)
 
 
-def build_learner(spec, dataset, flat: FlatData, registry: Registry, device: str, action_space) -> QDFFDT:
+def build_learner(spec, suite, dataset, flat: FlatData, registry: Registry, device: str, action_space) -> QDFFDT:
     low = high = None
     if not dataset.discrete:  # the tanh head is scaled to the env's action bounds
         low, high = action_space.low, action_space.high
+    exact_q = suite.exact_q(spec) if spec.train.q_source == "exact" else None
     return QDFFDT(spec, flat.obs_shape, dataset.action_dim, dataset.discrete,
-                  registry.encoders.get(spec.model.encoder), device, action_low=low, action_high=high)
+                  registry.encoders.get(spec.model.encoder), device, action_low=low, action_high=high,
+                  exact_q=exact_q)
 
 
 def data_score(spec, suite, dataset) -> tuple[float | None, float | None]:
@@ -124,9 +126,9 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
     normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
     flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
                     fit_normalizer=True)
-    learner = build_learner(spec, ds, flat, registry, device, spaces[1])
-    trainer = Trainer(spec, suite, learner, WindowSampler(flat, spec.model.context_len), normalizer, run, seed,
-                      progress, console, loggers)
+    learner = build_learner(spec, suite, ds, flat, registry, device, spaces[1])
+    sampler = WindowSampler(flat, spec.model.context_len, spec.train.window_start)
+    trainer = Trainer(spec, suite, learner, sampler, normalizer, run, seed, progress, console, loggers)
     resumed = trainer.resume()
     commit = runs.git_commit()
     run.begin(spec, provenance={

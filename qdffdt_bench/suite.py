@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel
 
-from .errors import DatasetError
+from .errors import BenchError, DatasetError
 from .specs import TaskSpec, load_suite_file, nest, resolve_spec
 
 
@@ -107,6 +107,13 @@ class Suite:
         ``info["success"]`` at evaluation (the data's own success rate is reported beside results).
         None = unknown: the data score is then not reported."""
         return None
+
+    def exact_q(self, spec: TaskSpec) -> Callable[[Any], Any]:
+        """For ``train.q_source = "exact"``: Q*(s, ·) of a discrete-action task the suite can solve exactly,
+        as a function of normalised observation tensors (..., *obs_shape) → (..., n_actions). The policy
+        loss divides Q by mean|Q|, so its units do not matter."""
+        raise BenchError(f"suite '{self.name}' has no exact Q (train.q_source = 'exact' is for suites that "
+                         "compute Q* themselves, e.g. the toy)")
 
     def behavior_score(self, spec: TaskSpec) -> dict[str, float] | None:
         """Scores of the behaviour policy itself on the evaluation env (same score rule as the agent),

@@ -25,6 +25,19 @@ for s, n in (("B", "C"), ("C", "D"), ("I", "J"), ("J", "D")):
 TERMINAL = {"E", "K"}
 
 
+def q_star(reward_cd: float, reward_de: float, reward_dk: float, gamma: float = 1.0) -> np.ndarray:
+    """Q*(s, a) by dynamic programming, (len(STATES), 2) indexed [S[s], a]: Q*(s, a) = r(s, a) +
+    γ·max_a' Q*(s', a'), 0 past E and K. With the default rewards and γ = 1 these are the paper's §2
+    values: Q(D, up) = 10, Q(D, down) = 1, Q(C, ·) = 10 + max_a Q(D, a) = 20."""
+    rewards = {("C", "D"): reward_cd, ("D", "E"): reward_de, ("D", "K"): reward_dk}
+    q = np.zeros((len(STATES), 2))
+    for _ in range(len(STATES)):  # the longest path has 4 steps: this many sweeps is exact
+        for (s, a), nxt in NEXT.items():
+            future = 0.0 if nxt in TERMINAL else q[S[nxt]].max()
+            q[S[s], a] = rewards.get((s, nxt), 0.0) + gamma * future
+    return q
+
+
 def one_hot(state: str) -> np.ndarray:
     v = np.zeros(len(STATES), dtype=np.float32)
     v[S[state]] = 1.0

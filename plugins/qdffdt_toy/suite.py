@@ -6,14 +6,16 @@ from typing import Literal
 
 import gymnasium as gym
 import numpy as np
+import torch
 from pydantic import BaseModel, ConfigDict, Field
 
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_bench.errors import BenchError
 from qdffdt_bench.resources import spec_path
 from qdffdt_bench.suite import Suite
 
-from .env import DOWN, NEXT, UP, StitchToyEnv
+from .env import DOWN, NEXT, UP, StitchToyEnv, q_star
 
 ENV_ID = "qdffdt_toy/StitchToy-v0"
 
@@ -30,6 +32,13 @@ class ToyOptions(BaseModel):
     """Copies of each of the two dataset trajectories (A-B-C-D-K and A-I-J-D-E)."""
     observation: Literal["onehot", "image"]
     """One-hot state vectors, or 4×84×84 frames for the CNN encoder."""
+    labels: Literal["uniform", "fixed"] = "uniform"
+    """The recorded action on the either-way arrows (B→C, C→D, I→J, J→D): drawn uniformly, or fixed as
+    :data:`FIXED_LABELS` (the arrows into D as the paper's DP example names them, C→D = down ("↘");
+    J→D = up, B→C = up, I→J = down by the branch each lies on: our reading of Fig. 2)."""
+
+
+FIXED_LABELS = {"B": UP, "C": DOWN, "I": DOWN, "J": UP}
 
 
 def _register_env() -> None:
@@ -39,7 +48,8 @@ def _register_env() -> None:
 
 def dataset_trajectories(opts: ToyOptions, rng: np.random.Generator) -> list[Trajectory]:
     """``copies`` × A-B-C-D-K (return cd + dk) and × A-I-J-D-E (return de). Where either action
-    leads to the same state (B, C, I, J) the recorded action is drawn uniformly."""
+    leads to the same state (B, C, I, J) the recorded action is drawn uniformly (``labels = "uniform"``)
+    or is :data:`FIXED_LABELS`' (``"fixed"``)."""
     env = StitchToyEnv(opts.reward_cd, opts.reward_de, opts.reward_dk, opts.observation)
     trajs = []
     for path in ["ABCDK", "AIJDE"] * opts.copies:
@@ -47,7 +57,7 @@ def dataset_trajectories(opts: ToyOptions, rng: np.random.Generator) -> list[Tra
         obs = [env.reset()[0]]
         for s, nxt in zip(path[:-1], path[1:], strict=True):
             choices = [a for a in (UP, DOWN) if NEXT[(s, a)] == nxt]
-            a = int(rng.choice(choices))
+            a = FIXED_LABELS[s] if opts.labels == "fixed" and len(choices) == 2 else int(rng.choice(choices))
             o, r, *_ = env.step(a)
             obs.append(o)
             acts.append(a)
@@ -68,6 +78,20 @@ class ToySuite(Suite):
         o = self.options(spec)
         return StitchToyEnv(o.reward_cd, o.reward_de, o.reward_dk, o.observation, render_mode=render_mode)
 
+    def exact_q(self, spec):
+        """Q* by dynamic programming (:func:`q_star`, γ = train.gamma) read from one-hot observations: the
+        paper's QT rows of Table 1 "directly assign action values" this way."""
+        o = self.options(spec)
+        if o.observation != "onehot" or spec.data.obs_normalizer != "identity":
+            raise BenchError(f"{self.spec_path}: tasks.{spec.task}: train.q_source = 'exact' reads states from "
+                             "one-hot observations (options.observation = 'onehot', data.obs_normalizer = 'identity')")
+        table = torch.as_tensor(q_star(o.reward_cd, o.reward_de, o.reward_dk, spec.train.gamma), dtype=torch.float32)
+
+        def q(obs: torch.Tensor) -> torch.Tensor:
+            return obs.float() @ table.to(obs.device)
+
+        return q
+
     def episode_successes(self, spec, dataset) -> np.ndarray:
         """A-B-C-D-E, read from the actions: up at A (to B) and up at D (to E), in a 4-step episode."""
         return np.array([len(t) == 4 and t.actions[0] == UP and t.actions[3] == UP for t in dataset.trajectories])
@@ -84,7 +108,7 @@ class ToySuite(Suite):
             description="Stitching toy of QDFFDT §2: only A-B-C-D-K and A-I-J-D-E; A-B-C-D-E is never in the data.",
             provenance={"stand_in": True, "generator": "qdffdt_toy.suite:dataset_trajectories",
                         "behavior_policy": "the two fixed trajectories of Fig. 2", "seed": seed,
-                        "copies": o.copies, "rewards": [o.reward_cd, o.reward_de, o.reward_dk],
+                        "copies": o.copies, "rewards": [o.reward_cd, o.reward_de, o.reward_dk], "labels": o.labels,
                         "observation": o.observation},
             seed=seed, eval_env=env,
         )

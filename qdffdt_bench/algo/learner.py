@@ -16,7 +16,8 @@ Choices the paper leaves open, and deviations (also in docs/method.md):
 - discrete actions: Q(s, ·) heads; the Q term is E_{a∼softmax π}[min_i Q_i(s, a)], the bootstrap is
   E_{a∼softmax π'}[min_i Q'_i(s', a)]; no conservatism term is added (none in the paper);
 - optimiser: AdamW with the spec's weight decay (0 = Adam, as Table 4), linear warm-up, then
-  constant or cosine decay to lr_floor·lr at lr_decay_steps (0 = train.steps).
+  constant or cosine decay to lr_floor·lr at lr_decay_steps (0 = train.steps);
+- ``train.q_source = "exact"`` (a toy option, Table 1's QT rows): the suite's Q* replaces the critics.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import torch
 import torch.nn.functional as F
 
 from ..data.trajectories import Batch, StateBatch
+from ..errors import BenchError
 from ..nn.policy import Policy
 from ..nn.value import AlphaNetwork, TwinCritic, VNetwork
 from . import losses
@@ -63,7 +65,10 @@ def frozen(module: torch.nn.Module):
 
 class QDFFDT:
     def __init__(self, spec, obs_shape, action_dim: int, discrete: bool, encoder_factory, device="cpu",
-                 action_low=None, action_high=None):
+                 action_low=None, action_high=None, exact_q=None):
+        """``exact_q``: for ``train.q_source = "exact"``, the suite's Q*(s, ·) (a function of normalised
+        observations (..., *obs_shape) → (..., A)); it replaces the twin critics, which are then neither
+        built nor trained (discrete actions only)."""
         self.spec, self.device, self.discrete, self.action_dim = spec, torch.device(device), discrete, action_dim
         # what a checkpoint needs besides the spec to rebuild this learner (see load())
         self.init_args = {"obs_shape": list(obs_shape), "action_dim": action_dim, "discrete": discrete,
@@ -88,7 +93,13 @@ class QDFFDT:
             self.policy_opt, _lr_lambda(tr.warmup_steps, tr.lr_decay_steps or tr.steps, tr.lr_schedule, tr.lr_floor))
         self.modules = {"policy": self.policy}
         self.optims = {"policy_opt": self.policy_opt, "policy_sched": self.policy_sched}
-        if v.q_learning:  # VARIANT: Q-augmented variants (qdffdt, qrc-*)
+        self.exact = v.q_learning and tr.q_source == "exact"
+        if self.exact:  # Table 1's QT rows: Q assigned by dynamic programming, no value learning
+            if not discrete or exact_q is None:
+                raise BenchError(f"train.q_source = 'exact' needs a discrete-action suite that defines exact_q "
+                                 f"(suite '{spec.suite}' {'does not' if discrete else 'has continuous actions'})")
+            self.critic = self.critic_target = ExactCritic(exact_q)
+        elif v.q_learning:  # VARIANT: Q-augmented variants (qdffdt, qrc-*)
             self.critic = TwinCritic(enc, action_dim, discrete, m.critic_hidden, m.critic_layers).to(self.device)
             self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
             self.policy_target = copy.deepcopy(self.policy).requires_grad_(False).eval()
@@ -179,7 +190,7 @@ class QDFFDT:
         mask = b.step_mask[:, cur]
         alpha = self.alpha_hat(b.obs)  # (B, K+1), frozen
         metrics: dict[str, float] = {}
-        if v.q_learning:
+        if v.q_learning and not self.exact:
             y = self.q_targets(b, alpha)
             with self.autocast():
                 q1, q2 = self.critic(b.obs[:, cur], None if self.discrete else b.act[:, cur])
@@ -203,7 +214,7 @@ class QDFFDT:
         metrics.update(bc_loss=bc.item(), policy_loss=p_loss.item(), lr=self.policy_sched.get_last_lr()[0])
         if q_term is not None:
             metrics["q_term"] = q_term.item()
-        if v.q_learning:
+        if v.q_learning and not self.exact:
             self.polyak()
         return metrics
 
@@ -270,7 +281,6 @@ class QDFFDT:
     def load(cls, run_dir, registry=None, device: str = "cpu") -> tuple[QDFFDT, dict]:
         """The learner of a run directory's latest checkpoint, and that checkpoint (which also holds the
         normaliser's state). ``registry`` resolves the spec's encoder (default: every installed plugin)."""
-        from ..errors import BenchError
         from ..registry import default_registry
         from ..runs import RunDir
 
@@ -281,10 +291,25 @@ class QDFFDT:
                              "qdffdt-bench's load API)")
         encoder = (registry or default_registry()).encoders.get(spec.model.encoder)
         init = ck["learner_init"]
+        exact_q = None
+        if spec.train.q_source == "exact":
+            exact_q = (registry or default_registry()).suite(spec.suite).exact_q(spec)
         learner = cls(spec, tuple(init["obs_shape"]), init["action_dim"], init["discrete"], encoder, device,
-                      action_low=init["action_low"], action_high=init["action_high"])
+                      action_low=init["action_low"], action_high=init["action_high"], exact_q=exact_q)
         learner.load_state_dict(ck["learner"])
         return learner, ck
+
+
+class ExactCritic(torch.nn.Module):
+    """Stands in for :class:`TwinCritic` (and its target) when Q is given, not learned: ``min(obs)`` is the
+    suite's Q*(s, ·) for every action (discrete). No parameters, so nothing to train or checkpoint."""
+
+    def __init__(self, exact_q):
+        super().__init__()
+        self.exact_q = exact_q
+
+    def min(self, obs: torch.Tensor, action=None) -> torch.Tensor:
+        return self.exact_q(obs)
 
 
 def select_candidates(actions: torch.Tensor, q: torch.Tensor | None) -> torch.Tensor:

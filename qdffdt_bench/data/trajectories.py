@@ -7,7 +7,8 @@ the action and reward taken there (0 at the final observation), and ``term[i]`` 
 from i ended the episode by termination (not a time-out).
 
 Windows are K+1 observation indices starting at a uniform step of a trajectory drawn ∝ its
-length, **right-padded** (CORL) past the end: the causal mask then keeps padding invisible to
+length (``train.window_start = "anywhere"``; ``"full"``: a uniform step among those whose K steps all
+lie inside the trajectory), **right-padded** (CORL) past the end: the causal mask then keeps padding invisible to
 every valid position, and inference can left-align a growing context the same way. A sampled
 window is a :class:`Batch`; α̂ is not part of it: the learner computes it from the observations
 (its one owner, in training and at evaluation alike).
@@ -164,16 +165,21 @@ class StateBatch:
 class WindowSampler:
     """Samples (B, K+1) windows (:class:`Batch`) and uniform states (:class:`StateBatch`)."""
 
-    def __init__(self, flat: FlatData, context_len: int):
+    def __init__(self, flat: FlatData, context_len: int, window_start: str = "anywhere"):
+        if window_start not in ("anywhere", "full"):
+            raise ValueError(f"window_start must be 'anywhere' or 'full' (got {window_start!r})")
         self.flat = flat
         self.K = context_len
+        self.full = window_start == "full"
         self.p = flat.lengths / flat.lengths.sum()
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         f, K = self.flat, self.K
         traj = rng.choice(len(f.lengths), size=batch_size, p=self.p)
         n = f.lengths[traj]
-        t0 = np.floor(rng.random(batch_size) * n).astype(np.int64)
+        # "full": t0 ∈ [0, n − K] so the window's K steps are all real (t0 = 0 when n < K)
+        n_starts = np.maximum(n - K + 1, 1) if self.full else n
+        t0 = np.floor(rng.random(batch_size) * n_starts).astype(np.int64)
         j = np.arange(K + 1)
         pos = t0[:, None] + j[None, :]  # step within the trajectory
         step_mask = pos < n[:, None]  # a transition starts here

@@ -98,6 +98,14 @@ class TrainSpec(_Spec):
     """λ of Eq. 8 (weights the BC term; Table 5)."""
     gamma: float = Field(gt=0, le=1)
     bellman: Literal["nstep", "1step"]
+    q_source: Literal["learned", "exact"] = "learned"
+    """Where the Q of Eq. 8 comes from for Q-augmented variants: the twin critics (Eq. 7), or ``exact``:
+    the suite's own Q* (``Suite.exact_q``, the toy's dynamic programming, as the paper's QT rows of
+    Table 1 did: "we omit the value learning process and instead directly assign action values")."""
+    window_start: Literal["anywhere", "full"] = "anywhere"
+    """Where training windows start: at any step (right-padded past the end, CORL; windows near the end
+    hold little history) or only where all K steps lie inside the trajectory (``full``; trajectories
+    shorter than K start at 0)."""
     target_rho: float = Field(ge=0, lt=1)
     """Polyak factor: θ' ← ρθ' + (1 − ρ)θ every step."""
     precision: Literal["fp32", "bf16"]
