@@ -60,6 +60,21 @@ def test_window_padding_and_masks():
     assert len(rows) and np.allclose(b.obs[rows[0], 2], [4.0, 5.0])
 
 
+def test_full_window_starts_hold_k_real_steps():
+    """train.window_start = "full": t0 ∈ [0, n − K], so every window of t2 (5 steps, K = 4) has 4 real steps
+    and starts at step 0 or 1; t1 (2 steps < K) starts at 0. "anywhere" also gives shorter windows."""
+    f = FlatData(small_dataset(), StandardNormalizer(np.zeros(2, np.float32), np.ones(2, np.float32)), 1.0, 1.0)
+    rng = np.random.default_rng(0)
+    full = WindowSampler(f, context_len=4, window_start="full").sample(4096, rng)
+    real = full.step_mask[:, :4].sum(1)
+    assert set(real.tolist()) == {2.0, 4.0}  # t1 → its 2 steps from t = 0; t2 → always 4
+    assert set(full.timestep[real == 4, 0].tolist()) == {0, 1} and set(full.timestep[real == 2, 0].tolist()) == {0}
+    anywhere = WindowSampler(f, context_len=4).sample(4096, rng).step_mask[:, :4].sum(1)
+    assert {1.0, 3.0} <= set(anywhere.tolist())
+    with pytest.raises(ValueError, match="window_start"):
+        WindowSampler(f, 4, window_start="tail")
+
+
 def test_frame_stacking_at_sample_time():
     """Frames t-3..t of the same trajectory; before its start the first frame repeats (as
     gymnasium's FrameStackObservation pads at reset). Frame value = its flat index."""

@@ -9,3 +9,4 @@ from __future__ import annotations
 
 def register(registry) -> None:
     registry.suites.add("toy", "qdffdt_toy.suite:ToySuite")
+    registry.commands.add("toy", "qdffdt_toy.commands:app")

@@ -8,8 +8,8 @@ from typer.testing import CliRunner
 
 from conftest import make_spec
 from qdffdt_bench.cli import app
-from qdffdt_toy.env import DOWN, UP, StitchToyEnv, frame
-from qdffdt_toy.suite import dataset_trajectories
+from qdffdt_toy.env import DOWN, NEXT, UP, S, StitchToyEnv, frame, q_star
+from qdffdt_toy.suite import FIXED_LABELS, dataset_trajectories
 
 pytestmark = pytest.mark.toy
 
@@ -68,3 +68,79 @@ def test_table1_protocol_through_the_cli(tmp_path):
     assert f"{mean:.1f} ±" in res.output and "success rate %" in res.output
     # the Markovian return-conditioned MLP stitches the toy (measured: 100 % at the smoke preset)
     assert mean >= 80.0
+
+
+def test_q_star_is_the_papers_dynamic_programming():
+    """§2: with γ = 1, Q(D, ↗) = 10, Q(D, ↘) = 1, Q(C, ↘) = 10 + max(Q(D, ↗), Q(D, ↘)) = 20."""
+    q = q_star(10.0, 10.0, 1.0)
+    assert q[S["D"], UP] == 10.0 and q[S["D"], DOWN] == 1.0 and q[S["C"], DOWN] == 20.0
+    assert q[S["A"], UP] == 20.0 and q[S["A"], DOWN] == 10.0 and q[S["J"], UP] == 10.0
+    assert q[S["E"]].tolist() == [0.0, 0.0] and q[S["K"]].tolist() == [0.0, 0.0]
+    assert q_star(10.0, 10.0, 1.0, gamma=0.5)[S["C"], DOWN] == 10.0 + 0.5 * 10.0
+
+
+@pytest.mark.parametrize("labels", ["uniform", "fixed"])
+def test_either_way_arrows_labels(toy, labels):
+    """Fixed labels record FIXED_LABELS on B, C, I, J; uniform ones record both actions there."""
+    opts = toy.options(make_spec(toy, sets=[f"options.labels={labels}"]))
+    trajs = dataset_trajectories(opts, np.random.default_rng(0))
+    for t in trajs:
+        path = "".join("ABCDEIJK"[int(np.argmax(o))] for o in t.observations)
+        assert all(NEXT[(s, int(a))] == n for s, a, n in zip(path, t.actions, path[1:], strict=False))
+    at = {s: {int(t.actions[i]) for t in trajs for i, o in enumerate(t.observations[:-1]) if o[S[s]] == 1}
+          for s in FIXED_LABELS}
+    if labels == "fixed":
+        assert at == {s: {a} for s, a in FIXED_LABELS.items()}
+    else:
+        assert all(v == {UP, DOWN} for v in at.values())
+
+
+def test_exact_q_trains_no_critic_and_the_probe_reads_it(tmp_path):
+    """train.q_source = exact (Table 1's QT rows): Q* replaces the critics (none built, none checkpointed,
+    no critic loss logged). With λ = 0 the policy only ascends Q*, so it goes up at A and at D whatever the
+    history: the probe's four P(up at D) are all high and the rollouts stitch."""
+    import torch
+
+    res = CliRunner().invoke(app, ["run", "--suite", "toy", "--variant", "qt", "--preset", "smoke", "--out",
+                                   str(tmp_path), "--set", "train.q_source=exact", "--set", "train.lambda_bc=0"])
+    assert res.exit_code == 0, res.output
+    run = next(tmp_path.rglob("summary.json")).parent
+    ck = torch.load(run / "checkpoint.pt", weights_only=False)
+    assert "critic" not in ck["learner"] and "policy" in ck["learner"]
+    metrics = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert "critic_loss" not in metrics[-1] and "q_term" in metrics[-1]
+    assert json.loads((run / "summary.json").read_text())["final_score"] >= 90.0
+    from qdffdt_bench.cli import app_with_plugins
+
+    res = CliRunner().invoke(app_with_plugins(), ["toy", "probe", str(tmp_path)])  # as `qdffdt-bench toy probe`
+    assert res.exit_code == 0, res.output
+    import csv
+
+    header, row = list(csv.reader((tmp_path / "probe.csv").open()))
+    assert header[3:7] == ["P(up|B,C|10)", "P(up|B,C|1)", "P(up|I,J|10)", "P(up|I,J|1)"]
+    assert all(float(cell.split(" ± ")[0]) > 0.9 for cell in row[3:7])
+
+
+def test_probe_separates_history_from_rtg_on_a_trained_dt(tmp_path):
+    """The probe on a real DT: on the default toy DT follows R̂_D (measured: P(up) ≈ 1 at R̂_D = 10 and ≈ 0
+    at 1 for both histories after 300 steps), so the two R̂_D columns differ for each history."""
+    from qdffdt_toy.probe import p_up_at_d
+
+    res = CliRunner().invoke(app, ["run", "--suite", "toy", "--variant", "dt", "--preset", "smoke", "--out",
+                                   str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    p = p_up_at_d(next(tmp_path.rglob("summary.json")).parent)
+    assert set(p) == {"B,C|10", "B,C|1", "I,J|10", "I,J|1"}
+    assert p["I,J|10"] > p["I,J|1"] + 0.5 and p["B,C|10"] > p["B,C|1"] + 0.5
+
+
+def test_exact_q_needs_a_suite_that_has_it(fake_registry):
+    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.errors import BenchError
+    from qdffdt_bench.nn.encoders import VectorEncoder
+
+    spec = make_spec(fake_registry.suite("fake"), variant="qrc-mlp", sets=["train.q_source=exact"])
+    with pytest.raises(BenchError, match="exact_q"):
+        QDFFDT(spec, (4,), 2, True, VectorEncoder)
+    with pytest.raises(BenchError, match="no exact Q"):
+        fake_registry.suite("fake").exact_q(spec)
