@@ -469,6 +469,13 @@ def alpha_rtg_view(agent, dataset, n_panels: int = 4, n_anchors: int = 300, k: i
              "spearman_alpha_vs_rtg_std": spearman(a_alpha, a_std),
              "spearman_alpha_vs_mean_rtg_minus_v": spearman(a_alpha, a_gap) if has_v else None,
              "alpha_mean": float(alpha.mean()), "alpha_std": float(alpha.std())}
+    if has_v:  # per transition: does α̂(s) separate returns below V(s) (suboptimal continuations) from the rest?
+        gap = rtg - v
+        q = np.quantile(gap, [0.25, 0.5, 0.75])
+        bins = np.digitize(gap, q)
+        stats.update(spearman_alpha_vs_rtg_minus_v_states=spearman(alpha, gap),
+                     alpha_by_gap_quartile=[float(alpha[bins == b].mean()) if (bins == b).any() else float("nan")
+                                            for b in range(4)])
 
     plt = _pyplot()
     order = np.argsort(alpha)
@@ -508,6 +515,9 @@ def fig7_rows(root: Path, out: Path) -> tuple[list[dict], list[Path]]:
                      "α̂ mean": f"{stats['alpha_mean']:.4f}", "α̂ std": f"{stats['alpha_std']:.4f}",
                      "Spearman(α̂, RTG std)": f"{stats['spearman_alpha_vs_rtg_std']:.3f}",
                      "Spearman(α̂, R̂ − V)": f"{stats['spearman_alpha_vs_mean_rtg_minus_v']:.3f}",
+                     "Spearman(α̂, R̂ − V), states": f"{stats['spearman_alpha_vs_rtg_minus_v_states']:.3f}",
+                     "α̂ by R̂ − V quartile (low → high)": " / ".join(f"{a:.3f}"
+                                                                       for a in stats["alpha_by_gap_quartile"]),
                      "anchors × k": f"{stats['anchors']} × {stats['k']}", "figure": path.name})
     return rows, paths
 

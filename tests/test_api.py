@@ -159,7 +159,9 @@ def test_fig7_view_of_a_trained_run(trained):
     rows = list(csv.DictReader((out / "fig7" / "fig7.csv").open()))
     assert len(rows) == 1 and rows[0]["suite"] == "toy" and rows[0]["seed"] == "0"
     assert abs(float(rows[0]["α̂ mean"]) - summaries[0]["alpha_hat"]["mean"]) < 1e-3
-    for key in ("Spearman(α̂, RTG std)", "Spearman(α̂, R̂ − V)"):
+    quartiles = [float(a) for a in rows[0]["α̂ by R̂ − V quartile (low → high)"].split(" / ")]
+    assert len(quartiles) == 4 and all(0.3 <= a <= 1.0 for a in quartiles)  # α̂ ∈ [α_min, 1]
+    for key in ("Spearman(α̂, RTG std)", "Spearman(α̂, R̂ − V)", "Spearman(α̂, R̂ − V), states"):
         value = float(rows[0][key])
         # a rank correlation, or NaN when α̂ is one value over the anchors (then its std is 0)
         assert -1.0 <= value <= 1.0 or (value != value and float(rows[0]["α̂ std"]) == 0)
