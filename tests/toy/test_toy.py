@@ -144,3 +144,14 @@ def test_exact_q_needs_a_suite_that_has_it(fake_registry):
         QDFFDT(spec, (4,), 2, True, VectorEncoder)
     with pytest.raises(BenchError, match="no exact Q"):
         fake_registry.suite("fake").exact_q(spec)
+
+
+def test_stitch_paper_is_the_factorial_cell_that_reproduces_table1(toy):
+    """stitch-paper = fixed labels + windows of K real steps on the stitch-fixed data (README: DT 0.0 %,
+    SSDT 99.9 %); everything else as stitch."""
+    paper, base = make_spec(toy, task="stitch-paper", preset="paper"), make_spec(toy, task="stitch", preset="paper")
+    assert paper.train.window_start == "full" and base.train.window_start == "anywhere"
+    assert toy.options(paper).labels == "fixed" and toy.options(base).labels == "uniform"
+    assert paper.data.dataset_id == make_spec(toy, task="stitch-fixed").data.dataset_id != base.data.dataset_id
+    assert (paper.data.rtg_scale, paper.eval.targets, paper.train.steps) == (base.data.rtg_scale, base.eval.targets,
+                                                                            base.train.steps)
