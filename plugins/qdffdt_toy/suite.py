@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.errors import BenchError
+from qdffdt_bench.errors import BenchError, DatasetError
 from qdffdt_bench.resources import spec_path
 from qdffdt_bench.suite import Suite
 
@@ -77,6 +77,24 @@ class ToySuite(Suite):
     def make_env(self, spec, render_mode=None) -> gym.Env:
         o = self.options(spec)
         return StitchToyEnv(o.reward_cd, o.reward_de, o.reward_dk, o.observation, render_mode=render_mode)
+
+    def postprocess(self, spec, dataset):
+        """Refuse a stored toy dataset made with other options than the spec's (rewards, labels, copies,
+        observation): the dataset id alone does not say, and a silent mismatch would train on other data."""
+        prov = dataset.info.metadata.get("provenance", {})
+        if "rewards" not in prov:  # not ours (e.g. a user's HDF5): nothing recorded to compare
+            return dataset
+        o = self.options(spec)
+        wanted = {"rewards": [o.reward_cd, o.reward_de, o.reward_dk], "labels": o.labels, "copies": o.copies,
+                  "observation": o.observation}
+        stored = {**prov, "labels": prov.get("labels", "uniform")}  # datasets before labels existed: uniform
+        for key, value in wanted.items():
+            if key in stored and stored[key] != value:
+                raise DatasetError(
+                    f"{spec.data.dataset_id}: collected with {key} = {stored[key]}, the spec asks {value}; give the "
+                    f"task its own data.dataset_id or regenerate it: qdffdt-bench collect --suite toy --task "
+                    f"{spec.task} --force")
+        return dataset
 
     def exact_q(self, spec):
         """Q* by dynamic programming (:func:`q_star`, γ = train.gamma) read from one-hot observations: the

@@ -155,3 +155,13 @@ def test_stitch_paper_is_the_factorial_cell_that_reproduces_table1(toy):
     assert paper.data.dataset_id == make_spec(toy, task="stitch-fixed").data.dataset_id != base.data.dataset_id
     assert (paper.data.rtg_scale, paper.eval.targets, paper.train.steps) == (base.data.rtg_scale, base.eval.targets,
                                                                             base.train.steps)
+
+
+def test_a_stored_dataset_made_with_other_options_is_refused(tmp_path):
+    """`--set options.labels=fixed` on task stitch would otherwise train on the uniform-label data it finds
+    under the same id: the run stops with one line naming the dataset, the option and both values."""
+    base = ["run", "--suite", "toy", "--variant", "rc-mlp", "--preset", "smoke", "--out", str(tmp_path)]
+    assert CliRunner().invoke(app, base).exit_code == 0
+    res = CliRunner().invoke(app, [*base, "--set", "options.labels=fixed"])
+    assert res.exit_code == 2
+    assert "qdffdt/toy/stitch-v0: collected with labels = uniform, the spec asks fixed" in res.output
