@@ -522,20 +522,27 @@ def fig7_rows(root: Path, out: Path) -> tuple[list[dict], list[Path]]:
     return rows, paths
 
 
+def _tables(rows_of):
+    """A layout builder from a function of the run summaries alone (tables: no figures of their own)."""
+    return lambda root, out: (rows_of(collect_summaries(root)), [])
+
+
+# layout → (builder(root, out) → (rows, the figure files it wrote), caption)
 LAYOUTS = {
-    "table2": (table2_rows, "Normalised scores on the D4RL tasks, ours (final evaluation, mean ± std over "
-                            "seeds) beside the paper's Table 2"),
-    "table3": (lambda ss: setting_rows(ss, _alpha_setting, {"alpha"}, "3"),
+    "table2": (_tables(table2_rows), "Normalised scores on the D4RL tasks, ours (final evaluation, mean ± std over "
+                                     "seeds) beside the paper's Table 2"),
+    "table3": (_tables(lambda ss: setting_rows(ss, _alpha_setting, {"alpha"}, "3")),
                "The effect of α̂: QDFFDT with fixed α̂ against learned, ours beside the paper's Table 3"),
-    "table8": (lambda ss: setting_rows(ss, _fusion_setting, {"model.fusion"}, "8"),
+    "table8": (_tables(lambda ss: setting_rows(ss, _fusion_setting, {"model.fusion"}, "8")),
                "Addition-based against concatenation-based fusion, ours beside the paper's Table 8"),
-    "table9": (lambda ss: setting_rows(ss, _bellman_setting, {"model.context_len", "train.bellman"}, "9"),
+    "table9": (_tables(lambda ss: setting_rows(ss, _bellman_setting, {"model.context_len", "train.bellman"}, "9")),
                "Context length K with n-step and 1-step Bellman targets, ours beside the paper's Tables 9 and 10"),
-    "fig4": (lambda ss: variant_rows(ss, FIG4_VARIANTS, "suite"),
+    "fig4": (_tables(lambda ss: variant_rows(ss, FIG4_VARIANTS, "suite")),
              "Fig. 4: sequential-only, immediate-only and fused architectures per domain (mean over its datasets)"),
-    "fig5": (lambda ss: variant_rows(ss, FIG5_VARIANTS, "dataset"),
+    "fig5": (_tables(lambda ss: variant_rows(ss, FIG5_VARIANTS, "dataset")),
              "Fig. 5: DT, DT without action tokens and SSDT per dataset"),
-    "fig7": (None, "Fig. 7: α̂ against the RTG distribution around fixed states, per run with a learned α̂"),
+    "fig7": (lambda root, out: fig7_rows(Path(root), out),
+             "Fig. 7: α̂ against the RTG distribution around fixed states, per run with a learned α̂"),
 }
 FIGURES = {"fig4": "normalised score (mean over datasets)", "fig5": "normalised score"}
 
@@ -549,11 +556,7 @@ def write_layout(root: Path, layout: str, out: Path | None = None) -> tuple[str,
     build, caption = LAYOUTS[layout]
     out = Path(out or root)
     out.mkdir(parents=True, exist_ok=True)
-    figures: list[Path] = []
-    if layout == "fig7":
-        rows, figures = fig7_rows(Path(root), out)
-    else:
-        rows = build(collect_summaries(root))
+    rows, figures = build(root, out)
     md = _markdown(rows)
     paths = [out / f"{layout}.md", out / f"{layout}.csv", out / f"{layout}.tex"] + figures
     runs.atomic_write_text(paths[0], md)
