@@ -38,9 +38,12 @@ def read_d4rl_hdf5(path: Path, obs_transform: Callable | None = None) -> Dataset
     for k in REQUIRED:
         if len(d[k]) != n:
             raise DatasetError(f"{path}: field {k} has {len(d[k])} rows, rewards has {n}")
-    obs = obs_transform(d["observations"]) if obs_transform else d["observations"]
-    if nxt is not None and obs_transform:
-        nxt = obs_transform(nxt)
+    try:  # the suite's transform checks the layout; the file is named here, where it is known
+        obs = obs_transform(d["observations"]) if obs_transform else d["observations"]
+        if nxt is not None and obs_transform:
+            nxt = obs_transform(nxt)
+    except DatasetError as exc:
+        raise DatasetError(f"{path}: observations: {exc}") from None
     ends = np.flatnonzero(d["terminals"].astype(bool) | d["timeouts"].astype(bool))
     if len(ends) == 0 or ends[-1] != n - 1:
         ends = np.append(ends, n - 1)

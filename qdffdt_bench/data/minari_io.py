@@ -145,7 +145,10 @@ def read_minari(
     action_dim = int(ds.action_space.n) if discrete else int(np.prod(ds.action_space.shape))
     trajs = []
     for ep in ds.iterate_episodes():
-        obs = obs_transform(ep.observations) if obs_transform else np.asarray(ep.observations)
+        try:  # the suite's transform checks the layout; the dataset is named here, where it is known
+            obs = obs_transform(ep.observations) if obs_transform else np.asarray(ep.observations)
+        except DatasetError as exc:
+            raise DatasetError(f"{local_path(dataset_id)}: episode {ep.id}: observations: {exc}") from None
         act = np.asarray(ep.actions)
         trajs.append(
             Trajectory(

@@ -230,3 +230,23 @@ def test_the_mission_command_runs_all_six_at_the_smoke_preset(tmp_path, monkeypa
     summaries = [json.loads(p.read_text()) for p in (tmp_path / "runs").rglob("summary.json")]
     assert sorted(s["task"] for s in summaries) == sorted(["umaze", "umaze-diverse", "medium-play",
                                                           "medium-diverse", "large-play", "large-diverse"])
+
+
+def test_a_d4rl_file_of_the_wrong_width_is_named_in_the_error(antmaze, tmp_path):
+    """AntMaze reads 29-d states; a 28-d HDF5 is refused in one line that names the file and the width."""
+    import h5py
+
+    from qdffdt_bench.errors import DatasetError
+
+    path = tmp_path / "antmaze-umaze-v2.hdf5"
+    n = 6
+    with h5py.File(path, "w") as f:
+        f["observations"] = np.zeros((n, 28), np.float32)
+        f["actions"] = np.zeros((n, 8), np.float32)
+        f["rewards"] = np.zeros(n, np.float32)
+        f["terminals"] = np.zeros(n, bool)
+        f["timeouts"] = np.arange(n) == n - 1
+    spec = make_spec(antmaze, sets=[f'data.hdf5_path="{path}"'])
+    with pytest.raises(DatasetError, match=r"antmaze-umaze-v2\.hdf5: observations: antmaze observations must be "
+                                           r"29-d .* got 28"):
+        load_dataset(spec, antmaze)
