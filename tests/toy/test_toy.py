@@ -165,3 +165,21 @@ def test_a_stored_dataset_made_with_other_options_is_refused(tmp_path):
     res = CliRunner().invoke(app, [*base, "--set", "options.labels=fixed"])
     assert res.exit_code == 2
     assert "qdffdt/toy/stitch-v0: collected with labels = uniform, the spec asks fixed" in res.output
+
+
+def test_probe_contexts_are_the_ones_a_rollout_builds():
+    """[B, C, D] conditioned so that R̂_D = 10: tokens R̂ = 20, 20, 10 (C→D pays 10), timesteps 1-3; [I, J, D]: R̂
+    stays R̂_D (nothing is paid on the way); uniform labels give all four labellings of the either-way arrows."""
+    from qdffdt_toy.env import S
+    from qdffdt_toy.probe import _contexts
+
+    upper = list(_contexts("ABCD", 10.0, 10.0, "fixed", 3))
+    assert len(upper) == 1
+    obs, rtg, ts, acts = upper[0]
+    assert [int(np.argmax(o)) for o in obs] == [S["B"], S["C"], S["D"]]
+    assert rtg.tolist() == [20.0, 20.0, 10.0] and ts.tolist() == [1, 2, 3]
+    assert acts.tolist() == [FIXED_LABELS["B"], FIXED_LABELS["C"], 0]
+    lower = list(_contexts("AIJD", 1.0, 10.0, "uniform", 3))
+    assert len(lower) == 4 and all(c[1].tolist() == [1.0, 1.0, 1.0] for c in lower)
+    assert {tuple(c[3][:2]) for c in lower} == {(UP, UP), (UP, DOWN), (DOWN, UP), (DOWN, DOWN)}
+    assert [len(c[0]) for c in _contexts("ABCD", 10.0, 10.0, "fixed", 1)] == [1]  # SSDT: D alone
