@@ -144,3 +144,17 @@ variants.dt = { train = { steps = 75 } }''')
     bad = write(tmp_path, text.replace("variants.dt = {", "variants.dtt = {"))
     assert validate_file(bad, all_structures()) == [
         f"{bad}: presets.smoke.variants.dtt: unknown variant (known: {', '.join(sorted(all_structures()))})"]
+
+
+def test_fields_added_later_leave_older_hashes_alone(fake):
+    """train.q_source / train.window_start at their defaults are not hashed: a run directory whose spec.json
+    predates them still matches its spec; set to anything else, they change the hash."""
+    import hashlib
+    import json
+
+    spec = make_spec(fake)
+    old = spec.model_dump(mode="json")
+    for key in ("q_source", "window_start"):
+        del old["train"][key]
+    assert spec.hash() == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:16]
+    assert make_spec(fake, sets=["train.window_start=full"]).hash() != spec.hash()

@@ -204,8 +204,17 @@ class SuiteFile(_Spec):
         return self
 
 
+# Fields added after run directories existed, left out of the hash while at these defaults: a run whose
+# spec predates them keeps its hash, so it still resumes (or is skipped when finished).
+HASH_STABLE_DEFAULTS = {("train", "q_source"): "learned", ("train", "window_start"): "anywhere"}
+
+
 def spec_hash(spec: BaseModel) -> str:
-    blob = json.dumps(spec.model_dump(mode="json"), sort_keys=True).encode()
+    d = spec.model_dump(mode="json")
+    for (section, key), default in HASH_STABLE_DEFAULTS.items():
+        if isinstance(d.get(section), dict) and d[section].get(key) == default:
+            del d[section][key]
+    blob = json.dumps(d, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
