@@ -244,7 +244,8 @@ def table2_rows(summaries: list[dict]) -> list[dict]:
     return rows
 
 
-def _markdown(rows: list[dict]) -> str:
+def markdown_table(rows: list[dict]) -> str:
+    """A Markdown table of string-valued rows (the columns: the first row's keys)."""
     cols = list(rows[0]) if rows else ["dataset"]
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     out += ["| " + " | ".join(r[c] for c in cols) + " |" for r in rows]
@@ -557,7 +558,7 @@ def write_layout(root: Path, layout: str, out: Path | None = None) -> tuple[str,
     out = Path(out or root)
     out.mkdir(parents=True, exist_ok=True)
     rows, figures = build(root, out)
-    md = _markdown(rows)
+    md = markdown_table(rows)
     paths = [out / f"{layout}.md", out / f"{layout}.csv", out / f"{layout}.tex"] + figures
     runs.atomic_write_text(paths[0], md)
     runs.atomic_write_text(paths[1], to_csv(rows))

@@ -7,7 +7,6 @@ Nothing heavy is imported here: the program imports this module at start-up to m
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 
@@ -35,7 +34,7 @@ def probe_rows(root: Path) -> list[dict]:
         groups.setdefault((spec["task"], run.parent.name), []).append((p_up_at_d(run), score))
     rows = []
     for (task, label), runs in groups.items():
-        row = {"task": task, "run": label, "seeds": len(runs)}
+        row = {"task": task, "run": label, "seeds": str(len(runs))}
         for key in runs[0][0]:
             vals = np.array([p[key] for p, _ in runs])
             row[f"P(up|{key})"] = f"{vals.mean():.2f} ± {vals.std():.2f}"
@@ -52,17 +51,14 @@ def probe(root: Path = typer.Argument(..., help="A directory of toy runs (e.g. a
     (a rollout conditioned on 20 reaches D after A-B-C with R̂_D = 10); writes probe.md and probe.csv in ROOT."""
     from qdffdt_bench.cli import fail
     from qdffdt_bench.errors import BenchError
+    from qdffdt_bench.report import markdown_table, to_csv
+    from qdffdt_bench.runs import atomic_write_text
 
     rows = probe_rows(root) if root.is_dir() else []
     if not rows:
         fail(BenchError(f"{root}: no finished one-hot toy runs (toy/<task>/<run>/seed<N>/summary.json)"))
-    cols = list(rows[0])
-    md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    md += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
-    (root / "probe.md").write_text("\n".join(md) + "\n")
-    with (root / "probe.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=cols)
-        w.writeheader()
-        w.writerows(rows)
-    console.print("\n".join(md), highlight=False, soft_wrap=True)
+    md = markdown_table(rows)
+    atomic_write_text(root / "probe.md", md)
+    atomic_write_text(root / "probe.csv", to_csv(rows))
+    console.print(md, highlight=False, soft_wrap=True)
     console.print(f"written: {root / 'probe.md'}, {root / 'probe.csv'}", highlight=False)

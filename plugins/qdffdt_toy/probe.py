@@ -35,7 +35,7 @@ def _contexts(path: str, rtg_d: float, reward_cd: float, labels: str, K: int):
     for s in path[1:]:
         rtg[s] = rtg_d if s == "D" else rtg["A"]
     first = {"B": UP, "I": DOWN}[path[1]]  # the arrow out of A fixes its action
-    either = [s for s in path[1:3]]
+    either = list(path[1:3])
     choices = [[FIXED_LABELS[s]] for s in either] if labels == "fixed" else [[UP, DOWN]] * len(either)
     for combo in itertools.product(*choices):
         acts = [first, *combo, 0]  # the action at D is never seen by its own prediction (causal mask)
