@@ -1,0 +1,12 @@
+"""Kitchen (FrankaKitchen-v1; D4RL's complete / partial / mixed) as a qdffdt-bench plugin.
+
+``control`` is the scripted demonstrator (a Jacobian end-effector controller and one waypoint plan
+per subtask) that stands in for D4RL's human teleoperation; ``suite`` runs it to collect D4RL-style
+data and evaluates as D4RL does.
+"""
+
+from __future__ import annotations
+
+
+def register(registry) -> None:
+    registry.suites.add("kitchen", "qdffdt_kitchen.suite:KitchenSuite")
