@@ -145,8 +145,10 @@ def make_vector_env(suite, spec, n_envs: int, video_dir: Path | None = None,
             return VideoRecorder(gym.wrappers.TimeLimit(env, spec.eval.horizon), video_dir, f"env{i}", quota[i])
         return thunk
 
-    return gym.vector.SyncVectorEnv([make(i) for i in range(n_envs)],
-                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    thunks = [make(i) for i in range(n_envs)]
+    if spec.eval.vector == "async" and n_envs > 1 and video_dir is None:  # video frames stay in this process
+        return gym.vector.AsyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    return gym.vector.SyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
 def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None = None, progress=None,

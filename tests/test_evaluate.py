@@ -73,3 +73,16 @@ def test_variants_without_q_are_evaluated_once_per_target(fake):
     q = make_spec(fake, variant="qdffdt", sets=sets)
     assert "per_target" not in evaluate(QDFFDT(q, (7,), 2, True, VectorEncoder), fake, q, IdentityNormalizer(),
                                         seed=0, episodes=4)
+
+
+def test_async_envs_give_the_episodes_of_sync_ones(fake):
+    """``eval.vector = "async"`` (each env in a worker process) changes where the envs step, not what happens:
+    same seeds, same returns and scores as stepping them in this process."""
+    spec = make_spec(fake, variant="qdffdt", sets=["eval.sample_discrete=true", "eval.n_candidates=3",
+                                                   "eval.n_envs=3", "options.branch_len=3"])
+    torch.manual_seed(0)
+    ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+    res = {mode: evaluate(ln, fake, spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": mode})}),
+                          IdentityNormalizer(), seed=4, episodes=7) for mode in ("sync", "async")}
+    assert len(res["sync"]["returns"]) == 7
+    assert res["async"]["returns"] == res["sync"]["returns"] and res["async"]["scores"] == res["sync"]["scores"]

@@ -164,10 +164,12 @@ def microwave_plan(arm: Arm) -> list[Phase]:
 
 
 def light_plan(arm: Arm) -> list[Phase]:
-    """Push the switch's lever sideways with the closed fingers."""
+    """Push the switch's lever sideways with the closed fingers, coming in from the front of it (a straight
+    line from the reset posture runs into the lever)."""
     s0 = arm.site("light_site")
     return [
-        Phase("approach", lambda: s0 + [0.07, 0.0, 0.0], -1.0, tol=0.015),
+        Phase("approach", lambda: s0 + [0.07, -0.12, 0.0], -1.0, tol=0.03),
+        Phase("reach", lambda: s0 + [0.07, 0.0, 0.0], -1.0, tol=0.015, max_steps=30),
         Phase("push", lambda: s0 + [-0.12, 0.0, 0.0], -1.0, done=lambda: arm.joint("light_switch") < -0.6,
               max_steps=40),
         Phase("retreat", lambda: s0 + [-0.05, -0.12, 0.0], -1.0, tol=0.03, max_steps=20),

@@ -158,8 +158,10 @@ class KitchenSuite(Suite):
     # -------------------------------------------------------------------- environments
     def raw_env(self, targets: list[str], steps: int, terminate: bool = True, render_mode: str | None = None):
         kw = {"render_mode": render_mode} if render_mode else {}
+        # disable_env_checker: the env hands out its (constant) desired_goal dict on every step, which the
+        # passive checker warns about; nothing here writes to it
         return gym.make(ENV_ID, tasks_to_complete=list(targets), terminate_on_tasks_completed=terminate,
-                        max_episode_steps=steps, **kw)
+                        max_episode_steps=steps, disable_env_checker=True, **kw)
 
     def make_env(self, spec, render_mode=None) -> gym.Env:
         return FlatKitchenEnv(self.raw_env(self.options(spec).targets, spec.eval.horizon, True, render_mode))
@@ -230,6 +232,7 @@ class KitchenSuite(Suite):
         env = self.raw_env(SUBTASKS, o.episode_steps, terminate=False)
         trajs, t, counts = [], 0, {"episodes": 0, "target_sequence_episodes": 0, "subtasks_completed": 0,
                                    "subtasks_attempted": 0}
+        per_subtask = {s: [0, 0] for s in SUBTASKS}  # [completed, attempted] within the sequences run
         task = progress.add_task(f"collect kitchen/{spec.task}", total=steps, info="") if progress else None
         while t < steps:
             if o.data_mode == "partial" and rng.random() < o.target_fraction:
@@ -251,12 +254,16 @@ class KitchenSuite(Suite):
             counts["target_sequence_episodes"] += int(seq == targets_seq)
             counts["subtasks_attempted"] += len(seq)
             counts["subtasks_completed"] += len([s for s in done if s in seq])
+            for s in seq:
+                per_subtask[s][0] += s in done
+                per_subtask[s][1] += 1
             if task is not None:
                 progress.update(task, completed=t, info=f"{counts['episodes']} episodes, "
                                 f"{counts['subtasks_completed']}/{counts['subtasks_attempted']} subtasks done")
         env.close()
         if task is not None:
             progress.remove_task(task)
+        counts["per_subtask"] = {s: {"completed": c, "attempted": a} for s, (c, a) in per_subtask.items() if a}
         return trajs, counts
 
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:

@@ -121,6 +121,9 @@ class EvalSpec(_Spec):
     episodes: int = Field(ge=1)
     n_envs: int = Field(ge=1)
     """Parallel environments, batched into one policy forward with the candidates."""
+    vector: Literal["sync", "async"] = "sync"
+    """How the n_envs environments step: in this process one after another (``sync``), or each in a worker
+    process (``async``, gymnasium's AsyncVectorEnv; pays off where the env step is slow, e.g. Kitchen)."""
     targets: list[float] = Field(min_length=1)
     """Target returns for the RTG candidates, in the agent's reward units (``Suite.reward_units``)."""
     n_candidates: int = Field(ge=1)
@@ -206,7 +209,8 @@ class SuiteFile(_Spec):
 
 # Fields added after run directories existed, left out of the hash while at these defaults: a run whose
 # spec predates them keeps its hash, so it still resumes (or is skipped when finished).
-HASH_STABLE_DEFAULTS = {("train", "q_source"): "learned", ("train", "window_start"): "anywhere"}
+HASH_STABLE_DEFAULTS = {("train", "q_source"): "learned", ("train", "window_start"): "anywhere",
+                        ("eval", "vector"): "sync"}
 
 
 def spec_hash(spec: BaseModel) -> str:

@@ -1,0 +1,182 @@
+"""Kitchen: the scripted subtask controllers, D4RL's evaluation rule, collection and Minari round trips
+(ours and D4RL's layout), the partial / mixed definitions, and train + eval through the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import make_spec
+from qdffdt_bench.cli import app
+from qdffdt_bench.data.sources import load_dataset
+from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_kitchen.control import PLANS, SUBTASKS
+from qdffdt_kitchen.suite import completion_steps, relabel, sequences
+
+pytestmark = pytest.mark.kitchen
+
+TARGETS = ["microwave", "kettle", "bottom burner", "light switch"]
+
+
+@pytest.fixture(scope="module")
+def kitchen(registry):
+    return registry.suite("kitchen")
+
+
+@pytest.mark.parametrize("subtask", sorted(PLANS))
+def test_each_subtask_controller_succeeds_from_its_start_state(kitchen, subtask):
+    """Each plan, alone from ``env.reset()`` with the data's N(0, 0.1²) action noise, completes its subtask
+    by the env's own rule (within 0.3 of the goal) in 2 of 2 episodes and in under 150 steps."""
+    env = kitchen.raw_env([subtask], 150, terminate=True)
+    rng = np.random.default_rng(0)
+    for ep in range(2):
+        _, acts, done = kitchen.demonstrate(env, [subtask], 0.1, rng, 150, seed=ep)
+        assert done == [subtask], (subtask, ep, len(acts))
+        assert len(acts) < 150
+    env.close()
+
+
+def test_eval_env_is_d4rls(kitchen):
+    """59-d observations, the four targets, horizon 280, 25 points per target; a target counts once."""
+    spec = make_spec(kitchen, task="mixed", preset="paper")
+    assert spec.eval.horizon == 280 and (spec.eval.ref_min, spec.eval.ref_max) == (0.0, 4.0)
+    assert spec.model.embed_dim == 512 and spec.model.context_len == 5 and spec.value.sigma == 0.7
+    assert spec.train.lambda_bc == 20.0 and make_spec(kitchen, task="partial", preset="paper").train.lambda_bc == 50.0
+    env = kitchen.make_env(spec)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (59,) and obs.dtype == np.float32
+    u = env.unwrapped
+    assert set(u.goal) == set(TARGETS)
+    # put the microwave door at its goal: reward 1 once, then 0 while it stays there
+    qpos, qvel = u.data.qpos.copy(), u.data.qvel.copy()
+    qpos[22] = -0.75
+    u.robot_env.set_state(qpos, qvel)
+    _, r1, *_ = env.step(np.zeros(9, np.float32))
+    _, r2, term, _, info = env.step(np.zeros(9, np.float32))
+    assert (r1, r2, term, info["success"]) == (1.0, 0.0, False, False)
+    env.close()
+
+
+def test_relabel_counts_each_target_once_and_ends_when_all_are_done():
+    """r_t = 1 at each target's first step within 0.3 of its goal (observation index = qpos index + 9); the
+    episode is cut (terminal) after the last target, or kept whole when one is missing."""
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
+
+    T = 10
+    obs = np.zeros((T + 1, 59), np.float32)
+    when = {"microwave": 2, "kettle": 4, "bottom burner": 5, "light switch": 7}
+    for task, t in when.items():
+        obs[t + 1:, OBS_ELEMENT_INDICES[task] + 9] = OBS_ELEMENT_GOALS[task]
+    obs[9:, 22 + 9] = 0.0  # the microwave door swings shut later: still counted once
+    traj = Trajectory(obs, np.zeros((T, 9), np.float32), np.zeros(T, np.float32), False)
+    assert completion_steps(obs, TARGETS) == when
+    out = relabel(traj, TARGETS)
+    assert out.terminated and len(out) == 8 and list(np.flatnonzero(out.rewards)) == [2, 4, 5, 7]
+    partial = relabel(traj, TARGETS + ["slide cabinet"])
+    assert not partial.terminated and len(partial) == T and partial.rewards.sum() == 4
+
+
+def test_mixed_never_holds_all_four_targets_and_partial_does():
+    """The definitions as sequences (with every subtask's plan the pools are C(7, 4) = 35 sets): mixed draws
+    only from sets other than the targets; partial adds the targets' own sequence."""
+    mixed, partial = sequences("mixed", TARGETS), sequences("partial", TARGETS)
+    assert mixed and all(set(s) != set(TARGETS) for s in mixed)
+    assert [s for s in SUBTASKS if s in TARGETS] in partial
+    assert all(len(s) == 4 and s == sorted(s, key=SUBTASKS.index) for s in mixed + partial)
+    assert sequences("complete", TARGETS) == [["microwave", "kettle", "bottom burner", "light switch"]]
+
+
+def test_collection_round_trip(kitchen, tmp_path, monkeypatch):
+    """A small partial dataset written as a real Minari dataset in D4RL's dict layout (all seven subtasks in
+    the goal dicts) reads back flattened to 59-d, relabelled, with its provenance."""
+    import minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    spec = make_spec(kitchen, task="partial", sets=['data.dataset_id="qdffdt/kitchen/test-v0"',
+                                                    "options.episode_steps=280", "options.target_fraction=1.0"])
+    kitchen.collect(spec, steps=600, seed=1)
+    ref, stats = kitchen.generate(spec, steps=600, seed=1)
+    stored = minari.load_dataset("qdffdt/kitchen/test-v0")
+    assert [len(e) for e in stored] == [len(t) for t in ref] == [280, 280, 40]
+    assert stats["target_sequence_episodes"] == 3
+    for e, b in zip(stored, ref, strict=True):
+        assert e.observations["observation"].shape[1] == 59 and set(e.observations["achieved_goal"]) == set(SUBTASKS)
+        assert np.allclose(e.observations["observation"], b.observations["observation"])
+        assert np.array_equal(e.rewards, b.rewards)
+    ds = load_dataset(spec, kitchen)
+    prov = ds.info.metadata["provenance"]
+    assert ds.info.stand_in and prov["data_mode"] == "partial" and prov["targets"] == TARGETS
+    for a, b in zip(ds.trajectories, ref, strict=True):
+        want = relabel(Trajectory(b.observations["observation"], b.actions, b.rewards, False), TARGETS)
+        assert a.observations.shape[1] == 59 and np.allclose(a.observations, want.observations)
+        assert np.array_equal(a.rewards, want.rewards) and a.terminated == want.terminated
+    # the demonstrator did its job in the full-length episodes: most targets completed
+    assert sum(t.rewards.sum() for t in ds.trajectories[:2]) >= 6
+
+
+def test_a_minari_dataset_in_d4rls_layout_loads_by_id(kitchen, tmp_path, monkeypatch):
+    """A tiny ``D4RL/kitchen/mixed-v2`` written with Minari's own API from FrankaKitchen-v1 rollouts (dict
+    observations with the four targets' goal dicts, no qdffdt provenance) loads by id as 59-d states."""
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    env = kitchen.raw_env(TARGETS, 60, terminate=False)
+    buffers = []
+    for ep in range(2):
+        obs, _ = env.reset(seed=ep)
+        env.action_space.seed(ep)
+        steps, acts, rews = [obs], [], []
+        for _ in range(60):
+            a = env.action_space.sample() * 0.1
+            obs, r, *_ = env.step(a)
+            steps.append(obs)
+            acts.append(a)
+            rews.append(r)
+        observations = {"observation": np.stack([o["observation"] for o in steps]),
+                        **{k: {t: np.stack([o[k][t] for o in steps]) for t in TARGETS}
+                           for k in ("achieved_goal", "desired_goal")}}
+        buffers.append(EpisodeBuffer(id=ep, observations=observations, actions=np.stack(acts), rewards=rews,
+                                     terminations=[False] * 60, truncations=[False] * 59 + [True]))
+    minari.create_dataset_from_buffers("D4RL/kitchen/mixed-v2", buffers, env=env, algorithm_name="random",
+                                       author="test", author_email="t@e.st", code_permalink="https://example.org")
+    spec = make_spec(kitchen, task="mixed", sets=['data.dataset_id="D4RL/kitchen/mixed-v2"', "data.collect=false"])
+    ds = load_dataset(spec, kitchen)
+    assert ds.info.source == "minari" and not ds.info.stand_in
+    raw = minari.load_dataset("D4RL/kitchen/mixed-v2")[0]
+    assert [len(t) for t in ds.trajectories] == [60, 60]
+    assert np.allclose(ds.trajectories[0].observations, raw.observations["observation"])
+    assert all(not t.rewards.any() and not t.terminated for t in ds.trajectories)
+
+
+def test_d4rls_hdf5_layout_is_refused_naming_the_file(kitchen, tmp_path):
+    import h5py
+
+    from qdffdt_bench.errors import DatasetError
+
+    path = tmp_path / "kitchen-mixed-v0.hdf5"
+    n = 6
+    with h5py.File(path, "w") as f:
+        f["observations"] = np.zeros((n, 60), np.float32)
+        f["actions"] = np.zeros((n, 9), np.float32)
+        f["rewards"] = np.zeros(n, np.float32)
+        f["terminals"] = np.zeros(n, bool)
+        f["timeouts"] = np.arange(n) == n - 1
+    spec = make_spec(kitchen, task="mixed", sets=[f'data.hdf5_path="{path}"'])
+    with pytest.raises(DatasetError, match=r"kitchen-mixed-v0\.hdf5: observations: kitchen observations must be "
+                                           r"FrankaKitchen-v1's 59-d state, got 60-d \(D4RL's HDF5 layout"):
+        load_dataset(spec, kitchen)
+
+
+def test_train_and_eval_through_the_cli_from_an_empty_store(tmp_path, monkeypatch):
+    """The issue's command at the smoke preset, from an empty store: collects, trains, evaluates."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
+    res = CliRunner().invoke(app, ["run", "--suite", "kitchen", "--task", "mixed", "--variant", "qdffdt",
+                                   "--preset", "smoke", "--out", str(tmp_path / "runs")])
+    assert res.exit_code == 0, res.output
+    assert "normalized score" in res.output and "kitchen/mixed" in res.output
+    summary = json.loads(next((tmp_path / "runs").rglob("summary.json")).read_text())
+    assert summary["stand_in"] and summary["dataset_id"] == "qdffdt/kitchen/mixed-smoke-v0"
+    assert set(summary["behavior"]) == {"demonstrator_to_targets"}
+    assert 0.0 <= summary["final_score"] <= 100.0 and summary["data_score_mean"] < 100.0
