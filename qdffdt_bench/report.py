@@ -198,7 +198,9 @@ ABBREV = {"medium": "m", "replay": "r", "expert": "e", "umaze": "u", "large": "l
 
 def paper_dataset_name(suite: str, task: str) -> str:
     """Our (suite, task) as the paper's Table 2 spells it: hopper-medium-replay → hopper-m-r, maze2d umaze →
-    maze2d-u, antmaze umaze-diverse → antmaze-u-d."""
+    maze2d-u, antmaze umaze-diverse → antmaze-u-d, kitchen mixed → kitchen-mixed."""
+    if suite == "kitchen":
+        return f"kitchen-{task}"
     parts = [ABBREV.get(p, p) for p in task.split("-")]
     name = "-".join(parts)
     return f"{suite}-{name}" if suite in ("maze2d", "antmaze") else name

@@ -37,6 +37,8 @@ def test_paper_names_and_the_transcribed_table():
     assert paper_dataset_name("mujoco", "hopper-medium-replay") == "hopper-m-r"
     assert paper_dataset_name("maze2d", "umaze") == "maze2d-u"
     assert paper_dataset_name("antmaze", "large-play") == "antmaze-l-p"
+    assert paper_dataset_name("kitchen", "mixed") == "kitchen-mixed"
+    assert {r["dataset"] for r in paper_rows("2") if r["domain"] == "Kitchen"} == {"kitchen-partial", "kitchen-mixed"}
     rows = paper_rows("2")
     assert len(rows) == 22 * 11  # 22 datasets × 11 methods, as printed in the paper
     qdffdt = {r["dataset"]: (r["mean"], r["std"]) for r in rows if r["method"] == "QDFFDT"}
