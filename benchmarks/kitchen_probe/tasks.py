@@ -4,7 +4,7 @@ import os
 
 import mujoco
 import numpy as np
-from kctl import EEController, make_env
+from kctl import TASKS, EEController, make_env
 
 
 def Rz(a):
@@ -145,7 +145,85 @@ def kettle_plan(c):
     ]
 
 
-PLANS = {"kettle": kettle_plan, "bottom burner": burner_plan, "microwave": microwave_plan, "light switch": light_plan}
+def top_burner_plan(c):
+    # top burner = qpos[15:17] = knob_Joint_4 (knob4_site, 0.114 m above knob 2); same turn as the bottom burner
+    return burner_plan(c, knob="knob4_site", joint="knob_Joint_4")
+
+
+PRETOL = float(os.environ.get("PRETOL", 0.03))
+SLEAD = float(os.environ.get("SLEAD", 0.08))
+SDEPTH = float(os.environ.get("SDEPTH", 0.0))
+
+
+def slide_plan(c):
+    # slide cabinet = qpos[19] = slide_cabinet (+x slide, goal 0.37); vertical bar handle at slide_site
+    h0 = c.site("slide_site")
+    Rg = c.R_des.copy()  # approach +y, fingers along x: they close across the vertical bar
+    st = {"x": 0.0}
+
+    def slide_target():
+        st["x"] = min(max(st["x"], jpos(c, "slide_cabinet") + SLEAD), 0.42)
+        return h0 + [st["x"], SDEPTH, 0]
+
+    return [
+        Phase("pre", lambda: h0 + [0, -0.10, 0], 1.0, Rg, tol=PRETOL),
+        Phase("reach", lambda: h0 + [0, SDEPTH, 0], 1.0, Rg, tol=0.008, max_steps=20),
+        Phase("grasp", lambda: h0 + [0, SDEPTH, 0], -1.0, Rg, done=lambda: c._k >= 5, max_steps=8),
+        Phase("slide", slide_target, -1.0, Rg, done=lambda: jpos(c, "slide_cabinet") > 0.36, max_steps=40),
+        Phase("release", lambda: c.ee, 1.0, Rg, done=lambda: c._k >= 4, max_steps=5),
+        Phase("retreat", lambda: h0 + [st["x"], -0.12, 0], 1.0, Rg, tol=0.03, max_steps=20),
+    ]
+
+
+HLEAD = float(os.environ.get("HLEAD", 0.8))
+HROTF = float(os.environ.get("HROTF", 0.0))
+HDEPTH = float(os.environ.get("HDEPTH", 0.03))
+HPULL = float(os.environ.get("HPULL", 1.3))
+
+
+def hinge_plan(c):
+    # hinge cabinet = qpos[20:22]; the task is the right door, right_hinge_cabinet -> 1.45 (range 0..1.57)
+    h0 = c.site("hinge_site2")
+    jid = mujoco.mj_name2id(c.m, mujoco.mjtObj.mjOBJ_JOINT, "right_hinge_cabinet")
+    hinge = c.d.xanchor[jid].copy()
+    normal_in = np.array([0, 1.0, 0])
+    Rg = yaw_align(c, c.R_des, normal_in)
+    st = {"th": 0.0}
+
+    def handle_at(th, back=0.0):
+        p = hinge + Rz(th) @ (h0 - hinge)
+        return p - back * (Rz(th) @ normal_in)
+
+    def pull_target():
+        st["th"] = min(max(st["th"], jpos(c, "right_hinge_cabinet") + HLEAD), 1.5)
+        return handle_at(st["th"], -HDEPTH)
+
+    return [
+        Phase("pre", lambda: handle_at(0, 0.10), 1.0, Rg, tol=PRETOL),
+        Phase("reach", lambda: handle_at(0, -HDEPTH), 1.0, Rg, tol=0.012, max_steps=12),
+        Phase("grasp", lambda: handle_at(0, -HDEPTH), -1.0, Rg, done=lambda: c._k >= 5, max_steps=8),
+        Phase(
+            "swing",
+            pull_target,
+            -1.0,
+            lambda: Rz(HROTF * st["th"]) @ Rg,
+            done=lambda: jpos(c, "right_hinge_cabinet") > HPULL,
+            max_steps=60,
+        ),
+        Phase("release", lambda: c.ee, 1.0, None, done=lambda: c._k >= 4, max_steps=5),
+        Phase("retreat", lambda: handle_at(st["th"], 0.12), 1.0, None, tol=0.03, max_steps=10),
+    ]
+
+
+PLANS = {
+    "kettle": kettle_plan,
+    "bottom burner": burner_plan,
+    "microwave": microwave_plan,
+    "light switch": light_plan,
+    "top burner": top_burner_plan,
+    "slide cabinet": slide_plan,
+    "hinge cabinet": hinge_plan,
+}
 
 
 def run_episode(env, task, seed, noise=0.0, ctrl_kw=None, verbose=False, T=280):
@@ -173,9 +251,10 @@ def run_episode(env, task, seed, noise=0.0, ctrl_kw=None, verbose=False, T=280):
         obs, r, term, trunc, info = env.step(a)
         t += 1
         c._k += 1
-        if verbose and pi < len(phases) and ph.name in ("pull", "turn", "lift", "carry", "lower") and c._k % 5 == 0:
+        logged = ("pull", "turn", "lift", "carry", "lower", "slide", "swing")
+        if verbose and pi < len(phases) and ph.name in logged and c._k % 5 == 0:
             print(
-                f"    k={c._k} tgt-ee={np.linalg.norm(tgt - c.ee):.3f} knob={jpos(c, 'knob_Joint_2'):.3f} kettle={c.d.qpos[23:30].round(2)} fingers={c.d.qpos[7:9].round(3)} q={c.d.qpos[:7].round(2)}"  # noqa: E501
+                f"    k={c._k} tgt-ee={np.linalg.norm(tgt - c.ee):.3f} knob={jpos(c, 'knob_Joint_2'):.3f} slide={jpos(c, 'slide_cabinet'):.3f} hinge={jpos(c, 'right_hinge_cabinet'):.3f} ee={c.ee.round(3)} kettle={c.d.qpos[23:30].round(2)} fingers={c.d.qpos[7:9].round(3)} q={c.d.qpos[:7].round(2)}"  # noqa: E501
             )
         if task in info["episode_task_completions"] and success_step is None:
             success_step = t
@@ -201,7 +280,8 @@ if __name__ == "__main__":
     task = sys.argv[1]
     n = int(sys.argv[2]) if len(sys.argv) > 2 else 1
     noise = float(sys.argv[3]) if len(sys.argv) > 3 else 0.0
-    env = make_env()  # all four tasks, as in the brief (no early termination)
+    # the four chained tasks (no early termination), plus the task under test if it is not one of them
+    env = make_env(tasks=TASKS if task in TASKS else TASKS + [task])
     res = []
     for s in range(n):
         ss, t, ag = run_episode(env, task, s, noise, verbose=(n == 1))

@@ -80,12 +80,13 @@ class Arm:
     def R(self) -> np.ndarray:
         return self.d.site_xmat[self.site_id].reshape(3, 3).copy()
 
-    def joint_velocity(self, target: np.ndarray, R_des: np.ndarray | None) -> np.ndarray:
+    def joint_velocity(self, target: np.ndarray, R_des: np.ndarray | None, vmax: float | None = None) -> np.ndarray:
         """q̇ (7) towards ``target`` / ``R_des`` by damped least squares with the null-space pull."""
         mujoco.mj_jacSite(self.m, self.d, self.jacp, self.jacr, self.site_id)
         v = self.kp * (target - self.ee)
-        if (n := np.linalg.norm(v)) > self.vmax:
-            v *= self.vmax / n
+        vmax = self.vmax if vmax is None else vmax
+        if (n := np.linalg.norm(v)) > vmax:
+            v *= vmax / n
         R, R_des = self.R, (self.R_home if R_des is None else R_des)
         w = self.ko * 0.5 * sum(np.cross(R[:, i], R_des[:, i]) for i in range(3))  # orientation error e_R
         if (n := np.linalg.norm(w)) > self.wmax:
@@ -103,10 +104,11 @@ class Arm:
             active &= ~at_limit
         return dq * active
 
-    def action(self, target: np.ndarray, grip: float = 1.0, R_des: np.ndarray | None = None) -> np.ndarray:
+    def action(self, target: np.ndarray, grip: float = 1.0, R_des: np.ndarray | None = None,
+               vmax: float | None = None) -> np.ndarray:
         """FrankaKitchen's action: arm joint velocities with gravity feed-forward, normalised to [−1, 1];
-        ``grip`` 1 = open, −1 = closed."""
-        dq = self.joint_velocity(target, R_des)
+        ``grip`` 1 = open, −1 = closed; ``vmax`` overrides the speed limit."""
+        dq = self.joint_velocity(target, R_des, vmax)
         dq = dq + self.d.qfrc_bias[:7] / self.m.actuator_gainprm[:7, 0] / self.robot.dt
         a = np.empty(9)
         a[:7] = (dq - self.robot.act_mid[:7]) / self.robot.act_rng[:7]
@@ -117,7 +119,7 @@ class Arm:
 @dataclass
 class Phase:
     """One segment of a plan: track ``target()`` with gripper ``grip`` (and orientation ``R``) until ``done()``
-    (default: within ``tol`` of the target) or ``max_steps``."""
+    (default: within ``tol`` of the target) or ``max_steps``; ``vmax``: a slower speed limit than the arm's."""
 
     name: str
     target: Callable[[], np.ndarray]
@@ -126,6 +128,7 @@ class Phase:
     done: Callable[[], bool] | None = None
     tol: float = 0.01
     max_steps: int = 60
+    vmax: float | None = None
 
     def orientation(self) -> np.ndarray | None:
         return self.R() if callable(self.R) else self.R
@@ -220,11 +223,66 @@ def kettle_plan(arm: Arm) -> list[Phase]:
     ]
 
 
+def slide_plan(arm: Arm) -> list[Phase]:
+    """Grasp the sliding door's vertical bar (reset orientation: the fingers close across it) and slide it
+    along +x, the target 8 cm ahead of the door, never going back."""
+    h0 = arm.site("slide_site")
+    Rg = arm.R_home
+    st = {"x": 0.0}
+
+    def slide() -> np.ndarray:
+        st["x"] = min(max(st["x"], arm.joint("slide_cabinet") + 0.08), 0.42)
+        return h0 + [st["x"], 0.0, 0.0]
+
+    return [
+        Phase("approach", lambda: h0 + [0, -0.10, 0], 1.0, Rg, tol=0.03),
+        Phase("reach", lambda: h0, 1.0, Rg, tol=0.008, max_steps=20),
+        Phase("grasp", lambda: h0, -1.0, Rg, done=lambda: arm.k >= 5, max_steps=8),
+        Phase("slide", slide, -1.0, Rg, done=lambda: arm.joint("slide_cabinet") > 0.36, max_steps=40),
+        Phase("release", lambda: arm.ee, 1.0, Rg, done=lambda: arm.k >= 4, max_steps=5),
+        Phase("retreat", lambda: h0 + [st["x"], -0.12, 0], 1.0, Rg, tol=0.03, max_steps=20),
+    ]
+
+
+def hinge_plan(arm: Arm) -> list[Phase]:
+    """The right door of the hinged cabinet (the task's joint; the left door stays shut): grasp its bar 3 cm
+    deep (the palm against it: a shallower grasp lets the bar slip out at ≈ 0.45 rad in a few per cent of
+    episodes), swing it round the hinge with the target leading the door by 0.8 rad and the gripper's
+    orientation held (turning it with the door lost the grip), let go past 1.3 rad."""
+    h0 = arm.site("hinge_site2")
+    hinge = arm.d.xanchor[mujoco.mj_name2id(arm.m, mujoco.mjtObj.mjOBJ_JOINT, "right_hinge_cabinet")].copy()
+    normal_in = np.array([0.0, 1.0, 0.0])
+    Rg = yaw_align(arm.R_home, normal_in)
+    st = {"th": 0.0}
+    depth = 0.03
+
+    def handle_at(th: float, back: float = 0.0) -> np.ndarray:
+        return hinge + rot_z(th) @ (h0 - hinge) - back * (rot_z(th) @ normal_in)
+
+    def swing() -> np.ndarray:
+        st["th"] = min(max(st["th"], arm.joint("right_hinge_cabinet") + 0.8), 1.5)
+        return handle_at(st["th"], -depth)
+
+    return [
+        Phase("approach", lambda: handle_at(0, 0.10), 1.0, Rg, tol=0.03),
+        # the palm meets the bar ≈ 1.5 cm short of the target: a looser tolerance than the other reaches; met
+        # at the arm's full 1 m/s, the bar later slips out of the fingers (3 of 10 swings succeeded)
+        Phase("reach", lambda: handle_at(0, -depth), 1.0, Rg, tol=0.012, max_steps=12, vmax=0.6),
+        Phase("grasp", lambda: handle_at(0, -depth), -1.0, Rg, done=lambda: arm.k >= 5, max_steps=8, vmax=0.6),
+        Phase("swing", swing, -1.0, Rg, done=lambda: arm.joint("right_hinge_cabinet") > 1.3, vmax=0.6),
+        Phase("release", lambda: arm.ee, 1.0, done=lambda: arm.k >= 4, max_steps=5),
+        Phase("retreat", lambda: handle_at(st["th"], 0.12), 1.0, tol=0.03, max_steps=10),
+    ]
+
+
 PLANS: dict[str, Callable[[Arm], list[Phase]]] = {
     "microwave": microwave_plan,
     "kettle": kettle_plan,
     "bottom burner": lambda arm: knob_plan(arm, "knob2_site", "knob_Joint_2"),
+    "top burner": lambda arm: knob_plan(arm, "knob4_site", "knob_Joint_4"),  # 11 cm above the bottom one
     "light switch": light_plan,
+    "slide cabinet": slide_plan,
+    "hinge cabinet": hinge_plan,
 }
 
 
@@ -263,7 +321,7 @@ class Demonstrator:
         else:
             ph = self.phases[self.p]
             self._target = ph.target()
-            a = self.arm.action(self._target, ph.grip, ph.orientation())
+            a = self.arm.action(self._target, ph.grip, ph.orientation(), ph.vmax)
         if self.noise > 0:
             a = np.clip(a + self.rng.normal(0.0, self.noise, a.shape), -1.0, 1.0)
         return a
