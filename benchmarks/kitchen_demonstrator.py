@@ -1,5 +1,6 @@
 """The Kitchen demonstrator's success rates (issue 15): each subtask alone from ``env.reset()``, each subtask
-inside the 4-subtask sequences the datasets draw from (i.e. from the states the previous subtasks leave),
+inside the 4-subtask sequences the datasets draw from (i.e. from the states the previous subtasks leave; 400-step
+episodes, so the horizon does not cut the last one short),
 and the target chain within D4RL's 280 steps. N(0, σ²) action noise as the data's.
 
     OMP_NUM_THREADS=1 python benchmarks/kitchen_demonstrator.py [--alone 10] [--repeats 2] [--chains 20]
@@ -43,12 +44,14 @@ def main() -> None:
         alone[task] = {"success": len(ok), "episodes": args.alone, "steps_mean": float(np.mean(ok)) if ok else None}
     out["alone"] = alone
 
-    env = suite.raw_env(SUBTASKS, 280, terminate=False)
+    # 400 steps, so that what is measured is the controller, not the 280-step horizon (the last subtask of
+    # a sequence often starts after step 200)
+    env = suite.raw_env(SUBTASKS, 400, terminate=False)
     in_seq = {s: [0, 0] for s in PLANS}
     seqs = sequences("partial", TARGETS)
     for seq in seqs:
         for r in range(args.repeats):
-            buf, acts, _ = suite.demonstrate(env, seq, args.noise, rng, 280, seed=1000 + r)
+            buf, acts, _ = suite.demonstrate(env, seq, args.noise, rng, 400, seed=1000 + r)
             steps += len(acts)
             done = completion_steps(np.stack([b["observation"] for b in buf]), seq)
             for s in seq:
@@ -72,7 +75,7 @@ def main() -> None:
     out["env_steps"], out["wall_s"] = steps, wall
 
     print(f"noise {args.noise}; {steps} env steps in {wall:.0f} s ({steps / wall:.0f} steps/s, demonstrator included)")
-    print("| subtask | alone from reset | steps to success | inside the sequences |")
+    print("| subtask | alone from reset | steps to success | inside the sequences (400 steps) |")
     print("|---|---|---|---|")
     for s in SUBTASKS:
         a, q = alone[s], out["in_sequences"][s]

@@ -198,7 +198,7 @@ def knob_plan(arm: Arm, site: str, joint: str) -> list[Phase]:
         Phase("turn", lambda: k0 + [0, depth, 0], -1.0, turn, done=lambda: arm.joint(joint) < -0.85, max_steps=40),
         Phase("release", lambda: k0 + [0, depth, 0], 1.0, lambda: rot_y(st["th"]) @ Rg, done=lambda: arm.k >= 4,
               max_steps=5),
-        Phase("retreat", lambda: k0 + [0, -0.12, 0], 1.0, lambda: rot_y(st["th"]) @ Rg, tol=0.03, max_steps=20),
+        Phase("retreat", lambda: k0 + [0, -0.12, 0], 1.0, lambda: rot_y(st["th"]) @ Rg, tol=0.03, max_steps=10),
     ]
 
 
@@ -212,8 +212,8 @@ def kettle_plan(arm: Arm) -> list[Phase]:
     Rg = rot_y(-np.pi / 2) @ arm.R_home
     hg, lift = KETTLE_GOAL + off, 0.10
     return [
-        Phase("approach", lambda: h0 + [0, -0.12, 0.0], 1.0, Rg, tol=0.015),
-        Phase("reach", lambda: h0, 1.0, Rg, tol=0.008, max_steps=30),
+        Phase("approach", lambda: h0 + [0, -0.12, 0.0], 1.0, Rg, tol=0.015),  # 0.03: 2 of 4 grasps missed
+        Phase("reach", lambda: h0, 1.0, Rg, tol=0.008, max_steps=20),
         Phase("grasp", lambda: h0, -1.0, Rg, done=lambda: arm.k >= 6, max_steps=8),
         Phase("lift", lambda: h0 + [0, 0, lift], -1.0, Rg, tol=0.02, max_steps=30),
         Phase("carry", lambda: hg + [0, 0, lift], -1.0, Rg, tol=0.02),

@@ -10,8 +10,8 @@
   slide cabinet), horizon 280, reward 1 per completed target (once, any order), the episode ends when
   all four are done; normalised score = 100 × return / 4 (references 0 / 4).
 - **Behaviour data** (our stand-in for D4RL's teleoperation): :class:`qdffdt_kitchen.control.Demonstrator`
-  runs sequences of four subtasks (in ``control.SUBTASKS``' canonical order) with N(0, σ²) action noise
-  in ``episode_steps``-long episodes. ``complete``: the targets; ``partial``: a fraction
+  runs sequences of four subtasks (in ``control.SUBTASKS``' canonical order) with N(0, σ²) action noise;
+  an episode ends when the sequence is done (≈ 250-300 steps) or after ``episode_steps`` (400). ``complete``: the targets; ``partial``: a fraction
   ``target_fraction`` of the episodes perform exactly the targets, the rest other 4-subtask sequences;
   ``mixed``: only sequences that are not the four targets (so no episode completes all of them — the
   stitching case). Stored as the env's full dict observation, D4RL's layout.
@@ -60,7 +60,8 @@ class KitchenOptions(BaseModel):
     action_noise: float = Field(ge=0)
     """Std of the Gaussian noise on the demonstrator's actions."""
     episode_steps: int = Field(gt=0)
-    """Collector: the length of every episode (a timeout, as D4RL's data)."""
+    """Collector: an episode ends when the demonstrator has run its sequence, or after this many steps (a
+    timeout either way, as D4RL's data; their episodes run up to ≈ 450 steps, 250 on average)."""
     behavior_episodes: int = Field(gt=0)
     """Episodes for the demonstrator's own score on the evaluation env (commanded to the targets)."""
 
@@ -191,8 +192,9 @@ class KitchenSuite(Suite):
 
     # -------------------------------------------------------------------- behaviour
     def demonstrate(self, env, sequence: list[str], noise: float, rng: np.random.Generator, steps: int,
-                    seed: int):
-        """One episode of ``steps`` steps on a raw (dict-observation) env: observations, actions, completions."""
+                    seed: int, until_finished: bool = False):
+        """One episode of at most ``steps`` steps on a raw (dict-observation) env (``until_finished``: it ends
+        when the demonstrator has run its whole sequence): observations, actions, completed subtasks."""
         obs, _ = env.reset(seed=seed)
         demo = Demonstrator(env, sequence, noise, rng)
         buf, acts = [obs], []
@@ -204,7 +206,7 @@ class KitchenSuite(Suite):
             buf.append(obs)
             acts.append(a.astype(np.float32))
             done = list(info["episode_task_completions"])
-            if term or trunc:
+            if term or trunc or (until_finished and demo.finished):
                 break
         return buf, np.stack(acts), done
 
@@ -240,7 +242,8 @@ class KitchenSuite(Suite):
             else:
                 seq = seqs[rng.integers(len(seqs))]
             n = min(o.episode_steps, steps - t)
-            buf, acts, done = self.demonstrate(env, seq, o.action_noise, rng, n, int(rng.integers(2**31)))
+            buf, acts, done = self.demonstrate(env, seq, o.action_noise, rng, n, int(rng.integers(2**31)),
+                                               until_finished=True)
             observations = {"observation": np.stack([b["observation"] for b in buf]),
                             "achieved_goal": {k: np.stack([b["achieved_goal"][k] for b in buf]) for k in SUBTASKS},
                             "desired_goal": {k: np.stack([b["desired_goal"][k] for b in buf]) for k in SUBTASKS}}

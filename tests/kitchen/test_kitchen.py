@@ -94,12 +94,15 @@ def test_collection_round_trip(kitchen, tmp_path, monkeypatch):
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     spec = make_spec(kitchen, task="partial", sets=['data.dataset_id="qdffdt/kitchen/test-v0"',
-                                                    "options.episode_steps=280", "options.target_fraction=1.0"])
+                                                    "options.episode_steps=300", "options.target_fraction=1.0"])
     kitchen.collect(spec, steps=600, seed=1)
     ref, stats = kitchen.generate(spec, steps=600, seed=1)
     stored = minari.load_dataset("qdffdt/kitchen/test-v0")
-    assert [len(e) for e in stored] == [len(t) for t in ref] == [280, 280, 40]
-    assert stats["target_sequence_episodes"] == 3
+    lengths = [len(e) for e in stored]
+    # an episode ends with its sequence (≈ 250-300 steps for the four targets) or at 300 steps
+    assert lengths == [len(t) for t in ref] and sum(lengths) == 600 and len(lengths) == 3
+    assert all(200 < n <= 300 for n in lengths[:2])
+    assert stats["target_sequence_episodes"] == 3 and stats["episodes"] == 3
     for e, b in zip(stored, ref, strict=True):
         assert e.observations["observation"].shape[1] == 59 and set(e.observations["achieved_goal"]) == set(SUBTASKS)
         assert np.allclose(e.observations["observation"], b.observations["observation"])
