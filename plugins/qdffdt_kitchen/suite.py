@@ -11,7 +11,8 @@
   all four are done; normalised score = 100 × return / 4 (references 0 / 4).
 - **Behaviour data** (our stand-in for D4RL's teleoperation): :class:`qdffdt_kitchen.control.Demonstrator`
   runs sequences of four subtasks (in ``control.SUBTASKS``' canonical order) with N(0, σ²) action noise;
-  an episode ends when the sequence is done (≈ 250-300 steps) or after ``episode_steps`` (400). ``complete``: the targets; ``partial``: a fraction
+  an episode ends when the sequence is done (≈ 250-300 steps) or after ``episode_steps`` (400).
+  ``complete``: the targets; ``partial``: a fraction
   ``target_fraction`` of the episodes perform exactly the targets, the rest other 4-subtask sequences;
   ``mixed``: only sequences that are not the four targets (so no episode completes all of them — the
   stitching case). Stored as the env's full dict observation, D4RL's layout.
@@ -248,8 +249,14 @@ class KitchenSuite(Suite):
                             "achieved_goal": {k: np.stack([b["achieved_goal"][k] for b in buf]) for k in SUBTASKS},
                             "desired_goal": {k: np.stack([b["desired_goal"][k] for b in buf]) for k in SUBTASKS}}
             flat = observations["observation"]
+            completed = completion_steps(flat, o.targets)
+            if o.data_mode == "mixed" and len(completed) == len(o.targets):
+                # a sequence without some target completed it anyway (pushed in passing): mixed never
+                # holds an episode that completes all targets, so it is dropped (and counted)
+                counts["dropped_all_targets"] = counts.get("dropped_all_targets", 0) + 1
+                continue
             rewards = np.zeros(len(acts), np.float32)
-            for step in completion_steps(flat, o.targets).values():
+            for step in completed.values():
                 rewards[step] += 1.0
             trajs.append(Trajectory(observations, acts, rewards, False))
             t += len(acts)

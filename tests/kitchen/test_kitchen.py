@@ -114,8 +114,10 @@ def test_collection_round_trip(kitchen, tmp_path, monkeypatch):
         want = relabel(Trajectory(b.observations["observation"], b.actions, b.rewards, False), TARGETS)
         assert a.observations.shape[1] == 59 and np.allclose(a.observations, want.observations)
         assert np.array_equal(a.rewards, want.rewards) and a.terminated == want.terminated
-    # the demonstrator did its job in the full-length episodes: most targets completed
+    # the demonstrator did its job in the full episodes: most targets completed, and partial data hold
+    # episodes that complete all four (terminal after relabelling)
     assert sum(t.rewards.sum() for t in ds.trajectories[:2]) >= 6
+    assert any(t.terminated and t.rewards.sum() == 4 for t in ds.trajectories)
 
 
 def test_a_minari_dataset_in_d4rls_layout_loads_by_id(kitchen, tmp_path, monkeypatch):
@@ -172,7 +174,7 @@ def test_d4rls_hdf5_layout_is_refused_naming_the_file(kitchen, tmp_path):
         load_dataset(spec, kitchen)
 
 
-def test_train_and_eval_through_the_cli_from_an_empty_store(tmp_path, monkeypatch):
+def test_train_and_eval_through_the_cli_from_an_empty_store(kitchen, tmp_path, monkeypatch):
     """The issue's command at the smoke preset, from an empty store: collects, trains, evaluates."""
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
     res = CliRunner().invoke(app, ["run", "--suite", "kitchen", "--task", "mixed", "--variant", "qdffdt",
@@ -183,3 +185,11 @@ def test_train_and_eval_through_the_cli_from_an_empty_store(tmp_path, monkeypatc
     assert summary["stand_in"] and summary["dataset_id"] == "qdffdt/kitchen/mixed-smoke-v0"
     assert set(summary["behavior"]) == {"demonstrator_to_targets"}
     assert 0.0 <= summary["final_score"] <= 100.0 and summary["data_score_mean"] < 100.0
+    # the collected mixed data: no episode completes all four targets (relabelled: none ends terminal)
+    import minari
+
+    stored = minari.load_dataset("qdffdt/kitchen/mixed-smoke-v0")
+    assert stored.total_steps == 3000 and stored.total_episodes >= 9
+    ds = load_dataset(make_spec(kitchen, task="mixed"), kitchen)
+    assert ds.trajectories and not any(t.terminated for t in ds.trajectories)
+    assert max(t.rewards.sum() for t in ds.trajectories) <= 3
