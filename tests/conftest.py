@@ -60,3 +60,18 @@ def fake_dataset(fake):
     from qdffdt_bench.data.sources import load_dataset
 
     return load_dataset(make_spec(fake), fake)
+
+
+def write_d4rl_hdf5(path, obs_dim: int, act_dim: int, n: int = 6):
+    """A D4RL-format HDF5 file of one n-step episode of zeros (observations, actions, rewards, terminals,
+    timeouts): enough to check how a suite reads (or refuses) a layout."""
+    import h5py
+    import numpy as np
+
+    with h5py.File(path, "w") as f:
+        f["observations"] = np.zeros((n, obs_dim), np.float32)
+        f["actions"] = np.zeros((n, act_dim), np.float32)
+        f["rewards"] = np.zeros(n, np.float32)
+        f["terminals"] = np.zeros(n, bool)
+        f["timeouts"] = np.arange(n) == n - 1
+    return path

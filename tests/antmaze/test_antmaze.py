@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import REPO, make_spec
+from conftest import REPO, make_spec, write_d4rl_hdf5
 from qdffdt_antmaze.ant import AntActor, features, is_flipped, quat_yaw
 from qdffdt_antmaze.behavior import waypoint_eval
 from qdffdt_antmaze.suite import fixed_goal_reward, flat_state, goal_segments
@@ -234,18 +234,9 @@ def test_the_mission_command_runs_all_six_at_the_smoke_preset(tmp_path, monkeypa
 
 def test_a_d4rl_file_of_the_wrong_width_is_named_in_the_error(antmaze, tmp_path):
     """AntMaze reads 29-d states; a 28-d HDF5 is refused in one line that names the file and the width."""
-    import h5py
-
     from qdffdt_bench.errors import DatasetError
 
-    path = tmp_path / "antmaze-umaze-v2.hdf5"
-    n = 6
-    with h5py.File(path, "w") as f:
-        f["observations"] = np.zeros((n, 28), np.float32)
-        f["actions"] = np.zeros((n, 8), np.float32)
-        f["rewards"] = np.zeros(n, np.float32)
-        f["terminals"] = np.zeros(n, bool)
-        f["timeouts"] = np.arange(n) == n - 1
+    path = write_d4rl_hdf5(tmp_path / "antmaze-umaze-v2.hdf5", 28, 8)
     spec = make_spec(antmaze, sets=[f'data.hdf5_path="{path}"'])
     with pytest.raises(DatasetError, match=r"antmaze-umaze-v2\.hdf5: observations: antmaze observations must be "
                                            r"29-d .* got 28"):

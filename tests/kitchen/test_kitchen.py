@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import make_spec
+from conftest import make_spec, write_d4rl_hdf5
 from qdffdt_bench.cli import app
 from qdffdt_bench.data.sources import load_dataset
 from qdffdt_bench.data.trajectories import Trajectory
@@ -156,18 +156,9 @@ def test_a_minari_dataset_in_d4rls_layout_loads_by_id(kitchen, tmp_path, monkeyp
 
 
 def test_d4rls_hdf5_layout_is_refused_naming_the_file(kitchen, tmp_path):
-    import h5py
-
     from qdffdt_bench.errors import DatasetError
 
-    path = tmp_path / "kitchen-mixed-v0.hdf5"
-    n = 6
-    with h5py.File(path, "w") as f:
-        f["observations"] = np.zeros((n, 60), np.float32)
-        f["actions"] = np.zeros((n, 9), np.float32)
-        f["rewards"] = np.zeros(n, np.float32)
-        f["terminals"] = np.zeros(n, bool)
-        f["timeouts"] = np.arange(n) == n - 1
+    path = write_d4rl_hdf5(tmp_path / "kitchen-mixed-v0.hdf5", 60, 9)
     spec = make_spec(kitchen, task="mixed", sets=[f'data.hdf5_path="{path}"'])
     with pytest.raises(DatasetError, match=r"kitchen-mixed-v0\.hdf5: observations: kitchen observations must be "
                                            r"FrankaKitchen-v1's 59-d state, got 60-d \(D4RL's HDF5 layout"):
