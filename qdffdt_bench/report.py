@@ -223,8 +223,9 @@ def _cell(mean, std) -> str:
 
 def table2_rows(summaries: list[dict]) -> list[dict]:
     """Table 2's layout, long form: per dataset (in the paper's order), our variants (final score mean ± std
-    over seeds, best during training, seeds, data provenance), then the paper's methods (marked as such)."""
-    ours = aggregate(summaries)
+    over seeds, best during training, seeds, data provenance), then the paper's methods (marked as such). The
+    toy's runs are Table 1's, not Table 2's, and are left out."""
+    ours = aggregate([s for s in summaries if s["suite"] != "toy"])
     by_dataset: dict[str, list[dict]] = defaultdict(list)
     for r in ours:
         by_dataset[paper_dataset_name(r["suite"], r["task"])].append(r)

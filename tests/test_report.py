@@ -51,7 +51,9 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
     write_tree(runs, [summary("mujoco", "hopper-medium-replay", "qdffdt_preset=cpu", 0, 4.0, 6.0),
                       summary("mujoco", "hopper-medium-replay", "qdffdt_preset=cpu", 1, 6.0, 8.0),
                       summary("maze2d", "umaze", "dt_preset=smoke", 0, 30.0, 31.0),
-                      summary("antmaze", "large-play", "qdffdt", 0, 50.0, 55.0, stand_in=False)])
+                      summary("antmaze", "large-play", "qdffdt", 0, 50.0, 55.0, stand_in=False),
+                      summary("kitchen", "mixed", "dt_preset=cpu", 0, 20.0, 25.0),
+                      summary("toy", "stitch", "qdffdt", 0, 100.0, 100.0)])  # Table 1's, not Table 2's
     res = CliRunner().invoke(app, ["report", str(runs), "--layout", "table2", "--out", str(tmp_path / "tables")])
     assert res.exit_code == 0, res.output
     rows = list(csv.DictReader((tmp_path / "tables" / "table2.csv").open()))
@@ -63,8 +65,10 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
         "final score": "5.0 ± 1.0", "best during training": "7.0 ± 1.0", "seeds": "2", "data": "local stand-in"}
     assert ours[("antmaze-l-p", "qdffdt")]["data"] == "Minari/D4RL"
     paper = [r for r in rows if r["source"] == "paper, Table 2"]
-    assert {r["dataset"] for r in paper} == {"hopper-m-r", "maze2d-u", "antmaze-l-p"}  # only where we ran
-    assert len(paper) == 3 * 11
+    assert {r["dataset"] for r in paper} == {"hopper-m-r", "maze2d-u", "antmaze-l-p", "kitchen-mixed"}  # where we ran
+    assert len(paper) == 4 * 11
+    assert ours[("kitchen-mixed", "dt_preset=cpu")]["domain"] == "Kitchen"
+    assert not any(r["dataset"] == "stitch" for r in rows)
     assert next(r for r in paper if r["dataset"] == "hopper-m-r" and r["method"] == "QDFFDT")["final score"] == \
         "102.7 ± 0.5"
     assert next(r for r in paper if r["dataset"] == "antmaze-l-p" and r["method"] == "LSDT")["final score"] == "—"
