@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 from collections import defaultdict
 from pathlib import Path
 
@@ -22,8 +23,11 @@ from .scores import mean_std
 
 
 def collect_summaries(root: Path) -> list[dict]:
+    """Every run's summary under ``root``, following symbolic links: a directory of links to several sweeps'
+    outputs reports them together (e.g. Table 2 over each suite's cpu sweep)."""
+    found = [Path(d) / "summary.json" for d, _, files in os.walk(root, followlinks=True) if "summary.json" in files]
     rows = []
-    for p in sorted(Path(root).rglob("summary.json")):
+    for p in sorted(found):
         s = json.loads(p.read_text())
         s["_dir"] = str(p.parent)
         rows.append(s)

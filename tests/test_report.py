@@ -54,7 +54,11 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
                       summary("antmaze", "large-play", "qdffdt", 0, 50.0, 55.0, stand_in=False),
                       summary("kitchen", "mixed", "dt_preset=cpu", 0, 20.0, 25.0),
                       summary("toy", "stitch", "qdffdt", 0, 100.0, 100.0)])  # Table 1's, not Table 2's
-    res = CliRunner().invoke(app, ["report", str(runs), "--layout", "table2", "--out", str(tmp_path / "tables")])
+    # the runs of several sweeps reported together through a directory of links to them
+    (tmp_path / "together").mkdir()
+    (tmp_path / "together" / "sweep-a").symlink_to(runs)
+    res = CliRunner().invoke(app, ["report", str(tmp_path / "together"), "--layout", "table2", "--out",
+                                   str(tmp_path / "tables")])
     assert res.exit_code == 0, res.output
     rows = list(csv.DictReader((tmp_path / "tables" / "table2.csv").open()))
     assert list(rows[0]) == ["dataset", "domain", "method", "source", "final score", "best during training", "seeds",
