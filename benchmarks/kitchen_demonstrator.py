@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from qdffdt_kitchen.control import PLANS, SUBTASKS
+from qdffdt_kitchen.control import SUBTASKS
 from qdffdt_kitchen.suite import KitchenSuite, completion_steps, sequences
 
 TARGETS = ["microwave", "kettle", "bottom burner", "light switch"]
@@ -47,7 +47,7 @@ def main() -> None:
     # 400 steps, so that what is measured is the controller, not the 280-step horizon (the last subtask of
     # a sequence often starts after step 200)
     env = suite.raw_env(SUBTASKS, 400, terminate=False)
-    in_seq = {s: [0, 0] for s in PLANS}
+    in_seq = {s: [0, 0] for s in SUBTASKS}
     seqs = sequences("partial", TARGETS)
     for seq in seqs:
         for r in range(args.repeats):
@@ -79,7 +79,8 @@ def main() -> None:
     print("|---|---|---|---|")
     for s in SUBTASKS:
         a, q = alone[s], out["in_sequences"][s]
-        print(f"| {s} | {a['success']}/{a['episodes']} | {a['steps_mean']:.0f} | {q['success']}/{q['attempts']} "
+        steps = "—" if a["steps_mean"] is None else f"{a['steps_mean']:.0f}"
+        print(f"| {s} | {a['success']}/{a['episodes']} | {steps} | {q['success']}/{q['attempts']} "
               f"({100 * q['success'] / q['attempts']:.0f} %) |")
     c = out["target_chain"]
     print(f"target chain in 280 steps: all four in {c['all_four']}/{c['episodes']}, score {c['score_mean']:.1f}, "

@@ -197,23 +197,25 @@ def _evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None,
     successes: list[bool] = []
     task = None if progress is None else progress.add_task(f"eval {spec.suite}/{spec.task}", total=episodes, info="",
                                                            quiet=True)
-    while (done < quota).any():
-        action = ctx.act()
-        obs_np, rew, term, trunc, info = env.step(action.cpu().numpy())
-        ended = term | trunc
-        final_info = info.get("final_info", {})
-        ep_ret += rew
-        for i in np.flatnonzero(ended):
-            if done[i] < quota[i]:
-                returns.append(float(ep_ret[i]))
-                ok = "success" in final_info and final_info.get("_success", np.ones(E, bool))[i]
-                successes.append(bool(final_info["success"][i]) if ok else False)
-                if task is not None:
-                    progress.advance(task)
-            done[i] += 1
-            ep_ret[i] = 0.0
-        ctx.push(action, suite.reward_units(spec, np.asarray(rew)), norm(obs_np), ended)
-    env.close()
+    try:  # the envs are closed however the loop ends (async workers are processes)
+        while (done < quota).any():
+            action = ctx.act()
+            obs_np, rew, term, trunc, info = env.step(action.cpu().numpy())
+            ended = term | trunc
+            final_info = info.get("final_info", {})
+            ep_ret += rew
+            for i in np.flatnonzero(ended):
+                if done[i] < quota[i]:
+                    returns.append(float(ep_ret[i]))
+                    ok = "success" in final_info and final_info.get("_success", np.ones(E, bool))[i]
+                    successes.append(bool(final_info["success"][i]) if ok else False)
+                    if task is not None:
+                        progress.advance(task)
+                done[i] += 1
+                ep_ret[i] = 0.0
+            ctx.push(action, suite.reward_units(spec, np.asarray(rew)), norm(obs_np), ended)
+    finally:
+        env.close()
     if task is not None:
         progress.remove_task(task)
     scores = episode_scores(returns, successes, es)

@@ -25,7 +25,15 @@ from .scores import mean_std
 def collect_summaries(root: Path) -> list[dict]:
     """Every run's summary under ``root``, following symbolic links: a directory of links to several sweeps'
     outputs reports them together (e.g. Table 2 over each suite's cpu sweep)."""
-    found = [Path(d) / "summary.json" for d, _, files in os.walk(root, followlinks=True) if "summary.json" in files]
+    found, seen = [], set()
+    for d, dirs, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(d)
+        if real in seen:  # reached again through another link (or a cycle): once is enough
+            dirs[:] = []
+            continue
+        seen.add(real)
+        if "summary.json" in files:
+            found.append(Path(d) / "summary.json")
     rows = []
     for p in sorted(found):
         s = json.loads(p.read_text())
@@ -44,9 +52,17 @@ def aggregate(summaries: list[dict]) -> list[dict]:
         bm, bs = mean_std([s["best_score_during_training"] for s in ss])
         out.append({"suite": suite, "task": task, "variant": label, "seeds": len(ss), "final_mean": fm,
                     "final_std": fs, "best_mean": bm, "best_std": bs, "data_score": ss[0]["data_score_mean"],
-                    "behavior_score": ss[0].get("behavior", {}).get("behavior"),
+                    # the suite's behaviour score: "behavior" where it has one, else its first (kitchen's
+                    # demonstrator_to_targets, atari's tiers)
+                    "behavior_score": _behavior(ss[0].get("behavior") or {}),
                     "steps": ss[0]["steps"], "episodes": ss[0]["episodes"], "stand_in": ss[0]["stand_in"]})
     return out
+
+
+def _behavior(scores: dict) -> float | None:
+    if "behavior" in scores:
+        return scores["behavior"]
+    return next(iter(scores.values()), None)
 
 
 def to_markdown(rows: list[dict]) -> str:
@@ -225,6 +241,10 @@ def _cell(mean, std) -> str:
     return f"{float(mean):.1f}" + ("" if std in (None, "") else f" ± {float(std):.1f}")
 
 
+# Table 2's domain names, for our datasets the paper's table does not list (e.g. kitchen-complete)
+SUITE_DOMAINS = {"mujoco": "Gym", "maze2d": "Maze2D", "antmaze": "AntMaze", "kitchen": "Kitchen", "adroit": "Adroit"}
+
+
 def table2_rows(summaries: list[dict]) -> list[dict]:
     """Table 2's layout, long form: per dataset (in the paper's order), our variants (final score mean ± std
     over seeds, best during training, seeds, data provenance), then the paper's methods (marked as such). The
@@ -237,7 +257,8 @@ def table2_rows(summaries: list[dict]) -> list[dict]:
     order = list(dict.fromkeys([p["dataset"] for p in paper] + sorted(by_dataset)))
     rows = []
     for dataset in order:
-        domain = next((p["domain"] for p in paper if p["dataset"] == dataset), "")
+        domain = next((p["domain"] for p in paper if p["dataset"] == dataset),
+                      SUITE_DOMAINS.get(by_dataset[dataset][0]["suite"], "") if by_dataset.get(dataset) else "")
         for r in by_dataset.get(dataset, []):
             rows.append({"dataset": dataset, "domain": domain, "method": r["variant"], "source": "ours",
                          "final score": _cell(r["final_mean"], r["final_std"]),

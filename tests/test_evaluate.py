@@ -1,5 +1,6 @@
 """Multi-candidate inference (Algorithm 1, end) and batched evaluation."""
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -85,4 +86,11 @@ def test_async_envs_give_the_episodes_of_sync_ones(fake):
     res = {mode: evaluate(ln, fake, spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": mode})}),
                           IdentityNormalizer(), seed=4, episodes=7) for mode in ("sync", "async")}
     assert len(res["sync"]["returns"]) == 7
-    assert res["async"]["returns"] == res["sync"]["returns"] and res["async"]["scores"] == res["sync"]["scores"]
+    for key in ("returns", "scores", "successes"):
+        assert res["async"][key] == res["sync"][key]
+    from qdffdt_bench.evaluate import make_vector_env
+
+    for mode, kind in (("sync", gym.vector.SyncVectorEnv), ("async", gym.vector.AsyncVectorEnv)):
+        env = make_vector_env(fake, spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": mode})}), 3)
+        assert isinstance(env, kind)
+        env.close()

@@ -53,10 +53,12 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
                       summary("maze2d", "umaze", "dt_preset=smoke", 0, 30.0, 31.0),
                       summary("antmaze", "large-play", "qdffdt", 0, 50.0, 55.0, stand_in=False),
                       summary("kitchen", "mixed", "dt_preset=cpu", 0, 20.0, 25.0),
+                      summary("kitchen", "complete", "dt_preset=cpu", 0, 50.0, 50.0),
                       summary("toy", "stitch", "qdffdt", 0, 100.0, 100.0)])  # Table 1's, not Table 2's
     # the runs of several sweeps reported together through a directory of links to them
     (tmp_path / "together").mkdir()
     (tmp_path / "together" / "sweep-a").symlink_to(runs)
+    (tmp_path / "together" / "same-again").symlink_to(runs)  # reached twice: counted once
     res = CliRunner().invoke(app, ["report", str(tmp_path / "together"), "--layout", "table2", "--out",
                                    str(tmp_path / "tables")])
     assert res.exit_code == 0, res.output
@@ -72,6 +74,7 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
     assert {r["dataset"] for r in paper} == {"hopper-m-r", "maze2d-u", "antmaze-l-p", "kitchen-mixed"}  # where we ran
     assert len(paper) == 4 * 11
     assert ours[("kitchen-mixed", "dt_preset=cpu")]["domain"] == "Kitchen"
+    assert ours[("kitchen-complete", "dt_preset=cpu")]["domain"] == "Kitchen"  # not in the paper's table
     assert not any(r["dataset"] == "stitch" for r in rows)
     assert next(r for r in paper if r["dataset"] == "hopper-m-r" and r["method"] == "QDFFDT")["final score"] == \
         "102.7 ± 0.5"

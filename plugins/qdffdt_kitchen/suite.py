@@ -17,7 +17,8 @@
   ``mixed``: only sequences that are not the four targets (so no episode completes all of them — the
   stitching case). Stored as the env's full dict observation, D4RL's layout.
 - **Loading** (``postprocess``, every source alike): rewards are relabelled for the spec's targets from
-  the observation (object qpos index i sits at observation index i + 9; a target counts the first time
+  the observation (qpos index i of ``OBS_ELEMENT_INDICES`` is observation index i + 9: the 9 robot
+  velocities sit between the robot and object positions; a target counts the first time
   it is within 0.3 of its goal, as the env's BONUS_THRESH), and an episode ends (terminal) at the step
   its last target is completed, as the evaluation does.
 """
@@ -79,7 +80,7 @@ class KitchenOptions(BaseModel):
 
 def completion_steps(obs: np.ndarray, targets: list[str]) -> dict[str, int]:
     """For each target completed in ``obs`` (T+1, 59): the index t of the transition s_t → s_{t+1} at which it
-    first lies within 0.3 (L2) of its goal (object qpos index i is observation index i + 9)."""
+    first lies within 0.3 (L2) of its goal (qpos index i of ``OBS_ELEMENT_INDICES`` is observation index i + 9)."""
     indices, goals = _kitchen_tables()
     out = {}
     for task in targets:
@@ -118,7 +119,9 @@ class FlatKitchenEnv(gym.ObservationWrapper):
 
     def step(self, action):
         obs, r, term, trunc, info = self.env.step(action)
-        return self.observation(obs), r, term, trunc, dict(info, success=not info["tasks_to_complete"])
+        # a copy of the env's completion list: it clears that very list on reset (same-step autoreset)
+        return self.observation(obs), r, term, trunc, dict(info, success=not info["tasks_to_complete"],
+                                                            episode_task_completions=list(info["episode_task_completions"]))
 
 
 def sequences(mode: str, targets: list[str], length: int = 4) -> list[list[str]]:
@@ -229,7 +232,9 @@ class KitchenSuite(Suite):
     def generate(self, spec, steps: int, seed: int, progress=None) -> tuple[list[Trajectory], dict]:
         o = self.options(spec)
         rng = np.random.default_rng(seed)
-        seqs = sequences(o.data_mode, o.targets)
+        # partial: the targets' sequence with probability target_fraction, else one of the others (so that
+        # exactly that fraction of episodes is the target sequence)
+        seqs = sequences("mixed" if o.data_mode == "partial" else o.data_mode, o.targets)
         targets_seq = [s for s in SUBTASKS if s in o.targets]
         # every subtask tracked, so the stored achieved_goal shows all seven (D4RL's data change any of them)
         env = self.raw_env(SUBTASKS, o.episode_steps, terminate=False)

@@ -123,7 +123,8 @@ class EvalSpec(_Spec):
     """Parallel environments, batched into one policy forward with the candidates."""
     vector: Literal["sync", "async"] = "sync"
     """How the n_envs environments step: in this process one after another (``sync``), or each in a worker
-    process (``async``, gymnasium's AsyncVectorEnv; pays off where the env step is slow, e.g. Kitchen)."""
+    process (``async``, gymnasium's AsyncVectorEnv; pays off where the env step is slow, e.g. Kitchen).
+    Video recording and a single env always step in this process. Episodes are the same either way."""
     targets: list[float] = Field(min_length=1)
     """Target returns for the RTG candidates, in the agent's reward units (``Suite.reward_units``)."""
     n_candidates: int = Field(ge=1)

@@ -58,6 +58,27 @@ def test_eval_env_is_d4rls(kitchen):
     env.close()
 
 
+def test_completion_from_observations_matches_the_envs_own_reward(kitchen):
+    """``completion_steps`` (read off the 59-d observation) finds the step at which the env itself pays the
+    reward, on a real demonstrator episode per subtask kind (a door, the kettle's 7-d pose, a knob)."""
+    from qdffdt_kitchen.control import Demonstrator
+
+    for task in ("microwave", "kettle", "top burner"):
+        env = kitchen.raw_env([task], 150, terminate=True)
+        obs, _ = env.reset(seed=3)
+        demo, states, rewards = Demonstrator(env, [task], 0.0, np.random.default_rng(0)), [obs["observation"]], []
+        for _ in range(150):
+            obs, r, term, trunc, _ = env.step(demo.act())
+            demo.advance()
+            states.append(obs["observation"])
+            rewards.append(r)
+            if term or trunc:
+                break
+        env.close()
+        assert rewards.count(1.0) == 1, task
+        assert completion_steps(np.stack(states), [task]) == {task: rewards.index(1.0)}, task
+
+
 def test_relabel_counts_each_target_once_and_ends_when_all_are_done():
     """r_t = 1 at each target's first step within 0.3 of its goal (observation index = qpos index + 9); the
     episode is cut (terminal) after the last target, or kept whole when one is missing."""
