@@ -128,7 +128,8 @@ def test_a_goal_inside_a_wall_is_caught_without_running(tmp_path):
     assert res.exit_code == 2
     assert res.output.strip().splitlines() == [
         f"{bad}: tasks.umaze (preset paper): options.goal_cell: [0, 0] is a wall of PointMaze_UMaze-v3",
-        f"{bad}: tasks.umaze (preset smoke): options.goal_cell: [0, 0] is a wall of PointMaze_UMaze-v3"]
+        f"{bad}: tasks.umaze (preset smoke): options.goal_cell: [0, 0] is a wall of PointMaze_UMaze-v3",
+        f"{bad}: tasks.umaze (preset cpu): options.goal_cell: [0, 0] is a wall of PointMaze_UMaze-v3"]
     res = CliRunner().invoke(app, ["run", "--suite", "maze2d", "--task", "umaze", "--out", str(tmp_path),
                                    "--set", "options.goal_cell=[0, 0]"])
     assert res.exit_code == 2 and "options.goal_cell: [0, 0] is a wall of PointMaze_UMaze-v3" in res.output
