@@ -16,7 +16,7 @@ nox.options.sessions = ["lint", "tests"]
 # The CPU wheel of torch must be installed before the project: a bare `torch` requirement
 # otherwise resolves to a multi-GB CUDA build.
 TORCH = "torch==2.13.0"
-DOMAINS = ["toy", "maze2d", "mujoco", "atari", "antmaze", "kitchen"]
+DOMAINS = ["toy", "maze2d", "mujoco", "atari", "antmaze", "kitchen", "adroit"]
 ENV = {"OMP_NUM_THREADS": "1"}  # two 2-thread torch jobs side by side run ~4x slower here
 
 

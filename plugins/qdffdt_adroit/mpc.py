@@ -1,0 +1,207 @@
+"""The model-predictive demonstrator behind pen-human: sampling MPC (MPPI, or CEM) with MuJoCo as its model.
+
+Each env step: copy the simulator state (``mj_getState``, full physics), roll N candidate action sequences
+of H env steps out from it (``mujoco.rollout``, a C loop over ``mj_step`` on one thread), score each with
+the env's own dense reward plus planner-only shaping, and execute the first action of the weighted plan
+(MPPI: w ∝ exp((R − max R) / (T · std R))); the plan is shifted by one step as the next warm start.
+
+The pen reward, re-implemented from qpos (``rewards_from_qpos``; equal to ``AdroitHandPenEnv.step``'s to
+2e-8, see tests/adroit):
+
+    r = −‖p − p_goal‖ + ⟨z_pen, z_goal⟩ + 10·[d < .075 ∧ c > .9] + 50·[d < .075 ∧ c > .95] − 5·[p_z < .075]
+
+Shaping (planner only, never in the data): ``w_dist``·‖p − p_goal‖ (stay where the pen should be),
+``w_z``·max(0, z_ref − p_z) per step and ``w_term``·(d + max(0, z_ref − p_z)) at the horizon's end (keep
+the pen in the palm: a tilted pen slides out long before a 25-step horizon sees it fall), ``w_act``·‖a‖²
+(pull towards the mid-range posture, which holds the pen).
+
+The demonstrations are the planner's executed actions with N(0, σ²) added (``DEMO_NOISE``): imperfect
+demonstrations, as a human's are, rather than an optimiser's output.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from qdffdt_bench.data.trajectories import Trajectory
+
+_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+DEMO_NOISE = 0.1  # std of the N(0, σ²) noise on the demonstrations' executed actions
+DEMO_HORIZON = 100  # D4RL's pen episodes (its human demonstrations run ≈ 200 steps; ours the eval horizon)
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    n_samples: int = 64
+    horizon: int = 25
+    noise_std: float = 0.15
+    smooth: float = 0.9  # AR(1) coefficient of the sampled noise along the horizon
+    temperature: float = 0.3  # MPPI, in units of the sampled returns' std
+    method: str = "mppi"  # or "cem"
+    iters: int = 1
+    n_elites: int = 16
+    min_std: float = 0.05  # CEM's floor on the elites' std
+    knot: int = 1  # sampled noise held for `knot` env steps (a longer reach at the same sample count)
+    wrist_scale: float = 1.0  # noise scale of the two wrist actuators
+    w_dist: float = 5.0
+    w_z: float = 0.0
+    z_ref: float = 0.23
+    w_term: float = 0.0
+    w_act: float = 0.1
+    w_sim: float = 1.0  # weight of the orientation term ⟨z_pen, z_goal⟩ (1 = the env's)
+
+
+def _quat2mat(q) -> np.ndarray:
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q, dtype=np.float64))
+    return m.reshape(3, 3)
+
+
+class PenMPC:
+    """Receding-horizon sampling MPC for ``AdroitHandPen-v1`` (any wrapper around it)."""
+
+    def __init__(self, env, settings: MPCSettings | None = None, seed: int = 0):
+        self.s = s = settings or MPCSettings()
+        u = env.unwrapped
+        self.model, self.frame_skip, self.nu = u.model, u.frame_skip, u.model.nu
+        self.act_mean, self.act_rng = u.act_mean.copy(), u.act_rng.copy()
+        self.rng = np.random.default_rng(seed)
+        self.data = mujoco.MjData(self.model)  # scratch data for the rollouts
+        self.state0 = np.zeros(mujoco.mj_stateSize(self.model, _STATE))
+        self.std_scale = np.ones(self.nu)
+        self.std_scale[:2] = s.wrist_scale
+        obj = u.obj_body_id
+        self.obj_pos0, self.obj_R0 = self.model.body_pos[obj].copy(), _quat2mat(self.model.body_quat[obj])
+        self.target_id, self.ball_site = u.target_obj_body_id, u.eps_ball_site_id
+        self.reset(env)
+
+    def reset(self, env=None) -> None:
+        self.plan = np.zeros((self.s.horizon, self.nu))
+        self.std = np.full((self.s.horizon, self.nu), self.s.noise_std) * self.std_scale
+        if env is not None:
+            self.goal_pos = env.unwrapped.data.site_xpos[self.ball_site].copy()
+
+    def rewards_from_qpos(self, qpos: np.ndarray, target_z: np.ndarray):
+        """The env's dense reward for qpos [..., 30] (the pen's free joints are the last 6): (r, d, c)."""
+        t, rx, ry = qpos[..., -6:-3], qpos[..., -3], qpos[..., -2]
+        # pen frame = R0 · Rx(rx) · Ry(ry) · Rz(rz); its z axis
+        zl = np.stack([np.sin(ry), -np.sin(rx) * np.cos(ry), np.cos(rx) * np.cos(ry)], -1)
+        obj_z, obj_pos = zl @ self.obj_R0.T, self.obj_pos0 + t @ self.obj_R0.T
+        dist = np.linalg.norm(obj_pos - self.goal_pos, axis=-1)
+        sim = obj_z @ target_z
+        close = dist < 0.075
+        r = -dist + sim + 10.0 * (close & (sim > 0.9)) + 50.0 * (close & (sim > 0.95))
+        return r - 5.0 * (obj_pos[..., 2] < 0.075), dist, sim
+
+    def _sample(self, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+        s = self.s
+        nk = -(-s.horizon // s.knot)
+        eps = self.rng.standard_normal((s.n_samples, nk, self.nu))
+        for k in range(1, nk) if s.smooth > 0 else ():
+            eps[:, k] = s.smooth * eps[:, k - 1] + np.sqrt(1 - s.smooth**2) * eps[:, k]
+        if s.knot > 1:
+            eps = np.repeat(eps, s.knot, axis=1)[:, :s.horizon]
+        acts = mean[None] + eps * std[None]
+        acts[0] = mean  # the warm-started plan stays a candidate
+        return np.clip(acts, -1.0, 1.0)
+
+    def _returns(self, acts: np.ndarray, target_z: np.ndarray, warm: np.ndarray) -> np.ndarray:
+        s, fs, nq = self.s, self.frame_skip, self.model.nq
+        ctrl = np.repeat(self.act_mean + acts * self.act_rng, fs, axis=1)  # (N, H·fs, nu)
+        st, _ = mj_rollout.rollout(self.model, self.data, self.state0, ctrl, initial_warmstart=warm)
+        # the env scores the kinematics of the state before its last substep (xpos after mj_step)
+        qpos = st[:, fs - 2::fs, 1:1 + nq]  # full-physics state = [time, qpos, qvel, ...]
+        r, dist, sim = self.rewards_from_qpos(qpos, target_z)
+        r = r + (s.w_sim - 1.0) * sim - s.w_dist * dist - s.w_act * np.square(acts).sum(-1)
+        if s.w_z or s.w_term:
+            low = np.maximum(s.z_ref - (self.obj_pos0[2] + qpos[..., -6:-3] @ self.obj_R0[2]), 0.0)
+            r = r - s.w_z * low
+            r[:, -1] -= s.w_term * (dist[:, -1] + low[:, -1])
+        return r.sum(1)
+
+    def act(self, env) -> np.ndarray:
+        """The next action (normalised, in [-1, 1]^24) from ``env``'s current simulator state."""
+        s, d = self.s, env.unwrapped.data
+        mujoco.mj_getState(self.model, d, self.state0, _STATE)
+        warm = d.qacc_warmstart.copy()[None]
+        target_z = _quat2mat(self.model.body_quat[self.target_id])[:, 2]  # the goal body hangs off the world
+        mean, std = self.plan, self.std.copy()
+        for _ in range(s.iters):
+            acts = self._sample(mean, std)
+            R = self._returns(acts, target_z, warm)
+            if s.method == "cem":
+                elites = acts[np.argsort(R)[-s.n_elites:]]
+                mean, std = elites.mean(0), np.maximum(elites.std(0), s.min_std * self.std_scale)
+            else:
+                w = np.exp((R - R.max()) / ((R.std() + 1e-8) * s.temperature))
+                mean = np.einsum("n,nhu->hu", w / w.sum(), acts)
+        self.plan = np.concatenate([mean[1:], mean[-1:]], 0)
+        return mean[0].copy()
+
+
+def run_episode(env, planner: PenMPC, seed: int, noise: float, max_steps: int = DEMO_HORIZON,
+                rng: np.random.Generator | None = None) -> tuple[Trajectory, dict]:
+    """One episode of ``planner`` on ``env`` (the evaluation env: it ends when the pen drops) with
+    N(0, noise²) on the executed actions, which are what the trajectory records."""
+    rng = rng or np.random.default_rng(10_000 + seed)
+    obs, _ = env.reset(seed=seed)
+    planner.reset(env)
+    ob, ac, rw, info, term, t0 = [obs], [], [], {}, False, time.time()
+    for _ in range(max_steps):
+        a = planner.act(env)
+        a = np.clip(a + rng.normal(0.0, noise, a.shape) if noise > 0 else a, -1.0, 1.0).astype(np.float32)
+        obs, r, term, trunc, info = env.step(a)
+        ob.append(obs)
+        ac.append(a)
+        rw.append(r)
+        if term or trunc:
+            break
+    traj = Trajectory(np.stack(ob), np.stack(ac), np.asarray(rw, np.float32), bool(term))
+    return traj, {"seed": seed, "steps": len(ac), "return": float(traj.rewards.sum()),
+                  "success": bool(info.get("success", False)), "dropped": bool(info.get("dropped", False)),
+                  "seconds": round(time.time() - t0, 1)}
+
+
+def demonstrate(path: Path, episodes: int, seed: int, noise: float, progress=None,
+                settings: MPCSettings | None = None) -> dict:
+    """Record ``episodes`` demonstrations (episode i: env seed ``seed + i``) into ``path`` (``save_demos``'
+    npz); saved after every episode, so a re-run with the same arguments resumes. Returns the record."""
+    from qdffdt_bench.scores import normalized_score
+
+    from .env import make_pen
+    from .suite import D4RL_REF, demo_info, load_demos, save_demos
+
+    settings = settings or MPCSettings()
+    path = Path(path)
+    partial = path.with_name(path.stem + ".partial.npz")
+    want = {"settings": asdict(settings), "noise": noise, "seed": seed, "horizon": DEMO_HORIZON}
+    trajs, per = [], []
+    if partial.exists() and {k: demo_info(partial).get(k) for k in want} == want:
+        trajs, per = load_demos(partial), demo_info(partial)["per_episode"]
+    env = make_pen(DEMO_HORIZON)
+    task = progress.add_task("demonstrations", total=episodes, completed=len(trajs), info="") if progress else None
+    try:
+        for i in range(len(trajs), episodes):
+            traj, rec = run_episode(env, PenMPC(env, settings, seed=seed + i), seed + i, noise)
+            trajs.append(traj)
+            per.append(rec)
+            save_demos(partial, trajs, {**want, "per_episode": per})
+            if task is not None:
+                progress.update(task, completed=len(trajs), info=f"success {sum(p['success'] for p in per)}/{len(per)}")
+    finally:
+        env.close()
+    scores = [normalized_score(p["return"], *D4RL_REF) for p in per]
+    info = {**want, "episodes": episodes, "per_episode": per,
+            "success_rate": float(np.mean([p["success"] for p in per])),
+            "dropped": int(sum(p["dropped"] for p in per)), "score_mean": float(np.mean(scores)),
+            "score_std": float(np.std(scores)), "steps": int(sum(p["steps"] for p in per)),
+            "seconds_per_episode": float(np.mean([p["seconds"] for p in per]))}
+    save_demos(path, trajs, info)
+    partial.unlink(missing_ok=True)
+    return info

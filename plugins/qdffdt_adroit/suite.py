@@ -1,0 +1,196 @@
+"""Adroit pen: gymnasium-robotics ``AdroitHandPen-v1`` with D4RL's evaluation and stand-in datasets.
+
+- **State / actions**: the env's 45-d observation and 24-d action, the layout of Minari's
+  ``D4RL/pen/*`` datasets, which therefore load by id.
+- **Evaluation** (``env.D4RLPen``): 100-step episodes that end when the pen drops (D4RL's rule),
+  normalised with D4RL's pen references (random 96.262883, expert 3076.8331); the goal-achieved rate
+  (D4RL/DAPG: the pen at the target orientation in more than 20 steps) beside the score.
+- **human** (our stand-in for D4RL's 25 teleoperated episodes): the model-predictive demonstrator's
+  episodes (``mpc``), made once by ``qdffdt-bench adroit demonstrate`` into a committed file (an
+  episode costs minutes of planning) and written from it as a Minari dataset by ``collect``.
+- **cloned** (D4RL v1's recipe): the behaviour-cloning policy (``bc``, trained on the demonstrations by
+  ``qdffdt-bench adroit bc``, committed) rolled out with N(0, σ²) action noise, mixed 50/50 (in steps)
+  with the demonstrations.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal
+
+import gymnasium as gym
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from qdffdt_bench.data.minari_io import write_minari
+from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_bench.errors import DatasetError
+from qdffdt_bench.resources import resource, spec_path
+from qdffdt_bench.suite import Suite
+
+from .env import make_pen
+
+D4RL_REF = (96.262883, 3076.8331)  # D4RL's pen random / expert returns (the normalised score's 0 / 100)
+
+
+class AdroitOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    data_mode: Literal["human", "cloned"]
+    demo_file: str
+    """The demonstrator's episodes (``.npz``), relative to the data root (repository or $QDFFDT_BENCH_HOME)."""
+    bc_policy_file: str
+    """The behaviour-cloning policy (``bc.BCPolicy``) behind ``cloned``."""
+    cloned_noise: float = Field(ge=0)
+    """Std of the Gaussian noise on the BC policy's actions in the cloned rollouts."""
+    behavior_episodes: int = Field(gt=0)
+    """Episodes for the BC policy's own score on the evaluation env."""
+
+
+def load_demos(path: Path) -> list[Trajectory]:
+    """Episodes stored as flat arrays + episode lengths (``observations`` hold T+1 rows per episode)."""
+    if not path.exists():
+        raise DatasetError(f"no demonstrations at {path}; make them with `qdffdt-bench adroit demonstrate`")
+    z = np.load(path)
+    out, o, a = [], 0, 0
+    for n in z["lengths"]:
+        out.append(Trajectory(z["observations"][o:o + n + 1], z["actions"][a:a + n], z["rewards"][a:a + n],
+                              bool(z["terminated"][len(out)])))
+        o, a = o + n + 1, a + n
+    return out
+
+
+def demo_info(path: Path) -> dict:
+    """What ``save_demos`` recorded with the episodes (the demonstrator's settings and scores)."""
+    if not path.exists():
+        raise DatasetError(f"no demonstrations at {path}; make them with `qdffdt-bench adroit demonstrate`")
+    return json.loads(str(np.load(path)["info"]))
+
+
+def save_demos(path: Path, trajs: list[Trajectory], info: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez_compressed(tmp, observations=np.concatenate([t.observations for t in trajs]).astype(np.float32),
+                        actions=np.concatenate([t.actions for t in trajs]).astype(np.float32),
+                        rewards=np.concatenate([t.rewards for t in trajs]).astype(np.float32),
+                        lengths=np.array([len(t) for t in trajs]), terminated=np.array([t.terminated for t in trajs]),
+                        info=json.dumps(info))
+    tmp.replace(path)
+
+
+class AdroitSuite(Suite):
+    name = "adroit"
+    options_model = AdroitOptions
+
+    def __init__(self) -> None:
+        self.spec_path = spec_path(self.name)
+        self._behavior: dict[tuple, dict] = {}
+
+    def make_env(self, spec, render_mode=None) -> gym.Env:
+        return make_pen(spec.eval.horizon, render_mode)
+
+    def env_spaces(self, spec):
+        return gym.spaces.Box(-np.inf, np.inf, (45,), np.float32), gym.spaces.Box(-1.0, 1.0, (24,), np.float32)
+
+    def obs_transform(self, spec):
+        def transform(obs):
+            obs = np.asarray(obs, dtype=np.float32)
+            if obs.shape[-1] != 45:
+                raise DatasetError(f"pen observations must be AdroitHandPen-v1's 45-d state, got {obs.shape[-1]}-d")
+            return obs
+
+        return transform
+
+    def demos(self, spec) -> list[Trajectory]:
+        return load_demos(resource(self.options(spec).demo_file, missing_ok=True))
+
+    def rollouts(self, spec, policy, noise: float, seed: int, steps: int | None = None, episodes: int | None = None,
+                 progress=None, successes: list | None = None) -> list[Trajectory]:
+        """Episodes of ``policy`` with N(0, noise²) on its actions on the evaluation env: ``episodes`` of them,
+        or until ``steps`` env steps are taken (the last episode cut short). Each episode's D4RL verdict
+        goes to ``successes``."""
+        rng = np.random.default_rng(seed)
+        env, out, t = self.make_env(spec), [], 0
+        total = steps if steps is not None else episodes * spec.eval.horizon
+        task = progress.add_task(f"rollouts adroit/{spec.task}", total=total, info="") if progress else None
+        try:
+            while (steps is None or t < steps) and (episodes is None or len(out) < episodes):
+                obs, _ = env.reset(seed=int(rng.integers(2**31)))
+                ob, ac, rw, info, term = [obs], [], [], {}, False
+                for _ in range(spec.eval.horizon if steps is None else min(spec.eval.horizon, steps - t)):
+                    a = policy.act(obs, noise, rng)
+                    obs, r, term, trunc, info = env.step(a)
+                    ob.append(obs)
+                    ac.append(a)
+                    rw.append(r)
+                    if term or trunc:
+                        break
+                out.append(Trajectory(np.stack(ob), np.stack(ac), np.asarray(rw, np.float32), bool(term)))
+                if successes is not None:
+                    successes.append(bool(info.get("success", False)))
+                t += len(ac)
+                if task is not None:
+                    progress.update(task, completed=t)
+        finally:
+            env.close()
+        if task is not None:
+            progress.remove_task(task)
+        return out
+
+    def policy_scores(self, spec, policy, episodes: int, seed: int = 12345) -> dict[str, dict]:
+        """``policy`` on the evaluation env without noise (``bc``) and with the cloned data's (``bc_noisy``):
+        normalised score mean/std and the goal-achieved rate over ``episodes`` episodes."""
+        from qdffdt_bench.scores import normalized_score
+
+        res = {}
+        for name, noise in (("bc", 0.0), ("bc_noisy", self.options(spec).cloned_noise)):
+            succ: list[bool] = []
+            trajs = self.rollouts(spec, policy, noise, seed, episodes=episodes, successes=succ)
+            s = [normalized_score(t.rewards.sum(), spec.eval.ref_min, spec.eval.ref_max) for t in trajs]
+            res[name] = {"score_mean": float(np.mean(s)), "score_std": float(np.std(s)),
+                         "success_rate": float(np.mean(succ)), "episodes": len(trajs), "noise": noise, "seed": seed}
+        return res
+
+    def bc_policy(self, spec):
+        from .bc import BCPolicy
+
+        path = resource(self.options(spec).bc_policy_file, missing_ok=True)
+        if not path.exists():
+            raise DatasetError(f"no BC policy at {path}; train it with `qdffdt-bench adroit bc`")
+        return BCPolicy.load(path)
+
+    def behavior_score(self, spec) -> dict[str, float]:
+        """The demonstrator (its recorded episodes' mean score), and the BC policy without noise and with the
+        cloned data's noise on the evaluation env (``behavior_episodes`` episodes each), normalised."""
+        o = self.options(spec)
+        key = (o.model_dump_json(), spec.eval.horizon)
+        if key not in self._behavior:
+            info = demo_info(resource(o.demo_file, missing_ok=True))
+            scores = self.policy_scores(spec, self.bc_policy(spec), o.behavior_episodes)
+            self._behavior[key] = {"demonstrator": info["score_mean"], "bc": scores["bc"]["score_mean"],
+                                   "bc_noisy": scores["bc_noisy"]["score_mean"]}
+        return self._behavior[key]
+
+    def collect(self, spec, steps: int, seed: int, progress=None) -> None:
+        o = self.options(spec)
+        demos = self.demos(spec)
+        trajs, prov = list(demos), {"demonstrations": len(demos), "demo_steps": sum(len(t) for t in demos)}
+        if o.data_mode == "cloned":
+            # D4RL v1: the noisy BC rollouts and the demonstrations 50/50 in steps (the demonstrations
+            # repeated as often as it takes)
+            rolled = self.rollouts(spec, self.bc_policy(spec), o.cloned_noise, seed, steps=steps // 2,
+                                   progress=progress)
+            reps = max(1, round(sum(len(t) for t in rolled) / max(prov["demo_steps"], 1)))
+            trajs = [t for _ in range(reps) for t in demos] + rolled
+            prov.update(bc_rollout_steps=sum(len(t) for t in rolled), demo_repeats=reps, cloned_noise=o.cloned_noise)
+        env = self.make_env(spec)
+        algorithm = "model-predictive demonstrator (qdffdt_adroit.mpc)"
+        write_minari(
+            spec.data.dataset_id, trajs, env.unwrapped,
+            algorithm_name=algorithm + (" + noisy BC rollouts" if o.data_mode == "cloned" else ""),
+            description=f"qdffdt-bench local stand-in for D4RL {spec.task}",
+            provenance={"stand_in": True, "stand_in_for": f"{spec.task}-v1", "demo_file": o.demo_file,
+                        "bc_policy_file": o.bc_policy_file, "seed": seed, "steps": steps, **prov},
+            ref_min_score=spec.eval.ref_min, ref_max_score=spec.eval.ref_max, seed=seed,
+        )
+        env.close()

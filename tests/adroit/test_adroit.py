@@ -1,0 +1,185 @@
+"""Adroit pen: D4RL's evaluation rules, the model-predictive demonstrator against a random policy, the
+committed BC policy against its recorded score, Minari round trips (ours and D4RL's layout), D4RL's HDF5
+layout, and train + eval through the CLI from an empty store."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import make_spec, write_d4rl_hdf5
+from qdffdt_adroit.env import DROP_HEIGHT, SUCCESS_STEPS, pen_height
+from qdffdt_adroit.suite import demo_info
+from qdffdt_bench.cli import app
+from qdffdt_bench.data.sources import load_dataset
+from qdffdt_bench.resources import resource
+
+pytestmark = pytest.mark.adroit
+
+
+@pytest.fixture(scope="module")
+def adroit(registry):
+    return registry.suite("adroit")
+
+
+def test_eval_env_ends_when_the_pen_drops_and_scores_as_d4rl(adroit):
+    spec = make_spec(adroit, task="pen-human", preset="paper")
+    assert (spec.eval.horizon, spec.eval.ref_min, spec.eval.ref_max) == (100, 96.262883, 3076.8331)
+    assert (spec.model.context_len, spec.model.embed_dim, spec.value.sigma, spec.train.gamma) == (5, 512, 0.7, 0.99)
+    assert spec.train.lambda_bc == 8.0 and make_spec(adroit, "pen-cloned", preset="paper").train.lambda_bc == 9.0
+    env = adroit.make_env(spec)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (45,) and env.action_space.shape == (24,)
+    env.action_space.seed(0)
+    steps, term, trunc = 0, False, False
+    while not (term or trunc):  # random actions drop the pen well within the horizon
+        obs, r, term, trunc, info = env.step(env.action_space.sample())
+        steps += 1
+    assert term and info["dropped"] and pen_height(env) < DROP_HEIGHT and steps < 100
+    assert not info["success"]  # D4RL's verdict: goal achieved in more than SUCCESS_STEPS steps
+    assert SUCCESS_STEPS == 20
+    env.close()
+
+
+def test_the_demonstrator_beats_a_random_policy(adroit):
+    """The planner (MuJoCo as its model) against uniform random actions over a few short episodes."""
+    from qdffdt_adroit.mpc import PenMPC, run_episode
+
+    spec = make_spec(adroit, task="pen-human", preset="paper")
+    env = adroit.make_env(spec)
+    planned, rand = [], []
+    for seed in (0, 1):
+        traj, _ = run_episode(env, PenMPC(env, seed=seed), seed, noise=0.0, max_steps=30)
+        planned.append(traj.rewards.sum())
+        env.action_space.seed(seed)
+        env.reset(seed=seed)
+        ret = 0.0
+        for _ in range(30):
+            _, r, term, trunc, _ = env.step(env.action_space.sample())
+            ret += r
+            if term or trunc:
+                break
+        rand.append(ret)
+    env.close()
+    # measured: planner ≈ +30 per 30 steps (the pen held, turning to the goal), random ≈ -40 (dropped)
+    assert np.mean(planned) > np.mean(rand) + 30, (planned, rand)
+
+
+def test_committed_demonstrations_and_bc_policy_reproduce_their_records(adroit):
+    """The committed demos are the recorded episodes; the committed BC policy scores what it recorded."""
+    spec = make_spec(adroit, task="pen-cloned", preset="paper")
+    demos = adroit.demos(spec)
+    info = demo_info(resource(adroit.options(spec).demo_file))
+    assert len(demos) == info["episodes"] == 25
+    scores = [100 * (t.rewards.sum() - 96.262883) / (3076.8331 - 96.262883) for t in demos]
+    assert np.isclose(np.mean(scores), info["score_mean"], atol=1e-3)
+    pol = adroit.bc_policy(spec)
+    rec = pol.info["scores"]["bc"]
+    again = adroit.policy_scores(spec, pol, rec["episodes"], seed=rec["seed"])
+    assert np.isclose(again["bc"]["score_mean"], rec["score_mean"], atol=1e-3)
+    assert again["bc"]["success_rate"] == rec["success_rate"]
+
+
+def test_cloned_collection_round_trip(adroit, tmp_path, monkeypatch):
+    """pen-cloned written as a real Minari dataset: the demonstrations repeated and the noisy BC rollouts,
+    50/50 in steps, with provenance; reads back as 45-d states with the env's rewards."""
+    import minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    spec = make_spec(adroit, task="pen-cloned", sets=['data.dataset_id="qdffdt/adroit/test-v0"'])
+    adroit.collect(spec, steps=6000, seed=3)
+    stored = minari.load_dataset("qdffdt/adroit/test-v0")
+    ds = load_dataset(spec, adroit)
+    prov = ds.info.metadata["provenance"]
+    assert ds.info.stand_in and prov["stand_in_for"] == "pen-cloned-v1" and prov["bc_rollout_steps"] == 3000
+    demo_steps = prov["demo_steps"] * prov["demo_repeats"]
+    assert 0.5 <= demo_steps / prov["bc_rollout_steps"] <= 2.0
+    assert stored.total_steps == demo_steps + 3000 == sum(len(t) for t in ds.trajectories)
+    assert all(t.observations.shape[1] == 45 and t.actions.shape[1] == 24 for t in ds.trajectories)
+    demos = adroit.demos(spec)
+    assert np.allclose(ds.trajectories[0].observations, demos[0].observations)
+    assert np.array_equal(ds.trajectories[0].rewards, demos[0].rewards)
+
+
+def test_a_minari_dataset_in_d4rls_pen_layout_loads_by_id(adroit, tmp_path, monkeypatch):
+    """A tiny ``D4RL/pen/human-v2`` written with Minari's own API from AdroitHandPen-v1 rollouts (no qdffdt
+    provenance) loads by id."""
+    import gymnasium as gym
+    import gymnasium_robotics
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    gym.register_envs(gymnasium_robotics)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    env = gym.make("AdroitHandPen-v1", max_episode_steps=100)
+    buffers = []
+    for ep in range(2):
+        obs, _ = env.reset(seed=ep)
+        env.action_space.seed(ep)
+        steps, acts, rews = [obs], [], []
+        for _ in range(40):
+            a = env.action_space.sample() * 0.1
+            obs, r, *_ = env.step(a)
+            steps.append(obs)
+            acts.append(a)
+            rews.append(r)
+        buffers.append(EpisodeBuffer(id=ep, observations=np.stack(steps), actions=np.stack(acts), rewards=rews,
+                                     terminations=[False] * 40, truncations=[False] * 39 + [True]))
+    minari.create_dataset_from_buffers("D4RL/pen/human-v2", buffers, env=env, algorithm_name="random",
+                                       author="test", author_email="t@e.st", code_permalink="https://example.org")
+    spec = make_spec(adroit, task="pen-human", sets=['data.dataset_id="D4RL/pen/human-v2"', "data.collect=false"])
+    ds = load_dataset(spec, adroit)
+    assert ds.info.source == "minari" and not ds.info.stand_in
+    raw = minari.load_dataset("D4RL/pen/human-v2")[1]
+    assert [len(t) for t in ds.trajectories] == [40, 40]
+    assert np.allclose(ds.trajectories[1].observations, raw.observations)
+    assert np.allclose(ds.trajectories[1].rewards, raw.rewards)
+
+
+def test_d4rls_hdf5_pen_layout_loads_and_a_wrong_width_is_refused(adroit, tmp_path):
+    from qdffdt_bench.errors import DatasetError
+
+    path = write_d4rl_hdf5(tmp_path / "pen-human-v1.hdf5", 45, 24)
+    ds = load_dataset(make_spec(adroit, task="pen-human", sets=[f'data.hdf5_path="{path}"']), adroit)
+    assert [t.observations.shape[1] for t in ds.trajectories] == [45]
+    bad = write_d4rl_hdf5(tmp_path / "door-human-v1.hdf5", 39, 28)
+    with pytest.raises(DatasetError, match=r"door-human-v1\.hdf5: .*AdroitHandPen-v1's 45-d state, got 39-d"):
+        load_dataset(make_spec(adroit, task="pen-human", sets=[f'data.hdf5_path="{bad}"']), adroit)
+
+
+def test_train_and_eval_through_the_cli_from_an_empty_store(adroit, tmp_path, monkeypatch):
+    """The issue's command at the smoke preset, from an empty store: the committed demos are written as a
+    Minari dataset, then trained on and evaluated."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
+    res = CliRunner().invoke(app, ["run", "--suite", "adroit", "--task", "pen-human", "--variant", "qdffdt",
+                                   "--preset", "smoke", "--out", str(tmp_path / "runs")])
+    assert res.exit_code == 0, res.output
+    assert "normalized score" in res.output and "adroit/pen-human" in res.output
+    summary = json.loads(next((tmp_path / "runs").rglob("summary.json")).read_text())
+    assert summary["stand_in"] and summary["dataset_id"] == "qdffdt/adroit/pen-human-smoke-v0"
+    assert set(summary["behavior"]) == {"demonstrator", "bc", "bc_noisy"}
+    assert np.isfinite(summary["final_score"])
+    spec = make_spec(adroit, task="pen-human")
+    assert np.isclose(summary["data_score_mean"], demo_info(resource(adroit.options(spec).demo_file))["score_mean"],
+                      atol=1e-3)
+
+
+def test_the_planners_model_of_the_reward_is_the_envs(adroit):
+    """MuJoCo rollouts from a copied state, scored by ``rewards_from_qpos``, give the env's own returns."""
+    import mujoco
+
+    from qdffdt_adroit.mpc import MPCSettings, PenMPC
+
+    env = adroit.make_env(make_spec(adroit, task="pen-human", preset="paper"))
+    env.reset(seed=3)
+    planner = PenMPC(env, MPCSettings(n_samples=1, horizon=12, w_dist=0.0, w_act=0.0), seed=0)
+    planner.reset(env)
+    acts = np.random.default_rng(0).uniform(-0.3, 0.3, (1, 12, 24))
+    d = env.unwrapped.data
+    mujoco.mj_getState(planner.model, d, planner.state0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    target_z = env.unwrapped.data.xmat[planner.target_id].reshape(3, 3)[:, 2]
+    planned = planner._returns(acts, target_z, d.qacc_warmstart.copy()[None])[0]
+    actual = sum(env.step(a.astype(np.float32))[1] for a in acts[0])
+    assert abs(planned - actual) < 1e-4, (planned, actual)
+    env.close()
