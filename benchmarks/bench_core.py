@@ -10,7 +10,9 @@ hits each equally; every number is a median over blocks. Reported:
    the qdffdt/dt ratio measured in the same run;
 2. the 1-step target's target-policy work: one causal pass of the shifted window vs K prefix passes;
 3. inference ms per environment step at m RTG candidates (E parallel envs in one forward);
-4. bf16 vs fp32 on one batch: max |Δaction| and the policy-gradient cosine.
+4. bf16 vs fp32 on one batch: max |Δaction| and the policy-gradient cosine;
+5. a full step's achieved GFLOP/s against the matmul rate at the model's own shapes, fp32 and bf16.
+The peer comparison (d3rlpy's DT, its own venv) is benchmarks/bench_peer.py.
 """
 
 from __future__ import annotations
@@ -32,12 +34,14 @@ from qdffdt_bench.specs import resolve_spec
 SPEC = Path(__file__).resolve().parents[1] / "specs" / "toy.toml"  # benchmarks run from a checkout
 
 
-def spec_for(variant: str, K: int, batch: int, embed: int, precision: str, bellman: str = "nstep"):
+def spec_for(variant: str, K: int, batch: int, embed: int, precision: str, bellman: str = "nstep",
+             eval_precision: str = "fp32"):
     structure, forced = variant_structure(variant)
     over = {
         "model": {"context_len": K, "embed_dim": embed, "n_layers": 3, "n_heads": 1, "mlp_hidden": 256,
                   "mlp_layers": 3, "critic_hidden": 256, "critic_layers": 4, "max_timestep": 1000},
         "train": {"batch_size": batch, "precision": precision, "bellman": bellman},
+        "eval": {"precision": eval_precision},
     }
     return resolve_spec(SPEC, "stitch", structure, "paper", over, {k: v for k, v in forced.items() if k != "model"})
 
@@ -122,19 +126,26 @@ def main() -> None:
           f"({tk / t1:.1f}x)")
 
     # 3. inference ---------------------------------------------------------------------------------------
-    print("\n3. inference ms per env-step (E parallel envs × m candidates in one forward, + min-Q scoring)")
-    print("| E envs | m | ms per batched step | ms per env-step |\n|---|---|---|---|")
+    print("\n3. inference ms per env-step (E parallel envs × m candidates in one forward, + min-Q scoring), fp32 and "
+          "eval.precision = bf16")
+    print("| E envs | m | fp32 ms per env-step | bf16 ms per env-step | bf16 speed-up |\n|---|---|---|---|---|")
+    ln16 = QDFFDT(spec_for("qdffdt", a.K, a.batch, a.embed, "fp32", eval_precision="bf16"), (a.state,), a.action,
+                  False, VectorEncoder, a.device)
+    ln16.load_state_dict(learners[("qdffdt", "fp32")].state_dict())
     for E in (1, 10):
         for m in (1, 10, 50):
             obs = torch.randn(E, a.K, a.state)
             rtg, ts = torch.randn(E, m, a.K), torch.randint(0, 1000, (E, a.K))
             acts, length = torch.zeros(E, a.K, a.action), torch.full((E,), a.K)
+            ms = {}
+            for name, lrn in (("fp32", ln), ("bf16", ln16)):
+                def infer(lrn=lrn, obs=obs, rtg=rtg, ts=ts, acts=acts, length=length):
+                    lrn.act(obs, rtg, ts, acts, length)
 
-            def infer(obs=obs, rtg=rtg, ts=ts, acts=acts, length=length):
-                ln.act(obs, rtg, ts, acts, length)
-
-            ms = statistics.median(timed(infer, 5) for _ in range(a.rounds))
-            print(f"| {E} | {m} | {ms:.1f} | {ms / E:.2f} |")
+                infer()
+                ms[name] = statistics.median(timed(infer, 5) for _ in range(a.rounds)) / E
+            target = "  (target ≤ 15 ms)" if (E, m) == (10, 50) else ""
+            print(f"| {E} | {m} | {ms['fp32']:.2f} | {ms['bf16']:.2f} | {ms['fp32'] / ms['bf16']:.2f}x |{target}")
     # the policy forward alone, reading one position (what act does) against the full forward then indexing
     E, m = 10, 50
     obs, rtg = torch.randn(E * m, a.K, a.state), torch.randn(E * m, a.K)
@@ -163,6 +174,27 @@ def main() -> None:
     cos = torch.nn.functional.cosine_similarity(grads[0], grads[1], dim=0).item()
     print(f"\n4. bf16 vs fp32 (same weights, one batch): max |Δaction| {(outs[0] - outs[1]).abs().max():.4f}, "
           f"BC-gradient cosine {cos:.5f}")
+
+    # 5. achieved GFLOP/s against the matmul rate at the model's own shapes ---------------------------------
+    from torch.utils.flop_counter import FlopCounterMode
+
+    print("\n5. a full qdffdt step's achieved GFLOP/s (FLOPs counted by torch's FlopCounterMode) against a "
+          f"[{a.batch * 2 * a.K}, {a.embed}] x [{a.embed}, {4 * a.embed}] matmul (the feed-forward's) in the same run")
+    print("| precision | GFLOP per step | ms per step | achieved GFLOP/s | matmul GFLOP/s | fraction | target |\n"
+          "|---|---|---|---|---|---|---|")
+    for p, target in (("fp32", "≥ 0.60"), ("bf16", "≥ 0.30")):
+        lrn = learners[("qdffdt", p)]
+        fc = FlopCounterMode(display=False)
+        with fc:
+            lrn.update(batch)
+        flops = fc.get_total_flops()
+        dtype = torch.float32 if p == "fp32" else torch.bfloat16
+        x, w = torch.randn(a.batch * 2 * a.K, a.embed, dtype=dtype), torch.randn(a.embed, 4 * a.embed, dtype=dtype)
+        mm_ms = statistics.median(timed(lambda x=x, w=w: x @ w, 5) for _ in range(a.rounds))
+        mm_rate = 2 * x.shape[0] * a.embed * 4 * a.embed / mm_ms / 1e6
+        rate = flops / med[("qdffdt", p)] / 1e6
+        print(f"| {p} | {flops / 1e9:.0f} | {med[('qdffdt', p)]:.0f} | {rate:.0f} | {mm_rate:.0f} | "
+              f"{rate / mm_rate:.2f} | {target} |")
 
 
 if __name__ == "__main__":

@@ -115,3 +115,30 @@ def test_lr_schedule_warmup_cosine_and_floor():
     assert abs(f(10) - 0.1) < 1e-12 and abs(f(50) - 0.1) < 1e-12
     assert _lr_lambda(0, 10, "constant")(7) == 1.0
     assert _lr_lambda(0, 10, "cosine")(10) == 0.0  # floor 0: decays to zero at train.steps
+
+
+def test_bf16_inference_stays_close_to_fp32(fake):
+    """eval.precision = "bf16": the same learner's chosen actions within bf16's tolerance of an fp32
+    candidate's action (E = 3 envs × M = 4 candidates, a context at every fill level); min-Q may pick a
+    different candidate on a near-tie, so the check is against the nearest one."""
+    spec32 = make_spec(fake, sets=["model.embed_dim=64"])
+    spec16 = make_spec(fake, sets=["model.embed_dim=64", 'eval.precision="bf16"'])
+    assert spec32.eval.precision == "fp32"
+    torch.manual_seed(0)
+    a, b = QDFFDT(spec32, (OBS,), ACT, False, VectorEncoder), QDFFDT(spec16, (OBS,), ACT, False, VectorEncoder)
+    b.load_state_dict(a.state_dict())
+    g = torch.Generator().manual_seed(1)
+    E, M, K = 3, 4, a.K
+    obs, rtg = torch.randn(E, K, OBS, generator=g), torch.randn(E, M, K, generator=g)
+    ts, acts = torch.randint(0, 5, (E, K), generator=g), torch.zeros(E, K, ACT)
+    a.policy.eval()
+    for n in range(1, K + 1):
+        length = torch.full((E,), n)
+        with torch.no_grad():
+            out32 = a.policy(obs.repeat_interleave(M, 0), rtg.reshape(E * M, K), ts.repeat_interleave(M, 0),
+                             a.alpha_hat(obs).repeat_interleave(M, 0), read=(length - 1).repeat_interleave(M))
+        x32, x16 = a.act(obs, rtg, ts, acts, length), b.act(obs, rtg, ts, acts, length)
+        assert x32.shape == x16.shape == (E, ACT)
+        # each bf16 action is within tolerance of the fp32 action of some candidate of its env
+        near = (out32.view(E, M, ACT) - x16[:, None]).abs().amax(-1).amin(-1)
+        assert near.max() < 3e-2, near

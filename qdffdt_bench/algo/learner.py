@@ -248,13 +248,16 @@ class QDFFDT:
         was_training = self.policy.training
         self.policy.eval()
         alpha = self.alpha_hat(obs)
+        low = self.spec.eval.precision == "bf16"  # bf16 autocast for the forward and the min-Q scoring
+        cast = torch.autocast(self.device.type, dtype=torch.bfloat16) if low else contextlib.nullcontext()
 
         def rows(x):  # (E, ...) → (E·M, ...), candidate-major within each environment
             return x.repeat_interleave(M, 0)
 
         # read=: the policy computes only the position read (length − 1), not all K
-        out = self.policy(rows(obs), rtg.reshape(E * M, K), rows(timestep), rows(alpha),
-                          rows(actions) if self.spec.variant.action_tokens else None, read=rows(length - 1))
+        with cast:
+            out = self.policy(rows(obs), rtg.reshape(E * M, K), rows(timestep), rows(alpha),
+                              rows(actions) if self.spec.variant.action_tokens else None, read=rows(length - 1))
         self.policy.train(was_training)
         out = out.float()
         if not self.discrete:
@@ -266,7 +269,8 @@ class QDFFDT:
         q = None
         if M > 1 and self.spec.variant.q_learning:
             s_now = obs[torch.arange(E, device=obs.device), length - 1]
-            q = self.candidate_values(rows(s_now), cand).view(E, M)
+            with cast:
+                q = self.candidate_values(rows(s_now), cand).view(E, M)
         return select_candidates(cand.view(E, M, *cand.shape[1:]), q)
 
     # ------------------------------------------------------------------ checkpoints

@@ -125,6 +125,10 @@ class EvalSpec(_Spec):
     """How the n_envs environments step: in this process one after another (``sync``), or each in a worker
     process (``async``, gymnasium's AsyncVectorEnv; pays off where the env step is slow, e.g. Kitchen).
     Video recording and a single env always step in this process. Episodes are the same either way."""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """Inference arithmetic: fp32 (the reference), or bf16 autocast for the policy forward and the candidates'
+    min-Q scoring (AMX CPUs, GPUs): several times faster per env step, actions within ~1e-2 of fp32's, so a
+    near-tie between candidates may resolve differently."""
     targets: list[float] = Field(min_length=1)
     """Target returns for the RTG candidates, in the agent's reward units (``Suite.reward_units``)."""
     n_candidates: int = Field(ge=1)
@@ -211,7 +215,7 @@ class SuiteFile(_Spec):
 # Fields added after run directories existed, left out of the hash while at these defaults: a run whose
 # spec predates them keeps its hash, so it still resumes (or is skipped when finished).
 HASH_STABLE_DEFAULTS = {("train", "q_source"): "learned", ("train", "window_start"): "anywhere",
-                        ("eval", "vector"): "sync"}
+                        ("eval", "vector"): "sync", ("eval", "precision"): "fp32"}
 
 
 def spec_hash(spec: BaseModel) -> str:

@@ -1,0 +1,133 @@
+"""Training-step time against the library users would otherwise pick: d3rlpy's DecisionTransformer.
+
+    python benchmarks/bench_peer.py --peer-python /tmp/d3rlpy-venv/bin/python [--threads 2] [--rounds 5]
+
+d3rlpy 2.8.1 pins gymnasium 1.0.0, so it lives in its own venv (``nox -s bench`` makes one):
+
+    python3 -m venv /tmp/d3rlpy-venv && /tmp/d3rlpy-venv/bin/pip install torch==2.13.0 d3rlpy==2.8.1
+
+Two worker processes — ours (this venv) and d3rlpy (the peer's venv) — each build their model once at
+the same sizes (K = 20, batch 256, embed 256, 3 layers, 1 head, state 17, action 6; d3rlpy's state
+encoder a single 256-unit layer so its token width is 256) and then time blocks of update steps on a
+fixed batch when told to; the driver alternates the two, block by block, so background load hits both
+alike, and prints medians and the ratio. d3rlpy's DT is BC only (one transformer, no critics); ours is
+the full QDFFDT step (policy + twin critics + target policy), in fp32 and with bf16 autocast. Prints
+numbers; it is never a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SIZES = {"K": 20, "batch": 256, "embed": 256, "state": 17, "action": 6}
+
+
+# ------------------------------------------------------------------------------------------- workers
+def _ours(precision: str):
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import torch
+    from bench_core import batch_for, spec_for
+
+    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.nn.encoders import VectorEncoder
+
+    torch.manual_seed(0)
+    s = SIZES
+    ln = QDFFDT(spec_for("qdffdt", s["K"], s["batch"], s["embed"], precision), (s["state"],), s["action"], False,
+                VectorEncoder, "cpu")
+    batch = batch_for(s["K"], s["batch"], s["state"], s["action"])
+    return lambda: ln.update(batch)
+
+
+def _d3rlpy():
+    import d3rlpy
+    import numpy as np
+    from d3rlpy.dataset import TrajectoryMiniBatch
+
+    s = SIZES
+    dt = d3rlpy.algos.DecisionTransformerConfig(
+        batch_size=s["batch"], context_size=s["K"], num_heads=1, num_layers=3, max_timestep=1000,
+        encoder_factory=d3rlpy.models.VectorEncoderFactory(hidden_units=[s["embed"]]),
+    ).create(device="cpu:0")
+    dt.create_impl((s["state"],), s["action"])
+    g, B, K = np.random.default_rng(0), s["batch"], s["K"]
+    f32 = np.float32
+    batch = TrajectoryMiniBatch(
+        observations=g.normal(size=(B, K, s["state"])).astype(f32),
+        actions=g.uniform(-1, 1, (B, K, s["action"])).astype(f32),
+        rewards=g.normal(size=(B, K, 1)).astype(f32), returns_to_go=g.normal(size=(B, K, 1)).astype(f32),
+        terminals=np.zeros((B, K, 1), f32), timesteps=g.integers(0, 1000, (B, K)).astype(f32),
+        masks=np.ones((B, K), f32), length=K)
+    return lambda: dt.update(batch)
+
+
+def worker(kind: str, threads: int) -> None:
+    """Build, warm up, then answer ``{"steps": n}`` lines with ``{"ms": per-step}``."""
+    import torch
+
+    torch.set_num_threads(threads)
+    step = _d3rlpy() if kind == "d3rlpy" else _ours(kind.split("-")[1])
+    for _ in range(2):
+        step()
+    print(json.dumps({"ready": kind, "torch": torch.__version__}), flush=True)
+    for line in sys.stdin:
+        n = json.loads(line)["steps"]
+        t = time.perf_counter()
+        for _ in range(n):
+            step()
+        print(json.dumps({"ms": 1000 * (time.perf_counter() - t) / n}), flush=True)
+
+
+# -------------------------------------------------------------------------------------------- driver
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--peer-python", default="/tmp/d3rlpy-venv/bin/python")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=3, help="update steps per timed block")
+    ap.add_argument("--rounds", type=int, default=5, help="interleaved blocks per model")
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.worker:
+        return worker(a.worker, a.threads)
+    if not Path(a.peer_python).exists():
+        sys.exit(f"--peer-python {a.peer_python}: no such interpreter; make the venv as this file's docstring says")
+    me = str(Path(__file__).resolve())
+    kinds = {"d3rlpy DT (fp32)": (a.peer_python, "d3rlpy"), "QDFFDT fp32": (sys.executable, "ours-fp32"),
+             "QDFFDT bf16": (sys.executable, "ours-bf16")}
+    procs = {}
+    for name, (py, kind) in kinds.items():
+        p = subprocess.Popen([py, me, "--worker", kind, "--threads", str(a.threads)], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
+        info = json.loads(p.stdout.readline())
+        procs[name] = p
+        print(f"{name}: ready (torch {info['torch']})", flush=True)
+    times: dict[str, list[float]] = {n: [] for n in procs}
+    try:
+        for r in range(a.rounds):
+            for name, p in procs.items():  # one process runs at a time: they never compete for the cores
+                p.stdin.write(json.dumps({"steps": a.steps}) + "\n")
+                p.stdin.flush()
+                times[name].append(json.loads(p.stdout.readline())["ms"])
+            done = ", ".join(f"{n} {t[-1]:.0f} ms" for n, t in times.items())
+            print(f"round {r + 1}/{a.rounds}: {done}", flush=True)
+    finally:
+        for p in procs.values():
+            p.stdin.close()
+            p.wait()
+    med = {n: statistics.median(t) for n, t in times.items()}
+    peer = med["d3rlpy DT (fp32)"]
+    print(f"\nK={SIZES['K']} batch={SIZES['batch']} embed={SIZES['embed']} 3 layers 1 head, {a.threads} threads; "
+          f"median ms per update step over {a.rounds} interleaved blocks of {a.steps}")
+    print("| model | ms per step | ratio to d3rlpy DT | target |\n|---|---|---|---|")
+    for name, target in (("d3rlpy DT (fp32)", ""), ("QDFFDT fp32", "≤ 0.70"), ("QDFFDT bf16", "≤ 0.20")):
+        print(f"| {name} | {med[name]:.0f} | {med[name] / peer:.2f} | {target} |")
+
+
+if __name__ == "__main__":
+    main()
