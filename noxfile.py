@@ -5,8 +5,11 @@
                             plugins, domains): the README's test command
     nox -s slow             the long end-to-end tests (pytest -m slow; CI runs them after `tests`)
     nox -s "domain(toy)"    one domain's tests (pytest -m toy)
-    nox -s bench            the core benchmark (prints numbers; never a test)
+    nox -s bench            the speed benchmarks (prints numbers and ratios; never a test): the core step and
+                            inference, d3rlpy's DT beside our step (its own venv, made on first use), scale
 """
+
+from pathlib import Path
 
 import nox
 
@@ -56,6 +59,16 @@ def domain(session: nox.Session, domain: str) -> None:
 
 @nox.session(default=False)
 def bench(session: nox.Session) -> None:
-    """Core speed benchmark at the paper's sizes (2 threads; run on an idle machine)."""
+    """Speed benchmarks at the paper's sizes (2 threads; run on an idle machine): bench_core (step, inference,
+    GFLOP/s against the matmul rate), bench_peer (d3rlpy 2.8.1's DecisionTransformer, interleaved with our
+    step; d3rlpy pins gymnasium 1.0.0, so it gets a venv of its own) and bench_scale (step time against K and
+    batch, with the plot). ``bench_scale.py memory`` needs collected datasets and is run by hand."""
     install(session)
     session.run("python", "benchmarks/bench_core.py", *session.posargs)
+    peer = Path(session.virtualenv.location).parent / "d3rlpy-peer"
+    if not (peer / "bin" / "python").exists():
+        session.run("python", "-m", "venv", str(peer))
+        session.run(str(peer / "bin" / "pip"), "install", "-q", TORCH, external=True)
+        session.run(str(peer / "bin" / "pip"), "install", "-q", "d3rlpy==2.8.1", external=True)
+    session.run("python", "benchmarks/bench_peer.py", "--peer-python", str(peer / "bin" / "python"))
+    session.run("python", "benchmarks/bench_scale.py", "steps", "--plot", "docs/img/step_time_vs_K.png")

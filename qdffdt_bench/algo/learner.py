@@ -163,17 +163,19 @@ class QDFFDT:
         K, tr = self.K, self.spec.train
         nxt = slice(1, K + 1)
         alpha = self.alpha_hat(b.obs) if alpha is None else alpha
+        window = (b.obs[:, nxt], b.rtg[:, nxt], b.timestep[:, nxt], alpha[:, nxt],
+                  b.act[:, nxt] if self.spec.variant.action_tokens else None)
         with torch.no_grad(), self.autocast():
-            out_next = self.policy_target(b.obs[:, nxt], b.rtg[:, nxt], b.timestep[:, nxt], alpha[:, nxt],
-                                          b.act[:, nxt] if self.spec.variant.action_tokens else None).float()
             if tr.bellman == "nstep":
                 L = b.step_mask[:, :K].sum(1).long().clamp_min(1)
                 bi = torch.arange(L.shape[0], device=L.device)
-                s_boot, a_boot = b.obs[bi, L], out_next[bi, L - 1]
-                q_boot = self._value_of(self.critic_target, s_boot, a_boot)
+                # the bootstrap reads one position per row (L − 1 of the shifted window): the target policy's
+                # last layer and head run there alone (Policy.features' read=)
+                a_boot = self.policy_target(*window, read=L - 1).float()
+                q_boot = self._value_of(self.critic_target, b.obs[bi, L], a_boot)
                 y = losses.nstep_targets(b.rew[:, :K], b.step_mask[:, :K], b.term[bi, L - 1], q_boot, tr.gamma)
             else:
-                q_next = self._value_of(self.critic_target, b.obs[:, nxt], out_next)
+                q_next = self._value_of(self.critic_target, b.obs[:, nxt], self.policy_target(*window).float())
                 y = losses.onestep_targets(b.rew[:, :K], b.term[:, :K], q_next, tr.gamma)
         return y.float()
 
