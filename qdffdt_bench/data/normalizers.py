@@ -15,14 +15,26 @@ class StandardNormalizer:
     def __init__(self, mean: np.ndarray | None = None, std: np.ndarray | None = None):
         self.mean, self.std = mean, std
 
-    def fit(self, observations: np.ndarray) -> StandardNormalizer:
-        obs = observations.astype(np.float64)
-        self.mean = obs.mean(0).astype(np.float32)
-        self.std = obs.std(0).astype(np.float32)
+    def fit(self, observations: np.ndarray, chunk: int = 1 << 20) -> StandardNormalizer:
+        """Mean and (population) std in float64, two passes over chunks of ``chunk`` rows: no float64 copy
+        of the whole dataset (a 4M-step set would need 128 MB per observation float)."""
+        n = len(observations)
+        total = np.zeros(observations.shape[1:], np.float64)
+        for i in range(0, n, chunk):
+            total += observations[i:i + chunk].sum(0, dtype=np.float64)
+        mean = total / n
+        sq = np.zeros_like(mean)
+        for i in range(0, n, chunk):
+            sq += np.square(observations[i:i + chunk] - mean).sum(0)
+        self.mean = mean.astype(np.float32)
+        self.std = np.sqrt(sq / n).astype(np.float32)
         return self
 
     def apply(self, obs: np.ndarray) -> np.ndarray:
-        return ((obs - self.mean) / (self.std + 1e-6)).astype(np.float32)
+        out = np.array(obs, dtype=np.float32)  # one copy, normalised in place
+        out -= self.mean
+        out /= self.std + 1e-6
+        return out
 
     def state_dict(self) -> dict:
         return {"mean": self.mean, "std": self.std}

@@ -105,13 +105,17 @@ class FlatData:
         self.rew = np.concatenate([np.append(t.rewards, 0.0) for t in trajs]).astype(np.float32) * reward_scale
         self.rtg = np.concatenate([np.append(returns_to_go(t.rewards), 0.0) for t in trajs]) / rtg_scale
         self.rtg = self.rtg.astype(np.float32)
-        self.timestep = np.concatenate([np.arange(len(t) + 1) for t in trajs]).astype(np.int64)
+        # index arrays in int32 where they fit (a row costs 60 bytes with int64 indices against the dataset's
+        # 28 for maze2d); batches get int64 timesteps (sample)
+        ix = np.int32 if len(self.obs) < 2**31 else np.int64
+        self.timestep = np.concatenate([np.arange(len(t) + 1, dtype=np.int32) for t in trajs])
         self.term = np.zeros(len(self.obs), dtype=np.float32)
         for s, n, t in zip(self.starts, self.lengths, trajs, strict=True):
             self.term[s + n - 1] = float(t.terminated)
         # Observation indices that start a transition (everything but each final observation).
         self.step_index = np.concatenate([s + np.arange(n) for s, n in zip(self.starts, self.lengths, strict=True)])
-        self.traj_start = np.repeat(self.starts, self.lengths + 1)  # each observation's trajectory start
+        self.step_index = self.step_index.astype(ix)
+        self.traj_start = np.repeat(self.starts.astype(ix), self.lengths + 1)  # each observation's trajectory start
 
     @property
     def obs_shape(self) -> tuple[int, ...]:
@@ -190,7 +194,7 @@ class WindowSampler:
             act=f.act[idx],
             rew=f.rew[idx] * step_mask,
             rtg=f.rtg[idx] * obs_mask,
-            timestep=f.timestep[idx] * obs_mask,
+            timestep=(f.timestep[idx] * obs_mask).astype(np.int64),
             term=f.term[idx] * step_mask,
             step_mask=step_mask.astype(np.float32),
         )
