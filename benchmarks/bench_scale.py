@@ -53,7 +53,7 @@ def steps(a) -> None:
     base = med[(20, 256)]
     print(f"torch {torch.__version__}, {a.threads} threads, {a.precision}; qdffdt, embed 256, 3 layers, state 17, "
           f"action 6; median of {a.rounds} interleaved rounds")
-    print("| K | batch | tokens per row | ms per step | vs K = 20, batch 256 | ms per (row · token) |\n"
+    print("| K | batch | tokens per row | ms per step | vs K = 20, batch 256 | per row-token |\n"
           "|---|---|---|---|---|---|")
     for K, B in sorted(cells):
         print(f"| {K} | {B} | {2 * K} | {med[(K, B)]:.0f} | {med[(K, B)] / base:.2f} | "
@@ -70,7 +70,7 @@ def steps(a) -> None:
         ax.plot(Ks, [base / 1000 * K / 20 for K in Ks], "--", color="grey", label="linear in K (through K = 20)")
         ax.set_xlabel("context length K")
         ax.set_ylabel("seconds per training step")
-        ax.set_title(f"batch 256, embed 256, {a.threads} CPU threads", fontsize=9)
+        ax.set_title(f"batch 256, embed 256, {a.threads} CPU thread{'s' if a.threads > 1 else ''}", fontsize=9)
         ax.legend(fontsize=8)
         fig.tight_layout()
         Path(a.plot).parent.mkdir(parents=True, exist_ok=True)
