@@ -1,20 +1,26 @@
-"""The model-predictive demonstrator behind pen-human: sampling MPC (MPPI, or CEM) with MuJoCo as its model.
+"""The model-predictive demonstrator behind pen-human: sampling MPC with MuJoCo as its model.
 
 Each env step: copy the simulator state (``mj_getState``, full physics), roll N candidate action sequences
 of H env steps out from it (``mujoco.rollout``, a C loop over ``mj_step`` on one thread), score each with
-the env's own dense reward plus planner-only shaping, and execute the first action of the weighted plan
-(MPPI: w ∝ exp((R − max R) / (T · std R))); the plan is shifted by one step as the next warm start.
+the env's own dense reward plus planner-only shaping, and execute the first action of the best one
+(predictive sampling, ``method = "ps"``; MPPI's weighted average and CEM are options); the plan is
+shifted by one step as the next warm start and stays a candidate. Candidates are the plan plus smooth
+noise: N(0, σ²) at knots every ``knot`` steps, AR(1)-correlated from knot to knot, linearly interpolated.
 
-The pen reward, re-implemented from qpos (``rewards_from_qpos``; equal to ``AdroitHandPenEnv.step``'s to
-2e-8, see tests/adroit):
+The pen reward, re-implemented from qpos (``rewards_from_qpos``; a test checks it against the env's):
 
-    r = −‖p − p_goal‖ + ⟨z_pen, z_goal⟩ + 10·[d < .075 ∧ c > .9] + 50·[d < .075 ∧ c > .95] − 5·[p_z < .075]
+    r = −d + c + 10·[d < .075 ∧ c > .9] + 50·[d < .075 ∧ c > .95] − 5·[p_z < .075]
 
-Shaping (planner only, never in the data): ``w_dist``·‖p − p_goal‖ (stay where the pen should be),
-``w_z``·max(0, z_ref − p_z) per step and ``w_term``·(d + max(0, z_ref − p_z)) at the horizon's end (keep
-the pen in the palm: a tilted pen slides out long before a 25-step horizon sees it fall), ``w_act``·‖a‖²
-(pull towards the mid-range posture, which holds the pen).
+with d = ‖p − p_goal‖ and c = ⟨z_pen, z_goal⟩. Shaping (planner only, never in the data): the
+orientation term weighted ``w_sim`` instead of 1; ``w_dist``·d and ``w_far``·max(0, d − d_far) (stay where
+the pen should be); ``w_z``·max(0, z_ref − p_z) every step; at the horizon's end ``w_term``·(d +
+max(0, z_ref − p_z)) + ``w_term_vel``·‖ṗ‖² (a tilted pen slides out of the palm well after the planner
+tilts it: the terminal terms give the horizon that foresight); ``w_act``·‖a‖² (towards the mid-range
+posture, which holds the pen: the zero action keeps it in the hand for 100 steps).
 
+Tuned on seeds 0-4 and measured on 100-114 (benchmarks/adroit_probe on the adroit-wip branch): MPPI's
+average stalled where the goal leans past vertical; predictive sampling and the terminal terms took
+it to 10 of 15 held-out episodes (no noise; 6 of 10 with σ = 0.1), ≈ 0.5 s per step on one core.
 The demonstrations are the planner's executed actions with N(0, σ²) added (``DEMO_NOISE``): imperfect
 demonstrations, as a human's are, rather than an optimiser's output.
 """
@@ -38,23 +44,46 @@ DEMO_HORIZON = 100  # D4RL's pen episodes (its human demonstrations run ≈ 200 
 
 @dataclass(frozen=True)
 class MPCSettings:
+    """The planner's settings; the defaults are the tuned ones (benchmarks/adroit_probe/NOTES.md on the
+    adroit-wip branch: 10 of 15 held-out episodes reoriented at ~0.5 s per step on one core)."""
+
     n_samples: int = 64
-    horizon: int = 25
-    noise_std: float = 0.15
-    smooth: float = 0.9  # AR(1) coefficient of the sampled noise along the horizon
+    horizon: int = 40
+    noise_std: float = 0.25
+    smooth: float = 0.5  # AR(1) coefficient of the sampled noise from knot to knot
+    knot: int = 5  # noise sampled every `knot` env steps ...
+    interp: str = "linear"  # ... and interpolated between knots ("linear") or held ("zoh")
+    method: str = "ps"  # "ps": predictive sampling (keep the best sample); "mppi"; "cem"
     temperature: float = 0.3  # MPPI, in units of the sampled returns' std
-    method: str = "mppi"  # or "cem"
     iters: int = 1
-    n_elites: int = 16
+    n_elites: int = 16  # CEM
     min_std: float = 0.05  # CEM's floor on the elites' std
-    knot: int = 1  # sampled noise held for `knot` env steps (a longer reach at the same sample count)
     wrist_scale: float = 1.0  # noise scale of the two wrist actuators
-    w_dist: float = 5.0
-    w_z: float = 0.0
-    z_ref: float = 0.23
-    w_term: float = 0.0
-    w_act: float = 0.1
-    w_sim: float = 1.0  # weight of the orientation term ⟨z_pen, z_goal⟩ (1 = the env's)
+    w_sim: float = 10.0  # weight of the orientation term ⟨z_pen, z_goal⟩ (1 = the env's)
+    w_dist: float = 1.0  # extra weight on the distance from the goal position
+    w_far: float = 50.0  # hinge on that distance beyond d_far
+    d_far: float = 0.05
+    w_z: float = 100.0  # hinge on the pen's height below z_ref, every step
+    z_ref: float = 0.18
+    w_term: float = 50.0  # at the horizon's end: distance + height shortfall ...
+    w_term_vel: float = 20.0  # ... and the pen's squared linear velocity
+    w_act: float = 0.1  # ‖a‖²: towards the mid-range posture, which holds the pen
+
+
+def _knot_matrix(horizon: int, knot: int, interp: str) -> np.ndarray:
+    """W (H, n_knots) with per-step noise = W @ knot noise: knots every ``knot`` steps, held ("zoh") or
+    linearly interpolated ("linear", knots at steps 0, knot, 2·knot, ...)."""
+    if interp == "linear" and knot > 1:
+        W = np.zeros((horizon, -(-(horizon - 1) // knot) + 1))
+        for t in range(horizon):
+            j, f = divmod(t, knot)
+            W[t, j] += 1 - f / knot
+            if f:
+                W[t, j + 1] += f / knot
+        return W
+    W = np.zeros((horizon, -(-horizon // knot)))
+    W[np.arange(horizon), np.arange(horizon) // knot] = 1.0
+    return W
 
 
 def _quat2mat(q) -> np.ndarray:
@@ -76,6 +105,7 @@ class PenMPC:
         self.state0 = np.zeros(mujoco.mj_stateSize(self.model, _STATE))
         self.std_scale = np.ones(self.nu)
         self.std_scale[:2] = s.wrist_scale
+        self.knots = _knot_matrix(s.horizon, s.knot, s.interp)  # (H, knots): knot noise → per-step noise
         obj = u.obj_body_id
         self.obj_pos0, self.obj_R0 = self.model.body_pos[obj].copy(), _quat2mat(self.model.body_quat[obj])
         self.target_id, self.ball_site = u.target_obj_body_id, u.eps_ball_site_id
@@ -101,28 +131,27 @@ class PenMPC:
 
     def _sample(self, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
         s = self.s
-        nk = -(-s.horizon // s.knot)
-        eps = self.rng.standard_normal((s.n_samples, nk, self.nu))
-        for k in range(1, nk) if s.smooth > 0 else ():
+        eps = self.rng.standard_normal((s.n_samples, self.knots.shape[1], self.nu))
+        for k in range(1, eps.shape[1]) if s.smooth > 0 else ():
             eps[:, k] = s.smooth * eps[:, k - 1] + np.sqrt(1 - s.smooth**2) * eps[:, k]
-        if s.knot > 1:
-            eps = np.repeat(eps, s.knot, axis=1)[:, :s.horizon]
-        acts = mean[None] + eps * std[None]
+        acts = mean[None] + np.einsum("hk,nku->nhu", self.knots, eps) * std[None]
         acts[0] = mean  # the warm-started plan stays a candidate
         return np.clip(acts, -1.0, 1.0)
 
     def _returns(self, acts: np.ndarray, target_z: np.ndarray, warm: np.ndarray) -> np.ndarray:
-        s, fs, nq = self.s, self.frame_skip, self.model.nq
+        s, fs, nq, nv = self.s, self.frame_skip, self.model.nq, self.model.nv
         ctrl = np.repeat(self.act_mean + acts * self.act_rng, fs, axis=1)  # (N, H·fs, nu)
         st, _ = mj_rollout.rollout(self.model, self.data, self.state0, ctrl, initial_warmstart=warm)
         # the env scores the kinematics of the state before its last substep (xpos after mj_step)
-        qpos = st[:, fs - 2::fs, 1:1 + nq]  # full-physics state = [time, qpos, qvel, ...]
+        st = st[:, fs - 2 :: fs]  # full-physics state = [time, qpos, qvel, ...]
+        qpos = st[..., 1 : 1 + nq]
         r, dist, sim = self.rewards_from_qpos(qpos, target_z)
-        r = r + (s.w_sim - 1.0) * sim - s.w_dist * dist - s.w_act * np.square(acts).sum(-1)
-        if s.w_z or s.w_term:
-            low = np.maximum(s.z_ref - (self.obj_pos0[2] + qpos[..., -6:-3] @ self.obj_R0[2]), 0.0)
-            r = r - s.w_z * low
-            r[:, -1] -= s.w_term * (dist[:, -1] + low[:, -1])
+        r = r + (s.w_sim - 1.0) * sim - s.w_dist * dist - s.w_far * np.maximum(dist - s.d_far, 0.0)
+        r = r - s.w_act * np.square(acts).sum(-1)
+        low = np.maximum(s.z_ref - (self.obj_pos0[2] + qpos[..., -6:-3] @ self.obj_R0[2]), 0.0)
+        r = r - s.w_z * low
+        v2 = np.square(st[:, -1, 1 + nq + nv - 6 : 1 + nq + nv - 3]).sum(-1)  # the pen's linear velocity
+        r[:, -1] -= s.w_term * (dist[:, -1] + low[:, -1]) + s.w_term_vel * v2
         return r.sum(1)
 
     def act(self, env) -> np.ndarray:
@@ -135,7 +164,9 @@ class PenMPC:
         for _ in range(s.iters):
             acts = self._sample(mean, std)
             R = self._returns(acts, target_z, warm)
-            if s.method == "cem":
+            if s.method == "ps":
+                mean = acts[int(np.argmax(R))]
+            elif s.method == "cem":
                 elites = acts[np.argsort(R)[-s.n_elites:]]
                 mean, std = elites.mean(0), np.maximum(elites.std(0), s.min_std * self.std_scale)
             else:
