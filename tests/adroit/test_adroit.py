@@ -176,7 +176,9 @@ def test_the_planners_model_of_the_reward_is_the_envs(adroit):
 
     env = adroit.make_env(make_spec(adroit, task="pen-human", preset="paper"))
     env.reset(seed=3)
-    planner = PenMPC(env, MPCSettings(n_samples=1, horizon=12, w_dist=0.0, w_act=0.0), seed=0)
+    exact = MPCSettings(n_samples=1, horizon=12, w_sim=1.0, w_dist=0.0, w_far=0.0, w_z=0.0, w_term=0.0,
+                        w_term_vel=0.0, w_act=0.0)  # no shaping: the env's reward alone
+    planner = PenMPC(env, exact, seed=0)
     planner.reset(env)
     acts = np.random.default_rng(0).uniform(-0.3, 0.3, (1, 12, 24))
     d = env.unwrapped.data
