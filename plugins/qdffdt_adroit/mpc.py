@@ -179,22 +179,20 @@ class PenMPC:
 def run_episode(env, planner: PenMPC, seed: int, noise: float, max_steps: int = DEMO_HORIZON,
                 rng: np.random.Generator | None = None) -> tuple[Trajectory, dict]:
     """One episode of ``planner`` on ``env`` (the evaluation env: it ends when the pen drops) with
-    N(0, noise²) on the executed actions, which are what the trajectory records."""
+    N(0, noise²) on the executed actions, which are what the trajectory records. Leaves ``env`` open."""
+    from qdffdt_bench.data.rollouts import record_episodes
+
     rng = rng or np.random.default_rng(10_000 + seed)
-    obs, _ = env.reset(seed=seed)
-    planner.reset(env)
-    ob, ac, rw, info, term, t0 = [obs], [], [], {}, False, time.time()
-    for _ in range(max_steps):
+
+    def act(obs, n):
         a = planner.act(env)
-        a = np.clip(a + rng.normal(0.0, noise, a.shape) if noise > 0 else a, -1.0, 1.0).astype(np.float32)
-        obs, r, term, trunc, info = env.step(a)
-        ob.append(obs)
-        ac.append(a)
-        rw.append(r)
-        if term or trunc:
-            break
-    traj = Trajectory(np.stack(ob), np.stack(ac), np.asarray(rw, np.float32), bool(term))
-    return traj, {"seed": seed, "steps": len(ac), "return": float(traj.rewards.sum()),
+        return np.clip(a + rng.normal(0.0, noise, a.shape) if noise > 0 else a, -1.0, 1.0).astype(np.float32)
+
+    infos, t0 = [], time.time()
+    (traj,) = record_episodes(env, act, max_steps, seed, episodes=1, obs_dtype=np.float32, act_dtype=np.float32,
+                              on_reset=lambda: planner.reset(env), infos=infos, close=False)
+    info = infos[0]
+    return traj, {"seed": seed, "steps": len(traj), "return": float(traj.rewards.sum()),
                   "success": bool(info.get("success", False)), "dropped": bool(info.get("dropped", False)),
                   "seconds": round(time.time() - t0, 1)}
 

@@ -106,36 +106,18 @@ class AdroitSuite(Suite):
 
     def rollouts(self, spec, policy, noise: float, seed: int, steps: int | None = None, episodes: int | None = None,
                  progress=None, successes: list | None = None) -> list[Trajectory]:
-        """Episodes of ``policy`` with N(0, noise²) on its actions on the evaluation env: ``episodes`` of them,
-        or until ``steps`` env steps are taken (the last episode cut short). Each episode's D4RL verdict
-        goes to ``successes``."""
-        rng = np.random.default_rng(seed)
-        env, out, t = self.make_env(spec), [], 0
-        total = steps if steps is not None else episodes * spec.eval.horizon
-        task = progress.add_task(f"rollouts adroit/{spec.task}", total=total, info="") if progress else None
-        try:
-            while (steps is None or t < steps) and (episodes is None or len(out) < episodes):
-                obs, _ = env.reset(seed=int(rng.integers(2**31)))
-                ob, ac, rw, info, term = [obs], [], [], {}, False
-                for _ in range(spec.eval.horizon if steps is None else min(spec.eval.horizon, steps - t)):
-                    a = policy.act(obs, noise, rng)
-                    obs, r, term, trunc, info = env.step(a)
-                    ob.append(obs)
-                    ac.append(a)
-                    rw.append(r)
-                    if term or trunc:
-                        break
-                out.append(Trajectory(np.stack(ob), np.stack(ac), np.asarray(rw, np.float32), bool(term)))
-                if successes is not None:
-                    successes.append(bool(info.get("success", False)))
-                t += len(ac)
-                if task is not None:
-                    progress.update(task, completed=t)
-        finally:
-            env.close()
-        if task is not None:
-            progress.remove_task(task)
-        return out
+        """Episodes of ``policy`` with N(0, noise²) on its actions on the evaluation env (the k-th reset with
+        seed ``seed + k``): ``episodes`` of them, or until ``steps`` env steps are taken (the last episode
+        cut short). Each episode's D4RL verdict goes to ``successes``."""
+        from qdffdt_bench.data.rollouts import record_episodes
+
+        rng, infos = np.random.default_rng(seed), []
+        trajs = record_episodes(self.make_env(spec), lambda obs, n: policy.act(obs, noise, rng), steps, seed,
+                                episodes=episodes, obs_dtype=np.float32, act_dtype=np.float32, infos=infos,
+                                progress=progress, label=f"rollouts adroit/{spec.task}")
+        if successes is not None:
+            successes.extend(bool(i.get("success", False)) for i in infos)
+        return trajs
 
     def policy_scores(self, spec, policy, episodes: int, seed: int = 12345) -> dict[str, dict]:
         """``policy`` on the evaluation env without noise (``bc``) and with the cloned data's (``bc_noisy``):

@@ -10,23 +10,31 @@ import numpy as np
 from .trajectories import Trajectory
 
 
-def record_episodes(env, act: Callable[[Any, int], Any], steps: int, seed: int, *, obs_dtype=None,
-                    act_dtype=None, on_reset: Callable[[], None] | None = None, progress=None,
+def record_episodes(env, act: Callable[[Any, int], Any], steps: int | None, seed: int, *, episodes: int | None = None,
+                    obs_dtype=None, act_dtype=None, on_reset: Callable[[], None] | None = None,
+                    infos: list | None = None, close: bool = True, progress=None,
                     label: str = "collect") -> list[Trajectory]:
-    """``steps`` environment steps of ``act(obs, n)`` (n = steps taken so far) in full episodes, the
-    k-th reset with seed ``seed + k``; the last episode is cut at ``steps``. ``on_reset`` runs after
-    every reset (e.g. to clear a scripted player's memory). Closes ``env``."""
+    """Episodes of ``act(obs, n)`` (n = steps taken so far), the k-th reset with seed ``seed + k``: until
+    ``steps`` environment steps are taken (the last episode cut there) and/or ``episodes`` episodes are
+    done. ``on_reset`` runs after every reset (e.g. to clear a scripted player's memory); each episode's
+    last ``info`` is appended to ``infos``. Closes ``env`` unless ``close`` is False."""
+    if steps is None and episodes is None:
+        raise ValueError("record_episodes needs steps or episodes")
     trajs: list[Trajectory] = []
     n = ep = 0
-    task = progress.add_task(label, total=steps, info="") if progress else None
-    while n < steps:
+    task = progress.add_task(label, total=steps or episodes, info="") if progress else None
+
+    def more() -> bool:
+        return (steps is None or n < steps) and (episodes is None or ep < episodes)
+
+    while more():
         obs, _ = env.reset(seed=seed + ep)
         if on_reset is not None:
             on_reset()
-        ob, ac, rw, terminated = [obs], [], [], False
-        while n < steps:
+        ob, ac, rw, terminated, info = [obs], [], [], False, {}
+        while steps is None or n < steps:
             a = act(obs, n)
-            obs, r, term, trunc, _ = env.step(a)
+            obs, r, term, trunc, info = env.step(a)
             ob.append(obs)
             ac.append(a)
             rw.append(r)
@@ -36,10 +44,13 @@ def record_episodes(env, act: Callable[[Any, int], Any], steps: int, seed: int, 
                 break
         trajs.append(Trajectory(np.asarray(np.stack(ob), dtype=obs_dtype), np.asarray(ac, dtype=act_dtype),
                                 np.array(rw, np.float32), terminated))
+        if infos is not None:
+            infos.append(info)
         ep += 1
         if task is not None:
-            progress.update(task, completed=n, info=f"{ep} episodes, last return {sum(rw):.0f}")
-    env.close()
+            progress.update(task, completed=n if steps else ep, info=f"{ep} episodes, last return {sum(rw):.0f}")
+    if close:
+        env.close()
     if task is not None:
         progress.remove_task(task)
     return trajs
