@@ -150,6 +150,8 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
         "seed": seed, "spec_hash": spec.hash(), "final_score": final["score"], "final_return": final["return"],
         "best_score_during_training": best["score"], "best_step": best["step"], "steps": spec.train.steps,
         "final_per_target": final.get("per_target"),
+        # the env's own success flag at each final episode's end (D4RL's goal-achieved rate for Adroit)
+        "final_success_rate": final.get("success_rate"),
         "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": data_mean,
         "data_score_max": data_max, "dataset_id": ds.info.dataset_id,
         "stand_in": ds.info.stand_in, "alpha_hat_mean": result["alpha"]["mean"],

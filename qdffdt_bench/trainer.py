@@ -204,6 +204,7 @@ class Trainer:
                 clock.evaluated(step, time.perf_counter() - t_eval,
                                 (tr.steps - 1) // tr.eval_every - step // tr.eval_every + 1)
                 state["evals"].append({"step": step, "score": res["score_mean"], "return": res["return_mean"],
+                                       "success_rate": sum(res["successes"]) / max(len(res["successes"]), 1),
                                        **({"per_target": res["per_target"]} if "per_target" in res else {})})
                 run.append(run.EVAL, [{"step": step, **res}])
                 self.log.evaluation(step, res["score_mean"], res["return_mean"])
