@@ -54,12 +54,15 @@ def demonstrate(
     from qdffdt_bench.progress import make_progress
 
     from . import mpc
+    from .suite import AdroitSuite
 
     try:
         demos, _, manifest = _paths()
         path = out or demos
+        ev = AdroitSuite().spec("pen-human", "qdffdt", "paper").eval
         with make_progress(console) as progress:
-            info = mpc.demonstrate(path, episodes, seed, mpc.DEMO_NOISE if noise is None else noise, progress)
+            info = mpc.demonstrate(path, episodes, seed, mpc.DEMO_NOISE if noise is None else noise,
+                                   (ev.ref_min, ev.ref_max), progress)
         if out is None:
             _update_manifest(manifest, "demonstrator", info)
         console.print(f"{path}: {episodes} episodes, success {100 * info['success_rate']:.0f}%, normalised score "

@@ -111,11 +111,11 @@ class PenMPC:
         self.target_id, self.ball_site = u.target_obj_body_id, u.eps_ball_site_id
         self.reset(env)
 
-    def reset(self, env=None) -> None:
+    def reset(self, env) -> None:
+        """A new episode: no plan yet, and ``env``'s goal position (read after its reset)."""
         self.plan = np.zeros((self.s.horizon, self.nu))
         self.std = np.full((self.s.horizon, self.nu), self.s.noise_std) * self.std_scale
-        if env is not None:
-            self.goal_pos = env.unwrapped.data.site_xpos[self.ball_site].copy()
+        self.goal_pos = env.unwrapped.data.site_xpos[self.ball_site].copy()
 
     def rewards_from_qpos(self, qpos: np.ndarray, target_z: np.ndarray):
         """The env's dense reward for qpos [..., 30] (the pen's free joints are the last 6): (r, d, c)."""
@@ -176,13 +176,13 @@ class PenMPC:
         return mean[0].copy()
 
 
-def run_episode(env, planner: PenMPC, seed: int, noise: float, max_steps: int = DEMO_HORIZON,
-                rng: np.random.Generator | None = None) -> tuple[Trajectory, dict]:
+def run_episode(env, planner: PenMPC, seed: int, noise: float, max_steps: int = DEMO_HORIZON
+                ) -> tuple[Trajectory, dict]:
     """One episode of ``planner`` on ``env`` (the evaluation env: it ends when the pen drops) with
     N(0, noise²) on the executed actions, which are what the trajectory records. Leaves ``env`` open."""
     from qdffdt_bench.data.rollouts import record_episodes
 
-    rng = rng or np.random.default_rng(10_000 + seed)
+    rng = np.random.default_rng(10_000 + seed)
 
     def act(obs, n):
         a = planner.act(env)
@@ -197,22 +197,24 @@ def run_episode(env, planner: PenMPC, seed: int, noise: float, max_steps: int = 
                   "seconds": round(time.time() - t0, 1)}
 
 
-def demonstrate(path: Path, episodes: int, seed: int, noise: float, progress=None,
+def demonstrate(path: Path, episodes: int, seed: int, noise: float, refs: tuple[float, float], progress=None,
                 settings: MPCSettings | None = None) -> dict:
     """Record ``episodes`` demonstrations (episode i: env seed ``seed + i``) into ``path`` (``save_demos``'
-    npz); saved after every episode, so a re-run with the same arguments resumes. Returns the record."""
+    npz); saved after every episode, so a re-run with the same arguments resumes. ``refs``: the score's
+    (ref_min, ref_max). Returns the record."""
     from qdffdt_bench.scores import normalized_score
 
     from .env import make_pen
-    from .suite import D4RL_REF, demo_info, load_demos, save_demos
+    from .suite import demo_info, load_demos, save_demos
 
     settings = settings or MPCSettings()
     path = Path(path)
     partial = path.with_name(path.stem + ".partial.npz")
     want = {"settings": asdict(settings), "noise": noise, "seed": seed, "horizon": DEMO_HORIZON}
     trajs, per = [], []
-    if partial.exists() and {k: demo_info(partial).get(k) for k in want} == want:
-        trajs, per = load_demos(partial), demo_info(partial)["per_episode"]
+    done = demo_info(partial) if partial.exists() else {}
+    if {k: done.get(k) for k in want} == want:
+        trajs, per = load_demos(partial), done["per_episode"]
     env = make_pen(DEMO_HORIZON)
     task = progress.add_task("demonstrations", total=episodes, completed=len(trajs), info="") if progress else None
     try:
@@ -225,7 +227,7 @@ def demonstrate(path: Path, episodes: int, seed: int, noise: float, progress=Non
                 progress.update(task, completed=len(trajs), info=f"success {sum(p['success'] for p in per)}/{len(per)}")
     finally:
         env.close()
-    scores = [normalized_score(p["return"], *D4RL_REF) for p in per]
+    scores = [normalized_score(p["return"], *refs) for p in per]
     info = {**want, "episodes": episodes, "per_episode": per,
             "success_rate": float(np.mean([p["success"] for p in per])),
             "dropped": int(sum(p["dropped"] for p in per)), "score_mean": float(np.mean(scores)),

@@ -31,8 +31,6 @@ from qdffdt_bench.suite import Suite
 
 from .env import make_pen
 
-D4RL_REF = (96.262883, 3076.8331)  # D4RL's pen random / expert returns (the normalised score's 0 / 100)
-
 
 class AdroitOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -47,24 +45,27 @@ class AdroitOptions(BaseModel):
     """Episodes for the BC policy's own score on the evaluation env."""
 
 
-def load_demos(path: Path) -> list[Trajectory]:
-    """Episodes stored as flat arrays + episode lengths (``observations`` hold T+1 rows per episode)."""
+def _open_demos(path: Path):
     if not path.exists():
         raise DatasetError(f"no demonstrations at {path}; make them with `qdffdt-bench adroit demonstrate`")
-    z = np.load(path)
+    return np.load(path)
+
+
+def load_demos(path: Path) -> list[Trajectory]:
+    """Episodes stored as flat arrays + episode lengths (``observations`` hold T+1 rows per episode)."""
+    z = _open_demos(path)
+    # an NpzFile decompresses an array on every access: read each once
+    obs, act, rew, term = z["observations"], z["actions"], z["rewards"], z["terminated"]
     out, o, a = [], 0, 0
-    for n in z["lengths"]:
-        out.append(Trajectory(z["observations"][o:o + n + 1], z["actions"][a:a + n], z["rewards"][a:a + n],
-                              bool(z["terminated"][len(out)])))
+    for i, n in enumerate(z["lengths"]):
+        out.append(Trajectory(obs[o:o + n + 1], act[a:a + n], rew[a:a + n], bool(term[i])))
         o, a = o + n + 1, a + n
     return out
 
 
 def demo_info(path: Path) -> dict:
     """What ``save_demos`` recorded with the episodes (the demonstrator's settings and scores)."""
-    if not path.exists():
-        raise DatasetError(f"no demonstrations at {path}; make them with `qdffdt-bench adroit demonstrate`")
-    return json.loads(str(np.load(path)["info"]))
+    return json.loads(str(_open_demos(path)["info"]))
 
 
 def save_demos(path: Path, trajs: list[Trajectory], info: dict) -> None:

@@ -77,6 +77,7 @@ class QDFFDT:
         m, v, tr = spec.model, spec.variant, spec.train
         self.K = m.context_len
         self.autocast_dtype = torch.bfloat16 if tr.precision == "bf16" else None
+        self.eval_autocast_dtype = torch.bfloat16 if spec.eval.precision == "bf16" else None
 
         def enc():
             return encoder_factory(tuple(obs_shape), m.embed_dim)
@@ -116,10 +117,12 @@ class QDFFDT:
             self.optims.update(v_opt=self.v_opt, alpha_opt=self.alpha_opt)
 
     # ------------------------------------------------------------------ helpers
-    def autocast(self):
-        if self.autocast_dtype is None:
+    def autocast(self, inference: bool = False):
+        """bf16 autocast where ``train.precision`` (or, for ``inference``, ``eval.precision``) asks for it."""
+        dtype = self.eval_autocast_dtype if inference else self.autocast_dtype
+        if dtype is None:
             return contextlib.nullcontext()
-        return torch.autocast(self.device.type, dtype=self.autocast_dtype)
+        return torch.autocast(self.device.type, dtype=dtype)
 
     @torch.no_grad()
     def alpha_hat(self, obs: torch.Tensor) -> torch.Tensor:
@@ -250,14 +253,12 @@ class QDFFDT:
         was_training = self.policy.training
         self.policy.eval()
         alpha = self.alpha_hat(obs)
-        low = self.spec.eval.precision == "bf16"  # bf16 autocast for the forward and the min-Q scoring
-        cast = torch.autocast(self.device.type, dtype=torch.bfloat16) if low else contextlib.nullcontext()
 
         def rows(x):  # (E, ...) → (E·M, ...), candidate-major within each environment
             return x.repeat_interleave(M, 0)
 
         # read=: the policy computes only the position read (length − 1), not all K
-        with cast:
+        with self.autocast(inference=True):
             out = self.policy(rows(obs), rtg.reshape(E * M, K), rows(timestep), rows(alpha),
                               rows(actions) if self.spec.variant.action_tokens else None, read=rows(length - 1))
         self.policy.train(was_training)
@@ -271,7 +272,7 @@ class QDFFDT:
         q = None
         if M > 1 and self.spec.variant.q_learning:
             s_now = obs[torch.arange(E, device=obs.device), length - 1]
-            with cast:
+            with self.autocast(inference=True):
                 q = self.candidate_values(rows(s_now), cand).view(E, M)
         return select_candidates(cand.view(E, M, *cand.shape[1:]), q)
 

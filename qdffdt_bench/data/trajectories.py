@@ -113,8 +113,8 @@ class FlatData:
         for s, n, t in zip(self.starts, self.lengths, trajs, strict=True):
             self.term[s + n - 1] = float(t.terminated)
         # Observation indices that start a transition (everything but each final observation).
-        self.step_index = np.concatenate([s + np.arange(n) for s, n in zip(self.starts, self.lengths, strict=True)])
-        self.step_index = self.step_index.astype(ix)
+        self.step_index = np.concatenate([s + np.arange(n) for s, n in zip(self.starts, self.lengths, strict=True)]
+                                         ).astype(ix)
         self.traj_start = np.repeat(self.starts.astype(ix), self.lengths + 1)  # each observation's trajectory start
 
     @property

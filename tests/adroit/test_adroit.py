@@ -188,3 +188,12 @@ def test_the_planners_model_of_the_reward_is_the_envs(adroit):
     actual = sum(env.step(a.astype(np.float32))[1] for a in acts[0])
     assert abs(planned - actual) < 1e-4, (planned, actual)
     env.close()
+
+
+def test_a_missing_demonstration_file_is_named_in_one_line(adroit, tmp_path):
+    from qdffdt_bench.errors import DatasetError
+
+    spec = make_spec(adroit, task="pen-human", sets=[f'options.demo_file="{tmp_path / "none.npz"}"'])
+    with pytest.raises(DatasetError, match=r"^no demonstrations at .*none\.npz; make them with `qdffdt-bench adroit "
+                                           r"demonstrate`$"):
+        adroit.demos(spec)
