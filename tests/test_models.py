@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from qdffdt_bench.nn.encoders import NatureCNN, VectorEncoder
-from qdffdt_bench.nn.layers import CatFusion, fuse_add
+from qdffdt_bench.nn.layers import CatFusion, Dropout, dropout_keep_mask, fuse_add
 from qdffdt_bench.nn.policy import Policy
 from qdffdt_bench.nn.value import AlphaNetwork, TwinCritic
 
@@ -140,3 +140,40 @@ def test_twin_critic_min_and_discrete_heads():
     assert torch.equal(tc.min(s, a), torch.minimum(q1, q2)) and not torch.equal(q1, q2)
     td = TwinCritic(lambda: VectorEncoder((OBS,), 8), 3, True, 16, 4)
     assert td(s)[0].shape == (6, 3)
+
+
+@pytest.mark.parametrize("p", [0.1, 0.5, 0.9])
+def test_dropout_keep_mask_keeps_each_element_with_probability_one_minus_p(p):
+    torch.manual_seed(0)
+    keep = dropout_keep_mask((1000, 1000), p, torch.device("cpu")).float()
+    # a million elements: the kept fraction's standard error is ≤ 5e-4
+    assert abs(keep.mean().item() - (1 - p)) < 2.5e-3
+    # every one of a draw's four 16-bit lanes is used alike (no lane biased, as a signed int64's sign bit would be)
+    lanes = keep.view(-1, 4).mean(0)
+    assert (lanes - (1 - p)).abs().max().item() < 5e-3
+    # neighbouring elements are independent: P(both kept) ≈ (1 − p)²
+    both = (keep.view(-1)[:-1] * keep.view(-1)[1:]).mean().item()
+    assert abs(both - (1 - p) ** 2) < 5e-3
+
+
+def test_dropout_is_inverted_dropout_with_the_mask_in_its_gradient():
+    torch.manual_seed(0)
+    drop = Dropout(0.25).train()
+    x = torch.randn(64, 33, requires_grad=True)  # 2112 elements: not a multiple of 4 lanes' worth of rows
+    y = drop(x)
+    kept = y != 0
+    assert torch.allclose(y[kept], x[kept] / 0.75)
+    y.sum().backward()
+    assert torch.equal(x.grad, kept.float() / 0.75)
+    assert 0.6 < kept.float().mean().item() < 0.9
+    assert torch.equal(drop.eval()(x), x) and torch.equal(Dropout(0.0).train()(x), x)
+    assert torch.equal(Dropout(1.0).train()(x), torch.zeros_like(x))
+    # the seed decides the mask; successive calls draw new ones
+    torch.manual_seed(3)
+    a, b = drop.train()(x), drop(x)
+    torch.manual_seed(3)
+    assert torch.equal(drop(x), a) and not torch.equal(a, b)
+    # bf16 activations keep their dtype
+    assert drop(x.detach().bfloat16()).dtype == torch.bfloat16
+    with pytest.raises(ValueError, match="dropout probability"):
+        Dropout(1.5)

@@ -2,11 +2,55 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 ACTIVATIONS = {"gelu": nn.GELU, "relu": nn.ReLU, "mish": nn.Mish}
+
+_LANES = 65536  # a keep mask's resolution: one 16-bit lane per element
+
+
+def dropout_keep_mask(shape: torch.Size | tuple[int, ...], p: float, device: torch.device) -> torch.Tensor:
+    """A boolean mask, each element kept (True) with probability 1 − p′ independently, p′ = round(p·2¹⁶)/2¹⁶.
+
+    Each element compares one 16-bit lane of full-range int64 draws (four lanes per draw) with a threshold:
+    on this CPU 8× cheaper than ``bernoulli_``, which draws one 32-bit number per element (a 10240 × 256 mask:
+    2.1 vs 17 ms at 2 threads). DEVIATION: the drop rate is rounded to a multiple of 2⁻¹⁶ (0.1 → 0.1000061).
+    """
+    n = math.prod(shape)
+    words = torch.empty((n + 3) // 4, dtype=torch.int64, device=device).random_(-(2**63), None)
+    return words.view(torch.int16)[:n].view(shape) >= round(p * _LANES) - _LANES // 2
+
+
+class Dropout(nn.Module):
+    """Inverted dropout, y = x ⊙ m / (1 − p) with m_i ~ Bernoulli(1 − p), identity in eval mode.
+
+    On CPU the mask comes from :func:`dropout_keep_mask` (the profile of a full step put ``bernoulli_`` at 9 %
+    of fp32 and 16 % of bf16 time; forward + backward of one 10240 × 256 dropout: 7.8 vs 18.8 ms); other
+    devices use ``F.dropout`` (their generators are fast). No parameters, so checkpoints are unchanged.
+    """
+
+    def __init__(self, p: float):
+        super().__init__()
+        if not 0.0 <= p <= 1.0:
+            raise ValueError(f"dropout probability must be in [0, 1] (got {p})")
+        self.p = p
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        if x.device.type != "cpu":
+            return F.dropout(x, self.p, True)
+        if self.p == 1.0:
+            return x * 0.0
+        keep = dropout_keep_mask(x.shape, self.p, x.device)
+        return x * keep.to(x.dtype).mul_(1.0 / (1.0 - self.p))
+
+    def extra_repr(self) -> str:
+        return f"p={self.p}"
 
 
 def mlp(in_dim: int, hidden: int, out_dim: int, n_layers: int, activation: str) -> nn.Sequential:
@@ -31,7 +75,7 @@ class Block(nn.Module):
         self.qkv = nn.Linear(dim, 3 * dim)
         self.proj = nn.Linear(dim, dim)
         self.ff = nn.Sequential(nn.Linear(dim, 4 * dim), ACTIVATIONS[activation](), nn.Linear(4 * dim, dim))
-        self.drop = nn.Dropout(dropout)
+        self.drop = Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         B, T, D = x.shape

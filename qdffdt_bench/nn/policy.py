@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .layers import CatFusion, CausalTransformer, fuse_add, mlp
+from .layers import CatFusion, CausalTransformer, Dropout, fuse_add, mlp
 
 
 class Policy(nn.Module):
@@ -55,7 +55,7 @@ class Policy(nn.Module):
             if action_tokens:  # VARIANT: classic DT's action tokens
                 self.action_emb = nn.Embedding(action_dim, d) if discrete else nn.Linear(action_dim, d)
             self.emb_ln = nn.LayerNorm(d)
-            self.emb_drop = nn.Dropout(dropout)
+            self.emb_drop = Dropout(dropout)
             self.transformer = CausalTransformer(d, n_layers, n_heads, dropout, activation)
             self.ln_glo = nn.LayerNorm(d)
         if use_local:
