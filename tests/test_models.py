@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from qdffdt_bench.nn.encoders import NatureCNN, VectorEncoder
-from qdffdt_bench.nn.layers import CatFusion, Dropout, dropout_keep_mask, fuse_add
+from qdffdt_bench.nn.layers import CatFusion, Dropout, Mish, dropout_keep_mask, fuse_add
 from qdffdt_bench.nn.policy import Policy
 from qdffdt_bench.nn.value import AlphaNetwork, TwinCritic
 
@@ -177,3 +177,14 @@ def test_dropout_is_inverted_dropout_with_the_mask_in_its_gradient():
     assert drop(x.detach().bfloat16()).dtype == torch.bfloat16
     with pytest.raises(ValueError, match="dropout probability"):
         Dropout(1.5)
+
+
+def test_mish_equals_torchs_own_value_and_gradient():
+    x = torch.cat([torch.linspace(-30, 30, 2001), torch.randn(1000) * 3]).requires_grad_()
+    ref = x.detach().clone().requires_grad_()
+    y, y_ref = Mish()(x), torch.nn.functional.mish(ref)
+    assert torch.allclose(y, y_ref, atol=1e-6, rtol=1e-6)
+    y.sum().backward()
+    y_ref.sum().backward()
+    assert torch.allclose(x.grad, ref.grad, atol=1e-5, rtol=1e-5)
+    assert torch.isfinite(x.grad).all()

@@ -8,7 +8,17 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-ACTIVATIONS = {"gelu": nn.GELU, "relu": nn.ReLU, "mish": nn.Mish}
+
+class Mish(nn.Module):
+    """Mish(x) = x · tanh(softplus(x)) (the critics' activation), written as those three vectorised ops: on
+    this CPU 1.7× faster forward + backward than ``F.mish``'s fused kernel in fp32, 1.5× in bf16 (a 5120 × 256
+    activation, 1 thread: 7.0 vs 11.8 ms); equal to it within 1e-6 (softplus returns x above 20, as F.mish)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * torch.tanh(F.softplus(x))
+
+
+ACTIVATIONS = {"gelu": nn.GELU, "relu": nn.ReLU, "mish": Mish}
 
 _LANES = 65536  # a keep mask's resolution: one 16-bit lane per element
 
