@@ -102,14 +102,15 @@ def _measure_one(name: str) -> dict:
     t_load = time.perf_counter() - t
     after_load = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     nbytes = sum(x.nbytes for tr in ds.trajectories for x in (tr.observations, tr.actions, tr.rewards))
+    steps, obs_shape, obs_dtype = int(ds.n_steps), list(ds.obs_shape), str(ds.trajectories[0].observations.dtype)
     t = time.perf_counter()
     flat = FlatData(ds, registry.normalizers.get(spec.data.obs_normalizer)(), spec.data.rtg_scale,
-                    spec.data.reward_scale, spec.data.frame_stack, fit_normalizer=True)  # as api.train does
+                    spec.data.reward_scale, spec.data.frame_stack, fit_normalizer=True, consume=True)  # as api.train
     t_flat = time.perf_counter() - t
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     del flat
-    return {"dataset": spec.data.dataset_id, "steps": int(ds.n_steps), "obs_shape": list(ds.obs_shape),
-            "obs_dtype": str(ds.trajectories[0].observations.dtype), "bytes": int(nbytes),
+    return {"dataset": spec.data.dataset_id, "steps": steps, "obs_shape": obs_shape, "obs_dtype": obs_dtype,
+            "bytes": int(nbytes),
             "load_s": round(t_load, 1), "flat_s": round(t_flat, 1), "load_peak": int(after_load - base),
             "peak": int(peak - base), "ratio": float((peak - base) / nbytes), "_np": np.__version__}
 

@@ -124,8 +124,12 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
         console.print(f"[yellow]warning: {ds.info.dataset_id} was collected with {made_steps} steps, the spec asks "
                       f"for {spec.data.collect_steps}; `qdffdt-bench collect --force` regenerates it[/yellow]")
     normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
+    # what the summary and provenance need of the trajectories, before FlatData consumes them (normalises their
+    # observations in place and drops the list: the dataset's memory is not held twice)
+    data_mean, data_max = data_score(spec, suite, ds)
+    n_steps, n_episodes = ds.n_steps, len(ds.trajectories)
     flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
-                    fit_normalizer=True)
+                    fit_normalizer=True, consume=True)
     learner = build_learner(spec, suite, ds, flat, registry, device, spaces[1])
     sampler = WindowSampler(flat, spec.model.context_len, spec.train.window_start)
     trainer = Trainer(spec, suite, learner, sampler, normalizer, run, seed, progress, console, loggers)
@@ -134,15 +138,14 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
     run.begin(spec, provenance={
         "git_commit": commit, "spec_hash": spec.hash(), "seed": seed, "device": device,
         "dataset_id": ds.info.dataset_id, "dataset_source": ds.info.source, "stand_in": ds.info.stand_in,
-        "dataset_provenance": ds.info.metadata.get("provenance", {}), "dataset_steps": ds.n_steps,
-        "dataset_episodes": len(ds.trajectories), "torch": torch.__version__,
+        "dataset_provenance": ds.info.metadata.get("provenance", {}), "dataset_steps": n_steps,
+        "dataset_episodes": n_episodes, "torch": torch.__version__,
     }, session={
         "git_commit": commit, "started": datetime.datetime.now(datetime.timezone.utc).isoformat(
             timespec="seconds"), "host": platform.node(), "device": device, "torch": torch.__version__,
         "resumed_from": {"stage": trainer.state["stage"], "step": trainer.state["step"]} if resumed else None,
     })
     result = trainer.fit()
-    data_mean, data_max = data_score(spec, suite, ds)
     evals = result["evals"]
     final, best = evals[-1], max(evals, key=lambda e: e["score"])
     summary = {

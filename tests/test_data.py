@@ -142,6 +142,50 @@ def test_minari_round_trip(fake, tmp_path, monkeypatch):
     assert ds.discrete and ds.action_dim == 2
 
 
+def test_flatdata_shares_a_packed_dataset_and_matches_the_concatenated_one(fake, tmp_path, monkeypatch):
+    """read_minari's trajectories are views into buffers laid out as FlatData indexes: FlatData uses them as
+    they are (consume=True: normalising the observations in place), with the arrays copying gives."""
+    from conftest import make_spec
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    spec = make_spec(fake)
+    fake.collect(spec, steps=1, seed=3)
+    ds = minari_io.read_minari(spec.data.dataset_id)
+    copies = Dataset([Trajectory(t.observations.copy(), t.actions.copy(), t.rewards.copy(), t.terminated)
+                      for t in ds.trajectories], ds.discrete, ds.action_dim, ds.info)
+    shared = FlatData(ds, StandardNormalizer(), 2.0, 1.0, fit_normalizer=True)
+    copied = FlatData(copies, StandardNormalizer(), 2.0, 1.0, fit_normalizer=True)
+    first = ds.trajectories[0]
+    assert np.shares_memory(shared.act, first.actions) and np.shares_memory(shared.rew, first.rewards)
+    assert not np.shares_memory(copied.act, copies.trajectories[0].actions)
+    assert not np.shares_memory(shared.obs, first.observations)  # normalised into a copy: the dataset is kept
+    names = ("obs", "act", "rew", "rtg", "term", "starts", "lengths", "step_index")
+    for name in names:
+        assert np.array_equal(getattr(shared, name), getattr(copied, name)), name
+    scaled = FlatData(ds, StandardNormalizer(), 2.0, 10.0, fit_normalizer=True)
+    assert not np.shares_memory(scaled.rew, first.rewards) and np.allclose(scaled.rew, 10 * copied.rew)
+    # trajectories out of their buffer's order are copied, in the list's order
+    rev = Dataset(ds.trajectories[::-1], ds.discrete, ds.action_dim, ds.info)
+    rev_copies = Dataset(copies.trajectories[::-1], ds.discrete, ds.action_dim, ds.info)
+    a, b = (FlatData(d, StandardNormalizer(), 2.0, 1.0, fit_normalizer=True) for d in (rev, rev_copies))
+    assert not np.shares_memory(a.act, first.actions) and np.array_equal(a.act, b.act)
+    assert np.array_equal(a.obs, b.obs)
+    # consume: the dataset's own buffer is normalised in place and the list is emptied
+    buffer = first.observations.base
+    consumed = FlatData(ds, StandardNormalizer(), 2.0, 1.0, fit_normalizer=True, consume=True)
+    assert consumed.obs is buffer and ds.trajectories == []
+    for name in names:
+        assert np.array_equal(getattr(consumed, name), getattr(copied, name)), name
+
+
+def test_packed_reader_refuses_episodes_that_do_not_fit_the_dataset_totals():
+    packer = minari_io._Packer(total_steps=3, total_episodes=1, discrete=False, action_dim=1)
+    obs, act = np.zeros((4, 2), np.float32), np.zeros((3, 1), np.float32)
+    packer.add(obs, act, np.zeros(3), True, "store/x: episode 0")
+    with pytest.raises(DatasetError, match=r"store/x: episode 1: 4 observations .* 8 rows|do not fit"):
+        packer.add(obs, act, np.zeros(3), True, "store/x: episode 1")
+
+
 def test_read_missing_minari_id_fails_clearly(tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     with pytest.raises(DatasetError, match="not in the local store"):

@@ -20,6 +20,18 @@ from ..errors import DatasetError
 from .trajectories import Dataset, DatasetInfo, Trajectory
 
 META_KEY = "qdffdt_bench"  # our provenance block inside the dataset's metadata
+READ_CHUNK = 500  # episodes per opening of the file (read_minari)
+
+
+def trim_heap() -> None:
+    """Give freed heap memory back to the OS (glibc's ``malloc_trim``; nothing elsewhere): many small arrays
+    freed between large ones otherwise stay in the process's RSS."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def local_path(dataset_id: str):
@@ -129,6 +141,12 @@ def read_minari(
     Args:
         obs_transform: maps an episode's observations (array or dict of arrays) to a
             (T+1, ...) array, e.g. taking the 4-d ``observation`` key of PointMaze.
+
+    Episodes are copied into three contiguous buffers (:class:`_Packer`): every trajectory's arrays are views
+    into them, laid out as :class:`FlatData` indexes observations, so it shares them instead of concatenating
+    23k small arrays (maze2d-large). HDF5-stored datasets without JPEG frames are read with h5py directly
+    (:func:`_hdf5_episodes`), skipping the ``infos`` groups nothing here uses; others go through Minari's
+    ``iterate_episodes``. Both give the same arrays (tests/test_data.py).
     """
     import minari
     from gymnasium import spaces
@@ -143,22 +161,24 @@ def read_minari(
                            "collect --force` rebuilds one of ours") from None
     discrete = isinstance(ds.action_space, spaces.Discrete)
     action_dim = int(ds.action_space.n) if discrete else int(np.prod(ds.action_space.shape))
-    trajs = []
-    for ep in ds.iterate_episodes():
-        try:  # the suite's transform checks the layout; the dataset is named here, where it is known
-            obs = obs_transform(ep.observations) if obs_transform else np.asarray(ep.observations)
-        except DatasetError as exc:
-            raise DatasetError(f"{local_path(dataset_id)}: episode {ep.id}: observations: {exc}") from None
-        act = np.asarray(ep.actions)
-        trajs.append(
-            Trajectory(
-                observations=obs,
-                actions=act.astype(np.int64) if discrete else act.astype(np.float32).reshape(len(act), -1),
-                rewards=np.asarray(ep.rewards, dtype=np.float32),
-                terminated=bool(np.asarray(ep.terminations)[-1]),
-            )
-        )
     meta = ds.storage.metadata
+    packer = _Packer(int(ds.total_steps), int(ds.total_episodes), discrete, action_dim)
+    fast, where = _h5_readable(ds), local_path(dataset_id)
+    indices = ds.episode_indices
+    # In chunks, the file reopened for each and the heap trimmed after it: HDF5 caches the metadata of every
+    # group it has opened until the file closes (maze2d-large read in one go: +213 MB of RSS for 0.10 GiB of
+    # arrays; in chunks of 500 episodes: +21 MB)
+    for a in range(0, len(indices), READ_CHUNK):
+        chunk = indices[a:a + READ_CHUNK]
+        episodes = _hdf5_episodes(ds, chunk) if fast else (
+            (ep.id, ep.observations, ep.actions, ep.rewards, ep.terminations[-1]) for ep in ds.iterate_episodes(chunk))
+        for ep_id, observations, actions, rewards, last_term in episodes:
+            try:  # the suite's transform checks the layout; the dataset is named here, where it is known
+                obs = obs_transform(observations) if obs_transform else np.asarray(observations)
+            except DatasetError as exc:
+                raise DatasetError(f"{where}: episode {ep_id}: observations: {exc}") from None
+            packer.add(obs, actions, rewards, bool(last_term), f"{where}: episode {ep_id}")
+        trim_heap()
     prov = json.loads(meta[META_KEY]) if META_KEY in meta else {}
     info = DatasetInfo(
         dataset_id=dataset_id,
@@ -166,4 +186,72 @@ def read_minari(
         stand_in=bool(prov.get("stand_in", False)),
         metadata={"provenance": prov, "total_steps": int(ds.total_steps), "total_episodes": int(ds.total_episodes)},
     )
-    return Dataset(trajectories=trajs, discrete=discrete, action_dim=action_dim, info=info)
+    return Dataset(trajectories=packer.trajectories, discrete=discrete, action_dim=action_dim, info=info)
+
+
+def _h5_readable(ds) -> bool:
+    """Whether :func:`_hdf5_episodes` can read ``ds``: HDF5 storage, no JPEG-encoded frames, Box or (nested)
+    Dict-of-Box observations, Box or Discrete actions."""
+    from gymnasium import spaces
+
+    def plain(space) -> bool:
+        if isinstance(space, spaces.Dict):
+            return all(plain(s) for s in space.spaces.values())
+        return isinstance(space, spaces.Box)
+
+    meta = ds.storage.metadata
+    return (meta.get("data_format") == "hdf5" and not meta.get("jpeg_encoding", False)
+            and hasattr(ds.storage, "_file_path") and plain(ds.observation_space)
+            and isinstance(ds.action_space, (spaces.Box, spaces.Discrete)))
+
+
+def _hdf5_episodes(ds, indices):
+    """(id, observations, actions, rewards, last termination) per episode, read from Minari's HDF5 layout
+    (``episode_<i>/{observations, actions, rewards, terminations}``, a Dict space as a group per key) as
+    Minari's ``HDF5Storage.get_episodes`` reads it, minus the ``infos`` group: decoding it was most of the
+    ~2 ms per episode Minari's reader spends (52 s for maze2d-large's 23,035 episodes)."""
+    import h5py
+
+    def read(node):
+        if isinstance(node, h5py.Group):
+            return {k: read(node[k]) for k in node.keys()}
+        return node[()]
+
+    with h5py.File(ds.storage._file_path, "r") as f:
+        for i in indices:
+            g = f[f"episode_{int(i)}"]
+            yield int(i), read(g["observations"]), g["actions"][()], g["rewards"][()], g["terminations"][-1]
+
+
+class _Packer:
+    """Copies episodes into one observation, one action and one reward buffer, each episode at rows
+    ``start … start + T`` (T + 1 observations; T actions and rewards, then one zero row), ``start`` advancing by
+    T + 1: :class:`FlatData`'s layout. Buffers are allocated at the first episode (its transformed shape and
+    dtype) from the dataset's own totals, so memory is the data's size with no per-episode allocations left
+    behind (malloc keeps a heap of freed small arrays: 0.15 GiB after maze2d-large's read episode by episode)."""
+
+    def __init__(self, total_steps: int, total_episodes: int, discrete: bool, action_dim: int):
+        self.rows, self.discrete, self.action_dim = total_steps + total_episodes, discrete, action_dim
+        self.obs = self.act = self.rew = None
+        self.at = 0
+        self.trajectories: list[Trajectory] = []
+
+    def add(self, obs: np.ndarray, actions, rewards, terminated: bool, where: str) -> None:
+        act = np.asarray(actions)
+        act = act.astype(np.int64).reshape(len(act)) if self.discrete else \
+            act.astype(np.float32).reshape(len(act), -1)
+        T, s = len(act), self.at
+        if self.obs is None:
+            self.obs = np.empty((self.rows, *obs.shape[1:]), dtype=obs.dtype)
+            self.act = np.zeros((self.rows, *act.shape[1:]), dtype=act.dtype)
+            self.rew = np.zeros(self.rows, dtype=np.float32)
+        if obs.shape[1:] != self.obs.shape[1:] or len(obs) != T + 1 or len(rewards) != T or s + T + 1 > self.rows:
+            raise DatasetError(f"{where}: {len(obs)} observations of shape {obs.shape[1:]}, {T} actions, "
+                               f"{len(rewards)} rewards do not fit the dataset's layout (T + 1 observations of "
+                               f"shape {self.obs.shape[1:]}, T actions and rewards, {self.rows} rows in all from its "
+                               "total_steps + total_episodes)")
+        self.obs[s:s + T + 1] = obs
+        self.act[s:s + T] = act
+        self.rew[s:s + T] = rewards
+        self.trajectories.append(Trajectory(self.obs[s:s + T + 1], self.act[s:s + T], self.rew[s:s + T], terminated))
+        self.at = s + T + 1

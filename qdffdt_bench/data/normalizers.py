@@ -30,8 +30,9 @@ class StandardNormalizer:
         self.std = np.sqrt(sq / n).astype(np.float32)
         return self
 
-    def apply(self, obs: np.ndarray) -> np.ndarray:
-        out = np.array(obs, dtype=np.float32)  # one copy, normalised in place
+    def apply(self, obs: np.ndarray, inplace: bool = False) -> np.ndarray:
+        """``inplace``: normalise ``obs`` itself when it is float32 (FlatData with a dataset it may consume)."""
+        out = obs if inplace and obs.dtype == np.float32 else np.array(obs, dtype=np.float32)
         out -= self.mean
         out /= self.std + 1e-6
         return out
@@ -49,7 +50,7 @@ class IdentityNormalizer:
     def fit(self, observations: np.ndarray) -> IdentityNormalizer:
         return self
 
-    def apply(self, obs: np.ndarray) -> np.ndarray:
+    def apply(self, obs: np.ndarray, inplace: bool = False) -> np.ndarray:
         return np.asarray(obs, dtype=np.float32)
 
     def state_dict(self) -> dict:
@@ -62,5 +63,5 @@ class IdentityNormalizer:
 class ImageNormalizer(IdentityNormalizer):
     """Keeps uint8 frames (4× less memory); ``nature_cnn`` divides by 255 on the fly."""
 
-    def apply(self, obs: np.ndarray) -> np.ndarray:
+    def apply(self, obs: np.ndarray, inplace: bool = False) -> np.ndarray:
         return np.asarray(obs, dtype=np.uint8)

@@ -87,35 +87,69 @@ class FlatData:
     """All trajectories concatenated, indexed by observation (see module docstring)."""
 
     def __init__(self, ds: Dataset, normalizer, rtg_scale: float, reward_scale: float, frame_stack: int = 1,
-                 fit_normalizer: bool = False):
+                 fit_normalizer: bool = False, consume: bool = False):
         """``fit_normalizer`` fits ``normalizer`` on the concatenated observations before applying it, so the
-        dataset is concatenated once (a second copy of a 500k-frame Atari set is 3.5 GB)."""
+        dataset is concatenated once (a second copy of a 500k-frame Atari set is 3.5 GB).
+
+        Arrays already laid out as these are (the trajectories of :func:`~.minari_io.read_minari`: views into
+        one buffer, episode after episode, a zero row after each episode's actions and rewards) are used as
+        they are instead of concatenated. ``consume``: the caller gives the dataset up — observations are then
+        normalised in place in that buffer and ``ds.trajectories`` is emptied (api.train; with maze2d-large's
+        4M steps peak memory falls from 5.5× the data's bytes to about 1.5×)."""
         trajs = ds.trajectories
         self.frame_stack = frame_stack
         self.lengths = np.array([len(t) for t in trajs], dtype=np.int64)
         self.starts = np.concatenate([[0], np.cumsum(self.lengths + 1)[:-1]]).astype(np.int64)
-        raw = np.concatenate([t.observations for t in trajs])
+        rows = int(self.lengths.sum() + len(trajs))
+        ends = self.starts + self.lengths  # each trajectory's final observation
+        raw = _packed([t.observations for t in trajs], self.starts, rows)
+        shared = raw is not None
+        if raw is None:
+            raw = np.concatenate([t.observations for t in trajs])
         if fit_normalizer:
             normalizer.fit(raw)
-        self.obs = normalizer.apply(raw)
+        self.obs = normalizer.apply(raw, inplace=consume and shared)
         del raw
-        zero_act = np.zeros((1,) if ds.discrete else (1, ds.action_dim), dtype=trajs[0].actions.dtype)
-        act = np.concatenate([np.concatenate([t.actions, zero_act]) for t in trajs])
-        self.act = act.astype(np.int64) if ds.discrete else act.astype(np.float32)
-        self.rew = np.concatenate([np.append(t.rewards, 0.0) for t in trajs]).astype(np.float32) * reward_scale
-        self.rtg = np.concatenate([np.append(returns_to_go(t.rewards), 0.0) for t in trajs]) / rtg_scale
-        self.rtg = self.rtg.astype(np.float32)
-        # index arrays in int32 where they fit (a row costs 60 bytes with int64 indices against the dataset's
-        # 28 for maze2d); batches get int64 timesteps (sample)
-        ix = np.int32 if len(self.obs) < 2**31 else np.int64
-        self.timestep = np.concatenate([np.arange(len(t) + 1, dtype=np.int32) for t in trajs])
-        self.term = np.zeros(len(self.obs), dtype=np.float32)
+        act_dtype = np.int64 if ds.discrete else np.float32
+        act = _packed([t.actions for t in trajs], self.starts, rows, pad_zero=ends)
+        if act is None or act.dtype != act_dtype:
+            act = np.zeros((rows, *trajs[0].actions.shape[1:]), dtype=act_dtype)
+            for s, t in zip(self.starts, trajs, strict=True):
+                act[s:s + len(t)] = t.actions
+        self.act = act
+        rew = _packed([t.rewards for t in trajs], self.starts, rows, pad_zero=ends)
+        if rew is None or rew.dtype != np.float32 or reward_scale != 1.0:
+            out = np.zeros(rows, dtype=np.float32)
+            for s, t in zip(self.starts, trajs, strict=True):
+                out[s:s + len(t)] = t.rewards
+            rew = out if reward_scale == 1.0 else np.multiply(out, reward_scale, out=out)
+        self.rew = rew
+        self.rtg = np.zeros(rows, dtype=np.float32)
+        self.term = np.zeros(rows, dtype=bool)
         for s, n, t in zip(self.starts, self.lengths, trajs, strict=True):
-            self.term[s + n - 1] = float(t.terminated)
-        # Observation indices that start a transition (everything but each final observation).
-        self.step_index = np.concatenate([s + np.arange(n) for s, n in zip(self.starts, self.lengths, strict=True)]
-                                         ).astype(ix)
-        self.traj_start = np.repeat(self.starts.astype(ix), self.lengths + 1)  # each observation's trajectory start
+            self.rtg[s:s + n] = returns_to_go(t.rewards) / rtg_scale
+            self.term[s + n - 1] = t.terminated
+        # Batches compute timesteps from the window's positions and transitions' observation indices from the
+        # cumulative lengths (transition_index), so neither is stored: at 4M steps each would be 16 MB, a
+        # sixth of maze2d-large's arrays. Frame stacking needs each observation's trajectory start.
+        self._cum = np.cumsum(self.lengths)
+        self.traj_start = np.repeat(self.starts, self.lengths + 1) if frame_stack > 1 else None
+        if consume:
+            ds.trajectories = []
+
+    @property
+    def n_transitions(self) -> int:
+        return int(self._cum[-1])
+
+    def transition_index(self, k: np.ndarray) -> np.ndarray:
+        """The observation index at which transition ``k`` (0 … n_transitions − 1, in order) starts: k plus the
+        number of trajectories that end before it (each adds a final observation)."""
+        return k + np.searchsorted(self._cum, k, side="right")
+
+    @property
+    def step_index(self) -> np.ndarray:
+        """Observation indices that start a transition (every index but each trajectory's final one)."""
+        return self.transition_index(np.arange(self.n_transitions))
 
     @property
     def obs_shape(self) -> tuple[int, ...]:
@@ -148,9 +182,7 @@ class Batch:
     step_mask: Any  # (B, K+1)
 
     def to(self, device) -> Batch:
-        import torch
-
-        return Batch(**{f.name: torch.as_tensor(getattr(self, f.name), device=device) for f in fields(self)})
+        return Batch(**{f.name: _tensor(getattr(self, f.name), device) for f in fields(self)})
 
 
 @dataclass
@@ -161,9 +193,18 @@ class StateBatch:
     rtg: Any
 
     def to(self, device) -> StateBatch:
-        import torch
+        return StateBatch(_tensor(self.obs, device), _tensor(self.rtg, device))
 
-        return StateBatch(torch.as_tensor(self.obs, device=device), torch.as_tensor(self.rtg, device=device))
+
+def _tensor(x, device):
+    """``x`` as a tensor on ``device``; a numpy array is copied into torch's own memory even on the CPU. Sharing
+    numpy's buffer (16-byte aligned, wherever malloc put it) lets the matmul library pick its kernel by the
+    address, so the same batch could round differently from one process to the next: a killed-and-resumed
+    run's critic loss once differed from the uninterrupted run's in the 7th digit. torch aligns to 64 bytes."""
+    import torch
+
+    t = torch.as_tensor(x, device=device)
+    return t.clone() if isinstance(x, np.ndarray) and t.device.type == "cpu" else t
 
 
 class WindowSampler:
@@ -194,12 +235,31 @@ class WindowSampler:
             act=f.act[idx],
             rew=f.rew[idx] * step_mask,
             rtg=f.rtg[idx] * obs_mask,
-            timestep=(f.timestep[idx] * obs_mask).astype(np.int64),
-            term=f.term[idx] * step_mask,
+            timestep=np.where(obs_mask, pos, 0),  # the step within the trajectory
+            term=(f.term[idx] & step_mask).astype(np.float32),
             step_mask=step_mask.astype(np.float32),
         )
 
     def sample_states(self, batch_size: int, rng: np.random.Generator) -> StateBatch:
         """Uniform transitions (s, R̂) for stages 1-2 of Algorithm 1."""
-        idx = self.flat.step_index[rng.integers(0, len(self.flat.step_index), size=batch_size)]
+        idx = self.flat.transition_index(rng.integers(0, self.flat.n_transitions, size=batch_size))
         return StateBatch(self.flat.observations(idx), self.flat.rtg[idx])
+
+
+def _packed(arrays: list[np.ndarray], starts: np.ndarray, rows: int, pad_zero: np.ndarray | None = None):
+    """The buffer that ``arrays`` are views of, when array i starts at row ``starts[i]`` of one C-contiguous
+    buffer of ``rows`` rows (and, with ``pad_zero``, those rows of it are zero): FlatData's layout already.
+    None otherwise."""
+    base = arrays[0].base
+    if not isinstance(base, np.ndarray) or not base.flags.c_contiguous or len(base) != rows or base.ndim == 0:
+        return None
+    if base.shape[1:] != arrays[0].shape[1:] or base.dtype != arrays[0].dtype:
+        return None
+    row_bytes = base.strides[0]
+    origin = base.__array_interface__["data"][0]
+    for a, s in zip(arrays, starts, strict=True):
+        if a.base is not base or a.__array_interface__["data"][0] != origin + int(s) * row_bytes:
+            return None
+    if pad_zero is not None and np.any(base[pad_zero]):
+        return None
+    return base

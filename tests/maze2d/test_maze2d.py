@@ -57,6 +57,18 @@ def test_minari_round_trip_and_relabelled_rewards(maze, tmp_path, monkeypatch):
     import minari
 
     assert minari.load_dataset("qdffdt/maze2d/test-v0").storage.metadata["ref_max_score"] == 161.86
+    # the direct HDF5 reader (dict observations, several chunks) gives what Minari's iterate_episodes gives
+    from qdffdt_bench.data import minari_io
+
+    assert minari_io._h5_readable(minari.load_dataset("qdffdt/maze2d/test-v0"))
+    monkeypatch.setattr(minari_io, "READ_CHUNK", 7)
+    fast = minari_io.read_minari("qdffdt/maze2d/test-v0", maze.obs_transform(spec))
+    monkeypatch.setattr(minari_io, "_h5_readable", lambda ds: False)
+    slow = minari_io.read_minari("qdffdt/maze2d/test-v0", maze.obs_transform(spec))
+    assert len(fast.trajectories) == len(slow.trajectories) == len(ref)
+    for a, b in zip(fast.trajectories, slow.trajectories, strict=True):
+        assert np.array_equal(a.observations, b.observations) and np.array_equal(a.actions, b.actions)
+        assert np.array_equal(a.rewards, b.rewards) and a.terminated == b.terminated
 
 
 def test_eval_env_rewards_the_fixed_goal(maze):
