@@ -6,7 +6,8 @@
     nox -s slow             the long end-to-end tests (pytest -m slow; CI runs them after `tests`)
     nox -s "domain(toy)"    one domain's tests (pytest -m toy)
     nox -s bench            the speed benchmarks (prints numbers and ratios; never a test): the core step and
-                            inference, d3rlpy's DT beside our step (its own venv, made on first use), scale
+                            inference, d3rlpy's DT beside our step (its own venv, made on first use),
+                            evaluation throughput per suite, scale and memory
 """
 
 from pathlib import Path
@@ -61,8 +62,10 @@ def domain(session: nox.Session, domain: str) -> None:
 def bench(session: nox.Session) -> None:
     """Speed benchmarks at the paper's sizes (2 threads; run on an idle machine): bench_core (step, inference,
     GFLOP/s against the matmul rate), bench_peer (d3rlpy 2.8.1's DecisionTransformer, interleaved with our
-    step; d3rlpy pins gymnasium 1.0.0, so it gets a venv of its own) and bench_scale (step time against K and
-    batch, with the plot). ``bench_scale.py memory`` needs collected datasets and is run by hand."""
+    step; d3rlpy pins gymnasium 1.0.0, so it gets a venv of its own), bench_eval (evaluation env steps/s at each
+    suite's paper settings against the pre-issue-18 inference) and bench_scale (step time against K and batch,
+    with the plot; peak memory loading maze2d-large, whose 4M-step dataset must have been collected:
+    `qdffdt-bench collect --suite maze2d --task large` — a missing one prints a row saying so)."""
     install(session)
     session.run("python", "benchmarks/bench_core.py", *session.posargs)
     peer = Path(session.virtualenv.location).parent / "d3rlpy-peer"
@@ -71,4 +74,6 @@ def bench(session: nox.Session) -> None:
         session.run(str(peer / "bin" / "pip"), "install", "-q", TORCH, external=True)
         session.run(str(peer / "bin" / "pip"), "install", "-q", "d3rlpy==2.8.1", external=True)
     session.run("python", "benchmarks/bench_peer.py", "--peer-python", str(peer / "bin" / "python"))
+    session.run("python", "benchmarks/bench_eval.py")
     session.run("python", "benchmarks/bench_scale.py", "steps", "--plot", "docs/img/step_time_vs_K.png")
+    session.run("python", "benchmarks/bench_scale.py", "memory", "maze2d:large")

@@ -11,7 +11,8 @@ hits each equally; every number is a median over blocks. Reported:
 2. the 1-step target's target-policy work: one causal pass of the shifted window vs K prefix passes;
 3. inference ms per environment step at m RTG candidates (E parallel envs in one forward);
 4. bf16 vs fp32 on one batch: max |Δaction| and the policy-gradient cosine;
-5. a full step's achieved GFLOP/s against the matmul rate at the model's own shapes, fp32 and bf16.
+5. a full step's achieved GFLOP/s against the matmul rate at the model's own shapes, fp32 and bf16;
+6. with ``--compile``: the qdffdt step with its networks wrapped by ``torch.compile`` against eager, fp32 and bf16.
 The peer comparison (d3rlpy's DT, its own venv) is benchmarks/bench_peer.py.
 """
 
@@ -77,6 +78,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=8, help="training steps per timed block")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved blocks per variant")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--compile", action="store_true", help="6. also time torch.compile'd networks (minutes to compile)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     print(f"torch {torch.__version__}, {a.threads} threads, device {a.device}; K={a.K} batch={a.batch} "
@@ -195,6 +197,28 @@ def main() -> None:
         rate = flops / med[("qdffdt", p)] / 1e6
         print(f"| {p} | {flops / 1e9:.0f} | {med[('qdffdt', p)]:.0f} | {rate:.0f} | {mm_rate:.0f} | "
               f"{rate / mm_rate:.2f} | {target} |")
+
+    # 6. torch.compile ---------------------------------------------------------------------------------------
+    if a.compile:
+        print("\n6. torch.compile (default mode) of the policy, target policy and critics against eager, qdffdt step")
+        print("| precision | eager ms | compiled ms | compiled / eager | compile s |\n|---|---|---|---|---|")
+        for p in ("fp32", "bf16"):
+            torch.manual_seed(0)
+            lrn = QDFFDT(spec_for("qdffdt", a.K, a.batch, a.embed, p), (a.state,), a.action, False, VectorEncoder,
+                         a.device)
+            for name in ("policy", "policy_target", "critic", "critic_target"):
+                setattr(lrn, name, torch.compile(getattr(lrn, name)))
+            t = time.perf_counter()
+            for _ in range(3):  # the first calls compile (training and eval-mode graphs, then steady shapes)
+                lrn.update(batch)
+            t_compile = time.perf_counter() - t
+            eager = learners[("qdffdt", p)]
+            te, tc = [], []
+            for _ in range(a.rounds):
+                te.append(timed(lambda e=eager: e.update(batch), a.steps))
+                tc.append(timed(lambda c=lrn: c.update(batch), a.steps))
+            e_ms, c_ms = statistics.median(te), statistics.median(tc)
+            print(f"| {p} | {e_ms:.0f} | {c_ms:.0f} | {c_ms / e_ms:.2f} | {t_compile:.0f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -142,3 +142,48 @@ def test_bf16_inference_stays_close_to_fp32(fake):
         # each bf16 action is within tolerance of the fp32 action of some candidate of its env
         near = (out32.view(E, M, ACT) - x16[:, None]).abs().amax(-1).amin(-1)
         assert near.max() < 3e-2, near
+
+
+def test_act_equals_the_full_recomputation(fake):
+    """Algorithm 1's step as act runs it (one position read, each env's observations encoded once for its M
+    candidates) against the plain recomputation: every candidate's full K-position forward on its own copy
+    of the context, indexed at length − 1, then argmax of min target-Q. fp32: equal to 1e-6 (matmuls at other
+    shapes round differently), the same candidate chosen."""
+    spec = make_spec(fake, sets=["model.embed_dim=64"])
+    torch.manual_seed(0)
+    ln = QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
+    g = torch.Generator().manual_seed(2)
+    E, M, K = 3, 5, ln.K
+    obs, rtg = torch.randn(E, K, OBS, generator=g), torch.randn(E, M, K, generator=g)
+    ts, acts = torch.randint(0, 5, (E, K), generator=g), torch.zeros(E, K, ACT)
+    ln.policy.eval()
+    for n in range(1, K + 1):
+        length = torch.full((E,), n)
+        with torch.no_grad():
+            full = ln.policy(obs.repeat_interleave(M, 0), rtg.reshape(E * M, K), ts.repeat_interleave(M, 0),
+                             ln.alpha_hat(obs).repeat_interleave(M, 0))[:, n - 1]
+            q = ln.critic_target.min(obs[:, n - 1].repeat_interleave(M, 0), full).view(E, M)
+        want = full.view(E, M, ACT)[torch.arange(E), q.argmax(1)]
+        assert torch.allclose(ln.act(obs, rtg, ts, acts, length), want, atol=1e-6)
+
+
+def test_shared_encoding_equals_encoding_every_candidate():
+    """Policy(repeat=M): one encoding per history, repeated for its M rows, equals encoding M copies (the CNN
+    of Atari, where it saves M× the encoder's work at inference)."""
+    from qdffdt_bench.nn.encoders import NatureCNN
+    from qdffdt_bench.nn.policy import Policy
+
+    torch.manual_seed(0)
+    p = Policy(NatureCNN((4, 84, 84), 32), 3, True, use_global=True, use_local=True, action_tokens=False,
+               embed_dim=32, n_layers=1, n_heads=1, dropout=0.1, activation="gelu", mlp_hidden=32, mlp_layers=2,
+               fusion="add", max_timestep=50).eval()
+    E, M, K = 2, 3, 4
+    g = torch.Generator().manual_seed(0)
+    obs = torch.randint(0, 256, (E, K, 4, 84, 84), generator=g, dtype=torch.uint8)
+    rtg, ts = torch.randn(E * M, K, generator=g), torch.randint(0, 50, (E * M, K), generator=g)
+    alpha = torch.rand(E * M, K)
+    read = torch.tensor([3, 3, 3, 1, 1, 1])
+    with torch.no_grad():
+        shared = p(obs, rtg, ts, alpha, read=read, repeat=M)
+        each = p(obs.repeat_interleave(M, 0), rtg, ts, alpha, read=read)
+    assert shared.shape == (E * M, 3) and torch.allclose(shared, each, atol=1e-5)

@@ -257,10 +257,12 @@ class QDFFDT:
         def rows(x):  # (E, ...) → (E·M, ...), candidate-major within each environment
             return x.repeat_interleave(M, 0)
 
-        # read=: the policy computes only the position read (length − 1), not all K
+        # read=: the policy computes only the position read (length − 1), not all K; repeat=: it encodes each
+        # environment's observations once for its M candidates
         with self.autocast(inference=True):
-            out = self.policy(rows(obs), rtg.reshape(E * M, K), rows(timestep), rows(alpha),
-                              rows(actions) if self.spec.variant.action_tokens else None, read=rows(length - 1))
+            out = self.policy(obs, rtg.reshape(E * M, K), rows(timestep), rows(alpha),
+                              rows(actions) if self.spec.variant.action_tokens else None, read=rows(length - 1),
+                              repeat=M)
         self.policy.train(was_training)
         out = out.float()
         if not self.discrete:

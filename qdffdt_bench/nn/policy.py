@@ -70,10 +70,14 @@ class Policy(nn.Module):
             self.register_buffer("act_scale", (high - low) / 2)
             self.register_buffer("act_bias", (high + low) / 2)
 
-    def features(self, obs, rtg, timestep, alpha, actions=None, read=None) -> torch.Tensor:
+    def features(self, obs, rtg, timestep, alpha, actions=None, read=None, repeat: int = 1) -> torch.Tensor:
         """Fused per-position features h_i, (B, K, d); with ``read`` (B,) positions, only h_read, (B, d) (what
-        inference reads: the last transformer layer, the local branch and the fusion run there alone)."""
-        f = self.encoder(obs)  # (B, K, F)
+        inference reads: the last transformer layer, the local branch and the fusion run there alone).
+        ``repeat``: ``obs`` holds B / repeat histories, each shared by ``repeat`` consecutive rows of the other
+        inputs (inference's RTG candidates): the encoder runs once per history (Atari's CNN: M× less work)."""
+        f = self.encoder(obs)  # (B / repeat, K, F)
+        if repeat > 1:
+            f = f.repeat_interleave(repeat, 0)
         B, K = rtg.shape
         rows = torch.arange(B, device=rtg.device)
         h_glo = h_loc = None
@@ -102,9 +106,9 @@ class Policy(nn.Module):
             return h_glo
         return self.cat(h_loc, h_glo, alpha) if self.cat is not None else fuse_add(h_loc, h_glo, alpha)
 
-    def forward(self, obs, rtg, timestep, alpha, actions=None, read=None) -> torch.Tensor:
+    def forward(self, obs, rtg, timestep, alpha, actions=None, read=None, repeat: int = 1) -> torch.Tensor:
         """Actions in the env's bounds (continuous) or logits (discrete), (B, K, A); at ``read`` only, (B, A)."""
-        out = self.head(self.features(obs, rtg, timestep, alpha, actions, read))
+        out = self.head(self.features(obs, rtg, timestep, alpha, actions, read, repeat))
         if self.discrete:
             return out
         return torch.tanh(out) * self.act_scale + self.act_bias

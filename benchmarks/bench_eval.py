@@ -1,0 +1,130 @@
+"""Evaluation throughput at each suite's paper settings (E envs × M RTG candidates, context K, the suite's
+model sizes): env steps per second of the evaluation loop (``evaluate.Contexts`` + the vector env), with
+randomly initialised networks (the speed does not depend on the weights), interleaved blocks in one process:
+
+    full  every candidate's full K-position forward on its own copy of the context, indexed at the position
+          read (what inference computed before issue 18: the baseline)
+    fp32  ``QDFFDT.act`` as it runs now: one position read, each env's observations encoded once
+    bf16  the same with ``eval.precision = "bf16"``
+
+    python benchmarks/bench_eval.py [suite:task ...] [--steps 8] [--rounds 2] [--threads 2]
+
+Prints env steps/s per mode and each against ``full`` (target: bf16 ≥ 3×). Env stepping is included, as
+evaluation pays it; env construction is not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch
+
+DEFAULT = ["mujoco:hopper-medium", "maze2d:umaze", "antmaze:umaze", "kitchen:partial", "adroit:pen-human",
+           "atari:breakout"]
+
+
+def full_recompute(policy) -> None:
+    """Make ``policy`` ignore ``read``/``repeat`` and compute what they shortcut: all K positions of
+    every row, each row encoding its own copy of the observations, then the read position."""
+    forward = policy.forward
+
+    def fwd(obs, rtg, timestep, alpha, actions=None, read=None, repeat=1):
+        out = forward(obs.repeat_interleave(repeat, 0) if repeat > 1 else obs, rtg, timestep, alpha, actions)
+        return out if read is None else out[torch.arange(len(read)), read]
+
+    policy.forward = fwd
+
+
+def learner_for(suite, spec, spaces, mode: str):
+    from gymnasium import spaces as gspaces
+
+    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.registry import default_registry
+
+    obs_space, act_space = spaces
+    discrete = isinstance(act_space, gspaces.Discrete)
+    if mode == "bf16":
+        spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"precision": "bf16"})})
+    torch.manual_seed(0)
+    ln = QDFFDT(spec, obs_space.shape, int(act_space.n) if discrete else int(np.prod(act_space.shape)), discrete,
+                default_registry().encoders.get(spec.model.encoder), "cpu",
+                action_low=None if discrete else act_space.low, action_high=None if discrete else act_space.high)
+    if mode == "full":
+        full_recompute(ln.policy)
+    return ln
+
+
+def normalizer_for(spec, obs_space):
+    from qdffdt_bench.data.normalizers import StandardNormalizer
+    from qdffdt_bench.registry import default_registry
+
+    norm = default_registry().normalizers.get(spec.data.obs_normalizer)()
+    if isinstance(norm, StandardNormalizer):  # no dataset here: unit statistics
+        norm.mean, norm.std = np.zeros(obs_space.shape, np.float32), np.ones(obs_space.shape, np.float32)
+    return norm
+
+
+@torch.no_grad()
+def block(ln, suite, spec, env, norm, steps: int, seed: int) -> float:
+    """Env steps per second over ``steps`` batched steps of the evaluation loop."""
+    from qdffdt_bench.evaluate import Contexts, n_candidates
+
+    E = env.num_envs
+    obs_np, _ = env.reset(seed=[seed * 1000 + i for i in range(E)])
+    first = torch.as_tensor(norm.apply(np.asarray(obs_np)))
+    ctx = Contexts(ln, spec, E, n_candidates(spec), first[0], torch.Generator().manual_seed(seed))
+    for i in range(E):
+        ctx.start(i, first[i])
+    t = time.perf_counter()
+    for _ in range(steps):
+        action = ctx.act()
+        obs_np, rew, term, trunc, _ = env.step(action.cpu().numpy())
+        ctx.push(action, suite.reward_units(spec, np.asarray(rew)), torch.as_tensor(norm.apply(np.asarray(obs_np))),
+                 term | trunc)
+    return steps * E / (time.perf_counter() - t)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("tasks", nargs="*", default=DEFAULT, help="suite:task (paper settings)")
+    ap.add_argument("--steps", type=int, default=8, help="batched steps (E env steps each) per timed block")
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved blocks per mode")
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    from qdffdt_bench.evaluate import make_vector_env, n_candidates
+    from qdffdt_bench.registry import default_registry
+
+    registry = default_registry()
+    print(f"torch {torch.__version__}, {a.threads} threads; {a.rounds} interleaved blocks of {a.steps} batched steps "
+          "per mode, median env steps/s")
+    print("| suite/task | E envs | M candidates | K | embed | full (before) | fp32 | bf16 | fp32 / full | bf16 / full "
+          "| target |\n|---|---|---|---|---|---|---|---|---|---|---|")
+    for name in a.tasks:
+        suite_name, task = name.split(":")
+        suite = registry.suite(suite_name)
+        spec = suite.spec(task, "qdffdt", "paper")
+        spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": "sync"})})
+        spaces = suite.env_spaces(spec)
+        E = spec.eval.n_envs
+        env = make_vector_env(suite, spec, E)
+        norm = normalizer_for(spec, spaces[0])
+        learners = {m: learner_for(suite, spec, spaces, m) for m in ("full", "fp32", "bf16")}
+        for ln in learners.values():
+            block(ln, suite, spec, env, norm, 1, 0)  # warm-up
+        rates: dict[str, list[float]] = {m: [] for m in learners}
+        for r in range(a.rounds):
+            for m, ln in learners.items():
+                rates[m].append(block(ln, suite, spec, env, norm, a.steps, r))
+        env.close()
+        med = {m: statistics.median(v) for m, v in rates.items()}
+        print(f"| {suite_name}/{task} | {E} | {n_candidates(spec)} | {spec.model.context_len} | {spec.model.embed_dim} "
+              f"| {med['full']:.1f} | {med['fp32']:.1f} | {med['bf16']:.1f} | {med['fp32'] / med['full']:.2f}x | "
+              f"{med['bf16'] / med['full']:.2f}x | ≥ 3x |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
