@@ -6,10 +6,11 @@ randomly initialised networks (the speed does not depend on the weights), interl
           read (what inference computed before issue 18: the baseline)
     fp32  ``QDFFDT.act`` as it runs now: one position read, each env's observations encoded once
     bf16  the same with ``eval.precision = "bf16"``
+    bf16+compile  and with ``eval.compile = true`` (compiled before timing)
 
     python benchmarks/bench_eval.py [suite:task ...] [--steps 8] [--rounds 2] [--threads 2]
 
-Prints env steps/s per mode and each against ``full`` (target: bf16 ≥ 3×). Env stepping is included, as
+Prints env steps/s per mode and each against ``full`` (target: ≥ 3×). Env stepping is included, as
 evaluation pays it; env construction is not.
 """
 
@@ -22,6 +23,7 @@ import time
 import numpy as np
 import torch
 
+MODES = ("full", "fp32", "bf16", "bf16+compile")
 DEFAULT = ["mujoco:hopper-medium", "maze2d:umaze", "antmaze:umaze", "kitchen:partial", "adroit:pen-human",
            "atari:breakout"]
 
@@ -46,8 +48,9 @@ def learner_for(suite, spec, spaces, mode: str):
 
     obs_space, act_space = spaces
     discrete = isinstance(act_space, gspaces.Discrete)
-    if mode == "bf16":
-        spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"precision": "bf16"})})
+    if mode.startswith("bf16"):
+        spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"precision": "bf16",
+                                                                            "compile": mode == "bf16+compile"})})
     torch.manual_seed(0)
     ln = QDFFDT(spec, obs_space.shape, int(act_space.n) if discrete else int(np.prod(act_space.shape)), discrete,
                 default_registry().encoders.get(spec.model.encoder), "cpu",
@@ -101,8 +104,8 @@ def main() -> None:
     registry = default_registry()
     print(f"torch {torch.__version__}, {a.threads} threads; {a.rounds} interleaved blocks of {a.steps} batched steps "
           "per mode, median env steps/s")
-    print("| suite/task | E envs | M candidates | K | embed | full (before) | fp32 | bf16 | fp32 / full | bf16 / full "
-          "| target |\n|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| suite/task | E envs | M candidates | K | embed | full (before) | fp32 | bf16 | bf16+compile | fp32 / full "
+          "| bf16 / full | bf16+compile / full | target |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in a.tasks:
         suite_name, task = name.split(":")
         suite = registry.suite(suite_name)
@@ -112,9 +115,9 @@ def main() -> None:
         E = spec.eval.n_envs
         env = make_vector_env(suite, spec, E)
         norm = normalizer_for(spec, spaces[0])
-        learners = {m: learner_for(suite, spec, spaces, m) for m in ("full", "fp32", "bf16")}
+        learners = {m: learner_for(suite, spec, spaces, m) for m in MODES}
         for ln in learners.values():
-            block(ln, suite, spec, env, norm, 1, 0)  # warm-up
+            block(ln, suite, spec, env, norm, 2, 0)  # warm-up (and compilation)
         rates: dict[str, list[float]] = {m: [] for m in learners}
         for r in range(a.rounds):
             for m, ln in learners.items():
@@ -122,8 +125,9 @@ def main() -> None:
         env.close()
         med = {m: statistics.median(v) for m, v in rates.items()}
         print(f"| {suite_name}/{task} | {E} | {n_candidates(spec)} | {spec.model.context_len} | {spec.model.embed_dim} "
-              f"| {med['full']:.1f} | {med['fp32']:.1f} | {med['bf16']:.1f} | {med['fp32'] / med['full']:.2f}x | "
-              f"{med['bf16'] / med['full']:.2f}x | ≥ 3x |", flush=True)
+              f"| {med['full']:.1f} | {med['fp32']:.1f} | {med['bf16']:.1f} | {med['bf16+compile']:.1f} | "
+              f"{med['fp32'] / med['full']:.2f}x | {med['bf16'] / med['full']:.2f}x | "
+              f"{med['bf16+compile'] / med['full']:.2f}x | ≥ 3x |", flush=True)
 
 
 if __name__ == "__main__":

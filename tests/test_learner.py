@@ -1,6 +1,7 @@
 """The learner's targets and updates against direct computations (Eq. 7, Polyak, stages 1-2)."""
 
 import numpy as np
+import pytest
 import torch
 
 from conftest import make_spec
@@ -165,6 +166,25 @@ def test_act_equals_the_full_recomputation(fake):
             q = ln.critic_target.min(obs[:, n - 1].repeat_interleave(M, 0), full).view(E, M)
         want = full.view(E, M, ACT)[torch.arange(E), q.argmax(1)]
         assert torch.allclose(ln.act(obs, rtg, ts, acts, length), want, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_compiled_inference_acts_as_eager(fake):
+    """eval.compile: the torch.compile'd policy chooses the eager policy's actions (fp32, within rounding), and
+    after an update it acts with the new weights (the wrapper shares the parameters)."""
+    spec = make_spec(fake, sets=["model.embed_dim=32", "eval.compile=true"])
+    torch.manual_seed(0)
+    ln = QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
+    eager = QDFFDT(make_spec(fake, sets=["model.embed_dim=32"]), (OBS,), ACT, False, VectorEncoder)
+    g = torch.Generator().manual_seed(4)
+    E, M, K = 2, 3, ln.K
+    obs, rtg = torch.randn(E, K, OBS, generator=g), torch.randn(E, M, K, generator=g)
+    ts, acts, length = torch.randint(0, 5, (E, K), generator=g), torch.zeros(E, K, ACT), torch.full((E,), K)
+    for _ in range(2):
+        eager.load_state_dict(ln.state_dict())
+        assert torch.allclose(ln.act(obs, rtg, ts, acts, length), eager.act(obs, rtg, ts, acts, length), atol=1e-5)
+        ln.update(random_batch(K, B=8, seed=1))
+    assert ln._compiled_policy is not None and eager._compiled_policy is None
 
 
 def test_shared_encoding_equals_encoding_every_candidate():

@@ -93,6 +93,7 @@ class QDFFDT:
         self.policy_sched = torch.optim.lr_scheduler.LambdaLR(
             self.policy_opt, _lr_lambda(tr.warmup_steps, tr.lr_decay_steps or tr.steps, tr.lr_schedule, tr.lr_floor))
         self.modules = {"policy": self.policy}
+        self._compiled_policy = None  # eval.compile's wrapper (_inference_policy)
         self.optims = {"policy_opt": self.policy_opt, "policy_sched": self.policy_sched}
         self.exact = v.q_learning and tr.q_source == "exact"
         if self.exact:  # Table 1's QT rows: Q assigned by dynamic programming, no value learning
@@ -260,7 +261,7 @@ class QDFFDT:
         # read=: the policy computes only the position read (length − 1), not all K; repeat=: it encodes each
         # environment's observations once for its M candidates
         with self.autocast(inference=True):
-            out = self.policy(obs, rtg.reshape(E * M, K), rows(timestep), rows(alpha),
+            out = self._inference_policy()(obs, rtg.reshape(E * M, K), rows(timestep), rows(alpha),
                               rows(actions) if self.spec.variant.action_tokens else None, read=rows(length - 1),
                               repeat=M)
         self.policy.train(was_training)
@@ -277,6 +278,15 @@ class QDFFDT:
             with self.autocast(inference=True):
                 q = self.candidate_values(rows(s_now), cand).view(E, M)
         return select_candidates(cand.view(E, M, *cand.shape[1:]), q)
+
+    def _inference_policy(self):
+        """The policy as inference calls it: itself, or its ``torch.compile`` wrapper (``eval.compile``), made on
+        first use; the wrapper shares the policy's parameters, so it always acts with the current weights."""
+        if not self.spec.eval.compile:
+            return self.policy
+        if self._compiled_policy is None:
+            self._compiled_policy = torch.compile(self.policy)
+        return self._compiled_policy
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:

@@ -129,6 +129,11 @@ class EvalSpec(_Spec):
     """Inference arithmetic: fp32 (the reference), or bf16 autocast for the policy forward and the candidates'
     min-Q scoring (AMX CPUs, GPUs): several times faster per env step, actions within ~1e-2 of fp32's, so a
     near-tie between candidates may resolve differently."""
+    compile: bool = False
+    """Run the policy's inference forward through ``torch.compile`` (inductor: bias, GELU, LayerNorm and casts
+    fused into fewer passes over memory). Compiles once per run (~15 s on 2 cores, needs a C++ compiler); with
+    bf16 ~1.26× faster per env step on this CPU, fp32 ~1.04× (matmul-bound); outputs within rounding of
+    eager (fp32: 3e-7)."""
     targets: list[float] = Field(min_length=1)
     """Target returns for the RTG candidates, in the agent's reward units (``Suite.reward_units``)."""
     n_candidates: int = Field(ge=1)
@@ -215,7 +220,7 @@ class SuiteFile(_Spec):
 # Fields added after run directories existed, left out of the hash while at these defaults: a run whose
 # spec predates them keeps its hash, so it still resumes (or is skipped when finished).
 HASH_STABLE_DEFAULTS = {("train", "q_source"): "learned", ("train", "window_start"): "anywhere",
-                        ("eval", "vector"): "sync", ("eval", "precision"): "fp32"}
+                        ("eval", "vector"): "sync", ("eval", "precision"): "fp32", ("eval", "compile"): False}
 
 
 def spec_hash(spec: BaseModel) -> str:
