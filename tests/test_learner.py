@@ -118,6 +118,13 @@ def test_lr_schedule_warmup_cosine_and_floor():
     assert _lr_lambda(0, 10, "cosine")(10) == 0.0  # floor 0: decays to zero at train.steps
 
 
+def contexts(E, M, K, seed):
+    """Inference inputs for E envs × M candidates: observations (E, K, OBS), RTGs (E, M, K), timesteps, actions."""
+    g = torch.Generator().manual_seed(seed)
+    obs, rtg = torch.randn(E, K, OBS, generator=g), torch.randn(E, M, K, generator=g)
+    return obs, rtg, torch.randint(0, 5, (E, K), generator=g), torch.zeros(E, K, ACT)
+
+
 def test_bf16_inference_stays_close_to_fp32(fake):
     """eval.precision = "bf16": the same learner's chosen actions within bf16's tolerance of an fp32
     candidate's action (E = 3 envs × M = 4 candidates, a context at every fill level); min-Q may pick a
@@ -128,10 +135,8 @@ def test_bf16_inference_stays_close_to_fp32(fake):
     torch.manual_seed(0)
     a, b = QDFFDT(spec32, (OBS,), ACT, False, VectorEncoder), QDFFDT(spec16, (OBS,), ACT, False, VectorEncoder)
     b.load_state_dict(a.state_dict())
-    g = torch.Generator().manual_seed(1)
     E, M, K = 3, 4, a.K
-    obs, rtg = torch.randn(E, K, OBS, generator=g), torch.randn(E, M, K, generator=g)
-    ts, acts = torch.randint(0, 5, (E, K), generator=g), torch.zeros(E, K, ACT)
+    obs, rtg, ts, acts = contexts(E, M, K, seed=1)
     a.policy.eval()
     for n in range(1, K + 1):
         length = torch.full((E,), n)
@@ -153,10 +158,8 @@ def test_act_equals_the_full_recomputation(fake):
     spec = make_spec(fake, sets=["model.embed_dim=64"])
     torch.manual_seed(0)
     ln = QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
-    g = torch.Generator().manual_seed(2)
     E, M, K = 3, 5, ln.K
-    obs, rtg = torch.randn(E, K, OBS, generator=g), torch.randn(E, M, K, generator=g)
-    ts, acts = torch.randint(0, 5, (E, K), generator=g), torch.zeros(E, K, ACT)
+    obs, rtg, ts, acts = contexts(E, M, K, seed=2)
     ln.policy.eval()
     for n in range(1, K + 1):
         length = torch.full((E,), n)
@@ -176,10 +179,9 @@ def test_compiled_inference_acts_as_eager(fake):
     torch.manual_seed(0)
     ln = QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
     eager = QDFFDT(make_spec(fake, sets=["model.embed_dim=32"]), (OBS,), ACT, False, VectorEncoder)
-    g = torch.Generator().manual_seed(4)
     E, M, K = 2, 3, ln.K
-    obs, rtg = torch.randn(E, K, OBS, generator=g), torch.randn(E, M, K, generator=g)
-    ts, acts, length = torch.randint(0, 5, (E, K), generator=g), torch.zeros(E, K, ACT), torch.full((E,), K)
+    obs, rtg, ts, acts = contexts(E, M, K, seed=4)
+    length = torch.full((E,), K)
     for _ in range(2):
         eager.load_state_dict(ln.state_dict())
         assert torch.allclose(ln.act(obs, rtg, ts, acts, length), eager.act(obs, rtg, ts, acts, length), atol=1e-5)

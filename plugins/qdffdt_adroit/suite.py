@@ -142,7 +142,7 @@ class AdroitSuite(Suite):
             raise DatasetError(f"no BC policy at {path}; train it with `qdffdt-bench adroit bc`")
         return BCPolicy.load(path)
 
-    def behavior_score(self, spec) -> dict[str, float]:
+    def behavior_score(self, spec) -> dict[str, float | None]:
         """The demonstrator (its recorded episodes' mean score), and the BC policy without noise and with the
         cloned data's noise on the evaluation env (``behavior_episodes`` episodes each), normalised."""
         o = self.options(spec)
@@ -150,8 +150,11 @@ class AdroitSuite(Suite):
         if key not in self._behavior:
             info = demo_info(resource(o.demo_file, missing_ok=True))
             scores = self.policy_scores(spec, self.bc_policy(spec), o.behavior_episodes)
+            # "behavior" is what the generic report shows: the demonstrator, whose episodes pen-human holds; the
+            # cloned data mix two policies, so none (its data score is the report's other column)
             self._behavior[key] = {"demonstrator": info["score_mean"], "bc": scores["bc"]["score_mean"],
-                                   "bc_noisy": scores["bc_noisy"]["score_mean"]}
+                                   "bc_noisy": scores["bc_noisy"]["score_mean"],
+                                   "behavior": info["score_mean"] if o.data_mode == "human" else None}
         return self._behavior[key]
 
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:

@@ -161,7 +161,8 @@ def test_train_and_eval_through_the_cli_from_an_empty_store(adroit, tmp_path, mo
     assert "normalized score" in res.output and "adroit/pen-human" in res.output
     summary = json.loads(next((tmp_path / "runs").rglob("summary.json")).read_text())
     assert summary["stand_in"] and summary["dataset_id"] == "qdffdt/adroit/pen-human-smoke-v0"
-    assert set(summary["behavior"]) == {"demonstrator", "bc", "bc_noisy"}
+    assert set(summary["behavior"]) == {"demonstrator", "bc", "bc_noisy", "behavior"}
+    assert summary["behavior"]["behavior"] == summary["behavior"]["demonstrator"]  # the report's column
     assert np.isfinite(summary["final_score"]) and 0.0 <= summary["final_success_rate"] <= 1.0
     spec = make_spec(adroit, task="pen-human")
     assert np.isclose(summary["data_score_mean"], demo_info(resource(adroit.options(spec).demo_file))["score_mean"],
