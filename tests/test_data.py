@@ -117,6 +117,10 @@ def test_standard_normalizer():
     x = np.array([[0.0, 10.0], [2.0, 10.0]])
     n = StandardNormalizer().fit(x)
     assert np.allclose(n.apply(x)[:, 0], [-1, 1], atol=1e-5) and np.allclose(n.apply(x)[:, 1], 0)
+    # statistics over many chunks (3 rows of float64 temporaries each) equal the whole array's
+    y = np.random.default_rng(0).normal(3.0, 2.0, size=(1001, 3)).astype(np.float32)
+    m = StandardNormalizer().fit(y, chunk_bytes=72)
+    assert np.allclose(m.mean, y.mean(0, dtype=np.float64), atol=1e-6) and np.allclose(m.std, y.std(0), atol=1e-5)
 
 
 def test_minari_round_trip(fake, tmp_path, monkeypatch):

@@ -15,17 +15,21 @@ class StandardNormalizer:
     def __init__(self, mean: np.ndarray | None = None, std: np.ndarray | None = None):
         self.mean, self.std = mean, std
 
-    def fit(self, observations: np.ndarray, chunk: int = 1 << 20) -> StandardNormalizer:
-        """Mean and (population) std in float64, two passes over chunks of ``chunk`` rows: no float64 copy
-        of the whole dataset (a 4M-step set would need 128 MB per observation float)."""
+    def fit(self, observations: np.ndarray, chunk_bytes: int = 8 << 20) -> StandardNormalizer:
+        """Mean and (population) std in float64, two passes over chunks of about ``chunk_bytes`` of float64
+        temporaries: no float64 copy of the whole dataset (a 4M-step set would need 128 MB per observation
+        float; 1M-row chunks of an 11-d hopper set alone cost 0.17 GiB of temporaries)."""
         n = len(observations)
+        chunk = max(1, chunk_bytes // (8 * max(1, int(np.prod(observations.shape[1:])))))
         total = np.zeros(observations.shape[1:], np.float64)
         for i in range(0, n, chunk):
             total += observations[i:i + chunk].sum(0, dtype=np.float64)
         mean = total / n
         sq = np.zeros_like(mean)
         for i in range(0, n, chunk):
-            sq += np.square(observations[i:i + chunk] - mean).sum(0)
+            d = observations[i:i + chunk] - mean  # float64
+            np.square(d, out=d)
+            sq += d.sum(0)
         self.mean = mean.astype(np.float32)
         self.std = np.sqrt(sq / n).astype(np.float32)
         return self
