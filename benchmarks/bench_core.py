@@ -192,7 +192,9 @@ def main() -> None:
         flops = fc.get_total_flops()
         dtype = torch.float32 if p == "fp32" else torch.bfloat16
         x, w = torch.randn(a.batch * 2 * a.K, a.embed, dtype=dtype), torch.randn(a.embed, 4 * a.embed, dtype=dtype)
-        mm_ms = statistics.median(timed(lambda x=x, w=w: x @ w, 5) for _ in range(a.rounds))
+        # the limit is the matmul's best rate: its median moved by a quarter between runs here (239-305 GFLOP/s
+        # fp32), which the fraction would inherit
+        mm_ms = min(timed(lambda x=x, w=w: x @ w, 5) for _ in range(max(5, a.rounds)))
         mm_rate = 2 * x.shape[0] * a.embed * 4 * a.embed / mm_ms / 1e6
         rate = flops / med[("qdffdt", p)] / 1e6
         print(f"| {p} | {flops / 1e9:.0f} | {med[('qdffdt', p)]:.0f} | {rate:.0f} | {mm_rate:.0f} | "
