@@ -36,13 +36,13 @@ SPEC = Path(__file__).resolve().parents[1] / "specs" / "toy.toml"  # benchmarks 
 
 
 def spec_for(variant: str, K: int, batch: int, embed: int, precision: str, bellman: str = "nstep",
-             eval_precision: str = "fp32"):
+             eval_precision: str = "fp32", eval_compile: bool = False):
     structure, forced = variant_structure(variant)
     over = {
         "model": {"context_len": K, "embed_dim": embed, "n_layers": 3, "n_heads": 1, "mlp_hidden": 256,
                   "mlp_layers": 3, "critic_hidden": 256, "critic_layers": 4, "max_timestep": 1000},
         "train": {"batch_size": batch, "precision": precision, "bellman": bellman},
-        "eval": {"precision": eval_precision},
+        "eval": {"precision": eval_precision, "compile": eval_compile},
     }
     return resolve_spec(SPEC, "stitch", structure, "paper", over, {k: v for k, v in forced.items() if k != "model"})
 
@@ -148,6 +148,23 @@ def main() -> None:
                 ms[name] = statistics.median(timed(infer, 5) for _ in range(a.rounds)) / E
             target = "  (target ≤ 15 ms)" if (E, m) == (10, 50) else ""
             print(f"| {E} | {m} | {ms['fp32']:.2f} | {ms['bf16']:.2f} | {ms['fp32'] / ms['bf16']:.2f}x |{target}")
+    # eval.compile on top of bf16, at the target's shape only (each shape compiles anew, ~15 s)
+    lnc = QDFFDT(spec_for("qdffdt", a.K, a.batch, a.embed, "fp32", eval_precision="bf16", eval_compile=True),
+                 (a.state,), a.action, False, VectorEncoder, a.device)
+    lnc.load_state_dict(learners[("qdffdt", "fp32")].state_dict())
+    E, m = 10, 50
+    obs, rtg = torch.randn(E, a.K, a.state), torch.randn(E, m, a.K)
+    ts, acts, length = torch.randint(0, 1000, (E, a.K)), torch.zeros(E, a.K, a.action), torch.full((E,), a.K)
+    t = time.perf_counter()
+    lnc.act(obs, rtg, ts, acts, length)
+    t_compile = time.perf_counter() - t
+    ms = {"bf16": [], "bf16+compile": []}
+    for _ in range(a.rounds):
+        for name, lrn in (("bf16", ln16), ("bf16+compile", lnc)):
+            ms[name].append(timed(lambda lrn=lrn: lrn.act(obs, rtg, ts, acts, length), 5) / E)
+    b16, bc = statistics.median(ms["bf16"]), statistics.median(ms["bf16+compile"])
+    print(f"E = 10, m = 50 with eval.compile (compiled in {t_compile:.0f} s): bf16 {b16:.2f} ms per env-step, "
+          f"bf16 + compile {bc:.2f} ({b16 / bc:.2f}x; target ≤ 15 ms)")
     # the policy forward alone, reading one position (what act does) against the full forward then indexing
     E, m = 10, 50
     obs, rtg = torch.randn(E * m, a.K, a.state), torch.randn(E * m, a.K)
