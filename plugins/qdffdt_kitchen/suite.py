@@ -124,10 +124,15 @@ class FlatKitchenEnv(gym.ObservationWrapper):
                                                             episode_task_completions=list(info["episode_task_completions"]))
 
 
+def in_order(names) -> list[str]:
+    """``names`` in the kitchen's subtask order (SUBTASKS), the order the demonstrator runs them."""
+    return [s for s in SUBTASKS if s in names]
+
+
 def sequences(mode: str, targets: list[str], length: int = 4) -> list[list[str]]:
     """The subtask sequences a ``mode`` draws from: ordered ``length``-subsets of the subtasks with a plan."""
-    pool = [s for s in SUBTASKS if s in PLANS]
-    ordered_targets = [s for s in SUBTASKS if s in targets]
+    pool = in_order(PLANS)
+    ordered_targets = in_order(targets)
     subsets = [list(c) for c in itertools.combinations(pool, length)]
     if mode == "complete":
         return [ordered_targets]
@@ -221,7 +226,7 @@ class KitchenSuite(Suite):
         key = (o.model_dump_json(), spec.eval.horizon)
         if key not in self._behavior:
             env, rng, scores = self.raw_env(o.targets, spec.eval.horizon), np.random.default_rng(12345), []
-            ordered = [s for s in SUBTASKS if s in o.targets]
+            ordered = in_order(o.targets)
             for ep in range(o.behavior_episodes):
                 _, _, done = self.demonstrate(env, ordered, o.action_noise, rng, spec.eval.horizon, 12345 + ep)
                 scores.append(100.0 * len(done) / len(o.targets))
@@ -235,7 +240,7 @@ class KitchenSuite(Suite):
         # partial: the targets' sequence with probability target_fraction, else one of the others (so that
         # exactly that fraction of episodes is the target sequence)
         seqs = sequences("mixed" if o.data_mode == "partial" else o.data_mode, o.targets)
-        targets_seq = [s for s in SUBTASKS if s in o.targets]
+        targets_seq = in_order(o.targets)
         # every subtask tracked, so the stored achieved_goal shows all seven (D4RL's data change any of them)
         env = self.raw_env(SUBTASKS, o.episode_steps, terminate=False)
         trajs, t, counts = [], 0, {"episodes": 0, "target_sequence_episodes": 0, "subtasks_completed": 0,
