@@ -95,7 +95,7 @@ class FlatData:
         one buffer, episode after episode, a zero row after each episode's actions and rewards) are used as
         they are instead of concatenated. ``consume``: the caller gives the dataset up — observations are then
         normalised in place in that buffer and ``ds.trajectories`` is emptied (api.train; with maze2d-large's
-        4M steps peak memory falls from 5.5× the data's bytes to about 1.5×)."""
+        4M steps peak memory fell from 5.5× the data's bytes to 1.7-1.9×)."""
         trajs = ds.trajectories
         self.frame_stack = frame_stack
         self.lengths = np.array([len(t) for t in trajs], dtype=np.int64)
