@@ -183,7 +183,7 @@ def test_flatdata_shares_a_packed_dataset_and_matches_the_concatenated_one(fake,
 
 
 def test_packed_reader_refuses_episodes_that_do_not_fit_the_dataset_totals():
-    packer = minari_io._Packer(total_steps=3, total_episodes=1, discrete=False, action_dim=1)
+    packer = minari_io._Packer(total_steps=3, total_episodes=1, discrete=False)
     obs, act = np.zeros((4, 2), np.float32), np.zeros((3, 1), np.float32)
     packer.add(obs, act, np.zeros(3), True, "store/x: episode 0")
     with pytest.raises(DatasetError, match=r"store/x: episode 1: 4 observations .* 8 rows|do not fit"):

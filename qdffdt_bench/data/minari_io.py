@@ -162,7 +162,7 @@ def read_minari(
     discrete = isinstance(ds.action_space, spaces.Discrete)
     action_dim = int(ds.action_space.n) if discrete else int(np.prod(ds.action_space.shape))
     meta = ds.storage.metadata
-    packer = _Packer(int(ds.total_steps), int(ds.total_episodes), discrete, action_dim)
+    packer = _Packer(int(ds.total_steps), int(ds.total_episodes), discrete)
     fast, where = _h5_readable(ds), local_path(dataset_id)
     indices = ds.episode_indices
     # In chunks, the file reopened for each and the heap trimmed after it: HDF5 caches the metadata of every
@@ -230,8 +230,8 @@ class _Packer:
     dtype) from the dataset's own totals, so memory is the data's size with no per-episode allocations left
     behind (malloc keeps a heap of freed small arrays: 0.15 GiB after maze2d-large's read episode by episode)."""
 
-    def __init__(self, total_steps: int, total_episodes: int, discrete: bool, action_dim: int):
-        self.rows, self.discrete, self.action_dim = total_steps + total_episodes, discrete, action_dim
+    def __init__(self, total_steps: int, total_episodes: int, discrete: bool):
+        self.rows, self.discrete = total_steps + total_episodes, discrete
         self.obs = self.act = self.rew = None
         self.at = 0
         self.trajectories: list[Trajectory] = []

@@ -110,20 +110,13 @@ class FlatData:
             normalizer.fit(raw)
         self.obs = normalizer.apply(raw, inplace=consume and shared)
         del raw
-        act_dtype = np.int64 if ds.discrete else np.float32
-        act = _packed([t.actions for t in trajs], self.starts, rows, pad_zero=ends)
-        if act is None or act.dtype != act_dtype:
-            act = np.zeros((rows, *trajs[0].actions.shape[1:]), dtype=act_dtype)
-            for s, t in zip(self.starts, trajs, strict=True):
-                act[s:s + len(t)] = t.actions
-        self.act = act
-        rew = _packed([t.rewards for t in trajs], self.starts, rows, pad_zero=ends)
-        if rew is None or rew.dtype != np.float32 or reward_scale != 1.0:
-            out = np.zeros(rows, dtype=np.float32)
-            for s, t in zip(self.starts, trajs, strict=True):
-                out[s:s + len(t)] = t.rewards
-            rew = out if reward_scale == 1.0 else np.multiply(out, reward_scale, out=out)
-        self.rew = rew
+        self.act = _in_layout([t.actions for t in trajs], self.starts, ends, rows,
+                              np.int64 if ds.discrete else np.float32)
+        # scaled rewards need an array of their own: the packed buffer is the dataset's
+        self.rew = _in_layout([t.rewards for t in trajs], self.starts, ends, rows, np.float32,
+                              own=reward_scale != 1.0)
+        if reward_scale != 1.0:
+            self.rew *= reward_scale
         self.rtg = np.zeros(rows, dtype=np.float32)
         self.term = np.zeros(rows, dtype=bool)
         for s, n, t in zip(self.starts, self.lengths, trajs, strict=True):
@@ -244,6 +237,19 @@ class WindowSampler:
         """Uniform transitions (s, R̂) for stages 1-2 of Algorithm 1."""
         idx = self.flat.transition_index(rng.integers(0, self.flat.n_transitions, size=batch_size))
         return StateBatch(self.flat.observations(idx), self.flat.rtg[idx])
+
+
+def _in_layout(arrays: list[np.ndarray], starts: np.ndarray, ends: np.ndarray, rows: int, dtype, own: bool = False):
+    """Per-step arrays (array i: rows ``starts[i]`` … ``ends[i]`` − 1, a zero row at ``ends[i]``) as one ``dtype``
+    array of ``rows`` rows: the buffer they are views of when it is laid out so already (see :func:`_packed`) and
+    ``own`` is not asked, else a new array filled from them."""
+    base = _packed(arrays, starts, rows, pad_zero=ends)
+    if base is not None and base.dtype == dtype and not own:
+        return base
+    out = np.zeros((rows, *arrays[0].shape[1:]), dtype=dtype)
+    for s, a in zip(starts, arrays, strict=True):
+        out[s:s + len(a)] = a
+    return out
 
 
 def _packed(arrays: list[np.ndarray], starts: np.ndarray, rows: int, pad_zero: np.ndarray | None = None):
