@@ -125,6 +125,14 @@ def contexts(E, M, K, seed):
     return obs, rtg, torch.randint(0, 5, (E, K), generator=g), torch.zeros(E, K, ACT)
 
 
+@torch.no_grad()
+def per_candidate(ln, obs, rtg, ts, **kw):
+    """The policy on every candidate's own copy of its env's context, (E·M, ...): what act shortcuts."""
+    E, M, K = rtg.shape
+    return ln.policy(obs.repeat_interleave(M, 0), rtg.reshape(E * M, K), ts.repeat_interleave(M, 0),
+                     ln.alpha_hat(obs).repeat_interleave(M, 0), **kw)
+
+
 def test_bf16_inference_stays_close_to_fp32(fake):
     """eval.precision = "bf16": the same learner's chosen actions within bf16's tolerance of an fp32
     candidate's action (E = 3 envs × M = 4 candidates, a context at every fill level); min-Q may pick a
@@ -140,9 +148,7 @@ def test_bf16_inference_stays_close_to_fp32(fake):
     a.policy.eval()
     for n in range(1, K + 1):
         length = torch.full((E,), n)
-        with torch.no_grad():
-            out32 = a.policy(obs.repeat_interleave(M, 0), rtg.reshape(E * M, K), ts.repeat_interleave(M, 0),
-                             a.alpha_hat(obs).repeat_interleave(M, 0), read=(length - 1).repeat_interleave(M))
+        out32 = per_candidate(a, obs, rtg, ts, read=(length - 1).repeat_interleave(M))
         x32, x16 = a.act(obs, rtg, ts, acts, length), b.act(obs, rtg, ts, acts, length)
         assert x32.shape == x16.shape == (E, ACT)
         # each bf16 action is within tolerance of the fp32 action of some candidate of its env
@@ -163,9 +169,8 @@ def test_act_equals_the_full_recomputation(fake):
     ln.policy.eval()
     for n in range(1, K + 1):
         length = torch.full((E,), n)
+        full = per_candidate(ln, obs, rtg, ts)[:, n - 1]
         with torch.no_grad():
-            full = ln.policy(obs.repeat_interleave(M, 0), rtg.reshape(E * M, K), ts.repeat_interleave(M, 0),
-                             ln.alpha_hat(obs).repeat_interleave(M, 0))[:, n - 1]
             q = ln.critic_target.min(obs[:, n - 1].repeat_interleave(M, 0), full).view(E, M)
         want = full.view(E, M, ACT)[torch.arange(E), q.argmax(1)]
         assert torch.allclose(ln.act(obs, rtg, ts, acts, length), want, atol=1e-6)
