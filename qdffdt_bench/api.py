@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from rich.console import Console
 
-from . import runs
+from . import precision, runs
 from .algo.learner import QDFFDT
 from .data.sources import dataset_location, load_dataset
 from .data.trajectories import FlatData, WindowSampler
@@ -131,6 +131,9 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
     flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
                     fit_normalizer=True, consume=True)
     learner = build_learner(spec, suite, ds, flat, registry, device, spaces[1])
+    if "auto" in (spec.train.precision, spec.eval.precision):  # machine-dependent: say what it resolved to
+        console.print(f"precision (auto): training {learner.precision['train']}, inference "
+                      f"{learner.precision['eval']} on {device}", highlight=False)
     sampler = WindowSampler(flat, spec.model.context_len, spec.train.window_start)
     trainer = Trainer(spec, suite, learner, sampler, normalizer, run, seed, progress, console, loggers)
     resumed = trainer.resume()
@@ -143,6 +146,7 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
     }, session={
         "git_commit": commit, "started": datetime.datetime.now(datetime.timezone.utc).isoformat(
             timespec="seconds"), "host": platform.node(), "device": device, "torch": torch.__version__,
+        "precision": learner.precision,  # as resolved on this machine ("auto" differs between machines)
         "resumed_from": {"stage": trainer.state["stage"], "step": trainer.state["step"]} if resumed else None,
     })
     result = trainer.fit()
@@ -159,7 +163,7 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
         "data_score_max": data_max, "dataset_id": ds.info.dataset_id,
         "stand_in": ds.info.stand_in, "alpha_hat_mean": result["alpha"]["mean"],
         "alpha_hat": {k: result["alpha"][k] for k in ("mean", "std", "min", "max", "quantiles", "frac_below_0.9")},
-        "train_wall_s": result["wall_s"],
+        "train_wall_s": result["wall_s"], "precision": learner.precision,
         "behavior": suite.behavior_score(spec) or {},
         "total_wall_s": time.time() - t_start,
     }
@@ -187,6 +191,8 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
     s = registry.suite(suite)
     tasks = [task] if task else s.default_tasks()
     resolved = [(t, *resolve(s, t, variant, preset, overrides, alpha_fixed)) for t in tasks]
+    for _, spec, _ in resolved:  # a precision this device cannot run fails now, not after a dataset is collected
+        precision.of_spec(spec, dev)
     cells = [(t, spec, label, seed) for t, spec, label in resolved for seed in range(seeds or spec.seeds)]
     summaries = []
     with make_progress(console) as progress:

@@ -47,6 +47,15 @@ def fake(fake_registry):
     return fake_registry.suite("fake")
 
 
+@pytest.fixture
+def bf16_anywhere(monkeypatch):
+    """Let bf16 run on a CPU without native bf16 (the learner refuses it there, as a run would take hundreds of
+    times longer): the bf16 tests check numerics, not speed, and stay small enough to run emulated (~30 s)."""
+    from qdffdt_bench import precision
+
+    monkeypatch.setattr(precision, "bf16_native", lambda device: True)
+
+
 def make_spec(suite, task=None, variant="qdffdt", preset="smoke", sets=(), alpha_fixed=None):
     """Resolve a spec exactly as the CLI does (``sets`` as given to ``--set``); ``task`` defaults to the
     suite's first default task."""

@@ -133,7 +133,7 @@ def per_candidate(ln, obs, rtg, ts, **kw):
                      ln.alpha_hat(obs).repeat_interleave(M, 0), **kw)
 
 
-def test_bf16_inference_stays_close_to_fp32(fake):
+def test_bf16_inference_stays_close_to_fp32(fake, bf16_anywhere):
     """eval.precision = "bf16": the same learner's chosen actions within bf16's tolerance of an fp32
     candidate's action (E = 3 envs × M = 4 candidates, a context at every fill level); min-Q may pick a
     different candidate on a near-tie, so the check is against the nearest one."""

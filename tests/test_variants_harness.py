@@ -52,8 +52,8 @@ def test_variant_trains_and_evaluates(fake, fake_registry, tmp_path, variant, ta
     check_variant(fake, fake_registry, tmp_path, variant, task)
 
 
-def test_bf16_autocast_trains(fake, fake_registry, tmp_path):
-    """The bf16 option (AMX CPUs) passes the same learning checks as fp32."""
+def test_bf16_autocast_trains(fake, fake_registry, tmp_path, bf16_anywhere):
+    """The bf16 option (AMX / AVX-512 CPUs, GPUs) passes the same learning checks as fp32."""
     check_variant(fake, fake_registry, tmp_path, "qdffdt", "fork", ['train.precision="bf16"'])
 
 

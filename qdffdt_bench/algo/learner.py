@@ -29,6 +29,7 @@ import math
 import torch
 import torch.nn.functional as F
 
+from .. import precision
 from ..data.trajectories import Batch, StateBatch
 from ..errors import BenchError
 from ..nn.policy import Policy
@@ -76,8 +77,11 @@ class QDFFDT:
                           "action_high": None if action_high is None else [float(x) for x in action_high]}
         m, v, tr = spec.model, spec.variant, spec.train
         self.K = m.context_len
-        self.autocast_dtype = torch.bfloat16 if tr.precision == "bf16" else None
-        self.eval_autocast_dtype = torch.bfloat16 if spec.eval.precision == "bf16" else None
+        # "auto" resolves to bf16 where the device computes it natively, else fp32; explicit bf16 where it is
+        # not native fails here, in one line (precision.py)
+        self.precision = precision.of_spec(spec, self.device)
+        self.autocast_dtype = precision.autocast_dtype(self.precision["train"])
+        self.eval_autocast_dtype = precision.autocast_dtype(self.precision["eval"])
 
         def enc():
             return encoder_factory(tuple(obs_shape), m.embed_dim)

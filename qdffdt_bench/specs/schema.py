@@ -108,8 +108,9 @@ class TrainSpec(_Spec):
     shorter than K start at 0)."""
     target_rho: float = Field(ge=0, lt=1)
     """Polyak factor: θ' ← ρθ' + (1 − ρ)θ every step."""
-    precision: Literal["fp32", "bf16"]
-    """bf16 autocast (AMX CPUs, GPUs); fp32 is the reference."""
+    precision: Literal["fp32", "bf16", "auto"]
+    """bf16 autocast (AMX / AVX-512 CPUs, GPUs); fp32 is the reference; ``auto``: bf16 where the device computes
+    it natively, else fp32 (explicit bf16 where it is not native is refused: qdffdt_bench/precision.py)."""
     threads: int = Field(ge=0)
     """torch threads (0 = leave torch's default)."""
     log_every: int = Field(ge=1)
@@ -125,10 +126,10 @@ class EvalSpec(_Spec):
     """How the n_envs environments step: in this process one after another (``sync``), or each in a worker
     process (``async``, gymnasium's AsyncVectorEnv; pays off where the env step is slow, e.g. Kitchen).
     Video recording and a single env always step in this process. Episodes are the same either way."""
-    precision: Literal["fp32", "bf16"] = "fp32"
+    precision: Literal["fp32", "bf16", "auto"] = "fp32"
     """Inference arithmetic: fp32 (the reference), or bf16 autocast for the policy forward and the candidates'
-    min-Q scoring (AMX CPUs, GPUs): several times faster per env step, actions within ~1e-2 of fp32's, so a
-    near-tie between candidates may resolve differently."""
+    min-Q scoring (AMX / AVX-512 CPUs, GPUs): several times faster per env step, actions within ~1e-2 of fp32's,
+    so a near-tie between candidates may resolve differently; ``auto`` as for ``train.precision``."""
     compile: bool = False
     """Run the policy's inference forward through ``torch.compile`` (inductor: bias, GELU, LayerNorm and casts
     fused into fewer passes over memory). Compiles once per run (~15 s on 2 cores, needs a C++ compiler); with

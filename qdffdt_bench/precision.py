@@ -1,0 +1,55 @@
+"""Which arithmetic a run uses: ``train.precision`` / ``eval.precision`` = fp32, bf16 or auto.
+
+bf16 autocast pays only where the hardware computes bf16 natively. On an x86 CPU that is AVX-512 or AMX
+(oneDNN's bf16 kernels); elsewhere PyTorch falls back to a reference loop: measured on an AVX2-only AMD
+EPYC (torch 2.13, 2 threads), a 2048² matmul runs at 0.3 GFLOP/s in bf16 against 170 in fp32 — a run would
+take hundreds of times longer. So an explicit ``bf16`` there is refused in one line, and ``auto`` means
+bf16 where it is native and fp32 everywhere else (what the CPU presets ask for).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .errors import BenchError
+
+
+def bf16_native(device: str | torch.device) -> bool:
+    """Whether ``device`` computes bf16 matmuls natively: a CUDA GPU that supports bf16, a CPU for which oneDNN
+    has bf16 kernels (AVX-512 or AMX on x86, bf16 extensions on Arm); other device types are trusted."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        try:
+            return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        except (AttributeError, RuntimeError):  # a build without oneDNN: no fast bf16 path
+            return False
+    return True
+
+
+def resolve(field: str, value: str, device: str | torch.device) -> str:
+    """The precision a run uses for ``field`` (e.g. ``"train.precision"``): ``value`` itself, ``auto`` → bf16
+    where :func:`bf16_native` holds, else fp32. Explicit bf16 where it is not native raises a one-line error."""
+    if value == "fp32":
+        return "fp32"
+    native = bf16_native(device)
+    if value == "auto":
+        return "bf16" if native else "fp32"
+    if value == "bf16" and not native:
+        raise BenchError(
+            f'{field} = "bf16": {torch.device(device)} has no native bf16 arithmetic (oneDNN has no bf16 kernels '
+            f'for this CPU: no AVX-512 or AMX), where bf16 runs hundreds of times slower than fp32; set {field} '
+            'to "fp32", or "auto" (bf16 only where native)')
+    return value
+
+
+def of_spec(spec, device: str | torch.device) -> dict[str, str]:
+    """``{"train": …, "eval": …}``: the spec's training and inference precision as resolved on ``device``."""
+    return {"train": resolve("train.precision", spec.train.precision, device),
+            "eval": resolve("eval.precision", spec.eval.precision, device)}
+
+
+def autocast_dtype(precision: str) -> torch.dtype | None:
+    """The autocast dtype of a resolved precision (None: plain fp32)."""
+    return torch.bfloat16 if precision == "bf16" else None

@@ -1,0 +1,73 @@
+"""train.precision / eval.precision: fp32, bf16 where the device computes it natively, auto (precision.py)."""
+
+import platform
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from conftest import make_spec
+from qdffdt_bench import precision
+from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.cli import app
+from qdffdt_bench.errors import BenchError
+from qdffdt_bench.nn.encoders import VectorEncoder
+
+
+@pytest.fixture(params=[True, False], ids=["native", "not-native"])
+def native(request, monkeypatch):
+    """Run the test as on a CPU with (and one without) native bf16: the hardware probe is the only stand-in."""
+    monkeypatch.setattr(precision, "bf16_native", lambda device: request.param)
+    return request.param
+
+
+def test_auto_follows_the_hardware_and_fp32_is_always_fp32(native):
+    assert precision.resolve("train.precision", "auto", "cpu") == ("bf16" if native else "fp32")
+    assert precision.resolve("train.precision", "fp32", "cpu") == "fp32"
+    assert precision.autocast_dtype("bf16") is torch.bfloat16 and precision.autocast_dtype("fp32") is None
+
+
+def test_explicit_bf16_without_native_support_fails_in_one_line(native):
+    if native:
+        assert precision.resolve("eval.precision", "bf16", "cpu") == "bf16"
+        return
+    with pytest.raises(BenchError) as exc:
+        precision.resolve("eval.precision", "bf16", "cpu")
+    msg = str(exc.value)
+    assert "\n" not in msg and msg.startswith('eval.precision = "bf16": cpu has no native bf16')
+    assert '"fp32"' in msg and '"auto"' in msg
+
+
+def test_the_learner_uses_the_resolved_precision(fake, native):
+    spec = make_spec(fake, sets=['train.precision="auto"', 'eval.precision="auto"'])
+    ln = QDFFDT(spec, (5,), 2, False, VectorEncoder)
+    want = "bf16" if native else "fp32"
+    assert ln.precision == {"train": want, "eval": want}
+    assert ln.autocast_dtype == ln.eval_autocast_dtype == (torch.bfloat16 if native else None)
+    if not native:
+        with pytest.raises(BenchError, match='train.precision = "bf16"'):
+            QDFFDT(make_spec(fake, sets=['train.precision="bf16"']), (5,), 2, False, VectorEncoder)
+
+
+def test_the_cli_refuses_bf16_before_touching_a_dataset(tmp_path, monkeypatch):
+    """No dataset is collected (nor a run directory made) for a run that cannot go ahead."""
+    monkeypatch.setattr(precision, "bf16_native", lambda device: False)
+    res = CliRunner().invoke(app, ["run", "--suite", "toy", "--task", "stitch", "--preset", "smoke",
+                                   "--set", 'train.precision="bf16"', "--out", str(tmp_path / "runs")])
+    assert res.exit_code == 2
+    errors = [line for line in res.output.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and 'train.precision = "bf16"' in errors[0]
+    assert not (tmp_path / "runs").exists() and "collected" not in res.output
+
+
+@pytest.mark.skipif(platform.system() != "Linux" or platform.machine() != "x86_64", reason="reads /proc/cpuinfo")
+def test_a_cpu_without_avx512_or_amx_is_not_native():
+    """The probe against the CPU's own flags: oneDNN has bf16 kernels for AVX-512 (BW, VL, DQ), AVX512-BF16
+    and AMX on x86, none without any of them."""
+    flags = set(next(line for line in Path("/proc/cpuinfo").read_text().splitlines()
+                     if line.startswith("flags")).split(":", 1)[1].split())
+    if not any(f.startswith(("avx512", "amx")) for f in flags):
+        assert not precision.bf16_native("cpu")
+    if {"avx512bw", "avx512vl", "avx512dq"} <= flags or {"avx512_bf16", "amx_bf16"} & flags:
+        assert precision.bf16_native("cpu")
