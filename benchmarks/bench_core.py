@@ -30,6 +30,7 @@ from qdffdt_bench.algo.learner import QDFFDT
 from qdffdt_bench.algo.variants import variant_structure
 from qdffdt_bench.data.trajectories import Batch
 from qdffdt_bench.nn.encoders import VectorEncoder
+from qdffdt_bench.precision import bf16_native
 from qdffdt_bench.specs import resolve_spec
 
 SPEC = Path(__file__).resolve().parents[1] / "specs" / "toy.toml"  # benchmarks run from a checkout
@@ -84,9 +85,17 @@ def main() -> None:
     print(f"torch {torch.__version__}, {a.threads} threads, device {a.device}; K={a.K} batch={a.batch} "
           f"embed={a.embed} state={a.state} action={a.action}")
     batch = batch_for(a.K, a.batch, a.state, a.action)
+    # bf16 rows only where the device computes bf16 natively (an AVX2-only CPU runs it hundreds of times slower)
+    native = bf16_native(a.device)
+    precs = ("fp32", "bf16") if native else ("fp32",)
+    if not native:
+        print(f"bf16: not native on {a.device} (no AVX-512 / AMX); every bf16 row is skipped (—)")
+
+    def cell(d: dict, key, fmt: str = ".0f", unit: str = "") -> str:
+        return format(d[key], fmt) + unit if key in d else "—"
 
     # 1. training steps ------------------------------------------------------------------------------
-    configs = [(v, p) for p in ("fp32", "bf16") for v in ("qdffdt", "qrc-transformer", "dt")]
+    configs = [(v, p) for p in precs for v in ("qdffdt", "qrc-transformer", "dt")]
     learners = {}
     for v, p in configs:
         torch.manual_seed(0)
@@ -100,11 +109,12 @@ def main() -> None:
     med = {c: statistics.median(t) for c, t in times.items()}
     print("\n1. ms per full training step (median of interleaved blocks)")
     print("| variant | fp32 | bf16 autocast | bf16 speed-up |\n|---|---|---|---|")
+    speedup = {v: med[(v, "fp32")] / med[(v, "bf16")] for v in ("qdffdt", "qrc-transformer", "dt") if native}
     for v in ("qdffdt", "qrc-transformer", "dt"):
-        print(f"| {v} | {med[(v, 'fp32')]:.0f} | {med[(v, 'bf16')]:.0f} | "
-              f"{med[(v, 'fp32')] / med[(v, 'bf16')]:.2f}x |")
-    print(f"qdffdt / dt step-time ratio: fp32 {med[('qdffdt', 'fp32')] / med[('dt', 'fp32')]:.2f}, "
-          f"bf16 {med[('qdffdt', 'bf16')] / med[('dt', 'bf16')]:.2f}  (target: <= 1.00)")
+        print(f"| {v} | {med[(v, 'fp32')]:.0f} | {cell(med, (v, 'bf16'))} | {cell(speedup, v, '.2f', 'x')} |")
+    ratio = {p: med[("qdffdt", p)] / med[("dt", p)] for p in precs}
+    print(f"qdffdt / dt step-time ratio: fp32 {ratio['fp32']:.2f}, bf16 {cell(ratio, 'bf16', '.2f')}  "
+          "(target: <= 1.00)")
 
     # 2. one pass vs K prefix passes ------------------------------------------------------------------
     ln = learners[("qdffdt", "fp32")]
@@ -131,7 +141,8 @@ def main() -> None:
     print("\n3. inference ms per env-step (E parallel envs × m candidates in one forward, + min-Q scoring), fp32 and "
           "eval.precision = bf16")
     print("| E envs | m | fp32 ms per env-step | bf16 ms per env-step | bf16 speed-up |\n|---|---|---|---|---|")
-    ln16 = QDFFDT(spec_for("qdffdt", a.K, a.batch, a.embed, "fp32", eval_precision="bf16"), (a.state,), a.action,
+    ev = "bf16" if native else "fp32"  # the fastest native inference precision: eval.compile goes on top of it
+    ln16 = QDFFDT(spec_for("qdffdt", a.K, a.batch, a.embed, "fp32", eval_precision=ev), (a.state,), a.action,
                   False, VectorEncoder, a.device)
     ln16.load_state_dict(learners[("qdffdt", "fp32")].state_dict())
     for E in (1, 10):
@@ -140,16 +151,18 @@ def main() -> None:
             rtg, ts = torch.randn(E, m, a.K), torch.randint(0, 1000, (E, a.K))
             acts, length = torch.zeros(E, a.K, a.action), torch.full((E,), a.K)
             ms = {}
-            for name, lrn in (("fp32", ln), ("bf16", ln16)):
+            for name, lrn in (("fp32", ln), ("bf16", ln16))[:len(precs)]:
                 def infer(lrn=lrn, obs=obs, rtg=rtg, ts=ts, acts=acts, length=length):
                     lrn.act(obs, rtg, ts, acts, length)
 
                 infer()
                 ms[name] = statistics.median(timed(infer, 5) for _ in range(a.rounds)) / E
             target = "  (target ≤ 15 ms)" if (E, m) == (10, 50) else ""
-            print(f"| {E} | {m} | {ms['fp32']:.2f} | {ms['bf16']:.2f} | {ms['fp32'] / ms['bf16']:.2f}x |{target}")
-    # eval.compile on top of bf16, at the target's shape only (each shape compiles anew, ~15 s)
-    lnc = QDFFDT(spec_for("qdffdt", a.K, a.batch, a.embed, "fp32", eval_precision="bf16", eval_compile=True),
+            up = {"x": ms["fp32"] / ms["bf16"]} if native else {}
+            print(f"| {E} | {m} | {ms['fp32']:.2f} | {cell(ms, 'bf16', '.2f')} | {cell(up, 'x', '.2f', 'x')} |{target}")
+    # eval.compile on top of bf16 (fp32 where bf16 is not native), at the target's shape only (each shape
+    # compiles anew, ~15 s)
+    lnc = QDFFDT(spec_for("qdffdt", a.K, a.batch, a.embed, "fp32", eval_precision=ev, eval_compile=True),
                  (a.state,), a.action, False, VectorEncoder, a.device)
     lnc.load_state_dict(learners[("qdffdt", "fp32")].state_dict())
     E, m = 10, 50
@@ -158,13 +171,13 @@ def main() -> None:
     t = time.perf_counter()
     lnc.act(obs, rtg, ts, acts, length)
     t_compile = time.perf_counter() - t
-    ms = {"bf16": [], "bf16+compile": []}
+    ms = {"eager": [], "compiled": []}
     for _ in range(a.rounds):
-        for name, lrn in (("bf16", ln16), ("bf16+compile", lnc)):
+        for name, lrn in (("eager", ln16), ("compiled", lnc)):
             ms[name].append(timed(lambda lrn=lrn: lrn.act(obs, rtg, ts, acts, length), 5) / E)
-    b16, bc = statistics.median(ms["bf16"]), statistics.median(ms["bf16+compile"])
-    print(f"E = 10, m = 50 with eval.compile (compiled in {t_compile:.0f} s): bf16 {b16:.2f} ms per env-step, "
-          f"bf16 + compile {bc:.2f} ({b16 / bc:.2f}x; target ≤ 15 ms)")
+    b16, bc = statistics.median(ms["eager"]), statistics.median(ms["compiled"])
+    print(f"E = 10, m = 50 with eval.compile (compiled in {t_compile:.0f} s): {ev} {b16:.2f} ms per env-step, "
+          f"{ev} + compile {bc:.2f} ({b16 / bc:.2f}x; target ≤ 15 ms)")
     # the policy forward alone, reading one position (what act does) against the full forward then indexing
     E, m = 10, 50
     obs, rtg = torch.randn(E * m, a.K, a.state), torch.randn(E * m, a.K)
@@ -178,10 +191,9 @@ def main() -> None:
           f"(ratio {t_read / t_full:.2f})")
 
     # 4. bf16 numerics -----------------------------------------------------------------------------------
-    f32, b16 = learners[("qdffdt", "fp32")], learners[("qdffdt", "bf16")]
-    b16.load_state_dict(f32.state_dict())
     outs, grads = [], []
-    for ln_ in (f32, b16):
+    for ln_ in (learners[("qdffdt", p)] for p in precs):
+        ln_.load_state_dict(learners[("qdffdt", "fp32")].state_dict())
         ln_.policy.eval()
         ln_.policy.zero_grad()
         with ln_.autocast():
@@ -190,9 +202,12 @@ def main() -> None:
         outs.append(out.detach())
         grads.append(torch.cat([p.grad.flatten() for p in ln_.policy.parameters() if p.grad is not None]))
         ln_.policy.train()
-    cos = torch.nn.functional.cosine_similarity(grads[0], grads[1], dim=0).item()
-    print(f"\n4. bf16 vs fp32 (same weights, one batch): max |Δaction| {(outs[0] - outs[1]).abs().max():.4f}, "
-          f"BC-gradient cosine {cos:.5f}")
+    if native:
+        cos = torch.nn.functional.cosine_similarity(grads[0], grads[1], dim=0).item()
+        print(f"\n4. bf16 vs fp32 (same weights, one batch): max |Δaction| {(outs[0] - outs[1]).abs().max():.4f}, "
+              f"BC-gradient cosine {cos:.5f}")
+    else:
+        print("\n4. bf16 vs fp32: skipped (bf16 not native)")
 
     # 5. achieved GFLOP/s against the matmul rate at the model's own shapes ---------------------------------
     from torch.utils.flop_counter import FlopCounterMode
@@ -201,7 +216,7 @@ def main() -> None:
           f"[{a.batch * 2 * a.K}, {a.embed}] x [{a.embed}, {4 * a.embed}] matmul (the feed-forward's) in the same run")
     print("| precision | GFLOP per step | ms per step | achieved GFLOP/s | matmul GFLOP/s | fraction | target |\n"
           "|---|---|---|---|---|---|---|")
-    for p, target in (("fp32", "≥ 0.60"), ("bf16", "≥ 0.30")):
+    for p, target in (("fp32", "≥ 0.60"), ("bf16", "≥ 0.30"))[:len(precs)]:
         lrn = learners[("qdffdt", p)]
         fc = FlopCounterMode(display=False)
         with fc:
@@ -221,7 +236,7 @@ def main() -> None:
     if a.compile:
         print("\n6. torch.compile (default mode) of the policy, target policy and critics against eager, qdffdt step")
         print("| precision | eager ms | compiled ms | compiled / eager | compile s |\n|---|---|---|---|---|")
-        for p in ("fp32", "bf16"):
+        for p in precs:
             torch.manual_seed(0)
             lrn = QDFFDT(spec_for("qdffdt", a.K, a.batch, a.embed, p), (a.state,), a.action, False, VectorEncoder,
                          a.device)

@@ -8,6 +8,9 @@ randomly initialised networks (the speed does not depend on the weights), interl
     bf16  the same with ``eval.precision = "bf16"``
     bf16+compile  and with ``eval.compile = true`` (compiled before timing)
 
+Where the CPU has no native bf16 (an AVX2-only one runs it hundreds of times slower) the bf16 modes give way
+to ``fp32+compile``.
+
     python benchmarks/bench_eval.py [suite:task ...] [--steps 8] [--rounds 2] [--threads 2]
 
 Prints env steps/s per mode and each against ``full`` (target: ≥ 3×). Env stepping is included, as
@@ -23,7 +26,11 @@ import time
 import numpy as np
 import torch
 
-MODES = ("full", "fp32", "bf16", "bf16+compile")
+
+def modes(native_bf16: bool) -> list[str]:
+    return ["full", "fp32"] + (["bf16", "bf16+compile"] if native_bf16 else ["fp32+compile"])
+
+
 DEFAULT = ["mujoco:hopper-medium", "maze2d:umaze", "antmaze:umaze", "kitchen:partial", "adroit:pen-human",
            "atari:breakout"]
 
@@ -48,9 +55,9 @@ def learner_for(suite, spec, spaces, mode: str):
 
     obs_space, act_space = spaces
     discrete = isinstance(act_space, gspaces.Discrete)
-    if mode.startswith("bf16"):
-        spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"precision": "bf16",
-                                                                            "compile": mode == "bf16+compile"})})
+    if mode not in ("full", "fp32"):
+        spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={
+            "precision": mode.split("+")[0], "compile": mode.endswith("+compile")})})
     torch.manual_seed(0)
     ln = QDFFDT(spec, obs_space.shape, int(act_space.n) if discrete else int(np.prod(act_space.shape)), discrete,
                 default_registry().encoders.get(spec.model.encoder), "cpu",
@@ -99,13 +106,15 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     from qdffdt_bench.evaluate import make_vector_env, n_candidates
+    from qdffdt_bench.precision import bf16_native
     from qdffdt_bench.registry import default_registry
 
     registry = default_registry()
+    ms = modes(bf16_native("cpu"))
     print(f"torch {torch.__version__}, {a.threads} threads; {a.rounds} interleaved blocks of {a.steps} batched steps "
-          "per mode, median env steps/s")
-    print("| suite/task | E envs | M candidates | K | embed | full (before) | fp32 | bf16 | bf16+compile | fp32 / full "
-          "| bf16 / full | bf16+compile / full | target |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "per mode, median env steps/s" + ("" if "bf16" in ms else "; bf16 is not native on this CPU: no bf16 modes"))
+    print("| suite/task | E envs | M candidates | K | embed | full (before) | " + " | ".join(ms[1:]) + " | "
+          + " | ".join(f"{m} / full" for m in ms[1:]) + " | target |\n" + "|---" * (7 + 2 * len(ms[1:])) + "|")
     for name in a.tasks:
         suite_name, task = name.split(":")
         suite = registry.suite(suite_name)
@@ -115,7 +124,7 @@ def main() -> None:
         E = spec.eval.n_envs
         env = make_vector_env(suite, spec, E)
         norm = normalizer_for(spec, spaces[0])
-        learners = {m: learner_for(suite, spec, spaces, m) for m in MODES}
+        learners = {m: learner_for(suite, spec, spaces, m) for m in ms}
         for ln in learners.values():
             block(ln, suite, spec, env, norm, 2, 0)  # warm-up (and compilation)
         rates: dict[str, list[float]] = {m: [] for m in learners}
@@ -125,9 +134,8 @@ def main() -> None:
         env.close()
         med = {m: statistics.median(v) for m, v in rates.items()}
         print(f"| {suite_name}/{task} | {E} | {n_candidates(spec)} | {spec.model.context_len} | {spec.model.embed_dim} "
-              f"| {med['full']:.1f} | {med['fp32']:.1f} | {med['bf16']:.1f} | {med['bf16+compile']:.1f} | "
-              f"{med['fp32'] / med['full']:.2f}x | {med['bf16'] / med['full']:.2f}x | "
-              f"{med['bf16+compile'] / med['full']:.2f}x | ≥ 3x |", flush=True)
+              f"| {med['full']:.1f} | " + " | ".join(f"{med[m]:.1f}" for m in ms[1:]) + " | "
+              + " | ".join(f"{med[m] / med['full']:.2f}x" for m in ms[1:]) + " | ≥ 3x |", flush=True)
 
 
 if __name__ == "__main__":

@@ -100,6 +100,11 @@ def main() -> None:
     me = str(Path(__file__).resolve())
     kinds = {"d3rlpy DT (fp32)": (a.peer_python, "d3rlpy"), "QDFFDT fp32": (sys.executable, "ours-fp32"),
              "QDFFDT bf16": (sys.executable, "ours-bf16")}
+    from qdffdt_bench.precision import bf16_native
+
+    if not bf16_native("cpu"):  # an AVX2-only CPU runs bf16 hundreds of times slower: no row to compare
+        del kinds["QDFFDT bf16"]
+        print("bf16: not native on this CPU (no AVX-512 / AMX); the bf16 row is skipped")
     procs = {}
     for name, (py, kind) in kinds.items():
         p = subprocess.Popen([py, me, "--worker", kind, "--threads", str(a.threads)], stdin=subprocess.PIPE,
@@ -126,6 +131,9 @@ def main() -> None:
           f"median ms per update step over {a.rounds} interleaved blocks of {a.steps}")
     print("| model | ms per step | ratio to d3rlpy DT | target |\n|---|---|---|---|")
     for name, target in (("d3rlpy DT (fp32)", ""), ("QDFFDT fp32", "≤ 0.70"), ("QDFFDT bf16", "≤ 0.20")):
+        if name not in med:
+            print(f"| {name} | — | — | {target} (not native here) |")
+            continue
         print(f"| {name} | {med[name]:.0f} | {med[name] / peer:.2f} | {target} |")
 
 

@@ -29,6 +29,7 @@ from bench_core import batch_for, spec_for, timed  # noqa: E402
 
 from qdffdt_bench.algo.learner import QDFFDT  # noqa: E402
 from qdffdt_bench.nn.encoders import VectorEncoder  # noqa: E402
+from qdffdt_bench.precision import bf16_native  # noqa: E402
 
 
 def step_ms(device: str, precision: str, rounds: int, steps: int) -> list[float]:
@@ -63,12 +64,18 @@ def main() -> None:
     print("| precision | CPU | device | CPU / device |\n|---|---|---|---|")
     device_ms = {}
     for p in () if a.skip_step else ("fp32", "bf16"):
+        if p == "bf16" and not bf16_native(a.device):
+            print(f"| bf16 | — | — (not native on {a.device}) | — |")
+            continue
+        on_cpu = p == "fp32" or bf16_native("cpu")  # an AVX2-only CPU runs bf16 hundreds of times slower
         cpu, dev = [], []
         for _ in range(3):  # interleaved
-            cpu += step_ms("cpu", p, 1, 2)
+            cpu += step_ms("cpu", p, 1, 2) if on_cpu else []
             dev += step_ms(a.device, p, 1, 20)
-        c, device_ms[p] = statistics.median(cpu), statistics.median(dev)
-        print(f"| {p} | {c:.0f} | {device_ms[p]:.1f} | {c / device_ms[p]:.1f}x |", flush=True)
+        device_ms[p] = statistics.median(dev)
+        c = statistics.median(cpu) if cpu else None
+        print(f"| {p} | {'—' if c is None else f'{c:.0f}'} | {device_ms[p]:.1f} | "
+              f"{'— (bf16 not native on the CPU)' if c is None else f'{c / device_ms[p]:.1f}x'} |", flush=True)
     for p, ms in device_ms.items():
         print(f"{p}: the paper's 100k policy steps at {ms:.1f} ms a step: {100_000 * ms / 3.6e6:.2f} h of policy "
               "updates (the paper: 3.88 h per Gym task, everything included)")

@@ -32,6 +32,11 @@ REF = {"halfcheetah": (-280.178953, 12135.0), "hopper": (-20.272305, 3234.3), "w
 
 
 def evaluate_policy(predict, env_id: str, episodes: int, seed: int) -> float:
+    """The mean return of ``episodes`` episodes, reset seeds ``seed``, ``seed`` + 1, ..."""
+    return float(np.mean(episode_returns(predict, env_id, episodes, seed)))
+
+
+def episode_returns(predict, env_id: str, episodes: int, seed: int) -> list[float]:
     env = gym.make(env_id)
     rets = []
     for ep in range(episodes):
@@ -43,7 +48,7 @@ def evaluate_policy(predict, env_id: str, episodes: int, seed: int) -> float:
             done = term or trunc
         rets.append(total)
     env.close()
-    return float(np.mean(rets))
+    return rets
 
 
 def train(env: str, steps: int, out: Path, every: int = 25_000, seed: int = 0, progress=None) -> None:

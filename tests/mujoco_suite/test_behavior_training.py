@@ -43,6 +43,18 @@ def test_training_checkpoints_and_resumes(sac_run):
     assert actor.act(np.zeros(11), deterministic=True).shape == (3,)
 
 
+def test_the_exported_actor_acts_as_sb3s_policy(sac_run):
+    """policy_<steps>.pt, loaded without SB3, gives SB3's own deterministic actions (one observation and a
+    batch): the check of the loader that holds on every CPU (recorded scores do not: test_behavior_policies)."""
+    from stable_baselines3 import SAC
+
+    sb3 = SAC.load(sac_run / "last.zip", device="cpu")
+    actor = SACActor.load(sac_run / "policy_600.pt")
+    obs = np.random.default_rng(0).normal(size=(64, 11)).astype(np.float32)
+    assert np.allclose(actor.act(obs, deterministic=True), sb3.predict(obs, deterministic=True)[0], atol=1e-6)
+    assert np.allclose(actor.act(obs[0], deterministic=True), sb3.predict(obs[0], deterministic=True)[0], atol=1e-6)
+
+
 def test_export_replay_round_trip(sac_run, tmp_path, monkeypatch, registry):
     cli = CliRunner()
     res = cli.invoke(app, ["mujoco", "behavior", "export-replay", "--env", "hopper", "--upto", "601",
