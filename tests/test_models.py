@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from qdffdt_bench.nn.encoders import NatureCNN, VectorEncoder
-from qdffdt_bench.nn.layers import CatFusion, Dropout, Mish, dropout_keep_mask, fuse_add
+from qdffdt_bench.nn.layers import CatFusion, CausalTransformer, Dropout, Mish, dropout_keep_mask, fuse_add
 from qdffdt_bench.nn.policy import Policy
 from qdffdt_bench.nn.value import AlphaNetwork, TwinCritic
 
@@ -99,6 +99,25 @@ def test_reading_one_position_equals_the_full_forward(kw):
         one = p(obs, rtg, ts, alpha, actions, read=read)
         assert one.shape == (B, ACT)
         assert torch.allclose(one, full[torch.arange(B), read], atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("start,step", [(1, 2), (1, 3), (0, 1), (2, 3)])
+def test_last_layer_at_the_read_positions_equals_the_full_layer(start, step):
+    """CausalTransformer(x, queries=slice(start, None, step)) — the last layer's queries, projection and
+    feed-forward at the read positions only — gives the full forward there, and the same gradients (for
+    every parameter and the input; dropout off so both draw nothing)."""
+    torch.manual_seed(0)
+    net = CausalTransformer(16, 2, 2, 0.0, "gelu")
+    x = torch.randn(3, 12, 16, requires_grad=True)
+    sel = slice(start, None, step)
+    y_full = net(x)[:, sel]
+    y_sel = net(x, queries=sel)
+    assert y_sel.shape == y_full.shape and torch.allclose(y_sel, y_full, atol=1e-6)
+    w = torch.randn_like(y_full)
+    grads_full = torch.autograd.grad((y_full * w).sum(), [x, *net.parameters()])
+    grads_sel = torch.autograd.grad((y_sel * w).sum(), [x, *net.parameters()])
+    for a, b in zip(grads_full, grads_sel):
+        assert torch.allclose(a, b, atol=1e-5)
 
 
 def test_continuous_head_respects_action_bounds():

@@ -87,13 +87,28 @@ class Block(nn.Module):
         self.ff = nn.Sequential(nn.Linear(dim, 4 * dim), ACTIVATIONS[activation](), nn.Linear(4 * dim, dim))
         self.drop = Dropout(dropout)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, queries: slice | None = None) -> torch.Tensor:
+        """(B, T, D) → (B, T, D); with ``queries`` (a slice of positions), the output at those positions only,
+        ``forward(x)[:, queries]``: keys and values still come from every position, but the queries, the
+        attention output, the projection and the feed-forward run at the selected ones alone (the last layer of
+        a policy read at its state tokens: 10 of a layer's 12 d² multiply-adds per token are skipped at the
+        others). Same function; the matmuls run at other shapes, so outputs agree within fp32 rounding."""
         B, T, D = x.shape
-        q, k, v = self.qkv(self.ln1(x)).view(B, T, 3, self.n_heads, D // self.n_heads).permute(2, 0, 3, 1, 4)
-        att = F.scaled_dot_product_attention(
-            q, k, v, is_causal=True, dropout_p=self.dropout if self.training else 0.0
-        )
-        x = x + self.drop(self.proj(att.transpose(1, 2).reshape(B, T, D)))
+        H, p_att = self.n_heads, self.dropout if self.training else 0.0
+        h = self.ln1(x)
+        if queries is None:
+            q, k, v = self.qkv(h).view(B, T, 3, H, D // H).permute(2, 0, 3, 1, 4)
+            att = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=p_att)
+        else:
+            w, b = self.qkv.weight, self.qkv.bias  # rows [0, D) make queries, [D, 3D) keys and values
+            k, v = F.linear(h, w[D:], b[D:]).view(B, T, 2, H, D // H).permute(2, 0, 3, 1, 4)
+            q = F.linear(h[:, queries], w[:D], b[:D])
+            q = q.view(B, q.shape[1], H, D // H).transpose(1, 2)
+            at = torch.arange(T, device=x.device)
+            visible = at[queries][:, None] >= at[None, :]  # the causal mask, rows at the query positions
+            att = F.scaled_dot_product_attention(q, k, v, attn_mask=visible, dropout_p=p_att)
+            x = x[:, queries]
+        x = x + self.drop(self.proj(att.transpose(1, 2).reshape(B, x.shape[1], D)))
         return x + self.drop(self.ff(self.ln2(x)))
 
     def forward_at(self, x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
@@ -117,10 +132,12 @@ class CausalTransformer(nn.Module):
             raise ValueError(f"embed_dim {dim} is not divisible by n_heads {n_heads}")
         self.blocks = nn.ModuleList(Block(dim, n_heads, dropout, activation) for _ in range(n_layers))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for blk in self.blocks:
+    def forward(self, x: torch.Tensor, queries: slice | None = None) -> torch.Tensor:
+        """(B, T, D) → (B, T, D), or ``forward(x)[:, queries]``: every layer but the last at every position,
+        the last at the ``queries`` positions alone (see :meth:`Block.forward`)."""
+        for blk in self.blocks[:-1]:
             x = blk(x)
-        return x
+        return self.blocks[-1](x, queries)
 
     def forward_at(self, x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
         """``forward(x)[b, pos[b]]``, (B, D): every layer but the last at every position (the last one reads

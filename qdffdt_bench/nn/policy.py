@@ -93,7 +93,8 @@ class Policy(nn.Module):
             x = torch.stack(toks, dim=2).reshape(B, n * K, -1)  # R̂_0, s_0, (a_0), R̂_1, ...
             x = self.emb_drop(self.emb_ln(x))
             if read is None:
-                h_glo = self.ln_glo(self.transformer(x)[:, 1::n])  # read at each state token
+                # read at each state token: the last layer runs its queries and feed-forward there alone
+                h_glo = self.ln_glo(self.transformer(x, queries=slice(1, None, n)))
             else:
                 h_glo = self.ln_glo(self.transformer.forward_at(x, n * read + 1))
         if read is not None:
