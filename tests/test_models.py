@@ -116,7 +116,7 @@ def test_last_layer_at_the_read_positions_equals_the_full_layer(start, step):
     w = torch.randn_like(y_full)
     grads_full = torch.autograd.grad((y_full * w).sum(), [x, *net.parameters()])
     grads_sel = torch.autograd.grad((y_sel * w).sum(), [x, *net.parameters()])
-    for a, b in zip(grads_full, grads_sel):
+    for a, b in zip(grads_full, grads_sel, strict=True):
         assert torch.allclose(a, b, atol=1e-5)
 
 
