@@ -37,8 +37,12 @@ DEFAULT = ["mujoco:hopper-medium", "maze2d:umaze", "antmaze:umaze", "kitchen:par
 
 def full_recompute(policy) -> None:
     """Make ``policy`` ignore ``read``/``repeat`` and compute what they shortcut: all K positions of
-    every row, each row encoding its own copy of the observations, then the read position."""
+    every row, each row encoding its own copy of the observations, then the read position; its last
+    transformer layer, too, runs at every token (session 10's ``queries`` shortcut undone)."""
     forward = policy.forward
+    if policy.use_global:
+        tf, tf_forward = policy.transformer, policy.transformer.forward
+        tf.forward = lambda x, queries=None: tf_forward(x) if queries is None else tf_forward(x)[:, queries]
 
     def fwd(obs, rtg, timestep, alpha, actions=None, read=None, repeat=1):
         out = forward(obs.repeat_interleave(repeat, 0) if repeat > 1 else obs, rtg, timestep, alpha, actions)

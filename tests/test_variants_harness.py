@@ -46,8 +46,14 @@ def objective(policy, learner, b) -> float:
     return losses.policy_loss(bc, q, spec.train.lambda_bc).item()
 
 
-@pytest.mark.parametrize("task", ["fork", "fork-pixels"])
-@pytest.mark.parametrize("variant", list(VARIANTS))
+# On pixels, qrc-transformer, qrc-mlp and qt take about a minute each on an AVX2 CPU (qdffdt's own cell
+# stays in `nox -s tests`): the slow session runs them, so the test command keeps under 15 minutes.
+SLOW_ON_PIXELS = {"qrc-transformer", "qrc-mlp", "qt"}
+CELLS = [pytest.param(v, t, marks=[pytest.mark.slow] if t == "fork-pixels" and v in SLOW_ON_PIXELS else [])
+         for t in ("fork", "fork-pixels") for v in VARIANTS]
+
+
+@pytest.mark.parametrize("variant,task", CELLS)
 def test_variant_trains_and_evaluates(fake, fake_registry, tmp_path, variant, task):
     check_variant(fake, fake_registry, tmp_path, variant, task)
 

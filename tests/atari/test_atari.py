@@ -120,7 +120,9 @@ def store(tmp_path_factory):
     return tmp_path_factory.mktemp("atari-store")
 
 
-@pytest.mark.parametrize("variant", ["qrc-transformer", "qrc-mlp", "qdffdt"])
+# about a minute each on an AVX2 CPU: the two ablations run in the slow session, qdffdt in `nox -s tests`
+@pytest.mark.parametrize("variant", [pytest.param("qrc-transformer", marks=pytest.mark.slow),
+                                     pytest.param("qrc-mlp", marks=pytest.mark.slow), "qdffdt"])
 def test_short_train_and_eval_through_the_cli(variant, store, tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(store))  # the first run collects, the others reuse it
     sets = ["data.collect_steps=2000", "model.context_len=4", "train.steps=200", "train.eval_every=200",
