@@ -22,6 +22,7 @@ def run_dir(out: Path) -> Path:
     return next(out.glob("toy/stitch/*/seed0"))
 
 
+@pytest.mark.slow  # ~75 s on an AVX2 CPU: a long end-to-end test (`nox -s slow`, which CI runs)
 def test_kill_and_resume_matches_uninterrupted(tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
     subprocess.run(CLI + ["--out", str(tmp_path / "a")], check=True, env=env, capture_output=True)

@@ -46,10 +46,10 @@ def objective(policy, learner, b) -> float:
     return losses.policy_loss(bc, q, spec.train.lambda_bc).item()
 
 
-# On pixels, qrc-transformer, qrc-mlp and qt take about a minute each on an AVX2 CPU (qdffdt's own cell
-# stays in `nox -s tests`): the slow session runs them, so the test command keeps under 15 minutes.
-SLOW_ON_PIXELS = {"qrc-transformer", "qrc-mlp", "qt"}
-CELLS = [pytest.param(v, t, marks=[pytest.mark.slow] if t == "fork-pixels" and v in SLOW_ON_PIXELS else [])
+# On pixels the cells take 10-65 s each on an AVX2 CPU (9 variants: ~6 min): the slow session runs them, so
+# the test command keeps near 15 minutes; the pixel path stays in `nox -s tests` through Atari's qdffdt CLI
+# run and the NatureCNN tests.
+CELLS = [pytest.param(v, t, marks=[pytest.mark.slow] if t == "fork-pixels" else [])
          for t in ("fork", "fork-pixels") for v in VARIANTS]
 
 
