@@ -192,7 +192,7 @@ def main() -> None:
 
     # 4. bf16 numerics -----------------------------------------------------------------------------------
     outs, grads = [], []
-    for ln_ in (learners[("qdffdt", p)] for p in precs):
+    for ln_ in (learners[("qdffdt", p)] for p in precs if native):  # nothing to compare without bf16
         ln_.load_state_dict(learners[("qdffdt", "fp32")].state_dict())
         ln_.policy.eval()
         ln_.policy.zero_grad()

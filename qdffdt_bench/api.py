@@ -191,8 +191,11 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
     s = registry.suite(suite)
     tasks = [task] if task else s.default_tasks()
     resolved = [(t, *resolve(s, t, variant, preset, overrides, alpha_fixed)) for t in tasks]
-    for _, spec, _ in resolved:  # a precision this device cannot run fails now, not after a dataset is collected
-        precision.of_spec(spec, dev)
+    for t, spec, _ in resolved:  # a precision this device cannot run fails now, not after a dataset is collected
+        try:
+            precision.of_spec(spec, dev)
+        except BenchError as exc:
+            raise BenchError(f"{s.spec_path} (task {t}, preset {preset}): {exc}") from None
     cells = [(t, spec, label, seed) for t, spec, label in resolved for seed in range(seeds or spec.seeds)]
     summaries = []
     with make_progress(console) as progress:

@@ -58,6 +58,7 @@ def test_the_cli_refuses_bf16_before_touching_a_dataset(tmp_path, monkeypatch):
     assert res.exit_code == 2
     errors = [line for line in res.output.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and 'train.precision = "bf16"' in errors[0]
+    assert "toy.toml (task stitch, preset smoke)" in errors[0]  # the spec file the run resolved
     assert not (tmp_path / "runs").exists() and "collected" not in res.output
 
 
