@@ -7,7 +7,6 @@ module loads no plugin.
 
 from __future__ import annotations
 
-import shutil
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -35,6 +34,13 @@ def fail(exc: BenchError) -> None:
     for line in (exc.lines if isinstance(exc, SpecError) else [str(exc)]):
         err_console.print(f"[red]error:[/red] {escape(line)}", highlight=False, soft_wrap=True)
     raise typer.Exit(2)
+
+
+def stopped(exc: KeyboardInterrupt) -> None:
+    """Ctrl-C: say what was kept and how to go on (exit code 130, as a shell reports SIGINT)."""
+    err_console.print(f"[yellow]stopped:[/yellow] {escape(str(exc) or 'interrupted')}; the same command resumes",
+                      highlight=False, soft_wrap=True)
+    raise typer.Exit(130)
 
 
 def _suite(name: str):
@@ -80,6 +86,8 @@ def run(
                           loggers=("csv", *[name for name in logger if name != "csv"]))
     except BenchError as exc:
         fail(exc)
+    except KeyboardInterrupt as exc:
+        stopped(exc)
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for s in summaries:
         groups[(s["task"], s["label"], s["metric"])].append(s)
@@ -130,6 +138,8 @@ def sweep_cmd(
         results = sweep(grids, out, backend, jobs, threads, address, console=console)
     except BenchError as exc:
         fail(exc)
+    except KeyboardInterrupt as exc:
+        stopped(exc)
     if any(not r["ok"] for r in results):
         raise typer.Exit(1)
 
@@ -147,6 +157,8 @@ def evaluate_cmd(
     from .progress import make_progress
 
     try:
+        if episodes is not None and episodes < 1:
+            raise BenchError(f"--episodes: expected a number of episodes >= 1 (got {episodes})")
         agent = load(run_dir, device=device)
         with make_progress(console) as progress:
             res = agent.evaluate(episodes=episodes, seed=seed, video_dir=video, progress=progress)
@@ -159,6 +171,31 @@ def evaluate_cmd(
         console.print(f"videos: {video}")
 
 
+@app.command("trust-checkpoint")
+def trust_checkpoint_cmd(
+    path: Path = typer.Argument(..., help="A checkpoint.pt (or the run directory holding it)."),
+    yes: bool = typer.Option(False, "--yes", help="I know where this file came from: unpickle it."),
+) -> None:
+    """Convert a checkpoint an older version wrote (with Python objects inside) to today's plain-data format.
+
+    This unpickles the file fully, which runs whatever code it holds: only for files whose origin you trust.
+    Every other command reads checkpoints with torch's weights-only loader and refuses such files."""
+    from . import runs
+
+    try:
+        p = path / runs.RunDir.CHECKPOINT if path.is_dir() else path
+        if not p.is_file():
+            raise BenchError(f"{p}: no such checkpoint")
+        if not yes:
+            raise BenchError(f"{p}: converting unpickles the file, which can run any code it holds; re-run with "
+                             "--yes if you trust where it came from")
+        spec = p.parent / runs.RunDir.SPEC
+        runs.trust_checkpoint(p, runs.RunDir(p.parent).read_spec().hash() if spec.exists() else None)
+        console.print(f"{p}: rewritten as plain data (tensors, numbers, strings, lists, dicts)")
+    except BenchError as exc:
+        fail(exc)
+
+
 @app.command()
 def collect(
     suite: str = typer.Option(...), task: str | None = typer.Option(None),
@@ -167,6 +204,7 @@ def collect(
 ) -> None:
     """Generate a suite's dataset(s) locally, as Minari datasets marked as local stand-ins."""
     from .data import minari_io
+    from .data.sources import collect_dataset
     from .progress import make_progress
 
     try:
@@ -174,15 +212,13 @@ def collect(
         for t in [task] if task else s.tasks():
             spec = s.spec(t)
             did = spec.data.dataset_id
-            if minari_io.exists_locally(did):
-                if not force:
-                    console.print(f"{did}: already in the local store ({minari_io.local_path(did)}); --force to redo")
-                    continue
-                shutil.rmtree(minari_io.local_path(did))
-            with make_progress(console) as progress:
-                s.collect(spec, steps or spec.data.collect_steps,
-                          spec.data.collect_seed if seed is None else seed, progress)
-            console.print(f"{did}: written to {minari_io.local_path(did)}")
+            if minari_io.exists_locally(did) and not force:
+                console.print(f"{did}: already in the local store ({minari_io.local_path(did)}); --force to redo")
+                continue
+            with make_progress(console) as progress:  # --force: the old one is replaced only once the new is whole
+                made = collect_dataset(spec, s, progress, steps=steps, seed=seed, force=force, console=console)
+            console.print(f"{did}: {'written to' if made else 'collected meanwhile by another process:'} "
+                          f"{minari_io.local_path(did)}")
     except BenchError as exc:
         fail(exc)
 

@@ -176,7 +176,9 @@ def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None =
 def _evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None, progress,
               video_dir: Path | None) -> dict:
     es = spec.eval
-    episodes = episodes or es.episodes
+    episodes = es.episodes if episodes is None else episodes
+    if episodes < 1:
+        raise BenchError(f"episodes: expected a number of episodes >= 1 (got {episodes})")
     E, M = min(es.n_envs, episodes), n_candidates(spec)
     quota = np.array([episodes // E + (i < episodes % E) for i in range(E)])
     dev = learner.device

@@ -34,9 +34,15 @@ def collect_summaries(root: Path) -> list[dict]:
         seen.add(real)
         if "summary.json" in files:
             found.append(Path(d) / "summary.json")
-    rows = []
+    rows, ids = [], set()
     for p in sorted(found):
-        s = json.loads(p.read_text())
+        s = runs.read_json(p, dict)
+        # one run counts once, however many paths reach it (a run dir copied into two sweeps' outputs): its
+        # identity is what it ran, not where it lies
+        key = tuple(s.get(k) for k in ("suite", "task", "label", "seed", "spec_hash"))
+        if key in ids:
+            continue
+        ids.add(key)
         s["_dir"] = str(p.parent)
         rows.append(s)
     return rows

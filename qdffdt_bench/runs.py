@@ -24,6 +24,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import subprocess
 import tempfile
 from collections.abc import Callable
@@ -38,20 +39,37 @@ def atomic_save(path: Path, save: Callable[[Path], None]) -> None:
     reader (or a resumed run) sees the old file or the new one, never a torn one. The temporary name
     ends in ``path``'s suffix, for writers that add or check one (numpy, stable-baselines3)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # mkstemp creates the file exclusively (never through a symbolic link), mode 0600: give it the mode any
+        # other file gets (0666 less the umask), so results stay readable by the people they are shared with
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
+        os.fchmod(fd, 0o666 & ~_umask())
+        os.close(fd)
         save(Path(tmp))
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException as exc:
-        Path(tmp).unlink(missing_ok=True)
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
         if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
             raise BenchError(f"{path}: disk full while writing it; the previous version of the file (if any) is "
                              "intact") from None
+        if isinstance(exc, OSError) and exc.errno in UNWRITABLE:
+            raise BenchError(f"{path}: cannot write it ({exc.strerror}); choose another --out or fix the "
+                             "directory's permissions") from None
         raise
+
+
+UNWRITABLE = (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOTDIR, errno.EEXIST)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -67,12 +85,19 @@ def write_json(path: Path, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
-def read_json(path: Path) -> Any:
-    """A JSON file, or a one-line error naming it."""
+JSON_NAMES = {dict: "an object", list: "an array"}
+
+
+def read_json(path: Path, expect: type | None = None) -> Any:
+    """A JSON file (of type ``expect``, when given), or a one-line error naming it."""
     try:
-        return json.loads(Path(path).read_text())
+        obj = json.loads(Path(path).read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise BenchError(f"{path}: not valid JSON ({exc}); delete it (or the run directory) to start over") from None
+    if expect is not None and not isinstance(obj, expect):
+        raise BenchError(f"{path}: holds a JSON {type(obj).__name__}, not {JSON_NAMES.get(expect, expect.__name__)}; delete it "
+                         "(or the run directory) to start over")
+    return obj
 
 
 def read_jsonl(path: Path) -> list[dict]:
@@ -93,28 +118,87 @@ def write_jsonl(path: Path, rows: list[dict]) -> None:
     atomic_write_text(path, "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rows))
 
 
+CHECKPOINT_FORMAT = 2  # 2: plain data only (tensors, numbers, strings, lists, dicts), loadable with weights_only
+CHECKPOINT_KEYS = ("learner", "learner_init", "normalizer", "rng", "torch_rng", "state", "spec_hash")
+
+
+def plain(obj: Any) -> Any:
+    """``obj`` with every numpy array made a tensor and every numpy scalar a Python number, so that
+    ``torch.load(weights_only=True)`` reads it back: a checkpoint then holds only data, never code."""
+    import numpy as np
+    import torch
+
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(obj))
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(plain(v) for v in obj)
+    return obj
+
+
 def save_checkpoint(path: Path, state: dict) -> None:
     import torch  # here, not at import: the CLI's --help and spec commands need no torch
 
     buf = io.BytesIO()
-    torch.save(state, buf)
+    torch.save(plain({**state, "format": CHECKPOINT_FORMAT}), buf)
     atomic_write_bytes(path, buf.getvalue())
 
 
 def load_checkpoint(path: Path) -> dict:
+    """A checkpoint read with ``weights_only=True``: torch's restricted unpickler builds tensors and plain
+    containers only, so a crafted file cannot run code. A file that needs more (one an older version wrote
+    with numpy objects inside, or a crafted one) is refused in one line; ``qdffdt-bench trust-checkpoint``
+    converts one whose origin the user trusts."""
+    import pickle
     import zipfile
 
     import torch
 
+    path = Path(path)
     # torch.load aborts the whole process on some truncated files: check the zip container first
     if not zipfile.is_zipfile(path):
-        raise BenchError(f"{path}: not a readable checkpoint (empty or truncated, {Path(path).stat().st_size} bytes); "
+        raise BenchError(f"{path}: not a readable checkpoint (empty or truncated, {path.stat().st_size} bytes); "
                          "delete it to restart the run from its beginning")
     try:
-        return torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure is the same user-facing problem
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        # torch names the first forbidden global ("Unsupported global: GLOBAL posix.system ..."): say which
+        found = re.search(r"(?:Unsupported global|GLOBAL) ?:? ?([\w.]+ ?[\w.]*)", str(exc))
+        what = f" ({found.group(1).strip()})" if found else ""
+        raise BenchError(f"{path}: refused: it holds Python objects beyond tensors and plain data{what}, and loading "
+                         "those can run code (an older qdffdt-bench wrote it, or it was crafted); if you trust where it "
+                         f"came from, convert it once with `qdffdt-bench trust-checkpoint {path}`") from None
+    except Exception as exc:  # noqa: BLE001 - any other read failure is the same user-facing problem
         raise BenchError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc}); delete it to restart "
                          "the run from its beginning") from None
+    if not isinstance(ck, dict):
+        raise BenchError(f"{path}: not a qdffdt-bench checkpoint (a {type(ck).__name__}, not a dict); delete it to "
+                         "restart the run from its beginning")
+    missing = [k for k in CHECKPOINT_KEYS if k not in ck]
+    if missing:
+        raise BenchError(f"{path}: not a qdffdt-bench checkpoint (no '{missing[0]}' key); delete it to restart the "
+                         "run from its beginning")
+    return ck
+
+
+def trust_checkpoint(path: Path, spec_hash: str | None) -> None:
+    """Rewrite a checkpoint the user trusts in today's plain-data format (this *does* unpickle it fully: only
+    for files whose origin is known). ``spec_hash``: the run's, for checkpoints written before they carried it."""
+    import torch
+
+    path = Path(path)
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001
+        raise BenchError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
+    if not isinstance(ck, dict) or "learner" not in ck:
+        raise BenchError(f"{path}: not a qdffdt-bench checkpoint (no 'learner' key)")
+    if "spec_hash" not in ck and spec_hash is not None:
+        ck["spec_hash"] = spec_hash
+    save_checkpoint(path, ck)
 
 
 def git_commit() -> str:
@@ -162,7 +246,7 @@ class RunDir:
     CHECKPOINT, SUMMARY, ALPHA_HIST = "checkpoint.pt", "summary.json", "alpha_hist"
 
     def __init__(self, path: Path, spec_hash: str | None = None):
-        self.path = Path(path)
+        self.path, self.spec_hash = Path(path), spec_hash
         held = self.provenance().get("spec_hash") if spec_hash is not None else None
         if held is not None and held != spec_hash:
             raise BenchError(f"{self.path}: holds a run of a different spec (hash {held} vs {spec_hash}); "
@@ -177,11 +261,11 @@ class RunDir:
         return self.file(self.SUMMARY).exists()
 
     def summary(self) -> dict:
-        return read_json(self.file(self.SUMMARY))
+        return read_json(self.file(self.SUMMARY), dict)
 
     def provenance(self) -> dict:
         p = self.file(self.PROVENANCE)
-        return read_json(p) if p.exists() else {}
+        return read_json(p, dict) if p.exists() else {}
 
     def read_spec(self):
         """The run's resolved spec (a TaskSpec; suite options are revalidated by the suite when used)."""
@@ -193,7 +277,7 @@ class RunDir:
         if not p.exists():
             raise BenchError(f"{self.path}: not a run directory (no {self.SPEC})")
         try:
-            return TaskSpec.model_validate(read_json(p))
+            return TaskSpec.model_validate(read_json(p, dict))
         except ValidationError as exc:
             first = exc.errors(include_url=False)[0]
             raise BenchError(f"{p}: not a spec this version can read ({'.'.join(map(str, first['loc']))}: "
@@ -209,8 +293,16 @@ class RunDir:
         import fcntl
 
         created = not self.path.exists()
-        self.path.mkdir(parents=True, exist_ok=True)
-        f = open(self.file(".lock"), "a+")
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            # never through a symbolic link: a .lock that is one (a copied run dir) must not truncate its target
+            fd = os.open(self.file(".lock"), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise BenchError(f"{self.file('.lock')}: is a symbolic link; refusing to follow it (delete it)") from None
+            raise BenchError(f"{self.path}: cannot write the run directory ({exc.strerror}); choose another --out "
+                             "or fix its permissions") from None
+        f = os.fdopen(fd, "r+")
         try:
             try:
                 fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -246,8 +338,19 @@ class RunDir:
         save_checkpoint(self.file(self.CHECKPOINT), state)
 
     def load_checkpoint(self) -> dict | None:
+        """The checkpoint, if any. It must belong to this run's spec: the hash it carries is compared with the
+        spec this RunDir was opened for (a resume), else with spec.json's (a load), whatever else is missing
+        or was rewritten in the directory."""
         p = self.file(self.CHECKPOINT)
-        return load_checkpoint(p) if p.exists() else None
+        if not p.exists():
+            return None
+        ck = load_checkpoint(p)
+        expected = self.spec_hash or self.read_spec().hash()
+        if ck["spec_hash"] != expected:
+            whose = "the spec it is resumed under" if self.spec_hash else f"{self.SPEC}'s"
+            raise BenchError(f"{p}: trained under another spec (hash {ck['spec_hash']}) than {whose} ({expected}); "
+                             "use another --out, or delete the run directory to start over")
+        return ck
 
     def append(self, name: str, rows: list[dict]) -> None:
         """Append rows to a JSONL file atomically (rewritten whole: these files are small)."""

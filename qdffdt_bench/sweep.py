@@ -24,11 +24,14 @@ driver, before any cell is dispatched. Backends:
 - ``ray``: every cell a Ray task (``num_cpus = threads``) on an existing cluster; the output directory
   must be a filesystem every worker shares (results are not shipped back).
 
-A failed cell is reported with its log (``<out>/logs/<cell>.log``) and does not stop the others.
+A failed cell is reported with its log (``<out>/logs/<cell>.log``, appended to by every attempt) and does not
+stop the others. Ctrl-C stops the sweep: no new cell starts, running cells checkpoint at their next step and
+stop (:mod:`.interrupt`), and the same command resumes; a second Ctrl-C stops at once.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 import traceback
@@ -77,6 +80,7 @@ class Cell:
     seed: int
     run_dir: str
     label: str
+    dataset: dict | None = None  # Ray: where the driver found the dataset and its hash (data.sources.fingerprint)
 
     @property
     def name(self) -> str:
@@ -105,22 +109,27 @@ def expand(grids: list[Grid], out: Path, registry) -> list[Cell]:
     return list(cells.values())
 
 
-def prepare_datasets(cells: list[Cell], registry, console) -> None:
+def prepare_datasets(cells: list[Cell], registry, console, fingerprints: bool = False) -> list[Cell]:
     """Each distinct dataset made sure of once (collected where that is its source), before any worker starts,
-    so no two workers ever collect the same one; workers load (and validate) their own."""
-    from .data.sources import prepare_dataset
+    so no two workers ever collect the same one; workers load (and validate) their own. ``fingerprints``: each
+    cell also carries where its dataset lies and its hash, which the worker checks (Ray)."""
+    import dataclasses
+
+    from .data.sources import fingerprint, prepare_dataset
     from .progress import make_progress
 
-    seen = set()
+    seen: dict[tuple, dict | None] = {}
     for cell in cells:
         spec = cell.spec
         key = (cell.suite, spec.data.dataset_id, spec.data.hdf5_path)
         if key not in seen:
-            seen.add(key)
             with make_progress(console) as progress:  # a collection takes minutes: show it
-                source = prepare_dataset(spec, registry.suite(cell.suite), progress)
+                source = prepare_dataset(spec, registry.suite(cell.suite), progress, console)
             console.print(f"dataset {spec.data.dataset_id}: {'collected' if source == 'collect' else source}",
                           highlight=False, soft_wrap=True)
+            seen[key] = fingerprint(spec, registry.suite(cell.suite)) if fingerprints else None
+    return [dataclasses.replace(c, dataset=seen[(c.suite, c.spec.data.dataset_id, c.spec.data.hdf5_path)])
+            for c in cells]
 
 
 def log_path(out: Path, cell: Cell) -> Path:
@@ -136,6 +145,7 @@ def run_cell(cell: Cell, out: str, threads: int) -> dict:
     from rich.console import Console
 
     from .api import train_one
+    from .data.sources import check_fingerprint
     from .registry import default_registry
 
     if threads:
@@ -145,14 +155,18 @@ def run_cell(cell: Cell, out: str, threads: int) -> dict:
     buf = io.StringIO()
     console = Console(file=buf, width=120)
     try:
+        if cell.dataset is not None:
+            check_fingerprint(cell.dataset, cell.spec)
         reg = default_registry()
         summary = train_one(cell.spec, reg.suite(cell.suite), reg, Path(cell.run_dir), cell.seed,
                             console=console, allow_collect=False)
         result = {"ok": True, "summary": summary}
-    except BaseException as exc:  # noqa: BLE001 - reported, the sweep goes on
+    except Exception as exc:  # noqa: BLE001 - reported, the sweep goes on (Ctrl-C is not caught: it stops it)
         console.print(traceback.format_exc())
         result = {"ok": False, "error": str(exc).splitlines()[0] if str(exc) else type(exc).__name__}
-    log.write_text(buf.getvalue())
+    finally:  # appended: a re-run's "already complete" never hides an earlier attempt's log
+        with open(log, "a") as f:
+            f.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} pid {os.getpid()}\n{buf.getvalue()}")
     return {**result, "cell": cell.name, "log": str(log)}
 
 
@@ -176,8 +190,7 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
         raise BenchError(f"--backend: expected local or ray (got {backend!r})")
     if threads < 1 or (jobs is not None and jobs < 1):
         raise BenchError(f"--jobs and --threads: expected >= 1 (got jobs={jobs}, threads={threads})")
-    cells = expand(grids, Path(out), registry)
-    prepare_datasets(cells, registry, console)
+    cells = prepare_datasets(expand(grids, Path(out), registry), registry, console, fingerprints=backend == "ray")
     results: list[dict] = []
     t0 = time.time()
     with make_progress(console) as progress:
@@ -204,12 +217,14 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
     return results
 
 
-def _die_with_parent() -> None:
+def _worker_init() -> None:
     """A worker is killed with its driver (Linux's PR_SET_PDEATHSIG): a killed sweep leaves no orphan still
-    writing a cell, so its re-run finds every cell free to resume."""
+    writing a cell, so its re-run finds every cell free to resume. It runs in a process group of its own, so a
+    terminal's Ctrl-C reaches the driver alone, which passes exactly one SIGINT on (:func:`_local`)."""
     import ctypes
     import signal
 
+    os.setpgrp()
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
     except (OSError, AttributeError):  # not Linux: orphans finish their cell, and the run lock keeps it safe
@@ -224,12 +239,31 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished) -> No
     import concurrent.futures as cf
     import multiprocessing as mp
 
+    import signal
+
     # spawn: a fresh interpreter per worker (torch and forked thread pools do not mix)
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                                initializer=_die_with_parent) as pool:
+    pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+    try:
         futures = [pool.submit(run_cell, cell, out, threads) for cell in cells]
         for f in cf.as_completed(futures):
             finished(f.result())
+    except KeyboardInterrupt:
+        # no new cell starts; each running one gets one SIGINT (it checkpoints at its next step and stops)
+        for f in futures:
+            f.cancel()
+        for p in list(pool._processes.values()):  # noqa: SLF001 - the pool has no public handle on its workers
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, signal.SIGINT)
+        try:
+            pool.shutdown(wait=True, cancel_futures=True)
+        except KeyboardInterrupt:  # a second Ctrl-C: stop the workers now
+            for p in list(pool._processes.values()):  # noqa: SLF001
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, signal.SIGKILL)
+            raise KeyboardInterrupt("sweep stopped at once (second Ctrl-C); running cells resume from their last "
+                                    "checkpoint") from None
+        raise KeyboardInterrupt("sweep stopped; running cells checkpointed") from None
+    pool.shutdown(wait=True)
 
 
 def _ray(cells: list[Cell], out: str, threads: int, address: str | None, finished) -> None:
@@ -240,11 +274,16 @@ def _ray(cells: list[Cell], out: str, threads: int, address: str | None, finishe
     if not address:
         raise BenchError("--backend ray: give the cluster's --address (e.g. 127.0.0.1:6379, from `ray start --head`)")
     ray.init(address=address, log_to_driver=False)
+    pending = []
     try:
         remote = ray.remote(num_cpus=threads)(run_cell)
         pending = [remote.remote(cell, out, threads) for cell in cells]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             finished(ray.get(ready[0]))
+    except KeyboardInterrupt:
+        for ref in pending:  # queued cells never start; running ones stop (and resume from their last checkpoint)
+            ray.cancel(ref)
+        raise KeyboardInterrupt("sweep stopped; cancelled cells resume from their last checkpoint") from None
     finally:
         ray.shutdown()

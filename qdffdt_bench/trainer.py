@@ -22,6 +22,7 @@ import torch
 from rich.console import Console
 from rich.progress import Progress
 
+from . import interrupt
 from .errors import BenchError
 from .evaluate import evaluate
 from .loggers import Loggers
@@ -127,6 +128,7 @@ class Trainer:
             "normalizer": self.normalizer.state_dict(), "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None, "state": self.state,
+            "spec_hash": self.spec.hash(),  # a resume under any other spec is refused (RunDir.load_checkpoint)
         })
 
     # ---------------------------------------------------------------- stages
@@ -137,7 +139,7 @@ class Trainer:
         self.progress = self.progress or make_progress(self.console)
         self.log = Loggers(self.run, self.logger_names, self.state["step"])
         try:
-            with self.progress if own else contextlib.nullcontext():
+            with self.progress if own else contextlib.nullcontext(), interrupt.graceful_interrupt(self.console):
                 if self.spec.variant.alpha == "learned":
                     self._value_stages()
                 self.state["stage"] = "policy"
@@ -158,6 +160,9 @@ class Trainer:
             clock = StageClock(self.console, self.label, stage, n, 0)
             rows = []
             for i in range(1, n + 1):
+                if interrupt.requested():  # stages 1-2 checkpoint at their end only: this one reruns on resume
+                    interrupt.stop(f"{self.run.path}: stopped in stage {stage}; re-run to resume (stage {stage} "
+                                   "starts over)")
                 loss = update(self.sampler.sample_states(vs.batch_size, self.rng))
                 self.diverged(stage, i, {f"{stage}_loss": loss})
                 self.progress.update(task, advance=1)
@@ -189,6 +194,11 @@ class Trainer:
         clock = StageClock(self.console, self.label, "train", tr.steps, state["step"])
         log_rows: list[dict] = []
         while state["step"] < tr.steps:
+            if interrupt.requested():  # between two updates: the checkpoint is exact, so the resume is too
+                run.append(run.METRICS, log_rows)
+                self.log.metrics(log_rows)
+                self.checkpoint()
+                interrupt.stop(f"{run.path}: stopped at step {state['step']} (checkpointed); re-run to resume")
             metrics = self.learner.update(self.sampler.sample(tr.batch_size, self.rng))
             state["step"] += 1
             step = state["step"]

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from conftest import make_spec
 from qdffdt_bench.api import train_one
 from qdffdt_bench.cli import app
-from qdffdt_bench.errors import BenchError, PluginError
+from qdffdt_bench.errors import BenchError, DatasetError, PluginError
 from qdffdt_bench.runs import RunDir, run_label
 
 TOY = ["run", "--suite", "toy", "--task", "stitch", "--variant", "qdffdt", "--preset", "smoke",
@@ -210,9 +210,11 @@ def test_a_dataset_write_that_dies_leaves_nothing_that_looks_complete(fake, tmp_
 
     real = minari_io._stamp
     monkeypatch.setattr(minari_io, "_stamp", dies)
-    with pytest.raises(OSError):
+    with pytest.raises(DatasetError, match=r"qdffdt/fake/fork-v0: disk full while collecting it .*nothing was replaced"):
         load_dataset(spec, fake)
-    assert not minari_io.exists_locally(spec.data.dataset_id) and list(tmp_path.iterdir()) == []
+    # nothing left but the store's lock files (kept: removing a lock another process may hold would race)
+    assert not minari_io.exists_locally(spec.data.dataset_id)
+    assert [p.name for p in tmp_path.iterdir()] == [".locks"]
     monkeypatch.setattr(minari_io, "_stamp", real)
     ds = load_dataset(spec, fake)
     assert ds.info.source == "collected" and ds.info.stand_in  # the provenance came with the data

@@ -4,11 +4,15 @@
     qdffdt-bench mujoco behavior export-replay --env hopper --upto 300000
 
 Every ``--every`` steps the run saves the SB3 model and replay buffer (``last.zip``,
-``replay.pkl``: for resuming, not for committing), evaluates the deterministic policy for 10
+``replay.npz``: for resuming, not for committing), evaluates the deterministic policy for 10
 episodes, writes the actor alone as ``policy_<steps>.pt`` (small: these are the files to commit)
 and appends ``{steps, score, normalized}`` to ``manifest.json``. Re-running the same command
 resumes from the last checkpoint (runs before 2026-12-12 09:30 checkpointed one step early, so each
 of their resumes lost one transition). torch runs on 1 thread (SAC's small MLPs are ~6x faster so here).
+
+Nothing read here is unpickled: SB3's own ``SAC.load`` and ``load_replay_buffer`` unpickle (cloudpickle),
+so a resume builds a fresh SAC and takes from ``last.zip`` only its tensors (``weights_only``) and the
+plain-JSON counters, and the buffer is an ``.npz`` of arrays read with ``allow_pickle=False``.
 
 ``export_replay`` turns the first N transitions of the SB3 buffer into ``replay_<N>.npz``, an
 SB3-free file (D4RL's float32 layout) that the medium-replay dataset is built from.
@@ -66,12 +70,10 @@ def train(env: str, steps: int, out: Path, every: int = 25_000, seed: int = 0, p
         "d4rl_ref": REF[env], "checkpoints": [],
         "note": "locally trained stand-ins for D4RL's behaviour policies, not D4RL's"}
     train_env = gym.make(env_id)
+    model = SAC("MlpPolicy", train_env, seed=seed, device="cpu", verbose=0)
     if (out / "last.zip").exists():
-        model = SAC.load(out / "last.zip", env=train_env, device="cpu")
-        model.load_replay_buffer(out / "replay.pkl")
+        resume(model, out)
         print(f"resuming at {model.num_timesteps} steps")
-    else:
-        model = SAC("MlpPolicy", train_env, seed=seed, device="cpu", verbose=0)
 
     bar = progress.add_task(f"SAC {env_id}", total=steps, completed=model.num_timesteps, info="") if progress else None
 
@@ -91,7 +93,7 @@ def train(env: str, steps: int, out: Path, every: int = 25_000, seed: int = 0, p
                 lo, hi = REF[env]
                 # Atomic per file, so a run killed while saving (300 MB of buffer) resumes from the
                 # previous checkpoint, never a torn one.
-                atomic_save(out / "replay.pkl", self.model.save_replay_buffer)
+                atomic_save(out / "replay.npz", lambda f: save_buffer(self.model.replay_buffer, f))
                 atomic_save(out / "last.zip", self.model.save)
                 atomic_save(out / f"policy_{n}.pt", lambda f: torch.save(actor.state_dict(), f))
                 manifest["checkpoints"].append({"steps": n, "score": score,
@@ -109,8 +111,42 @@ def train(env: str, steps: int, out: Path, every: int = 25_000, seed: int = 0, p
         model.learn(total_timesteps=remaining, callback=Checkpoint(), reset_num_timesteps=False)
 
 
+BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def save_buffer(buf, path: Path) -> None:
+    """SB3's replay buffer as plain arrays (what it holds so far, and its position)."""
+    held = buf.buffer_size if buf.full else buf.pos
+    np.savez(path, pos=buf.pos, full=buf.full, **{k: getattr(buf, k)[:held] for k in BUFFER_ARRAYS})
+
+
+def read_buffer(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path, allow_pickle=False) as f:
+        return {k: f[k] for k in f.files}
+
+
+def resume(model, out: Path) -> None:
+    """Restore a fresh SAC from ``out``'s checkpoint without unpickling anything: tensors through torch's
+    weights-only loader, counters from the archive's JSON, the buffer from ``replay.npz``."""
+    import zipfile
+
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    _, params, variables = load_from_zip_file(out / "last.zip", load_data=False, device="cpu")
+    model.set_parameters(params, exact_match=True, device="cpu")
+    for name, value in (variables or {}).items():  # log_ent_coef (a leaf the entropy optimiser holds)
+        getattr(model, name).data.copy_(value)
+    data = json.loads(zipfile.ZipFile(out / "last.zip").read("data"))  # plain JSON: read, never unpickled
+    model.num_timesteps, model._n_updates = int(data["num_timesteps"]), int(data["_n_updates"])
+    buf, held = model.replay_buffer, read_buffer(out / "replay.npz")
+    n = len(held["observations"])
+    for k in BUFFER_ARRAYS:
+        getattr(buf, k)[:n] = held[k]
+    buf.pos, buf.full = int(held["pos"]), bool(held["full"])
+
+
 def export_replay(out: Path, upto: int) -> Path:
-    """Write the first ``upto`` transitions of ``out/replay.pkl`` (SB3's buffer) to ``out/replay_<upto>.npz``.
+    """Write the first ``upto`` transitions of ``out/replay.npz`` (SB3's buffer) to ``out/replay_<upto>.npz``.
 
     Arrays (D4RL's float32 layout, one row per transition): observations, actions, rewards,
     terminals (true termination), timeouts (episode cut without termination); plus
@@ -120,11 +156,10 @@ def export_replay(out: Path, upto: int) -> Path:
     named after the checkpoint it ends at; asking for more rows than the buffer holds is an
     error, unless the run was saved at exactly ``upto`` steps (then the whole buffer is meant).
     """
-    import pickle
     import zipfile
 
-    buf = pickle.loads((out / "replay.pkl").read_bytes())  # needs stable-baselines3 importable
-    held = buf.buffer_size if buf.full else buf.pos
+    buf = read_buffer(out / "replay.npz")
+    held = len(buf["observations"])
     saved_at = json.loads(zipfile.ZipFile(out / "last.zip").read("data"))["num_timesteps"]
     path = out / f"replay_{upto}.npz"  # named after the checkpoint it ends at
     if upto > held and saved_at == upto:
@@ -132,24 +167,24 @@ def export_replay(out: Path, upto: int) -> Path:
         # by the code before 2026-12-12 09:30 stored N - 1 - (their resumes) rows by step N.
         upto = held
     elif upto > held:
-        raise ValueError(f"{out / 'replay.pkl'}: holds {held} transitions, fewer than --upto {upto}")
-    obs, nxt = buf.observations[:upto, 0], buf.next_observations[:upto, 0]
-    done = buf.dones[:upto, 0] > 0
-    timeout = buf.timeouts[:upto, 0] > 0
+        raise ValueError(f"{out / 'replay.npz'}: holds {held} transitions, fewer than --upto {upto}")
+    obs, nxt = buf["observations"][:upto, 0], buf["next_observations"][:upto, 0]
+    done = buf["dones"][:upto, 0] > 0
+    timeout = buf["timeouts"][:upto, 0] > 0
     cut = np.zeros(upto, bool)
     cut[:-1] = np.any(nxt[:-1] != obs[1:], axis=1) & ~done[:-1]
     cut[-1] = not done[-1]  # the prefix ends mid-episode
     ends = done | cut
     atomic_save(path, lambda tmp: np.savez_compressed(
-        tmp, observations=obs.astype(np.float32), actions=buf.actions[:upto, 0].astype(np.float32),
-        rewards=buf.rewards[:upto, 0].astype(np.float32), terminals=done & ~timeout,
+        tmp, observations=obs.astype(np.float32), actions=buf["actions"][:upto, 0].astype(np.float32),
+        rewards=buf["rewards"][:upto, 0].astype(np.float32), terminals=done & ~timeout,
         timeouts=(done & timeout) | cut, final_observations=nxt[ends].astype(np.float32)))
     return path
 
 
 def load_replay(path: Path) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, bool]]:
     """Episodes of an exported buffer as (observations (T+1, d), actions, rewards, terminated)."""
-    with np.load(path) as f:
+    with np.load(path, allow_pickle=False) as f:
         z = {k: f[k] for k in f.files}  # an NpzFile decompresses on every access: read each array once
     ends = np.flatnonzero(z["terminals"] | z["timeouts"])
     episodes, start = [], 0

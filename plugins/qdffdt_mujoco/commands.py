@@ -75,8 +75,10 @@ def export_replay(
 
     try:
         d = _dir(env, out)
-        if not (d / "replay.pkl").exists():
-            raise DatasetError(f"{d / 'replay.pkl'}: no replay buffer; it is written by "
+        if not (d / "replay.npz").exists():
+            old = " (a replay.pkl of older runs is never unpickled: it could run code)" if (
+                d / "replay.pkl").exists() else ""
+            raise DatasetError(f"{d / 'replay.npz'}: no replay buffer{old}; it is written by "
                                "`qdffdt-bench mujoco behavior train` (and not committed)")
         from .behavior import export_replay as export
 

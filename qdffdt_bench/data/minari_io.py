@@ -6,8 +6,11 @@ unset). Nothing here downloads: a missing id is reported, never fetched.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Callable, Sequence
@@ -34,10 +37,113 @@ def trim_heap() -> None:
         pass
 
 
-def local_path(dataset_id: str):
+# Minari's own id grammar (minari.dataset.minari_dataset.DATASET_ID_RE), restricted to ASCII and with the version
+# required: "/"-separated segments of letters, digits, "_" and "-". No "." at all, so no "." or ".." segment.
+DATASET_ID = re.compile(r"(?:[A-Za-z0-9_\-]+/)*[A-Za-z0-9_\-]+-v\d+")
+DATASET_ID_HELP = "namespace/name-vN, each segment of letters, digits, '_' and '-' (no '.' or '..')"
+
+
+def check_id(dataset_id: str) -> str:
+    if not isinstance(dataset_id, str) or not DATASET_ID.fullmatch(dataset_id):
+        raise DatasetError(f"dataset id {dataset_id!r}: not a Minari dataset id ({DATASET_ID_HELP})")
+    return dataset_id
+
+
+def store_root() -> Path:
+    """The local store: ``$MINARI_DATASETS_PATH``, else Minari's ``~/.minari/datasets``."""
     from minari.storage import get_dataset_path
 
-    return get_dataset_path(dataset_id)
+    return Path(get_dataset_path())
+
+
+def inside(path: Path, root: Path) -> Path:
+    """``path``, if it resolves (symbolic links followed) inside ``root``; otherwise a one-line refusal: the
+    harness writes and deletes only inside its store or run directory."""
+    resolved, base = Path(path).resolve(), Path(root).resolve()
+    if resolved != base and not resolved.is_relative_to(base):
+        raise DatasetError(f"{path}: resolves to {resolved}, outside {base}; refusing to write or delete there")
+    return Path(path)
+
+
+def local_path(dataset_id: str) -> Path:
+    """Where ``dataset_id`` lives in the local store (the id checked, the path checked to stay inside it)."""
+    root = store_root()
+    return inside(root / check_id(dataset_id), root)
+
+
+def disk_full(exc: BaseException) -> bool:
+    """An ENOSPC anywhere in ``exc``'s chain (h5py and Minari wrap the OSError, or keep only its text)."""
+    while exc is not None:
+        if getattr(exc, "errno", None) == errno.ENOSPC or "No space left on device" in str(exc):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+@contextlib.contextmanager
+def store_lock(dataset_id: str, wait=None):
+    """Hold the store-level lock of ``dataset_id`` (an flock on ``<store>/.locks/<id>.lock``, released when the
+    process exits however it exits): one process collects or replaces a dataset, the others wait. ``wait(pid)``
+    is called once if another process holds it. The lock file is opened without following symbolic links."""
+    import fcntl
+
+    locks = store_root() / ".locks"
+    locks.mkdir(exist_ok=True)
+    path = inside(locks, store_root()) / (check_id(dataset_id).replace("/", "__") + ".lock")
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise DatasetError(f"{path}: is a symbolic link; refusing to follow it (delete it)") from None
+        raise
+    with os.fdopen(fd, "r+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if wait is not None:
+                wait(f.read().strip() or "unknown")
+            fcntl.flock(f, fcntl.LOCK_EX)
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        yield
+
+
+@contextlib.contextmanager
+def private_store():
+    """A hidden store of this process's own inside the local store (same filesystem, so its datasets move into
+    place by rename): ``$MINARI_DATASETS_PATH`` points there for the duration, so a collector's
+    :func:`write_minari` writes there. Removed afterwards, whatever happened; nothing else is touched."""
+    root = store_root()
+    tmp = Path(tempfile.mkdtemp(prefix=f".collect-{os.getpid()}-", dir=root))
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp)
+    try:
+        yield tmp
+    finally:
+        if previous is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def install(new: Path, final: Path, root: Path) -> None:
+    """Move the complete dataset ``new`` to ``final`` in the store ``root``; an existing ``final`` is renamed
+    aside first and removed only once ``new`` is in place (the caller holds :func:`store_lock`)."""
+    inside(final, root)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    if not (final.exists() or final.is_symlink()):
+        os.rename(new, final)
+        return
+    old = final.with_name(f".{final.name}.old-{os.getpid()}")
+    os.rename(final, old)  # renames a symbolic link itself, never its target
+    os.rename(new, final)
+    if old.is_symlink():
+        old.unlink()
+    else:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def exists_locally(dataset_id: str) -> bool:

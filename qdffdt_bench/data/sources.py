@@ -19,7 +19,6 @@ naming it. Collection fills only our own namespaces (never ``D4RL/...``).
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,8 +59,8 @@ def source_chain(spec, suite, allow_collect: bool = True, progress=None) -> list
 
         return read_d4rl_hdf5(h5, obs_transform)
 
-    def collect() -> Dataset:
-        collect_dataset(spec, suite, progress)
+    def collect() -> Dataset:  # another process may have collected it meanwhile: then this one only waited
+        collect_dataset(spec, suite, progress, console=getattr(progress, "console", None))
         return minari_io.read_minari(did, obs_transform, source="collected")
 
     own = did.startswith(own_namespaces(spec))
@@ -77,17 +76,39 @@ def source_chain(spec, suite, allow_collect: bool = True, progress=None) -> list
     ]
 
 
-def collect_dataset(spec, suite, progress=None) -> None:
-    """Run the suite's collector into ``spec.data.dataset_id`` (absent: a partial leftover is removed first)."""
+def collect_dataset(spec, suite, progress=None, *, steps: int | None = None, seed: int | None = None,
+                    force: bool = False, console=None) -> bool:
+    """Run the suite's collector for ``spec.data.dataset_id`` (``steps``/``seed``: the spec's by default).
+
+    One process at a time per id (:func:`~.minari_io.store_lock`; the others wait, with a line on ``console``,
+    then use what it wrote). The collector writes into a private store of this process; the complete dataset
+    then moves into place, replacing an old one (``force``) or a partial leftover only once it is whole — so a
+    kill, a failure or a full disk leaves the store as it was, and clean-up removes only this process's own
+    files. Returns False when a complete dataset was already there (and ``force`` is not set)."""
     did = spec.data.dataset_id
-    shutil.rmtree(minari_io.local_path(did), ignore_errors=True)  # a partial one (no metadata) is not a source
-    try:
-        suite.collect(spec, steps=spec.data.collect_steps, seed=spec.data.collect_seed, progress=progress)
-    except BaseException:
-        # a collector that fails after writing must not leave a dataset that blocks the next try (Minari
-        # refuses to overwrite an id); the id was absent before, so all of it is ours
-        shutil.rmtree(minari_io.local_path(did), ignore_errors=True)
-        raise
+    final, root = minari_io.local_path(did), minari_io.store_root()
+
+    def waiting(pid: str) -> None:
+        if console is not None:
+            console.print(f"{did}: another process (pid {pid}) is collecting it; waiting for it", highlight=False,
+                          soft_wrap=True)
+
+    with minari_io.store_lock(did, waiting):
+        if minari_io.exists_locally(did) and not force:
+            return False
+        try:
+            with minari_io.private_store() as store:
+                suite.collect(spec, steps=spec.data.collect_steps if steps is None else steps,
+                              seed=spec.data.collect_seed if seed is None else seed, progress=progress)
+                if not (store / did / "data" / "metadata.json").exists():
+                    raise DatasetError(f"{spec.suite}/{spec.task}: the suite's collector wrote no dataset '{did}'")
+                minari_io.install(store / did, final, root)
+        except Exception as exc:
+            if minari_io.disk_full(exc):
+                raise DatasetError(f"{did}: disk full while collecting it into {final.parent}; nothing was replaced "
+                                   "(an existing dataset is intact); free space and collect again") from None
+            raise
+    return True
 
 
 def _pick(chain: list[Source]) -> tuple[Source | None, list[Source]]:
@@ -103,12 +124,12 @@ def dataset_status(spec, suite) -> str:
     return src.name if src is not None else "missing"
 
 
-def prepare_dataset(spec, suite, progress=None) -> str:
+def prepare_dataset(spec, suite, progress=None, console=None) -> str:
     """Make sure the task's dataset exists, collecting it if that is its source, without loading it (a sweep's
     driver does this once per dataset before dispatching cells). Returns the source's name."""
     src = _source(spec, suite, True, progress)
     if src.name == "collect":
-        collect_dataset(spec, suite, progress)
+        collect_dataset(spec, suite, progress, console=console)
     return src.name
 
 
@@ -144,3 +165,48 @@ def dataset_location(info) -> str:
     if info.source in ("minari", "collected"):
         return str(minari_io.local_path(info.dataset_id))
     return str(info.metadata.get("path", info.dataset_id))
+
+
+def fingerprint(spec, suite) -> dict | None:
+    """Where the task's dataset lies and what it holds: ``{"source", "store", "path", "sha256"}`` for a Minari
+    dataset (its files, metadata included) or an HDF5 file; None for a suite's own formats. A sweep's driver
+    sends it with each Ray cell, so a worker never trains on another copy at the same id (:func:`check_fingerprint`)."""
+    src, _ = _pick(source_chain(spec, suite, allow_collect=False))
+    if src is None or src.name not in ("minari", "hdf5"):
+        return None
+    if src.name == "minari":
+        path = minari_io.local_path(spec.data.dataset_id)
+        store = str(minari_io.store_root().resolve())
+    else:
+        path, store = Path(spec.data.hdf5_path).expanduser(), None
+    return {"source": src.name, "store": store, "path": str(path.resolve()), "sha256": _sha256(path)}
+
+
+def _sha256(path: Path) -> str:
+    """Of a file, or of a directory's files (names and contents, in sorted order)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    files = sorted(p for p in Path(path).rglob("*") if p.is_file()) if Path(path).is_dir() else [Path(path)]
+    for f in files:
+        h.update(str(f.relative_to(path) if f != Path(path) else f.name).encode() + b"\0")
+        with open(f, "rb") as fh:
+            while chunk := fh.read(1 << 22):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def check_fingerprint(expected: dict, spec) -> None:
+    """In a worker: read the dataset where the driver found it, and refuse a copy that differs or is missing."""
+    import os
+
+    if expected["store"] is not None:  # the driver's store, whatever this worker was started with
+        os.environ["MINARI_DATASETS_PATH"] = expected["store"]
+    path = Path(expected["path"])
+    if not path.exists():
+        raise DatasetError(f"{spec.suite}/{spec.task}: the dataset the sweep's driver used ({path}) is not on this "
+                           "worker; the output and dataset store must be on a filesystem every worker shares")
+    got = _sha256(path)
+    if got != expected["sha256"]:
+        raise DatasetError(f"{path}: this worker's copy differs from the driver's (sha256 {got[:12]} vs "
+                           f"{expected['sha256'][:12]}); refusing to train on other data")

@@ -18,7 +18,7 @@ class _Spec(BaseModel):
 
 
 class DataSpec(_Spec):
-    dataset_id: str = Field(pattern=r"^([\w.\-]+/)*[\w.\-]+-v\d+$")
+    dataset_id: str = Field(pattern=r"^([A-Za-z0-9_\-]+/)*[A-Za-z0-9_\-]+-v\d+$")  # = minari_io.DATASET_ID
     """Minari dataset id ``namespace/name-vN``, looked up in the local store ($MINARI_DATASETS_PATH);
     ``{task}`` is replaced by the task's name (so a preset can give every task its own smaller dataset)."""
     hdf5_path: str

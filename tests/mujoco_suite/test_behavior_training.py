@@ -3,6 +3,7 @@ SAC run, and the medium-replay dataset built from the exported buffer."""
 
 import json
 import pickle
+import zipfile
 
 import numpy as np
 import pytest
@@ -63,7 +64,9 @@ def test_export_replay_round_trip(sac_run, tmp_path, monkeypatch, registry):
     res = cli.invoke(app, ["mujoco", "behavior", "export-replay", "--env", "hopper", "--upto", "600",
                            "--out", str(sac_run)])
     assert res.exit_code == 0, res.output
-    buf = pickle.loads((sac_run / "replay.pkl").read_bytes())
+    assert not (sac_run / "replay.pkl").exists()  # nothing pickled is written, so nothing pickled is read
+    with np.load(sac_run / "replay.npz", allow_pickle=False) as f:
+        buf = type("Buf", (), {k: f[k] for k in f.files})
     episodes = load_replay(sac_run / "replay_600.npz")
     # No transition lost across the resume: rows are the buffer's, in order, and episodes chain.
     assert sum(len(a) for _, a, _, _ in episodes) == 600
@@ -97,6 +100,26 @@ def test_export_replay_round_trip(sac_run, tmp_path, monkeypatch, registry):
     prov = ds.info.metadata["provenance"]
     assert prov["stand_in_for"] == "hopper-medium-replay-v2"
     assert prov["behavior_policy"]["medium-replay"]["transitions"] == picked
+
+
+def test_a_crafted_pickle_in_a_behaviour_run_is_never_loaded(tmp_path):
+    """A replay.pkl (SB3's pickle format) whose unpickling would write a marker file: export-replay refuses it
+    in one line and the marker never appears."""
+    marker = tmp_path / "pwned"
+
+    class Evil:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    d = tmp_path / "hopper"
+    d.mkdir()
+    (d / "replay.pkl").write_bytes(pickle.dumps(Evil()))
+    with zipfile.ZipFile(d / "last.zip", "w") as z:
+        z.writestr("data", json.dumps({"num_timesteps": 10}))
+    res = CliRunner().invoke(app, ["mujoco", "behavior", "export-replay", "--env", "hopper", "--upto", "10",
+                                   "--out", str(d)])
+    assert res.exit_code == 2 and "never unpickled" in res.output, res.output
+    assert not marker.exists()
 
 
 def test_missing_replay_export_says_how_to_make_it(registry, tmp_path, monkeypatch):

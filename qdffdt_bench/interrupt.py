@@ -1,0 +1,57 @@
+"""Ctrl-C that stops work cleanly: the first SIGINT asks the running stage to stop at its next step (the policy
+stage checkpoints there first, so nothing of it is lost), a second one stops at once.
+
+    with graceful_interrupt(console):
+        ...  # long work that polls requested() between steps and calls stop() when it is set
+
+Outside the main thread (where Python cannot install signal handlers) it does nothing: Ctrl-C then raises
+KeyboardInterrupt wherever the code is, as usual, and a run resumes from its last checkpoint.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+_requested = threading.Event()
+
+
+class Interrupted(KeyboardInterrupt):
+    """Raised by :func:`stop` once the work has saved what it must (a KeyboardInterrupt: everything that lets
+    Ctrl-C through lets this through too)."""
+
+
+def requested() -> bool:
+    return _requested.is_set()
+
+
+def stop(what: str) -> None:
+    raise Interrupted(what)
+
+
+@contextlib.contextmanager
+def graceful_interrupt(console=None):
+    """Install the two-stage SIGINT handler for the duration (nested uses share the outermost one)."""
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is _handler:
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, _handler)
+    _handler.console = console
+    _requested.clear()
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        _requested.clear()
+
+
+def _handler(signum, frame) -> None:
+    if _requested.is_set():  # the second Ctrl-C: stop now
+        raise KeyboardInterrupt
+    _requested.set()
+    console = getattr(_handler, "console", None)
+    if console is not None:
+        console.print("[yellow]interrupted: stopping after the current step (checkpointing first); Ctrl-C again to "
+                      "stop at once[/yellow]")
