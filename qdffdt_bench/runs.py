@@ -95,8 +95,9 @@ def read_json(path: Path, expect: type | None = None) -> Any:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise BenchError(f"{path}: not valid JSON ({exc}); delete it (or the run directory) to start over") from None
     if expect is not None and not isinstance(obj, expect):
-        raise BenchError(f"{path}: holds a JSON {type(obj).__name__}, not {JSON_NAMES.get(expect, expect.__name__)}; delete it "
-                         "(or the run directory) to start over")
+        want = JSON_NAMES.get(expect, expect.__name__)
+        raise BenchError(f"{path}: holds a JSON {type(obj).__name__}, not {want}; delete it (or the run directory) "
+                         "to start over")
     return obj
 
 
@@ -168,9 +169,9 @@ def load_checkpoint(path: Path) -> dict:
         # torch names the first forbidden global ("Unsupported global: GLOBAL posix.system ..."): say which
         found = re.search(r"(?:Unsupported global|GLOBAL) ?:? ?([\w.]+ ?[\w.]*)", str(exc))
         what = f" ({found.group(1).strip()})" if found else ""
-        raise BenchError(f"{path}: refused: it holds Python objects beyond tensors and plain data{what}, and loading "
-                         "those can run code (an older qdffdt-bench wrote it, or it was crafted); if you trust where it "
-                         f"came from, convert it once with `qdffdt-bench trust-checkpoint {path}`") from None
+        raise BenchError(f"{path}: refused: it holds Python objects beyond tensors and plain data{what}, and "
+                         "loading those can run code (an older qdffdt-bench wrote it, or it was crafted); if you trust "
+                         f"where it came from, convert it once: `qdffdt-bench trust-checkpoint {path} --yes`") from None
     except Exception as exc:  # noqa: BLE001 - any other read failure is the same user-facing problem
         raise BenchError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc}); delete it to restart "
                          "the run from its beginning") from None
@@ -299,7 +300,8 @@ class RunDir:
             fd = os.open(self.file(".lock"), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
         except OSError as exc:
             if exc.errno == errno.ELOOP:
-                raise BenchError(f"{self.file('.lock')}: is a symbolic link; refusing to follow it (delete it)") from None
+                raise BenchError(f"{self.file('.lock')}: is a symbolic link; refusing to follow it (delete "
+                                 "it)") from None
             raise BenchError(f"{self.path}: cannot write the run directory ({exc.strerror}); choose another --out "
                              "or fix its permissions") from None
         f = os.fdopen(fd, "r+")

@@ -238,7 +238,6 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished) -> No
         return
     import concurrent.futures as cf
     import multiprocessing as mp
-
     import signal
 
     # spawn: a fresh interpreter per worker (torch and forked thread pools do not mix)

@@ -210,7 +210,7 @@ def test_a_dataset_write_that_dies_leaves_nothing_that_looks_complete(fake, tmp_
 
     real = minari_io._stamp
     monkeypatch.setattr(minari_io, "_stamp", dies)
-    with pytest.raises(DatasetError, match=r"qdffdt/fake/fork-v0: disk full while collecting it .*nothing was replaced"):
+    with pytest.raises(DatasetError, match=r"fork-v0: disk full while collecting it .*nothing was replaced"):
         load_dataset(spec, fake)
     # nothing left but the store's lock files (kept: removing a lock another process may hold would race)
     assert not minari_io.exists_locally(spec.data.dataset_id)
