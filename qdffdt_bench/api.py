@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from rich.console import Console
 
-from . import precision, runs
+from . import memory, precision, runs
 from .algo.learner import QDFFDT
 from .data.sources import dataset_location, load_dataset
 from .data.trajectories import FlatData, WindowSampler
@@ -123,6 +123,9 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
     if made_steps is not None and made_steps != spec.data.collect_steps:
         console.print(f"[yellow]warning: {ds.info.dataset_id} was collected with {made_steps} steps, the spec asks "
                       f"for {spec.data.collect_steps}; `qdffdt-bench collect --force` regenerates it[/yellow]")
+    shape = tuple(ds.trajectories[0].observations.shape[1:])
+    memory.check(spec, (spec.data.frame_stack, *shape) if spec.data.frame_stack > 1 else shape, ds.action_dim,
+                 ds.n_steps, device, f"{spec.suite}/{spec.task} {spec.variant.name}")  # before anything is allocated
     normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
     # what the summary and provenance need of the trajectories, before FlatData consumes them (normalises their
     # observations in place and drops the list: the dataset's memory is not held twice)

@@ -125,7 +125,7 @@ class Registry:
                 register(self)
             except PluginError:
                 raise
-            except Exception as exc:  # noqa: BLE001
+            except (Exception, SystemExit) as exc:  # noqa: BLE001 - a plugin calling sys.exit() must not end the CLI
                 raise PluginError(f"plugin '{name}' ({source}) failed in register(): {exc!r}") from exc
 
     def suite(self, name: str) -> Any:
@@ -148,7 +148,7 @@ def load_plugins(registry: Registry, entry_points: list[md.EntryPoint] | None = 
         try:
             try:
                 fn = ep.load()
-            except Exception as exc:  # noqa: BLE001
+            except (Exception, SystemExit) as exc:  # noqa: BLE001
                 raise PluginError(f"plugin '{ep.name}' ({ep.value}) failed to import: {exc!r}") from exc
             if not callable(fn):
                 raise PluginError(f"plugin '{ep.name}' ({ep.value}) must name a register(registry) function")

@@ -589,8 +589,7 @@ def write_layout(root: Path, layout: str, out: Path | None = None) -> tuple[str,
     if layout not in LAYOUTS:
         raise UnknownNameError("report layout", layout, LAYOUTS)
     build, caption = LAYOUTS[layout]
-    out = Path(out or root)
-    out.mkdir(parents=True, exist_ok=True)
+    out = runs.make_dir(Path(out or root))
     rows, figures = build(root, out)
     md = markdown_table(rows)
     paths = [out / f"{layout}.md", out / f"{layout}.csv", out / f"{layout}.tex"] + figures

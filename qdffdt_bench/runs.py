@@ -40,8 +40,8 @@ def atomic_save(path: Path, save: Callable[[Path], None]) -> None:
     ends in ``path``'s suffix, for writers that add or check one (numpy, stable-baselines3)."""
     path = Path(path)
     tmp = None
+    make_dir(path.parent)
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
         # mkstemp creates the file exclusively (never through a symbolic link), mode 0600: give it the mode any
         # other file gets (0666 less the umask), so results stay readable by the people they are shared with
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
@@ -64,6 +64,16 @@ def atomic_save(path: Path, save: Callable[[Path], None]) -> None:
 
 
 UNWRITABLE = (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOTDIR, errno.EEXIST)
+
+
+def make_dir(path: Path) -> Path:
+    """``path`` as a directory (made with its parents), or a one-line error saying it cannot be written."""
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BenchError(f"{path}: cannot write it ({exc.strerror}); choose another --out or fix the directory's "
+                         "permissions") from None
+    return Path(path)
 
 
 def _umask() -> int:
@@ -167,8 +177,8 @@ def load_checkpoint(path: Path) -> dict:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         # torch names the first forbidden global ("Unsupported global: GLOBAL posix.system ..."): say which
-        found = re.search(r"(?:Unsupported global|GLOBAL) ?:? ?([\w.]+ ?[\w.]*)", str(exc))
-        what = f" ({found.group(1).strip()})" if found else ""
+        found = re.search(r"GLOBAL ([\w.]+)", str(exc))  # torch names the first forbidden global
+        what = f" ({found.group(1)})" if found else ""
         raise BenchError(f"{path}: refused: it holds Python objects beyond tensors and plain data{what}, and "
                          "loading those can run code (an older qdffdt-bench wrote it, or it was crafted); if you trust "
                          f"where it came from, convert it once: `qdffdt-bench trust-checkpoint {path} --yes`") from None
@@ -178,6 +188,10 @@ def load_checkpoint(path: Path) -> dict:
     if not isinstance(ck, dict):
         raise BenchError(f"{path}: not a qdffdt-bench checkpoint (a {type(ck).__name__}, not a dict); delete it to "
                          "restart the run from its beginning")
+    if "learner" in ck and "spec_hash" not in ck:
+        raise BenchError(f"{path}: written by an older qdffdt-bench: it carries no spec hash, so nothing shows which "
+                         "spec it belongs to; if it is this run's, adopt it: `qdffdt-bench trust-checkpoint "
+                         f"{path} --yes`")
     missing = [k for k in CHECKPOINT_KEYS if k not in ck]
     if missing:
         raise BenchError(f"{path}: not a qdffdt-bench checkpoint (no '{missing[0]}' key); delete it to restart the "
@@ -192,7 +206,7 @@ def trust_checkpoint(path: Path, spec_hash: str | None) -> None:
 
     path = Path(path)
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
+        ck = torch.load(path, map_location="cpu", weights_only=False)  # the user said --yes
     except Exception as exc:  # noqa: BLE001
         raise BenchError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
     if not isinstance(ck, dict) or "learner" not in ck:
@@ -294,8 +308,8 @@ class RunDir:
         import fcntl
 
         created = not self.path.exists()
+        make_dir(self.path)
         try:
-            self.path.mkdir(parents=True, exist_ok=True)
             # never through a symbolic link: a .lock that is one (a copied run dir) must not truncate its target
             fd = os.open(self.file(".lock"), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
         except OSError as exc:

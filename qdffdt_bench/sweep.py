@@ -190,6 +190,9 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
         raise BenchError(f"--backend: expected local or ray (got {backend!r})")
     if threads < 1 or (jobs is not None and jobs < 1):
         raise BenchError(f"--jobs and --threads: expected >= 1 (got jobs={jobs}, threads={threads})")
+    from . import runs
+
+    runs.make_dir(Path(out) / "logs")  # an unwritable --out is one line now, not a failure in every cell
     cells = prepare_datasets(expand(grids, Path(out), registry), registry, console, fingerprints=backend == "ray")
     results: list[dict] = []
     t0 = time.time()
@@ -242,14 +245,25 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished) -> No
 
     # spawn: a fresh interpreter per worker (torch and forked thread pools do not mix)
     pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+    # a cell is handed to the pool only when a worker is free: the pool queues ahead what it is given, and a
+    # queued cell would start after a Ctrl-C
+    todo, running = iter(cells), set()
+
+    def submit_next() -> None:
+        cell = next(todo, None)
+        if cell is not None:
+            running.add(pool.submit(run_cell, cell, out, threads))
+
     try:
-        futures = [pool.submit(run_cell, cell, out, threads) for cell in cells]
-        for f in cf.as_completed(futures):
-            finished(f.result())
+        for _ in range(jobs):
+            submit_next()
+        while running:
+            done, running = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+            for f in done:
+                finished(f.result())
+                submit_next()
     except KeyboardInterrupt:
         # no new cell starts; each running one gets one SIGINT (it checkpoints at its next step and stops)
-        for f in futures:
-            f.cancel()
         for p in list(pool._processes.values()):  # noqa: SLF001 - the pool has no public handle on its workers
             with contextlib.suppress(ProcessLookupError):
                 os.kill(p.pid, signal.SIGINT)

@@ -101,30 +101,54 @@ def test_a_failed_cell_is_reported_with_its_log_and_the_others_go_on(tmp_path, r
     assert f"(log: {bad[0]['log']})" in out and "sweep: 1 of 2 cells done, 1 failed" in out
 
 
-def test_ray_sweep_on_a_local_cluster(tmp_path):
+RAY_SCRIPT = """
+set -u
+ip link set lo up
+ip -o link show > "$SHORT/links.txt"
+MINARI_DATASETS_PATH="$CLUSTER_STORE" ray start --head --node-ip-address 127.0.0.1 --port 6391 --num-cpus 2 \\
+    --include-dashboard=false --disable-usage-stats --temp-dir "$SHORT" > "$SHORT/start.txt" 2>&1 || exit 90
+trap 'ray stop --force > /dev/null 2>&1' EXIT
+"$PYTHON" -m qdffdt_bench.cli sweep "$@"
+rc=$?
+ss -ltnH > "$SHORT/listening.txt" 2>&1
+exit $rc
+"""
+
+
+def test_ray_sweep_on_a_local_cluster(tmp_path, toy, monkeypatch):
+    """A real Ray cluster in a network namespace of its own (only loopback exists there, whatever Ray binds),
+    started with another dataset store than the driver's, holding another dataset at the same id: every cell
+    trains on the driver's dataset (the driver sends its location and hash), and both cells finish."""
     pytest.importorskip("ray")
     import shutil
     import tempfile
 
-    ray_cli = str(Path(sys.executable).with_name("ray"))
+    from conftest import make_spec
+    from qdffdt_bench.data.sources import collect_dataset
+
+    if subprocess.run(["unshare", "-n", "true"], capture_output=True).returncode != 0:
+        pytest.skip("needs `unshare -n` (root, or user namespaces) to keep the cluster on loopback")
+    cluster_store, driver_store = tmp_path / "cluster-store", tmp_path / "driver-store"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(cluster_store))
+    collect_dataset(make_spec(toy, sets=["options.copies=3"]), toy)  # 6 episodes, where the workers would look
     short = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # Ray's sockets live here: AF_UNIX paths are short
     token = Path(short) / "token"  # Ray's token authentication: the head and the driver share this file
     token.write_text(os.urandom(16).hex())
-    env = dict(os.environ, OMP_NUM_THREADS="1", RAY_AUTH_TOKEN_PATH=str(token))
-    port = "6391"
-    start = subprocess.run([ray_cli, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", port, "--num-cpus",
-                            "2", "--include-dashboard=false", "--disable-usage-stats", "--temp-dir", short],
-                           env=env, capture_output=True, text=True)
-    assert start.returncode == 0, start.stdout + start.stderr
+    env = dict(os.environ, OMP_NUM_THREADS="1", RAY_AUTH_TOKEN_PATH=str(token), SHORT=short, PYTHON=sys.executable,
+               CLUSTER_STORE=str(cluster_store), MINARI_DATASETS_PATH=str(driver_store),
+               PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}")
+    tiny = [arg for k, v in TINY.items() for arg in ("--set", f"{k}={v}")]
     try:
-        tiny = [arg for k, v in TINY.items() for arg in ("--set", f"{k}={v}")]
-        res = subprocess.run([sys.executable, "-m", "qdffdt_bench.cli", "sweep", "--suites", "toy", "--tasks", "stitch",
-                              "--variants", "dt,qrc-mlp", "--preset", "smoke", "--seeds", "1", *tiny, "--out",
-                              str(tmp_path / "runs"), "--backend", "ray", "--address", f"127.0.0.1:{port}"],
+        res = subprocess.run(["unshare", "-n", "bash", "-c", RAY_SCRIPT, "ray-test", "--suites", "toy", "--tasks",
+                              "stitch", "--variants", "dt,qrc-mlp", "--preset", "smoke", "--seeds", "1", *tiny,
+                              "--out", str(tmp_path / "runs"), "--backend", "ray", "--address", "127.0.0.1:6391"],
                              env=env, capture_output=True, text=True, timeout=600)
-        assert res.returncode == 0, res.stdout + res.stderr
+        start = (Path(short) / "start.txt").read_text() if (Path(short) / "start.txt").exists() else ""
+        assert res.returncode == 0, res.stdout + res.stderr + start
         assert "sweep: 2 of 2 cells done, 0 failed" in res.stdout
-        assert len(list((tmp_path / "runs").glob("toy/stitch/*/seed0/summary.json"))) == 2
+        assert [line.split(":")[1].strip() for line in (Path(short) / "links.txt").read_text().splitlines()] == ["lo"]
+        provs = [json.loads(p.read_text()) for p in (tmp_path / "runs").glob("toy/stitch/*/seed0/provenance.json")]
+        assert len(provs) == 2
+        assert all(p["dataset_episodes"] == 2 * toy.options(make_spec(toy)).copies for p in provs)  # the driver's
     finally:
-        subprocess.run([ray_cli, "stop", "--force"], env=env, capture_output=True)
         shutil.rmtree(short, ignore_errors=True)

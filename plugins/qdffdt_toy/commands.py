@@ -54,7 +54,10 @@ def probe(root: Path = typer.Argument(..., help="A directory of toy runs (e.g. a
     from qdffdt_bench.report import markdown_table, to_csv
     from qdffdt_bench.runs import atomic_write_text
 
-    rows = probe_rows(root) if root.is_dir() else []
+    try:
+        rows = probe_rows(root) if root.is_dir() else []
+    except BenchError as exc:  # e.g. a checkpoint refused by the weights-only loader
+        fail(exc)
     if not rows:
         fail(BenchError(f"{root}: no finished one-hot toy runs (toy/<task>/<run>/seed<N>/summary.json)"))
     md = markdown_table(rows)

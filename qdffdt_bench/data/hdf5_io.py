@@ -36,8 +36,15 @@ def read_d4rl_hdf5(path: Path, obs_transform: Callable | None = None) -> Dataset
         nxt = np.asarray(f["next_observations"]) if "next_observations" in f else None
     n = len(d["rewards"])
     for k in REQUIRED:
-        if len(d[k]) != n:
-            raise DatasetError(f"{path}: field {k} has {len(d[k])} rows, rewards has {n}")
+        if d[k].ndim == 0 or len(d[k]) != n:
+            raise DatasetError(f"{path}: field {k} has {len(d[k]) if d[k].ndim else 0} rows, rewards has {n}")
+        if not (np.issubdtype(d[k].dtype, np.integer) or np.issubdtype(d[k].dtype, np.floating)
+                or np.issubdtype(d[k].dtype, np.bool_)):
+            raise DatasetError(f"{path}: field {k}: dtype {d[k].dtype} is not a real number type (integers, floats or "
+                               "bools)")
+    for k in ("rewards", "terminals", "timeouts"):  # one number per row: (N, 1) would broadcast, silently or late
+        if d[k].shape != (n,):
+            raise DatasetError(f"{path}: field {k}: shape {d[k].shape}, expected ({n},): one value per row")
     try:  # the suite's transform checks the layout; the file is named here, where it is known
         obs = obs_transform(d["observations"]) if obs_transform else d["observations"]
         if nxt is not None and obs_transform:

@@ -271,20 +271,26 @@ def read_minari(
     packer = _Packer(int(ds.total_steps), int(ds.total_episodes), discrete)
     fast, where = _h5_readable(ds), local_path(dataset_id)
     indices = ds.episode_indices
+    ended = 0  # episodes whose last step carries a termination or a truncation
     # In chunks, the file reopened for each and the heap trimmed after it: HDF5 caches the metadata of every
     # group it has opened until the file closes (maze2d-large read in one go: +213 MB of RSS for 0.10 GiB of
     # arrays; in chunks of 500 episodes: +21 MB)
     for a in range(0, len(indices), READ_CHUNK):
         chunk = indices[a:a + READ_CHUNK]
         episodes = _hdf5_episodes(ds, chunk) if fast else (
-            (ep.id, ep.observations, ep.actions, ep.rewards, ep.terminations[-1]) for ep in ds.iterate_episodes(chunk))
-        for ep_id, observations, actions, rewards, last_term in episodes:
+            (ep.id, ep.observations, ep.actions, ep.rewards, ep.terminations[-1], ep.truncations[-1])
+            for ep in ds.iterate_episodes(chunk))
+        for ep_id, observations, actions, rewards, last_term, last_trunc in episodes:
+            ended += bool(last_term) or bool(last_trunc)
             try:  # the suite's transform checks the layout; the dataset is named here, where it is known
                 obs = obs_transform(observations) if obs_transform else np.asarray(observations)
             except DatasetError as exc:
                 raise DatasetError(f"{where}: episode {ep_id}: observations: {exc}") from None
             packer.add(obs, actions, rewards, bool(last_term), f"{where}: episode {ep_id}")
         trim_heap()
+    if ended == 0:  # episodes with no end marked anywhere: boundaries (and so RTGs and bootstraps) mean nothing
+        raise DatasetError(f"{where}: terminations/truncations: none of the {len(indices)} episodes ends with a "
+                           "termination or a truncation; the dataset's episode boundaries are not marked")
     prov = json.loads(meta[META_KEY]) if META_KEY in meta else {}
     info = DatasetInfo(
         dataset_id=dataset_id,
@@ -312,10 +318,10 @@ def _h5_readable(ds) -> bool:
 
 
 def _hdf5_episodes(ds, indices):
-    """(id, observations, actions, rewards, last termination) per episode, read from Minari's HDF5 layout
-    (``episode_<i>/{observations, actions, rewards, terminations}``, a Dict space as a group per key) as
-    Minari's ``HDF5Storage.get_episodes`` reads it, minus the ``infos`` group: decoding it was most of the
-    ~2 ms per episode Minari's reader spends (52 s for maze2d-large's 23,035 episodes)."""
+    """(id, observations, actions, rewards, last termination, last truncation) per episode, read from Minari's
+    HDF5 layout (``episode_<i>/{observations, actions, rewards, terminations, truncations}``, a Dict space as a
+    group per key) as Minari's ``HDF5Storage.get_episodes`` reads it, minus the ``infos`` group: decoding it was
+    most of the ~2 ms per episode Minari's reader spends (52 s for maze2d-large's 23,035 episodes)."""
     import h5py
 
     def read(node):
@@ -326,7 +332,8 @@ def _hdf5_episodes(ds, indices):
     with h5py.File(ds.storage._file_path, "r") as f:
         for i in indices:
             g = f[f"episode_{int(i)}"]
-            yield int(i), read(g["observations"]), g["actions"][()], g["rewards"][()], g["terminations"][-1]
+            yield (int(i), read(g["observations"]), g["actions"][()], g["rewards"][()], g["terminations"][-1],
+                   g["truncations"][-1])
 
 
 class _Packer:

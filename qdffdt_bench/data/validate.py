@@ -3,7 +3,8 @@
 A failure is one line, ``<where>: <field>: <what is wrong> (<first offending place>)``, raised as a
 :class:`DatasetError` (exit code 2 at the command line), before the run directory is written:
 
-- observations, actions and rewards are finite (the first NaN/inf is named by episode and step);
+- observations, actions and rewards are real numbers (no complex, byte-string or object dtypes), with one
+  reward per step, and finite (the first NaN/inf is named by episode and step);
 - the observations' per-step shape is the evaluation env's (with ``data.frame_stack`` > 1, the env's
   stack of that many stored frames);
 - actions fit the env's action space: discrete ones are integers in [0, n); continuous ones have its
@@ -41,12 +42,21 @@ def validate_dataset(ds: Dataset, spec, obs_space: spaces.Space, act_space: spac
         raise DatasetError(f"{where}: holds no episodes")
     for field, arrays in (("observations", [t.observations for t in trajs]), ("actions", [t.actions for t in trajs]),
                           ("rewards", [t.rewards for t in trajs])):
+        kinds = {a.dtype for a in arrays}
+        odd = next((k for k in kinds if not (np.issubdtype(k, np.integer) or np.issubdtype(k, np.floating)
+                                               or np.issubdtype(k, np.bool_))), None)
+        if odd is not None:
+            raise DatasetError(f"{where}: {field}: dtype {odd} is not a real number type (integers, floats or bools)")
         if not np.issubdtype(arrays[0].dtype, np.floating):
             continue
         bad = _first_bad(arrays, np.isfinite)
         if bad is not None:
             e, idx, v = bad
             raise DatasetError(f"{where}: {field}: not finite ({v}) at episode {e}, step {idx[0]}")
+    bad = next((e for e, t in enumerate(trajs) if t.rewards.shape != (len(t.actions),)), None)
+    if bad is not None:
+        raise DatasetError(f"{where}: rewards: shape {trajs[bad].rewards.shape} at episode {bad} for "
+                           f"{len(trajs[bad].actions)} steps; expected one number per step")
     shape = tuple(trajs[0].observations.shape[1:])
     want = tuple(obs_space.shape or ())
     stacked = (spec.data.frame_stack, *shape) if spec.data.frame_stack > 1 else shape

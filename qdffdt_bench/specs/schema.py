@@ -43,25 +43,28 @@ class DataSpec(_Spec):
 class ModelSpec(_Spec):
     encoder: str
     """Registered observation encoder: vector or nature_cnn."""
-    context_len: int = Field(ge=1)
+    # Upper bounds (here and below): far above the paper's settings (K ≤ 50, embed ≤ 512, 3 layers, batch ≤ 256),
+    # low enough that a typo (1e6) is a one-line error rather than a machine out of memory; qdffdt_bench/memory.py
+    # estimates what a spec within them needs before anything is allocated.
+    context_len: int = Field(ge=1, le=1024)
     """K, the number of (R̂, s) steps the global branch sees."""
-    embed_dim: int = Field(ge=1)
-    n_layers: int = Field(ge=1)
-    n_heads: int = Field(ge=1)
+    embed_dim: int = Field(ge=1, le=8192)
+    n_layers: int = Field(ge=1, le=64)
+    n_heads: int = Field(ge=1, le=64)
     dropout: float = Field(ge=0, lt=1)
     activation: Literal["gelu", "relu"]
     """Nonlinearity of the transformer and local branch (GeLU in Table 4, ReLU in Table 6)."""
-    mlp_hidden: int = Field(ge=1)
+    mlp_hidden: int = Field(ge=1, le=16384)
     """Width of the local (Markovian) MLP branch."""
-    mlp_layers: int = Field(ge=1)
+    mlp_layers: int = Field(ge=1, le=64)
     fusion: Literal["add", "cat"]
     """Eq. 5 (add) or Eq. 9 (cat)."""
-    max_timestep: int = Field(ge=1)
+    max_timestep: int = Field(ge=1, le=10_000_000)
     """Size of the timestep embedding table (episode horizon)."""
-    critic_hidden: int = Field(ge=1)
-    critic_layers: int = Field(ge=2)
-    value_hidden: int = Field(ge=1)
-    alpha_hidden: int = Field(ge=1)
+    critic_hidden: int = Field(ge=1, le=16384)
+    critic_layers: int = Field(ge=2, le=64)
+    value_hidden: int = Field(ge=1, le=16384)
+    alpha_hidden: int = Field(ge=1, le=16384)
 
 
 class ValueSpec(_Spec):
@@ -76,13 +79,13 @@ class ValueSpec(_Spec):
     """Open in the paper: number of V updates."""
     alpha_steps: int = Field(ge=0)
     """Open in the paper: number of alpha updates (this is what sets α̂; see the histogram)."""
-    batch_size: int = Field(gt=0)
+    batch_size: int = Field(gt=0, le=1_048_576)
     lr: float = Field(gt=0)
 
 
 class TrainSpec(_Spec):
     steps: int = Field(ge=1)
-    batch_size: int = Field(gt=0)
+    batch_size: int = Field(gt=0, le=65_536)
     lr: float = Field(gt=0)
     critic_lr: float = Field(gt=0)
     weight_decay: float = Field(ge=0)
