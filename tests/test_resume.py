@@ -49,7 +49,7 @@ def test_kill_and_resume_matches_uninterrupted(tmp_path):
         assert sa[key] == sb[key], key
     assert read_jsonl(a / "eval.jsonl") == read_jsonl(b / "eval.jsonl")
     assert read_jsonl(a / "metrics.jsonl") == read_jsonl(b / "metrics.jsonl")
-    pa, pb = (torch.load(d / "checkpoint.pt", weights_only=False)["learner"]["policy"] for d in (a, b))
+    pa, pb = (torch.load(d / "checkpoint.pt", weights_only=True)["learner"]["policy"] for d in (a, b))
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
 
 

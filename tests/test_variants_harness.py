@@ -78,7 +78,7 @@ def check_variant(suite, registry, tmp_path, variant, task, extra=()):
     # learning: on one fixed batch of 256 windows the trained policy's objective beats an untrained one's
     ds = load_dataset(spec, suite)
     trained, fresh = build_learner(spec, registry, ds), build_learner(spec, registry, ds)
-    trained.load_state_dict(torch.load(tmp_path / "checkpoint.pt", weights_only=False)["learner"])
+    trained.load_state_dict(torch.load(tmp_path / "checkpoint.pt", weights_only=True)["learner"])
     flat = FlatData(ds, registry.normalizers.get(spec.data.obs_normalizer)(), spec.data.rtg_scale, 1.0)
     batch = WindowSampler(flat, trained.K).sample(256, np.random.default_rng(1)).to(trained.device)
     assert objective(trained.policy, trained, batch) < objective(fresh.policy, trained, batch) - 0.05

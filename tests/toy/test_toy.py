@@ -105,7 +105,7 @@ def test_exact_q_trains_no_critic_and_the_probe_reads_it(tmp_path):
                                    str(tmp_path), "--set", "train.q_source=exact", "--set", "train.lambda_bc=0"])
     assert res.exit_code == 0, res.output
     run = next(tmp_path.rglob("summary.json")).parent
-    ck = torch.load(run / "checkpoint.pt", weights_only=False)
+    ck = torch.load(run / "checkpoint.pt", weights_only=True)
     assert "critic" not in ck["learner"] and "policy" in ck["learner"]
     metrics = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert "critic_loss" not in metrics[-1] and "q_term" in metrics[-1]
