@@ -6,7 +6,6 @@ import errno
 import hashlib
 import json
 import os
-import pickle
 import shutil
 import signal
 import subprocess
@@ -17,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from test_reliability import TOY, one_error_line, run_with_hdf5, toy_hdf5
 from typer.testing import CliRunner
 
 from conftest import make_spec
 from qdffdt_bench.cli import app_with_plugins
 from qdffdt_bench.errors import BenchError, DatasetError
-from test_reliability import TOY, one_error_line, run_with_hdf5, toy_hdf5
 
 app = app_with_plugins()  # `toy probe` is a plugin command
 
@@ -314,7 +313,7 @@ def test_sigint_stops_a_sweep_and_starts_no_new_cell(tmp_path):
     assert started == ["seed0", "seed1"], started  # seed2 never started
     for seed in started:
         ck = torch.load(runs / "qrc-mlp_preset=smoke_train.checkpoint_every=100000_train.eval_every=100000_"
-                               f"train.steps=100000" / seed / "checkpoint.pt", weights_only=True)
+                               "train.steps=100000" / seed / "checkpoint.pt", weights_only=True)
         assert 0 < ck["state"]["step"] < 100_000  # checkpointed where it stopped, not at a stage's end
 
 
