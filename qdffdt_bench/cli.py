@@ -72,7 +72,7 @@ def run(
 
     def line(s: dict, run_dir: Path) -> None:
         data = "—" if s["data_score_mean"] is None else f"{s['data_score_mean']:.1f}"
-        behavior = ", ".join(f"{k} {v:.1f}" for k, v in s["behavior"].items()) or "—"
+        behavior = ", ".join(f"{k} {'—' if v is None else f'{v:.1f}'}" for k, v in s["behavior"].items()) or "—"
         console.print(f"{s['suite']}/{s['task']} {s['label']} seed {s['seed']}: score {s['final_score']:.1f} "
                       f"(best during training {s['best_score_during_training']:.1f})\n"
                       f"  data score {data}; behaviour policy {behavior}\n  results in {run_dir}",

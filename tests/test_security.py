@@ -448,3 +448,15 @@ def test_report_counts_a_run_reached_from_two_out_dirs_once(toy_run, tmp_path):
     for copy in ("a", "b"):
         copy_run(toy_run, tmp_path / "all" / copy)
     assert len(collect_summaries(tmp_path / "all")) == 1
+
+
+@pytest.mark.parametrize("suite,task,did", [("mujoco", "hopper-medium", "mujoco/hopper/medium-v0"),
+                                            ("atari", "pong", "atari/pong/expert-v0")])
+def test_a_stand_in_is_never_written_under_minaris_official_namespaces(tmp_path, monkeypatch, suite, task, did):
+    """Our mujoco and atari suites share their names with Minari's official namespaces: a missing official id is
+    one line, never collected (the next tool that opened the store would take the stand-in for Minari's data)."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
+    res = CliRunner().invoke(app, ["run", "--suite", suite, "--task", task, "--variant", "dt", "--preset", "smoke",
+                                   "--out", str(tmp_path / "runs"), "--set", f'data.dataset_id="{did}"'])
+    one_error_line(res, f"Minari dataset '{did}' is not in the local store", "only ids under qdffdt/ are collected")
+    assert not any((tmp_path / "store").rglob("metadata.json"))

@@ -32,9 +32,15 @@ from .trajectories import Dataset, Trajectory
 OWN_NAMESPACE = "qdffdt/"
 
 
+# Namespaces of Minari's own remote datasets: a stand-in is never written under one of them (the next tool that
+# opened the store would take it for Minari's data), even where a suite of ours has the same name (mujoco, atari).
+OFFICIAL_NAMESPACES = ("D4RL", "mujoco", "atari", "minigrid", "metaworld", "babyai", "procgen")
+
+
 def own_namespaces(spec) -> tuple[str, ...]:
-    """Minari namespaces a collector may fill: ours, and the suite's (its plugin's) own."""
-    return OWN_NAMESPACE, spec.suite.split("/")[0] + "/"
+    """Minari namespaces a collector may fill: ours, and the suite's (its plugin's) own unless it is official."""
+    suite_ns = spec.suite.split("/")[0]
+    return (OWN_NAMESPACE,) if suite_ns in OFFICIAL_NAMESPACES else (OWN_NAMESPACE, suite_ns + "/")
 
 
 @dataclass(frozen=True)
