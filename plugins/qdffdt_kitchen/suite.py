@@ -5,10 +5,10 @@
   same layout. The goal dicts (``achieved_goal`` / ``desired_goal``) are not inputs: D4RL's kitchen
   policies are not goal-conditioned, the targets are fixed per task. D4RL's own HDF5 files hold a
   different, 60-d state (qpos 30 ‖ goal 30, no velocities) and are refused with a message.
-- **Evaluation** (as D4RL): ``tasks_to_complete`` = the task's four targets (kitchen-partial / mixed:
-  microwave, kettle, bottom burner, light switch; kitchen-complete: microwave, kettle, light switch,
-  slide cabinet), horizon 280, reward 1 per completed target (once, any order), the episode ends when
-  all four are done; normalised score = 100 × return / 4 (references 0 / 4).
+- **Evaluation** (as D4RL): ``tasks_to_complete`` = the task's four targets, as D4RL registers them
+  (kitchen-complete and kitchen-partial: microwave, kettle, light switch, slide cabinet; kitchen-mixed:
+  microwave, kettle, bottom burner, light switch), horizon 280, reward 1 per completed target (once, any
+  order), the episode ends when all four are done; normalised score = 100 × return / 4 (references 0 / 4).
 - **Behaviour data** (our stand-in for D4RL's teleoperation): :class:`qdffdt_kitchen.control.Demonstrator`
   runs sequences of four subtasks (in ``control.SUBTASKS``' canonical order) with N(0, σ²) action noise;
   an episode ends when the sequence is done (≈ 250-300 steps) or after ``episode_steps`` (400).
@@ -196,6 +196,11 @@ class KitchenSuite(Suite):
     def postprocess(self, spec, dataset):
         """Rewards relabelled for the spec's targets; episodes end where all targets are done (``relabel``)."""
         targets = self.options(spec).targets
+        made_for = dataset.info.metadata.get("provenance", {}).get("targets")
+        if made_for is not None and set(made_for) != set(targets):  # a stand-in of ours, collected for other targets
+            raise DatasetError(f"{dataset.info.dataset_id}: collected for the targets {made_for}, but the task "
+                               f"'{spec.task}' evaluates {targets}; regenerate it with `qdffdt-bench collect --suite "
+                               f"kitchen --task {spec.task} --force` (before 2026-12-17 partial had mixed's targets)")
         dataset.trajectories = [relabel(t, targets) for t in dataset.trajectories]
         return dataset
 

@@ -11,12 +11,17 @@ from conftest import make_spec, write_d4rl_hdf5
 from qdffdt_bench.cli import app
 from qdffdt_bench.data.sources import load_dataset
 from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_bench.errors import DatasetError
 from qdffdt_kitchen.control import PLANS, SUBTASKS
 from qdffdt_kitchen.suite import completion_steps, relabel, sequences
 
 pytestmark = pytest.mark.kitchen
 
-TARGETS = ["microwave", "kettle", "bottom burner", "light switch"]
+TARGETS = ["microwave", "kettle", "bottom burner", "light switch"]  # mixed's
+PARTIAL = ["microwave", "kettle", "light switch", "slide cabinet"]  # partial's and complete's
+# D4RL's registration (d4rl/kitchen/__init__.py): kitchen-complete-v0 and kitchen-partial-v0 use
+# KitchenMicrowaveKettleLightSliderV0, kitchen-mixed-v0 KitchenMicrowaveKettleBottomBurnerLightV0
+D4RL_TARGETS = {"complete": PARTIAL, "partial": PARTIAL, "mixed": TARGETS}
 
 
 @pytest.fixture(scope="module")
@@ -98,6 +103,27 @@ def test_relabel_counts_each_target_once_and_ends_when_all_are_done():
     assert not partial.terminated and len(partial) == T and partial.rewards.sum() == 4
 
 
+def test_every_tasks_targets_are_d4rls(kitchen):
+    """Each task, at every preset, evaluates (and relabels for) the four subtasks D4RL registers for it."""
+    assert set(kitchen.tasks()) == set(D4RL_TARGETS)
+    for task, want in D4RL_TARGETS.items():
+        for preset in kitchen.presets():
+            assert kitchen.options(make_spec(kitchen, task=task, preset=preset)).targets == want, (task, preset)
+        env = kitchen.make_env(make_spec(kitchen, task=task, preset="paper"))
+        assert set(env.unwrapped.goal) == set(want)
+        env.close()
+
+
+def test_a_stand_in_collected_for_other_targets_is_refused(kitchen):
+    """partial's stand-ins collected before its targets were D4RL's (mixed's then) are refused, not rescored."""
+    from qdffdt_bench.data.trajectories import Dataset, DatasetInfo
+
+    old = Dataset([], False, 9, DatasetInfo("qdffdt/kitchen/partial-cpu-v0", "minari", True,
+                                            {"provenance": {"targets": TARGETS}}))
+    with pytest.raises(DatasetError, match=r"collected for the targets .*bottom burner.* evaluates .*slide cabinet"):
+        kitchen.postprocess(make_spec(kitchen, task="partial"), old)
+
+
 def test_mixed_never_holds_all_four_targets_and_partial_does():
     """The definitions as sequences (with every subtask's plan the pools are C(7, 4) = 35 sets): mixed draws
     only from sets other than the targets; partial adds the targets' own sequence."""
@@ -114,8 +140,9 @@ def test_collection_round_trip(kitchen, tmp_path, monkeypatch):
     import minari
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
-    spec = make_spec(kitchen, task="partial", sets=['data.dataset_id="qdffdt/kitchen/test-v0"',
-                                                    "options.episode_steps=300", "options.target_fraction=1.0"])
+    spec = make_spec(kitchen, task="mixed", sets=['data.dataset_id="qdffdt/kitchen/test-v0"',
+                                                  'options.data_mode="partial"', "options.episode_steps=300",
+                                                  "options.target_fraction=1.0"])
     kitchen.collect(spec, steps=600, seed=1)
     ref, stats = kitchen.generate(spec, steps=600, seed=1)
     stored = minari.load_dataset("qdffdt/kitchen/test-v0")
