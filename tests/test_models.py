@@ -207,3 +207,17 @@ def test_mish_equals_torchs_own_value_and_gradient():
     y_ref.sum().backward()
     assert torch.allclose(x.grad, ref.grad, atol=1e-5, rtol=1e-5)
     assert torch.isfinite(x.grad).all()
+
+
+def test_the_sequence_branch_starts_at_gpts_initialisation():
+    """Token embeddings (the timestep table included) and transformer blocks: weights N(0, 0.02), biases 0, as
+    CORL's and d3rlpy's DT (issue 28: nn.Embedding's N(0, 1) timestep rows swamped the tokens they are added
+    to); the local branch keeps PyTorch's default (uniform, non-zero biases)."""
+    p = make_policy(action_tokens=True)
+    for name, m in [("time_emb", p.time_emb), ("rtg_emb", p.rtg_emb), ("state_emb", p.state_emb),
+                    ("action_emb", p.action_emb), *[(f"block {n}", m) for n, m in p.transformer.named_modules()
+                                                    if isinstance(m, torch.nn.Linear)]]:
+        w = m.weight.detach()
+        assert abs(w.std().item() - 0.02) < 0.005 and abs(w.mean().item()) < 0.005, name
+        assert m.__class__ is torch.nn.Embedding or torch.count_nonzero(m.bias) == 0, name
+    assert torch.count_nonzero(p.local[0].bias) > 0

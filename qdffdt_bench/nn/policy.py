@@ -18,6 +18,22 @@ from torch import nn
 from .layers import CatFusion, CausalTransformer, Dropout, fuse_add, mlp
 
 
+def gpt_init(m: nn.Module) -> None:
+    """GPT's initialisation, as DT implementations use it (CORL, d3rlpy): Linear and Embedding weights N(0, 0.02),
+    biases 0 (LayerNorms keep 1 / 0). Applied to the sequence branch (token embeddings and blocks); the local
+    MLP, the head and the critics keep PyTorch's defaults.
+
+    Why (issue 28): with nn.Embedding's N(0, 1) the timestep rows (norm ≈ √d) swamp the RTG and state
+    embeddings they are added to (≈ 0.6 per dimension) before the embedding LayerNorm, and the rows of timesteps
+    the data rarely reach stay large random offsets at evaluation; at 3k steps on hopper-medium-replay our
+    ``dt`` scored 3.9 / 22.3 (seeds 0 / 1) against d3rlpy's 86.5. The paper leaves the initialisation open
+    (the official DT keeps nn.Embedding's default for its timestep table: a deviation, in docs/method.md)."""
+    if isinstance(m, (nn.Linear, nn.Embedding)):
+        nn.init.normal_(m.weight, 0.0, 0.02)
+        if getattr(m, "bias", None) is not None:
+            nn.init.zeros_(m.bias)
+
+
 class Policy(nn.Module):
     def __init__(
         self,
@@ -58,6 +74,9 @@ class Policy(nn.Module):
             self.emb_drop = Dropout(dropout)
             self.transformer = CausalTransformer(d, n_layers, n_heads, dropout, activation)
             self.ln_glo = nn.LayerNorm(d)
+            for m in (self.rtg_emb, self.state_emb, self.time_emb, self.transformer,
+                      *([self.action_emb] if action_tokens else [])):
+                m.apply(gpt_init)
         if use_local:
             # VARIANT: the Markovian branch (qdffdt, dffdt, qrc-mlp, rc-mlp)
             self.local = mlp(1 + f, mlp_hidden, d, mlp_layers, activation)
