@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_reliability import TOY, one_error_line, run_with_hdf5, toy_hdf5
+from test_reliability import TOY, finished_toy_run, one_error_line, run_with_hdf5, toy_hdf5  # noqa: F401
 from typer.testing import CliRunner
 
 from conftest import make_spec
@@ -37,12 +37,9 @@ class Evil:
 
 
 @pytest.fixture(scope="module")
-def toy_run(tmp_path_factory):
+def toy_run(finished_toy_run):  # noqa: F811 - the fixture of test_reliability, shared
     """A finished smoke run of the toy (qdffdt: learned α̂, so fig7 reads it too)."""
-    out = tmp_path_factory.mktemp("runs")
-    res = CliRunner().invoke(app, [*TOY, "--out", str(out)])
-    assert res.exit_code == 0, res.output
-    return next(out.glob("toy/stitch/*/seed0"))
+    return finished_toy_run
 
 
 def copy_run(run, root):

@@ -111,12 +111,12 @@ def store_lock(dataset_id: str, wait=None):
 
 
 @contextlib.contextmanager
-def private_store():
+def private_store(prefix: str = ".collect-"):
     """A hidden store of this process's own inside the local store (same filesystem, so its datasets move into
     place by rename): ``$MINARI_DATASETS_PATH`` points there for the duration, so a collector's
     :func:`write_minari` writes there. Removed afterwards, whatever happened; nothing else is touched."""
     root = store_root()
-    tmp = Path(tempfile.mkdtemp(prefix=f".collect-{os.getpid()}-", dir=root))
+    tmp = Path(tempfile.mkdtemp(prefix=f"{prefix}{os.getpid()}-", dir=root))
     previous = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(tmp)
     try:
@@ -198,14 +198,7 @@ def write_minari(
     # Written whole into a private store beside the real one, provenance included, then moved into place by
     # one rename: a kill or a full disk mid-write never leaves a dataset that looks complete (or one without
     # its stand-in flag). A killed write leaves only a hidden .tmp-* directory in the store.
-    from minari.storage import get_dataset_path
-
-    store = Path(get_dataset_path())
-    store.mkdir(parents=True, exist_ok=True)
-    tmp_store = Path(tempfile.mkdtemp(prefix=".tmp-", dir=store))
-    previous = os.environ.get("MINARI_DATASETS_PATH")
-    try:
-        os.environ["MINARI_DATASETS_PATH"] = str(tmp_store)
+    with private_store(".tmp-") as tmp_store:
         ds = minari.create_dataset_from_buffers(
             dataset_id=dataset_id,
             buffer=buffers,
@@ -221,15 +214,8 @@ def write_minari(
             **kwargs,
         )
         _stamp(ds, provenance)
-        os.environ["MINARI_DATASETS_PATH"] = str(store)
         final.parent.mkdir(parents=True, exist_ok=True)
         os.replace(tmp_store / dataset_id, final)
-    finally:
-        if previous is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = previous
-        shutil.rmtree(tmp_store, ignore_errors=True)
 
 
 def _stamp(ds, provenance: dict[str, Any]) -> None:
