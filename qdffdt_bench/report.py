@@ -1,7 +1,7 @@
 """Tables and plots generated from run outputs, never typed by hand (DESIGN §6.10).
 
 ``report DIR`` finds every ``summary.json`` under DIR and renders, per (suite, task, label),
-mean ± std over seeds of the final score and of the best-during-training score (labelled as
+mean ± sample std over seeds of the final score and of the best-during-training score (labelled as
 such), as Markdown and CSV, plus per (suite, task) one learning-curve plot (score against
 training steps) and one loss plot (BC, critic, q_mean from metrics.jsonl; V and alpha losses from
 value.jsonl). The per-run α̂ histogram (alpha_hist.json / .png) is drawn here too.

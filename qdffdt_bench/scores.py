@@ -21,6 +21,7 @@ def episode_scores(returns, successes, eval_spec) -> np.ndarray:
 
 
 def mean_std(values) -> tuple[float, float]:
-    """Mean and population std over seeds (std 0 for one seed)."""
+    """Mean and *sample* std over seeds (ddof = 1, DESIGN §2.9; 0 for one seed). Tables before 2026-12-17 showed
+    the population std (ddof = 0), √((n − 1)/n) of this: 0.82× at 3 seeds."""
     v = np.asarray(values, dtype=np.float64)
-    return float(v.mean()), float(v.std()) if len(v) > 1 else 0.0
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0

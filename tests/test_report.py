@@ -68,7 +68,7 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
     ours = {(r["dataset"], r["method"]): r for r in rows if r["source"] == "ours"}
     assert ours[("hopper-m-r", "qdffdt_preset=cpu")] == {
         "dataset": "hopper-m-r", "domain": "Gym", "method": "qdffdt_preset=cpu", "source": "ours",
-        "final score": "5.0 ± 1.0", "best during training": "7.0 ± 1.0", "seeds": "2", "data": "local stand-in"}
+        "final score": "5.0 ± 1.4", "best during training": "7.0 ± 1.4", "seeds": "2", "data": "local stand-in"}
     assert ours[("antmaze-l-p", "qdffdt")]["data"] == "Minari/D4RL"
     paper = [r for r in rows if r["source"] == "paper, Table 2"]
     assert {r["dataset"] for r in paper} == {"hopper-m-r", "maze2d-u", "antmaze-l-p", "kitchen-mixed"}  # where we ran
@@ -81,9 +81,9 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
     assert next(r for r in paper if r["dataset"] == "antmaze-l-p" and r["method"] == "LSDT")["final score"] == "—"
     assert [r["dataset"] for r in rows][0] == "hopper-m-r"  # the paper's order: Gym, Maze2D, AntMaze, ...
     md = (tmp_path / "tables" / "table2.md").read_text()
-    assert "| hopper-m-r | Gym | qdffdt_preset=cpu | ours | 5.0 ± 1.0 | 7.0 ± 1.0 | 2 | local stand-in |" in md
+    assert "| hopper-m-r | Gym | qdffdt_preset=cpu | ours | 5.0 ± 1.4 | 7.0 ± 1.4 | 2 | local stand-in |" in md
     tex = (tmp_path / "tables" / "table2.tex").read_text()
-    assert "\\begin{tabular}{llllllll}" in tex and "5.0 $\\pm$ 1.0" in tex and "qdffdt\\_preset=cpu" in tex
+    assert "\\begin{tabular}{llllllll}" in tex and "5.0 $\\pm$ 1.4" in tex and "qdffdt\\_preset=cpu" in tex
     assert "qdffdt_preset" not in tex  # underscores escaped
     bad = CliRunner().invoke(app, ["report", str(runs), "--layout", "tabel2"])
     assert bad.exit_code == 2 and "unknown report layout 'tabel2'. Did you mean: table2" in bad.output
@@ -115,8 +115,8 @@ def test_ablation_tables_read_each_runs_spec(tmp_path):
     t3 = list(csv.DictReader((out / "table3.csv").open()))
     ours = [(r["setting"], r["final score"], r["seeds"]) for r in t3 if r["source"] == "ours"
             and r["dataset"] == "antmaze-m-p"]
-    assert ours == [("QDFFDT(α̂=0)", "40.5 ± 0.5", "2"), ("QDFFDT(α̂=0.5)", "60.5 ± 0.5", "2"),
-                    ("QDFFDT", "80.5 ± 0.5", "2")]  # the paper's row order; dffdt is not part of Table 3
+    assert ours == [("QDFFDT(α̂=0)", "40.5 ± 0.7", "2"), ("QDFFDT(α̂=0.5)", "60.5 ± 0.7", "2"),
+                    ("QDFFDT", "80.5 ± 0.7", "2")]  # the paper's row order; dffdt is not part of Table 3
     paper = [r for r in t3 if r["source"] == "paper, Table 3"]
     # hopper's default qdffdt runs are QDFFDT's cell there; the cat and K/Bellman runs are not Table 3's
     assert [(r["dataset"], r["setting"]) for r in t3 if r["dataset"] != "antmaze-m-p"] == [("hopper-m-r", "QDFFDT")]
@@ -159,8 +159,8 @@ def test_figure_layouts_average_each_domain_and_draw_bars(tmp_path):
         assert res.exit_code == 0, res.output
         assert (out / f"{layout}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     f4 = {(r["group"], r["method"]): r for r in csv.DictReader((out / "fig4.csv").open())}
-    assert f4[("maze2d", "DT")]["score"] == "21.0 ± 0.8" and f4[("maze2d", "DT")]["datasets"] == "2"
-    assert f4[("maze2d", "QDFFDT")]["score"] == "41.0 ± 0.8"  # the α̂ = 0.5 run (999) is not QDFFDT's cell
+    assert f4[("maze2d", "DT")]["score"] == "21.0 ± 1.0" and f4[("maze2d", "DT")]["datasets"] == "2"
+    assert f4[("maze2d", "QDFFDT")]["score"] == "41.0 ± 1.0"  # the α̂ = 0.5 run (999) is not QDFFDT's cell
     assert f4[("maze2d", "RC-MLP")]["score"] == "—" and ("mujoco", "SSDT") not in f4  # SSDT: not in Fig. 4
     assert f4[("mujoco", "DT")]["score"] == "5.0 ± 0.0"
     f5 = [(r["group"], r["method"], r["score"]) for r in csv.DictReader((out / "fig5.csv").open())]

@@ -37,9 +37,9 @@ def probe_rows(root: Path) -> list[dict]:
         row = {"task": task, "run": label, "seeds": str(len(runs))}
         for key in runs[0][0]:
             vals = np.array([p[key] for p, _ in runs])
-            row[f"P(up|{key})"] = f"{vals.mean():.2f} ± {vals.std():.2f}"
+            row[f"P(up|{key})"] = f"{vals.mean():.2f} ± {vals.std(ddof=1) if len(vals) > 1 else 0.0:.2f}"
         scores = np.array([s for _, s in runs])
-        row["success %"] = f"{scores.mean():.1f} ± {scores.std():.1f}"
+        row["success %"] = f"{scores.mean():.1f} ± {scores.std(ddof=1) if len(scores) > 1 else 0.0:.1f}"
         rows.append(row)
     return rows
 
