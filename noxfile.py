@@ -5,6 +5,8 @@
                             plugins, domains): the README's test command
     nox -s slow             the long end-to-end tests (pytest -m slow; CI runs them after `tests`)
     nox -s "domain(toy)"    one domain's tests (pytest -m toy)
+    nox -s parity           our dt against d3rlpy's DecisionTransformer on the same data (its own venv, made on
+                            first use): docs/results/parity/ (hours on 2 cores at its defaults)
     nox -s bench            the speed benchmarks (prints numbers and ratios; never a test): the core step and
                             inference, d3rlpy's DT beside our step (its own venv, made on first use),
                             evaluation throughput per suite, scale and memory
@@ -68,12 +70,29 @@ def bench(session: nox.Session) -> None:
     `qdffdt-bench collect --suite maze2d --task large` — a missing one prints a row saying so)."""
     install(session)
     session.run("python", "benchmarks/bench_core.py", *session.posargs)
-    peer = Path(session.virtualenv.location).parent / "d3rlpy-peer"
-    if not (peer / "bin" / "python").exists():
-        session.run("python", "-m", "venv", str(peer))
-        session.run(str(peer / "bin" / "pip"), "install", "-q", TORCH, external=True)
-        session.run(str(peer / "bin" / "pip"), "install", "-q", "d3rlpy==2.8.1", external=True)
+    peer = peer_venv(session)
     session.run("python", "benchmarks/bench_peer.py", "--peer-python", str(peer / "bin" / "python"))
     session.run("python", "benchmarks/bench_eval.py")
     session.run("python", "benchmarks/bench_scale.py", "steps", "--plot", "docs/img/step_time_vs_K.png")
     session.run("python", "benchmarks/bench_scale.py", "memory", "maze2d:large")
+
+
+def peer_venv(session: nox.Session) -> Path:
+    """d3rlpy 2.8.1 in a venv of its own (it pins gymnasium 1.0.0), beside nox's: made once, then reused."""
+    peer = Path(session.virtualenv.location).parent / "d3rlpy-peer"
+    if not (peer / "bin" / "python").exists():
+        session.run("python", "-m", "venv", str(peer))
+        pip = str(peer / "bin" / "pip")
+        session.run(pip, "install", "-q", TORCH, external=True)
+        session.run(pip, "install", "-q", "d3rlpy==2.8.1", "mujoco==3.3.7", "imageio", external=True)
+    return peer
+
+
+@nox.session(default=False)
+def parity(session: nox.Session) -> None:
+    """benchmarks/parity.py at its defaults (hopper and walker2d medium-replay, 5 seeds, 3k steps each side):
+    the table, curves and commands in docs/results/parity/; extra arguments go to the script."""
+    install(session, "test,parity")
+    peer = peer_venv(session)
+    session.run("python", "benchmarks/parity.py", "--peer-python", str(peer / "bin" / "python"), *session.posargs,
+                env=ENV)

@@ -1,0 +1,298 @@
+"""Parity with a trusted implementation on the same data: our ``dt`` against d3rlpy 2.8.1's DecisionTransformer.
+
+    python benchmarks/parity.py --peer-python /tmp/d3rlpy-venv/bin/python [--tasks hopper-medium-replay,...]
+        [--seeds 5] [--steps 3000] [--eval-every 1000] [--out docs/results/parity] [--work /tmp/qdffdt-parity]
+
+``nox -s parity`` makes the peer venv on first use (d3rlpy pins gymnasium 1.0.0, so it cannot share ours:
+torch 2.13.0 first, then d3rlpy 2.8.1 and mujoco 3.3.7) and runs this at its defaults.
+
+For each task (our MuJoCo stand-ins, collected if absent), the Minari file is read once through our own reader
+and written as plain arrays (``<work>/<task>.npz``: observations, actions, rewards, terminals, timeouts, one row
+per transition) that d3rlpy's ``MDPDataset`` is built from: the very transitions our ``dt`` trains on. Then, seed
+by seed, alternating, each in its own process with 1 torch thread:
+
+- ours: ``qdffdt-bench run --variant dt --preset cpu`` with the settings below, evaluated every ``--eval-every``
+  steps by the harness (``eval.jsonl``);
+- d3rlpy: the same settings (context 20, embed 128, 3 layers, 1 head, dropout 0.1, ReLU, AdamW lr 1e-4 with
+  weight decay 1e-4, linear warm-up over 500 steps, batch 64, grad clip 0.25, rewards and RTG × 1/1000,
+  standardised observations, the same target return), evaluated at the same steps with **our protocol**:
+  ``n_envs`` episodes, episode i of the evaluation at step t reset with seed (seed · 100003 + t) · 1000 + i,
+  as the harness's vector env does, scored with D4RL's references.
+
+Differences left in on purpose (they are each library's own design, not settings): the state encoder (ours a
+linear layer, d3rlpy's a 128-unit ReLU layer), padding side (right, ours; left, d3rlpy's), the BC loss's
+reduction (mean over action dimensions and valid positions, ours; sum over dimensions, d3rlpy's) and timesteps
+counted from 0 (ours) or 1 (d3rlpy's). Writes ``parity.md`` / ``parity.csv`` (per task and implementation: final
+score mean, IQM and 95 % stratified-bootstrap CIs from rliable, and wall time), ``curves.png`` and
+``commands.md`` into ``--out``. Prints numbers; it is never a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SETTINGS = {  # the issue's settings, as spec overrides of the mujoco cpu preset
+    "model.context_len": 20, "model.embed_dim": 128, "model.n_layers": 3, "model.n_heads": 1, "model.dropout": 0.1,
+    "model.activation": "relu", "train.lr": 1e-4, "train.weight_decay": 1e-4, "train.warmup_steps": 500,
+    "train.batch_size": 64, "train.grad_clip": 0.25, "train.lr_schedule": "constant", "data.rtg_scale": 1000.0,
+    "train.threads": 1,
+}
+ENVS = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "halfcheetah": "HalfCheetah-v5"}
+
+
+# ------------------------------------------------------------------------------------- the d3rlpy worker
+def d3rlpy_worker(a) -> None:
+    """Runs in the peer venv: no qdffdt_bench here, only numpy, gymnasium and d3rlpy."""
+    import d3rlpy
+    import gymnasium as gym
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(1)
+    d3rlpy.seed(a.seed)
+    with np.load(a.npz, allow_pickle=False) as f:
+        z = {k: f[k] for k in f.files}
+    dataset = d3rlpy.dataset.MDPDataset(observations=z["observations"], actions=z["actions"],
+                                        rewards=z["rewards"][:, None], terminals=z["terminals"],
+                                        timeouts=z["timeouts"])
+    dt = d3rlpy.algos.DecisionTransformerConfig(
+        batch_size=64, learning_rate=1e-4, context_size=20, num_heads=1, num_layers=3, max_timestep=1000,
+        attn_dropout=0.1, resid_dropout=0.1, embed_dropout=0.1, activation_type="relu",
+        encoder_factory=d3rlpy.models.VectorEncoderFactory(hidden_units=[128]),
+        optim_factory=d3rlpy.optimizers.AdamWFactory(
+            weight_decay=1e-4, clip_grad_norm=0.25,
+            lr_scheduler_factory=d3rlpy.optimizers.WarmupSchedulerFactory(warmup_steps=500)),
+        reward_scaler=d3rlpy.preprocessing.MultiplyRewardScaler(1 / 1000),
+        observation_scaler=d3rlpy.preprocessing.StandardObservationScaler(),
+    ).create(device="cpu:0")
+    lo, hi = a.ref
+    curve, t0 = [], time.perf_counter()
+
+    def evaluate(step: int) -> None:
+        actor = dt.as_stateful_wrapper(target_return=a.target)
+        env = gym.make(a.env)
+        returns = []
+        for i in range(a.episodes):  # the harness's protocol: one episode per env, env i seeded as below
+            actor.reset()
+            obs, _ = env.reset(seed=(a.seed * 100_003 + step) * 1000 + i)
+            total, reward, done = 0.0, 0.0, False
+            while not done:
+                obs, reward, term, trunc, _ = env.step(actor.predict(obs, reward))
+                total += reward
+                done = term or trunc
+            returns.append(total)
+        env.close()
+        scores = [100 * (r - lo) / (hi - lo) for r in returns]
+        curve.append({"step": step, "score": float(np.mean(scores)), "train_s": time.perf_counter() - t0})
+        print(json.dumps(curve[-1]), file=sys.stderr, flush=True)
+
+    def callback(algo, epoch: int, total_step: int) -> None:
+        if total_step % a.eval_every == 0 or total_step == a.steps:
+            evaluate(total_step)
+
+    dt.fit(dataset, n_steps=a.steps, n_steps_per_epoch=a.steps, show_progress=False, save_interval=10**9,
+           logger_adapter=d3rlpy.logging.NoopAdapterFactory(), callback=callback)
+    print(json.dumps({"curve": curve, "wall_s": time.perf_counter() - t0}), flush=True)
+
+
+# ------------------------------------------------------------------------------------- our side
+def export(task: str, work: Path) -> tuple[Path, dict]:
+    """The task's dataset (collected if absent) as the plain arrays d3rlpy's MDPDataset takes."""
+    import numpy as np
+
+    from qdffdt_bench.api import resolve
+    from qdffdt_bench.data.minari_io import read_minari
+    from qdffdt_bench.data.sources import prepare_dataset
+    from qdffdt_bench.registry import default_registry
+
+    suite = default_registry().suite("mujoco")
+    spec, _ = resolve(suite, task, "dt", "cpu", dict(SETTINGS))
+    prepare_dataset(spec, suite)
+    ds = read_minari(spec.data.dataset_id)
+    path = work / f"{task}.npz"
+    ends = [len(t) for t in ds.trajectories]
+    terminals = np.zeros(sum(ends), bool)
+    timeouts = np.zeros(sum(ends), bool)
+    last = np.cumsum(ends) - 1
+    terminals[last] = [t.terminated for t in ds.trajectories]
+    timeouts[last] = [not t.terminated for t in ds.trajectories]
+    np.savez(path, observations=np.concatenate([t.observations[:-1] for t in ds.trajectories]).astype(np.float32),
+             actions=np.concatenate([t.actions for t in ds.trajectories]).astype(np.float32),
+             rewards=np.concatenate([t.rewards for t in ds.trajectories]).astype(np.float32),
+             terminals=terminals, timeouts=timeouts)
+    info = {"dataset_id": spec.data.dataset_id, "episodes": len(ends), "steps": int(sum(ends)),
+            "env": ENVS[task.split("-")[0]], "ref": [spec.eval.ref_min, spec.eval.ref_max],
+            "target": spec.eval.targets[0], "n_envs": spec.eval.n_envs}
+    return path, info
+
+
+def ours_cmd(task: str, seed: int, steps: int, eval_every: int, episodes: int, target: float, out: Path) -> list[str]:
+    sets = {**SETTINGS, "train.steps": steps, "train.eval_every": eval_every, "train.checkpoint_every": steps,
+            "eval.episodes": episodes, "eval.n_envs": episodes}
+    args = [a for k, v in sets.items() for a in ("--set", f"{k}={v}")] + ["--set", f"'eval.targets=[{target}]'"]
+    return ["qdffdt-bench", "run", "--suite", "mujoco", "--task", task, "--variant", "dt", "--preset", "cpu",
+            "--seeds", str(seed + 1), "--out", str(out), *args]
+
+
+def run_ours(task: str, seed: int, a, out: Path) -> dict:
+    """Our dt, seed ``seed`` (train() runs seeds 0..seed and skips the finished ones), in a fresh process."""
+    t0 = time.perf_counter()
+    overrides = {**SETTINGS, "train.steps": a.steps, "train.eval_every": a.eval_every,
+                 "train.checkpoint_every": a.steps, "eval.episodes": a.episodes, "eval.n_envs": a.episodes,
+                 "eval.targets": [a.targets[task]]}
+    cmd = [sys.executable, "-c", "import json, sys; from qdffdt_bench.api import train; "
+           f"s = train(suite='mujoco', task={task!r}, variant='dt', preset='cpu', out={str(out)!r}, "
+           f"overrides={overrides!r}, seeds={seed + 1}); print(json.dumps(s[-1]['label']))"]
+    res = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True)
+    if res.returncode != 0:
+        raise SystemExit(f"ours {task} seed {seed} failed:\n{res.stderr[-3000:]}")
+    label = json.loads(res.stdout.strip().splitlines()[-1])
+    run = out / "mujoco" / task / label / f"seed{seed}"
+    rows = [json.loads(x) for x in (run / "eval.jsonl").read_text().splitlines()]
+    # the run's own wall time (a re-run skips a finished run: its process's time would say nothing)
+    wall = json.loads((run / "summary.json").read_text())["total_wall_s"] or time.perf_counter() - t0
+    return {"curve": [{"step": r["step"], "score": r["score_mean"]} for r in rows], "wall_s": wall}
+
+
+def run_peer(a, npz: Path, info: dict, seed: int) -> dict:
+    me = str(Path(__file__).resolve())
+    cmd = [a.peer_python, me, "--worker", "d3rlpy", "--npz", str(npz), "--seed", str(seed), "--steps", str(a.steps),
+           "--eval-every", str(a.eval_every), "--episodes", str(a.episodes), "--env", info["env"],
+           "--target", str(info["target"]), "--ref", str(info["ref"][0]), str(info["ref"][1])]
+    res = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True)
+    if res.returncode != 0:
+        raise SystemExit(f"d3rlpy seed {seed} failed:\n{res.stderr[-3000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+# ------------------------------------------------------------------------------------- statistics
+def summarise(finals: dict[str, dict[str, list[float]]]) -> list[dict]:
+    """Per task and implementation: mean and IQM with 95 % stratified-bootstrap CIs (rliable)."""
+    import numpy as np
+    from rliable import library as rly
+    from rliable import metrics
+
+    rows = []
+    for task, by_impl in finals.items():
+        scores = {impl: np.asarray(v, dtype=float)[:, None] for impl, v in by_impl.items()}  # (seeds, 1 task)
+        agg = lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])  # noqa: E731
+        point, ci = rly.get_interval_estimates(scores, agg, reps=2000)
+        for impl in by_impl:
+            rows.append({"task": task, "implementation": impl, "seeds": len(by_impl[impl]),
+                         "mean": point[impl][0], "mean_ci": (ci[impl][0, 0], ci[impl][1, 0]),
+                         "iqm": point[impl][1], "iqm_ci": (ci[impl][0, 1], ci[impl][1, 1])})
+    return rows
+
+
+def verdict(ours: dict, peer: dict) -> str:
+    """Parity: the CIs of the means overlap and the means differ by less than the smaller CI's half-width."""
+    half = min(ours["mean_ci"][1] - ours["mean_ci"][0], peer["mean_ci"][1] - peer["mean_ci"][0]) / 2
+    overlap = ours["mean_ci"][0] <= peer["mean_ci"][1] and peer["mean_ci"][0] <= ours["mean_ci"][1]
+    return "parity" if overlap and abs(ours["mean"] - peer["mean"]) <= half else "no parity"
+
+
+def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, infos: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from qdffdt_bench.runs import atomic_write_text, make_dir
+
+    make_dir(out)
+    lines = [f"Budget: {a.steps} gradient steps, {a.seeds} seeds, {a.episodes} evaluation episodes per point, 1 torch "
+             "thread each, fp32; data: our local stand-ins (" + ", ".join(
+                 f"{i['dataset_id']}: {i['episodes']} episodes, {i['steps']} steps" for i in infos.values()) + ").",
+             "", "| task | implementation | seeds | final score mean [95 % CI] | IQM [95 % CI] | wall s per run | "
+             "verdict |", "|---|---|---|---|---|---|---|"]
+    csv = ["task,implementation,seeds,mean,mean_lo,mean_hi,iqm,iqm_lo,iqm_hi,wall_s"]
+    for r in rows:
+        pair = {x["implementation"]: x for x in rows if x["task"] == r["task"]}
+        v = verdict(pair["ours dt"], pair["d3rlpy DT"]) if r["implementation"] == "ours dt" else ""
+        wall = float(np.median(walls[r["task"]][r["implementation"]]))
+        lines.append(f"| {r['task']} | {r['implementation']} | {r['seeds']} | {r['mean']:.1f} [{r['mean_ci'][0]:.1f}, "
+                     f"{r['mean_ci'][1]:.1f}] | {r['iqm']:.1f} [{r['iqm_ci'][0]:.1f}, {r['iqm_ci'][1]:.1f}] | "
+                     f"{wall:.0f} | {v} |")
+        csv.append(f"{r['task']},{r['implementation']},{r['seeds']},{r['mean']:.3f},{r['mean_ci'][0]:.3f},"
+                   f"{r['mean_ci'][1]:.3f},{r['iqm']:.3f},{r['iqm_ci'][0]:.3f},{r['iqm_ci'][1]:.3f},{wall:.1f}")
+    for task in curves:
+        w = walls[task]
+        lines.append(f"\n{task}: wall time per run, ours / d3rlpy = "
+                     f"{np.median(w['ours dt']) / np.median(w['d3rlpy DT']):.2f} (medians, same run, alternating)")
+    atomic_write_text(out / "parity.md", "\n".join(lines) + "\n")
+    atomic_write_text(out / "parity.csv", "\n".join(csv) + "\n")
+    fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.5), squeeze=False)
+    for ax, (task, by_impl) in zip(axes[0], curves.items(), strict=True):
+        for impl, runs in by_impl.items():
+            steps = [p["step"] for p in runs[0]]
+            s = np.array([[p["score"] for p in run] for run in runs])
+            ax.plot(steps, s.mean(0), label=impl)
+            ax.fill_between(steps, s.min(0), s.max(0), alpha=0.2)
+        ax.set_title(task)
+        ax.set_xlabel("gradient steps")
+        ax.set_ylabel("normalised score (band: min-max over seeds)")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=100)
+    cmd = f"python benchmarks/parity.py --peer-python {a.peer_python} --tasks {','.join(curves)} --seeds {a.seeds} " \
+          f"--steps {a.steps} --eval-every {a.eval_every} --episodes {a.episodes} --out {out}"
+    first = next(iter(curves))
+    ours = " ".join(ours_cmd(first, a.seeds - 1, a.steps, a.eval_every, a.episodes, a.targets[first], Path("RUNS")))
+    atomic_write_text(out / "commands.md", f"```bash\n{cmd}\n```\n\nOur side, as one command: `{ours}`\n")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--peer-python", default="/tmp/d3rlpy-venv/bin/python")
+    ap.add_argument("--tasks", default="hopper-medium-replay,walker2d-medium-replay")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--eval-every", type=int, default=1000)
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--out", type=Path, default=Path("docs/results/parity"))
+    ap.add_argument("--work", type=Path, default=Path("/tmp/qdffdt-parity"))
+    # the peer worker's own arguments
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--npz", help=argparse.SUPPRESS)
+    ap.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--env", help=argparse.SUPPRESS)
+    ap.add_argument("--target", type=float, help=argparse.SUPPRESS)
+    ap.add_argument("--ref", type=float, nargs=2, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.worker == "d3rlpy":
+        return d3rlpy_worker(a)
+    if not Path(a.peer_python).exists():
+        sys.exit(f"--peer-python {a.peer_python}: no such interpreter; `nox -s parity` makes it")
+    a.work.mkdir(parents=True, exist_ok=True)
+    tasks = [t.strip() for t in a.tasks.split(",") if t.strip()]
+    infos, a.targets = {}, {}
+    for task in tasks:
+        infos[task] = export(task, a.work)
+        a.targets[task] = infos[task][1]["target"]
+    finals: dict = {t: {"ours dt": [], "d3rlpy DT": []} for t in tasks}
+    curves: dict = {t: {"ours dt": [], "d3rlpy DT": []} for t in tasks}
+    walls: dict = {t: {"ours dt": [], "d3rlpy DT": []} for t in tasks}
+    for task in tasks:
+        npz, info = infos[task]
+        for seed in range(a.seeds):  # alternating, one process at a time: neither competes with the other
+            for impl in ("ours dt", "d3rlpy DT"):
+                r = run_ours(task, seed, a, a.work / "runs") if impl == "ours dt" else run_peer(a, npz, info, seed)
+                curves[task][impl].append(r["curve"])
+                finals[task][impl].append(r["curve"][-1]["score"])
+                walls[task][impl].append(r["wall_s"])
+                print(f"{task} seed {seed} {impl}: final {r['curve'][-1]['score']:.1f} "
+                      f"({r['wall_s']:.0f} s)", flush=True)
+    rows = summarise(finals)
+    write_outputs(a.out, rows, curves, walls, a, {t: i for t, (_, i) in infos.items()})
+    print((a.out / "parity.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
