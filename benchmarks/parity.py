@@ -132,28 +132,23 @@ def export(task: str, work: Path) -> tuple[Path, dict]:
     return path, info
 
 
-def ours_cmd(task: str, seed: int, steps: int, eval_every: int, episodes: int, target: float, out: Path) -> list[str]:
-    sets = {**SETTINGS, "train.steps": steps, "train.eval_every": eval_every, "train.checkpoint_every": steps,
-            "eval.episodes": episodes, "eval.n_envs": episodes}
-    args = [a for k, v in sets.items() for a in ("--set", f"{k}={v}")] + ["--set", f"'eval.targets=[{target}]'"]
+def ours_cmd(task: str, seeds: int, a, out: Path) -> list[str]:
+    """Our side as the CLI runs it: seeds 0..seeds-1 of ``dt`` at the parity settings (finished seeds skipped)."""
+    sets = {**SETTINGS, "train.steps": a.steps, "train.eval_every": a.eval_every, "train.checkpoint_every": a.steps,
+            "eval.episodes": a.episodes, "eval.n_envs": a.episodes, "eval.targets": f"[{a.targets[task]}]"}
     return ["qdffdt-bench", "run", "--suite", "mujoco", "--task", task, "--variant", "dt", "--preset", "cpu",
-            "--seeds", str(seed + 1), "--out", str(out), *args]
+            "--seeds", str(seeds), "--out", str(out), *[x for k, v in sets.items() for x in ("--set", f"{k}={v}")]]
 
 
 def run_ours(task: str, seed: int, a, out: Path) -> dict:
-    """Our dt, seed ``seed`` (train() runs seeds 0..seed and skips the finished ones), in a fresh process."""
+    """Our dt, seed ``seed``, through the CLI in a process of its own (1 thread, like d3rlpy's)."""
     t0 = time.perf_counter()
-    overrides = {**SETTINGS, "train.steps": a.steps, "train.eval_every": a.eval_every,
-                 "train.checkpoint_every": a.steps, "eval.episodes": a.episodes, "eval.n_envs": a.episodes,
-                 "eval.targets": [a.targets[task]]}
-    cmd = [sys.executable, "-c", "import json, sys; from qdffdt_bench.api import train; "
-           f"s = train(suite='mujoco', task={task!r}, variant='dt', preset='cpu', out={str(out)!r}, "
-           f"overrides={overrides!r}, seeds={seed + 1}); print(json.dumps(s[-1]['label']))"]
+    cmd = ours_cmd(task, seed + 1, a, out)
+    cmd[0] = str(Path(sys.executable).with_name("qdffdt-bench"))
     res = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True)
     if res.returncode != 0:
-        raise SystemExit(f"ours {task} seed {seed} failed:\n{res.stderr[-3000:]}")
-    label = json.loads(res.stdout.strip().splitlines()[-1])
-    run = out / "mujoco" / task / label / f"seed{seed}"
+        raise SystemExit(f"ours {task} seed {seed} failed:\n{(res.stdout + res.stderr)[-3000:]}")
+    (run,) = (out / "mujoco" / task).glob(f"*/seed{seed}")  # one label: every seed runs the same settings
     rows = [json.loads(x) for x in (run / "eval.jsonl").read_text().splitlines()]
     # the run's own wall time (a re-run skips a finished run: its process's time would say nothing)
     wall = json.loads((run / "summary.json").read_text())["total_wall_s"] or time.perf_counter() - t0
@@ -243,8 +238,7 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
     fig.savefig(out / "curves.png", dpi=100)
     cmd = f"python benchmarks/parity.py --peer-python {a.peer_python} --tasks {','.join(curves)} --seeds {a.seeds} " \
           f"--steps {a.steps} --eval-every {a.eval_every} --episodes {a.episodes} --out {out}"
-    first = next(iter(curves))
-    ours = " ".join(ours_cmd(first, a.seeds - 1, a.steps, a.eval_every, a.episodes, a.targets[first], Path("RUNS")))
+    ours = " ".join(f"'{x}'" if "[" in x else x for x in ours_cmd(next(iter(curves)), a.seeds, a, Path("RUNS")))
     atomic_write_text(out / "commands.md", f"```bash\n{cmd}\n```\n\nOur side, as one command: `{ours}`\n")
 
 

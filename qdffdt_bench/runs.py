@@ -58,12 +58,16 @@ def atomic_save(path: Path, save: Callable[[Path], None]) -> None:
             raise BenchError(f"{path}: disk full while writing it; the previous version of the file (if any) is "
                              "intact") from None
         if isinstance(exc, OSError) and exc.errno in UNWRITABLE:
-            raise BenchError(f"{path}: cannot write it ({exc.strerror}); choose another --out or fix the "
-                             "directory's permissions") from None
+            raise unwritable(path, exc) from None
         raise
 
 
 UNWRITABLE = (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOTDIR, errno.EEXIST)
+
+
+def unwritable(path: Path, exc: OSError) -> BenchError:
+    return BenchError(f"{path}: cannot write it ({exc.strerror}); choose another --out or fix the directory's "
+                      "permissions")
 
 
 def make_dir(path: Path) -> Path:
@@ -71,9 +75,35 @@ def make_dir(path: Path) -> Path:
     try:
         Path(path).mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise BenchError(f"{path}: cannot write it ({exc.strerror}); choose another --out or fix the directory's "
-                         "permissions") from None
+        raise unwritable(path, exc) from None
     return Path(path)
+
+
+@contextlib.contextmanager
+def pid_lock(path: Path, busy: Callable[[str], None]):
+    """Hold an exclusive flock on ``path`` (released when the process exits, however it exits, so never stale),
+    with this process's pid written in it. The file is opened without following a symbolic link (one is refused
+    in one line). If another process holds the lock, ``busy(its pid)`` is called first: raise to give up, return
+    to wait for it. The run directory's lock and the dataset store's locks."""
+    import fcntl
+
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise BenchError(f"{path}: is a symbolic link; refusing to follow it (delete it)") from None
+        raise unwritable(path, exc) from None
+    with os.fdopen(fd, "r+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            busy(f.read().strip() or "unknown")
+            fcntl.flock(f, fcntl.LOCK_EX)
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        yield
 
 
 def _umask() -> int:
@@ -177,7 +207,7 @@ def load_checkpoint(path: Path) -> dict:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         # torch names the first forbidden global ("Unsupported global: GLOBAL posix.system ..."): say which
-        found = re.search(r"GLOBAL ([\w.]+)", str(exc))  # torch names the first forbidden global
+        found = re.search(r"GLOBAL ([\w.]+)", str(exc))
         what = f" ({found.group(1)})" if found else ""
         raise BenchError(f"{path}: refused: it holds Python objects beyond tensors and plain data{what}, and "
                          "loading those can run code (an older qdffdt-bench wrote it, or it was crafted); if you trust "
@@ -305,32 +335,15 @@ class RunDir:
         exits, so it is never stale) while writing it; a second writer fails in one line naming the
         holder. Temporary files a killed writer left behind are removed. A directory this call created
         and nothing else wrote into (e.g. the dataset failed to load) is removed again."""
-        import fcntl
-
         created = not self.path.exists()
         make_dir(self.path)
-        try:
-            # never through a symbolic link: a .lock that is one (a copied run dir) must not truncate its target
-            fd = os.open(self.file(".lock"), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
-        except OSError as exc:
-            if exc.errno == errno.ELOOP:
-                raise BenchError(f"{self.file('.lock')}: is a symbolic link; refusing to follow it (delete "
-                                 "it)") from None
-            raise BenchError(f"{self.path}: cannot write the run directory ({exc.strerror}); choose another --out "
-                             "or fix its permissions") from None
-        f = os.fdopen(fd, "r+")
-        try:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                f.seek(0)
-                holder = f.read().strip() or "unknown"
-                raise BenchError(f"{self.path}: another process (pid {holder}) is writing this run; wait for it to "
-                                 "finish or stop it") from None
-            f.seek(0)
-            f.truncate()
-            f.write(f"{os.getpid()}\n")
-            f.flush()
+
+        def busy(holder: str) -> None:
+            raise BenchError(f"{self.path}: another process (pid {holder}) is writing this run; wait for it to "
+                             "finish or stop it")
+
+        # a .lock that is a symbolic link (a copied run dir) is refused by pid_lock, never truncated through
+        with pid_lock(self.file(".lock"), busy):
             for tmp in self.path.glob(".*.tmp*"):
                 tmp.unlink(missing_ok=True)
             try:
@@ -339,8 +352,6 @@ class RunDir:
                 if created and [q.name for q in self.path.iterdir()] == [".lock"]:
                     self.file(".lock").unlink()
                     self.path.rmdir()
-        finally:
-            f.close()
 
     def begin(self, spec, provenance: dict[str, Any], session: dict[str, Any]) -> None:
         """Record the spec and this session: the first session writes ``provenance``; every later one

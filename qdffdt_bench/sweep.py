@@ -264,15 +264,16 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished) -> No
                 submit_next()
     except KeyboardInterrupt:
         # no new cell starts; each running one gets one SIGINT (it checkpoints at its next step and stops)
-        for p in list(pool._processes.values()):  # noqa: SLF001 - the pool has no public handle on its workers
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(p.pid, signal.SIGINT)
+        def signal_workers(sig: int) -> None:
+            for p in list((pool._processes or {}).values()):  # noqa: SLF001 - no public handle on the workers
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, sig)
+
+        signal_workers(signal.SIGINT)
         try:
             pool.shutdown(wait=True, cancel_futures=True)
         except KeyboardInterrupt:  # a second Ctrl-C: stop the workers now
-            for p in list(pool._processes.values()):  # noqa: SLF001
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(p.pid, signal.SIGKILL)
+            signal_workers(signal.SIGKILL)
             raise KeyboardInterrupt("sweep stopped at once (second Ctrl-C); running cells resume from their last "
                                     "checkpoint") from None
         raise KeyboardInterrupt("sweep stopped; running cells checkpointed") from None

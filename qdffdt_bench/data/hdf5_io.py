@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import DatasetError
 from .trajectories import Dataset, DatasetInfo, Trajectory
+from .validate import real_dtype
 
 REQUIRED = ("observations", "actions", "rewards", "terminals", "timeouts")
 
@@ -38,8 +39,7 @@ def read_d4rl_hdf5(path: Path, obs_transform: Callable | None = None) -> Dataset
     for k in REQUIRED:
         if d[k].ndim == 0 or len(d[k]) != n:
             raise DatasetError(f"{path}: field {k} has {len(d[k]) if d[k].ndim else 0} rows, rewards has {n}")
-        if not (np.issubdtype(d[k].dtype, np.integer) or np.issubdtype(d[k].dtype, np.floating)
-                or np.issubdtype(d[k].dtype, np.bool_)):
+        if not real_dtype(d[k].dtype):
             raise DatasetError(f"{path}: field {k}: dtype {d[k].dtype} is not a real number type (integers, floats or "
                                "bools)")
     for k in ("rewards", "terminals", "timeouts"):  # one number per row: (N, 1) would broadcast, silently or late

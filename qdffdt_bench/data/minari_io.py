@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DatasetError
+from ..specs.schema import DATASET_ID_PATTERN
 from .trajectories import Dataset, DatasetInfo, Trajectory
 
 META_KEY = "qdffdt_bench"  # our provenance block inside the dataset's metadata
@@ -37,9 +38,7 @@ def trim_heap() -> None:
         pass
 
 
-# Minari's own id grammar (minari.dataset.minari_dataset.DATASET_ID_RE), restricted to ASCII and with the version
-# required: "/"-separated segments of letters, digits, "_" and "-". No "." at all, so no "." or ".." segment.
-DATASET_ID = re.compile(r"(?:[A-Za-z0-9_\-]+/)*[A-Za-z0-9_\-]+-v\d+")
+DATASET_ID = re.compile(DATASET_ID_PATTERN)  # Minari's id grammar, as the spec schema checks it
 DATASET_ID_HELP = "namespace/name-vN, each segment of letters, digits, '_' and '-' (no '.' or '..')"
 
 
@@ -85,28 +84,12 @@ def store_lock(dataset_id: str, wait=None):
     """Hold the store-level lock of ``dataset_id`` (an flock on ``<store>/.locks/<id>.lock``, released when the
     process exits however it exits): one process collects or replaces a dataset, the others wait. ``wait(pid)``
     is called once if another process holds it. The lock file is opened without following symbolic links."""
-    import fcntl
+    from ..runs import pid_lock
 
-    locks = store_root() / ".locks"
+    root = store_root()
+    locks = inside(root / ".locks", root)
     locks.mkdir(exist_ok=True)
-    path = inside(locks, store_root()) / (check_id(dataset_id).replace("/", "__") + ".lock")
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
-    except OSError as exc:
-        if exc.errno == errno.ELOOP:
-            raise DatasetError(f"{path}: is a symbolic link; refusing to follow it (delete it)") from None
-        raise
-    with os.fdopen(fd, "r+") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            if wait is not None:
-                wait(f.read().strip() or "unknown")
-            fcntl.flock(f, fcntl.LOCK_EX)
-        f.seek(0)
-        f.truncate()
-        f.write(f"{os.getpid()}\n")
-        f.flush()
+    with pid_lock(locks / (check_id(dataset_id).replace("/", "__") + ".lock"), wait or (lambda pid: None)):
         yield
 
 

@@ -26,6 +26,11 @@ ACTION_TOLERANCE = 1e-3
 rounding in published datasets); further out is an error."""
 
 
+def real_dtype(dtype) -> bool:
+    """Integers, floats or bools: what a dataset field may hold (not complex, byte strings or objects)."""
+    return any(np.issubdtype(dtype, kind) for kind in (np.integer, np.floating, np.bool_))
+
+
 def _first_bad(arrays, ok) -> tuple[int, tuple, object] | None:
     """(episode, index within it, value) of the first element where ``ok`` is False, or None."""
     for e, a in enumerate(arrays):
@@ -42,9 +47,7 @@ def validate_dataset(ds: Dataset, spec, obs_space: spaces.Space, act_space: spac
         raise DatasetError(f"{where}: holds no episodes")
     for field, arrays in (("observations", [t.observations for t in trajs]), ("actions", [t.actions for t in trajs]),
                           ("rewards", [t.rewards for t in trajs])):
-        kinds = {a.dtype for a in arrays}
-        odd = next((k for k in kinds if not (np.issubdtype(k, np.integer) or np.issubdtype(k, np.floating)
-                                               or np.issubdtype(k, np.bool_))), None)
+        odd = next((k for k in {a.dtype for a in arrays} if not real_dtype(k)), None)
         if odd is not None:
             raise DatasetError(f"{where}: {field}: dtype {odd} is not a real number type (integers, floats or bools)")
         if not np.issubdtype(arrays[0].dtype, np.floating):

@@ -12,13 +12,18 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
+# Minari's own id grammar (minari.dataset.minari_dataset.DATASET_ID_RE), restricted to ASCII and with the version
+# required: "/"-separated segments of letters, digits, "_" and "-". No "." at all, so no "." or ".." segment.
+# data.minari_io checks every id it turns into a path against the same pattern.
+DATASET_ID_PATTERN = r"^([A-Za-z0-9_\-]+/)*[A-Za-z0-9_\-]+-v\d+$"
+
 
 class _Spec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
 
 class DataSpec(_Spec):
-    dataset_id: str = Field(pattern=r"^([A-Za-z0-9_\-]+/)*[A-Za-z0-9_\-]+-v\d+$")  # = minari_io.DATASET_ID
+    dataset_id: str = Field(pattern=DATASET_ID_PATTERN)
     """Minari dataset id ``namespace/name-vN``, looked up in the local store ($MINARI_DATASETS_PATH);
     ``{task}`` is replaced by the task's name (so a preset can give every task its own smaller dataset)."""
     hdf5_path: str
