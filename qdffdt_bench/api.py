@@ -101,7 +101,7 @@ def train_one(spec, suite, registry: Registry, out_dir: Path, seed: int, device:
     console = console or Console()
     run = runs.RunDir(out_dir, spec.hash())
     if run.done:
-        console.print(f"[dim]{run.path}: already complete, skipping[/dim]")
+        console.print(f"[dim]{run.path}: already complete, skipping[/dim]", highlight=False, soft_wrap=True)
         return run.summary()
     with run.writer():  # one writer per run directory
         return _train_one(spec, suite, registry, run, seed, device, progress, console, allow_collect, loggers)
@@ -183,7 +183,7 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
     resume. ``overrides``: spec keys, as ``{"train.steps": 500}``, a nested dict or ``["train.steps=500"]``.
     ``on_result(summary, run_dir)`` is called after each run; ``loggers``: ``("csv",)`` or
     ``("csv", "tensorboard")``. Returns every run's summary."""
-    from .progress import make_progress
+    from .progress import make_progress, num
 
     registry = registry or default_registry()
     console = console or Console()
@@ -210,7 +210,7 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
             if on_result is not None:
                 on_result(summary, d)
             if overall is not None:
-                progress.update(overall, advance=1, info=f"last: {t} seed {seed} score {summary['final_score']:.1f}")
+                progress.update(overall, advance=1, info=f"last: {t} seed {seed} score {num(summary['final_score'])}")
         if overall is not None:
             progress.remove_task(overall)
     return summaries

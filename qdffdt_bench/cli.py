@@ -18,6 +18,7 @@ from rich.table import Table
 
 from .algo.variants import VARIANTS, all_structures
 from .errors import BenchError, SpecError
+from .progress import num
 from .registry import default_registry, quiet_third_party
 from .specs import flatten, load_suite_file, parse_set, validate_file
 
@@ -71,12 +72,7 @@ def run(
     from .scores import mean_std
 
     def line(s: dict, run_dir: Path) -> None:
-        data = "—" if s["data_score_mean"] is None else f"{s['data_score_mean']:.1f}"
-        behavior = ", ".join(f"{k} {'—' if v is None else f'{v:.1f}'}" for k, v in s["behavior"].items()) or "—"
-        console.print(f"{s['suite']}/{s['task']} {s['label']} seed {s['seed']}: score {s['final_score']:.1f} "
-                      f"(best during training {s['best_score_during_training']:.1f})\n"
-                      f"  data score {data}; behaviour policy {behavior}\n  results in {run_dir}",
-                      highlight=False, soft_wrap=True)
+        console.print(summary_text(s, run_dir), highlight=False, soft_wrap=True)
 
     named = {"model.fusion": fusion, "train.bellman": bellman, "model.context_len": context}
     try:
@@ -95,10 +91,39 @@ def run(
     for col in ("task", "variant", "metric", "final score (mean ± std)", "seeds"):
         table.add_column(col)
     for (t, label, metric), ss in groups.items():
-        m, sd = mean_std([s["final_score"] for s in ss])
-        name = "success rate %" if metric == "success" else "normalized score"
-        table.add_row(t, label, name, f"{m:.1f} ± {sd:.1f}", str(len(ss)))
+        scores = [s["final_score"] for s in ss if s.get("final_score") is not None]
+        m, sd = mean_std(scores) if scores else (None, None)
+        table.add_row(t, label, METRIC_NAMES.get(metric) or "—", f"{num(m)} ± {num(sd)}", str(len(scores)))
     console.print(table)
+
+
+METRIC_NAMES = {"success": "success rate %", "normalized": "normalized score"}
+
+
+def summary_text(s: dict, run_dir: Path) -> str:
+    """What ``run`` prints for one finished run (summary.json's fields); any score may be missing (None, or
+    absent in an older summary): a task without a behaviour policy (pen-cloned) or a data score, a run with
+    per-target scores (variants without Q), a success rate instead of a normalised score."""
+    g = s.get
+
+    def score(x: float | None) -> str:
+        return num(x) + (" %" if x is not None and g("metric") == "success" else "")
+
+    name = {"success": "success rate", "normalized": "normalized score"}.get(g("metric"), "score")
+    best_at = f" at step {g('best_step')}" if g("best_step") is not None else ""
+    lines = [f"{g('suite')}/{g('task')} {g('label')} seed {g('seed')}: {name} {score(g('final_score'))} "
+             f"(best during training {score(g('best_score_during_training'))}{best_at})"]
+    if g("final_per_target"):
+        lines.append("  per target: " + ", ".join(f"{num(p.get('target'), 'g')} → {num(p.get('score_mean'))}"
+                                                  for p in g("final_per_target")))
+    scores = dict(g("behavior") or {})
+    # "behavior" is the suite's behaviour policy itself, the others are related controllers (named)
+    own = num(scores.pop("behavior")) if "behavior" in scores else ("" if scores else "—")
+    others = ", ".join(f"{k} {num(v)}" for k, v in scores.items())
+    behavior = f"{own} ({others})" if own and others else own or others
+    lines.append(f"  data score {num(g('data_score_mean'))}; behaviour policy {behavior}")
+    lines.append(f"  results in {run_dir}")
+    return "\n".join(lines)
 
 
 def _csv(value: str | None) -> list[str] | None:

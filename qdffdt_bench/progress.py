@@ -35,6 +35,11 @@ def make_progress(console: Console | None = None):
     )
 
 
+def num(x: float | None, fmt: str = ".1f") -> str:
+    """A number as printed to the user; a dash where there is none (a task without a behaviour or data score)."""
+    return "—" if x is None else format(x, fmt)
+
+
 def hms(seconds: float) -> str:
     """h:mm:ss"""
     s = int(round(seconds))

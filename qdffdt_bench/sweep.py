@@ -181,7 +181,7 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
     ``log``). Finished cells are skipped by the run directories themselves."""
     from rich.console import Console
 
-    from .progress import make_progress
+    from .progress import make_progress, num
     from .registry import default_registry
 
     registry = registry or default_registry()
@@ -203,7 +203,7 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
             results.append(res)
             if res["ok"]:
                 s = res["summary"]
-                console.print(f"done {res['cell']}: score {s['final_score']:.1f}", highlight=False, soft_wrap=True)
+                console.print(f"done {res['cell']}: score {num(s['final_score'])}", highlight=False, soft_wrap=True)
             else:
                 console.print(f"[red]failed[/red] {res['cell']}: {res['error']} (log: {res['log']})",
                               highlight=False, soft_wrap=True)
