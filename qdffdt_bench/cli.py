@@ -251,23 +251,37 @@ def collect(
 @app.command()
 def suites() -> None:
     """List suites, their presets and tasks, and which dataset source each task would use."""
+    from rich.measure import Measurement
+
     from .data.sources import dataset_status
 
     try:
         reg = default_registry()
-        table = Table(title="suites")
-        for col in ("suite", "plugin", "presets", "task", "dataset", "source"):
-            table.add_column(col)
+        listing = []  # (suite, plugin, presets, [(task, dataset id, source)])
         for name in reg.suites.names():
             s = reg.suite(name)
-            presets = ", ".join(s.presets())
-            for i, t in enumerate(s.tasks()):
-                spec = s.spec(t)
-                table.add_row(name if i == 0 else "", reg.suites.owner[name] if i == 0 else "", presets if i == 0
-                              else "", t, spec.data.dataset_id, dataset_status(spec, s))
-        console.print(table)
+            rows = [(t, s.spec(t).data.dataset_id, dataset_status(s.spec(t), s)) for t in s.tasks()]
+            listing.append((name, reg.suites.owner[name], ", ".join(s.presets()), rows))
     except BenchError as exc:
         fail(exc)
+    # names are what this command is for: never cut. The table only where it fits whole, plain lines otherwise
+    # (and always when piped, so grep and cut see one task per line)
+    table = Table(title="suites")
+    for col in ("suite", "plugin", "presets", "task", "dataset", "source"):
+        table.add_column(col, no_wrap=col in ("suite", "task", "dataset"))
+    for name, plugin, presets, rows in listing:
+        for i, (t, did, source) in enumerate(rows):
+            table.add_row(*((name, plugin, presets) if i == 0 else ("", "", "")), t, did, source)
+    natural = Measurement.get(console, console.options.update_width(10_000), table).maximum  # unwrapped width
+    if console.is_terminal and natural <= console.width:
+        console.print(table)
+        return
+    every = [row for *_, rows in listing for row in rows]
+    wt, wd = (max((len(row[i]) for row in every), default=0) for i in (0, 1))
+    for name, plugin, presets, rows in listing:
+        console.print(f"{name}  (plugin {plugin}; presets {presets})", highlight=False, soft_wrap=True, markup=False)
+        for t, did, source in rows:
+            console.print(f"  {t:<{wt}}  {did:<{wd}}  {source}", highlight=False, soft_wrap=True, markup=False)
 
 
 @spec_app.command("validate")

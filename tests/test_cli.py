@@ -71,6 +71,33 @@ def test_suites_lists_tasks_and_dataset_status():
     assert res.exit_code == 0 and "stitch" in res.output and "stitch-pixels" in res.output
 
 
+@pytest.mark.parametrize("terminal", [None, 60, 250])
+def test_suites_never_cuts_a_name(monkeypatch, registry, terminal):
+    """Piped (None), or on a terminal of 60 or 250 columns: every task and dataset id of every suite is printed
+    whole (rich's table cut them to "medium-diver…" at 80 columns); the table only where it fits."""
+    import re
+
+    from rich.console import Console
+
+    from qdffdt_bench import cli
+
+    monkeypatch.setenv("COLUMNS", "60")
+    if terminal is not None:
+        monkeypatch.setattr(cli, "console", Console(force_terminal=True, width=terminal))
+    res = runner.invoke(app, ["suites"], env={"COLUMNS": "60"})
+    assert res.exit_code == 0, res.output
+    assert "…" not in res.output
+    assert ("┏" in res.output) == (terminal == 250)
+    names = [n for s in registry.suites.names() for t in registry.suite(s).tasks()
+             for n in (t, registry.suite(s).spec(t).data.dataset_id)]
+    assert len(names) > 20
+    for n in names:
+        assert re.search(rf"(?<![\w/-]){re.escape(n)}(?![\w/-])", res.output), n
+    if terminal is None:  # piped: one line per task, for grep
+        assert any(line.split()[:2] == ["umaze-diverse", "qdffdt/antmaze/umaze-diverse-v0"]
+                   for line in res.output.splitlines())
+
+
 def test_spec_show_and_validate(tmp_path):
     res = invoke("spec", "show", "--suite", "toy", "--task", "stitch", "--variant", "ssdt", "--preset", "smoke")
     assert res.exit_code == 0
