@@ -93,6 +93,19 @@ def data_score(spec, suite, dataset) -> tuple[float | None, float | None]:
     return float(np.mean(scores)), float(np.max(scores))
 
 
+def steps_record(suite, stored: int | None, used: int) -> dict:
+    """provenance.json's word on ``dataset_steps`` (the transitions training uses) where the store holds
+    another number: the suite's ``postprocess`` changed them (AntMaze cuts episodes into goal segments and
+    drops the steps spent inside the goal), said in the suite's own words (its docstring's first sentence)."""
+    if stored is None or stored == used:
+        return {}
+    doc = " ".join((type(suite).postprocess.__doc__ or "").split())
+    why = doc.split(". ")[0].rstrip(".") or "no reason given"
+    return {"dataset_steps_stored": stored,
+            "dataset_steps_note": f"dataset_steps counts the transitions training uses: {used} of the {stored} "
+                                  f"the dataset stores, after suite '{suite.name}''s postprocess: {why}"}
+
+
 def train_one(spec, suite, registry: Registry, out_dir: Path, seed: int, device: str = "cpu", progress=None,
               console: Console | None = None, allow_collect: bool = True, loggers: tuple[str, ...] = ("csv",)) -> dict:
     """Train and evaluate one (suite, task, variant, seed) into ``out_dir``; resume or skip if the run exists.
@@ -145,6 +158,7 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
         "git_commit": commit, "spec_hash": spec.hash(), "seed": seed, "device": device,
         "dataset_id": ds.info.dataset_id, "dataset_source": ds.info.source, "stand_in": ds.info.stand_in,
         "dataset_provenance": ds.info.metadata.get("provenance", {}), "dataset_steps": n_steps,
+        **steps_record(suite, ds.info.metadata.get("total_steps"), n_steps),
         "dataset_episodes": n_episodes, "torch": torch.__version__,
     }, session={
         "git_commit": commit, "started": datetime.datetime.now(datetime.timezone.utc).isoformat(

@@ -168,7 +168,7 @@ class Trainer:
                 self.progress.update(task, advance=1)
                 clock.tick(i)
                 if i % self.spec.train.log_every == 0 or i == n:
-                    rows.append({"stage": stage, "step": i, "loss": round(float(loss), 6)})
+                    rows.append({"stage": stage, "step": i, "loss": float(loss)})  # full precision
                     self.progress.update(task, info=f"loss {loss:.4g}")
             self.progress.remove_task(task)
             self.run.write_stage_rows(stage, rows)
@@ -206,7 +206,7 @@ class Trainer:
             self.progress.update(task, advance=1)  # before the step's evaluation: the bar shows N/N during it
             clock.tick(step)
             if step % tr.log_every == 0 or step == tr.steps:
-                log_rows.append({"step": step, **{k: round(float(x), 6) for k, x in metrics.items()}})
+                log_rows.append({"step": step, **{k: float(x) for k, x in metrics.items()}})
             if step % tr.eval_every == 0 or step == tr.steps:
                 t_eval = time.perf_counter()
                 res = evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=self.seed * 100_003 + step,

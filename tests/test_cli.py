@@ -198,6 +198,41 @@ def test_run_prints_every_summary_shape(tmp_path, toy):
     assert "behavior 100.0" not in res.output  # the key "behavior" is the behaviour policy itself: said once
 
 
+def test_metrics_keep_full_precision_and_provenance_says_why_steps_differ(tmp_path, monkeypatch, toy):
+    """value.jsonl, metrics.jsonl and their CSVs store losses as computed (7.1e-07 was stored as 1e-06: a flat
+    α-loss plot); a suite's postprocess that drops steps (AntMaze's goal segments) is named in provenance.json
+    beside dataset_steps."""
+    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.runs import read_jsonl
+
+    tiny = 7.1e-07
+    update_alpha, update, postprocess = QDFFDT.update_alpha, QDFFDT.update, type(toy).postprocess
+    monkeypatch.setattr(QDFFDT, "update_alpha", lambda self, batch: (update_alpha(self, batch), tiny)[1])
+    monkeypatch.setattr(QDFFDT, "update", lambda self, batch: {**update(self, batch), "tiny": tiny})
+
+    def drop_first(self, spec, dataset):
+        """Drop the first episode. Then the toy's own checks."""
+        dataset = postprocess(self, spec, dataset)
+        dataset.trajectories = dataset.trajectories[1:]
+        return dataset
+
+    monkeypatch.setattr(type(toy), "postprocess", drop_first)
+    res = invoke(*TOY, "--variant", "qdffdt", "--preset", "smoke", "--out", tmp_path, *FAST)
+    assert res.exit_code == 0, res.output
+    d = next(tmp_path.glob("toy/stitch/*/seed0"))
+    alpha = [r["loss"] for r in read_jsonl(d / "value.jsonl") if r["stage"] == "alpha"]
+    assert alpha and all(x == tiny for x in alpha)
+    rows = read_jsonl(d / "metrics.jsonl")
+    assert rows and [r["tiny"] for r in rows] == [tiny] * len(rows)
+    assert str(tiny) in (d / "value.csv").read_text() and str(tiny) in (d / "metrics.csv").read_text()
+    prov = json.loads((d / "provenance.json").read_text())
+    stored = prov["dataset_steps_stored"]
+    assert prov["dataset_steps"] < stored
+    assert prov["dataset_steps_note"] == (f"dataset_steps counts the transitions training uses: "
+                                          f"{prov['dataset_steps']} of the {stored} the dataset stores, after "
+                                          "suite 'toy''s postprocess: Drop the first episode")
+
+
 def test_third_party_notices_are_silenced():
     import subprocess
     import sys
