@@ -350,20 +350,35 @@ def report(
                                       "paper's numbers), fig4, fig5 (a table and a PNG), fig7 (per run with a learned "
                                       "α̂: statistics and a PNG each)."),
     out: Path | None = typer.Option(None, help="Where the layout's files go; default: ROOT."),
+    last: int = typer.Option(1, min=1, help="The final score of a run: the mean of its last N evaluations "
+                             "(eval.jsonl). Default 1: its last evaluation, as summary.json records it (the tables "
+                             "before this option)."),
+    compare: list[str] = typer.Option([], "--compare", help="X,Y: the probability of improvement P(X > Y) of one run "
+                                      "label (or variant) over another, per task and over the tasks both ran, with "
+                                      "its 95 % CI and improvement.png (repeatable; needs rliable)."),
+    stats: bool | None = typer.Option(None, "--stats/--no-stats", help="Mean and IQM per task and over all tasks "
+                                      "with stratified-bootstrap 95 % CIs (rliable): stats.csv, intervals.png, "
+                                      "profiles.png. Default: when rliable is installed (report.md says so when not); "
+                                      "--stats fails without it."),
+    reps: int | None = typer.Option(None, min=100, help="Bootstrap resamples per CI; default 2000."),
 ) -> None:
-    """Mean ± std over seeds as Markdown (report.md) and CSV (report.csv), plus learning-curve plots; with
-    --layout, one of the paper's tables as Markdown, CSV and LaTeX."""
+    """Mean ± sample std over seeds as Markdown (report.md) and CSV (report.csv), learning-curve and loss plots,
+    and rliable's mean and IQM with bootstrap CIs; with --layout, one of the paper's tables as Markdown, CSV and
+    LaTeX."""
     from .report import write_layout, write_report
 
     if not root.exists():
         fail(BenchError(f"{root}: no such directory"))
     try:
-        md, paths = write_layout(root, layout, out) if layout else write_report(root)
+        if layout and (compare or stats or reps):
+            raise BenchError("--compare, --stats and --reps apply to the plain report, not to --layout")
+        md, paths = write_layout(root, layout, out, last) if layout else \
+            write_report(root, last, stats, tuple(compare), reps)
     except BenchError as exc:
         fail(exc)
     sys.stdout.write(md)
     for p in paths:
-        console.print(f"{'written' if layout else 'plot'}: {p}")
+        console.print(f"{'plot' if p.suffix == '.png' and not layout else 'written'}: {p}")
 
 
 _mounted: set[str] = set()

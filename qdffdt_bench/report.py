@@ -5,6 +5,12 @@ mean ± sample std over seeds of the final score and of the best-during-training
 such), as Markdown and CSV, plus per (suite, task) one learning-curve plot (score against
 training steps) and one loss plot (BC, critic, q_mean from metrics.jsonl; V and alpha losses from
 value.jsonl). The per-run α̂ histogram (alpha_hist.json / .png) is drawn here too.
+
+The final score of a run is its last evaluation (summary.json), or with ``last=N`` the mean of its last N
+evaluations (eval.jsonl). With rliable installed (the ``stats`` extra), the report adds the statistics of
+Agarwal et al. (2021) that DESIGN §2.9 asks for: per task and over all tasks, the mean and the IQM of the final
+scores with stratified-bootstrap 95 % CIs, the probability of improvement of one label over another, and their
+plots (stats.csv, improvement.csv, intervals.png, profiles.png, improvement.png).
 """
 
 from __future__ import annotations
@@ -19,12 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from . import runs
+from .errors import BenchError, UnknownNameError
 from .scores import mean_std
 
 
-def collect_summaries(root: Path) -> list[dict]:
+def collect_summaries(root: Path, last: int = 1) -> list[dict]:
     """Every run's summary under ``root``, following symbolic links: a directory of links to several sweeps'
-    outputs reports them together (e.g. Table 2 over each suite's cpu sweep)."""
+    outputs reports them together (e.g. Table 2 over each suite's cpu sweep). With ``last`` > 1 each summary's
+    ``final_score`` becomes :func:`mean_of_last` of its eval.jsonl (``final_evals``: how many it averaged)."""
     found, seen = [], set()
     for d, dirs, files in os.walk(root, followlinks=True):
         real = os.path.realpath(d)
@@ -44,8 +52,20 @@ def collect_summaries(root: Path) -> list[dict]:
             continue
         ids.add(key)
         s["_dir"] = str(p.parent)
+        if last > 1:
+            s["final_score"], s["final_evals"] = mean_of_last(p.parent / runs.RunDir.EVAL, last)
         rows.append(s)
     return rows
+
+
+def mean_of_last(eval_path: Path, n: int) -> tuple[float, int]:
+    """A run's final score as the mean of its last ``n`` evaluations, (1/k) Σ_{i=E−k+1..E} score_i with
+    k = min(n, E) of its E evaluations (``score_mean`` of each eval.jsonl row, in step order), and k."""
+    evals = sorted(runs.read_jsonl(eval_path), key=lambda e: e["step"])
+    if not evals:
+        raise BenchError(f"{eval_path}: no evaluations to average (--last {n})")
+    tail = evals[-n:]
+    return float(np.mean([e["score_mean"] for e in tail])), len(tail)
 
 
 def aggregate(summaries: list[dict]) -> list[dict]:
@@ -71,8 +91,9 @@ def _behavior(scores: dict) -> float | None:
     return next(iter(scores.values()), None)
 
 
-def to_markdown(rows: list[dict]) -> str:
-    lines = ["| suite | task | variant | seeds | final score | best during training | behaviour policy | data score "
+def to_markdown(rows: list[dict], last: int = 1) -> str:
+    final = "final score" if last == 1 else f"final score (mean of the last {last} evaluations)"
+    lines = [f"| suite | task | variant | seeds | {final} | best during training | behaviour policy | data score "
              "| steps |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         task = r["task"] + (" (local stand-in data)" if r["stand_in"] else "")
@@ -125,7 +146,7 @@ def alpha_histogram(values: np.ndarray, title: str) -> tuple[dict, bytes]:
 
 
 def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
-    """One PNG per (suite, task): mean eval score vs training step per variant (±std band)."""
+    """One PNG per (suite, task): mean eval score vs training step per variant (± sample std band)."""
     plt = _pyplot()
     by_task: dict[tuple, dict[str, list[list[dict]]]] = defaultdict(lambda: defaultdict(list))
     metrics = {(s["suite"], s["task"]): s.get("metric", "normalized") for s in summaries}
@@ -140,8 +161,7 @@ def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
                 for e in curve:
                     per_step[e["step"]].append(e["score_mean"])
             steps = sorted(per_step)
-            mean = np.array([np.mean(per_step[st]) for st in steps])
-            std = np.array([np.std(per_step[st]) for st in steps])
+            mean, std = np.array([mean_std(per_step[st]) for st in steps]).T  # sample std, as every ± here
             ax.plot(steps, mean, label=f"{label} (n={len(seed_curves)})")
             ax.fill_between(steps, mean - std, mean + std, alpha=0.15)
         ylabel = "success rate (%)" if metrics.get((suite, task)) == "success" else "normalised score"
@@ -206,15 +226,283 @@ def plot_losses(summaries: list[dict], out_dir: Path) -> list[Path]:
     return paths
 
 
-def write_report(root: Path) -> tuple[str, list[Path]]:
-    summaries = collect_summaries(root)
+# ---------------------------------------------------------------------------------------------- reliable statistics
+STATS_EXTRA = 'pip install -e ".[stats]"'
+REPS = 2000  # bootstrap resamples per CI (rliable's default for performance profiles; --reps to change)
+BOOTSTRAP_SEED = 0  # every CI's resampling starts from this seed: a cell's CI does not depend on the rest of the tree
+
+
+def rliable_modules():
+    """rliable's ``library`` and ``metrics``, or a one-line error naming the extra that installs them."""
+    try:
+        from rliable import library, metrics
+    except ImportError as exc:
+        raise BenchError(f"rliable is not installed, so no bootstrap CIs or P(X > Y): {STATS_EXTRA}") from exc
+    return library, metrics
+
+
+def _bootstrap(library, scores, func, reps: int):
+    """rliable's point estimate of ``func(scores)`` and its 95 % stratified-bootstrap CI (percentile method):
+    ``scores`` is a (runs × tasks) matrix whose runs are resampled with replacement within each task; a list of
+    such matrices is resampled each on its own (the two sides of P(X > Y)). Returns (point, [lower, upper]).
+
+    rliable 1.2 draws its resamples from numpy's global generator (``np.random.choice``), whatever
+    ``random_state`` it is given; so that generator is seeded here with :data:`BOOTSTRAP_SEED` for the call and
+    given back its state afterwards."""
+    state = np.random.get_state()
+    np.random.seed(BOOTSTRAP_SEED)
+    try:
+        point, ci = library.get_interval_estimates({"x": scores}, func, reps=reps)
+    finally:
+        np.random.set_state(state)
+    return point["x"], ci["x"]
+
+
+def scores_by_label(summaries: list[dict]) -> dict[str, dict[tuple[str, str], list[float]]]:
+    """label → (suite, task) → the final scores of its runs, in seed order."""
+    out: dict[str, dict[tuple[str, str], list[float]]] = defaultdict(dict)
+    for s in sorted(summaries, key=lambda s: s["seed"]):
+        out[s["label"]].setdefault((s["suite"], s["task"]), []).append(s["final_score"])
+    return out
+
+
+def score_matrix(per_task: dict[tuple[str, str], list[float]], tasks: list[tuple[str, str]]) -> np.ndarray:
+    """One label's (runs × tasks) matrix over ``tasks``, as rliable takes it. It needs as many runs on every task,
+    so each task keeps its first n seeds, n the fewest any of them has."""
+    n = min(len(per_task[t]) for t in tasks)
+    return np.array([per_task[t][:n] for t in tasks], dtype=np.float64).T
+
+
+def interval_rows(summaries: list[dict], reps: int = REPS) -> list[dict]:
+    """The mean and the IQM of the final scores with their 95 % CIs (:func:`_bootstrap`), per (suite, task) and
+    label, then per label over all the tasks it ran (``task`` ""). Of R runs × M tasks of scores x_rm:
+    mean = (1/RM) Σ_rm x_rm; IQM = the mean of the middle half of the RM scores pooled, ⌊RM/4⌋ cut at each end
+    (rliable's aggregate_iqm: scipy's trim_mean(x, 0.25))."""
+    library, metrics = rliable_modules()
+
+    def mean_iqm(x):
+        return np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
+
+    def row(label: str, by_task: dict, scope: list[tuple[str, str]], one_task: bool) -> dict:
+        x = score_matrix(by_task, scope)
+        (mean, iqm), ci = _bootstrap(library, x, mean_iqm, reps)
+        return {"suite": scope[0][0] if one_task else "", "task": scope[0][1] if one_task else "", "variant": label,
+                "tasks": len(scope), "runs_per_task": x.shape[0], "mean": float(mean), "mean_ci_low": float(ci[0, 0]),
+                "mean_ci_high": float(ci[1, 0]), "iqm": float(iqm), "iqm_ci_low": float(ci[0, 1]),
+                "iqm_ci_high": float(ci[1, 1]), "reps": reps}
+
+    by_label = sorted(scores_by_label(summaries).items())
+    per_task = [row(label, by_task, [t], True) for label, by_task in by_label for t in by_task]
+    overall = [row(label, by_task, sorted(by_task), False) for label, by_task in by_label]
+    return sorted(per_task, key=lambda r: (r["suite"], r["task"], r["variant"])) + overall
+
+
+def resolve_label(name: str, summaries: list[dict]) -> str:
+    """A label named by ``--compare``: a run label itself, or a variant name all of whose runs share one label."""
+    labels = {s["label"] for s in summaries}
+    if name in labels:
+        return name
+    of_variant = sorted({s["label"] for s in summaries if s["variant"] == name})
+    if len(of_variant) == 1:
+        return of_variant[0]
+    if of_variant:
+        raise BenchError(f"--compare: variant '{name}' ran under several labels here ({', '.join(of_variant)}); "
+                         "name one of them")
+    raise UnknownNameError("run label or variant", name, labels | {s["variant"] for s in summaries})
+
+
+def compare_pair(text: str, summaries: list[dict]) -> tuple[str, str]:
+    """``X,Y`` as two labels (:func:`resolve_label`). A label may hold commas of its own (a list override such as
+    ``eval.targets=[1,2]``), so each comma is tried; when none splits it into two known names, the first comma's
+    split says what is wrong."""
+    cuts = [i for i, c in enumerate(text) if c == ","]
+    if not cuts:
+        raise BenchError(f"--compare '{text}': expected two labels or variants as X,Y")
+    errors = []
+    for i in cuts:
+        try:
+            return resolve_label(text[:i], summaries), resolve_label(text[i + 1:], summaries)
+        except BenchError as exc:
+            errors.append(exc)
+    raise errors[0]
+
+
+def improvement_rows(summaries: list[dict], pairs: list[tuple[str, str]], reps: int = REPS) -> list[dict]:
+    """P(X > Y) for each pair of labels, with its 95 % CI (:func:`_bootstrap`, X's and Y's runs resampled each on
+    their own), per task both ran and over all of them (``task`` ""):
+    P(X > Y) = (1/M) Σ_m (1/(N_x N_y)) Σ_i Σ_j S(x_im, y_jm), S(a, b) = 1 if a > b, ½ if a = b, 0 otherwise —
+    the chance that a run of X beats a run of Y on a task (rliable's probability_of_improvement: Mann-Whitney U
+    per task)."""
+    library, metrics = rliable_modules()
+    by_label = scores_by_label(summaries)
+    rows = []
+    for x, y in pairs:
+        common = sorted(set(by_label[x]) & set(by_label[y]))
+        if not common:
+            raise BenchError(f"--compare {x},{y}: the two ran no task in common")
+        for scope, one_task in [([t], True) for t in common] + [(common, False)]:
+            sx, sy = score_matrix(by_label[x], scope), score_matrix(by_label[y], scope)
+            p, ci = _bootstrap(library, [sx, sy], metrics.probability_of_improvement, reps)
+            rows.append({"x": x, "y": y, "suite": scope[0][0] if one_task else "",
+                         "task": scope[0][1] if one_task else "", "tasks": len(scope),
+                         "runs_per_task_x": sx.shape[0], "runs_per_task_y": sy.shape[0], "p": float(p),
+                         "p_ci_low": float(np.ravel(ci)[0]), "p_ci_high": float(np.ravel(ci)[1]), "reps": reps})
+    return rows
+
+
+def _short(label: str, width: int = 48) -> str:
+    return label if len(label) <= width else label[:width - 1] + "…"
+
+
+def _ci(point: float, low: float, high: float, digits: int = 1) -> str:
+    return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def plot_intervals(rows: list[dict], path: Path) -> Path:
+    """intervals.png: per label over all its tasks, the mean and the IQM (black ticks) with their 95 % CIs (bars)."""
+    plt = _pyplot()
+    rows = [r for r in rows if r["task"] == ""]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 1.2 + 0.4 * len(rows)), sharey=True, squeeze=False)
+    for ax, (key, title) in zip(axes[0], (("mean", "mean"), ("iqm", "IQM")), strict=True):
+        for i, r in enumerate(rows):
+            low, high = r[f"{key}_ci_low"], r[f"{key}_ci_high"]
+            ax.barh(i, max(high - low, 1e-9), left=low, height=0.6, alpha=0.6, color=f"C{i % 10}")
+            ax.vlines(r[key], i - 0.3, i + 0.3, color="black")
+        ax.set(title=title, xlabel="final score")
+        ax.grid(True, axis="x", alpha=0.3)
+    axes[0][0].set_yticks(range(len(rows)), [f"{_short(r['variant'])} ({r['tasks']} × {r['runs_per_task']})"
+                                             for r in rows], fontsize=7)
+    axes[0][0].invert_yaxis()  # the table's order, top down
+    fig.suptitle(f"over all tasks (tasks × runs): 95 % stratified-bootstrap CIs, {rows[0]['reps']} resamples",
+                 fontsize=9)
+    fig.tight_layout()
+    runs.atomic_write_bytes(path, _png(fig, 110))
+    return path
+
+
+def plot_profiles(summaries: list[dict], path: Path, reps: int = REPS) -> Path:
+    """profiles.png: per label over all its tasks, the score distribution (rliable's performance profile)
+    F(τ) = (1/RM) Σ_rm 1[x_rm > τ], the fraction of runs whose final score exceeds τ, with 95 %
+    stratified-bootstrap bands."""
+    library, _ = rliable_modules()
+    plt = _pyplot()
+    mats = {label: score_matrix(by_task, sorted(by_task)) for label, by_task in scores_by_label(summaries).items()}
+    pooled = np.concatenate([m.ravel() for m in mats.values()])
+    taus = np.linspace(pooled.min() - 1.0, pooled.max() + 1.0, 101)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, (label, m) in enumerate(sorted(mats.items())):
+        profile, ci = _bootstrap(library, m, lambda x: (x.reshape(-1, 1) > taus).mean(0), reps)
+        ax.plot(taus, profile, color=f"C{i % 10}", label=_short(label))
+        ax.fill_between(taus, ci[0], ci[1], color=f"C{i % 10}", alpha=0.15)
+    ax.set(xlabel="final score τ", ylabel="fraction of runs with score > τ",
+           title=f"score distributions over all tasks (95 % bootstrap bands, {reps} resamples)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    runs.atomic_write_bytes(path, _png(fig, 110))
+    return path
+
+
+def plot_improvement(rows: list[dict], path: Path) -> Path:
+    """improvement.png: P(X > Y) over the tasks both ran (black ticks) with its 95 % CI (bars), one row per pair."""
+    plt = _pyplot()
+    rows = [r for r in rows if r["task"] == ""]
+    fig, ax = plt.subplots(figsize=(7, 1.2 + 0.45 * len(rows)))
+    for i, r in enumerate(rows):
+        ax.barh(i, max(r["p_ci_high"] - r["p_ci_low"], 1e-9), left=r["p_ci_low"], height=0.6, alpha=0.6,
+                color=f"C{i % 10}")
+        ax.vlines(r["p"], i - 0.3, i + 0.3, color="black")
+    ax.axvline(0.5, color="grey", linestyle="--", linewidth=0.8)
+    ax.set_yticks(range(len(rows)), [f"{_short(r['x'], 30)} > {_short(r['y'], 30)} ({r['tasks']} tasks)"
+                                     for r in rows], fontsize=7)
+    ax.set(xlim=(0, 1), xlabel="P(X > Y)", title="probability of improvement, 95 % stratified-bootstrap CIs")
+    ax.invert_yaxis()
+    fig.tight_layout()
+    runs.atomic_write_bytes(path, _png(fig, 110))
+    return path
+
+
+def stats_markdown(rows: list[dict], poi: list[dict], last: int, short_runs: int) -> str:
+    """The report's statistics section: the CIs' method, then a table of mean and IQM per task and over all tasks
+    (that one only where the runs span several tasks), then P(X > Y) per pair."""
+    final = "the last evaluation of each run (`--last 1`)" if last == 1 else \
+        f"the mean of each run's last {last} evaluations (`--last {last}`" + \
+        (f"; runs with fewer average all theirs: {short_runs})" if short_runs else ")")
+    several = len({(r["suite"], r["task"]) for r in rows if r["task"]}) > 1
+    lines = ["", "## Reliable statistics (rliable)", "",
+             f"Final score: {final}. 95 % CIs: stratified bootstrap (each task's runs resampled with replacement, "
+             f"{rows[0]['reps']} resamples, percentile intervals, seed {BOOTSTRAP_SEED}). Over all tasks, each task "
+             "keeps its first n seeds, n the fewest any of that variant's tasks has. IQM: the mean of the middle 50 % "
+             "of the scores.", "",
+             "| suite | task | variant | tasks | runs per task | mean [95 % CI] | IQM [95 % CI] |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r["task"] == "" and not several:
+            continue
+        lines.append(f"| {r['suite'] or 'all'} | {r['task'] or 'all'} | {r['variant']} | {r['tasks']} | "
+                     f"{r['runs_per_task']} | {_ci(r['mean'], r['mean_ci_low'], r['mean_ci_high'])} | "
+                     f"{_ci(r['iqm'], r['iqm_ci_low'], r['iqm_ci_high'])} |")
+    if poi:
+        lines += ["", "### Probability of improvement", "",
+                  "P(X > Y): the chance that a run of X scores higher than a run of Y on the same task (ties count "
+                  "½), averaged over tasks; 0.5 is no difference, and a CI that holds 0.5 is not significant.", "",
+                  "| X | Y | suite | task | tasks | runs per task (X / Y) | P(X > Y) [95 % CI] |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in poi:
+            if r["task"] == "" and r["tasks"] == 1:
+                continue
+            lines.append(f"| {r['x']} | {r['y']} | {r['suite'] or 'all'} | {r['task'] or 'all'} | {r['tasks']} | "
+                         f"{r['runs_per_task_x']} / {r['runs_per_task_y']} | "
+                         f"{_ci(r['p'], r['p_ci_low'], r['p_ci_high'], 2)} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_stats(summaries: list[dict], root: Path, pairs: list[tuple[str, str]], reps: int,
+                last: int) -> tuple[str, list[Path]]:
+    """The statistics section of report.md, stats.csv (and improvement.csv with ``pairs``) and their plots."""
+    rows = interval_rows(summaries, reps)
+    poi = improvement_rows(summaries, pairs, reps) if pairs else []
+    short_runs = sum(1 for s in summaries if s.get("final_evals", last) < last)
+    root = Path(root)
+    runs.atomic_write_text(root / "stats.csv", to_csv(rows))
+    paths = [root / "stats.csv", plot_intervals(rows, root / "intervals.png"),
+             plot_profiles(summaries, root / "profiles.png", reps)]
+    if poi:
+        runs.atomic_write_text(root / "improvement.csv", to_csv(poi))
+        paths += [root / "improvement.csv", plot_improvement(poi, root / "improvement.png")]
+    return stats_markdown(rows, poi, last, short_runs), paths
+
+
+def write_report(root: Path, last: int = 1, stats: bool | None = None, compare: tuple[str, ...] = (),
+                 reps: int | None = None) -> tuple[str, list[Path]]:
+    """report.md and report.csv (mean ± sample std per suite, task and label), curve and loss plots, and the
+    statistics of :func:`write_stats`. ``last``: the final score is the mean of each run's last ``last``
+    evaluations (1: its last, as summary.json has it). ``stats``: None computes the statistics when rliable is
+    installed and says in one line of report.md when it is not; True requires rliable (a one-line error without
+    it); False leaves them out. ``compare``: "X,Y" pairs of labels (or variants) for P(X > Y); asks for rliable.
+    ``reps``: bootstrap resamples per CI (default :data:`REPS`)."""
+    reps = reps or REPS
+    if compare and stats is False:
+        raise BenchError("--compare needs the statistics: drop --no-stats")
+    summaries = collect_summaries(root, last)
+    pairs = [compare_pair(c, summaries) for c in compare]  # a wrong name fails before any work
     rows = aggregate(summaries)
-    md = to_markdown(rows)
+    md = to_markdown(rows, last)
+    paths: list[Path] = []
+    if summaries and stats is not False:
+        try:
+            rliable_modules()
+        except BenchError as exc:
+            if stats or compare:
+                raise
+            md += f"\n{exc}\n"
+        else:
+            section, paths = write_stats(summaries, root, pairs, reps, last)
+            md += section
     runs.atomic_write_text(Path(root) / "report.md", md)
     runs.atomic_write_text(Path(root) / "report.csv", to_csv(rows))
     if not summaries:
         return md, []
-    return md, plot_curves(summaries, root) + plot_losses(summaries, root)
+    return md, paths + plot_curves(summaries, root) + plot_losses(summaries, root)
 
 
 # ---------------------------------------------------------------------------------------------- paper layouts
@@ -559,10 +847,10 @@ def fig7_rows(root: Path, out: Path) -> tuple[list[dict], list[Path]]:
 
 def _tables(rows_of):
     """A layout builder from a function of the run summaries alone (tables: no figures of their own)."""
-    return lambda root, out: (rows_of(collect_summaries(root)), [])
+    return lambda root, out, last: (rows_of(collect_summaries(root, last)), [])
 
 
-# layout → (builder(root, out) → (rows, the figure files it wrote), caption)
+# layout → (builder(root, out, last) → (rows, the figure files it wrote), caption)
 LAYOUTS = {
     "table2": (_tables(table2_rows), "Normalised scores on the D4RL tasks, ours (final evaluation, mean ± std over "
                                      "seeds) beside the paper's Table 2"),
@@ -576,21 +864,22 @@ LAYOUTS = {
              "Fig. 4: sequential-only, immediate-only and fused architectures per domain (mean over its datasets)"),
     "fig5": (_tables(lambda ss: variant_rows(ss, FIG5_VARIANTS, "dataset")),
              "Fig. 5: DT, DT without action tokens and SSDT per dataset"),
-    "fig7": (lambda root, out: fig7_rows(Path(root), out),
+    "fig7": (lambda root, out, last: fig7_rows(Path(root), out),
              "Fig. 7: α̂ against the RTG distribution around fixed states, per run with a learned α̂"),
 }
 FIGURES = {"fig4": "normalised score (mean over datasets)", "fig5": "normalised score"}
 
 
-def write_layout(root: Path, layout: str, out: Path | None = None) -> tuple[str, list[Path]]:
-    """One of the paper's layouts from the runs under ``root``: ``<layout>.md``, ``.csv`` and ``.tex`` in ``out``."""
-    from .errors import UnknownNameError
-
+def write_layout(root: Path, layout: str, out: Path | None = None, last: int = 1) -> tuple[str, list[Path]]:
+    """One of the paper's layouts from the runs under ``root``: ``<layout>.md``, ``.csv`` and ``.tex`` in ``out``.
+    ``last``: final scores as the mean of each run's last ``last`` evaluations (:func:`collect_summaries`)."""
     if layout not in LAYOUTS:
         raise UnknownNameError("report layout", layout, LAYOUTS)
     build, caption = LAYOUTS[layout]
+    if last > 1:
+        caption += f"; final score: the mean of each run's last {last} evaluations"
     out = runs.make_dir(Path(out or root))
-    rows, figures = build(root, out)
+    rows, figures = build(root, out, last)
     md = markdown_table(rows)
     paths = [out / f"{layout}.md", out / f"{layout}.csv", out / f"{layout}.tex"] + figures
     runs.atomic_write_text(paths[0], md)

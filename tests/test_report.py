@@ -3,6 +3,8 @@
 import csv
 import json
 
+import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from qdffdt_bench.cli import app
@@ -176,3 +178,169 @@ def test_spearman_rank_correlation():
     assert spearman([1, 1, 2, 3], [5, 5, 6, 7]) == 1.0  # ties share their rank
     assert abs(spearman([1, 2, 3, 4, 5], [2, 1, 4, 3, 5]) - 0.8) < 1e-12  # 1 − 6·Σd²/(n(n²−1)) = 1 − 6·4/120
     assert math.isnan(spearman([1, 1, 1], [1, 2, 3]))
+
+
+# ------------------------------------------------------------------------------------ reliable statistics (rliable)
+HOPPER_REF = (-20.27, 3234.3)  # D4RL's hopper references: the normalised scores below come from these returns
+
+
+def real_run(root, suite, task, label, seed, evals, every=100, episodes=10):
+    """One run directory as a finished run leaves it for ``report``: eval.jsonl with one row per evaluation in
+    the shape ``evaluate`` returns it (per-episode returns, successes and scores, their means, the step), and
+    summary.json with every key ``api.train_one`` writes (final = the last evaluation, best = the highest).
+    ``evals``: the evaluations' mean scores; each one's episode scores spread around it, their mean exactly it."""
+    d = root / suite / task / label / f"seed{seed}"
+    d.mkdir(parents=True)
+    lo, hi = HOPPER_REF
+    rows = []
+    for i, score in enumerate(evals):
+        scores = [score + dev for dev in (-2.0, 2.0) * (episodes // 2)]
+        returns = [lo + sc / 100.0 * (hi - lo) for sc in scores]
+        rows.append({"return_mean": sum(returns) / episodes, "returns": returns, "score_mean": sum(scores) / episodes,
+                     "scores": scores, "step": every * (i + 1), "successes": [False] * episodes})
+    (d / "eval.jsonl").write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))
+    final, best = rows[-1], max(rows, key=lambda r: r["score_mean"])
+    alpha = {"frac_below_0.9": 0.0, "max": 1.0, "mean": 1.0, "min": 1.0, "std": 0.0,
+             "quantiles": {q: 1.0 for q in ("q05", "q25", "q50", "q75", "q95")}}
+    (d / "summary.json").write_text(json.dumps({
+        "suite": suite, "task": task, "variant": label.split("_")[0], "label": label, "seed": seed,
+        "spec_hash": "875bb7bc805ee2d1", "final_score": final["score_mean"], "final_return": final["return_mean"],
+        "best_score_during_training": best["score_mean"], "best_step": best["step"], "steps": every * len(evals),
+        "final_per_target": None, "final_success_rate": 0.0, "episodes": episodes, "metric": "normalized",
+        "data_score_mean": 16.3, "data_score_max": 98.0, "dataset_id": f"qdffdt/{suite}/{task}-v0", "stand_in": True,
+        "alpha_hat_mean": 1.0, "alpha_hat": alpha, "train_wall_s": 1.0, "precision": {"eval": "fp32", "train": "fp32"},
+        "behavior": {}, "total_wall_s": 1.5}, indent=2))
+
+
+def stats_rows(path):
+    return {(r["task"], r["variant"]): r for r in csv.DictReader(path.open())}
+
+
+TASKS = ("hopper-medium-replay", "walker2d-medium-replay", "halfcheetah-medium-replay")
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def test_report_bootstrap_cis_hold_the_true_mean_and_the_iqm_is_the_hand_value(tmp_path):
+    """qdffdt's final scores are drawn from N(60, 10²), 10 seeds on each of 3 tasks (numpy seed 0): every 95 %
+    CI of the mean holds 60, and pooling the tasks narrows it. dt's are fixed values whose IQM is worked by hand."""
+    rng = np.random.default_rng(0)
+    root = tmp_path / "runs"
+    for task in TASKS:
+        for seed in range(10):
+            real_run(root, "mujoco", task, "qdffdt_preset=cpu", seed, [30.0, float(rng.normal(60.0, 10.0))])
+    dt = {TASKS[0]: [0, 10, 20, 30, 40, 50, 60, 1000], TASKS[1]: [5, 15, 25, 35, 45, 55, 65, 75]}
+    for task, scores in dt.items():
+        for seed, score in enumerate(scores):
+            real_run(root, "mujoco", task, "dt_preset=cpu", seed, [float(score)])
+    res = CliRunner().invoke(app, ["report", str(root)])
+    assert res.exit_code == 0, res.output
+    rows = stats_rows(root / "stats.csv")
+    widths = []
+    for task in (*TASKS, ""):  # "": over all tasks
+        r = rows[(task, "qdffdt_preset=cpu")]
+        low, mean, high = float(r["mean_ci_low"]), float(r["mean"]), float(r["mean_ci_high"])
+        assert low < 60.0 < high and low < mean < high, r
+        assert float(r["iqm_ci_low"]) < float(r["iqm"]) < float(r["iqm_ci_high"])
+        widths.append(high - low)
+    assert rows[("", "qdffdt_preset=cpu")]["tasks"] == "3" and rows[("", "qdffdt_preset=cpu")]["runs_per_task"] == "10"
+    assert widths[-1] < min(widths[:-1])  # 30 runs pin the mean down better than 10
+    # IQM: the middle half. Task 0, 8 scores: drop 2 at each end → (20 + 30 + 40 + 50) / 4 = 35; the mean keeps the
+    # outlier, 1210 / 8. Both tasks pooled, 16 scores: drop 4 at each end (0 5 10 15 | 60 65 75 1000) → 37.5
+    assert float(rows[(TASKS[0], "dt_preset=cpu")]["iqm"]) == pytest.approx(35.0)
+    assert float(rows[(TASKS[0], "dt_preset=cpu")]["mean"]) == pytest.approx(151.25)
+    assert float(rows[("", "dt_preset=cpu")]["iqm"]) == pytest.approx(37.5)
+    assert float(rows[("", "dt_preset=cpu")]["mean"]) == pytest.approx((1210 + 320) / 16)
+    md = (root / "report.md").read_text()
+    assert "stratified bootstrap" in md and "2000 resamples" in md and "last evaluation of each run" in md
+    dt_line = next(line for line in md.splitlines() if line.startswith("| mujoco | hopper-medium-replay | dt_preset"))
+    assert dt_line.startswith("| mujoco | hopper-medium-replay | dt_preset=cpu | 1 | 8 | 151.2 [")
+    assert "| 35.0 [" in dt_line
+    assert "| all | all | dt_preset=cpu | 2 | 8 |" in md  # the pooled row: the runs span several tasks
+    for name in ("intervals.png", "profiles.png"):
+        assert (root / name).read_bytes()[:8] == PNG and f"plot: {root / name}" in res.output.replace("\n", "")
+    # the same tree, the same CIs: each cell's bootstrap starts from its own fixed seed
+    again = CliRunner().invoke(app, ["report", str(root)])
+    assert again.exit_code == 0 and stats_rows(root / "stats.csv") == rows
+
+
+def test_probability_of_improvement_is_near_one_for_a_clearly_better_variant_and_near_half_for_equals(tmp_path):
+    """qdffdt ~ N(80, 5²) against dffdt ~ N(20, 5²): every run of qdffdt beats every run of dffdt, P = 1. dffdt
+    against dt, both ~ N(20, 5²) (8 seeds × 3 tasks, numpy seed 1): P near ½ and its CI holds ½ — not significant.
+    --compare takes variant names where each ran under one label."""
+    rng = np.random.default_rng(1)
+    root = tmp_path / "runs"
+    for task in TASKS:
+        for label, mu in (("qdffdt_preset=cpu", 80.0), ("dffdt_preset=cpu", 20.0), ("dt_preset=cpu", 20.0)):
+            for seed in range(8):
+                real_run(root, "mujoco", task, label, seed, [float(rng.normal(mu, 5.0))])
+    res = CliRunner().invoke(app, ["report", str(root), "--compare", "qdffdt,dffdt", "--compare",
+                                   "dffdt_preset=cpu,dt", "--reps", "500"])
+    assert res.exit_code == 0, res.output
+    poi = {(r["x"], r["y"], r["task"]): r for r in csv.DictReader((root / "improvement.csv").open())}
+    assert len(poi) == 2 * 4  # per task and over the three
+    better = poi[("qdffdt_preset=cpu", "dffdt_preset=cpu", "")]
+    assert float(better["p"]) == 1.0 and float(better["p_ci_low"]) > 0.95 and better["tasks"] == "3"
+    equal = poi[("dffdt_preset=cpu", "dt_preset=cpu", "")]
+    assert abs(float(equal["p"]) - 0.5) < 0.15
+    assert float(equal["p_ci_low"]) < 0.5 < float(equal["p_ci_high"])
+    for task in TASKS:
+        assert float(poi[("qdffdt_preset=cpu", "dffdt_preset=cpu", task)]["p"]) == 1.0
+    md = (root / "report.md").read_text()
+    assert "### Probability of improvement" in md and "| qdffdt_preset=cpu | dffdt_preset=cpu | all | all | 3 | " \
+        "8 / 8 | 1.00 [1.00, 1.00] |" in md
+    assert (root / "improvement.png").read_bytes()[:8] == PNG
+    bad = CliRunner().invoke(app, ["report", str(root), "--compare", "qdfdt,dt"])
+    assert bad.exit_code == 2 and "unknown run label or variant 'qdfdt'. Did you mean: qdffdt" in bad.output
+
+
+def test_last_n_evaluations_give_the_final_score(tmp_path):
+    """--last 3: each run's final score is the mean of its last three evaluations (30 and 60 here, so the table
+    reads 45.0 ± 21.2, the sample std); the default is the last evaluation alone (40 and 80), as before. A run with
+    fewer evaluations averages all it has, and the report says so."""
+    root = tmp_path / "runs"
+    real_run(root, "mujoco", TASKS[0], "qdffdt", 0, [10.0, 20.0, 30.0, 40.0])
+    real_run(root, "mujoco", TASKS[0], "qdffdt", 1, [20.0, 40.0, 60.0, 80.0])
+    plain = CliRunner().invoke(app, ["report", str(root), "--no-stats"])
+    assert plain.exit_code == 0, plain.output
+    assert "| final score |" in plain.output and "| 2 | 60.0 ± 28.3 |" in plain.output
+    assert not (root / "stats.csv").exists()
+    res = CliRunner().invoke(app, ["report", str(root), "--last", "3"])
+    assert res.exit_code == 0, res.output
+    assert "| final score (mean of the last 3 evaluations) |" in res.output and "| 2 | 45.0 ± 21.2 |" in res.output
+    row = list(csv.DictReader((root / "report.csv").open()))[0]
+    assert float(row["final_mean"]) == pytest.approx((20 + 30 + 40 + 40 + 60 + 80) / 6)
+    assert float(stats_rows(root / "stats.csv")[(TASKS[0], "qdffdt")]["mean"]) == pytest.approx(45.0)
+    assert "mean of each run's last 3 evaluations (`--last 3`)" in res.output
+    table = CliRunner().invoke(app, ["report", str(root), "--layout", "table2", "--last", "3", "--out",
+                                     str(tmp_path / "t")])
+    assert table.exit_code == 0, table.output
+    ours = next(r for r in csv.DictReader((tmp_path / "t" / "table2.csv").open()) if r["source"] == "ours")
+    assert ours["final score"] == "45.0 ± 21.2"
+    assert "mean of each run's last 3 evaluations" in (tmp_path / "t" / "table2.tex").read_text()
+    real_run(root, "mujoco", TASKS[0], "qdffdt", 2, [90.0, 100.0])  # two evaluations only: (90 + 100) / 2
+    short = CliRunner().invoke(app, ["report", str(root), "--last", "3", "--reps", "200"])
+    assert short.exit_code == 0, short.output
+    assert "| 3 | 61.7 ± 32.5 |" in short.output  # (30 + 60 + 95) / 3
+    assert "runs with fewer average all theirs: 1" in short.output
+
+
+def test_report_without_rliable_keeps_the_plain_tables_and_says_so_in_one_line(tmp_path, monkeypatch):
+    """rliable absent (the import refused, as on an install without the stats extra): the plain report still
+    works and report.md says in one line what is missing and how to install it; asking for a statistic fails in
+    that one line."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "rliable", None)  # `import rliable` now raises ImportError
+    root = tmp_path / "runs"
+    real_run(root, "mujoco", TASKS[0], "qdffdt", 0, [10.0, 20.0])
+    real_run(root, "mujoco", TASKS[0], "dt", 0, [5.0, 6.0])
+    hint = 'rliable is not installed, so no bootstrap CIs or P(X > Y): pip install -e ".[stats]"'
+    res = CliRunner().invoke(app, ["report", str(root)])
+    assert res.exit_code == 0, res.output
+    md = (root / "report.md").read_text()
+    assert "| mujoco | hopper-medium-replay (local stand-in data) | qdffdt | 1 | 20.0 ± 0.0 |" in md
+    assert md.count(hint) == 1 and not (root / "stats.csv").exists() and not (root / "intervals.png").exists()
+    for ask in (["--compare", "qdffdt,dt"], ["--stats"]):
+        bad = CliRunner().invoke(app, ["report", str(root), *ask])
+        assert bad.exit_code == 2
+        assert [line for line in bad.output.splitlines() if line.strip()] == [f"error: {hint}"]
