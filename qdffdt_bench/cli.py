@@ -89,7 +89,7 @@ def run(
         groups[(s["task"], s["label"], s["metric"])].append(s)
     table = Table(title=f"{suite} — {variant}")
     for col in ("task", "variant", "metric", "final score (mean ± std)", "seeds"):
-        table.add_column(col)
+        table.add_column(col, overflow="fold")  # a long run label wraps, never ends in "…"
     for (t, label, metric), ss in groups.items():
         scores = [s["final_score"] for s in ss if s.get("final_score") is not None]
         m, sd = mean_std(scores) if scores else (None, None)

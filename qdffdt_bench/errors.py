@@ -29,11 +29,13 @@ class DatasetError(BenchError):
 class UnknownNameError(BenchError, KeyError):
     """An unknown suite/task/variant/encoder name, with close-match suggestions."""
 
-    def __init__(self, kind: str, name: str, known: Iterable[str]):
+    def __init__(self, kind: str, name: str, known: Iterable[str], owner: str | None = None):
+        """``owner``: what holds the names, e.g. "suite 'antmaze'" → "suite 'antmaze' has no task 'umze'"."""
         known = sorted(known)
         close = difflib.get_close_matches(name, known, n=3, cutoff=0.5)
         hint = f" Did you mean: {', '.join(close)}?" if close else ""
-        super().__init__(f"unknown {kind} '{name}'.{hint} Known: {', '.join(known) or '(none)'}")
+        what = f"{owner} has no {kind} '{name}'" if owner else f"unknown {kind} '{name}'"
+        super().__init__(f"{what}.{hint} Known: {', '.join(known) or '(none)'}")
 
     def __str__(self) -> str:  # KeyError would quote the message
         return self.args[0]

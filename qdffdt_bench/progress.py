@@ -20,6 +20,7 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+from rich.text import Text
 
 EVERY_ENV = "QDFFDT_BENCH_PROGRESS_EVERY"
 
@@ -29,10 +30,29 @@ def make_progress(console: Console | None = None):
     console = console or Console()
     if not console.is_terminal:
         return LineProgress(console, float(os.environ.get(EVERY_ENV, "30")))
-    return Progress(
+    return _Bars(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=True,
+        TimeElapsedColumn(), EtaColumn(), console=console, transient=True,
     )
+
+
+class _Bars(Progress):
+    """rich's Progress, remembering where each task started (a resumed run's bar starts at its checkpoint)."""
+
+    def add_task(self, description: str, start: bool = True, total: float | None = 100.0, completed: float = 0,
+                 visible: bool = True, **fields) -> int:
+        return super().add_task(description, start, total, completed, visible, started_at=completed, **fields)
+
+
+class EtaColumn(TimeRemainingColumn):
+    """rich's ETA, which rests on the updates of the last 30 s only: a bar that moves once per run (the overall
+    "runs 2/3" of a suite) has none and showed ``-:--:--`` to the end. Then: the mean time per step so far."""
+
+    def render(self, task):
+        done = task.completed - task.fields.get("started_at", 0)
+        if task.time_remaining is None and task.total and task.elapsed and 0 < done and task.completed < task.total:
+            return Text(hms(task.elapsed / done * (task.total - task.completed)), style="progress.remaining")
+        return super().render(task)
 
 
 def num(x: float | None, fmt: str = ".1f") -> str:
@@ -51,6 +71,7 @@ class _Task:
         self.description, self.total, self.completed, self.info = description, total, completed, info
         self.quiet = quiet
         self.start, self.start_completed, self.last_print = time.time(), completed, time.time()
+        self.printed: tuple | None = None  # (completed, info) of the last line printed
 
 
 class LineProgress:
@@ -92,12 +113,13 @@ class LineProgress:
         self.update(task_id, advance=advance)
 
     def remove_task(self, task_id: int) -> None:
+        """The task's last line, unless the line just printed already says it (the final update's)."""
         t = self.tasks.pop(task_id)
-        if not t.quiet:
+        if not t.quiet and t.printed != (t.completed, t.info):
             self._print(t)
 
     def _print(self, t: _Task) -> None:
-        t.last_print = time.time()
+        t.last_print, t.printed = time.time(), (t.completed, t.info)
         elapsed = t.last_print - t.start
         parts = [t.description]
         if t.total:

@@ -58,6 +58,13 @@ def test_run_options_change_the_spec_and_the_run_label(tmp_path):
     (["run", "--suite", "toy", "--set", "train.batch_size=0"],
      "train.batch_size: Input should be greater than 0 (got 0)"),
     (["run", "--suite", "toy", "--device", "tpu"], "--device: expected cpu, cuda or auto"),
+    (["run", "--suite", "antmaze", "--task", "umze"], "error: suite 'antmaze' has no task 'umze'. Did you mean: umaze? "
+                                                      "Known: large-diverse"),
+    (["run", "--suite", "toy", "--preset", "smok"], "suite 'toy' has no preset 'smok'. Did you mean: smoke?"),
+    (["run", "--suite", "toy", "--set", "train.stepz=10"],
+     "command line.train.stepz: Extra inputs are not permitted (got 10). Did you mean: train.steps?"),
+    (["run", "--suite", "toy", "--set", "trian.steps=10"], "Did you mean: train?"),
+    (["run", "--suite", "toy", "--set", "options.observatoin=onehot"], "Did you mean: options.observation?"),
 ])
 def test_bad_input_exits_2_with_one_line(args, message):
     res = invoke(*args)
@@ -138,6 +145,9 @@ def test_progress_lines_when_output_is_not_a_terminal(tmp_path, monkeypatch):
     assert any(line.startswith("toy/stitch qdffdt seed1 v  20/20  loss") for line in lines)
     assert any("train  30/60" in line and "ETA 0:" in line for line in lines)
     assert any(line.startswith("toy qdffdt: runs  1/2") and "ETA" in line for line in lines)  # across runs
+    # a phase's last line once: the final update's line is not printed again when the phase ends
+    assert len([line for line in lines if line.startswith("toy qdffdt: runs  2/2")]) == 1
+    assert len([line for line in lines if line.startswith("toy/stitch qdffdt seed1 train  60/60")]) == 2  # 2 evals
     d = next(tmp_path.glob("toy/stitch/*/seed0"))
     assert f"run directory: {d}" in lines and f"  results in {d}" in lines
     assert any(line.startswith("dataset qdffdt/toy/stitch-v0: ") for line in lines)

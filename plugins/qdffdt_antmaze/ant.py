@@ -13,12 +13,22 @@ walking instead of having to see every direction. The offline-RL state stays D4R
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
+
+# We stay on AntMaze_*-v4 (and Ant-v4, its physics, which our goal-reaching ant trains on) on purpose: Minari's
+# D4RL/antmaze/*-v1 datasets were generated with v4, so their states and our evaluation share its physics.
+# gymnasium's "is out of date, consider v5" notice on every make is then nothing a user can act on: only that
+# notice, only for these envs, is silenced. Here, after gymnasium's import (its logger puts a "once" filter for
+# its own deprecations in front of the filters when imported), and in the module every AntMaze env comes through
+# (the suite imports it).
+for _env in (r"AntMaze_\w+-v4", r"Ant-v4"):
+    warnings.filterwarnings("ignore", message=rf".*The environment {_env} is out of date", category=DeprecationWarning)
 
 FEATURE_DIM = 28
 WAYPOINT_CLIP = 2.0

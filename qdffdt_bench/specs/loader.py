@@ -24,7 +24,7 @@ import tomllib
 from pydantic import BaseModel, ValidationError
 
 from ..errors import BenchError, SpecError, UnknownNameError
-from .render import error_lines
+from .render import error_lines, field_paths
 from .schema import SuiteFile, TaskSpec
 
 M = TypeVar("M", bound=BaseModel)
@@ -52,7 +52,7 @@ def load_toml_model(path: str | Path, model: type[M]) -> M:
     try:
         return model.model_validate(raw)
     except ValidationError as exc:
-        raise SpecError(error_lines(path, exc, [("", raw)])) from None
+        raise SpecError(error_lines(path, exc, [("", raw)], known=field_paths(model))) from None
 
 
 def load_suite_file(path: str | Path) -> SuiteFile:
@@ -81,9 +81,9 @@ def resolve_spec(
     path = Path(path)
     sf = load_suite_file(path)
     if task not in sf.tasks:
-        raise UnknownNameError(f"task of suite '{sf.suite}'", task, sf.tasks)
+        raise UnknownNameError("task", task, sf.tasks, owner=f"suite '{sf.suite}'")
     if preset not in sf.presets:
-        raise UnknownNameError(f"preset of suite '{sf.suite}'", preset, sf.presets)
+        raise UnknownNameError("preset", preset, sf.presets, owner=f"suite '{sf.suite}'")
     preset_layer = {k: v for k, v in sf.presets[preset].items() if k != "variants"}
     preset_variants = sf.presets[preset].get("variants", {})
     if not isinstance(preset_variants, dict):
@@ -110,11 +110,12 @@ def resolve_spec(
     try:
         spec = TaskSpec.model_validate(merged)
     except ValidationError as exc:
-        raise SpecError(error_lines(path, exc, layers)) from None
+        raise SpecError(error_lines(path, exc, layers, known=field_paths(TaskSpec))) from None
     try:
         return spec.with_options_model(options_model)
     except ValidationError as exc:
-        raise SpecError(error_lines(path, exc, layers, prefix=("options",))) from None
+        raise SpecError(error_lines(path, exc, layers, prefix=("options",),
+                                    known=field_paths(options_model, "options."))) from None
 
 
 def validate_file(path: str | Path, variants: dict[str, tuple[dict, dict]],

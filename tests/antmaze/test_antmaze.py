@@ -241,3 +241,28 @@ def test_a_d4rl_file_of_the_wrong_width_is_named_in_the_error(antmaze, tmp_path)
     with pytest.raises(DatasetError, match=r"antmaze-umaze-v2\.hdf5: observations: antmaze observations must be "
                                            r"29-d .* got 28"):
         load_dataset(spec, antmaze)
+
+
+def test_gymnasiums_v4_notice_is_silenced_knowingly():
+    """gymnasium says "AntMaze_UMaze-v4 is out of date" on every make; we stay on v4 on purpose (Minari's
+    D4RL/antmaze-v1 data were made with it), so the plugin silences that notice, for its envs only."""
+    import subprocess
+    import sys
+
+    def stderr(code: str) -> str:
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+        assert res.returncode == 0, res.stderr
+        return res.stderr
+
+    bare = stderr("import gymnasium as gym, gymnasium_robotics\ngym.register_envs(gymnasium_robotics)\n"
+                  "gym.make('AntMaze_UMaze-v4').close()")
+    assert "AntMaze_UMaze-v4 is out of date" in bare  # the notice exists, so the check below can fail
+    ours = stderr("from qdffdt_bench.registry import default_registry\n"
+                  "from qdffdt_antmaze.ant import WaypointAntEnv\n"
+                  "s = default_registry().suite('antmaze')\n"
+                  "s.raw_eval_env(s.spec('umaze', preset='smoke')).close()\n"
+                  "WaypointAntEnv().close()\n"
+                  "import gymnasium.logger\n"
+                  "gymnasium.logger.deprecation('The environment Hopper-v4 is out of date.')\n")
+    assert "out of date" in ours and "Hopper-v4" in ours  # other envs' notices stay
+    assert "AntMaze_UMaze-v4 is out of date" not in ours and "Ant-v4 is out of date" not in ours
