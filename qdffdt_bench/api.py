@@ -25,7 +25,7 @@ from rich.console import Console
 
 from . import memory, precision, runs
 from .algo.learner import QDFFDT
-from .data.sources import dataset_location, load_dataset
+from .data.sources import dataset_location, dataset_record, load_dataset
 from .data.trajectories import FlatData, WindowSampler
 from .errors import BenchError
 from .evaluate import Contexts, evaluate, n_candidates
@@ -159,7 +159,7 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
         "dataset_id": ds.info.dataset_id, "dataset_source": ds.info.source, "stand_in": ds.info.stand_in,
         "dataset_provenance": ds.info.metadata.get("provenance", {}), "dataset_steps": n_steps,
         **steps_record(suite, ds.info.metadata.get("total_steps"), n_steps),
-        "dataset_episodes": n_episodes, "torch": torch.__version__,
+        "dataset_episodes": n_episodes, "torch": torch.__version__, "dataset": dataset_record(spec, ds.info),
     }, session={
         "git_commit": commit, "started": datetime.datetime.now(datetime.timezone.utc).isoformat(
             timespec="seconds"), "host": platform.node(), "device": device, "torch": torch.__version__,

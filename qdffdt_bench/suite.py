@@ -29,6 +29,9 @@ class Suite:
     """Its spec file (in-tree suites: ``qdffdt_bench.resources.spec_path("<suite>")``)."""
     options_model: type[BaseModel] | None = None
     """pydantic model validating the spec's ``[defaults.options]`` table."""
+    hdf5_terminals_end_episodes: bool = True
+    """D4RL HDF5 files: whether ``terminals`` end episodes (as ``timeouts`` always do). D4RL's AntMaze files
+    flag goal steps as terminals inside longer episodes: False there."""
 
     def tasks(self) -> list[str]:
         return list(load_suite_file(self.spec_path).tasks)
@@ -97,6 +100,18 @@ class Suite:
         """Applied to every loaded dataset, whatever its source, before ``reward_units`` (maze2d relabels
         rewards for the fixed evaluation goal). Reward *units* belong in ``reward_units``."""
         return dataset
+
+    def declared_fields(self, spec: TaskSpec, declared: dict) -> list[tuple[str, Any, Any]]:
+        """(field, what the dataset declares, what ``spec``'s task evaluates) for every field of a dataset's own
+        description (:func:`qdffdt_bench.data.declared.declared`: its Minari ``env_spec``, ``eval_env_spec``,
+        reference scores) that this task depends on, as comparable plain values (lists, not arrays). The core
+        refuses a dataset when any pair differs (``data.check_task``). Default: nothing is compared."""
+        return []
+
+    def declared_hint(self, spec: TaskSpec, declared: dict, field: str) -> str | None:
+        """Words added to a mismatch's message for ``field``: e.g. the ``--set`` that makes the task the
+        dataset's own (", or `--set options.goal_cell=[1,1]` to evaluate the data's own goal")."""
+        return None
 
     def collect(self, spec: TaskSpec, steps: int, seed: int, progress=None) -> None:
         """Generate ``spec.data.dataset_id`` locally as a Minari dataset (a stand-in)."""

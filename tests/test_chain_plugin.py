@@ -116,6 +116,11 @@ def test_train_qdffdt_and_dt_end_to_end(registry, tmp_path, monkeypatch):
     assert prov["stand_in"] is True and prov["dataset_source"] == "collected"
     assert prov["dataset_episodes"] == n_episodes
     assert prov["dataset_provenance"]["behavior_policy"] == "right with probability 0.7"
+    ds = prov["dataset"]  # what the collected Minari dataset declares, and that the chain suite checks nothing
+    assert ds["kind"] == "stand-in (ours)" and ds["declared"]["env_spec"]["id"].startswith("qdffdt_chain/")
+    assert ds["task_check"] == {"checked": False, "passed": None, "fields": {}, "mismatches": [],
+                                "why": "suite 'chain' compares no declared field (Suite.declared_fields)"}
+    assert ds["data_score_horizon"] == spec["eval"]["horizon"] and ds["ref_scores_used"] == [0.0, 1.0]
     evals = [json.loads(line) for line in (run_dir / "eval.jsonl").read_text().splitlines()]
     assert [e["step"] for e in evals] == [100, 200, 300]
     last = evals[-1]

@@ -278,3 +278,22 @@ def test_reward_units_apply_to_training_data_but_not_to_the_data_score(fake):
     ds = load_dataset(spec, suite)
     assert sorted(set(ds.returns())) == [0.0, 2.0] and sorted(set(ds.score_returns())) == [0.0, 1.0]
     assert data_score(spec, suite, ds) == (50.0, 100.0)  # half the episodes reach the goal (return 1 of 1)
+
+
+def test_what_a_minari_dataset_declares_is_read_from_its_metadata():
+    """``declared`` reads Minari's metadata as Minari stores it (env specs as JSON strings, the author as a set)
+    into plain values; ``env_name`` drops namespace and version."""
+    import json
+
+    from qdffdt_bench.data.declared import declared, env_name
+
+    spec = {"id": "AntMaze_UMaze-v4", "entry_point": "x:Y", "max_episode_steps": 700,
+            "kwargs": {"maze_map": [[1, "g", 0], [1, "r", 1]], "continuing_task": True}}
+    d = declared({"env_spec": json.dumps(spec), "eval_env_spec": None, "ref_min_score": np.float64(0.0),
+                  "ref_max_score": 1.0, "author": {"b", "a"}, "total_steps": 10, "unrelated": "x"})
+    assert d["env_spec"] == {"id": "AntMaze_UMaze-v4", "max_episode_steps": 700, "kwargs": spec["kwargs"]}
+    assert d["eval_env_spec"] is None and d["author"] == ["a", "b"] and d["total_steps"] == 10
+    assert d["ref_min_score"] == 0.0 and type(d["ref_min_score"]) is float and "unrelated" not in d
+    json.dumps(d)  # plain: it goes to provenance.json as it is
+    assert [env_name(x) for x in ("ALE/Breakout-v5", "Hopper-v5", "AntMaze_Medium_Diverse_GR-v4", "x", None)] == \
+        ["Breakout", "Hopper", "AntMaze_Medium_Diverse_GR", "x", None]

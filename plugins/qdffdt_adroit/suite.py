@@ -23,13 +23,14 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from qdffdt_bench.data.declared import env_name
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
 from qdffdt_bench.resources import resource, spec_path
 from qdffdt_bench.suite import Suite
 
-from .env import make_pen
+from .env import ENV_ID, make_pen
 
 
 class AdroitOptions(BaseModel):
@@ -92,6 +93,12 @@ class AdroitSuite(Suite):
 
     def env_spaces(self, spec):
         return gym.spaces.Box(-np.inf, np.inf, (45,), np.float32), gym.spaces.Box(-1.0, 1.0, (24,), np.float32)
+
+    def declared_fields(self, spec, declared: dict) -> list[tuple]:
+        """The env's name (AdroitHandPen). Its ``max_episode_steps`` is not refused: Minari's pen-v2 runs 200
+        steps where D4RL's (and this task's evaluation) run 100; the data score counts each episode's first
+        ``eval.horizon`` steps, and provenance.json records both."""
+        return [("env_spec.id", env_name(declared["env_spec"]["id"]), env_name(ENV_ID))]
 
     def obs_transform(self, spec):
         def transform(obs):

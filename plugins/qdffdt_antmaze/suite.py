@@ -72,6 +72,11 @@ class AntMazeOptions(BaseModel):
     fraction of evaluation episodes (measured by ``qdffdt-bench antmaze behavior gate``, in the manifest)."""
     behavior_episodes: int = Field(gt=0)
     """Episodes for the behaviour policy's own score on the evaluation env."""
+    # A default, not a spec-file value, only so that the options (hashed into every run directory's name) of
+    # runs made before it existed keep their hash; specs/antmaze.toml names it in a comment
+    hdf5_frame: Literal["d4rl", "gymnasium"] = "d4rl"
+    """Coordinates of flat HDF5 observations: D4RL's (its files: start at the origin, y growing with the map's
+    row), which also evaluates the task in D4RL's world (``AntMazeSuite.d4rl_world``), or gymnasium-robotics'."""
 
 
 def fixed_goal_reward(xy: np.ndarray, goal_xy: np.ndarray, radius: float) -> np.ndarray:
@@ -158,6 +163,9 @@ class Navigator:
 class AntMazeSuite(GridMazeSuite):
     name = "antmaze"
     options_model = AntMazeOptions
+    # D4RL's AntMaze files flag every step inside the goal as terminal without ending the episode (its
+    # evaluation does not stop there either): episodes end at timeouts, and postprocess cuts goal segments
+    hdf5_terminals_end_episodes = False
 
     # -------------------------------------------------------------------- checks
     def spec_cells(self, o: AntMazeOptions):
@@ -170,18 +178,42 @@ class AntMazeSuite(GridMazeSuite):
             errors.append(f"options.play_cells: data_mode 'play' needs at least 2 cells, got {len(o.play_cells)}")
         return errors
 
+    def marked_cells(self, spec) -> dict[str, tuple[int, int]]:
+        o = self.options(spec)
+        return {"r": tuple(o.start_cell), "g": tuple(o.goal_cell)}
+
     # -------------------------------------------------------------------- environments
-    def eval_map(self, o: AntMazeOptions) -> list[list]:
-        m = self.base_map(o.env_id)
-        m[o.start_cell[0]][o.start_cell[1]] = "r"
-        m[o.goal_cell[0]][o.goal_cell[1]] = "g"
+    def d4rl_world(self, spec) -> bool:
+        """Whether the task is evaluated in D4RL's own world: the data are a D4RL HDF5 file in D4RL's frame
+        (``options.hdf5_frame = "d4rl"``). D4RL built cell (i, j) of its map at (j·s, i·s) less the start cell's,
+        so y grows with the row; gymnasium-robotics builds it at ((j + ½)·s − W·s/2, H·s/2 − (i + ½)·s), y
+        falling with the row: the mirror image. A mirrored ant is not a translated one (its legs and turns swap),
+        so D4RL's data cannot be moved into gymnasium's world; instead the task is built on the map with its rows
+        reversed, where gymnasium's frame is D4RL's up to a shift (:meth:`layout`, :meth:`obs_transform`)."""
+        return bool(spec.data.hdf5_path) and self.options(spec).hdf5_frame == "d4rl"
+
+    def layout(self, spec) -> tuple[list[list], Cell, Cell]:
+        """(0/1 map, start cell, goal cell) of the evaluation, in gymnasium's row order: the spec's cells on the
+        registered map, or, in D4RL's world (:meth:`d4rl_world`), the same cells on the map with rows reversed."""
+        o = self.options(spec)
+        m, start, goal = self.base_map(o.env_id), tuple(o.start_cell), tuple(o.goal_cell)
+        if self.d4rl_world(spec):
+            h = len(m)
+            m, start, goal = m[::-1], (h - 1 - start[0], start[1]), (h - 1 - goal[0], goal[1])
+        return m, start, goal
+
+    def eval_map(self, spec) -> list[list]:
+        m, start, goal = self.layout(spec)
+        m = [list(row) for row in m]
+        m[start[0]][start[1]] = "r"
+        m[goal[0]][goal[1]] = "g"
         return m
 
     def raw_eval_env(self, spec, render_mode: str | None = None) -> gym.Env:
         o = self.options(spec)
         # continuing + reset_target: the underlying env never ends an episode nor moves the goal; the
         # wrapper ends it at the first success (D4RL's evaluation)
-        return gym.make(o.env_id, maze_map=self.eval_map(o), continuing_task=True, reset_target=True,
+        return gym.make(o.env_id, maze_map=self.eval_map(spec), continuing_task=True, reset_target=True,
                         max_episode_steps=spec.eval.horizon, render_mode=render_mode)
 
     def data_env(self, spec) -> gym.Env:
@@ -192,20 +224,31 @@ class AntMazeSuite(GridMazeSuite):
 
     def goal_xy(self, spec) -> np.ndarray:
         """Centre of the evaluation goal cell (AntMaze cells are 4 m wide)."""
-        o = self.options(spec)
-        return cell_centre(self.base_map(o.env_id), o.goal_cell, MAZE_SCALING)
+        m, _, goal = self.layout(spec)
+        return cell_centre(m, goal, MAZE_SCALING)
 
     def make_env(self, spec, render_mode=None) -> gym.Env:
         return FixedGoalAntEnv(self.raw_eval_env(spec, render_mode), self.goal_xy(spec), self.options(spec).goal_radius)
 
     def obs_transform(self, spec):
+        """Minari's dict observations → the 29-d state; flat (HDF5) ones are checked, and in D4RL's frame moved
+        by the shift that makes it gymnasium's on the reversed map (:meth:`d4rl_world`): D4RL's start cell
+        (i, j) sits at D4RL's origin and at ((j + ½)·s − W·s/2, (i + ½)·s − H·s/2) there."""
+        o = self.options(spec)
+        shift = np.zeros(29, np.float32)
+        if self.d4rl_world(spec):
+            h, w = np.array(self.base_map(o.env_id)).shape
+            i, j = o.start_cell
+            s = MAZE_SCALING
+            shift[:2] = ((j + 0.5) * s - w * s / 2, (i + 0.5) * s - h * s / 2)
+
         def transform(obs):
             if isinstance(obs, dict):  # Minari's dict observations (ours and D4RL/antmaze/*)
                 return flat_state(obs)
             obs = np.asarray(obs, dtype=np.float32)
             if obs.shape[-1] != 29:
                 raise DatasetError(f"antmaze observations must be 29-d (xy ‖ qpos[2:] ‖ qvel), got {obs.shape[-1]}")
-            return obs
+            return obs + shift
 
         return transform
 

@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from qdffdt_bench.data.declared import env_name
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.rollouts import record_episodes
 from qdffdt_bench.data.sources import Source
@@ -63,6 +64,10 @@ class AtariSuite(Suite):
 
     def __init__(self) -> None:
         self.spec_path = spec_path("atari")
+
+    def declared_fields(self, spec, declared: dict) -> list[tuple]:
+        """The game (``ALE/Breakout-v5`` → Breakout)."""
+        return [("env_spec.id", env_name(declared["env_spec"]["id"]), GAMES[self.options(spec).game])]
 
     def make_env(self, spec, render_mode=None) -> gym.Env:
         o = self.options(spec)

@@ -32,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from qdffdt_bench.data.declared import env_name
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
@@ -179,6 +180,18 @@ class KitchenSuite(Suite):
     def env_spaces(self, spec):
         act = gym.spaces.Box(-1.0, 1.0, (9,), np.float32)
         return gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32), act
+
+    def declared_fields(self, spec, declared: dict) -> list[tuple]:
+        """The env's name and its target subtasks: the dataset's eval env's ``tasks_to_complete`` when it
+        declares one (our stand-ins' data env lists all seven subtasks), else its data env's, as a set (the
+        env completes them in any order) against ``options.targets``."""
+        env = declared.get("eval_env_spec") or declared["env_spec"]
+        fields = [("env_spec.id", env_name(declared["env_spec"]["id"]), env_name(ENV_ID))]
+        if "tasks_to_complete" in env["kwargs"]:
+            which = "eval_env_spec" if declared.get("eval_env_spec") else "env_spec"
+            fields.append((f"{which}.kwargs.tasks_to_complete", sorted(env["kwargs"]["tasks_to_complete"]),
+                           sorted(self.options(spec).targets)))
+        return fields
 
     def obs_transform(self, spec):
         def transform(obs):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from qdffdt_bench.data.declared import env_name
 from qdffdt_bench.resources import spec_path
 from qdffdt_bench.suite import Suite
 
@@ -37,3 +38,47 @@ class GridMazeSuite(Suite):
         if o.env_id not in gym.registry:
             return [f"options.env_id: {o.env_id!r} is not a registered gymnasium env"]
         return cell_errors(o.env_id, self.base_map(o.env_id), self.spec_cells(o))
+
+    # -------------------------------------------------------------------- what a dataset declares
+    def marked_cells(self, spec) -> dict[str, tuple[int, int]]:
+        """The cells the task fixes, by the mark a maze map gives them: ``{"g": goal}`` (and ``"r"``: start)."""
+        return {}
+
+    def declared_fields(self, spec, declared: dict) -> list[tuple]:
+        """The env's name, the walls of the map the data were collected on (``env_spec.kwargs.maze_map``, or the
+        registered env's own), and every cell that map fixes as a goal (``g``) or start (``r``) against the
+        task's. Maps with no fixed cell (random goals, as D4RL's and most Minari data) pass on walls alone."""
+        o = self.options(spec)
+        env = declared["env_spec"]
+        # the agent (AntMaze / PointMaze), not the whole name: AntMaze_Medium_Diverse_GR is AntMaze_Medium's maze
+        # with every free cell a possible start and goal, which the walls and cells below compare
+        fields = [("env_spec.id (agent)", (env_name(env["id"]) or "").split("_")[0], env_name(o.env_id).split("_")[0])]
+        maze = env["kwargs"].get("maze_map")
+        if maze is None and env["id"] in gym.registry:
+            maze = gym.spec(env["id"]).kwargs.get("maze_map")
+        if maze is None:
+            return fields
+        fields.append(("env_spec.kwargs.maze_map (walls)", [[1 if c == 1 else 0 for c in row] for row in maze],
+                       self.base_map(o.env_id)))
+        for mark, cell in self.marked_cells(spec).items():
+            # Only "g"/"r" fix cells ("c" cells are random starts and goals); our maze2d eval map writes "G".
+            # Data whose goals were drawn among several g cells suit a task whose goal is one of them.
+            cells = [[r, c] for r, row in enumerate(maze) for c, v in enumerate(row)
+                     if isinstance(v, str) and v.lower() == mark]
+            if cells:
+                fields.append((f"env_spec.kwargs.maze_map ({'goal' if mark == 'g' else 'start'} cells)",
+                               [list(cell)] if list(cell) in cells else cells, [list(cell)]))
+        return fields
+
+    def declared_hint(self, spec, declared: dict, field: str) -> str | None:
+        """For a fixed cell of the data's map: the ``--set`` that makes the task evaluate the data's own cell."""
+        if "cells)" not in field:
+            return None
+        maze = declared["env_spec"]["kwargs"]["maze_map"]
+        option = "goal_cell" if "goal" in field else "start_cell"
+        mark = "g" if "goal" in field else "r"
+        cells = [[r, c] for r, row in enumerate(maze) for c, v in enumerate(row) if isinstance(v, str)
+                 and v.lower() == mark]
+        if len(cells) != 1 or option not in type(self.options(spec)).model_fields:
+            return None
+        return f", or `--set options.{option}=[{cells[0][0]},{cells[0][1]}]` to evaluate the data's own {option[:-5]}"

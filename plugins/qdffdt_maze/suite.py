@@ -92,6 +92,9 @@ class Maze2DSuite(GridMazeSuite):
     def spec_cells(self, o: MazeOptions):
         return (("goal_cell", [o.goal_cell]),)
 
+    def marked_cells(self, spec) -> dict[str, tuple[int, int]]:
+        return {"g": tuple(self.options(spec).goal_cell)}
+
     # -------------------------------------------------------------------- environments
     def eval_map(self, o: MazeOptions) -> list[list]:
         m = self.base_map(o.env_id)

@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from qdffdt_bench.data.declared import env_name
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.rollouts import record_episodes
 from qdffdt_bench.data.trajectories import Trajectory
@@ -57,6 +58,11 @@ class MujocoSuite(Suite):
 
     def __init__(self) -> None:
         self.spec_path = spec_path("mujoco")
+
+    def declared_fields(self, spec, declared: dict) -> list[tuple]:
+        """The env's name (Hopper, Walker2d, ...): the version may differ (D4RL's v2 data on v5 is the usual
+        practice; the observation layout is checked against the env's spaces anyway)."""
+        return [("env_spec.id", env_name(declared["env_spec"]["id"]), env_name(ENVS[self.options(spec).env]))]
 
     def make_env(self, spec, render_mode=None) -> gym.Env:
         return gym.make(ENVS[self.options(spec).env], render_mode=render_mode)

@@ -1,9 +1,11 @@
 """The D4RL HDF5 format: flat ``observations, actions, rewards, terminals, timeouts`` arrays.
 
 Episodes are split after every step with ``terminals`` or ``timeouts`` set (a trailing partial
-episode is kept, as a time-out). The state after an episode's last action comes from
-``next_observations`` when the file has it; otherwise (deviation, unavoidable) the last
-observation is repeated, which only matters for the bootstrap of a timed-out episode.
+episode is kept, as a time-out); for suites whose files flag terminals inside episodes (D4RL's
+AntMaze: ``Suite.hdf5_terminals_end_episodes = False``), after ``timeouts`` only. The state after
+an episode's last action comes from ``next_observations`` when the file has it; otherwise
+(deviation, unavoidable) the last observation is repeated, which only matters for the bootstrap of
+a timed-out episode.
 """
 
 from __future__ import annotations
@@ -20,7 +22,11 @@ from .validate import real_dtype
 REQUIRED = ("observations", "actions", "rewards", "terminals", "timeouts")
 
 
-def read_d4rl_hdf5(path: Path, obs_transform: Callable | None = None) -> Dataset:
+def read_d4rl_hdf5(path: Path, obs_transform: Callable | None = None,
+                   terminals_end_episodes: bool = True) -> Dataset:
+    """``terminals_end_episodes = False``: only ``timeouts`` (and the file's end) split episodes, and an episode
+    is terminated when its last step's ``terminals`` is set (D4RL's AntMaze files:
+    ``Suite.hdf5_terminals_end_episodes``)."""
     import h5py
 
     if Path(path).is_dir():
@@ -51,7 +57,8 @@ def read_d4rl_hdf5(path: Path, obs_transform: Callable | None = None) -> Dataset
             nxt = obs_transform(nxt)
     except DatasetError as exc:
         raise DatasetError(f"{path}: observations: {exc}") from None
-    ends = np.flatnonzero(d["terminals"].astype(bool) | d["timeouts"].astype(bool))
+    ends = d["timeouts"].astype(bool) | (d["terminals"].astype(bool) if terminals_end_episodes else False)
+    ends = np.flatnonzero(ends)
     if len(ends) == 0 or ends[-1] != n - 1:
         ends = np.append(ends, n - 1)
     discrete = np.issubdtype(d["actions"].dtype, np.integer) and d["actions"].ndim == 1

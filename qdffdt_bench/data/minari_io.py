@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import DatasetError
 from ..specs.schema import DATASET_ID_PATTERN
+from .declared import declared
 from .trajectories import Dataset, DatasetInfo, Trajectory
 
 META_KEY = "qdffdt_bench"  # our provenance block inside the dataset's metadata
@@ -265,7 +266,8 @@ def read_minari(
         dataset_id=dataset_id,
         source=source,
         stand_in=bool(prov.get("stand_in", False)),
-        metadata={"provenance": prov, "total_steps": int(ds.total_steps), "total_episodes": int(ds.total_episodes)},
+        metadata={"provenance": prov, "total_steps": int(ds.total_steps), "total_episodes": int(ds.total_episodes),
+                  "declared": declared(meta)},
     )
     return Dataset(trajectories=packer.trajectories, discrete=discrete, action_dim=action_dim, info=info)
 

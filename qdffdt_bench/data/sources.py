@@ -63,7 +63,7 @@ def source_chain(spec, suite, allow_collect: bool = True, progress=None) -> list
     def read_hdf5() -> Dataset:
         from .hdf5_io import read_d4rl_hdf5
 
-        return read_d4rl_hdf5(h5, obs_transform)
+        return read_d4rl_hdf5(h5, obs_transform, suite.hdf5_terminals_end_episodes)
 
     def collect() -> Dataset:  # another process may have collected it meanwhile: then this one only waited
         collect_dataset(spec, suite, progress, console=getattr(progress, "console", None))
@@ -155,15 +155,43 @@ def _source(spec, suite, allow_collect: bool, progress) -> Source:
 def load_dataset(spec, suite, allow_collect: bool = True, progress=None, spaces=None) -> Dataset:
     """The task's dataset from the first source present, then ``postprocess``, ``reward_units`` and the checks
     of :mod:`.validate` against the env's ``spaces`` (``Suite.env_spaces``, computed here when not given)."""
+    from .declared import check_task
     from .validate import validate_dataset
 
     src = _source(spec, suite, allow_collect, progress)
-    ds = suite.postprocess(spec, src.load())
+    raw = src.load()
+    # before postprocess: a dataset of another task is refused as what it is, not by what relabelling makes of it
+    raw.info.metadata["task_check"] = check_task(spec, suite, raw.info, dataset_location(raw.info))
+    ds = suite.postprocess(spec, raw)
     trajs = [Trajectory(t.observations, t.actions, np.asarray(suite.reward_units(spec, t.rewards), np.float32),
                         t.terminated) for t in ds.trajectories]
-    ds = Dataset(trajs, ds.discrete, ds.action_dim, ds.info, env_returns=ds.returns())
+    # The data's score is an agent's: each episode's env-unit return over its first eval.horizon steps, as the
+    # evaluation cuts an agent's episode (Minari's pen-v2 episodes run 200 steps, D4RL's refs are for 100)
+    horizon = spec.eval.horizon
+    env_returns = np.array([float(np.sum(t.rewards[:horizon])) for t in ds.trajectories])
+    longest = max(len(t) for t in ds.trajectories)
+    ds.info.metadata["episode_steps_max"] = longest
+    ds.info.metadata["data_score_horizon"] = horizon
+    ds = Dataset(trajs, ds.discrete, ds.action_dim, ds.info, env_returns=env_returns)
     validate_dataset(ds, spec, *(spaces or suite.env_spaces(spec)), where=dataset_location(ds.info))
     return ds
+
+
+def dataset_record(spec, info) -> dict:
+    """The provenance of a loaded dataset: its source kind and location (with the HDF5 file's sha256), what it
+    declares about itself (env spec, eval env spec, reference scores, totals, author), the task check's outcome,
+    and the horizon its data score used. Behaviour scores are the suite's own controllers' (``behavior`` in
+    the summary), never the dataset's."""
+    meta = info.metadata
+    kind = "stand-in (ours)" if info.stand_in else {"minari": "minari", "collected": "stand-in (ours)"}.get(
+        info.source, info.source)
+    out = {"kind": kind, "source": info.source, "id": info.dataset_id, "location": dataset_location(info),
+           "declared": meta.get("declared"), "task_check": meta.get("task_check"),
+           "ref_scores_used": [spec.eval.ref_min, spec.eval.ref_max],
+           "data_score_horizon": meta.get("data_score_horizon"), "episode_steps_max": meta.get("episode_steps_max")}
+    if info.source == "hdf5":
+        out["sha256"] = _sha256(Path(meta["path"]))
+    return out
 
 
 def dataset_location(info) -> str:

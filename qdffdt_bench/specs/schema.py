@@ -30,6 +30,10 @@ class DataSpec(_Spec):
     """A D4RL-format HDF5 file to use instead ("" = none)."""
     collect: bool
     """Generate the dataset with the suite's own collector when no other source exists."""
+    check_task: bool
+    """Refuse a dataset whose own metadata (Minari's env spec: maze map and goal, kitchen targets, env name)
+    describes another task than this one (``Suite.declared_fields``); false trains on it anyway, recorded in
+    provenance.json (``dataset.task_check``)."""
     collect_steps: int = Field(gt=0)
     """Size of a locally collected dataset (environment steps)."""
     collect_seed: int
@@ -229,7 +233,8 @@ class SuiteFile(_Spec):
 # Fields added after run directories existed, left out of the hash while at these defaults: a run whose
 # spec predates them keeps its hash, so it still resumes (or is skipped when finished).
 HASH_STABLE_DEFAULTS = {("train", "q_source"): "learned", ("train", "window_start"): "anywhere",
-                        ("eval", "vector"): "sync", ("eval", "precision"): "fp32", ("eval", "compile"): False}
+                        ("eval", "vector"): "sync", ("eval", "precision"): "fp32", ("eval", "compile"): False,
+                        ("data", "check_task"): True}
 
 
 def spec_hash(spec: BaseModel) -> str:

@@ -198,3 +198,48 @@ def test_a_missing_demonstration_file_is_named_in_one_line(adroit, tmp_path):
     with pytest.raises(DatasetError, match=r"^no demonstrations at .*none\.npz; make them with `qdffdt-bench adroit "
                                            r"demonstrate`$"):
         adroit.demos(spec)
+
+
+def test_minaris_200_step_pen_episodes_are_scored_over_the_evaluations_100(adroit, tmp_path, monkeypatch):
+    """Minari's ``D4RL/pen/*-v2`` episodes run 200 steps; D4RL v1's (the paper's, our evaluation's) 100, and
+    the reference scores are for 100. The data's score counts each episode's first ``eval.horizon`` steps,
+    as an agent's episode is cut, and the provenance says which horizon and what the dataset declares."""
+    import gymnasium as gym
+    import gymnasium_robotics
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    from qdffdt_bench.data.sources import dataset_record
+
+    gym.register_envs(gymnasium_robotics)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    env = gym.make("AdroitHandPen-v1", max_episode_steps=200)  # as Minari's pen-v2 datasets declare it
+    buffers = []
+    for ep in range(2):
+        obs, _ = env.reset(seed=ep)
+        env.action_space.seed(ep)
+        steps, acts, rews = [obs], [], []
+        for _ in range(200):
+            a = env.action_space.sample() * 0.1
+            obs, r, *_ = env.step(a)
+            steps.append(obs)
+            acts.append(a)
+            rews.append(r)
+        buffers.append(EpisodeBuffer(id=ep, observations=np.stack(steps), actions=np.stack(acts), rewards=rews,
+                                     terminations=[False] * 200, truncations=[False] * 199 + [True]))
+    minari.create_dataset_from_buffers("D4RL/pen/cloned-v2", buffers, env=env, algorithm_name="random",
+                                       author="test", author_email="t@e.st", code_permalink="https://example.org",
+                                       ref_min_score=96.3, ref_max_score=3024.3)
+    spec = make_spec(adroit, task="pen-cloned", sets=['data.dataset_id="D4RL/pen/cloned-v2"', "data.collect=false"])
+    assert spec.eval.horizon == 100
+    ds = load_dataset(spec, adroit)
+    raw = minari.load_dataset("D4RL/pen/cloned-v2")
+    assert np.allclose(ds.score_returns(), [ep.rewards[:100].sum() for ep in raw.iterate_episodes()], rtol=1e-5)
+    assert not np.allclose(ds.score_returns(), [ep.rewards.sum() for ep in raw.iterate_episodes()], rtol=1e-3)
+    rec = dataset_record(spec, ds.info)
+    assert rec["kind"] == "minari" and rec["data_score_horizon"] == 100 and rec["episode_steps_max"] == 200
+    assert rec["declared"]["env_spec"]["max_episode_steps"] == 200
+    assert rec["declared"]["env_spec"]["id"] == "AdroitHandPen-v1"
+    assert [rec["declared"]["ref_min_score"], rec["declared"]["ref_max_score"]] == [96.3, 3024.3]
+    assert rec["ref_scores_used"] == [spec.eval.ref_min, spec.eval.ref_max]
+    assert rec["task_check"]["checked"] and rec["task_check"]["passed"]

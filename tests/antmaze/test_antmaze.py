@@ -243,6 +243,144 @@ def test_a_d4rl_file_of_the_wrong_width_is_named_in_the_error(antmaze, tmp_path)
         load_dataset(spec, antmaze)
 
 
+def _minari_umaze(tmp_path, monkeypatch, maze_map, steps=40):
+    """A tiny ``D4RL/antmaze/umaze-v1`` in the layout of Minari's own: collected on AntMaze_UMaze-v4 with
+    ``maze_map`` (Minari's: goal cell (1, 1), reset cell (3, 1)), its eval env spec on D4RL's eval map."""
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    env = gym.make("AntMaze_UMaze-v4", maze_map=maze_map, continuing_task=True, reset_target=False,
+                   max_episode_steps=1000)
+    import copy
+
+    eval_spec = copy.deepcopy(env.spec)  # as Minari's generation script makes it: D4RL's eval map
+    eval_spec.kwargs["maze_map"] = [[1, 1, 1, 1, 1], [1, 0, 0, "r", 1], [1, 0, 1, 1, 1], [1, 0, 0, "g", 1],
+                                    [1, 1, 1, 1, 1]]
+    obs, _ = env.reset(seed=0)
+    env.action_space.seed(0)
+    seq, acts = [obs], []
+    for _ in range(steps):
+        a = env.action_space.sample()
+        obs, *_ = env.step(a)
+        seq.append(obs)
+        acts.append(a)
+    buf = EpisodeBuffer(id=0, observations={k: np.stack([o[k] for o in seq]) for k in obs}, actions=np.stack(acts),
+                        rewards=[0.0] * steps, terminations=[False] * steps, truncations=[False] * (steps - 1) + [True])
+    minari.create_dataset_from_buffers("D4RL/antmaze/umaze-v1", [buf], env=env, eval_env=eval_spec,
+                                       algorithm_name="random", author="test", author_email="t@e.st",
+                                       code_permalink="https://example.org")
+
+
+def test_minaris_umaze_data_with_its_own_start_and_goal_are_refused_for_d4rls_task(antmaze, tmp_path, monkeypatch):
+    """Minari's umaze-v1 data run from cell (3, 1) to (1, 1) on its own map; our umaze task evaluates D4RL's
+    (1, 1) → (3, 1). Refused before anything is relabelled, in one line naming both and the two ways out; the
+    ``--set`` it names makes the task the data's own, which then loads; ``data.check_task = false`` trains on it
+    anyway and records the mismatch."""
+    from qdffdt_bench.data.sources import dataset_record
+    from qdffdt_bench.errors import DatasetError
+
+    _minari_umaze(tmp_path, monkeypatch, [[1, 1, 1, 1, 1], [1, "g", 0, 0, 1], [1, 1, 1, 0, 1], [1, "r", 0, 0, 1],
+                                          [1, 1, 1, 1, 1]])
+    sets = ['data.dataset_id="D4RL/antmaze/umaze-v1"', "data.collect=false"]
+    with pytest.raises(DatasetError) as exc:
+        load_dataset(make_spec(antmaze, task="umaze", sets=sets), antmaze)
+    msg = str(exc.value)
+    assert "\n" not in msg and "umaze-v1" in msg
+    assert "declares env_spec.kwargs.maze_map (start cells) = [[3, 1]], but task antmaze/umaze evaluates [[1, 1]]" \
+        in msg
+    assert "(and 1 more: env_spec.kwargs.maze_map (goal cells))" in msg
+    assert "`--set options.start_cell=[3,1]`" in msg and "`--set data.check_task=false`" in msg
+    own = make_spec(antmaze, task="umaze", sets=[*sets, "options.start_cell=[3,1]", "options.goal_cell=[1,1]"])
+    assert load_dataset(own, antmaze).info.metadata["task_check"]["passed"]
+    anyway = make_spec(antmaze, task="umaze", sets=[*sets, "data.check_task=false"])
+    ds = load_dataset(anyway, antmaze)
+    rec = dataset_record(anyway, ds.info)["task_check"]
+    assert rec["checked"] is False and rec["passed"] is False and len(rec["mismatches"]) == 2
+    assert rec["fields"]["env_spec.kwargs.maze_map (walls)"]["dataset"] == antmaze.base_map("AntMaze_UMaze-v4")
+
+
+def test_data_on_another_maze_are_refused(antmaze, tmp_path, monkeypatch):
+    """Data of the medium maze given to the umaze task: refused at the agent-independent check, the walls."""
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    from qdffdt_bench.errors import DatasetError
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    env = gym.make("AntMaze_Medium-v4", continuing_task=True, max_episode_steps=1000)
+    obs, _ = env.reset(seed=0)
+    a = np.zeros(8, np.float32)
+    seq = [obs] + [env.step(a)[0] for _ in range(5)]
+    buf = EpisodeBuffer(id=0, observations={k: np.stack([o[k] for o in seq]) for k in obs}, actions=np.stack([a] * 5),
+                        rewards=[0.0] * 5, terminations=[False] * 5, truncations=[False] * 4 + [True])
+    minari.create_dataset_from_buffers("D4RL/antmaze/medium-play-v1", [buf], env=env, algorithm_name="random",
+                                       author="t", author_email="t@e.st", code_permalink="https://example.org")
+    sets = ['data.dataset_id="D4RL/antmaze/medium-play-v1"', "data.collect=false"]
+    spec = make_spec(antmaze, task="umaze", sets=sets)
+    with pytest.raises(DatasetError, match=r"declares env_spec.kwargs.maze_map \(walls\) = \[\[1, 1, 1, 1, 1, 1, 1,"):
+        load_dataset(spec, antmaze)
+
+
+def test_d4rls_antmaze_hdf5_is_read_in_d4rls_world(antmaze, tmp_path):
+    """D4RL's AntMaze files: positions in D4RL's frame (start at the origin, y growing with the map's row),
+    ``terminals`` set on every step inside the goal without ending the episode, ``timeouts`` ending it.
+    Read as D4RL's users read them: episodes end at timeouts (2 here, not one per goal step), and the task is
+    built in D4RL's world — gymnasium-robotics' maze with its rows reversed, where D4RL's frame is gymnasium's
+    shifted — so D4RL's start is where the eval env resets, D4RL's goal (0, 8) is the goal, and a D4RL wall
+    is a wall."""
+    import h5py
+
+    n = 60
+    obs = np.zeros((n, 29), np.float32)
+    obs[:, 1] = np.r_[np.linspace(0.0, 8.0, 30), np.linspace(8.0, 0.0, 30)]  # start → goal, then back
+    obs[:, 2] = 0.55
+    terminals = np.linalg.norm(obs[:, :2] - [0.0, 8.0], axis=1) <= 0.5
+    path = tmp_path / "antmaze-umaze-v2.hdf5"
+    with h5py.File(path, "w") as f:
+        f["observations"], f["actions"] = obs, np.zeros((n, 8), np.float32)
+        f["rewards"], f["terminals"] = terminals.astype(np.float32), terminals
+        f["timeouts"] = np.isin(np.arange(n), [29, 59])
+    assert terminals.sum() >= 2
+    spec = make_spec(antmaze, task="umaze", sets=[f'data.hdf5_path="{path}"'])
+    assert antmaze.d4rl_world(spec)
+    from qdffdt_bench.data.hdf5_io import read_d4rl_hdf5
+
+    assert [len(t) for t in read_d4rl_hdf5(path, antmaze.obs_transform(spec), False).trajectories] == [30, 30]
+    ds = load_dataset(spec, antmaze)
+    assert ds.info.metadata["task_check"]["checked"] is False  # an HDF5 file declares no env
+    first = ds.trajectories[0]  # the first episode's goal segment: from D4RL's start into D4RL's goal
+    assert first.terminated and first.rewards[-1] == 1 and first.rewards[:-1].sum() == 0
+    goal = antmaze.goal_xy(spec)
+    assert np.allclose(first.observations[-1, :2], goal, atol=0.5)
+    env = antmaze.make_env(spec)
+    state, _ = env.reset(seed=0)
+    assert np.linalg.norm(state[:2] - first.observations[0, :2]) < 1.5  # resets at D4RL's start (± its noise)
+    maze = env.unwrapped.maze
+    m = maze.maze_map
+    # D4RL's medium-free umaze wall between start and goal: D4RL cell (2, 1) at D4RL xy (0, 4)
+    wall_xy = first.observations[0, :2] + np.array([0.0, 4.0])
+    r, c = (int(v) for v in maze.cell_xy_to_rowcol(wall_xy))
+    assert m[r][c] == 1
+    env.close()
+
+
+def test_d4rls_medium_maze_walls_land_on_walls(antmaze, tmp_path):
+    """Every D4RL wall cell of the medium maze, placed as D4RL placed it (cell (i, j) at ((j − 1)·4, (i − 1)·4)),
+    falls on a wall of the task's eval env in D4RL's world, and every free cell on a free one."""
+    path = write_d4rl_hdf5(tmp_path / "antmaze-medium-play-v2.hdf5", 29, 8)
+    spec = make_spec(antmaze, task="medium-play", sets=[f'data.hdf5_path="{path}"'])
+    big_maze = antmaze.base_map("AntMaze_Medium-v4")  # D4RL's BIG_MAZE, the same rows
+    shift = antmaze.obs_transform(spec)(np.zeros((1, 29), np.float32))[0, :2]
+    env = antmaze.make_env(spec)
+    maze = env.unwrapped.maze
+    for i, row in enumerate(big_maze):
+        for j, v in enumerate(row):
+            r, c = (int(x) for x in maze.cell_xy_to_rowcol(shift + 4.0 * np.array([j - 1, i - 1])))
+            assert maze.maze_map[r][c] == v or (v == 0 and maze.maze_map[r][c] in ("r", "g"))
+    env.close()
+
+
 def test_gymnasiums_v4_notice_is_silenced_knowingly():
     """gymnasium says "AntMaze_UMaze-v4 is out of date" on every make; we stay on v4 on purpose (Minari's
     D4RL/antmaze-v1 data were made with it), so the plugin silences that notice, for its envs only."""

@@ -232,3 +232,42 @@ def test_train_and_eval_through_the_cli_from_an_empty_store(kitchen, tmp_path, m
     ds = load_dataset(make_spec(kitchen, task="mixed"), kitchen)
     assert ds.trajectories and not any(t.terminated for t in ds.trajectories)
     assert max(t.rewards.sum() for t in ds.trajectories) <= 3
+
+
+def test_minaris_partial_layout_loads_for_partial_and_is_refused_for_mixed(kitchen, tmp_path, monkeypatch):
+    """Minari's ``D4RL/kitchen/partial-v2`` declares its targets in the env spec's ``tasks_to_complete``
+    (microwave, kettle, light switch, slide cabinet). They are partial's (and complete's): it loads there, with
+    the check recorded; given to mixed (bottom burner instead of slide cabinet) it is refused in one line naming
+    both target sets, nothing relabelled."""
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    partial = ["microwave", "kettle", "light switch", "slide cabinet"]
+    env = kitchen.raw_env(partial, 20, terminate=False)
+    obs, _ = env.reset(seed=0)
+    env.action_space.seed(0)
+    steps, acts = [obs], []
+    for _ in range(20):
+        a = env.action_space.sample() * 0.1
+        obs, *_ = env.step(a)
+        steps.append(obs)
+        acts.append(a)
+    observations = {"observation": np.stack([o["observation"] for o in steps]),
+                    **{k: {t: np.stack([o[k][t] for o in steps]) for t in partial}
+                       for k in ("achieved_goal", "desired_goal")}}
+    buf = EpisodeBuffer(id=0, observations=observations, actions=np.stack(acts), rewards=[0.0] * 20,
+                        terminations=[False] * 20, truncations=[False] * 19 + [True])
+    minari.create_dataset_from_buffers("D4RL/kitchen/partial-v2", [buf], env=env, algorithm_name="human",
+                                       author="test", author_email="t@e.st", code_permalink="https://example.org")
+    sets = ['data.dataset_id="D4RL/kitchen/partial-v2"', "data.collect=false"]
+    ds = load_dataset(make_spec(kitchen, task="partial", sets=sets), kitchen)
+    check = ds.info.metadata["task_check"]
+    assert check["passed"] and check["fields"]["env_spec.kwargs.tasks_to_complete"]["dataset"] == sorted(partial)
+    with pytest.raises(DatasetError) as exc:
+        load_dataset(make_spec(kitchen, task="mixed", sets=sets), kitchen)
+    msg = str(exc.value)
+    assert "\n" not in msg and "partial-v2" in msg
+    assert ("declares env_spec.kwargs.tasks_to_complete = [\"kettle\", \"light switch\", \"microwave\", \"slide "
+            "cabinet\"], but task kitchen/mixed evaluates [\"bottom burner\", \"kettle\", \"light switch\", "
+            "\"microwave\"]") in msg

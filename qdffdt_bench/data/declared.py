@@ -1,0 +1,86 @@
+"""What a dataset says it is, checked against the task that will train on it and score it.
+
+A Minari dataset carries its own description: the env it was collected in (``env_spec``: id, kwargs such as
+``maze_map`` or ``tasks_to_complete``, ``max_episode_steps``), the env it should be evaluated in
+(``eval_env_spec``), reference scores, author and algorithm. :func:`declared` reads that block from the
+metadata; each suite names the fields its tasks depend on (``Suite.declared_fields``: a maze's walls and
+goal cell, a kitchen's target subtasks, a locomotion env's name) as (field, what the dataset declares, what
+the task evaluates), and :func:`check_task` refuses any pair that differs in one line naming both values,
+unless the spec says ``data.check_task = false``. A D4RL HDF5 file declares no env, so nothing can be checked
+there: the provenance says so. The outcome goes to the run's provenance either way (``dataset.task_check``).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from ..errors import DatasetError
+
+# Minari metadata keys copied into the run's provenance as they are (scalars, or sets/lists as sorted lists)
+PLAIN_KEYS = ("ref_min_score", "ref_max_score", "author", "algorithm_name", "description", "minari_version",
+              "total_steps", "total_episodes", "dataset_id")
+
+
+def env_name(env_id: str | None) -> str | None:
+    """An env id without its namespace and version: ``ALE/Breakout-v5`` → ``Breakout``."""
+    if not env_id:
+        return None
+    name = env_id.split("/")[-1]
+    head, _, version = name.rpartition("-v")
+    return head if head and version.isdigit() else name
+
+
+def _env_spec(raw: Any) -> dict | None:
+    if raw in (None, "", "null"):
+        return None
+    d = json.loads(raw) if isinstance(raw, str) else dict(raw)
+    return {"id": d.get("id"), "max_episode_steps": d.get("max_episode_steps"), "kwargs": d.get("kwargs") or {}}
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, (set, frozenset, tuple, list)):
+        return sorted(str(x) for x in v)
+    if hasattr(v, "item"):  # numpy scalars
+        return v.item()
+    return v
+
+
+def declared(meta: dict) -> dict:
+    """The dataset's own description from Minari's metadata: ``env_spec`` and ``eval_env_spec`` as
+    ``{"id", "max_episode_steps", "kwargs"}`` (None when absent) and the plain keys of :data:`PLAIN_KEYS`."""
+    out = {k: _env_spec(meta.get(k)) for k in ("env_spec", "eval_env_spec")}
+    out.update({k: _plain(meta[k]) for k in PLAIN_KEYS if k in meta})
+    return out
+
+
+def check_task(spec, suite, info, where: str) -> dict:
+    """Compare what the dataset declares with what ``spec``'s task evaluates (``Suite.declared_fields``);
+    raise :class:`DatasetError` on a mismatch unless ``spec.data.check_task`` is false. Returns the record for
+    the provenance: ``{"checked", "passed", "fields": {name: {"dataset", "task"}}, "mismatches": [names]}``."""
+    decl = info.metadata.get("declared")
+    if not decl or not decl.get("env_spec"):
+        return {"checked": False, "passed": None, "fields": {}, "mismatches": [],
+                "why": f"the {info.source} source declares no env (D4RL HDF5 files and DQN-Replay logs carry none)"}
+    fields = suite.declared_fields(spec, decl)
+    if not fields:
+        return {"checked": False, "passed": None, "fields": {}, "mismatches": [],
+                "why": f"suite '{spec.suite}' compares no declared field (Suite.declared_fields)"}
+    mismatches = [name for name, got, want in fields if got != want]
+    record = {"checked": bool(spec.data.check_task), "passed": not mismatches,
+              "fields": {name: {"dataset": got, "task": want} for name, got, want in fields},
+              "mismatches": mismatches}
+    if mismatches and spec.data.check_task:
+        name, got, want = next(f for f in fields if f[0] == mismatches[0])
+        more = f" (and {len(mismatches) - 1} more: {', '.join(mismatches[1:])})" if len(mismatches) > 1 else ""
+        hint = suite.declared_hint(spec, decl, name) or ""
+        raise DatasetError(
+            f"{where}: the dataset declares {name} = {_short(got)}, but task {spec.suite}/{spec.task} evaluates "
+            f"{_short(want)}{more}; give the dataset made for this task{hint}, or `--set data.check_task=false` to "
+            "train on it anyway (scored on the task's env, recorded in provenance.json)")
+    return record
+
+
+def _short(v: Any) -> str:
+    s = json.dumps(v) if not isinstance(v, str) else repr(v)
+    return s if len(s) <= 120 else s[:117] + "..."
