@@ -156,6 +156,12 @@ def run_ours(task: str, seed: int, a, out: Path) -> dict:
 
 
 def run_peer(a, npz: Path, info: dict, seed: int) -> dict:
+    """d3rlpy's DT, seed ``seed``, in the peer venv; its result is kept in the work dir, so a stopped benchmark
+    resumes where it stopped (as our side does through the run directories)."""
+    key = f"d3rlpy-{npz.stem}-s{seed}-{a.steps}-{a.eval_every}-{a.episodes}-{info['target']}.json"
+    done = a.work / "peer" / key
+    if done.exists():
+        return json.loads(done.read_text())
     me = str(Path(__file__).resolve())
     cmd = [a.peer_python, me, "--worker", "d3rlpy", "--npz", str(npz), "--seed", str(seed), "--steps", str(a.steps),
            "--eval-every", str(a.eval_every), "--episodes", str(a.episodes), "--env", info["env"],
@@ -163,7 +169,12 @@ def run_peer(a, npz: Path, info: dict, seed: int) -> dict:
     res = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True)
     if res.returncode != 0:
         raise SystemExit(f"d3rlpy seed {seed} failed:\n{res.stderr[-3000:]}")
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    r = json.loads(res.stdout.strip().splitlines()[-1])
+    from qdffdt_bench.runs import atomic_write_text, make_dir
+
+    make_dir(done.parent)
+    atomic_write_text(done, json.dumps(r))
+    return r
 
 
 # ------------------------------------------------------------------------------------- statistics
