@@ -185,15 +185,15 @@ def evaluate_cmd(
         if episodes is not None and episodes < 1:
             raise BenchError(f"--episodes: expected a number of episodes >= 1 (got {episodes})")
         agent = load(run_dir, device=device)
-        with make_progress(console) as progress:
+        with make_progress(console, every=0) as progress:  # a line per episode when not on a terminal
             res = agent.evaluate(episodes=episodes, seed=seed, video_dir=video, progress=progress)
     except BenchError as exc:
         fail(exc)
     metric = "success rate %" if agent.spec.eval.score == "success" else "normalized score"
     console.print(f"{run_dir}: {metric} {res['score_mean']:.1f} over {len(res['scores'])} episodes "
-                  f"(return {res['return_mean']:.2f})")
+                  f"(return {res['return_mean']:.2f})", highlight=False, soft_wrap=True)
     if video is not None:
-        console.print(f"videos: {video}")
+        console.print(f"videos: {video}", highlight=False, soft_wrap=True)
 
 
 @app.command("trust-checkpoint")

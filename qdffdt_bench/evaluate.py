@@ -132,7 +132,10 @@ class VideoRecorder(gym.Wrapper):
 
 
 def make_vector_env(suite, spec, n_envs: int, video_dir: Path | None = None,
-                    quota: list[int] | None = None) -> gym.vector.VectorEnv:
+                    quota: list[int] | None = None, say=print) -> gym.vector.VectorEnv:
+    """``say``: where the one line naming a headless OpenGL backend goes (video of a MuJoCo env, no display)."""
+    from .headless import use_headless_gl, uses_mujoco
+
     def make(i: int):
         def thunk():
             if video_dir is None:
@@ -142,6 +145,12 @@ def make_vector_env(suite, spec, n_envs: int, video_dir: Path | None = None,
             except TypeError as exc:
                 raise BenchError(f"suite '{spec.suite}' cannot record video: its make_env takes no render_mode "
                                  f"({exc})") from exc
+            if uses_mujoco(env):  # before its first frame: MuJoCo's OpenGL context is made then
+                try:
+                    use_headless_gl(say)
+                except BenchError:
+                    env.close()
+                    raise
             return VideoRecorder(gym.wrappers.TimeLimit(env, spec.eval.horizon), video_dir, f"env{i}", quota[i])
         return thunk
 
@@ -183,7 +192,9 @@ def _evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None,
     quota = np.array([episodes // E + (i < episodes % E) for i in range(E)])
     dev = learner.device
     gen = torch.Generator().manual_seed(seed)
-    env = make_vector_env(suite, spec, E, video_dir, quota.tolist())
+    console = getattr(progress, "console", None)
+    say = print if console is None else (lambda line: console.print(line, highlight=False, soft_wrap=True))
+    env = make_vector_env(suite, spec, E, video_dir, quota.tolist(), say)
     obs_np, _ = env.reset(seed=[seed * 1000 + i for i in range(E)])
 
     def norm(o):
@@ -212,7 +223,7 @@ def _evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None,
                     ok = "success" in final_info and final_info.get("_success", np.ones(E, bool))[i]
                     successes.append(bool(final_info["success"][i]) if ok else False)
                     if task is not None:
-                        progress.advance(task)
+                        progress.update(task, advance=1, info=f"last return {returns[-1]:.1f}")
                 done[i] += 1
                 ep_ret[i] = 0.0
             ctx.push(action, suite.reward_units(spec, np.asarray(rew)), norm(obs_np), ended)

@@ -25,11 +25,12 @@ from rich.text import Text
 EVERY_ENV = "QDFFDT_BENCH_PROGRESS_EVERY"
 
 
-def make_progress(console: Console | None = None):
-    """rich bars on a terminal, :class:`LineProgress` otherwise."""
+def make_progress(console: Console | None = None, every: float | None = None):
+    """rich bars on a terminal, :class:`LineProgress` otherwise (a line every ``every`` seconds at most; default
+    ``$QDFFDT_BENCH_PROGRESS_EVERY`` or 30; 0: a line at every update, e.g. each episode of ``evaluate``)."""
     console = console or Console()
     if not console.is_terminal:
-        return LineProgress(console, float(os.environ.get(EVERY_ENV, "30")))
+        return LineProgress(console, float(os.environ.get(EVERY_ENV, "30")) if every is None else every)
     return _Bars(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
         TimeElapsedColumn(), EtaColumn(), console=console, transient=True,
