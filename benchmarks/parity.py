@@ -6,6 +6,11 @@
 ``nox -s parity`` makes the peer venv on first use (d3rlpy pins gymnasium 1.0.0, so it cannot share ours:
 torch 2.13.0 first, then d3rlpy 2.8.1 and mujoco 3.3.7) and runs this at its defaults.
 
+Beside the parity pair, ``--reference`` adds reference points on the same data and budget (not parity:
+other algorithms at their own settings): d3rlpy's TD3+BC and IQL at d3rlpy's defaults (their papers'), and
+our ``qrc-mlp``, ``qdffdt``, ``qrc-transformer`` at the mujoco ``cpu`` preset. ``--jobs 2`` runs our runs and
+d3rlpy's in two chains side by side (each still a 1-thread process).
+
 For each task (our MuJoCo stand-ins, collected if absent), the Minari file is read once through our own reader
 and written as plain arrays (``<work>/<task>.npz``: observations, actions, rewards, terminals, timeouts, one row
 per transition) that d3rlpy's ``MDPDataset`` is built from: the very transitions our ``dt`` trains on. Then, seed
@@ -61,29 +66,39 @@ def d3rlpy_worker(a) -> None:
     dataset = d3rlpy.dataset.MDPDataset(observations=z["observations"], actions=z["actions"],
                                         rewards=z["rewards"][:, None], terminals=z["terminals"],
                                         timeouts=z["timeouts"])
-    dt = d3rlpy.algos.DecisionTransformerConfig(
-        batch_size=64, learning_rate=1e-4, context_size=20, num_heads=1, num_layers=3, max_timestep=1000,
-        attn_dropout=0.1, resid_dropout=0.1, embed_dropout=0.1, activation_type="relu",
-        encoder_factory=d3rlpy.models.VectorEncoderFactory(hidden_units=[128]),
-        optim_factory=d3rlpy.optimizers.AdamWFactory(
-            weight_decay=1e-4, clip_grad_norm=0.25,
-            lr_scheduler_factory=d3rlpy.optimizers.WarmupSchedulerFactory(warmup_steps=500)),
-        reward_scaler=d3rlpy.preprocessing.MultiplyRewardScaler(1 / 1000),
-        observation_scaler=d3rlpy.preprocessing.StandardObservationScaler(),
-    ).create(device="cpu:0")
+    if a.algo == "dt":
+        algo = d3rlpy.algos.DecisionTransformerConfig(
+            batch_size=64, learning_rate=1e-4, context_size=20, num_heads=1, num_layers=3, max_timestep=1000,
+            attn_dropout=0.1, resid_dropout=0.1, embed_dropout=0.1, activation_type="relu",
+            encoder_factory=d3rlpy.models.VectorEncoderFactory(hidden_units=[128]),
+            optim_factory=d3rlpy.optimizers.AdamWFactory(
+                weight_decay=1e-4, clip_grad_norm=0.25,
+                lr_scheduler_factory=d3rlpy.optimizers.WarmupSchedulerFactory(warmup_steps=500)),
+            reward_scaler=d3rlpy.preprocessing.MultiplyRewardScaler(1 / 1000),
+            observation_scaler=d3rlpy.preprocessing.StandardObservationScaler(),
+        ).create(device="cpu:0")
+    elif a.algo == "td3+bc":  # d3rlpy's defaults are TD3+BC's paper settings (α 2.5, batch 256, lr 3e-4)
+        algo = d3rlpy.algos.TD3PlusBCConfig(
+            observation_scaler=d3rlpy.preprocessing.StandardObservationScaler()).create(device="cpu:0")
+    else:  # IQL at d3rlpy's defaults (τ 0.7, β 3, batch 256) with its locomotion reward scaling
+        algo = d3rlpy.algos.IQLConfig(
+            observation_scaler=d3rlpy.preprocessing.StandardObservationScaler(),
+            reward_scaler=d3rlpy.preprocessing.ReturnBasedRewardScaler(multiplier=1000.0)).create(device="cpu:0")
     lo, hi = a.ref
     curve, t0 = [], time.perf_counter()
 
     def evaluate(step: int) -> None:
-        actor = dt.as_stateful_wrapper(target_return=a.target)
+        actor = algo.as_stateful_wrapper(target_return=a.target) if a.algo == "dt" else None
         env = gym.make(a.env)
         returns = []
         for i in range(a.episodes):  # the harness's protocol: one episode per env, env i seeded as below
-            actor.reset()
+            if actor is not None:
+                actor.reset()
             obs, _ = env.reset(seed=(a.seed * 100_003 + step) * 1000 + i)
             total, reward, done = 0.0, 0.0, False
             while not done:
-                obs, reward, term, trunc, _ = env.step(actor.predict(obs, reward))
+                act = actor.predict(obs, reward) if actor is not None else algo.predict(obs[None].astype(np.float32))[0]
+                obs, reward, term, trunc, _ = env.step(act)
                 total += reward
                 done = term or trunc
             returns.append(total)
@@ -92,11 +107,11 @@ def d3rlpy_worker(a) -> None:
         curve.append({"step": step, "score": float(np.mean(scores)), "train_s": time.perf_counter() - t0})
         print(json.dumps(curve[-1]), file=sys.stderr, flush=True)
 
-    def callback(algo, epoch: int, total_step: int) -> None:
+    def callback(_algo, epoch: int, total_step: int) -> None:
         if total_step % a.eval_every == 0 or total_step == a.steps:
             evaluate(total_step)
 
-    dt.fit(dataset, n_steps=a.steps, n_steps_per_epoch=a.steps, show_progress=False, save_interval=10**9,
+    algo.fit(dataset, n_steps=a.steps, n_steps_per_epoch=a.steps, show_progress=False, save_interval=10**9,
            logger_adapter=d3rlpy.logging.NoopAdapterFactory(), callback=callback)
     print(json.dumps({"curve": curve, "wall_s": time.perf_counter() - t0}), flush=True)
 
@@ -132,43 +147,49 @@ def export(task: str, work: Path) -> tuple[Path, dict]:
     return path, info
 
 
-def ours_cmd(task: str, seeds: int, a, out: Path) -> list[str]:
-    """Our side as the CLI runs it: seeds 0..seeds-1 of ``dt`` at the parity settings (finished seeds skipped)."""
-    sets = {**SETTINGS, "train.steps": a.steps, "train.eval_every": a.eval_every, "train.checkpoint_every": a.steps,
-            "eval.episodes": a.episodes, "eval.n_envs": a.episodes, "eval.targets": f"[{a.targets[task]}]"}
-    return ["qdffdt-bench", "run", "--suite", "mujoco", "--task", task, "--variant", "dt", "--preset", "cpu",
+def ours_cmd(task: str, seeds: int, a, out: Path, variant: str = "dt") -> list[str]:
+    """Our side as the CLI runs it: seeds 0..seeds-1 of ``variant`` (finished seeds skipped). ``dt`` at the
+    parity settings; the reference variants (qrc-mlp, qdffdt, qrc-transformer) at the mujoco ``cpu`` preset's
+    own settings, with the same policy steps, evaluation episodes and target."""
+    common = {"train.steps": a.steps, "train.eval_every": a.eval_every, "train.checkpoint_every": a.steps,
+              "train.threads": 1, "eval.episodes": a.episodes, "eval.n_envs": a.episodes,
+              "eval.targets": f"[{a.targets[task]}]"}
+    sets = {**SETTINGS, **common} if variant == "dt" else common
+    return ["qdffdt-bench", "run", "--suite", "mujoco", "--task", task, "--variant", variant, "--preset", "cpu",
             "--seeds", str(seeds), "--out", str(out), *[x for k, v in sets.items() for x in ("--set", f"{k}={v}")]]
 
 
-def run_ours(task: str, seed: int, a, out: Path) -> dict:
-    """Our dt, seed ``seed``, through the CLI in a process of its own (1 thread, like d3rlpy's)."""
+def run_ours(task: str, seed: int, a, out: Path, variant: str = "dt") -> dict:
+    """Our ``variant``, seed ``seed``, through the CLI in a process of its own (1 thread, like d3rlpy's)."""
     t0 = time.perf_counter()
-    cmd = ours_cmd(task, seed + 1, a, out)
+    cmd = ours_cmd(task, seed + 1, a, out, variant)
     cmd[0] = str(Path(sys.executable).with_name("qdffdt-bench"))
     res = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True)
     if res.returncode != 0:
-        raise SystemExit(f"ours {task} seed {seed} failed:\n{(res.stdout + res.stderr)[-3000:]}")
-    (run,) = (out / "mujoco" / task).glob(f"*/seed{seed}")  # one label: every seed runs the same settings
+        raise SystemExit(f"ours {variant} {task} seed {seed} failed:\n{(res.stdout + res.stderr)[-3000:]}")
+    (run,) = (out / "mujoco" / task).glob(f"{variant}_*/seed{seed}")  # one label: every seed runs the same settings
     rows = [json.loads(x) for x in (run / "eval.jsonl").read_text().splitlines()]
     # the run's own wall time (a re-run skips a finished run: its process's time would say nothing)
     wall = json.loads((run / "summary.json").read_text())["total_wall_s"] or time.perf_counter() - t0
     return {"curve": [{"step": r["step"], "score": r["score_mean"]} for r in rows], "wall_s": wall}
 
 
-def run_peer(a, npz: Path, info: dict, seed: int) -> dict:
-    """d3rlpy's DT, seed ``seed``, in the peer venv; its result is kept in the work dir, so a stopped benchmark
-    resumes where it stopped (as our side does through the run directories)."""
-    key = f"d3rlpy-{npz.stem}-s{seed}-{a.steps}-{a.eval_every}-{a.episodes}-{info['target']}.json"
+def run_peer(a, npz: Path, info: dict, seed: int, algo: str = "dt") -> dict:
+    """d3rlpy's ``algo`` (dt, td3+bc, iql), seed ``seed``, in the peer venv; its result is kept in the work dir,
+    so a stopped benchmark resumes where it stopped (as our side does through the run directories)."""
+    tag = "" if algo == "dt" else f"{algo}-"
+    key = f"d3rlpy-{tag}{npz.stem}-s{seed}-{a.steps}-{a.eval_every}-{a.episodes}-{info['target']}.json"
     done = a.work / "peer" / key
     if done.exists():
         return json.loads(done.read_text())
     me = str(Path(__file__).resolve())
-    cmd = [a.peer_python, me, "--worker", "d3rlpy", "--npz", str(npz), "--seed", str(seed), "--steps", str(a.steps),
+    cmd = [a.peer_python, me, "--worker", "d3rlpy", "--algo", algo, "--npz", str(npz), "--seed", str(seed),
+           "--steps", str(a.steps),
            "--eval-every", str(a.eval_every), "--episodes", str(a.episodes), "--env", info["env"],
            "--target", str(info["target"]), "--ref", str(info["ref"][0]), str(info["ref"][1])]
     res = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True)
     if res.returncode != 0:
-        raise SystemExit(f"d3rlpy seed {seed} failed:\n{res.stderr[-3000:]}")
+        raise SystemExit(f"d3rlpy {algo} seed {seed} failed:\n{res.stderr[-3000:]}")
     r = json.loads(res.stdout.strip().splitlines()[-1])
     from qdffdt_bench.runs import atomic_write_text, make_dir
 
@@ -203,6 +224,22 @@ def verdict(ours: dict, peer: dict) -> str:
     return "parity" if overlap and abs(ours["mean"] - peer["mean"]) <= half else "no parity"
 
 
+PARITY = ("ours dt", "d3rlpy DT")  # the one pair judged for parity; the rest are reference points
+
+
+def implementations(reference: str) -> list[tuple[str, str, str]]:
+    """(name, side, algorithm) of every implementation run: the parity pair, then ``--reference``'s."""
+    out = [("ours dt", "ours", "dt"), ("d3rlpy DT", "peer", "dt")]
+    for r in (x.strip() for x in reference.split(",") if x.strip()):
+        if r in ("td3+bc", "iql"):
+            out.append((f"d3rlpy {'TD3+BC' if r == 'td3+bc' else 'IQL'}", "peer", r))
+        elif r in ("qrc-mlp", "qdffdt", "qrc-transformer", "dffdt"):
+            out.append((f"ours {r}", "ours", r))
+        else:
+            raise SystemExit(f"--reference: unknown {r!r} (td3+bc, iql, qrc-mlp, qdffdt, qrc-transformer, dffdt)")
+    return out
+
+
 def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, infos: dict) -> None:
     import matplotlib
 
@@ -213,15 +250,21 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
     from qdffdt_bench.runs import atomic_write_text, make_dir
 
     make_dir(out)
-    lines = [f"Budget: {a.steps} gradient steps, {a.seeds} seeds, {a.episodes} evaluation episodes per point, 1 torch "
-             "thread each, fp32; data: our local stand-ins (" + ", ".join(
+    cpu = _cpu()
+    lines = [f"Budget: {a.steps} gradient steps (policy steps for our Q variants, after their V and α̂ stages), "
+             f"{a.seeds} seeds, {a.episodes} evaluation episodes per point, 1 torch thread each, fp32, {cpu}, "
+             + ("one run at a time; " if a.jobs == 1 else "ours and d3rlpy's side by side (2 runs at a time); ") +
+             "data: our local stand-ins (" + ", ".join(
                  f"{i['dataset_id']}: {i['episodes']} episodes, {i['steps']} steps" for i in infos.values()) + ").",
+             "Parity is judged for our dt against d3rlpy's DT only (same algorithm, same settings); the other rows "
+             "are reference points at their own settings on the same data and budget.",
              "", "| task | implementation | seeds | final score mean [95 % CI] | IQM [95 % CI] | wall s per run | "
              "verdict |", "|---|---|---|---|---|---|---|"]
     csv = ["task,implementation,seeds,mean,mean_lo,mean_hi,iqm,iqm_lo,iqm_hi,wall_s"]
     for r in rows:
         pair = {x["implementation"]: x for x in rows if x["task"] == r["task"]}
-        v = verdict(pair["ours dt"], pair["d3rlpy DT"]) if r["implementation"] == "ours dt" else ""
+        v = verdict(pair[PARITY[0]], pair[PARITY[1]]) if r["implementation"] == PARITY[0] else \
+            ("" if r["implementation"] in PARITY else "reference")
         wall = float(np.median(walls[r["task"]][r["implementation"]]))
         lines.append(f"| {r['task']} | {r['implementation']} | {r['seeds']} | {r['mean']:.1f} [{r['mean_ci'][0]:.1f}, "
                      f"{r['mean_ci'][1]:.1f}] | {r['iqm']:.1f} [{r['iqm_ci'][0]:.1f}, {r['iqm_ci'][1]:.1f}] | "
@@ -230,27 +273,45 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
                    f"{r['mean_ci'][1]:.3f},{r['iqm']:.3f},{r['iqm_ci'][0]:.3f},{r['iqm_ci'][1]:.3f},{wall:.1f}")
     for task in curves:
         w = walls[task]
-        lines.append(f"\n{task}: wall time per run, ours / d3rlpy = "
-                     f"{np.median(w['ours dt']) / np.median(w['d3rlpy DT']):.2f} (medians, same run, alternating)")
+        lines.append(f"\n{task}: wall time per run, ours dt / d3rlpy DT = "
+                     f"{np.median(w[PARITY[0]]) / np.median(w[PARITY[1]]):.2f} (medians, same run, "
+                     f"{'alternating' if a.jobs == 1 else 'side by side'})")
     atomic_write_text(out / "parity.md", "\n".join(lines) + "\n")
     atomic_write_text(out / "parity.csv", "\n".join(csv) + "\n")
-    fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.5), squeeze=False)
+    fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4), squeeze=False)
     for ax, (task, by_impl) in zip(axes[0], curves.items(), strict=True):
         for impl, runs in by_impl.items():
             steps = [p["step"] for p in runs[0]]
-            s = np.array([[p["score"] for p in run] for run in runs])
-            ax.plot(steps, s.mean(0), label=impl)
-            ax.fill_between(steps, s.min(0), s.max(0), alpha=0.2)
+            sc = np.array([[p["score"] for p in run] for run in runs])
+            ax.plot(steps, sc.mean(0), marker="o", label=impl, linestyle="-" if impl in PARITY else "--",
+                    linewidth=2 if impl in PARITY else 1)
+            if impl in PARITY:
+                ax.fill_between(steps, sc.min(0), sc.max(0), alpha=0.2)
         ax.set_title(task)
         ax.set_xlabel("gradient steps")
         ax.set_ylabel("normalised score (band: min-max over seeds)")
-        ax.legend()
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "curves.png", dpi=100)
+    plt.close(fig)
     cmd = f"python benchmarks/parity.py --peer-python {a.peer_python} --tasks {','.join(curves)} --seeds {a.seeds} " \
-          f"--steps {a.steps} --eval-every {a.eval_every} --episodes {a.episodes} --out {out}"
-    ours = " ".join(f"'{x}'" if "[" in x else x for x in ours_cmd(next(iter(curves)), a.seeds, a, Path("RUNS")))
-    atomic_write_text(out / "commands.md", f"```bash\n{cmd}\n```\n\nOur side, as one command: `{ours}`\n")
+          f"--steps {a.steps} --eval-every {a.eval_every} --episodes {a.episodes} --reference '{a.reference}' " \
+          f"--jobs {a.jobs} " \
+          f"--out {out}"
+    ours = [" ".join(f"'{x}'" if "[" in x else x for x in ours_cmd(next(iter(curves)), a.seeds, a, Path("RUNS"), v))
+            for _, side, v in implementations(a.reference) if side == "ours"]
+    atomic_write_text(out / "commands.md", f"```bash\n{cmd}\n```\n\nOur side, as commands:\n\n" +
+                      "".join(f"- `{c}`\n" for c in ours))
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "CPU unknown"
 
 
 def main() -> None:
@@ -261,10 +322,15 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--eval-every", type=int, default=1000)
     ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--reference", default="td3+bc,iql,qrc-mlp,qdffdt,qrc-transformer",
+                    help="reference points beside the parity pair ('' for none)")
+    ap.add_argument("--jobs", type=int, choices=(1, 2), default=1,
+                    help="1: one run at a time, alternating; 2: our runs and d3rlpy's in two chains side by side")
     ap.add_argument("--out", type=Path, default=Path("docs/results/parity"))
     ap.add_argument("--work", type=Path, default=Path("/tmp/qdffdt-parity"))
     # the peer worker's own arguments
     ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--algo", default="dt", help=argparse.SUPPRESS)
     ap.add_argument("--npz", help=argparse.SUPPRESS)
     ap.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--env", help=argparse.SUPPRESS)
@@ -275,25 +341,44 @@ def main() -> None:
         return d3rlpy_worker(a)
     if not Path(a.peer_python).exists():
         sys.exit(f"--peer-python {a.peer_python}: no such interpreter; `nox -s parity` makes it")
+    impls = implementations(a.reference)
     a.work.mkdir(parents=True, exist_ok=True)
     tasks = [t.strip() for t in a.tasks.split(",") if t.strip()]
     infos, a.targets = {}, {}
     for task in tasks:
         infos[task] = export(task, a.work)
         a.targets[task] = infos[task][1]["target"]
-    finals: dict = {t: {"ours dt": [], "d3rlpy DT": []} for t in tasks}
-    curves: dict = {t: {"ours dt": [], "d3rlpy DT": []} for t in tasks}
-    walls: dict = {t: {"ours dt": [], "d3rlpy DT": []} for t in tasks}
-    for task in tasks:
+    finals: dict = {t: {name: [] for name, _, _ in impls} for t in tasks}
+    curves: dict = {t: {name: [] for name, _, _ in impls} for t in tasks}
+    walls: dict = {t: {name: [] for name, _, _ in impls} for t in tasks}
+    # one run tree per budget: a variant's label does not name steps, episodes or eval points
+    runs_dir = a.work / "runs" / f"steps{a.steps}-every{a.eval_every}-episodes{a.episodes}"
+    def job(task: str, seed: int, name: str, side: str, algo: str) -> dict:
         npz, info = infos[task]
-        for seed in range(a.seeds):  # alternating, one process at a time: neither competes with the other
-            for impl in ("ours dt", "d3rlpy DT"):
-                r = run_ours(task, seed, a, a.work / "runs") if impl == "ours dt" else run_peer(a, npz, info, seed)
-                curves[task][impl].append(r["curve"])
-                finals[task][impl].append(r["curve"][-1]["score"])
-                walls[task][impl].append(r["wall_s"])
-                print(f"{task} seed {seed} {impl}: final {r['curve'][-1]['score']:.1f} "
-                      f"({r['wall_s']:.0f} s)", flush=True)
+        r = run_ours(task, seed, a, runs_dir, algo) if side == "ours" else run_peer(a, npz, info, seed, algo)
+        print(f"{task} seed {seed} {name}: final {r['curve'][-1]['score']:.1f} ({r['wall_s']:.0f} s)", flush=True)
+        return r
+
+    # --jobs 1: every run alternates with the next, one process at a time (none competes with another);
+    # --jobs 2: two chains side by side, ours and d3rlpy's, each run still a 1-thread process of its own
+    order = [(t, s, n, side, al) for t in tasks for s in range(a.seeds) for n, side, al in impls]
+    chains = [order] if a.jobs == 1 else [[j for j in order if j[3] == side] for side in ("ours", "peer")]
+    results: dict = {}
+
+    def run_chain(chain: list) -> None:
+        for j in chain:
+            results[j] = job(*j)
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(len(chains)) as pool:
+        for f in [pool.submit(run_chain, c) for c in chains]:
+            f.result()
+    for (task, _seed, name, _side, _algo) in order:
+        r = results[(task, _seed, name, _side, _algo)]
+        curves[task][name].append(r["curve"])
+        finals[task][name].append(r["curve"][-1]["score"])
+        walls[task][name].append(r["wall_s"])
     rows = summarise(finals)
     write_outputs(a.out, rows, curves, walls, a, {t: i for t, (_, i) in infos.items()})
     print((a.out / "parity.md").read_text())
