@@ -145,6 +145,25 @@ def alpha_histogram(values: np.ndarray, title: str) -> tuple[dict, bytes]:
     return stats, _png(fig, 100)
 
 
+MARKED_UP_TO = 50  # a curve of at most this many points marks each one (a loss logged every step is a line)
+
+
+def draw_curve(ax, steps, values, std=None, label: str | None = None):
+    """One curve of a report figure: a line through (steps, values), each point marked where there are few
+    (``MARKED_UP_TO``), so a curve of one evaluation is a dot rather than an empty plot; with ``std``, the
+    ± band around it, an error bar where there is one point (a band needs two). Returns the line (Line2D)."""
+    values = np.asarray(values, dtype=float)
+    (line,) = ax.plot(steps, values, marker="o" if len(steps) <= MARKED_UP_TO else None, markersize=3.5,
+                      label=label)
+    if std is not None:
+        std = np.asarray(std, dtype=float)
+        if len(steps) == 1:
+            ax.errorbar(steps, values, yerr=std, fmt="none", ecolor=line.get_color(), alpha=0.5, capsize=3)
+        else:
+            ax.fill_between(steps, values - std, values + std, color=line.get_color(), alpha=0.15)
+    return line
+
+
 def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
     """One PNG per (suite, task): mean eval score vs training step per variant (± sample std band)."""
     plt = _pyplot()
@@ -162,8 +181,7 @@ def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
                     per_step[e["step"]].append(e["score_mean"])
             steps = sorted(per_step)
             mean, std = np.array([mean_std(per_step[st]) for st in steps]).T  # sample std, as every ± here
-            ax.plot(steps, mean, label=f"{label} (n={len(seed_curves)})")
-            ax.fill_between(steps, mean - std, mean + std, alpha=0.15)
+            draw_curve(ax, steps, mean, std, label=f"{label} (n={len(seed_curves)})")
         ylabel = "success rate (%)" if metrics.get((suite, task)) == "success" else "normalised score"
         ax.set(xlabel="training step", ylabel=ylabel, title=f"{suite}/{task}: score vs training steps")
         ax.legend(fontsize=7)
@@ -214,7 +232,7 @@ def plot_losses(summaries: list[dict], out_dir: Path) -> list[Path]:
         for ax, title in zip(axes[0], panels, strict=True):
             for (t, label), (steps, mean) in sorted(series.items()):
                 if t == title:
-                    ax.plot(steps, mean, label=label)
+                    draw_curve(ax, steps, mean, label=label)
             xlabel = "update (stage 1-2)" if title.startswith(("V", "alpha")) else "training step"
             ax.set(title=title, xlabel=xlabel)
         axes[0][0].legend(fontsize=6)

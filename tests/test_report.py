@@ -344,3 +344,37 @@ def test_report_without_rliable_keeps_the_plain_tables_and_says_so_in_one_line(t
         bad = CliRunner().invoke(app, ["report", str(root), *ask])
         assert bad.exit_code == 2
         assert [line for line in bad.output.splitlines() if line.strip()] == [f"error: {hint}"]
+
+
+def test_a_curve_of_one_evaluation_is_drawn_as_a_marked_point(tmp_path, monkeypatch):
+    """Issue 31.4: a run evaluated once gives its learning curve one point, which a plain line leaves invisible.
+    Through ``report``, the curve's Line2D marks its point (and the seeds' spread is an error bar there, as a band
+    needs two steps); a loss logged once is marked too, one logged at every step stays a plain line."""
+    import matplotlib.colors as mcolors
+
+    from qdffdt_bench import report
+
+    figures = []
+    real_png = report._png
+    monkeypatch.setattr(report, "_png", lambda fig, dpi: (figures.append(fig), real_png(fig, dpi))[1])
+    root = tmp_path / "runs"
+    for seed, score in ((0, 30.0), (1, 50.0)):
+        real_run(root, "mujoco", TASKS[0], "qdffdt", seed, [score], every=300)
+        d = root / "mujoco" / TASKS[0] / "qdffdt" / f"seed{seed}"
+        (d / "metrics.jsonl").write_text(json.dumps({"step": 300, "bc_loss": 0.5}) + "\n")
+        (d / "value.jsonl").write_text("".join(json.dumps({"stage": "v", "step": i, "loss": 1.0 / i}) + "\n"
+                                               for i in range(1, report.MARKED_UP_TO + 2)))
+    res = CliRunner().invoke(app, ["report", str(root), "--no-stats"])
+    assert res.exit_code == 0, res.output
+    assert (root / f"curves_mujoco_{TASKS[0]}.png").read_bytes()[:8] == PNG
+    by_title = {ax.get_title(): ax for fig in figures for ax in fig.axes}
+    curve = by_title[f"mujoco/{TASKS[0]}: score vs training steps"]
+    (line,) = [ln for ln in curve.get_lines() if ln.get_label() == "qdffdt (n=2)"]
+    assert list(line.get_xdata()) == [300] and list(line.get_ydata()) == [40.0]
+    assert line.get_marker() == "o" and line.get_markersize() > 0
+    assert mcolors.to_rgba(line.get_markerfacecolor())[3] > 0  # a filled, visible dot
+    (bar,) = curve.containers  # ± sample std of the two seeds (14.1), an error bar at the one step
+    (segments,) = bar.lines[2]
+    assert np.allclose(segments.get_segments()[0][:, 1], [40.0 - 10 * 2 ** 0.5, 40.0 + 10 * 2 ** 0.5])
+    assert by_title["BC loss (Eq. 6)"].get_lines()[0].get_marker() == "o"
+    assert by_title["V loss (Eq. 2)"].get_lines()[0].get_marker() in ("None", "", None)

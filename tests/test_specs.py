@@ -164,3 +164,51 @@ def test_fields_added_later_leave_older_hashes_alone(fake):
     assert make_spec(fake, sets=['eval.precision="bf16"']).hash() != spec.hash()
     assert make_spec(fake, sets=["eval.compile=true"]).hash() != spec.hash()
     assert make_spec(fake, sets=["data.check_task=false"]).hash() != spec.hash()
+
+
+# ------------------------------------------------------------------------- the paper's settings, from its text
+# Each expected value below is the paper's (the table or appendix named), not a copy of the spec file.
+D4RL_SUITES = ("mujoco", "maze2d", "antmaze", "kitchen", "adroit")
+
+
+def test_the_dt_baselines_take_the_official_dts_relu_in_the_motivation_study(registry):
+    """App. C.1: DT, DT without actions and SSDT: "All other hyperparameters, including the batch size of 256,
+    align with the official DT implementation", whose gym default activation is ReLU; in every MuJoCo preset
+    (the cpu and smoke ones scale budgets, not the architecture). QDFFDT keeps Table 4's GeLU, DFFDT Table 6's
+    ReLU."""
+    mujoco = registry.suite("mujoco")
+    for preset in ("paper", "cpu", "smoke"):
+        for variant in ("dt", "dt-noact", "ssdt", "dffdt"):
+            assert make_spec(mujoco, "hopper-medium-replay", variant, preset).model.activation == "relu", (variant,
+                                                                                                         preset)
+        assert make_spec(mujoco, "hopper-medium-replay", "qdffdt", preset).model.activation == "gelu"
+
+
+@pytest.mark.parametrize("suite", D4RL_SUITES)
+def test_paper_presets_evaluate_as_table_2s_caption(registry, suite):
+    """Table 2's caption: "50 random rollouts (5 independently trained models and 10 trajectories per model) for
+    Gym tasks, and over 500 random rollouts (5 independently trained models and 100 trajectories per model) for
+    the other tasks" — every task of the suite's paper preset."""
+    s = registry.suite(suite)
+    episodes = 10 if suite == "mujoco" else 100
+    for task in s.default_tasks():
+        spec = make_spec(s, task, "qdffdt", "paper")
+        assert (spec.seeds, spec.eval.episodes) == (5, episodes), task
+
+
+@pytest.mark.parametrize("suite", D4RL_SUITES)
+def test_dffdt_takes_table_6s_context_length(registry, suite):
+    """Table 6 (DFFDT): context length 20, with no domain exception; A.3's "For the Gym domain, we use a context
+    length of 20, while a context length of 5 is used for the other domains" is QDFFDT's (beside Table 4). The
+    non-Gym smoke and cpu presets keep DFFDT at 5, a deviation the specs and docs/method.md name; MuJoCo's cpu
+    preset keeps the paper's 20."""
+    s = registry.suite(suite)
+    task = s.default_tasks()[0]
+    assert make_spec(s, task, "dffdt", "paper").model.context_len == 20
+    assert make_spec(s, task, "qdffdt", "paper").model.context_len == (20 if suite == "mujoco" else 5)
+    assert make_spec(s, task, "dffdt", "cpu").model.context_len == (20 if suite == "mujoco" else 5)
+    dffdt = make_spec(s, task, "dffdt", "paper")
+    m, t = dffdt.model, dffdt.train  # the rest of Table 6
+    assert (m.n_layers, m.n_heads, m.embed_dim, m.activation, m.dropout) == (3, 1, 128, "relu", 0.1)
+    assert (t.grad_clip, t.batch_size, t.lr, dffdt.value.temperature, dffdt.value.alpha_min) == (0.25, 64, 1e-4,
+                                                                                                 1e5, 0.3)

@@ -64,13 +64,13 @@ def test_smoke_train_and_eval_through_the_cli(variant, tmp_path, monkeypatch):
 
 
 def test_motivation_study_baselines_use_the_official_dt_settings_and_equal_data_exposure(mujoco):
-    """App. C.1: DT, DT without actions and SSDT with the official DT settings (batch 256) and 25,000
+    """App. C.1: DT, DT without actions and SSDT with the official DT settings (batch 256; its ReLU) and 25,000
     iterations at K = 20 vs 500,000 at K = 1; the CPU presets keep those proportions."""
     for variant, K, steps in (("dt", 20, 25_000), ("dt-noact", 20, 25_000), ("ssdt", 1, 500_000)):
         s = make_spec(mujoco, task="walker2d-medium", variant=variant, preset="paper")
         assert (s.model.context_len, s.train.steps, s.train.batch_size) == (K, steps, 256)
-        assert (s.model.embed_dim, s.model.dropout, s.train.lr, s.train.warmup_steps, s.train.grad_clip,
-                s.train.weight_decay) == (128, 0.1, 1e-4, 10_000, 0.25, 1e-4)
+        assert (s.model.embed_dim, s.model.dropout, s.model.activation, s.train.lr, s.train.warmup_steps,
+                s.train.grad_clip, s.train.weight_decay) == (128, 0.1, "relu", 1e-4, 10_000, 0.25, 1e-4)
         assert s.variant.action_tokens == (variant != "dt-noact")
     paper = {v: make_spec(mujoco, task="walker2d-medium", variant=v, preset="paper").train.steps
              for v in ("qdffdt", "dt", "ssdt")}
