@@ -58,7 +58,7 @@ def run(
                                "smoke = minutes on 2 CPUs; some suites have more (mujoco: cpu). "
                                "`qdffdt-bench suites` lists each suite's."),
     out: Path = typer.Option(Path("runs"), help="Root of the run directories."),
-    device: str = typer.Option("cpu", help="cpu | cuda | auto."),
+    device: str = typer.Option("auto", help="auto (CUDA when torch sees a GPU, else cpu) | cpu | cuda."),
     alpha_fixed: float | None = typer.Option(None, help="Fix α̂ to this value (Table 3)."),
     fusion: str | None = typer.Option(None, help="add (Eq. 5) | cat (Eq. 9)."),
     bellman: str | None = typer.Option(None, help="nstep | 1step (Eq. 7)."),
@@ -66,8 +66,15 @@ def run(
     set_: list[str] = typer.Option([], "--set", help="Override any spec key: --set train.steps=500."),
     collect: bool = typer.Option(True, help="Generate the dataset locally if no source exists."),
     logger: list[str] = typer.Option([], "--logger", help="Also log to: tensorboard (CSV beside the JSONL always)."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan (runs, each dataset's source, steps, model "
+                                 "size) and its estimated time on this device, then exit: nothing is collected, "
+                                 "trained or written."),
 ) -> None:
-    """Train and evaluate VARIANT on every (task, seed); prints the scores (mean ± std over seeds)."""
+    """Train and evaluate VARIANT on every (task, seed); prints the scores (mean ± std over seeds).
+
+    First, before any collection or training, the plan: tasks × seeds, each dataset's source (found, or to
+    collect: a local stand-in), training steps, model size, and the whole job's estimated time on this device
+    from a probe of a few seconds."""
     from .api import train
     from .scores import mean_std
 
@@ -79,11 +86,14 @@ def run(
         overrides = {**flatten(parse_set(list(set_))), **{k: v for k, v in named.items() if v is not None}}
         summaries = train(suite, task, variant, seeds, preset, out, overrides, alpha_fixed=alpha_fixed,
                           device=device, allow_collect=collect, console=console, on_result=line,
-                          loggers=("csv", *[name for name in logger if name != "csv"]))
+                          loggers=("csv", *[name for name in logger if name != "csv"]), plan=True,
+                          dry_run=dry_run)
     except BenchError as exc:
         fail(exc)
     except KeyboardInterrupt as exc:
         stopped(exc)
+    if dry_run:
+        return
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for s in summaries:
         groups[(s["task"], s["label"], s["metric"])].append(s)
@@ -246,6 +256,8 @@ def collect(
                           f"{minari_io.local_path(did)}")
     except BenchError as exc:
         fail(exc)
+    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the finished chunks are kept (data.chunks)
+        stopped(exc)
 
 
 @app.command()

@@ -29,6 +29,13 @@ class Suite:
     """Its spec file (in-tree suites: ``qdffdt_bench.resources.spec_path("<suite>")``)."""
     options_model: type[BaseModel] | None = None
     """pydantic model validating the spec's ``[defaults.options]`` table."""
+    collect_chunk_steps: int | None = None
+    """A collector that generates its steps through :func:`qdffdt_bench.data.chunks.collect_in_chunks` keeps
+    each finished chunk of this many steps, so a stopped collection resumes (None: the suite does not chunk)."""
+    collect_steps_per_s: float | None = None
+    """Env steps per second its collector makes on one CPU core (behaviour policy included), as measured by the
+    plugin's author: ``run``'s plan estimates collection time with it. None: the plan uses the env's own rate
+    with random actions, a lower bound on the time (it says so)."""
     hdf5_terminals_end_episodes: bool = True
     """D4RL HDF5 files: whether ``terminals`` end episodes (as ``timeouts`` always do). D4RL's AntMaze files
     flag goal steps as terminals inside longer episodes: False there."""

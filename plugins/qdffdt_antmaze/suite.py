@@ -32,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from qdffdt_bench.data.chunks import collect_in_chunks, joined
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
@@ -166,6 +167,7 @@ class AntMazeSuite(GridMazeSuite):
     # D4RL's AntMaze files flag every step inside the goal as terminal without ending the episode (its
     # evaluation does not stop there either): episodes end at timeouts, and postprocess cuts goal segments
     hdf5_terminals_end_episodes = False
+    collect_chunk_steps = 50_000  # ≈ 3–5 minutes of collection here: what a stop can lose
 
     # -------------------------------------------------------------------- checks
     def spec_cells(self, o: AntMazeOptions):
@@ -372,7 +374,8 @@ class AntMazeSuite(GridMazeSuite):
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
         o = self.options(spec)
         gate = self.check_gate(spec)
-        trajs, stats = self.generate(spec, steps, seed, progress)
+        trajs, stats = joined(collect_in_chunks(spec, steps, seed, self.collect_chunk_steps,
+                                                lambda n, s: self.generate(spec, n, s, progress), progress))
         manifest = self.manifest(spec)
         write_minari(
             spec.data.dataset_id, trajs, self.data_env(spec), eval_env=self.raw_eval_env(spec),

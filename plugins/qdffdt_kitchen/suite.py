@@ -32,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from qdffdt_bench.data.chunks import collect_in_chunks, joined
 from qdffdt_bench.data.declared import env_name
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
@@ -146,6 +147,7 @@ def sequences(mode: str, targets: list[str], length: int = 4) -> list[list[str]]
 class KitchenSuite(Suite):
     name = "kitchen"
     options_model = KitchenOptions
+    collect_chunk_steps = 20_000  # ≈ 1 minute of collection here (366 steps/s): what a stop can lose
 
     def __init__(self) -> None:
         import gymnasium_robotics
@@ -306,7 +308,8 @@ class KitchenSuite(Suite):
 
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
         o = self.options(spec)
-        trajs, stats = self.generate(spec, steps, seed, progress)
+        trajs, stats = joined(collect_in_chunks(spec, steps, seed, self.collect_chunk_steps,
+                                                lambda n, s: self.generate(spec, n, s, progress), progress))
         write_minari(
             spec.data.dataset_id, trajs, self.raw_env(SUBTASKS, o.episode_steps, terminate=False),
             eval_env=self.raw_env(o.targets, spec.eval.horizon),

@@ -22,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from qdffdt_bench.data.chunks import collect_in_chunks, joined
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.scores import normalized_score
@@ -88,6 +89,7 @@ class FixedGoalEnv(gym.Wrapper):
 class Maze2DSuite(GridMazeSuite):
     name = "maze2d"
     options_model = MazeOptions
+    collect_chunk_steps = 100_000  # chunks that survive a stop (qdffdt_bench.data.chunks)
 
     def spec_cells(self, o: MazeOptions):
         return (("goal_cell", [o.goal_cell]),)
@@ -142,7 +144,8 @@ class Maze2DSuite(GridMazeSuite):
     # -------------------------------------------------------------------- behaviour data
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
         o = self.options(spec)
-        trajs, goals_reached = self.generate(spec, steps, seed, progress)
+        trajs, goals_reached = joined(collect_in_chunks(spec, steps, seed, self.collect_chunk_steps,
+                                                        lambda n, s: self.generate(spec, n, s, progress), progress))
         write_minari(
             spec.data.dataset_id, trajs, gym.make(o.env_id, continuing_task=True, reset_target=True),
             eval_env=self.raw_eval_env(spec), algorithm_name="grid BFS waypoints + PD controller, N(0, 0.5) noise",

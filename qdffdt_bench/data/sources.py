@@ -19,6 +19,7 @@ naming it. Collection fills only our own namespaces (never ``D4RL/...``).
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -99,22 +100,47 @@ def collect_dataset(spec, suite, progress=None, *, steps: int | None = None, see
             console.print(f"{did}: another process (pid {pid}) is collecting it; waiting for it", highlight=False,
                           soft_wrap=True)
 
+    from .chunks import partial_dir, remove_partial
+
+    partial = minari_io.inside(root / ".partial" / did, root)  # chunks kept across a stop (.chunks)
     with minari_io.store_lock(did, waiting):
         if minari_io.exists_locally(did) and not force:
             return False
         try:
-            with minari_io.private_store() as store:
+            with minari_io.private_store() as store, partial_dir(partial), _sigterm_as_interrupt():
                 suite.collect(spec, steps=spec.data.collect_steps if steps is None else steps,
                               seed=spec.data.collect_seed if seed is None else seed, progress=progress)
                 if not (store / did / "data" / "metadata.json").exists():
                     raise DatasetError(f"{spec.suite}/{spec.task}: the suite's collector wrote no dataset '{did}'")
                 minari_io.install(store / did, final, root)
+            remove_partial(partial)
         except Exception as exc:
             if minari_io.disk_full(exc):
                 raise DatasetError(f"{did}: disk full while collecting it into {final.parent}; nothing was replaced "
                                    "(an existing dataset is intact); free space and collect again") from None
             raise
     return True
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM during a collection stops it as Ctrl-C does (its finished chunks kept, a line says where), instead
+    of killing the process without a word. Only in the main thread, where Python can install the handler."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _pick(chain: list[Source]) -> tuple[Source | None, list[Source]]:

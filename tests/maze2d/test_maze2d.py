@@ -162,3 +162,49 @@ def test_cell_centres_match_the_envs_own_maze(env_id):
         assert np.allclose(cell_centre(maze.maze_map, cell, maze.maze_size_scaling),
                            maze.cell_rowcol_to_xy(np.array(cell)))
     env.close()
+
+
+def test_a_stopped_collection_keeps_its_chunks_and_resumes_to_the_same_dataset(maze, tmp_path, monkeypatch):
+    """A real SIGTERM mid-collection (sent once the first chunk is on disk): the collection stops with one line
+    saying how much was kept and where, the store holds no dataset, and the same call resumes from the kept
+    chunks to a dataset equal to an uninterrupted collection's; the kept chunks are then removed."""
+    import os
+    import signal
+    import threading
+    import time
+
+    import minari
+
+    from qdffdt_bench.data.sources import collect_dataset
+    from qdffdt_bench.interrupt import Interrupted
+
+    monkeypatch.setattr(type(maze), "collect_chunk_steps", 2000)
+    spec = make_spec(maze, task="umaze", sets=['data.dataset_id="qdffdt/maze2d/chunks-v0"'])
+    store = tmp_path / "stopped"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(store))
+    partial = store / ".partial" / "qdffdt/maze2d/chunks-v0"
+
+    def stop_after_first_chunk():
+        deadline = time.time() + 60
+        while not list(partial.glob("*/chunk_00000.npz")) and time.time() < deadline:
+            time.sleep(0.005)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    watcher = threading.Thread(target=stop_after_first_chunk)
+    watcher.start()
+    with pytest.raises(Interrupted) as exc:
+        collect_dataset(spec, maze, steps=10_000, seed=3)
+    watcher.join()
+    kept = sorted(p.name for p in partial.glob("*/chunk_*.npz"))
+    assert kept and len(kept) < 5 and not minari_io.exists_locally("qdffdt/maze2d/chunks-v0")
+    assert f"{len(kept)} of 5 chunks ({2000 * len(kept)} of 10000 steps) kept in {store}/.partial/" in str(exc.value)
+    assert collect_dataset(spec, maze, steps=10_000, seed=3)
+    assert not partial.exists()
+    resumed = list(minari.load_dataset("qdffdt/maze2d/chunks-v0").iterate_episodes())
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "whole"))
+    assert collect_dataset(spec, maze, steps=10_000, seed=3)
+    whole = list(minari.load_dataset("qdffdt/maze2d/chunks-v0").iterate_episodes())
+    assert len(resumed) == len(whole) > 5
+    for a, b in zip(resumed, whole, strict=True):
+        assert np.array_equal(a.actions, b.actions) and np.array_equal(a.rewards, b.rewards)
+        assert all(np.array_equal(a.observations[k], b.observations[k]) for k in b.observations)
