@@ -32,7 +32,7 @@ from .evaluate import Contexts, evaluate, n_candidates
 from .loggers import Loggers
 from .registry import Registry, default_registry
 from .scores import episode_scores
-from .specs import flatten, nest, parse_set
+from .specs import deep_merge, flatten, nest, parse_set
 from .trainer import Trainer, set_seed
 
 
@@ -60,6 +60,10 @@ def resolve(suite, task: str, variant: str = "qdffdt", preset: str = "paper", ov
     suite's own checks (``Suite.check``) refuse is an error here, before anything runs."""
     nested = _overrides(overrides)
     spec = suite.spec(task, variant, preset, nested, alpha_fixed)
+    if spec.eval.protocol == "dataset":  # the dataset's own eval env, as its metadata declares it
+        from .data.declared import dataset_protocol
+
+        spec = suite.spec(task, variant, preset, deep_merge(nested, dataset_protocol(spec, suite)), alpha_fixed)
     problems = suite.check(spec)
     if problems:
         raise BenchError(f"{suite.spec_path}: tasks.{task}: {problems[0]}")

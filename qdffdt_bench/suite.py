@@ -120,6 +120,13 @@ class Suite:
         dataset's own (", or `--set options.goal_cell=[1,1]` to evaluate the data's own goal")."""
         return None
 
+    def dataset_protocol(self, spec: TaskSpec, declared: dict) -> dict:
+        """``eval.protocol = "dataset"``: spec overrides (nested, e.g. ``{"options": {"goal_cell": [1, 1]}}``)
+        that make the task evaluate as the dataset's ``eval_env_spec`` says (``declared["eval_env_spec"]``: the
+        eval env's, or the data env's when the dataset names none). The core adds the horizon and reference
+        scores. Default: nothing of the suite's own differs. Refuse (DatasetError) what the task cannot become."""
+        return {}
+
     def collect(self, spec: TaskSpec, steps: int, seed: int, progress=None) -> None:
         """Generate ``spec.data.dataset_id`` locally as a Minari dataset (a stand-in)."""
         raise DatasetError(f"suite '{self.name}' has no local collector; provide the dataset")

@@ -147,16 +147,16 @@ variants.dt = { train = { steps = 75 } }''')
 
 
 def test_fields_added_later_leave_older_hashes_alone(fake):
-    """train.q_source / train.window_start / eval.vector / eval.precision / eval.compile / data.check_task at their
-    defaults are not hashed: a run directory whose spec.json predates them still matches its spec; set to anything
-    else, they change the hash."""
+    """train.q_source / train.window_start / eval.vector / eval.precision / eval.compile / data.check_task /
+    eval.protocol at their defaults are not hashed: a run directory whose spec.json predates them still matches
+    its spec; set to anything else, they change the hash."""
     import hashlib
     import json
 
     spec = make_spec(fake)
     old = spec.model_dump(mode="json")
     for section, key in (("train", "q_source"), ("train", "window_start"), ("eval", "vector"), ("eval", "precision"),
-                         ("eval", "compile"), ("data", "check_task")):
+                         ("eval", "compile"), ("data", "check_task"), ("eval", "protocol")):
         del old[section][key]
     assert spec.hash() == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:16]
     assert make_spec(fake, sets=["train.window_start=full"]).hash() != spec.hash()
@@ -164,6 +164,7 @@ def test_fields_added_later_leave_older_hashes_alone(fake):
     assert make_spec(fake, sets=['eval.precision="bf16"']).hash() != spec.hash()
     assert make_spec(fake, sets=["eval.compile=true"]).hash() != spec.hash()
     assert make_spec(fake, sets=["data.check_task=false"]).hash() != spec.hash()
+    assert make_spec(fake, sets=['eval.protocol="dataset"']).hash() != spec.hash()
 
 
 # ------------------------------------------------------------------------- the paper's settings, from its text

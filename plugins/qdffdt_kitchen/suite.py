@@ -195,6 +195,11 @@ class KitchenSuite(Suite):
                            sorted(self.options(spec).targets)))
         return fields
 
+    def dataset_protocol(self, spec, declared: dict) -> dict:
+        """The dataset's eval env's ``tasks_to_complete`` as the task's targets."""
+        tasks = declared["eval_env_spec"]["kwargs"].get("tasks_to_complete")
+        return {"options": {"targets": list(tasks)}} if tasks else {}
+
     def obs_transform(self, spec):
         def transform(obs):
             if isinstance(obs, dict):  # Minari's dict observation (ours and D4RL/kitchen/*)

@@ -82,3 +82,24 @@ class GridMazeSuite(Suite):
         if len(cells) != 1 or option not in type(self.options(spec)).model_fields:
             return None
         return f", or `--set options.{option}=[{cells[0][0]},{cells[0][1]}]` to evaluate the data's own {option[:-5]}"
+
+    def dataset_protocol(self, spec, declared: dict) -> dict:
+        """The dataset's eval env as this task: its map's fixed cells (``r`` → ``options.start_cell`` where the
+        task has one, ``g`` → ``options.goal_cell``), on the same walls — an eval map of other walls (Minari's
+        umaze eval spec mirrors the maze) is refused: the task's maze is the registered env's."""
+        o = self.options(spec)
+        env = declared["eval_env_spec"]
+        maze = env["kwargs"].get("maze_map") or gym.spec(env["id"]).kwargs.get("maze_map")
+        walls = [[1 if c == 1 else 0 for c in row] for row in maze]
+        if walls != self.base_map(o.env_id):
+            from qdffdt_bench.errors import DatasetError
+
+            raise DatasetError(f"eval.protocol = dataset: '{spec.data.dataset_id}' declares its evaluation on a map "
+                               f"with other walls ({walls}) than {o.env_id}'s; the task cannot become it")
+        options = {}
+        for mark, field in (("r", "start_cell"), ("g", "goal_cell")):
+            cells = [[r, c] for r, row in enumerate(maze) for c, v in enumerate(row)
+                     if isinstance(v, str) and v.lower() == mark]
+            if field in type(o).model_fields and len(cells) == 1:
+                options[field] = cells[0]
+        return {"options": options} if options else {}

@@ -59,6 +59,9 @@ def check_task(spec, suite, info, where: str) -> dict:
     raise :class:`DatasetError` on a mismatch unless ``spec.data.check_task`` is false. Returns the record for
     the provenance: ``{"checked", "passed", "fields": {name: {"dataset", "task"}}, "mismatches": [names]}``."""
     decl = info.metadata.get("declared")
+    if spec.eval.protocol == "dataset":  # the task was made the dataset's own (dataset_protocol)
+        return {"checked": False, "passed": None, "fields": {}, "mismatches": [],
+                "why": "eval.protocol = dataset: scored on the dataset's own eval env"}
     if not decl or not decl.get("env_spec"):
         return {"checked": False, "passed": None, "fields": {}, "mismatches": [],
                 "why": f"the {info.source} source declares no env (D4RL HDF5 files and DQN-Replay logs carry none)"}
@@ -84,3 +87,45 @@ def check_task(spec, suite, info, where: str) -> dict:
 def _short(v: Any) -> str:
     s = json.dumps(v) if not isinstance(v, str) else repr(v)
     return s if len(s) <= 120 else s[:117] + "..."
+
+
+def read_declared(dataset_id: str) -> dict:
+    """What a Minari dataset in the local store declares, from its ``data/metadata.json`` alone (no episode is
+    read); reference scores as numbers (Minari writes them as strings there)."""
+    from . import minari_io
+
+    path = minari_io.local_path(dataset_id) / "data" / "metadata.json"
+    if not path.exists():
+        raise DatasetError(f"eval.protocol = dataset: Minari dataset '{dataset_id}' is not in the local store "
+                           f"({path.parent.parent}); the protocol reads the dataset's own eval env spec")
+    meta = json.loads(path.read_text())
+    for k in ("ref_min_score", "ref_max_score", "total_steps", "total_episodes"):
+        if isinstance(meta.get(k), str):
+            try:
+                meta[k] = float(meta[k]) if "score" in k else int(meta[k])
+            except ValueError:
+                meta.pop(k)
+    return declared(meta)
+
+
+def dataset_protocol(spec, suite) -> dict:
+    """Spec overrides that make ``spec``'s task the one its dataset declares for evaluation: the suite's part
+    (``Suite.dataset_protocol``: a maze's start and goal cells, a kitchen's targets) and the core's: the eval
+    env's ``max_episode_steps`` as ``eval.horizon`` and, for normalised scores, the dataset's reference scores."""
+    if spec.data.hdf5_path:
+        raise DatasetError(f"eval.protocol = dataset: {spec.data.hdf5_path} is a D4RL HDF5 file, which declares no "
+                           "eval env; use eval.protocol = task")
+    decl = read_declared(spec.data.dataset_id)
+    env = decl.get("eval_env_spec") or decl.get("env_spec")
+    if env is None:
+        raise DatasetError(f"eval.protocol = dataset: '{spec.data.dataset_id}' declares no env spec")
+    out: dict = dict(suite.dataset_protocol(spec, {**decl, "eval_env_spec": env}))
+    ev = dict(out.get("eval", {}))
+    if env.get("max_episode_steps"):
+        ev["horizon"] = int(env["max_episode_steps"])
+    if spec.eval.score == "normalized" and decl.get("ref_min_score") is not None \
+            and decl.get("ref_max_score") is not None:
+        ev["ref_min"], ev["ref_max"] = float(decl["ref_min_score"]), float(decl["ref_max_score"])
+    if ev:
+        out["eval"] = ev
+    return out

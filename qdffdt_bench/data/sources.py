@@ -213,7 +213,8 @@ def dataset_record(spec, info) -> dict:
         info.source, info.source)
     out = {"kind": kind, "source": info.source, "id": info.dataset_id, "location": dataset_location(info),
            "declared": meta.get("declared"), "task_check": meta.get("task_check"),
-           "ref_scores_used": [spec.eval.ref_min, spec.eval.ref_max],
+           "eval_protocol": spec.eval.protocol, "ref_scores_used": [spec.eval.ref_min, spec.eval.ref_max],
+           "eval_horizon": spec.eval.horizon,
            "data_score_horizon": meta.get("data_score_horizon"), "episode_steps_max": meta.get("episode_steps_max")}
     if info.source == "hdf5":
         out["sha256"] = _sha256(Path(meta["path"]))

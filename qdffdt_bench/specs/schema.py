@@ -142,6 +142,11 @@ class EvalSpec(_Spec):
     """Inference arithmetic: fp32 (the reference), or bf16 autocast for the policy forward and the candidates'
     min-Q scoring (AMX / AVX-512 CPUs, GPUs): several times faster per env step, actions within ~1e-2 of fp32's,
     so a near-tie between candidates may resolve differently; ``auto`` as for ``train.precision``."""
+    protocol: Literal["task", "dataset"] = "task"
+    """Which env scores the run: the task's (``task``: D4RL's protocol as our specs give it), or the one the
+    dataset declares for its own evaluation (``dataset``: its Minari ``eval_env_spec``'s maze cells, targets and
+    horizon, and its reference scores; ``qdffdt_bench.data.declared.dataset_protocol``). A default only so that
+    older run directories keep their hash (``HASH_STABLE_DEFAULTS``)."""
     compile: bool = False
     """Run the policy's inference forward through ``torch.compile`` (inductor: bias, GELU, LayerNorm and casts
     fused into fewer passes over memory). Compiles once per run (~15 s on 2 cores, needs a C++ compiler); with
@@ -234,7 +239,7 @@ class SuiteFile(_Spec):
 # spec predates them keeps its hash, so it still resumes (or is skipped when finished).
 HASH_STABLE_DEFAULTS = {("train", "q_source"): "learned", ("train", "window_start"): "anywhere",
                         ("eval", "vector"): "sync", ("eval", "precision"): "fp32", ("eval", "compile"): False,
-                        ("data", "check_task"): True}
+                        ("data", "check_task"): True, ("eval", "protocol"): "task"}
 
 
 def spec_hash(spec: BaseModel) -> str:

@@ -243,3 +243,31 @@ def test_minaris_200_step_pen_episodes_are_scored_over_the_evaluations_100(adroi
     assert [rec["declared"]["ref_min_score"], rec["declared"]["ref_max_score"]] == [96.3, 3024.3]
     assert rec["ref_scores_used"] == [spec.eval.ref_min, spec.eval.ref_max]
     assert rec["task_check"]["checked"] and rec["task_check"]["passed"]
+
+
+def test_the_datasets_own_horizon_and_references_when_asked(adroit, tmp_path, monkeypatch):
+    """``eval.protocol = dataset`` on a Minari pen-v2 layout: the eval env's 200 steps and the dataset's own
+    reference scores score the run, where the task's protocol is D4RL v1's 100 steps and references."""
+    import gymnasium as gym
+    import gymnasium_robotics
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    from qdffdt_bench.api import resolve
+
+    gym.register_envs(gymnasium_robotics)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    env = gym.make("AdroitHandPen-v1", max_episode_steps=200)
+    obs, _ = env.reset(seed=0)
+    a = np.zeros(24, np.float32)
+    seq = [obs] + [env.step(a)[0] for _ in range(3)]
+    buf = EpisodeBuffer(id=0, observations=np.stack(seq), actions=np.stack([a] * 3), rewards=[0.0] * 3,
+                        terminations=[False] * 3, truncations=[False] * 2 + [True])
+    minari.create_dataset_from_buffers("D4RL/pen/human-v2", [buf], env=env, algorithm_name="x", author="t",
+                                       author_email="t@e.st", code_permalink="https://example.org",
+                                       ref_min_score=-50.0, ref_max_score=5000.0)
+    base = ['data.dataset_id="D4RL/pen/human-v2"', "data.collect=false"]
+    task, _ = resolve(adroit, "pen-human", "qdffdt", "smoke", base)
+    own, _ = resolve(adroit, "pen-human", "qdffdt", "smoke", [*base, 'eval.protocol="dataset"'])
+    assert (task.eval.horizon, task.eval.ref_min, task.eval.ref_max) != (200, -50.0, 5000.0)
+    assert (own.eval.horizon, own.eval.ref_min, own.eval.ref_max) == (200, -50.0, 5000.0)

@@ -404,3 +404,17 @@ def test_gymnasiums_v4_notice_is_silenced_knowingly():
                   "gymnasium.logger.deprecation('The environment Hopper-v4 is out of date.')\n")
     assert "out of date" in ours and "Hopper-v4" in ours  # other envs' notices stay
     assert "AntMaze_UMaze-v4 is out of date" not in ours and "Ant-v4 is out of date" not in ours
+
+
+def test_minaris_umaze_eval_map_of_other_walls_cannot_become_the_task(antmaze, tmp_path, monkeypatch):
+    """``eval.protocol = dataset`` on Minari's umaze-v1 layout: its eval env spec puts the U on other walls
+    (D4RL's eval map, the maze mirrored left to right), which the umaze task cannot become: one line says so."""
+    from qdffdt_bench.api import resolve
+    from qdffdt_bench.errors import DatasetError
+
+    _minari_umaze(tmp_path, monkeypatch, [[1, 1, 1, 1, 1], [1, "g", 0, 0, 1], [1, 1, 1, 0, 1], [1, "r", 0, 0, 1],
+                                          [1, 1, 1, 1, 1]], steps=5)
+    sets = ['data.dataset_id="D4RL/antmaze/umaze-v1"', "data.collect=false", 'eval.protocol="dataset"']
+    with pytest.raises(DatasetError, match=r"eval.protocol = dataset: 'D4RL/antmaze/umaze-v1' declares its "
+                                           r"evaluation on a map with other walls .* than AntMaze_UMaze-v4's"):
+        resolve(antmaze, "umaze", "qdffdt", "smoke", sets)
