@@ -131,7 +131,8 @@ def summary_text(s: dict, run_dir: Path) -> str:
     own = num(scores.pop("behavior")) if "behavior" in scores else ("" if scores else "—")
     others = ", ".join(f"{k} {num(v)}" for k, v in scores.items())
     behavior = f"{own} ({others})" if own and others else own or others
-    lines.append(f"  data score {num(g('data_score_mean'))}; behaviour policy {behavior}")
+    # our own controller's score (the stand-in's behaviour policy), never the dataset's: real data have none here
+    lines.append(f"  data score {num(g('data_score_mean'))}; our behaviour controller {behavior}")
     lines.append(f"  results in {run_dir}")
     return "\n".join(lines)
 

@@ -93,7 +93,7 @@ def _behavior(scores: dict) -> float | None:
 
 def to_markdown(rows: list[dict], last: int = 1) -> str:
     final = "final score" if last == 1 else f"final score (mean of the last {last} evaluations)"
-    lines = [f"| suite | task | variant | seeds | {final} | best during training | behaviour policy | data score "
+    lines = [f"| suite | task | variant | seeds | {final} | best during training | our behaviour controller | data score "
              "| steps |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         task = r["task"] + (" (local stand-in data)" if r["stand_in"] else "")

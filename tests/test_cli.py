@@ -151,7 +151,7 @@ def test_progress_lines_when_output_is_not_a_terminal(tmp_path, monkeypatch):
     d = next(tmp_path.glob("toy/stitch/*/seed0"))
     assert f"run directory: {d}" in lines and f"  results in {d}" in lines
     assert any(line.startswith("dataset qdffdt/toy/stitch-v0: ") for line in lines)
-    assert "  data score 0.0; behaviour policy —" in lines
+    assert "  data score 0.0; our behaviour controller —" in lines
     assert not any("\x1b[" in line for line in lines)  # no terminal control codes
 
 
@@ -161,28 +161,28 @@ SUMMARY_SHAPES = [
     ({"metric": "normalized", "final_score": 71.3, "best_score_during_training": 80.0, "best_step": 30,
       "data_score_mean": 12.5, "behavior": {"behavior": 41.0, "planner_to_goal": 90.0}},  # maze2d, antmaze
      ["normalized score 71.3 (best during training 80.0 at step 30)",
-      "  data score 12.5; behaviour policy 41.0 (planner_to_goal 90.0)"]),
+      "  data score 12.5; our behaviour controller 41.0 (planner_to_goal 90.0)"]),
     ({"metric": "success", "final_score": 50.0, "best_score_during_training": 60.0, "best_step": 60,
       "final_success_rate": 0.5, "data_score_mean": 0.0, "behavior": {"behavior": 100.0}},  # toy-like, one policy
-     ["success rate 50.0 % (best during training 60.0 % at step 60)", "  data score 0.0; behaviour policy 100.0"]),
+     ["success rate 50.0 % (best during training 60.0 % at step 60)", "  data score 0.0; our behaviour controller 100.0"]),
     ({"metric": "normalized", "final_score": 20.0, "best_score_during_training": 25.0, "best_step": 30,
       "data_score_mean": 48.0,  # pen-cloned: the data mix two policies, so no behaviour score of its own
       "behavior": {"demonstrator": 2900.5, "bc": None, "bc_noisy": 30.0, "behavior": None}},
      ["normalized score 20.0 (best during training 25.0 at step 30)",
-      "  data score 48.0; behaviour policy — (bc —, bc_noisy 30.0, demonstrator 2900.5)"]),
+      "  data score 48.0; our behaviour controller — (bc —, bc_noisy 30.0, demonstrator 2900.5)"]),
     ({"metric": "normalized", "final_score": 5.0, "best_score_during_training": 5.0, "best_step": 60,
       "data_score_mean": None, "behavior": {"demonstrator_to_targets": 75.0}},  # no data score; kitchen's naming
      ["normalized score 5.0 (best during training 5.0 at step 60)",
-      "  data score —; behaviour policy demonstrator_to_targets 75.0"]),
+      "  data score —; our behaviour controller demonstrator_to_targets 75.0"]),
     ({"metric": "normalized", "final_score": 40.0, "best_score_during_training": 55.0, "best_step": 30,
       "data_score_mean": 10.0, "behavior": {},  # a variant without Q: one evaluation per target
       "final_per_target": [{"target": 0.8, "score_mean": 40.0, "return_mean": 1.0},
                            {"target": 1.2, "score_mean": 33.3, "return_mean": 0.9}]},
      ["normalized score 40.0 (best during training 55.0 at step 30)", "  per target: 0.8 → 40.0, 1.2 → 33.3",
-      "  data score 10.0; behaviour policy —"]),
+      "  data score 10.0; our behaviour controller —"]),
     ({"metric": None, "final_score": None, "best_score_during_training": None, "best_step": None,
       "data_score_mean": None, "behavior": None},  # nothing known at all
-     ["score — (best during training —)", "  data score —; behaviour policy —"]),
+     ["score — (best during training —)", "  data score —; our behaviour controller —"]),
 ]
 
 
