@@ -84,3 +84,37 @@ def write_d4rl_hdf5(path, obs_dim: int, act_dim: int, n: int = 6):
         f["terminals"] = np.zeros(n, bool)
         f["timeouts"] = np.arange(n) == n - 1
     return path
+
+
+def write_minari_layout(dataset_id: str, env, *, episodes: int = 1, steps: int = 5, scale: float = 0.1,
+                        reset_options: dict | None = None, **kwargs):
+    """A tiny Minari dataset written with Minari's own API from ``episodes`` rollouts of ``steps`` random
+    actions (× ``scale``) in ``env``: the layout of Minari's own datasets of that env (its spec, spaces and
+    observation structure, dicts nested as the env gives them, the env's rewards), each episode ending in a
+    truncation. ``kwargs`` go to ``minari.create_dataset_from_buffers`` (``eval_env``, ref scores, ...).
+    Returns the rollouts' (observations, actions, rewards) per episode."""
+    import minari
+    import numpy as np
+    from minari.data_collector import EpisodeBuffer
+
+    def stack(xs):
+        return {k: stack([x[k] for x in xs]) for k in xs[0]} if isinstance(xs[0], dict) else np.stack(xs)
+
+    buffers, rollouts = [], []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=ep, options=reset_options)
+        env.action_space.seed(ep)
+        seq, acts, rews = [obs], [], []
+        for _ in range(steps):
+            a = env.action_space.sample() * scale
+            obs, r, *_ = env.step(a)
+            seq.append(obs)
+            acts.append(a)
+            rews.append(float(r))
+        rollouts.append((stack(seq), np.stack(acts), np.asarray(rews)))
+        buffers.append(EpisodeBuffer(id=ep, observations=rollouts[-1][0], actions=rollouts[-1][1], rewards=rews,
+                                     terminations=[False] * steps, truncations=[False] * (steps - 1) + [True]))
+    kw = {"algorithm_name": "random", "author": "test", "author_email": "t@e.st",
+          "code_permalink": "https://example.org", **kwargs}
+    minari.create_dataset_from_buffers(dataset_id, buffers, env=env, **kw)
+    return rollouts

@@ -164,7 +164,8 @@ SUMMARY_SHAPES = [
       "  data score 12.5; our behaviour controller 41.0 (planner_to_goal 90.0)"]),
     ({"metric": "success", "final_score": 50.0, "best_score_during_training": 60.0, "best_step": 60,
       "final_success_rate": 0.5, "data_score_mean": 0.0, "behavior": {"behavior": 100.0}},  # toy-like, one policy
-     ["success rate 50.0 % (best during training 60.0 % at step 60)", "  data score 0.0; our behaviour controller 100.0"]),
+     ["success rate 50.0 % (best during training 60.0 % at step 60)",
+      "  data score 0.0; our behaviour controller 100.0"]),
     ({"metric": "normalized", "final_score": 20.0, "best_score_during_training": 25.0, "best_step": 30,
       "data_score_mean": 48.0,  # pen-cloned: the data mix two policies, so no behaviour score of its own
       "behavior": {"demonstrator": 2900.5, "bc": None, "bc_noisy": 30.0, "behavior": None}},

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import make_spec, write_d4rl_hdf5
+from conftest import make_spec, write_d4rl_hdf5, write_minari_layout
 from qdffdt_adroit.env import DROP_HEIGHT, SUCCESS_STEPS, pen_height
 from qdffdt_adroit.suite import demo_info
 from qdffdt_bench.cli import app
@@ -207,29 +207,13 @@ def test_minaris_200_step_pen_episodes_are_scored_over_the_evaluations_100(adroi
     import gymnasium as gym
     import gymnasium_robotics
     import minari
-    from minari.data_collector import EpisodeBuffer
 
     from qdffdt_bench.data.sources import dataset_record
 
     gym.register_envs(gymnasium_robotics)
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     env = gym.make("AdroitHandPen-v1", max_episode_steps=200)  # as Minari's pen-v2 datasets declare it
-    buffers = []
-    for ep in range(2):
-        obs, _ = env.reset(seed=ep)
-        env.action_space.seed(ep)
-        steps, acts, rews = [obs], [], []
-        for _ in range(200):
-            a = env.action_space.sample() * 0.1
-            obs, r, *_ = env.step(a)
-            steps.append(obs)
-            acts.append(a)
-            rews.append(r)
-        buffers.append(EpisodeBuffer(id=ep, observations=np.stack(steps), actions=np.stack(acts), rewards=rews,
-                                     terminations=[False] * 200, truncations=[False] * 199 + [True]))
-    minari.create_dataset_from_buffers("D4RL/pen/cloned-v2", buffers, env=env, algorithm_name="random",
-                                       author="test", author_email="t@e.st", code_permalink="https://example.org",
-                                       ref_min_score=96.3, ref_max_score=3024.3)
+    write_minari_layout("D4RL/pen/cloned-v2", env, episodes=2, steps=200, ref_min_score=96.3, ref_max_score=3024.3)
     spec = make_spec(adroit, task="pen-cloned", sets=['data.dataset_id="D4RL/pen/cloned-v2"', "data.collect=false"])
     assert spec.eval.horizon == 100
     ds = load_dataset(spec, adroit)
@@ -250,22 +234,13 @@ def test_the_datasets_own_horizon_and_references_when_asked(adroit, tmp_path, mo
     reference scores score the run, where the task's protocol is D4RL v1's 100 steps and references."""
     import gymnasium as gym
     import gymnasium_robotics
-    import minari
-    from minari.data_collector import EpisodeBuffer
 
     from qdffdt_bench.api import resolve
 
     gym.register_envs(gymnasium_robotics)
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
-    env = gym.make("AdroitHandPen-v1", max_episode_steps=200)
-    obs, _ = env.reset(seed=0)
-    a = np.zeros(24, np.float32)
-    seq = [obs] + [env.step(a)[0] for _ in range(3)]
-    buf = EpisodeBuffer(id=0, observations=np.stack(seq), actions=np.stack([a] * 3), rewards=[0.0] * 3,
-                        terminations=[False] * 3, truncations=[False] * 2 + [True])
-    minari.create_dataset_from_buffers("D4RL/pen/human-v2", [buf], env=env, algorithm_name="x", author="t",
-                                       author_email="t@e.st", code_permalink="https://example.org",
-                                       ref_min_score=-50.0, ref_max_score=5000.0)
+    write_minari_layout("D4RL/pen/human-v2", gym.make("AdroitHandPen-v1", max_episode_steps=200), steps=3,
+                        ref_min_score=-50.0, ref_max_score=5000.0)
     base = ['data.dataset_id="D4RL/pen/human-v2"', "data.collect=false"]
     task, _ = resolve(adroit, "pen-human", "qdffdt", "smoke", base)
     own, _ = resolve(adroit, "pen-human", "qdffdt", "smoke", [*base, 'eval.protocol="dataset"'])

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import REPO, make_spec, write_d4rl_hdf5
+from conftest import REPO, make_spec, write_d4rl_hdf5, write_minari_layout
 from qdffdt_antmaze.ant import AntActor, features, is_flipped, quat_yaw
 from qdffdt_antmaze.behavior import waypoint_eval
 from qdffdt_antmaze.suite import fixed_goal_reward, flat_state, goal_segments
@@ -246,30 +246,15 @@ def test_a_d4rl_file_of_the_wrong_width_is_named_in_the_error(antmaze, tmp_path)
 def _minari_umaze(tmp_path, monkeypatch, maze_map, steps=40):
     """A tiny ``D4RL/antmaze/umaze-v1`` in the layout of Minari's own: collected on AntMaze_UMaze-v4 with
     ``maze_map`` (Minari's: goal cell (1, 1), reset cell (3, 1)), its eval env spec on D4RL's eval map."""
-    import minari
-    from minari.data_collector import EpisodeBuffer
+    import copy
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     env = gym.make("AntMaze_UMaze-v4", maze_map=maze_map, continuing_task=True, reset_target=False,
                    max_episode_steps=1000)
-    import copy
-
     eval_spec = copy.deepcopy(env.spec)  # as Minari's generation script makes it: D4RL's eval map
     eval_spec.kwargs["maze_map"] = [[1, 1, 1, 1, 1], [1, 0, 0, "r", 1], [1, 0, 1, 1, 1], [1, 0, 0, "g", 1],
                                     [1, 1, 1, 1, 1]]
-    obs, _ = env.reset(seed=0)
-    env.action_space.seed(0)
-    seq, acts = [obs], []
-    for _ in range(steps):
-        a = env.action_space.sample()
-        obs, *_ = env.step(a)
-        seq.append(obs)
-        acts.append(a)
-    buf = EpisodeBuffer(id=0, observations={k: np.stack([o[k] for o in seq]) for k in obs}, actions=np.stack(acts),
-                        rewards=[0.0] * steps, terminations=[False] * steps, truncations=[False] * (steps - 1) + [True])
-    minari.create_dataset_from_buffers("D4RL/antmaze/umaze-v1", [buf], env=env, eval_env=eval_spec,
-                                       algorithm_name="random", author="test", author_email="t@e.st",
-                                       code_permalink="https://example.org")
+    write_minari_layout("D4RL/antmaze/umaze-v1", env, steps=steps, scale=1.0, eval_env=eval_spec)
 
 
 def test_minaris_umaze_data_with_its_own_start_and_goal_are_refused_for_d4rls_task(antmaze, tmp_path, monkeypatch):
@@ -302,20 +287,11 @@ def test_minaris_umaze_data_with_its_own_start_and_goal_are_refused_for_d4rls_ta
 
 def test_data_on_another_maze_are_refused(antmaze, tmp_path, monkeypatch):
     """Data of the medium maze given to the umaze task: refused at the agent-independent check, the walls."""
-    import minari
-    from minari.data_collector import EpisodeBuffer
-
     from qdffdt_bench.errors import DatasetError
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
-    env = gym.make("AntMaze_Medium-v4", continuing_task=True, max_episode_steps=1000)
-    obs, _ = env.reset(seed=0)
-    a = np.zeros(8, np.float32)
-    seq = [obs] + [env.step(a)[0] for _ in range(5)]
-    buf = EpisodeBuffer(id=0, observations={k: np.stack([o[k] for o in seq]) for k in obs}, actions=np.stack([a] * 5),
-                        rewards=[0.0] * 5, terminations=[False] * 5, truncations=[False] * 4 + [True])
-    minari.create_dataset_from_buffers("D4RL/antmaze/medium-play-v1", [buf], env=env, algorithm_name="random",
-                                       author="t", author_email="t@e.st", code_permalink="https://example.org")
+    write_minari_layout("D4RL/antmaze/medium-play-v1",
+                        gym.make("AntMaze_Medium-v4", continuing_task=True, max_episode_steps=1000))
     sets = ['data.dataset_id="D4RL/antmaze/medium-play-v1"', "data.collect=false"]
     spec = make_spec(antmaze, task="umaze", sets=sets)
     with pytest.raises(DatasetError, match=r"declares env_spec.kwargs.maze_map \(walls\) = \[\[1, 1, 1, 1, 1, 1, 1,"):

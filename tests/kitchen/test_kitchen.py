@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import make_spec, write_d4rl_hdf5
+from conftest import make_spec, write_d4rl_hdf5, write_minari_layout
 from qdffdt_bench.cli import app
 from qdffdt_bench.data.sources import load_dataset
 from qdffdt_bench.data.trajectories import Trajectory
@@ -239,27 +239,10 @@ def test_minaris_partial_layout_loads_for_partial_and_is_refused_for_mixed(kitch
     (microwave, kettle, light switch, slide cabinet). They are partial's (and complete's): it loads there, with
     the check recorded; given to mixed (bottom burner instead of slide cabinet) it is refused in one line naming
     both target sets, nothing relabelled."""
-    import minari
-    from minari.data_collector import EpisodeBuffer
-
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     partial = ["microwave", "kettle", "light switch", "slide cabinet"]
-    env = kitchen.raw_env(partial, 20, terminate=False)
-    obs, _ = env.reset(seed=0)
-    env.action_space.seed(0)
-    steps, acts = [obs], []
-    for _ in range(20):
-        a = env.action_space.sample() * 0.1
-        obs, *_ = env.step(a)
-        steps.append(obs)
-        acts.append(a)
-    observations = {"observation": np.stack([o["observation"] for o in steps]),
-                    **{k: {t: np.stack([o[k][t] for o in steps]) for t in partial}
-                       for k in ("achieved_goal", "desired_goal")}}
-    buf = EpisodeBuffer(id=0, observations=observations, actions=np.stack(acts), rewards=[0.0] * 20,
-                        terminations=[False] * 20, truncations=[False] * 19 + [True])
-    minari.create_dataset_from_buffers("D4RL/kitchen/partial-v2", [buf], env=env, algorithm_name="human",
-                                       author="test", author_email="t@e.st", code_permalink="https://example.org")
+    write_minari_layout("D4RL/kitchen/partial-v2", kitchen.raw_env(partial, 20, terminate=False), steps=20,
+                        algorithm_name="human")
     sets = ['data.dataset_id="D4RL/kitchen/partial-v2"', "data.collect=false"]
     ds = load_dataset(make_spec(kitchen, task="partial", sets=sets), kitchen)
     check = ds.info.metadata["task_check"]
@@ -277,30 +260,13 @@ def test_the_datasets_own_eval_env_scores_the_run_when_asked(kitchen, tmp_path, 
     """``eval.protocol = dataset``: the task takes the targets (and horizon) of the dataset's own eval env
     spec, so partial-v2 data given to the mixed task are scored on partial's four targets, and provenance says
     which protocol scored the run."""
-    import minari
-    from minari.data_collector import EpisodeBuffer
-
     from qdffdt_bench.api import resolve
     from qdffdt_bench.data.sources import dataset_record
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     partial = ["microwave", "kettle", "light switch", "slide cabinet"]
-    env = kitchen.raw_env(partial, 20, terminate=False)
-    obs, _ = env.reset(seed=0)
-    steps, acts = [obs], []
-    for _ in range(5):
-        a = np.zeros(9, np.float32)
-        obs, *_ = env.step(a)
-        steps.append(obs)
-        acts.append(a)
-    observations = {"observation": np.stack([o["observation"] for o in steps]),
-                    **{k: {t: np.stack([o[k][t] for o in steps]) for t in partial}
-                       for k in ("achieved_goal", "desired_goal")}}
-    buf = EpisodeBuffer(id=0, observations=observations, actions=np.stack(acts), rewards=[0.0] * 5,
-                        terminations=[False] * 5, truncations=[False] * 4 + [True])
-    minari.create_dataset_from_buffers("D4RL/kitchen/partial-v2", [buf], env=env,
-                                       eval_env=kitchen.raw_env(partial, 280).spec, algorithm_name="human",
-                                       author="test", author_email="t@e.st", code_permalink="https://example.org")
+    write_minari_layout("D4RL/kitchen/partial-v2", kitchen.raw_env(partial, 20, terminate=False),
+                        eval_env=kitchen.raw_env(partial, 280).spec, algorithm_name="human")
     sets = ['data.dataset_id="D4RL/kitchen/partial-v2"', "data.collect=false", 'eval.protocol="dataset"']
     spec, label = resolve(kitchen, "mixed", "qdffdt", "smoke", sets)
     assert spec.suite_options.targets == partial and spec.eval.horizon == 280 and "eval.protocol=dataset" in label

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import make_spec
+from conftest import make_spec, write_minari_layout
 from qdffdt_bench.cli import app
 from qdffdt_bench.data.sources import load_dataset
 from qdffdt_bench.errors import DatasetError
@@ -86,18 +86,9 @@ def test_a_minari_dataset_of_another_env_is_refused_by_what_it_declares(mujoco, 
     """``mujoco/walker2d/medium-v0``'s layout given to the hopper task (``--set data.dataset_id=...``): refused
     in one line by the env its metadata declares (Walker2d-v5 against Hopper), before any shape check."""
     import gymnasium as gym
-    import minari
-    from minari.data_collector import EpisodeBuffer
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
-    env = gym.make("Walker2d-v5")
-    obs, _ = env.reset(seed=0)
-    a = np.zeros(6, np.float32)
-    seq = [obs] + [env.step(a)[0] for _ in range(5)]
-    buf = EpisodeBuffer(id=0, observations=np.stack(seq), actions=np.stack([a] * 5), rewards=[1.0] * 5,
-                        terminations=[False] * 5, truncations=[False] * 4 + [True])
-    minari.create_dataset_from_buffers("mujoco/walker2d/medium-v0", [buf], env=env, algorithm_name="SAC",
-                                       author="t", author_email="t@e.st", code_permalink="https://example.org")
+    write_minari_layout("mujoco/walker2d/medium-v0", gym.make("Walker2d-v5"), algorithm_name="SAC")
     spec = make_spec(mujoco, task="hopper-medium", sets=['data.dataset_id="mujoco/walker2d/medium-v0"',
                                                          "data.collect=false"])
     with pytest.raises(DatasetError, match=r"walker2d/medium-v0: the dataset declares env_spec.id = 'Walker2d', but "
