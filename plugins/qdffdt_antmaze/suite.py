@@ -76,6 +76,10 @@ class AntMazeOptions(BaseModel):
     # A default, not a spec-file value, only so that the options (hashed into every run directory's name) of
     # runs made before it existed keep their hash; specs/antmaze.toml names it in a comment
     hdf5_frame: Literal["d4rl", "gymnasium"] = "d4rl"
+    reward_shift: float = 0.0
+    """Added to every reward the agent trains and conditions on (``reward_units``; scores keep the env's 0/1):
+    0 is the paper's; −1 is IQL's and CQL's AntMaze convention (then give ``eval.targets`` in those units, e.g.
+    ``[0.0]``). A default, as ``hdf5_frame``, so that older runs keep their hash."""
     """Coordinates of flat HDF5 observations: D4RL's (its files: start at the origin, y growing with the map's
     row), which also evaluates the task in D4RL's world (``AntMazeSuite.d4rl_world``), or gymnasium-robotics'."""
 
@@ -228,6 +232,10 @@ class AntMazeSuite(GridMazeSuite):
         """Centre of the evaluation goal cell (AntMaze cells are 4 m wide)."""
         m, _, goal = self.layout(spec)
         return cell_centre(m, goal, MAZE_SCALING)
+
+    def reward_units(self, spec, reward: np.ndarray) -> np.ndarray:
+        shift = self.options(spec).reward_shift
+        return reward + np.float32(shift) if shift else reward
 
     def make_env(self, spec, render_mode=None) -> gym.Env:
         return FixedGoalAntEnv(self.raw_eval_env(spec, render_mode), self.goal_xy(spec), self.options(spec).goal_radius)

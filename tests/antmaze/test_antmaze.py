@@ -394,3 +394,24 @@ def test_minaris_umaze_eval_map_of_other_walls_cannot_become_the_task(antmaze, t
     with pytest.raises(DatasetError, match=r"eval.protocol = dataset: 'D4RL/antmaze/umaze-v1' declares its "
                                            r"evaluation on a map with other walls .* than AntMaze_UMaze-v4's"):
         resolve(antmaze, "umaze", "qdffdt", "smoke", sets)
+
+
+def test_a_reward_shift_moves_the_agents_units_not_the_score(antmaze, tmp_path):
+    """``options.reward_shift = -1`` (IQL's AntMaze convention): the rewards the agent trains on are r − 1,
+    its data score still counts the env's 0/1 rewards (the goal reached)."""
+    import h5py
+
+    n = 30
+    obs = np.zeros((n, 29), np.float32)
+    obs[:, 1] = np.linspace(0.0, 8.0, n)
+    obs[:, 2] = 0.55
+    path = tmp_path / "antmaze-umaze-v2.hdf5"
+    with h5py.File(path, "w") as f:
+        f["observations"], f["actions"] = obs, np.zeros((n, 8), np.float32)
+        f["rewards"] = f["terminals"] = np.zeros(n, np.float32)
+        f["timeouts"] = np.arange(n) == n - 1
+    sets = [f'data.hdf5_path="{path}"']
+    plain = load_dataset(make_spec(antmaze, task="umaze", sets=sets), antmaze)
+    shifted = load_dataset(make_spec(antmaze, task="umaze", sets=[*sets, "options.reward_shift=-1.0"]), antmaze)
+    assert np.array_equal(shifted.trajectories[0].rewards, plain.trajectories[0].rewards - 1)
+    assert plain.trajectories[0].rewards[-1] == 1 and np.array_equal(shifted.score_returns(), plain.score_returns())

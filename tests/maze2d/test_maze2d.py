@@ -208,3 +208,26 @@ def test_a_stopped_collection_keeps_its_chunks_and_resumes_to_the_same_dataset(m
     for a, b in zip(resumed, whole, strict=True):
         assert np.array_equal(a.actions, b.actions) and np.array_equal(a.rewards, b.rewards)
         assert all(np.array_equal(a.observations[k], b.observations[k]) for k in b.observations)
+
+
+def test_minaris_pointmaze_layout_loads_and_a_goal_elsewhere_is_refused(maze, tmp_path, monkeypatch):
+    """Minari's ``D4RL/pointmaze/umaze-v2`` layout (dict observations, random goals on the registered map)
+    loads for the umaze task; data collected with a fixed goal in another cell are refused by what their map
+    declares, with the ``--set`` that evaluates the data's own goal."""
+    import gymnasium as gym
+
+    from conftest import write_minari_layout
+    from qdffdt_bench.errors import DatasetError
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    write_minari_layout("D4RL/pointmaze/umaze-v2", gym.make("PointMaze_UMaze-v3", continuing_task=True), steps=10)
+    sets = ['data.dataset_id="D4RL/pointmaze/umaze-v2"', "data.collect=false"]
+    ds = load_dataset(make_spec(maze, task="umaze", sets=sets), maze)
+    assert ds.info.metadata["task_check"]["passed"] and ds.trajectories[0].observations.shape == (11, 4)
+    fixed = [[1, 1, 1, 1, 1], [1, 0, 0, 0, 1], [1, 1, 1, 0, 1], [1, "g", 0, 0, 1], [1, 1, 1, 1, 1]]
+    write_minari_layout("D4RL/pointmaze/fixed-v2", gym.make("PointMaze_UMaze-v3", maze_map=fixed), steps=5)
+    sets = ['data.dataset_id="D4RL/pointmaze/fixed-v2"', "data.collect=false"]
+    with pytest.raises(DatasetError, match=r"declares env_spec.kwargs.maze_map \(goal cells\) = \[\[3, 1\]\], "
+                                           r"but task maze2d/umaze evaluates \[\[1, 1\]\].* "
+                                           r"`--set options.goal_cell=\[3,1\]`"):
+        load_dataset(make_spec(maze, task="umaze", sets=sets), maze)

@@ -94,3 +94,25 @@ def test_a_minari_dataset_of_another_env_is_refused_by_what_it_declares(mujoco, 
     with pytest.raises(DatasetError, match=r"walker2d/medium-v0: the dataset declares env_spec.id = 'Walker2d', but "
                                            r"task mujoco/hopper-medium evaluates 'Hopper'; give the dataset made"):
         load_dataset(spec, mujoco)
+
+
+def test_d4rls_locomotion_hdf5_loads_with_its_provenance(mujoco, tmp_path):
+    """A D4RL locomotion HDF5 file (hopper: 11-d observations, 3-d actions, terminals and timeouts) loads on
+    the hopper task; it declares nothing, so its sha256 and the unchecked task are what provenance records."""
+    import h5py
+
+    from qdffdt_bench.data.sources import dataset_record
+
+    n = 12
+    path = tmp_path / "hopper-medium-v2.hdf5"
+    with h5py.File(path, "w") as f:
+        f["observations"] = np.random.default_rng(0).normal(size=(n, 11)).astype(np.float32)
+        f["actions"] = np.zeros((n, 3), np.float32)
+        f["rewards"] = np.ones(n, np.float32)
+        f["terminals"] = np.arange(n) == 4
+        f["timeouts"] = np.arange(n) == n - 1
+    spec = make_spec(mujoco, task="hopper-medium", sets=[f'data.hdf5_path="{path}"'])
+    ds = load_dataset(spec, mujoco)
+    assert [len(t) for t in ds.trajectories] == [5, 7] and ds.trajectories[0].terminated
+    rec = dataset_record(spec, ds.info)
+    assert rec["kind"] == "hdf5" and len(rec["sha256"]) == 64 and rec["task_check"]["checked"] is False
