@@ -31,23 +31,25 @@ from typing import Any
 from ..errors import BenchError, UnknownNameError
 
 
-def _v(use_global: bool, use_local: bool, action_tokens: bool, q_learning: bool,
-       alpha_fixed: float | None) -> dict[str, Any]:
-    """A variant's structure; ``alpha_fixed=None`` means α̂ is learned (Eq. 3)."""
-    return dict(use_global=use_global, use_local=use_local, action_tokens=action_tokens, q_learning=q_learning,
-                alpha="learned" if alpha_fixed is None else "fixed", alpha_fixed=alpha_fixed)
+def _v(*, branches: str, action_tokens: bool = False, q_learning: bool, alpha: float | None) -> dict[str, Any]:
+    """A variant's structure: ``branches`` "global", "local" or "both"; ``alpha=None``: α̂ is learned (Eq. 3),
+    else fixed at that value."""
+    return dict(use_global=branches in ("global", "both"), use_local=branches in ("local", "both"),
+                action_tokens=action_tokens, q_learning=q_learning,
+                alpha="learned" if alpha is None else "fixed", alpha_fixed=alpha)
 
 
 VARIANTS: dict[str, dict[str, Any]] = {
-    "qdffdt": _v(True, True, False, True, None),
-    "dffdt": _v(True, True, False, False, None),
-    "qrc-transformer": _v(True, False, False, True, 1.0),  # single branch: the fusion weight is moot
-    "qrc-mlp": _v(False, True, False, True, 0.0),
-    "rc-mlp": _v(False, True, False, False, 0.0),
-    "dt": _v(True, False, True, False, 1.0),
-    "dt-noact": _v(True, False, False, False, 1.0),  # App. C.1: the fair baseline of SSDT
-    "ssdt": _v(True, False, True, False, 1.0),
-    "qt": _v(True, False, True, True, 1.0),  # QT's tokens: (R̂, s, a)
+    "qdffdt": _v(branches="both", q_learning=True, alpha=None),
+    "dffdt": _v(branches="both", q_learning=False, alpha=None),
+    # single branch: the fusion weight is moot
+    "qrc-transformer": _v(branches="global", q_learning=True, alpha=1.0),
+    "qrc-mlp": _v(branches="local", q_learning=True, alpha=0.0),
+    "rc-mlp": _v(branches="local", q_learning=False, alpha=0.0),
+    "dt": _v(branches="global", action_tokens=True, q_learning=False, alpha=1.0),
+    "dt-noact": _v(branches="global", q_learning=False, alpha=1.0),  # App. C.1: the fair baseline of SSDT
+    "ssdt": _v(branches="global", action_tokens=True, q_learning=False, alpha=1.0),
+    "qt": _v(branches="global", action_tokens=True, q_learning=True, alpha=1.0),  # QT's tokens: (R̂, s, a)
 }
 
 # Spec values a variant forces, applied after the presets (a preset's K does not undo what defines SSDT)
