@@ -195,12 +195,15 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
 def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: int | None = None,
           preset: str = "paper", out: str | Path = "runs", overrides=None, *, alpha_fixed: float | None = None,
           device: str = "cpu", allow_collect: bool = True, registry: Registry | None = None,
-          console: Console | None = None, on_result=None, loggers: tuple[str, ...] = ("csv",)) -> list[dict]:
+          console: Console | None = None, on_result=None, loggers: tuple[str, ...] = ("csv",),
+          plan: bool = False, dry_run: bool = False) -> list[dict]:
     """Train ``variant`` on every task (``task`` or the suite's ``default_tasks``) × seed 0..seeds−1 (default:
     the spec's ``seeds``) under ``out/<suite>/<task>/<label>/seed<k>``; finished runs are skipped, killed ones
     resume. ``overrides``: spec keys, as ``{"train.steps": 500}``, a nested dict or ``["train.steps=500"]``.
     ``on_result(summary, run_dir)`` is called after each run; ``loggers``: ``("csv",)`` or
-    ``("csv", "tensorboard")``. Returns every run's summary."""
+    ``("csv", "tensorboard")``. ``plan``: first print the plan and its estimated time on this device
+    (:mod:`qdffdt_bench.plan`: a probe of a few seconds, nothing written); ``dry_run``: only that, then return
+    ``[]``. Returns every run's summary."""
     from .progress import make_progress, num
 
     registry = registry or default_registry()
@@ -218,6 +221,17 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
         except BenchError as exc:
             raise BenchError(f"{s.spec_path} (task {t}, preset {preset}): {exc}") from None
     cells = [(t, spec, label, seed) for t, spec, label in resolved for seed in range(seeds or spec.seeds)]
+    if plan or dry_run:  # before any collection or training: what will run, from which data, at what cost
+        from .plan import make_plan
+
+        p = make_plan(s, [(t, spec, runs.run_dir(out, suite, t, label, seed)) for t, spec, label, seed in cells],
+                      variant, preset, dev, allow_collect)
+        console.print(p.header(), highlight=False, soft_wrap=True, markup=False)
+        p.estimate(registry)
+        for line in p.lines():
+            console.print(line, highlight=False, soft_wrap=True, markup=False)
+        if dry_run:
+            return []
     summaries = []
     with make_progress(console) as progress:
         overall = progress.add_task(f"{suite} {variant}: runs", total=len(cells), info="") if len(cells) > 1 else None

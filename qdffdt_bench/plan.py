@@ -1,0 +1,425 @@
+"""What ``run`` is about to do and what it will cost, said before it does any of it.
+
+:func:`make_plan` reads only what exists: for every task the runs still to do (seeds; complete ones are
+skipped), the dataset's source as the ordered source chain would pick it
+(:func:`~qdffdt_bench.data.sources.dataset_status`: found in the store, an HDF5 file, a suite's own format, or
+to be collected, and whether it is a locally generated stand-in), the training steps of each stage and the
+model's shape. :meth:`Plan.estimate` then times the job on this device with a short probe (a few seconds,
+nothing written): the evaluation env made and stepped with random actions (:func:`probe_env`), and
+(:func:`probe`) the actual model, built as a run builds it (:func:`qdffdt_bench.api.build_learner`, which also
+gives its parameter count), doing real updates of each stage on windows of random data of the right shapes,
+the inference step at the evaluation's batch (E envs × M candidates), a checkpoint and the α̂ histogram;
+multiplied by the spec's counts.
+
+What the estimate counts, per run: V, α and policy updates; every evaluation at the full ``eval.horizon``
+(episodes that end earlier make it an upper bound); checkpoints; building the env and the learner; the plot.
+Per dataset to collect: ``collect_steps`` at the suite's stated rate (``Suite.collect_steps_per_s``) or, when
+it states none, at the env's own rate with random actions — a lower bound, the behaviour policy's compute comes
+on top. Not counted: reading (and writing) the dataset, the suite's behaviour-policy score
+(``Suite.behavior_score``), ``eval.compile``'s compilation, and what other processes take from the machine
+meanwhile. A run that resumes from a checkpoint is counted whole.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import runs
+from .data import minari_io
+from .data.sources import dataset_status
+from .evaluate import n_candidates
+
+PROBE_S = {"v": 0.25, "alpha": 0.25, "policy": 0.6, "act": 0.3, "env": 0.3}
+"""Seconds of timed calls per part of a probe (after one warm-up call each)."""
+GPU_SCALE_S = 3600.0
+"""A job at the ``paper`` preset that the estimate puts above this on a CPU is called a GPU-scale job."""
+
+
+def plural(n: int, word: str) -> str:
+    return f"{n:,} {word}{'s' * (n != 1)}"
+
+
+def human(seconds: float) -> str:
+    """A duration as a person reads it: 45 s, 7 min, 2 h 10 min, 3.2 days."""
+    s = max(0.0, float(seconds))
+    if s < 90:
+        return f"{s:.0f} s"
+    if s < 3600:
+        return f"{s / 60:.0f} min"
+    if s < 48 * 3600:
+        h, m = divmod(int(round(s / 60)), 60)
+        return f"{h} h {m} min" if m else f"{h} h"
+    return f"{s / 86400:.1f} days"
+
+
+@dataclass
+class Probe:
+    """Seconds per call of each part of a run, measured on this device, and the model's parameter counts."""
+
+    params: dict[str, int]
+    v_s: float = 0.0
+    alpha_s: float = 0.0
+    policy_s: float = 0.0
+    act_s: float = 0.0
+    """One evaluation step of the policy: E × M rows through ``QDFFDT.act`` and the context update."""
+    build_s: float = 0.0
+    """Building the learner (every network and optimiser)."""
+    checkpoint_s: float = 0.0
+    histogram_s: float = 0.0
+    """The α̂ histogram every run plots (its second call: the first imports matplotlib, which a run does too)."""
+
+
+@dataclass
+class EnvProbe:
+    """The task's evaluation env: its spaces, and the seconds to make it and to step it (random actions)."""
+
+    obs_space: object
+    action_space: object
+    make_s: float
+    step_s: float
+
+
+def _per_call(fn, budget: float) -> float:
+    """Seconds per call of ``fn``: one warm-up call (allocator, Adam's state, autocast caches), then calls until
+    ``budget`` seconds have passed, or 50 calls and a tenth of a second (a small model), or one call when the
+    warm-up alone took longer than the budget (a GPU-scale model on a CPU)."""
+    t = time.perf_counter()
+    fn()
+    warm = time.perf_counter() - t
+    n, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        n += 1
+        elapsed = time.perf_counter() - t0
+        if warm > budget or elapsed >= budget or (n >= 50 and elapsed >= 0.1):
+            return elapsed / n
+
+
+def _random_dataset(spec, obs_space, action_space, rng: np.random.Generator):
+    """Four trajectories of random data in the env's spaces (stored frames when ``data.frame_stack`` > 1)."""
+    from gymnasium import spaces
+
+    from .data.trajectories import Dataset, DatasetInfo, Trajectory
+
+    discrete = isinstance(action_space, spaces.Discrete)
+    shape = tuple(obs_space.shape)[1:] if spec.data.frame_stack > 1 else tuple(obs_space.shape)
+    T = max(2 * (spec.model.context_len + 1), 64)
+
+    def obs():
+        if np.dtype(obs_space.dtype) == np.uint8:
+            return rng.integers(0, 256, size=(T + 1, *shape), dtype=np.uint8)
+        return rng.standard_normal((T + 1, *shape)).astype(np.float32)
+
+    def actions():
+        if discrete:
+            return rng.integers(0, int(action_space.n), size=T).astype(np.int64)
+        low, high = (np.nan_to_num(b, posinf=1.0, neginf=-1.0) for b in (action_space.low, action_space.high))
+        return rng.uniform(low, high, size=(T, *action_space.shape)).astype(np.float32)
+
+    trajs = [Trajectory(obs(), actions(), rng.standard_normal(T).astype(np.float32), False) for _ in range(4)]
+    action_dim = int(action_space.n) if discrete else int(np.prod(action_space.shape))
+    return Dataset(trajs, discrete, action_dim, DatasetInfo("probe", "probe", stand_in=True))
+
+
+def probe_env(spec, suite) -> EnvProbe:
+    """Make the task's evaluation env once and step it with random actions for a moment."""
+    import gymnasium as gym
+
+    t = time.perf_counter()
+    env = gym.wrappers.TimeLimit(suite.make_env(spec), spec.eval.horizon)
+    make_s = time.perf_counter() - t
+    try:
+        env.action_space.seed(0)
+        env.reset(seed=0)
+
+        def step():
+            *_, term, trunc, _ = env.step(env.action_space.sample())
+            if term or trunc:
+                env.reset()
+
+        return EnvProbe(env.observation_space, env.action_space, make_s, _per_call(step, PROBE_S["env"]))
+    finally:
+        env.close()
+
+
+def probe(spec, suite, registry, device: str, env: EnvProbe) -> Probe:
+    """Time the updates of each stage, the evaluation's inference step and a checkpoint of one run of ``spec``
+    on ``device``, on random data in ``env``'s spaces (see the module docstring); a few seconds at most."""
+    from .api import build_learner
+    from .data.trajectories import FlatData, WindowSampler
+    from .evaluate import Contexts
+    from .report import alpha_histogram
+
+    if spec.train.threads:  # as the run will
+        torch.set_num_threads(spec.train.threads)
+    # the compiled inference forward would be compiled here, once per probe (~15 s): timed eager instead
+    spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"compile": False})})
+    rng = np.random.default_rng(0)
+    ds = _random_dataset(spec, env.obs_space, env.action_space, rng)
+    normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
+    flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
+                    fit_normalizer=True)
+    t = time.perf_counter()
+    learner = build_learner(spec, suite, ds, flat, registry, device, env.action_space)
+    out = Probe(params={}, build_s=time.perf_counter() - t)
+    out.params = {name: sum(p.numel() for p in module.parameters())
+                  for name, module in (("policy", learner.policy), ("critics", getattr(learner, "critic", None)),
+                                       ("V", getattr(learner, "vnet", None)), ("α", getattr(learner, "alphanet", None)))
+                  if isinstance(module, torch.nn.Module)}
+    sampler = WindowSampler(flat, spec.model.context_len, spec.train.window_start)
+    vs, tr = spec.value, spec.train
+    if spec.variant.alpha == "learned":
+        out.v_s = _per_call(lambda: learner.update_v(sampler.sample_states(vs.batch_size, rng)), PROBE_S["v"])
+        out.alpha_s = _per_call(lambda: learner.update_alpha(sampler.sample_states(vs.batch_size, rng)),
+                                PROBE_S["alpha"])
+    out.policy_s = _per_call(lambda: learner.update(sampler.sample(tr.batch_size, rng)), PROBE_S["policy"])
+    E, M = min(spec.eval.n_envs, spec.eval.episodes), n_candidates(spec)
+    obs = torch.as_tensor(flat.observations(np.zeros(E, np.int64)), device=learner.device)
+    ctx = Contexts(learner, spec, E, M, obs[0], torch.Generator().manual_seed(0))
+    for i in range(E):
+        ctx.start(i, obs[i])
+    ctx.length[:] = learner.K  # full contexts, as most of an episode's steps have
+
+    def act_step():
+        a = ctx.act()
+        ctx.push(a, np.zeros(E, np.float32), obs, np.zeros(E, bool))
+        ctx.length[:] = learner.K
+
+    out.act_s = _per_call(act_step, PROBE_S["act"])
+    t = time.perf_counter()
+    torch.save(learner.state_dict(), io.BytesIO())
+    out.checkpoint_s = time.perf_counter() - t
+    values = rng.uniform(0.3, 1.0, 1000)
+    alpha_histogram(values, "probe")
+    t = time.perf_counter()
+    alpha_histogram(values, "probe")
+    out.histogram_s = time.perf_counter() - t
+    return out
+
+
+def _probe_key(spec, env: EnvProbe) -> str:
+    """Specs with the same key cost the same per update (a suite's tasks often share their model)."""
+    d = spec.model_dump(mode="json")
+    return json.dumps([{k: d[k] for k in ("model", "value", "train", "eval", "variant")},
+                       d["data"]["frame_stack"], d["data"]["obs_normalizer"],
+                       repr(env.obs_space), repr(env.action_space)], sort_keys=True)
+
+
+PARTS = ("collection", "V", "α", "policy", "evaluation", "other")
+
+
+@dataclass
+class TaskPlan:
+    task: str
+    spec: object
+    runs: int
+    """Runs of this task still to do (the others are already complete)."""
+    done: int
+    source: str
+    """The source the chain would use (``dataset_status``), or ``collect-off`` (collect, but --no-collect)."""
+    collect_steps: int | None
+    """Env steps to collect when this job collects the task's dataset (counted once per dataset id)."""
+    env: EnvProbe | None = None
+    probe: Probe | None = None
+
+    def evaluations(self) -> int:
+        tr = self.spec.train
+        return tr.steps // tr.eval_every + (tr.steps % tr.eval_every != 0)
+
+    def eval_env_steps(self) -> tuple[int, int]:
+        """(vector-env steps of one evaluation, envs per step): every batch of E envs at the full horizon, once
+        per target for variants without Q and several targets (evaluate.evaluate)."""
+        es, v = self.spec.eval, self.spec.variant
+        E = min(es.n_envs, es.episodes)
+        passes = len(es.targets) if not v.q_learning and len(es.targets) > 1 else 1
+        return passes * math.ceil(es.episodes / E) * es.horizon, E
+
+    def run_s(self) -> dict[str, float]:
+        """Seconds of one run, by part."""
+        p, env, sp, tr = self.probe, self.env, self.spec, self.spec.train
+        steps, E = self.eval_env_steps()
+        step_s = env.step_s * E / (min(E, os.cpu_count() or 1) if sp.eval.vector == "async" else 1)
+        learned = sp.variant.alpha == "learned"
+        ckpts = tr.steps // tr.checkpoint_every + (tr.steps % tr.checkpoint_every != 0) + 2 * learned
+        return {"V": sp.value.v_steps * p.v_s if learned else 0.0,
+                "α": sp.value.alpha_steps * p.alpha_s if learned else 0.0,
+                "policy": tr.steps * p.policy_s,
+                "evaluation": self.evaluations() * (steps * (p.act_s + step_s) + E * env.make_s),
+                "other": ckpts * p.checkpoint_s + p.build_s + env.make_s + p.histogram_s}
+
+    def run_steps(self) -> dict[str, int]:
+        """What one run counts of each part (updates; vector-env steps of the evaluations)."""
+        sp, learned = self.spec, self.spec.variant.alpha == "learned"
+        return {"V": sp.value.v_steps * learned, "α": sp.value.alpha_steps * learned, "policy": sp.train.steps,
+                "evaluation": self.evaluations() * self.eval_env_steps()[0]}
+
+
+@dataclass
+class Plan:
+    suite: object
+    variant: str
+    preset: str
+    device: str
+    tasks: list[TaskPlan]
+    probe_s: float = 0.0
+    totals: dict[str, float] = field(default_factory=dict)
+    """Seconds of the whole job by part (:data:`PARTS`), once :meth:`estimate` has run."""
+    counts: dict[str, int] = field(default_factory=dict)
+    collect_stated: bool = True
+    """Every collection's rate is one its suite states (else the env's own: a lower bound on the time)."""
+
+    @property
+    def n_runs(self) -> int:
+        return sum(t.runs + t.done for t in self.tasks)
+
+    @property
+    def total_s(self) -> float:
+        return sum(self.totals.values())
+
+    def header(self) -> str:
+        seeds = sorted({t.runs + t.done for t in self.tasks})
+        per = f"{seeds[0]} seed{'s' * (seeds[0] != 1)}" if len(seeds) == 1 else "seeds " + "/".join(map(str, seeds))
+        done = sum(t.done for t in self.tasks)
+        return (f"plan: {self.suite.name} {self.variant}, preset {self.preset}, on {self.device}: "
+                f"{len(self.tasks)} task{'s' * (len(self.tasks) != 1)} × {per} = {self.n_runs} "
+                f"run{'s' * (self.n_runs != 1)}" + (f" ({done} already complete: skipped)" if done else ""))
+
+    # ---------------------------------------------------------------- the estimate
+    def estimate(self, registry) -> None:
+        """Probe every task's env and every distinct model of the tasks with work to do; total the job."""
+        t0, probes = time.perf_counter(), {}
+        for t in self.tasks:
+            if t.runs or t.collect_steps:
+                t.env = probe_env(t.spec, self.suite)
+                key = _probe_key(t.spec, t.env)
+                if key not in probes:
+                    probes[key] = probe(t.spec, self.suite, registry, self.device, t.env)
+                t.probe = probes[key]
+        self.probe_s = time.perf_counter() - t0
+        totals, counts = dict.fromkeys(PARTS, 0.0), dict.fromkeys(PARTS, 0)
+        stated = getattr(self.suite, "collect_steps_per_s", None)
+        for t in self.tasks:
+            if t.collect_steps:
+                rate = float(stated) if stated else 1.0 / max(t.env.step_s, 1e-9)
+                totals["collection"] += t.collect_steps / rate
+                counts["collection"] += t.collect_steps
+            if t.runs:
+                for k, sec in t.run_s().items():
+                    totals[k] += t.runs * sec
+                for k, n in t.run_steps().items():
+                    counts[k] += t.runs * n
+        self.totals, self.counts = totals, counts
+        self.collect_stated = bool(stated) or not counts["collection"]
+
+    def lines(self) -> list[str]:
+        """Per task: its runs (and one run's estimate), its dataset, training and model; then the estimate."""
+        out = []
+        for t in self.tasks:
+            sp, m, v = t.spec, t.spec.model, t.spec.variant
+            n = t.runs + t.done
+            each = (f", about {human(sum(t.run_s().values()))}" + (" each" if t.runs > 1 else "")
+                    if t.runs and t.probe else "")
+            out.append(f"  {t.task}: {n} run{'s' * (n != 1)}" + (f" ({t.done} complete)" if t.done else "") + each)
+            out.append(f"    data   {sp.data.dataset_id}: {_source_text(sp, t.source)}")
+            stages = f"V {sp.value.v_steps:,} + α {sp.value.alpha_steps:,} + " if v.alpha == "learned" else ""
+            evals, E = t.evaluations(), min(sp.eval.n_envs, sp.eval.episodes)
+            out.append(f"    train  {stages}policy {sp.train.steps:,} steps, batch {sp.train.batch_size}; "
+                       f"{evals} evaluation{'s' * (evals != 1)} × {sp.eval.episodes} episodes "
+                       f"(≤ {sp.eval.horizon} steps; {E} envs × {plural(n_candidates(sp), 'candidate')})")
+            branches = " + ".join(b for b, on in (("transformer", v.use_global), ("local MLP", v.use_local)) if on)
+            size = ""
+            if t.probe is not None:
+                parts = ", ".join(f"{k} {c:,}" for k, c in t.probe.params.items())
+                size = f"; {sum(t.probe.params.values()):,} parameters ({parts})"
+            critics = f", critics {m.critic_hidden}×{m.critic_layers}" if v.q_learning else ""
+            out.append(f"    model  {branches}: K {m.context_len}, embed {m.embed_dim}, {m.n_layers} layers, "
+                       f"{m.n_heads} head{'s' * (m.n_heads != 1)}, MLP {m.mlp_hidden}×{m.mlp_layers}{critics}{size}")
+        return out + self.estimate_lines()
+
+    def estimate_lines(self) -> list[str]:
+        if not any(t.runs or t.collect_steps for t in self.tasks):
+            return ["estimate: nothing to do (every run is complete)"]
+        tot, cnt = self.totals, self.counts
+        # the collection's lower bound makes the total one only where it is a sizeable part of it
+        least = "" if self.collect_stated or tot["collection"] < 60 else " (at least: see collection)"
+        out = [f"estimate: about {human(self.total_s)} on this {self.device}{least}, from a {self.probe_s:.1f} s probe "
+               "of the real model and env here:"]
+
+        def rate(k):
+            r = cnt[k] / tot[k] if tot[k] > 0 else 0.0
+            return f"{r:,.0f}/s" if r >= 100 else f"{r:.2g}/s"
+
+        if cnt["collection"]:
+            how = ("the suite's stated rate" if self.collect_stated else "the env's own rate with random actions: "
+                   "a lower bound, the collector's behaviour policy comes on top")
+            out.append(f"  collection  {human(tot['collection'])}: {cnt['collection']:,} env steps at "
+                       f"{rate('collection')} ({how})")
+        train = [f"{k} {human(tot[k])} ({cnt[k]:,} updates at {rate(k)})" for k in ("V", "α", "policy") if cnt[k]]
+        out.append("  training    " + ", ".join(train))
+        out.append(f"  evaluation  {human(tot['evaluation'])}: ≤ {cnt['evaluation']:,} steps of the vector env at "
+                   f"{rate('evaluation')} (every episode counted at the full horizon)")
+        out.append(f"  other       {human(tot['other'])} (checkpoints, building envs and networks, plots); not "
+                   "counted: reading the data, behaviour-policy scores, what other processes take of this machine")
+        if self.device == "cpu" and self.preset == "paper" and self.total_s > GPU_SCALE_S:
+            small = [p for p in ("smoke", "cpu") if p in self.suite.presets()]
+            alt = (" On a CPU, run " + " or ".join(f"--preset {p}" for p in small) + " instead"
+                   + (" (smoke: an end-to-end check in minutes)" if "smoke" in small else "") + ";") if small else ""
+            out.append(f"note: this is a GPU-scale job: the paper's settings, about {human(self.total_s)} on this CPU."
+                       f"{alt} on a machine with a CUDA GPU, --device auto (the default) uses it.")
+        return out
+
+
+def _source_text(spec, status: str) -> str:
+    did = spec.data.dataset_id
+    if status == "minari":
+        meta_file = minari_io.local_path(did) / "data" / "metadata.json"
+        try:
+            meta = json.loads(meta_file.read_text())
+            prov = json.loads(meta.get(minari_io.META_KEY, "{}"))
+            steps = f", {int(meta['total_steps']):,} steps"
+        except (OSError, ValueError, KeyError, TypeError):
+            prov, steps = {}, ""
+        kind = ("a locally generated stand-in, not a published dataset" if prov.get("stand_in")
+                else "not marked a stand-in")
+        return f"in the local store ({minari_io.local_path(did)}){steps}, {kind}"
+    if status == "hdf5":
+        return f"the D4RL-format HDF5 file {Path(spec.data.hdf5_path).expanduser()} (your data)"
+    if status == "collect":
+        return (f"not in the local store: to collect here, {spec.data.collect_steps:,} env steps by the suite's "
+                "collector: a locally generated stand-in, not a published dataset")
+    if status == "collect-off":
+        return "missing: not in the local store, and --no-collect; these runs will stop"
+    if status == "missing":
+        return "missing: no source present; these runs will stop (the run says why)"
+    return f"the suite's own source '{status}'"
+
+
+def make_plan(suite, cells, variant: str, preset: str, device: str, allow_collect: bool) -> Plan:
+    """The plan of ``cells`` [(task, spec, run directory)]; reads only what exists (no probe yet)."""
+    by_task: dict[str, TaskPlan] = {}
+    collecting: set[str] = set()
+    for task, spec, run_dir in cells:
+        if task not in by_task:
+            status = dataset_status(spec, suite)
+            if status == "collect" and not allow_collect:
+                status = "collect-off"
+            did = spec.data.dataset_id
+            steps = spec.data.collect_steps if status == "collect" and did not in collecting else None
+            if status == "collect":
+                collecting.add(did)
+            by_task[task] = TaskPlan(task, spec, 0, 0, status, steps)
+        t = by_task[task]
+        if runs.RunDir(run_dir, spec.hash()).done:
+            t.done += 1
+        else:
+            t.runs += 1
+    return Plan(suite, variant, preset, device, list(by_task.values()))
