@@ -65,7 +65,8 @@ def bench(session: nox.Session) -> None:
     """Speed benchmarks at the paper's sizes (2 threads; run on an idle machine): bench_core (step, inference,
     GFLOP/s against the matmul rate), bench_peer (d3rlpy 2.8.1's DecisionTransformer, interleaved with our
     step; d3rlpy pins gymnasium 1.0.0, so it gets a venv of its own), bench_eval (evaluation env steps/s at each
-    suite's paper settings against the pre-issue-18 inference) and bench_scale (step time against K and batch,
+    suite's paper settings against the pre-issue-18 inference), bench_frozen (the policy-stage step with the frozen
+    α̂ read from the sampler's table against the alpha network per batch) and bench_scale (step time against K and batch,
     with the plot; peak memory loading maze2d-large, whose 4M-step dataset must have been collected:
     `qdffdt-bench collect --suite maze2d --task large` — a missing one prints a row saying so)."""
     install(session)
@@ -73,6 +74,7 @@ def bench(session: nox.Session) -> None:
     peer = peer_venv(session)
     session.run("python", "benchmarks/bench_peer.py", "--peer-python", str(peer / "bin" / "python"))
     session.run("python", "benchmarks/bench_eval.py")
+    session.run("python", "benchmarks/bench_frozen.py")  # 1 thread, the small presets: α̂ read from its table
     session.run("python", "benchmarks/bench_scale.py", "steps", "--plot", "docs/img/step_time_vs_K.png")
     session.run("python", "benchmarks/bench_scale.py", "memory", "maze2d:large")
 

@@ -4,6 +4,9 @@
     stage 2  alpha network, value.alpha_steps updates  (Eq. 3)      — then frozen
     stage 3  policy (+ critics), train.steps updates   (Eq. 6-8)    — eval every train.eval_every
 
+Between stages 2 and 3 the frozen α̂ of every dataset observation is computed once (and again on a
+resume, from the loaded alpha network); stage 3's batches read it from the sampler.
+
 Checkpoints (every train.checkpoint_every steps and at the end of each stage) hold the learner,
 optimisers, the normaliser, the sampler's and torch's RNG states and the eval history, so a killed
 run re-run with the same command resumes and ends with the same numbers as an uninterrupted one.
@@ -143,7 +146,7 @@ class Trainer:
                 if self.spec.variant.alpha == "learned":
                     self._value_stages()
                 self.state["stage"] = "policy"
-                alpha_stats = self._alpha_report()
+                alpha_stats = self._freeze_alpha()  # after the stages or after resuming past them
                 self._policy_stage()
         finally:
             self.log.close()
@@ -176,13 +179,16 @@ class Trainer:
             self.state["stage"] = nxt
             self.checkpoint()
 
-    def _alpha_report(self) -> dict:
-        """α̂ (frozen from here on) over every dataset state that starts a transition: alpha_hist.json/.png."""
-        flat, ln = self.sampler.flat, self.learner
-        idx = flat.step_index
-        with torch.no_grad():
-            values = torch.cat([ln.alpha_hat(torch.as_tensor(flat.observations(idx[i:i + 4096]), device=ln.device))
-                                .cpu() for i in range(0, len(idx), 4096)]).numpy().astype(np.float32)
+    def _freeze_alpha(self) -> dict:
+        """α̂ is frozen from here on: computed once for every dataset observation and, for a learned α̂, kept in
+        the sampler's arrays (``FlatData.alpha``), which the policy stage's batches read instead of running the
+        alpha network on B × (K+1) observations each step. Reported over every state that starts a
+        transition: alpha_hist.json/.png."""
+        flat = self.sampler.flat
+        table = self.learner.dataset_alpha_hat(flat)
+        if self.spec.variant.alpha == "learned":  # VARIANT: a constant α̂ costs nothing to compute per step
+            flat.alpha = table
+        values = table[flat.step_index]
         stats, png = alpha_histogram(values, f"α̂ over {self.spec.suite}/{self.spec.task}")
         self.run.write_alpha_hist(stats, png)
         return stats

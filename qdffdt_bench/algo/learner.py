@@ -7,7 +7,10 @@ critics. :meth:`QDFFDT.act` is Algorithm 1's inference step over E envs × M RTG
 trainer (:mod:`qdffdt_bench.trainer`) decides when each runs.
 
 α̂ has one owner, :meth:`QDFFDT.alpha_hat`: the frozen alpha network (or the variant's constant)
-applied to the observations of a batch in training and of the context at evaluation.
+applied to the observations of a batch in training and of the context at evaluation. Its output for
+every dataset observation is computed once when α̂ freezes (:meth:`QDFFDT.dataset_alpha_hat`, the
+trainer's call); stage-3 batches then carry those values (``Batch.alpha``) and :meth:`QDFFDT.update`
+runs the alpha network only on batches that do not. The V network takes no part in stage 3.
 
 Choices the paper leaves open, and deviations (also in docs/method.md):
 - the target policy runs in eval mode (no dropout) so the bootstrap action is deterministic
@@ -26,6 +29,7 @@ import contextlib
 import copy
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -139,6 +143,32 @@ class QDFFDT:
         lead = obs.shape[: obs.dim() - self.policy.encoder.obs_ndim]
         return torch.full(lead, v.alpha_fixed, device=obs.device)
 
+    @torch.no_grad()
+    def dataset_alpha_hat(self, flat, chunk: int = 4096) -> np.ndarray:
+        """α̂ of every observation of ``flat`` (a :class:`~qdffdt_bench.data.trajectories.FlatData`; frames
+        stacked as the networks see them), (rows,) float32, in forwards of about ``chunk`` rows.
+
+        These values replace a stage-3 batch's own forward, so they must round as it does. A matrix product
+        rounds the rows of its last, partial panel of rows differently (MKL on an AVX2 CPU: panels of 16 rows;
+        a batch of B·(K+1) rows not a multiple of 16 gets its last rows' α̂ a bit off, by where they fall in
+        it). So every forward here has a multiple of B·(K+1) rows: the last one overlaps the one before, and
+        a dataset smaller than one forward is padded with its own first rows. Wherever a batch has no
+        partial panel, neither does any forward here, whatever the panel's size, and the values are the
+        batch's bit for bit. Observations are copied into torch's memory as ``Batch.to`` does (its note:
+        alignment can change the matmul's rounding)."""
+        n = len(flat.obs)
+        rows = self.spec.train.batch_size * (self.K + 1)
+        size = rows * max(1, chunk // rows)
+        if n < size:
+            size = -(-n // rows) * rows
+        out = np.empty(n, np.float32)
+        for start in range(0, n, size):
+            lo = max(0, min(start, n - size))
+            idx = np.arange(lo, lo + size) % n
+            obs = torch.tensor(flat.observations(idx), device=self.device)
+            out[idx[:n - lo]] = self.alpha_hat(obs).float().cpu().numpy()[:n - lo]
+        return out
+
     def _step(self, opt, loss, params, clip: float | None):
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -198,7 +228,8 @@ class QDFFDT:
         K, tr, v = self.K, self.spec.train, self.spec.variant
         cur = slice(0, K)
         mask = b.step_mask[:, cur]
-        alpha = self.alpha_hat(b.obs)  # (B, K+1), frozen
+        # (B, K+1), frozen: from the sampler's table once the trainer has computed it (the same values)
+        alpha = self.alpha_hat(b.obs) if b.alpha is None else b.alpha
         metrics: dict[str, float] = {}
         if v.q_learning and not self.exact:
             y = self.q_targets(b, alpha)

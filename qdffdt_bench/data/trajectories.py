@@ -10,8 +10,10 @@ Windows are K+1 observation indices starting at a uniform step of a trajectory d
 length (``train.window_start = "anywhere"``; ``"full"``: a uniform step among those whose K steps all
 lie inside the trajectory), **right-padded** (CORL) past the end: the causal mask then keeps padding invisible to
 every valid position, and inference can left-align a growing context the same way. A sampled
-window is a :class:`Batch`; α̂ is not part of it: the learner computes it from the observations
-(its one owner, in training and at evaluation alike).
+window is a :class:`Batch`. α̂ is frozen after stage 2, so the trainer then has the learner (its one
+owner) compute it once for every observation into :attr:`FlatData.alpha`, and batches carry it from
+there (``Batch.alpha``); before that, and for variants whose α̂ is a constant, ``Batch.alpha`` is None
+and the learner computes α̂ from the observations, as it does at evaluation.
 """
 
 from __future__ import annotations
@@ -127,6 +129,9 @@ class FlatData:
         # sixth of maze2d-large's arrays. Frame stacking needs each observation's trajectory start.
         self._cum = np.cumsum(self.lengths)
         self.traj_start = np.repeat(self.starts, self.lengths + 1) if frame_stack > 1 else None
+        self.alpha: np.ndarray | None = None
+        """(rows,) float32: the frozen α̂ of every (stacked) observation, set by the trainer when stage 2 ends
+        (or on resuming after it); None before that and for variants without a learned α̂."""
         if consume:
             ds.trajectories = []
 
@@ -173,9 +178,11 @@ class Batch:
     timestep: Any  # (B, K+1) int
     term: Any  # (B, K+1): the transition from this position ended the episode by termination
     step_mask: Any  # (B, K+1)
+    alpha: Any = None  # (B, K+1): the frozen α̂ of each observation (FlatData.alpha), or None: computed by the learner
 
     def to(self, device) -> Batch:
-        return Batch(**{f.name: _tensor(getattr(self, f.name), device) for f in fields(self)})
+        return Batch(**{f.name: None if (x := getattr(self, f.name)) is None else _tensor(x, device)
+                        for f in fields(self)})
 
 
 @dataclass
@@ -231,6 +238,7 @@ class WindowSampler:
             timestep=np.where(obs_mask, pos, 0),  # the step within the trajectory
             term=(f.term[idx] & step_mask).astype(np.float32),
             step_mask=step_mask.astype(np.float32),
+            alpha=None if f.alpha is None else f.alpha[idx],
         )
 
     def sample_states(self, batch_size: int, rng: np.random.Generator) -> StateBatch:
