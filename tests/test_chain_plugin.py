@@ -148,3 +148,12 @@ def test_train_qdffdt_and_dt_end_to_end(registry, tmp_path, monkeypatch):
                  "summary.json"]:
         assert (dt_dir / name).is_file(), name
     assert json.loads((dt_dir / "provenance.json").read_text())["dataset_source"] == "minari"
+
+
+def test_the_chain_passes_the_conformance_checker(registry):
+    """qdffdt_bench.testing.check_suite, the plugin's first test (docs/plugins.md): spec, env, data, a few
+    training steps and one evaluation episode, through the registry the plugin was registered into."""
+    from qdffdt_bench.testing import check_suite
+
+    seconds = check_suite("chain", registry=registry)
+    assert set(seconds) == {"spec", "env", "data", "train"}

@@ -30,3 +30,13 @@ def test_out_of_tree_plugin_runs_through_cli(installed_corridor, tmp_path):
     assert res.returncode == 0, res.stderr
     assert "corridor/walk" in res.stdout and "normalized score" in res.stdout
     assert (tmp_path / "runs" / "corridor" / "walk" / "qdffdt_preset=smoke" / "seed0" / "summary.json").exists()
+
+
+def test_corridor_passes_the_conformance_checker(monkeypatch):
+    """qdffdt_bench.testing.check_suite on the example as its author would run it, uninstalled: its directory on
+    sys.path (docs/plugins.md, step one)."""
+    monkeypatch.syspath_prepend(str(PLUGIN))
+    from qdffdt_bench.testing import check_suite
+    from qdffdt_corridor.suite import CorridorSuite
+
+    check_suite(CorridorSuite())

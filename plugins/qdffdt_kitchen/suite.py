@@ -180,7 +180,7 @@ class KitchenSuite(Suite):
         return FlatKitchenEnv(self.raw_env(self.options(spec).targets, spec.eval.horizon, True, render_mode))
 
     def env_spaces(self, spec):
-        act = gym.spaces.Box(-1.0, 1.0, (9,), np.float32)
+        act = gym.spaces.Box(-1.0, 1.0, (9,), np.float64)  # FrankaKitchen-v1's own, as make_env's env has it
         return gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32), act
 
     def declared_fields(self, spec, declared: dict) -> list[tuple]:

@@ -246,3 +246,13 @@ def test_the_datasets_own_horizon_and_references_when_asked(adroit, tmp_path, mo
     own, _ = resolve(adroit, "pen-human", "qdffdt", "smoke", [*base, 'eval.protocol="dataset"'])
     assert (task.eval.horizon, task.eval.ref_min, task.eval.ref_max) != (200, -50.0, 5000.0)
     assert (own.eval.horizon, own.eval.ref_min, own.eval.ref_max) == (200, -50.0, 5000.0)
+
+
+def test_adroit_passes_the_conformance_checker(adroit, registry):
+    """qdffdt_bench.testing.check_suite on pen-human, written from the committed demonstrations (checked to be
+    there first, with the BC policy the behaviour score runs): 4 training steps, one 50-step episode."""
+    from qdffdt_bench.testing import check_suite
+
+    o = adroit.options(make_spec(adroit, task="pen-human"))
+    assert resource(o.demo_file).is_file() and resource(o.bc_policy_file).is_file()
+    check_suite(adroit, "pen-human", registry=registry, overrides={"options.behavior_episodes": 1})

@@ -415,3 +415,13 @@ def test_a_reward_shift_moves_the_agents_units_not_the_score(antmaze, tmp_path):
     shifted = load_dataset(make_spec(antmaze, task="umaze", sets=[*sets, "options.reward_shift=-1.0"]), antmaze)
     assert np.array_equal(shifted.trajectories[0].rewards, plain.trajectories[0].rewards - 1)
     assert plain.trajectories[0].rewards[-1] == 1 and np.array_equal(shifted.score_returns(), plain.score_returns())
+
+
+def test_antmaze_passes_the_conformance_checker(antmaze, registry):
+    """qdffdt_bench.testing.check_suite on umaze, collected by the committed ant (checked to be there first):
+    2000 steps, 4 training steps, one 50-step episode, one behaviour episode."""
+    from qdffdt_bench.resources import resource
+    from qdffdt_bench.testing import check_suite
+
+    assert resource(antmaze.options(make_spec(antmaze, task="umaze")).policy_file).is_file()
+    check_suite(antmaze, "umaze", registry=registry, collect_steps=2000, overrides={"options.behavior_episodes": 1})

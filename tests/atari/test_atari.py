@@ -148,3 +148,11 @@ def test_a_named_dqn_replay_directory_that_is_missing_is_an_error(atari, tmp_pat
     with pytest.raises(DatasetError, match=rf"options.dqn_replay_dir: {tmp_path} holds no DQN-Replay logs for "
                                            r"checkpoints \[3\]"):
         load_dataset(spec, atari)
+
+
+def test_atari_passes_the_conformance_checker(atari, registry):
+    """qdffdt_bench.testing.check_suite on pong: 2000 collected steps (more than one episode, as the data check
+    asks of a 100-step horizon), 4 training steps of the CNN, one 100-step episode."""
+    from qdffdt_bench.testing import check_suite
+
+    check_suite(atari, "pong", registry=registry, collect_steps=2000, horizon=100)

@@ -273,3 +273,12 @@ def test_the_datasets_own_eval_env_scores_the_run_when_asked(kitchen, tmp_path, 
     ds = load_dataset(spec, kitchen)
     rec = dataset_record(spec, ds.info)
     assert rec["eval_protocol"] == "dataset" and rec["task_check"]["why"].startswith("eval.protocol = dataset")
+
+
+def test_kitchen_passes_the_conformance_checker(kitchen, registry):
+    """qdffdt_bench.testing.check_suite on partial: a 500-step collection (two demonstrations), 4 training
+    steps, one 50-step episode, one behaviour episode."""
+    from qdffdt_bench.testing import check_suite
+
+    check_suite(kitchen, "partial", registry=registry, collect_steps=500,
+                overrides={"options.behavior_episodes": 1})

@@ -231,3 +231,11 @@ def test_minaris_pointmaze_layout_loads_and_a_goal_elsewhere_is_refused(maze, tm
                                            r"but task maze2d/umaze evaluates \[\[1, 1\]\].* "
                                            r"`--set options.goal_cell=\[3,1\]`"):
         load_dataset(make_spec(maze, task="umaze", sets=sets), maze)
+
+
+def test_maze2d_passes_the_conformance_checker(maze, registry):
+    """qdffdt_bench.testing.check_suite on umaze: a 2000-step collection, 4 training steps, one 50-step
+    episode, one behaviour episode."""
+    from qdffdt_bench.testing import check_suite
+
+    check_suite(maze, "umaze", registry=registry, collect_steps=2000, overrides={"options.behavior_episodes": 1})

@@ -116,3 +116,14 @@ def test_d4rls_locomotion_hdf5_loads_with_its_provenance(mujoco, tmp_path):
     assert [len(t) for t in ds.trajectories] == [5, 7] and ds.trajectories[0].terminated
     rec = dataset_record(spec, ds.info)
     assert rec["kind"] == "hdf5" and len(rec["sha256"]) == 64 and rec["task_check"]["checked"] is False
+
+
+def test_mujoco_passes_the_conformance_checker(mujoco, registry):
+    """qdffdt_bench.testing.check_suite on hopper-medium, collected by the committed actor (checked to be there
+    first): 1000 steps, 4 training steps, one 50-step episode."""
+    from qdffdt_bench.testing import check_suite
+    from qdffdt_mujoco.suite import policy_dir
+
+    spec = make_spec(mujoco, task="hopper-medium")
+    assert (policy_dir(mujoco.options(spec).policy_dir, "hopper") / "manifest.json").is_file()
+    check_suite(mujoco, "hopper-medium", registry=registry, collect_steps=1000)

@@ -183,3 +183,11 @@ def test_probe_contexts_are_the_ones_a_rollout_builds():
     assert len(lower) == 4 and all(c[1].tolist() == [1.0, 1.0, 1.0] for c in lower)
     assert {tuple(c[3][:2]) for c in lower} == {(UP, UP), (UP, DOWN), (DOWN, UP), (DOWN, DOWN)}
     assert [len(c[0]) for c in _contexts("ABCD", 10.0, 10.0, "fixed", 1)] == [1]  # SSDT: D alone
+
+
+def test_the_toy_passes_the_conformance_checker(toy):
+    """qdffdt_bench.testing.check_suite (docs/plugins.md, step one) on task stitch, with 20 copies of each path
+    instead of 500 (the data phase reads them twice): spec, env, data, 4 training steps, one episode."""
+    from qdffdt_bench.testing import check_suite
+
+    check_suite(toy, overrides={"options.copies": 20})

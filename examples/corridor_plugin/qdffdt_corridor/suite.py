@@ -16,10 +16,12 @@ from qdffdt_bench.suite import Suite
 
 
 class CorridorEnv(gym.Env):
-    def __init__(self, horizon: int = 20):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, horizon: int = 20, render_mode: str | None = None):
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        self.horizon = horizon
+        self.horizon, self.render_mode = horizon, render_mode
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -30,6 +32,12 @@ class CorridorEnv(gym.Env):
         self.x = float(np.clip(self.x + 0.1 * float(np.clip(action, -1, 1)[0]), -1, 1))
         self.t += 1
         return np.array([self.x], np.float32), 1.0 - abs(self.x - 1.0), False, self.t >= self.horizon, {}
+
+    def render(self):
+        """A 16×64 strip with the agent as a white column (``evaluate --video``)."""
+        frame = np.zeros((16, 64, 3), np.uint8)
+        frame[:, int(round((self.x + 1.0) / 2.0 * 63))] = 255
+        return frame
 
 
 class CorridorOptions(BaseModel):
@@ -47,8 +55,8 @@ class CorridorSuite(Suite):
         if "qdffdt_corridor/Corridor-v0" not in gym.registry:
             gym.register("qdffdt_corridor/Corridor-v0", entry_point="qdffdt_corridor.suite:CorridorEnv")
 
-    def make_env(self, spec) -> gym.Env:
-        return CorridorEnv()
+    def make_env(self, spec, render_mode=None) -> gym.Env:
+        return CorridorEnv(render_mode=render_mode)
 
     def collect(self, spec, steps: int, seed: int, progress=None) -> None:
         rng, env, trajs = np.random.default_rng(seed), CorridorEnv(), []
