@@ -1,0 +1,134 @@
+"""The docs agree with the code they describe: docs/spec-template.toml, docs/plugins.md and the README against
+the spec schema and the Suite contract (:class:`qdffdt_bench.suite.Suite`), and the worked plugins
+(examples/corridor_plugin, tests/chain_plugin) against the same contract, by the signatures of the methods they
+define (inspect)."""
+
+import ast
+import importlib
+import inspect
+import re
+
+import pytest
+import tomllib
+
+from conftest import REPO
+from qdffdt_bench.specs import schema
+from qdffdt_bench.suite import Suite
+
+TEMPLATE = REPO / "docs" / "spec-template.toml"
+PLUGINS_MD = REPO / "docs" / "plugins.md"
+SECTIONS = {"data": schema.DataSpec, "model": schema.ModelSpec, "value": schema.ValueSpec,
+            "train": schema.TrainSpec, "eval": schema.EvalSpec}
+EXAMPLES = [(REPO / "examples" / "corridor_plugin", "qdffdt_corridor.suite", "CorridorSuite"),
+            (REPO / "tests" / "chain_plugin", "qdffdt_chain.suite", "ChainSuite")]
+
+
+def defaults_in_code() -> dict[str, object]:
+    """``section.field`` → default, for every field of the core's spec models that has one."""
+    return {f"{sec}.{name}": f.default for sec, model in SECTIONS.items()
+            for name, f in model.model_fields.items() if not f.is_required()}
+
+
+def test_the_only_defaults_in_code_keep_older_hashes():
+    """A default in the schema exists only for a field added after run directories existed, at the value the
+    hash leaves out (so a spec.json without the field loads and hashes as before)."""
+    stable = {f"{sec}.{key}": v for (sec, key), v in schema.HASH_STABLE_DEFAULTS.items()}
+    for name, default in defaults_in_code().items():
+        assert name in stable and stable[name] == default, name
+    for model in (schema.VariantSpec, schema.TaskSpec, schema.SuiteFile):
+        assert all(f.is_required() for n, f in model.model_fields.items() if n != "alpha_fixed"), model
+
+
+@pytest.mark.parametrize("path", [REPO / "README.md", PLUGINS_MD, TEMPLATE], ids=lambda p: p.name)
+def test_the_docs_name_exactly_the_fields_that_have_defaults(path):
+    """Each doc says "no defaults" and then lists the exceptions (the fields added after run directories
+    existed): that list is the schema's."""
+    text = path.read_text()
+    assert "no defaults in code" not in text and "No key has a default in code" not in text
+    m = re.search(r"added\s+after\s+run\s+directories\s+existed\s*\(([^)]*)\)", text.replace("#", " "))
+    assert m, f"{path.name}: no list of the fields added after run directories existed"
+    named = set(re.findall(r"\b(?:data|model|value|train|eval)\.\w+", m.group(1)))
+    assert named == set(defaults_in_code()), path.name
+
+
+def test_the_template_writes_out_every_key_of_the_schema():
+    d = tomllib.loads(TEMPLATE.read_text())["defaults"]
+    assert "seeds" in d
+    for sec, model in SECTIONS.items():
+        assert set(d[sec]) == set(model.model_fields), sec
+    for name, default in defaults_in_code().items():  # at the default: the template changes no one's hash
+        sec, key = name.split(".")
+        assert d[sec][key] == default, name
+
+
+def test_the_templates_smoke_preset_is_about_a_minute(tmp_path, monkeypatch, registry):
+    """The template's smoke preset behind a small continuous-control env (Pendulum-v1), costed by `run`'s own
+    plan (qdffdt_bench/plan.py: a probe of the real model here): about a minute on 2 CPU cores (41-56 s
+    measured, estimated 43-54 s); at the defaults' K = 20, batch 256 and two evaluations it was 7 min."""
+    import gymnasium as gym
+
+    from qdffdt_bench.plan import make_plan
+    from qdffdt_bench.runs import run_dir
+
+    class Template(Suite):
+        name, spec_path = "mysuite", TEMPLATE
+
+        def make_env(self, spec, render_mode=None):
+            return gym.make("Pendulum-v1", render_mode=render_mode)
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
+    suite = Template()
+    spec = suite.spec("walk", preset="smoke")
+    plan = make_plan(suite, [("walk", spec, run_dir(tmp_path, "mysuite", "walk", "qdffdt", 0))], "qdffdt", "smoke",
+                     "cpu", True)
+    plan.estimate(registry)
+    assert plan.total_s < 180, "\n".join(plan.lines())
+
+
+def suite_signature(name: str) -> list[tuple]:
+    params = list(inspect.signature(getattr(Suite, name)).parameters.values())[1:]  # without self
+    return [(p.name, p.kind, p.default) for p in params]
+
+
+@pytest.mark.parametrize("where,module,cls", EXAMPLES, ids=[e[2] for e in EXAMPLES])
+def test_example_plugins_define_the_suite_methods_with_suites_signatures(where, module, cls, monkeypatch):
+    """Every method of Suite's a worked example defines takes the parameters Suite's does (names, kinds and
+    defaults): the core passes ``render_mode=`` to ``make_env`` for video, ``progress`` to ``collect``."""
+    monkeypatch.syspath_prepend(str(where))
+    suite_cls = getattr(importlib.import_module(module), cls)
+    defined = [n for n, f in vars(suite_cls).items()
+               if callable(f) and not n.startswith("_") and callable(getattr(Suite, n, None))]
+    assert "make_env" in defined
+    for name in defined:
+        params = list(inspect.signature(getattr(suite_cls, name)).parameters.values())[1:]
+        assert [(p.name, p.kind, p.default) for p in params] == suite_signature(name), f"{cls}.{name}"
+
+
+def _ast_params(arglist: str) -> list[tuple]:
+    """(name, default as text or None) of a parameter list as the docs write it, parsed, never run."""
+    fn = ast.parse(f"def f({arglist}): pass").body[0].args
+    names = [a.arg for a in fn.posonlyargs + fn.args]
+    defaults = [None] * (len(names) - len(fn.defaults)) + [ast.unparse(d) for d in fn.defaults]
+    return list(zip(names, defaults, strict=True))
+
+
+def _suite_params(name: str) -> list[tuple]:
+    return [(n, None if d is inspect.Parameter.empty else repr(d)) for n, _, d in suite_signature(name)]
+
+
+def test_plugins_md_gives_the_suite_methods_as_suite_defines_them():
+    """The member table's ``name(args)`` and the code samples' ``def name(self, args)`` of docs/plugins.md: the
+    parameter names of Suite's method (a default, where the doc gives one, Suite's)."""
+    text = PLUGINS_MD.read_text()
+    table = re.findall(r"^\| `(\w+)\(([^)]*)\)` \|", text, re.M)
+    samples = re.findall(r"^\s+def (\w+)\(self,?\s*([^)]*)\)", text, re.M)
+    checked = set()
+    for name, args in table + samples:
+        if not callable(getattr(Suite, name, None)) or name.startswith("_"):
+            continue
+        doc, code = _ast_params(args), _suite_params(name)
+        assert [n for n, _ in doc] == [n for n, _ in code], f"docs/plugins.md: {name}({args})"
+        for (n, d), (_, c) in zip(doc, code, strict=True):
+            assert d is None or d == c, f"docs/plugins.md: {name}({args}): {n}={d} vs Suite's {c}"
+        checked.add(name)
+    assert {"make_env", "collect", "reward_units", "postprocess", "behavior_score"} <= checked
