@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# cpu-preset comparison (README's MuJoCo table): 5 variants × 3 seeds per task, then the report.
+# cpu-preset comparison (docs/suites/mujoco.md's table): 5 variants × 3 seeds per task, then the report.
 # Usage: bash benchmarks/mujoco_table.sh [OUT] [TASK ...]
 #   default OUT runs/mujoco-cpu; default tasks hopper-medium-replay walker2d-medium-replay halfcheetah-medium
 set -euo pipefail

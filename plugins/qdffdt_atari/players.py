@@ -3,7 +3,7 @@ on this CPU, see DESIGN's reference notes).
 
 RAM addresses follow the AtariARI annotations (Anand et al. 2019). Each player maps RAM to one of
 the game's minimal-set actions; ``EpsilonPlayer`` mixes in uniform-random actions, which is how
-the dataset tiers differ. Measured scores: README ("Atari behaviour tiers"), benchmarks/atari_tiers.py.
+the dataset tiers differ. Measured scores: docs/suites/atari.md ("Atari behaviour tiers"), benchmarks/atari_tiers.py.
 """
 
 from __future__ import annotations

@@ -77,7 +77,7 @@ def _mean_return(game, epsilon, episodes, seed=0):
 @pytest.mark.parametrize("game,margin", [("pong", 8.0), ("breakout", 10.0)])
 def test_ram_players_beat_random_by_a_margin(game, margin):
     """Stated margins (sticky actions on, as collected): Pong +8 points over random play,
-    Breakout +10 (measured ~ -7 vs -21 and ~27 vs ~1.5, README)."""
+    Breakout +10 (measured ~ -7 vs -21 and ~27 vs ~1.5, docs/suites/atari.md)."""
     assert _mean_return(game, 0.0, 1) >= _mean_return(game, 1.0, 1) + margin
 
 

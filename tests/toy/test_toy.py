@@ -147,7 +147,7 @@ def test_exact_q_needs_a_suite_that_has_it(fake_registry):
 
 
 def test_stitch_paper_is_the_factorial_cell_that_reproduces_table1(toy):
-    """stitch-paper = fixed labels + windows of K real steps on the stitch-fixed data (README: DT 0.0 %,
+    """stitch-paper = fixed labels + windows of K real steps on the stitch-fixed data (docs/suites/toy.md: DT 0.0 %,
     SSDT 99.9 %); everything else as stitch."""
     paper, base = make_spec(toy, task="stitch-paper", preset="paper"), make_spec(toy, task="stitch", preset="paper")
     assert paper.train.window_start == "full" and base.train.window_start == "anywhere"
