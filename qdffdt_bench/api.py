@@ -24,7 +24,7 @@ import torch
 from rich.console import Console
 
 from . import memory, precision, runs
-from .algo.learner import QDFFDT
+from .algo.learner import QDFFDT, build_learner  # noqa: F401 - build_learner: part of the API
 from .data.sources import dataset_location, dataset_record, load_dataset
 from .data.trajectories import FlatData, WindowSampler
 from .errors import BenchError
@@ -73,16 +73,6 @@ def resolve(suite, task: str, variant: str = "qdffdt", preset: str = "paper", ov
     if preset != "paper":
         extra["preset"] = preset
     return spec, runs.run_label(variant, extra)
-
-
-def build_learner(spec, suite, dataset, flat: FlatData, registry: Registry, device: str, action_space) -> QDFFDT:
-    low = high = None
-    if not dataset.discrete:  # the tanh head is scaled to the env's action bounds
-        low, high = action_space.low, action_space.high
-    exact_q = suite.exact_q(spec) if spec.train.q_source == "exact" else None
-    return QDFFDT(spec, flat.obs_shape, dataset.action_dim, dataset.discrete,
-                  registry.encoders.get(spec.model.encoder), device, action_low=low, action_high=high,
-                  exact_q=exact_q)
 
 
 def data_score(spec, suite, dataset) -> tuple[float | None, float | None]:
@@ -182,14 +172,13 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
         "final_success_rate": final.get("success_rate"),
         "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": data_mean,
         "data_score_max": data_max, "dataset_id": ds.info.dataset_id,
-        "stand_in": ds.info.stand_in, "alpha_hat_mean": result["alpha"]["mean"],
+        "stand_in": ds.info.stand_in,
         "alpha_hat": {k: result["alpha"][k] for k in ("mean", "std", "min", "max", "quantiles", "frac_below_0.9")},
         "train_wall_s": result["wall_s"], "precision": learner.precision,
         "behavior": suite.behavior_score(spec) or {},
         "total_wall_s": time.time() - t_start,
     }
-    run.write_summary(summary)
-    return summary
+    return run.write_summary(summary)
 
 
 def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: int | None = None,

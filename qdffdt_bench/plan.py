@@ -6,7 +6,7 @@ skipped), the dataset's source as the ordered source chain would pick it
 to be collected, and whether it is a locally generated stand-in), the training steps of each stage and the
 model's shape. :meth:`Plan.estimate` then times the job on this device with a short probe (a few seconds,
 nothing written): the evaluation env made and stepped with random actions (:func:`probe_env`), and
-(:func:`probe`) the actual model, built as a run builds it (:func:`qdffdt_bench.api.build_learner`, which also
+(:func:`probe`) the actual model, built as a run builds it (:func:`qdffdt_bench.algo.learner.build_learner`, which also
 gives its parameter count), doing real updates of each stage on windows of random data of the right shapes,
 the inference step at the evaluation's batch (E envs × M candidates), a checkpoint and the α̂ histogram;
 multiplied by the spec's counts.
@@ -154,10 +154,10 @@ def probe_env(spec, suite) -> EnvProbe:
 def probe(spec, suite, registry, device: str, env: EnvProbe) -> Probe:
     """Time the updates of each stage, the evaluation's inference step and a checkpoint of one run of ``spec``
     on ``device``, on random data in ``env``'s spaces (see the module docstring); a few seconds at most."""
-    from .api import build_learner
+    from .algo.learner import build_learner
     from .data.trajectories import FlatData, WindowSampler
     from .evaluate import Contexts
-    from .report import alpha_histogram
+    from .plots import alpha_histogram
 
     if spec.train.threads:  # as the run will
         torch.set_num_threads(spec.train.threads)

@@ -4,7 +4,7 @@
 mean ± sample std over seeds of the final score and of the best-during-training score (labelled as
 such), as Markdown and CSV, plus per (suite, task) one learning-curve plot (score against
 training steps) and one loss plot (BC, critic, q_mean from metrics.jsonl; V and alpha losses from
-value.jsonl). The per-run α̂ histogram (alpha_hist.json / .png) is drawn here too.
+value.jsonl). The per-run α̂ histogram (alpha_hist.json / .png) is drawn in training, by :mod:`.plots`.
 
 The final score of a run is its last evaluation (summary.json), or with ``last=N`` the mean of its last N
 evaluations (eval.jsonl). With rliable installed (the ``stats`` extra), the report adds the statistics of
@@ -26,6 +26,9 @@ import numpy as np
 
 from . import runs
 from .errors import BenchError, UnknownNameError
+from .plots import MARKED_UP_TO, alpha_histogram, draw_curve  # noqa: F401 - re-exported
+from .plots import png as _png
+from .plots import pyplot as _pyplot
 from .scores import mean_std
 
 
@@ -44,7 +47,7 @@ def collect_summaries(root: Path, last: int = 1) -> list[dict]:
             found.append(Path(d) / "summary.json")
     rows, ids = [], set()
     for p in sorted(found):
-        s = runs.read_json(p, dict)
+        s = runs.read_summary(p)
         # one run counts once, however many paths reach it (a run dir copied into two sweeps' outputs): its
         # identity is what it ran, not where it lies
         key = tuple(s.get(k) for k in ("suite", "task", "label", "seed", "spec_hash"))
@@ -93,8 +96,8 @@ def _behavior(scores: dict) -> float | None:
 
 def to_markdown(rows: list[dict], last: int = 1) -> str:
     final = "final score" if last == 1 else f"final score (mean of the last {last} evaluations)"
-    lines = [f"| suite | task | variant | seeds | {final} | best during training | our behaviour controller | data score "
-             "| steps |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [f"| suite | task | variant | seeds | {final} | best during training | our behaviour controller "
+             "| data score | steps |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         task = r["task"] + (" (local stand-in data)" if r["stand_in"] else "")
         beh = "—" if r["behavior_score"] is None else f"{r['behavior_score']:.1f}"
@@ -112,56 +115,6 @@ def to_csv(rows: list[dict]) -> str:
         w.writeheader()
         w.writerows(rows)
     return buf.getvalue()
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _png(fig, dpi: int) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    _pyplot().close(fig)
-    return buf.getvalue()
-
-
-def alpha_histogram(values: np.ndarray, title: str) -> tuple[dict, bytes]:
-    """α̂ over the dataset's states: (numbers for alpha_hist.json, the PNG's bytes)."""
-    counts, edges = np.histogram(values, bins=20, range=(0.0, 1.0))
-    q = np.quantile(values, [0.05, 0.25, 0.5, 0.75, 0.95])
-    stats = {"bin_edges": edges.tolist(), "counts": counts.tolist(), "mean": float(values.mean()),
-             "std": float(values.std()), "min": float(values.min()), "max": float(values.max()),
-             "quantiles": dict(zip(["q05", "q25", "q50", "q75", "q95"], q.tolist(), strict=True)),
-             "frac_below_0.9": float((values < 0.9).mean())}
-    fig, ax = _pyplot().subplots(figsize=(5, 3))
-    ax.bar(edges[:-1], counts, width=np.diff(edges), align="edge", edgecolor="black")
-    ax.set(xlabel="α̂(s) (weight of the sequence branch)", ylabel="dataset states", title=title)
-    fig.tight_layout()
-    return stats, _png(fig, 100)
-
-
-MARKED_UP_TO = 50  # a curve of at most this many points marks each one (a loss logged every step is a line)
-
-
-def draw_curve(ax, steps, values, std=None, label: str | None = None):
-    """One curve of a report figure: a line through (steps, values), each point marked where there are few
-    (``MARKED_UP_TO``), so a curve of one evaluation is a dot rather than an empty plot; with ``std``, the
-    ± band around it, an error bar where there is one point (a band needs two). Returns the line (Line2D)."""
-    values = np.asarray(values, dtype=float)
-    (line,) = ax.plot(steps, values, marker="o" if len(steps) <= MARKED_UP_TO else None, markersize=3.5,
-                      label=label)
-    if std is not None:
-        std = np.asarray(std, dtype=float)
-        if len(steps) == 1:
-            ax.errorbar(steps, values, yerr=std, fmt="none", ecolor=line.get_color(), alpha=0.5, capsize=3)
-        else:
-            ax.fill_between(steps, values - std, values + std, color=line.get_color(), alpha=0.15)
-    return line
 
 
 def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:

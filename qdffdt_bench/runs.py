@@ -31,6 +31,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from . import summary as run_summary
 from .errors import BenchError
 
 
@@ -139,6 +140,11 @@ def read_json(path: Path, expect: type | None = None) -> Any:
         raise BenchError(f"{path}: holds a JSON {type(obj).__name__}, not {want}; delete it (or the run directory) "
                          "to start over")
     return obj
+
+
+def read_summary(path: Path) -> dict:
+    """A run's summary.json, validated (:mod:`qdffdt_bench.summary`; an older version migrated)."""
+    return run_summary.parse(read_json(path, dict), path)
 
 
 def read_jsonl(path: Path) -> list[dict]:
@@ -306,7 +312,7 @@ class RunDir:
         return self.file(self.SUMMARY).exists()
 
     def summary(self) -> dict:
-        return read_json(self.file(self.SUMMARY), dict)
+        return read_summary(self.file(self.SUMMARY))
 
     def provenance(self) -> dict:
         p = self.file(self.PROVENANCE)
@@ -400,5 +406,9 @@ class RunDir:
         write_json(self.file(self.ALPHA_HIST + ".json"), stats)
         atomic_write_bytes(self.file(self.ALPHA_HIST + ".png"), png)
 
-    def write_summary(self, summary: dict) -> None:
-        write_json(self.file(self.SUMMARY), summary)
+    def write_summary(self, summary: dict) -> dict:
+        """Validated against :class:`qdffdt_bench.summary.RunSummary`; returns what was written."""
+        path = self.file(self.SUMMARY)
+        out = run_summary.check(summary, path)
+        write_json(path, out)
+        return out

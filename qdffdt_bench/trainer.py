@@ -29,8 +29,8 @@ from . import interrupt
 from .errors import BenchError
 from .evaluate import evaluate
 from .loggers import Loggers
+from .plots import alpha_histogram
 from .progress import hms, make_progress
-from .report import alpha_histogram
 from .runs import RunDir
 
 

@@ -197,7 +197,8 @@ def test_run_prints_every_summary_shape(tmp_path, toy):
     dirs = []
     for seed, (shape, _) in enumerate(SUMMARY_SHAPES):
         d = make_dir(run_dir(tmp_path, "toy", "stitch", label, seed))
-        RunDir(d).write_summary({"suite": "toy", "task": "stitch", "label": label, "seed": seed, **shape})
+        RunDir(d).write_summary({"suite": "toy", "task": "stitch", "variant": "qdffdt", "label": label, "seed": seed,
+                                  **shape})
         dirs.append(d)
     res = invoke(*TOY, "--preset", "smoke", "--seeds", len(SUMMARY_SHAPES), "--out", tmp_path)
     assert res.exit_code == 0, res.output

@@ -104,7 +104,9 @@ def test_a_diverging_run_stops_naming_the_step_and_keeps_its_checkpoint(fake, fa
     assert ck["state"]["stage"] == "policy" and ck["state"]["step"] == 0
     assert not (tmp_path / "summary.json").exists() and not (tmp_path / "eval.jsonl").exists()
     with pytest.raises(ValueError, match="Out of range float values are not JSON compliant"):
-        RunDir(tmp_path).write_summary({"final_score": float("nan")})  # never an invalid summary.json
+        RunDir(tmp_path).write_summary({"suite": "fake", "task": "t", "variant": "qdffdt", "seed": 0,
+                                        "final_score": float("nan")})  # never an invalid summary.json
+    assert not (tmp_path / "summary.json").exists()
 
 
 def test_one_writer_per_run_directory(fake, fake_registry, tmp_path):
@@ -238,3 +240,32 @@ def test_a_long_stage_prints_its_estimated_duration_up_front():
         out = console.export_text()
         assert ("antmaze/umaze qdffdt seed0 train: about " in out and "steps/s, from its first steps" in out
                 and "with 9 more evaluations at 0:00:30 each" in out) == expect, out
+
+
+def test_summary_json_is_validated_on_every_write_and_read(tmp_path):
+    """summary.json is one typed, versioned model (qdffdt_bench/summary.py): a version-1 file (α̂'s mean held
+    twice) reads as version 2; a field of the wrong type is one line naming the file and the field, on read and
+    on write; a field the model does not know is refused on write, and nothing is written."""
+    import json
+
+    from qdffdt_bench.errors import BenchError
+    from qdffdt_bench.runs import RunDir, make_dir, read_summary
+
+    alpha = {"mean": 0.5, "std": 0.1, "min": 0.3, "max": 0.9, "quantiles": {"q50": 0.5}, "frac_below_0.9": 0.9}
+    v1 = {"suite": "toy", "task": "stitch", "variant": "qdffdt", "seed": 0, "final_score": 50.0,
+          "alpha_hat_mean": 0.5, "alpha_hat": alpha}
+    p = tmp_path / "summary.json"
+    p.write_text(json.dumps(v1))
+    s = read_summary(p)
+    assert s["version"] == 2 and "alpha_hat_mean" not in s and s["alpha_hat"]["frac_below_0.9"] == 0.9
+    run = RunDir(make_dir(tmp_path / "run"))
+    assert run.write_summary(dict(s)) == s == run.summary()
+    p.write_text(json.dumps({**v1, "final_score": "high"}))
+    with pytest.raises(BenchError, match=r"summary.json: field final_score: Input should be a valid number"):
+        read_summary(p)
+    other = RunDir(make_dir(tmp_path / "other"))
+    with pytest.raises(BenchError, match=r"field seed: .*got 'zero'"):
+        other.write_summary({**s, "seed": "zero"})
+    with pytest.raises(BenchError, match=r"summary fields \['scroe'\] are not in RunSummary"):
+        other.write_summary({**s, "scroe": 1.0})
+    assert not (tmp_path / "other" / "summary.json").exists()

@@ -45,7 +45,7 @@ def test_kill_and_resume_matches_uninterrupted(tmp_path):
 
     a = run_dir(tmp_path / "a")
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
-    for key in ("final_score", "final_return", "best_score_during_training", "alpha_hat_mean"):
+    for key in ("final_score", "final_return", "best_score_during_training", "alpha_hat"):
         assert sa[key] == sb[key], key
     assert read_jsonl(a / "eval.jsonl") == read_jsonl(b / "eval.jsonl")
     assert read_jsonl(a / "metrics.jsonl") == read_jsonl(b / "metrics.jsonl")

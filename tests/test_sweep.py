@@ -83,7 +83,7 @@ def test_local_sweep_killed_and_rerun_matches_the_cells_run_one_by_one(tmp_path,
     for s in done:
         twin = tmp_path / "b" / s.relative_to(tmp_path / "a")
         a, b = json.loads(s.read_text()), json.loads(twin.read_text())
-        for key in ("final_score", "best_score_during_training", "alpha_hat_mean"):
+        for key in ("final_score", "best_score_during_training", "alpha_hat"):
             assert a[key] == b[key], key
         assert read_jsonl(s.parent / "eval.jsonl") == read_jsonl(twin.parent / "eval.jsonl")
         steps = [r["step"] for r in read_jsonl(s.parent / "metrics.jsonl")]

@@ -22,6 +22,8 @@ def probe_rows(root: Path) -> list[dict]:
     runs' final success rate."""
     import numpy as np
 
+    from qdffdt_bench.runs import read_summary
+
     from .probe import p_up_at_d
 
     groups: dict[tuple[str, str], list[tuple[dict, float]]] = {}
@@ -30,7 +32,7 @@ def probe_rows(root: Path) -> list[dict]:
         spec = json.loads((run / "spec.json").read_text())
         if spec["options"].get("observation") != "onehot":
             continue
-        score = json.loads(summary.read_text())["final_score"]
+        score = read_summary(summary)["final_score"]
         groups.setdefault((spec["task"], run.parent.name), []).append((p_up_at_d(run), score))
     rows = []
     for (task, label), runs in groups.items():

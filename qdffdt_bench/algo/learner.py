@@ -373,3 +373,16 @@ def select_candidates(actions: torch.Tensor, q: torch.Tensor | None) -> torch.Te
     """
     best = torch.zeros(actions.shape[0], dtype=torch.long, device=actions.device) if q is None else q.argmax(1)
     return actions[torch.arange(actions.shape[0], device=actions.device), best]
+
+
+def build_learner(spec, suite, dataset, flat, registry, device: str, action_space) -> QDFFDT:
+    """The learner a run trains (and ``plan`` probes): the spec's networks for ``flat``'s observation shape and
+    the dataset's actions, the tanh head scaled to the env's action bounds, the suite's exact Q where the spec
+    asks for it (``train.q_source = "exact"``), the encoder from ``registry``."""
+    low = high = None
+    if not dataset.discrete:  # the tanh head is scaled to the env's action bounds
+        low, high = action_space.low, action_space.high
+    exact_q = suite.exact_q(spec) if spec.train.q_source == "exact" else None
+    return QDFFDT(spec, flat.obs_shape, dataset.action_dim, dataset.discrete,
+                  registry.encoders.get(spec.model.encoder), device, action_low=low, action_high=high,
+                  exact_q=exact_q)

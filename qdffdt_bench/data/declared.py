@@ -2,7 +2,7 @@
 
 A Minari dataset carries its own description: the env it was collected in (``env_spec``: id, kwargs such as
 ``maze_map`` or ``tasks_to_complete``, ``max_episode_steps``), the env it should be evaluated in
-(``eval_env_spec``), reference scores, author and algorithm. :func:`declared` reads that block from the
+(``eval_env_spec``), reference scores, author and algorithm. ``minari_io.declared`` reads that block from the
 metadata; each suite names the fields its tasks depend on (``Suite.declared_fields``: a maze's walls and
 goal cell, a kitchen's target subtasks, a locomotion env's name) as (field, what the dataset declares, what
 the task evaluates), and :func:`check_task` refuses any pair that differs in one line naming both values,
@@ -16,42 +16,7 @@ import json
 from typing import Any
 
 from ..errors import DatasetError
-
-# Minari metadata keys copied into the run's provenance as they are (scalars, or sets/lists as sorted lists)
-PLAIN_KEYS = ("ref_min_score", "ref_max_score", "author", "algorithm_name", "description", "minari_version",
-              "total_steps", "total_episodes", "dataset_id")
-
-
-def env_name(env_id: str | None) -> str | None:
-    """An env id without its namespace and version: ``ALE/Breakout-v5`` → ``Breakout``."""
-    if not env_id:
-        return None
-    name = env_id.split("/")[-1]
-    head, _, version = name.rpartition("-v")
-    return head if head and version.isdigit() else name
-
-
-def _env_spec(raw: Any) -> dict | None:
-    if raw in (None, "", "null"):
-        return None
-    d = json.loads(raw) if isinstance(raw, str) else dict(raw)
-    return {"id": d.get("id"), "max_episode_steps": d.get("max_episode_steps"), "kwargs": d.get("kwargs") or {}}
-
-
-def _plain(v: Any) -> Any:
-    if isinstance(v, (set, frozenset, tuple, list)):
-        return sorted(str(x) for x in v)
-    if hasattr(v, "item"):  # numpy scalars
-        return v.item()
-    return v
-
-
-def declared(meta: dict) -> dict:
-    """The dataset's own description from Minari's metadata: ``env_spec`` and ``eval_env_spec`` as
-    ``{"id", "max_episode_steps", "kwargs"}`` (None when absent) and the plain keys of :data:`PLAIN_KEYS`."""
-    out = {k: _env_spec(meta.get(k)) for k in ("env_spec", "eval_env_spec")}
-    out.update({k: _plain(meta[k]) for k in PLAIN_KEYS if k in meta})
-    return out
+from .minari_io import declared, env_name, read_declared  # noqa: F401 - env_name: the plugins' import
 
 
 def check_task(spec, suite, info, where: str) -> dict:
@@ -87,25 +52,6 @@ def check_task(spec, suite, info, where: str) -> dict:
 def _short(v: Any) -> str:
     s = json.dumps(v) if not isinstance(v, str) else repr(v)
     return s if len(s) <= 120 else s[:117] + "..."
-
-
-def read_declared(dataset_id: str) -> dict:
-    """What a Minari dataset in the local store declares, from its ``data/metadata.json`` alone (no episode is
-    read); reference scores as numbers (Minari writes them as strings there)."""
-    from . import minari_io
-
-    path = minari_io.local_path(dataset_id) / "data" / "metadata.json"
-    if not path.exists():
-        raise DatasetError(f"eval.protocol = dataset: Minari dataset '{dataset_id}' is not in the local store "
-                           f"({path.parent.parent}); the protocol reads the dataset's own eval env spec")
-    meta = json.loads(path.read_text())
-    for k in ("ref_min_score", "ref_max_score", "total_steps", "total_episodes"):
-        if isinstance(meta.get(k), str):
-            try:
-                meta[k] = float(meta[k]) if "score" in k else int(meta[k])
-            except ValueError:
-                meta.pop(k)
-    return declared(meta)
 
 
 def dataset_protocol(spec, suite) -> dict:

@@ -21,7 +21,6 @@ import numpy as np
 
 from ..errors import DatasetError
 from ..specs.schema import DATASET_ID_PATTERN
-from .declared import declared
 from .trajectories import Dataset, DatasetInfo, Trajectory
 
 META_KEY = "qdffdt_bench"  # our provenance block inside the dataset's metadata
@@ -339,3 +338,58 @@ class _Packer:
         self.rew[s:s + T] = rewards
         self.trajectories.append(Trajectory(self.obs[s:s + T + 1], self.act[s:s + T], self.rew[s:s + T], terminated))
         self.at = s + T + 1
+
+
+# ------------------------------------------------------------------------------ what a dataset declares
+# Minari metadata keys copied into the run's provenance as they are (scalars, or sets/lists as sorted lists)
+PLAIN_KEYS = ("ref_min_score", "ref_max_score", "author", "algorithm_name", "description", "minari_version",
+              "total_steps", "total_episodes", "dataset_id")
+
+
+def env_name(env_id: str | None) -> str | None:
+    """An env id without its namespace and version: ``ALE/Breakout-v5`` → ``Breakout``."""
+    if not env_id:
+        return None
+    name = env_id.split("/")[-1]
+    head, _, version = name.rpartition("-v")
+    return head if head and version.isdigit() else name
+
+
+def _env_spec(raw: Any) -> dict | None:
+    if raw in (None, "", "null"):
+        return None
+    d = json.loads(raw) if isinstance(raw, str) else dict(raw)
+    return {"id": d.get("id"), "max_episode_steps": d.get("max_episode_steps"), "kwargs": d.get("kwargs") or {}}
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, (set, frozenset, tuple, list)):
+        return sorted(str(x) for x in v)
+    if hasattr(v, "item"):  # numpy scalars
+        return v.item()
+    return v
+
+
+def declared(meta: dict) -> dict:
+    """The dataset's own description from Minari's metadata: ``env_spec`` and ``eval_env_spec`` as
+    ``{"id", "max_episode_steps", "kwargs"}`` (None when absent) and the plain keys of :data:`PLAIN_KEYS`."""
+    out = {k: _env_spec(meta.get(k)) for k in ("env_spec", "eval_env_spec")}
+    out.update({k: _plain(meta[k]) for k in PLAIN_KEYS if k in meta})
+    return out
+
+
+def read_declared(dataset_id: str) -> dict:
+    """What a Minari dataset in the local store declares, from its ``data/metadata.json`` alone (no episode is
+    read); reference scores as numbers (Minari writes them as strings there)."""
+    path = local_path(dataset_id) / "data" / "metadata.json"
+    if not path.exists():
+        raise DatasetError(f"eval.protocol = dataset: Minari dataset '{dataset_id}' is not in the local store "
+                           f"({path.parent.parent}); the protocol reads the dataset's own eval env spec")
+    meta = json.loads(path.read_text())
+    for k in ("ref_min_score", "ref_max_score", "total_steps", "total_episodes"):
+        if isinstance(meta.get(k), str):
+            try:
+                meta[k] = float(meta[k]) if "score" in k else int(meta[k])
+            except ValueError:
+                meta.pop(k)
+    return declared(meta)
