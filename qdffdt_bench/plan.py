@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import runs
+from . import memory, runs
 from .data import minari_io
 from .data.sources import dataset_status
 from .evaluate import n_candidates
@@ -165,6 +165,12 @@ def probe(spec, suite, registry, device: str, env: EnvProbe) -> Probe:
     spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"compile": False})})
     rng = np.random.default_rng(0)
     ds = _random_dataset(spec, env.obs_space, env.action_space, rng)
+    # the run's own memory check, before the probe allocates anything of the spec's size: a spec that cannot fit
+    # is refused here in the same line as the run would refuse it (a probe of batch 65536 × K 1024 × width 8192
+    # took the machine's 23 GB before the check was here)
+    shape = tuple(ds.trajectories[0].observations.shape[1:])
+    memory.check(spec, (spec.data.frame_stack, *shape) if spec.data.frame_stack > 1 else shape, ds.action_dim,
+                 ds.n_steps, device, f"{spec.suite}/{spec.task} {spec.variant.name}")
     normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
     flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
                     fit_normalizer=True)
