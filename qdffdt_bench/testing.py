@@ -42,7 +42,6 @@ import inspect
 import io
 import json
 import math
-import os
 import shutil
 import tempfile
 import time
@@ -129,17 +128,14 @@ def check_suite(suite: Suite | type[Suite] | str, task: str | None = None, *, re
 @contextlib.contextmanager
 def _store(store: str | Path | None) -> Iterator[Path]:
     """``$MINARI_DATASETS_PATH`` at ``store`` (a temporary directory when None) for the duration."""
-    previous = os.environ.get("MINARI_DATASETS_PATH")
+    from .data.minari_io import store_at
+
     path = Path(store) if store is not None else Path(tempfile.mkdtemp(prefix="qdffdt-check-store-"))
     path.mkdir(parents=True, exist_ok=True)
-    os.environ["MINARI_DATASETS_PATH"] = str(path)
     try:
-        yield path
+        with store_at(path):
+            yield path
     finally:
-        if previous is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = previous
         if store is None:
             shutil.rmtree(path, ignore_errors=True)
 

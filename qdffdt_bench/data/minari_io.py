@@ -100,16 +100,25 @@ def private_store(prefix: str = ".collect-"):
     :func:`write_minari` writes there. Removed afterwards, whatever happened; nothing else is touched."""
     root = store_root()
     tmp = Path(tempfile.mkdtemp(prefix=f"{prefix}{os.getpid()}-", dir=root))
-    previous = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = str(tmp)
     try:
-        yield tmp
+        with store_at(tmp):
+            yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def store_at(path: Path):
+    """``$MINARI_DATASETS_PATH`` pointed at ``path`` for the duration, and restored (or unset) after."""
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(path)
+    try:
+        yield Path(path)
     finally:
         if previous is None:
             os.environ.pop("MINARI_DATASETS_PATH", None)
         else:
             os.environ["MINARI_DATASETS_PATH"] = previous
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def install(new: Path, final: Path, root: Path) -> None:
