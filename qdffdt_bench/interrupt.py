@@ -55,3 +55,21 @@ def _handler(signum, frame) -> None:
     if console is not None:
         console.print("[yellow]interrupted: stopping after the current step (checkpointing first); Ctrl-C again to "
                       "stop at once[/yellow]")
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """SIGTERM raises KeyboardInterrupt for the duration, so work stops as at a Ctrl-C (a collection keeps its
+    finished chunks and says where) instead of the process dying without a word. Main thread only, as above."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -11,6 +11,25 @@ from qdffdt_bench.suite import Suite
 from .planner import cell_errors
 
 
+def walls(maze: list[list]) -> list[list[int]]:
+    """A maze map as 0 (free) / 1 (wall), whatever marks ("r", "g", "c") its free cells carry."""
+    return [[1 if c == 1 else 0 for c in row] for row in maze]
+
+
+def marked(maze: list[list], mark: str) -> list[list[int]]:
+    """The [row, col] cells a maze map marks ``mark`` ("g" goal, "r" start; either case: our maze2d eval map
+    writes "G")."""
+    return [[r, c] for r, row in enumerate(maze) for c, v in enumerate(row) if isinstance(v, str) and v.lower() == mark]
+
+
+def declared_map(env: dict) -> list[list] | None:
+    """The maze map a declared env spec uses: its ``maze_map`` kwarg, else its registered env's (None if neither)."""
+    maze = env["kwargs"].get("maze_map")
+    if maze is None and env["id"] in gym.registry:
+        maze = gym.spec(env["id"]).kwargs.get("maze_map")
+    return maze
+
+
 class GridMazeSuite(Suite):
     """Registers gymnasium-robotics' envs, reads an env's grid, and checks a spec's env id and cells.
 
@@ -27,7 +46,7 @@ class GridMazeSuite(Suite):
     @staticmethod
     def base_map(env_id: str) -> list[list[int]]:
         """The env's maze grid as 0 (free) / 1 (wall), whatever start/goal marks its registration carries."""
-        return [[1 if c == 1 else 0 for c in row] for row in gym.spec(env_id).kwargs["maze_map"]]
+        return walls(gym.spec(env_id).kwargs["maze_map"])
 
     def spec_cells(self, options) -> tuple[tuple[str, list], ...]:
         """((option name, [(row, col), ...]), ...): the cells a spec names, each checked against the grid."""
@@ -53,18 +72,14 @@ class GridMazeSuite(Suite):
         # the agent (AntMaze / PointMaze), not the whole name: AntMaze_Medium_Diverse_GR is AntMaze_Medium's maze
         # with every free cell a possible start and goal, which the walls and cells below compare
         fields = [("env_spec.id (agent)", (env_name(env["id"]) or "").split("_")[0], env_name(o.env_id).split("_")[0])]
-        maze = env["kwargs"].get("maze_map")
-        if maze is None and env["id"] in gym.registry:
-            maze = gym.spec(env["id"]).kwargs.get("maze_map")
+        maze = declared_map(env)
         if maze is None:
             return fields
-        fields.append(("env_spec.kwargs.maze_map (walls)", [[1 if c == 1 else 0 for c in row] for row in maze],
-                       self.base_map(o.env_id)))
+        fields.append(("env_spec.kwargs.maze_map (walls)", walls(maze), self.base_map(o.env_id)))
         for mark, cell in self.marked_cells(spec).items():
             # Only "g"/"r" fix cells ("c" cells are random starts and goals); our maze2d eval map writes "G".
             # Data whose goals were drawn among several g cells suit a task whose goal is one of them.
-            cells = [[r, c] for r, row in enumerate(maze) for c, v in enumerate(row)
-                     if isinstance(v, str) and v.lower() == mark]
+            cells = marked(maze, mark)
             if cells:
                 fields.append((f"env_spec.kwargs.maze_map ({'goal' if mark == 'g' else 'start'} cells)",
                                [list(cell)] if list(cell) in cells else cells, [list(cell)]))
@@ -74,11 +89,8 @@ class GridMazeSuite(Suite):
         """For a fixed cell of the data's map: the ``--set`` that makes the task evaluate the data's own cell."""
         if "cells)" not in field:
             return None
-        maze = declared["env_spec"]["kwargs"]["maze_map"]
         option = "goal_cell" if "goal" in field else "start_cell"
-        mark = "g" if "goal" in field else "r"
-        cells = [[r, c] for r, row in enumerate(maze) for c, v in enumerate(row) if isinstance(v, str)
-                 and v.lower() == mark]
+        cells = marked(declared_map(declared["env_spec"]), "g" if "goal" in field else "r")
         if len(cells) != 1 or option not in type(self.options(spec)).model_fields:
             return None
         return f", or `--set options.{option}=[{cells[0][0]},{cells[0][1]}]` to evaluate the data's own {option[:-5]}"
@@ -89,17 +101,15 @@ class GridMazeSuite(Suite):
         umaze eval spec mirrors the maze) is refused: the task's maze is the registered env's."""
         o = self.options(spec)
         env = declared["eval_env_spec"]
-        maze = env["kwargs"].get("maze_map") or gym.spec(env["id"]).kwargs.get("maze_map")
-        walls = [[1 if c == 1 else 0 for c in row] for row in maze]
-        if walls != self.base_map(o.env_id):
+        maze = declared_map(env) or []
+        if walls(maze) != self.base_map(o.env_id):
             from qdffdt_bench.errors import DatasetError
 
             raise DatasetError(f"eval.protocol = dataset: '{spec.data.dataset_id}' declares its evaluation on a map "
-                               f"with other walls ({walls}) than {o.env_id}'s; the task cannot become it")
+                               f"with other walls ({walls(maze)}) than {o.env_id}'s; the task cannot become it")
         options = {}
         for mark, field in (("r", "start_cell"), ("g", "goal_cell")):
-            cells = [[r, c] for r, row in enumerate(maze) for c, v in enumerate(row)
-                     if isinstance(v, str) and v.lower() == mark]
+            cells = marked(maze, mark)
             if field in type(o).model_fields and len(cells) == 1:
                 options[field] = cells[0]
         return {"options": options} if options else {}

@@ -23,17 +23,17 @@ def check_task(spec, suite, info, where: str) -> dict:
     """Compare what the dataset declares with what ``spec``'s task evaluates (``Suite.declared_fields``);
     raise :class:`DatasetError` on a mismatch unless ``spec.data.check_task`` is false. Returns the record for
     the provenance: ``{"checked", "passed", "fields": {name: {"dataset", "task"}}, "mismatches": [names]}``."""
+    def unchecked(why: str) -> dict:
+        return {"checked": False, "passed": None, "fields": {}, "mismatches": [], "why": why}
+
     decl = info.metadata.get("declared")
     if spec.eval.protocol == "dataset":  # the task was made the dataset's own (dataset_protocol)
-        return {"checked": False, "passed": None, "fields": {}, "mismatches": [],
-                "why": "eval.protocol = dataset: scored on the dataset's own eval env"}
+        return unchecked("eval.protocol = dataset: scored on the dataset's own eval env")
     if not decl or not decl.get("env_spec"):
-        return {"checked": False, "passed": None, "fields": {}, "mismatches": [],
-                "why": f"the {info.source} source declares no env (D4RL HDF5 files and DQN-Replay logs carry none)"}
+        return unchecked(f"the {info.source} source declares no env (D4RL HDF5 files and DQN-Replay logs carry none)")
     fields = suite.declared_fields(spec, decl)
     if not fields:
-        return {"checked": False, "passed": None, "fields": {}, "mismatches": [],
-                "why": f"suite '{spec.suite}' compares no declared field (Suite.declared_fields)"}
+        return unchecked(f"suite '{spec.suite}' compares no declared field (Suite.declared_fields)")
     mismatches = [name for name, got, want in fields if got != want]
     record = {"checked": bool(spec.data.check_task), "passed": not mismatches,
               "fields": {name: {"dataset": got, "task": want} for name, got, want in fields},

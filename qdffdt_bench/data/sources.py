@@ -19,7 +19,6 @@ naming it. Collection fills only our own namespaces (never ``D4RL/...``).
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -100,6 +99,7 @@ def collect_dataset(spec, suite, progress=None, *, steps: int | None = None, see
             console.print(f"{did}: another process (pid {pid}) is collecting it; waiting for it", highlight=False,
                           soft_wrap=True)
 
+    from ..interrupt import sigterm_as_interrupt
     from .chunks import partial_dir, remove_partial
 
     partial = minari_io.inside(root / ".partial" / did, root)  # chunks kept across a stop (.chunks)
@@ -107,7 +107,7 @@ def collect_dataset(spec, suite, progress=None, *, steps: int | None = None, see
         if minari_io.exists_locally(did) and not force:
             return False
         try:
-            with minari_io.private_store() as store, partial_dir(partial), _sigterm_as_interrupt():
+            with minari_io.private_store() as store, partial_dir(partial), sigterm_as_interrupt():
                 suite.collect(spec, steps=spec.data.collect_steps if steps is None else steps,
                               seed=spec.data.collect_seed if seed is None else seed, progress=progress)
                 if not (store / did / "data" / "metadata.json").exists():
@@ -120,27 +120,6 @@ def collect_dataset(spec, suite, progress=None, *, steps: int | None = None, see
                                    "(an existing dataset is intact); free space and collect again") from None
             raise
     return True
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """SIGTERM during a collection stops it as Ctrl-C does (its finished chunks kept, a line says where), instead
-    of killing the process without a word. Only in the main thread, where Python can install the handler."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        raise KeyboardInterrupt("SIGTERM")
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def _pick(chain: list[Source]) -> tuple[Source | None, list[Source]]:
@@ -193,11 +172,8 @@ def load_dataset(spec, suite, allow_collect: bool = True, progress=None, spaces=
                         t.terminated) for t in ds.trajectories]
     # The data's score is an agent's: each episode's env-unit return over its first eval.horizon steps, as the
     # evaluation cuts an agent's episode (Minari's pen-v2 episodes run 200 steps, D4RL's refs are for 100)
-    horizon = spec.eval.horizon
-    env_returns = np.array([float(np.sum(t.rewards[:horizon])) for t in ds.trajectories])
-    longest = max(len(t) for t in ds.trajectories)
-    ds.info.metadata["episode_steps_max"] = longest
-    ds.info.metadata["data_score_horizon"] = horizon
+    env_returns = np.array([float(np.sum(t.rewards[:spec.eval.horizon])) for t in ds.trajectories])
+    ds.info.metadata["episode_steps_max"] = max(len(t) for t in ds.trajectories)
     ds = Dataset(trajs, ds.discrete, ds.action_dim, ds.info, env_returns=env_returns)
     validate_dataset(ds, spec, *(spaces or suite.env_spaces(spec)), where=dataset_location(ds.info))
     return ds
@@ -214,8 +190,7 @@ def dataset_record(spec, info) -> dict:
     out = {"kind": kind, "source": info.source, "id": info.dataset_id, "location": dataset_location(info),
            "declared": meta.get("declared"), "task_check": meta.get("task_check"),
            "eval_protocol": spec.eval.protocol, "ref_scores_used": [spec.eval.ref_min, spec.eval.ref_max],
-           "eval_horizon": spec.eval.horizon,
-           "data_score_horizon": meta.get("data_score_horizon"), "episode_steps_max": meta.get("episode_steps_max")}
+           "data_score_horizon": spec.eval.horizon, "episode_steps_max": meta.get("episode_steps_max")}
     if info.source == "hdf5":
         out["sha256"] = _sha256(Path(meta["path"]))
     return out
