@@ -1,8 +1,9 @@
 """Test sessions. `nox -s tests` is the README's test command (and CI's).
 
     nox -s lint             ruff
-    nox -s tests            every test but the long end-to-end ones (unit, variant harness, CLI, resume,
-                            plugins, domains): the README's test command
+    nox -s unit             tests/unit alone: the package's own functions, no training run, no CLI (< 1 min)
+    nox -s tests            every test but the long end-to-end ones (tests/unit, tests/e2e, tests/<suite>):
+                            the README's test command
     nox -s slow             the long end-to-end tests (pytest -m slow; CI runs them after `tests`)
     nox -s "domain(toy)"    one domain's tests (pytest -m toy)
     nox -s parity           our dt against d3rlpy's DecisionTransformer on the same data (its own venv, made on
@@ -24,6 +25,10 @@ nox.options.sessions = ["lint", "tests"]
 TORCH = "torch==2.13.0"
 DOMAINS = ["toy", "maze2d", "mujoco", "atari", "antmaze", "kitchen", "adroit"]
 ENV = {"OMP_NUM_THREADS": "1"}  # two 2-thread torch jobs side by side run ~4x slower here
+# pytest-xdist: one 1-thread worker per core; a module's tests stay on one worker (--dist loadscope), so a
+# module-scoped fixture (a finished toy run, a collected dataset) is still made once. Every worker has its
+# own private Minari store (tests/conftest.py). `nox -s tests -- -n 0` runs in one process.
+PARALLEL = ("-n", "auto", "--dist", "loadscope")
 
 
 def install(session: nox.Session, extras: str = "test") -> None:
@@ -38,18 +43,25 @@ def lint(session: nox.Session) -> None:
     session.run("ruff", "check", ".")
 
 
+@nox.session(default=False)
+def unit(session: nox.Session) -> None:
+    """The unit tests alone (tests/unit): seconds, for the edit-test loop."""
+    install(session)
+    session.run("pytest", "-q", "tests/unit", *session.posargs, env=ENV)
+
+
 @nox.session
 def tests(session: nox.Session) -> None:
     """The test suite without the long end-to-end tests (marked ``slow``)."""
     install(session)
-    session.run("pytest", "-q", "-m", "not slow", *session.posargs, env=ENV)
+    session.run("pytest", "-q", "-m", "not slow", *PARALLEL, *session.posargs, env=ENV)
 
 
 @nox.session(default=False)
 def slow(session: nox.Session) -> None:
     """The long end-to-end tests (e.g. a suite's whole smoke preset through the CLI)."""
     install(session)
-    session.run("pytest", "-q", "-m", "slow", *session.posargs, env=ENV)
+    session.run("pytest", "-q", "-m", "slow", *PARALLEL, *session.posargs, env=ENV)
 
 
 @nox.session(default=False)
@@ -57,7 +69,7 @@ def slow(session: nox.Session) -> None:
 def domain(session: nox.Session, domain: str) -> None:
     """One domain's tests (marked with its name)."""
     install(session)
-    session.run("pytest", "-q", "-m", domain, *session.posargs, env=ENV)
+    session.run("pytest", "-q", "-m", domain, *PARALLEL, *session.posargs, env=ENV)
 
 
 @nox.session(default=False)

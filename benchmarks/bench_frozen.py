@@ -143,7 +143,7 @@ def main() -> None:
         print(f"| {suite_name}/{task} {preset} | {'×'.join(map(str, flat.obs_shape))} | {spec.model.context_len} | {B} "
               f"| {spec.model.embed_dim} | {steps} | {statistics.median(cpu[False]):.1f} | "
               f"{statistics.median(cpu[True]):.1f} | {ratio:.3f} | {ratio_wall:.3f} | {net_ms:.2f} → {table_ms:.2f} | "
-              f"{t_table:.2f} | < 1, updates bit-identical (tests/test_trainer.py) |", flush=True)
+              f"{t_table:.2f} | < 1, updates bit-identical (tests/e2e/test_trainer.py) |", flush=True)
 
 
 if __name__ == "__main__":

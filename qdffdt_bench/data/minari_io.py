@@ -230,7 +230,7 @@ def read_minari(
     into them, laid out as :class:`FlatData` indexes observations, so it shares them instead of concatenating
     23k small arrays (maze2d-large). HDF5-stored datasets without JPEG frames are read with h5py directly
     (:func:`_hdf5_episodes`), skipping the ``infos`` groups nothing here uses; others go through Minari's
-    ``iterate_episodes``. Both give the same arrays (tests/test_data.py).
+    ``iterate_episodes``. Both give the same arrays (tests/unit/test_data.py).
     """
     import minari
     from gymnasium import spaces

@@ -1,7 +1,7 @@
 """The spec schema: frozen pydantic models with ``extra="forbid"`` and no defaults (DESIGN §4), except for the
 fields added after run directories existed: each defaults to the value every spec before it meant, only so that
 those run directories keep their spec hash (their spec.json still loads; :data:`HASH_STABLE_DEFAULTS` leaves a
-field at that default out of the hash). tests/test_docs_contract.py keeps the docs' list of them in step.
+field at that default out of the hash). tests/unit/test_docs_contract.py keeps the docs' list of them in step.
 
 Every key of a resolved :class:`TaskSpec` is written out in the suite's spec file; how the layers
 of that file are merged lives in :mod:`.loader`, how errors are rendered in :mod:`.render`.

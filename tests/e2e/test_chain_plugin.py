@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-PLUGIN_DIR = Path(__file__).parent / "chain_plugin"
+PLUGIN_DIR = Path(__file__).parents[1] / "chain_plugin"
 if str(PLUGIN_DIR) not in sys.path:
     sys.path.insert(0, str(PLUGIN_DIR))
 

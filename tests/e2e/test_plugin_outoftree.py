@@ -1,4 +1,4 @@
-"""A third-party plugin package, installed into this venv, is found and run through the CLI."""
+"""A third-party plugin package, pip-installed (into a directory of its own), is found and run through the CLI."""
 
 import os
 import subprocess
@@ -12,16 +12,19 @@ PLUGIN = REPO / "examples" / "corridor_plugin"
 
 
 @pytest.fixture
-def installed_corridor():
-    pip = [sys.executable, "-m", "pip", "-q"]
-    subprocess.run(pip + ["install", "--no-deps", "--no-build-isolation", str(PLUGIN)], check=True,
-                   capture_output=True)
-    yield
-    subprocess.run(pip + ["uninstall", "-y", "qdffdt-corridor"], check=True, capture_output=True)
+def installed_corridor(tmp_path):
+    """The plugin pip-installed into a directory of its own (its entry point with it), seen only by the
+    subprocesses given it on PYTHONPATH: the shared venv is never changed, so tests running beside this one
+    (pytest-xdist) never see a corridor suite appear and vanish."""
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "-q", "install", "--no-deps", "--no-build-isolation",
+                    "--target", str(site), str(PLUGIN)], check=True, capture_output=True)
+    return site
 
 
 def test_out_of_tree_plugin_runs_through_cli(installed_corridor, tmp_path):
-    env = dict(os.environ, MINARI_DATASETS_PATH=str(tmp_path / "store"), OMP_NUM_THREADS="1")
+    path = os.pathsep.join(p for p in (str(installed_corridor), os.environ.get("PYTHONPATH")) if p)
+    env = dict(os.environ, MINARI_DATASETS_PATH=str(tmp_path / "store"), OMP_NUM_THREADS="1", PYTHONPATH=path)
     cli = [sys.executable, "-m", "qdffdt_bench.cli"]
     out = subprocess.run(cli + ["suites"], env=env, capture_output=True, text=True, check=True).stdout
     assert "corridor" in out and "walk" in out

@@ -1,4 +1,4 @@
-"""The README is the front door: short, its two first commands exactly those that tests/test_install.py and
+"""The README is the front door: short, its two first commands exactly those that tests/e2e/test_install.py and
 .ci/run rely on, and every relative link in it and in docs/ resolving to a file of the checkout."""
 
 import re

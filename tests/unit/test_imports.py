@@ -4,7 +4,7 @@ function): no module of qdffdt_bench reaches itself again."""
 import ast
 from pathlib import Path
 
-PKG = Path(__file__).resolve().parents[1] / "qdffdt_bench"
+PKG = Path(__file__).resolve().parents[2] / "qdffdt_bench"
 
 
 def module_name(path: Path) -> str:
