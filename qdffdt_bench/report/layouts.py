@@ -1,0 +1,277 @@
+"""The paper's layouts of our runs (``report DIR --layout``, docs/sweeps.md): Table 2 beside the paper's numbers,
+the ablation Tables 3, 8 and 9-10, Figs. 4, 5 and 7, each as Markdown, CSV and LaTeX (and a bar chart for the
+figures). What the paper calls a suite's datasets, the domain heading over them and whether its runs are Table 2's
+are the suite's to say (:class:`qdffdt_bench.suite.Suite`'s ``paper_*`` hooks): the layouts name no suite."""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .. import runs
+from ..errors import UnknownNameError
+from ..plots import png as _png
+from ..plots import pyplot as _pyplot
+from ..scores import mean_std
+from .analysis import fig7_rows
+from .tables import _spec, aggregate, collect_summaries, markdown_table, to_csv
+
+PAPER_DIR = "specs/paper"
+ABBREV = {"medium": "m", "replay": "r", "expert": "e", "umaze": "u", "large": "l", "diverse": "d", "play": "p"}
+
+
+def paper_dataset_name(suite: str, task: str) -> str:
+    """Our (suite, task) as the paper's Table 2 spells it: hopper-medium-replay → hopper-m-r, maze2d umaze →
+    maze2d-u, antmaze umaze-diverse → antmaze-u-d, kitchen mixed → kitchen-mixed."""
+    if suite == "kitchen":
+        return f"kitchen-{task}"
+    parts = [ABBREV.get(p, p) for p in task.split("-")]
+    name = "-".join(parts)
+    return f"{suite}-{name}" if suite in ("maze2d", "antmaze") else name
+
+
+def paper_rows(table: str) -> list[dict]:
+    """The paper's own numbers for ``table`` (``specs/paper/table<N>.csv``, transcribed from the paper)."""
+    from ..resources import resource
+
+    with open(resource(f"{PAPER_DIR}/table{table}.csv")) as f:
+        return [r for r in csv.DictReader(f) if r["table"] == table]
+
+
+def _cell(mean, std) -> str:
+    """``mean ± std``; a missing value is "—", never a zero."""
+    if mean in (None, ""):
+        return "—"
+    return f"{float(mean):.1f}" + ("" if std in (None, "") else f" ± {float(std):.1f}")
+
+
+
+# Table 2's domain names, for our datasets the paper's table does not list (e.g. kitchen-complete)
+SUITE_DOMAINS = {"mujoco": "Gym", "maze2d": "Maze2D", "antmaze": "AntMaze", "kitchen": "Kitchen", "adroit": "Adroit"}
+
+
+def table2_rows(summaries: list[dict]) -> list[dict]:
+    """Table 2's layout, long form: per dataset (in the paper's order), our variants (final score mean ± std
+    over seeds, best during training, seeds, data provenance), then the paper's methods (marked as such). The
+    toy's runs are Table 1's, not Table 2's, and are left out."""
+    ours = aggregate([s for s in summaries if s["suite"] != "toy"])
+    by_dataset: dict[str, list[dict]] = defaultdict(list)
+    for r in ours:
+        by_dataset[paper_dataset_name(r["suite"], r["task"])].append(r)
+    paper = paper_rows("2")
+    order = list(dict.fromkeys([p["dataset"] for p in paper] + sorted(by_dataset)))
+    rows = []
+    for dataset in order:
+        domain = next((p["domain"] for p in paper if p["dataset"] == dataset),
+                      SUITE_DOMAINS.get(by_dataset[dataset][0]["suite"], "") if by_dataset.get(dataset) else "")
+        for r in by_dataset.get(dataset, []):
+            rows.append({"dataset": dataset, "domain": domain, "method": r["variant"], "source": "ours",
+                         "final score": _cell(r["final_mean"], r["final_std"]),
+                         "best during training": _cell(r["best_mean"], r["best_std"]), "seeds": str(r["seeds"]),
+                         "data": "local stand-in" if r["stand_in"] else "Minari/D4RL"})
+        if dataset in by_dataset:  # the paper's numbers beside ours, for the datasets we ran
+            for p in (p for p in paper if p["dataset"] == dataset):
+                rows.append({"dataset": dataset, "domain": domain, "method": p["method"], "source": "paper, Table 2",
+                             "final score": _cell(p["mean"], p["std"]), "best during training": "—",
+                             "seeds": "5" if p["method"] == "QDFFDT" else "—", "data": "D4RL"})
+    return rows
+
+
+def _latex(rows: list[dict], caption: str) -> str:
+    def esc(s: str) -> str:
+        return s.replace("\\", "\\textbackslash{}").replace("_", "\\_").replace("%", "\\%").replace("&", "\\&") \
+            .replace("#", "\\#").replace("±", "$\\pm$").replace("—", "--").replace("α̂", "$\\hat\\alpha$")
+
+    cols = list(rows[0]) if rows else ["dataset"]
+    lines = ["\\begin{table}[t]", "\\centering", f"\\caption{{{esc(caption)}}}",
+             "\\begin{tabular}{" + "l" * len(cols) + "}", "\\hline", " & ".join(esc(c) for c in cols) + " \\\\",
+             "\\hline"]
+    lines += [" & ".join(esc(r[c]) for c in cols) + " \\\\" for r in rows]
+    lines += ["\\hline", "\\end{tabular}", "\\end{table}"]
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}"
+
+
+def label_keys(label: str, variant: str) -> set[str]:
+    """The override keys a run label names (``runs.run_label``: ``variant_key=value_key=value``, keys
+    sorted, dotted, possibly with underscores, e.g. ``train.lambda_bc``)."""
+    import re
+
+    return set(re.findall(r"(?:^|_)([A-Za-z][\w.]*?)=", label[len(variant):]))
+
+
+def _only(spec: dict, summary: dict, keys: set[str]) -> bool:
+    """The run differs from its spec's defaults in ``keys`` (and its preset) at most."""
+    return label_keys(summary["label"], spec["variant"]["name"]) <= keys | {"preset"}
+
+
+def _alpha_setting(spec: dict) -> str | None:
+    """Table 3's rows: QDFFDT with a fixed α̂ ("QDFFDT(α̂=0.5)") or learned ("QDFFDT"); other variants: None."""
+    v = spec["variant"]
+    if v["name"] != "qdffdt":
+        return None
+    return "QDFFDT" if v["alpha"] == "learned" else f"QDFFDT(α̂={_fmt(v['alpha_fixed'])})"
+
+
+def _fusion_setting(spec: dict) -> str | None:
+    """Table 8's columns: QDFFDT's fusion, add (Eq. 5) or cat (Eq. 9); learned α̂ only."""
+    v = spec["variant"]
+    return f"QDFFDT({spec['model']['fusion']})" if v["name"] == "qdffdt" and v["alpha"] == "learned" else None
+
+
+def _bellman_setting(spec: dict) -> str | None:
+    """Tables 9-10: QDFFDT at context length K with the n-step or 1-step Bellman target."""
+    if spec["variant"]["name"] != "qdffdt":
+        return None
+    return f"QDFFDT(K={spec['model']['context_len']} {'n-step' if spec['train']['bellman'] == 'nstep' else '1-step'})"
+
+
+def setting_rows(summaries: list[dict], setting, keys: set[str], table: str) -> list[dict]:
+    """A paper ablation table in long form: per dataset (the paper's order first), each setting of ours that
+    ``setting(spec)`` names (final score mean ± std over seeds, best during training, seeds, data provenance),
+    then the paper's rows of ``table`` for that dataset, marked as the paper's. A run is part of the table
+    when ``setting`` names it and its label overrides nothing but ``keys`` (the table's factor) and its
+    preset; datasets we did not run are left out."""
+    groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for sm in summaries:
+        spec = _spec(sm)
+        name = setting(spec) if _only(spec, sm, keys) else None
+        if name is not None:
+            groups[(paper_dataset_name(sm["suite"], sm["task"]), name)].append(sm)
+    paper = paper_rows(table)
+    ours_datasets = {d for d, _ in groups}
+    order = list(dict.fromkeys([p["dataset"] for p in paper if p["dataset"] in ours_datasets]
+                               + sorted(ours_datasets)))
+    rows = []
+    for dataset in order:
+        domain = next((p["domain"] for p in paper if p["dataset"] == dataset), "")
+        paper_names = [p["method"] for p in paper if p["dataset"] == dataset]
+        mine = sorted({n for d, n in groups if d == dataset},
+                      key=lambda n: (paper_names.index(n) if n in paper_names else len(paper_names), n))
+        for name in mine:
+            ss = groups[(dataset, name)]
+            fm, fs = mean_std([x["final_score"] for x in ss])
+            bm, bs = mean_std([x["best_score_during_training"] for x in ss])
+            rows.append({"dataset": dataset, "domain": domain, "setting": name, "source": "ours",
+                         "final score": _cell(fm, fs), "best during training": _cell(bm, bs), "seeds": str(len(ss)),
+                         "data": "local stand-in" if ss[0]["stand_in"] else "Minari/D4RL"})
+        for p in (p for p in paper if p["dataset"] == dataset):
+            rows.append({"dataset": dataset, "domain": domain, "setting": p["method"],
+                         "source": f"paper, Table {table}",
+                         "final score": _cell(p["mean"], p["std"]), "best during training": "—", "seeds": "5",
+                         "data": "D4RL"})
+    return rows
+
+
+FIG4_VARIANTS = ("dt", "rc-mlp", "dffdt", "qrc-transformer", "qrc-mlp", "qdffdt")
+FIG5_VARIANTS = ("dt", "dt-noact", "ssdt")
+FIG_NAMES = {"dt": "DT", "rc-mlp": "RC-MLP", "dffdt": "DFFDT", "qrc-transformer": "QRC-Transformer",
+             "qrc-mlp": "QRC-MLP", "qdffdt": "QDFFDT", "dt-noact": "DT (remove actions)", "ssdt": "SSDT"}
+
+
+def variant_rows(summaries: list[dict], variants: tuple[str, ...], group: str) -> list[dict]:
+    """Per ``group`` ("suite": Fig. 4's domains, averaged over their datasets; "dataset": Fig. 5's panels) and
+    variant at its spec's own settings (a run label of the variant and at most its preset: no ``--set``, no
+    ``--alpha-fixed``): the mean over the group's datasets of the per-dataset final mean, the mean of their
+    std over seeds, datasets and seeds. Missing cells are "—"."""
+    per: dict[tuple[str, str, str], list[float]] = defaultdict(list)
+    for sm in summaries:
+        spec = _spec(sm)
+        name = spec["variant"]["name"]
+        if name not in variants or not _only(spec, sm, set()):
+            continue
+        dataset = paper_dataset_name(sm["suite"], sm["task"])
+        per[(sm["suite"] if group == "suite" else dataset, dataset, name)].append(sm["final_score"])
+    groups = sorted({g for g, _, _ in per})
+    rows = []
+    for g in groups:
+        for name in variants:
+            cells = [(d, xs) for (gg, d, n), xs in per.items() if gg == g and n == name]
+            if not cells:
+                rows.append({"group": g, "method": FIG_NAMES[name], "score": "—", "datasets": "0", "seeds": "—"})
+                continue
+            means = [mean_std(xs) for _, xs in cells]
+            rows.append({"group": g, "method": FIG_NAMES[name],
+                         "score": _cell(float(np.mean([m for m, _ in means])), float(np.mean([sd for _, sd in means]))),
+                         "datasets": str(len(cells)), "seeds": "/".join(sorted({str(len(xs)) for _, xs in cells}))})
+    return rows
+
+
+def bar_figure(rows: list[dict], title: str, ylabel: str) -> bytes:
+    """Grouped bars (one group per row["group"], one bar per method) with ± std whiskers; "—" cells are left
+    out, never drawn as zero."""
+    plt = _pyplot()
+    groups = list(dict.fromkeys(r["group"] for r in rows))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(groups) * max(1, len(methods)) / 3, 3.6))
+    width = 0.8 / max(1, len(methods))
+    for j, m in enumerate(methods):
+        xs, ys, es = [], [], []
+        for i, g in enumerate(groups):
+            r = next((r for r in rows if r["group"] == g and r["method"] == m), None)
+            if r is None or r["score"] == "—":
+                continue
+            mean, _, std = (r["score"] + " ± 0").partition(" ± ")
+            xs.append(i + (j - (len(methods) - 1) / 2) * width)
+            ys.append(float(mean))
+            es.append(float(std.split(" ± ")[0]))
+        ax.bar(xs, ys, width, yerr=es, capsize=2, label=m)
+    ax.set_xticks(range(len(groups)), groups, rotation=15)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=7, ncol=min(3, len(methods)))
+    fig.tight_layout()
+    return _png(fig, 120)
+
+
+def _tables(rows_of):
+    """A layout builder from a function of the run summaries alone (tables: no figures of their own)."""
+    return lambda root, out, last: (rows_of(collect_summaries(root, last)), [])
+
+
+# layout → (builder(root, out, last) → (rows, the figure files it wrote), caption)
+LAYOUTS = {
+    "table2": (_tables(table2_rows), "Normalised scores on the D4RL tasks, ours (final evaluation, mean ± std over "
+                                     "seeds) beside the paper's Table 2"),
+    "table3": (_tables(lambda ss: setting_rows(ss, _alpha_setting, {"alpha"}, "3")),
+               "The effect of α̂: QDFFDT with fixed α̂ against learned, ours beside the paper's Table 3"),
+    "table8": (_tables(lambda ss: setting_rows(ss, _fusion_setting, {"model.fusion"}, "8")),
+               "Addition-based against concatenation-based fusion, ours beside the paper's Table 8"),
+    "table9": (_tables(lambda ss: setting_rows(ss, _bellman_setting, {"model.context_len", "train.bellman"}, "9")),
+               "Context length K with n-step and 1-step Bellman targets, ours beside the paper's Tables 9 and 10"),
+    "fig4": (_tables(lambda ss: variant_rows(ss, FIG4_VARIANTS, "suite")),
+             "Fig. 4: sequential-only, immediate-only and fused architectures per domain (mean over its datasets)"),
+    "fig5": (_tables(lambda ss: variant_rows(ss, FIG5_VARIANTS, "dataset")),
+             "Fig. 5: DT, DT without action tokens and SSDT per dataset"),
+    "fig7": (lambda root, out, last: fig7_rows(Path(root), out),
+             "Fig. 7: α̂ against the RTG distribution around fixed states, per run with a learned α̂"),
+}
+FIGURES = {"fig4": "normalised score (mean over datasets)", "fig5": "normalised score"}
+
+
+def write_layout(root: Path, layout: str, out: Path | None = None, last: int = 1) -> tuple[str, list[Path]]:
+    """One of the paper's layouts from the runs under ``root``: ``<layout>.md``, ``.csv`` and ``.tex`` in ``out``.
+    ``last``: final scores as the mean of each run's last ``last`` evaluations (:func:`collect_summaries`)."""
+    if layout not in LAYOUTS:
+        raise UnknownNameError("report layout", layout, LAYOUTS)
+    build, caption = LAYOUTS[layout]
+    if last > 1:
+        caption += f"; final score: the mean of each run's last {last} evaluations"
+    out = runs.make_dir(Path(out or root))
+    rows, figures = build(root, out, last)
+    md = markdown_table(rows)
+    paths = [out / f"{layout}.md", out / f"{layout}.csv", out / f"{layout}.tex"] + figures
+    runs.atomic_write_text(paths[0], md)
+    runs.atomic_write_text(paths[1], to_csv(rows))
+    runs.atomic_write_text(paths[2], _latex(rows, caption))
+    if layout in FIGURES and rows:
+        paths.append(out / f"{layout}.png")
+        png = bar_figure(rows, caption.split(":")[0], FIGURES[layout])
+        runs.atomic_write_bytes(paths[-1], png)
+    return md, paths

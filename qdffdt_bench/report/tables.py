@@ -1,0 +1,115 @@
+"""The runs under a directory and the plain tables of them: ``report DIR``'s report.md / report.csv rows
+(mean ± sample std over seeds per suite, task and label), and the Markdown and CSV writers every table uses."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .. import runs
+from ..errors import BenchError
+from ..scores import mean_std
+
+
+def collect_summaries(root: Path, last: int = 1) -> list[dict]:
+    """Every run's summary under ``root``, following symbolic links: a directory of links to several sweeps'
+    outputs reports them together (e.g. Table 2 over each suite's cpu sweep). With ``last`` > 1 each summary's
+    ``final_score`` becomes :func:`mean_of_last` of its eval.jsonl (``final_evals``: how many it averaged)."""
+    found, seen = [], set()
+    for d, dirs, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(d)
+        if real in seen:  # reached again through another link (or a cycle): once is enough
+            dirs[:] = []
+            continue
+        seen.add(real)
+        if "summary.json" in files:
+            found.append(Path(d) / "summary.json")
+    rows, ids = [], set()
+    for p in sorted(found):
+        s = runs.read_summary(p)
+        # one run counts once, however many paths reach it (a run dir copied into two sweeps' outputs): its
+        # identity is what it ran, not where it lies
+        key = tuple(s.get(k) for k in ("suite", "task", "label", "seed", "spec_hash"))
+        if key in ids:
+            continue
+        ids.add(key)
+        s["_dir"] = str(p.parent)
+        if last > 1:
+            s["final_score"], s["final_evals"] = mean_of_last(p.parent / runs.RunDir.EVAL, last)
+        rows.append(s)
+    return rows
+
+
+def mean_of_last(eval_path: Path, n: int) -> tuple[float, int]:
+    """A run's final score as the mean of its last ``n`` evaluations, (1/k) Σ_{i=E−k+1..E} score_i with
+    k = min(n, E) of its E evaluations (``score_mean`` of each eval.jsonl row, in step order), and k."""
+    evals = sorted(runs.read_jsonl(eval_path), key=lambda e: e["step"])
+    if not evals:
+        raise BenchError(f"{eval_path}: no evaluations to average (--last {n})")
+    tail = evals[-n:]
+    return float(np.mean([e["score_mean"] for e in tail])), len(tail)
+
+
+def aggregate(summaries: list[dict]) -> list[dict]:
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for s in summaries:
+        groups[(s["suite"], s["task"], s["label"])].append(s)
+    out = []
+    for (suite, task, label), ss in sorted(groups.items()):
+        fm, fs = mean_std([s["final_score"] for s in ss])
+        bm, bs = mean_std([s["best_score_during_training"] for s in ss])
+        out.append({"suite": suite, "task": task, "variant": label, "seeds": len(ss), "final_mean": fm,
+                    "final_std": fs, "best_mean": bm, "best_std": bs, "data_score": ss[0]["data_score_mean"],
+                    # the suite's behaviour score: "behavior" where it has one, else its first (kitchen's
+                    # demonstrator_to_targets, atari's tiers)
+                    "behavior_score": _behavior(ss[0].get("behavior") or {}),
+                    "steps": ss[0]["steps"], "episodes": ss[0]["episodes"], "stand_in": ss[0]["stand_in"]})
+    return out
+
+
+def _behavior(scores: dict) -> float | None:
+    if "behavior" in scores:
+        return scores["behavior"]
+    return next(iter(scores.values()), None)
+
+
+def to_markdown(rows: list[dict], last: int = 1) -> str:
+    final = "final score" if last == 1 else f"final score (mean of the last {last} evaluations)"
+    lines = [f"| suite | task | variant | seeds | {final} | best during training | our behaviour controller "
+             "| data score | steps |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        task = r["task"] + (" (local stand-in data)" if r["stand_in"] else "")
+        beh = "—" if r["behavior_score"] is None else f"{r['behavior_score']:.1f}"
+        data = "—" if r["data_score"] is None else f"{r['data_score']:.1f}"
+        lines.append(f"| {r['suite']} | {task} | {r['variant']} | {r['seeds']} | {r['final_mean']:.1f} ± "
+                     f"{r['final_std']:.1f} | {r['best_mean']:.1f} ± {r['best_std']:.1f} | {beh} | "
+                     f"{data} | {r['steps']} |")
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return buf.getvalue()
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """A Markdown table of string-valued rows (the columns: the first row's keys)."""
+    cols = list(rows[0]) if rows else ["dataset"]
+    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    out += ["| " + " | ".join(r[c] for c in cols) + " |" for r in rows]
+    return "\n".join(out) + "\n"
+
+
+def _spec(summary: dict) -> dict:
+    """The resolved spec a run was trained from (its ``spec.json``): layouts read structure from it, not labels."""
+    return json.loads((Path(summary["_dir"]) / "spec.json").read_text())
