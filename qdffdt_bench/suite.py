@@ -21,6 +21,14 @@ from pydantic import BaseModel
 from .errors import BenchError, DatasetError
 from .specs import TaskSpec, load_suite_file, nest, resolve_spec
 
+PAPER_ABBREV = {"medium": "m", "replay": "r", "expert": "e", "umaze": "u", "large": "l", "diverse": "d", "play": "p"}
+
+
+def paper_abbreviation(task: str) -> str:
+    """``task`` with each word shortened as the paper's Table 2 shortens D4RL's (hopper-medium-replay →
+    hopper-m-r, umaze-diverse → u-d): for the :meth:`Suite.paper_dataset_name` of a suite of D4RL's datasets."""
+    return "-".join(PAPER_ABBREV.get(p, p) for p in task.split("-"))
+
 
 class Suite:
     name: str = ""
@@ -39,6 +47,21 @@ class Suite:
     hdf5_terminals_end_episodes: bool = True
     """D4RL HDF5 files: whether ``terminals`` end episodes (as ``timeouts`` always do). D4RL's AntMaze files
     flag goal steps as terminals inside longer episodes: False there."""
+    paper_domain: str = ""
+    """The paper's Table 2 heading over this suite's datasets ("Gym", "AntMaze"), which ``report --layout table2``
+    gives those of our datasets the paper's table does not list (its own rows carry theirs). "": none, right for
+    a suite the paper did not run."""
+    in_table2: bool = True
+    """Whether ``report --layout table2`` lays out this suite's runs: False for a suite whose runs are another
+    table's of the paper (the stitching toy's are Table 1's)."""
+
+    def paper_dataset_name(self, task: str) -> str:
+        """``task``'s dataset as the paper's tables name it: the report's layouts put our runs beside the paper's
+        rows of that name, and group runs of several suites by it. The default, ``<suite>-<task>``, is no name of
+        the paper's and no other suite's, right for a suite the paper did not run (its runs then stand alone,
+        never beside the paper's numbers for another dataset). Suites of D4RL's datasets override it, most with
+        :func:`paper_abbreviation`."""
+        return f"{self.name}-{task}"
 
     def tasks(self) -> list[str]:
         return list(load_suite_file(self.spec_path).tasks)

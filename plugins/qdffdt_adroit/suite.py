@@ -28,7 +28,7 @@ from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
 from qdffdt_bench.resources import resource, spec_path
-from qdffdt_bench.suite import Suite
+from qdffdt_bench.suite import Suite, paper_abbreviation
 
 from .env import ENV_ID, make_pen
 
@@ -83,10 +83,15 @@ def save_demos(path: Path, trajs: list[Trajectory], info: dict) -> None:
 class AdroitSuite(Suite):
     name = "adroit"
     options_model = AdroitOptions
+    paper_domain = "Adroit"
 
     def __init__(self) -> None:
         self.spec_path = spec_path(self.name)
         self._behavior: dict[tuple, dict] = {}
+
+    def paper_dataset_name(self, task: str) -> str:
+        """D4RL's dataset without the suite, as the paper's Table 2 has it (pen-human)."""
+        return paper_abbreviation(task)
 
     def make_env(self, spec, render_mode=None) -> gym.Env:
         return make_pen(spec.eval.horizon, render_mode)

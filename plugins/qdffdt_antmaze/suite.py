@@ -168,6 +168,7 @@ class Navigator:
 class AntMazeSuite(GridMazeSuite):
     name = "antmaze"
     options_model = AntMazeOptions
+    paper_domain = "AntMaze"
     # D4RL's AntMaze files flag every step inside the goal as terminal without ending the episode (its
     # evaluation does not stop there either): episodes end at timeouts, and postprocess cuts goal segments
     hdf5_terminals_end_episodes = False

@@ -29,7 +29,7 @@ from qdffdt_bench.data.rollouts import record_episodes
 from qdffdt_bench.data.sources import Source
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.resources import spec_path
-from qdffdt_bench.suite import Suite
+from qdffdt_bench.suite import Suite, paper_abbreviation
 
 from .env import GAMES, make_eval_env, make_frames_env, ram
 from .players import PLAYERS, EpsilonPlayer
@@ -64,6 +64,11 @@ class AtariSuite(Suite):
 
     def __init__(self) -> None:
         self.spec_path = spec_path("atari")
+
+    def paper_dataset_name(self, task: str) -> str:
+        """The game and its data's tier, shortened as the paper's Table 2 shortens D4RL's (pong-expert →
+        pong-e); the paper's Table 2 has no Atari domain (``paper_domain`` stays "")."""
+        return paper_abbreviation(task)
 
     def declared_fields(self, spec, declared: dict) -> list[tuple]:
         """The game (``ALE/Breakout-v5`` → Breakout)."""

@@ -147,6 +147,7 @@ def sequences(mode: str, targets: list[str], length: int = 4) -> list[list[str]]
 class KitchenSuite(Suite):
     name = "kitchen"
     options_model = KitchenOptions
+    paper_domain = "Kitchen"  # its datasets' names are the default paper_dataset_name, kitchen-<task>
     collect_chunk_steps = 20_000  # ≈ 1 minute of collection here (366 steps/s): what a stop can lose
 
     def __init__(self) -> None:

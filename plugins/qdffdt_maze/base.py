@@ -6,7 +6,7 @@ import gymnasium as gym
 
 from qdffdt_bench.data.declared import env_name
 from qdffdt_bench.resources import spec_path
-from qdffdt_bench.suite import Suite
+from qdffdt_bench.suite import Suite, paper_abbreviation
 
 from .planner import cell_errors
 
@@ -42,6 +42,10 @@ class GridMazeSuite(Suite):
         self.spec_path = spec_path(self.name)
         gym.register_envs(gymnasium_robotics)
         self._behavior: dict[tuple, dict] = {}  # behaviour scores, per options (the same for every variant)
+
+    def paper_dataset_name(self, task: str) -> str:
+        """The suite and the maze, shortened as the paper's Table 2 has them (maze2d-u, antmaze-u-d)."""
+        return f"{self.name}-{paper_abbreviation(task)}"
 
     @staticmethod
     def base_map(env_id: str) -> list[list[int]]:

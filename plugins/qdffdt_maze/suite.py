@@ -89,6 +89,7 @@ class FixedGoalEnv(gym.Wrapper):
 class Maze2DSuite(GridMazeSuite):
     name = "maze2d"
     options_model = MazeOptions
+    paper_domain = "Maze2D"
     collect_chunk_steps = 100_000  # chunks that survive a stop (qdffdt_bench.data.chunks)
 
     def spec_cells(self, o: MazeOptions):

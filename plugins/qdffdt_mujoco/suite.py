@@ -29,7 +29,7 @@ from qdffdt_bench.data.rollouts import record_episodes
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
 from qdffdt_bench.resources import resource, spec_path
-from qdffdt_bench.suite import Suite
+from qdffdt_bench.suite import Suite, paper_abbreviation
 
 from .behavior import ENVS, load_replay
 from .policy import SACActor
@@ -55,9 +55,15 @@ class MujocoOptions(BaseModel):
 class MujocoSuite(Suite):
     name = "mujoco"
     options_model = MujocoOptions
+    paper_domain = "Gym"
 
     def __init__(self) -> None:
         self.spec_path = spec_path("mujoco")
+
+    def paper_dataset_name(self, task: str) -> str:
+        """D4RL's dataset without the suite, shortened as the paper's Table 2 has it (hopper-medium-replay →
+        hopper-m-r)."""
+        return paper_abbreviation(task)
 
     def declared_fields(self, spec, declared: dict) -> list[tuple]:
         """The env's name (Hopper, Walker2d, ...): the version may differ (D4RL's v2 data on v5 is the usual

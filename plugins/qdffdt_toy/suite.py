@@ -69,10 +69,15 @@ def dataset_trajectories(opts: ToyOptions, rng: np.random.Generator) -> list[Tra
 class ToySuite(Suite):
     name = "toy"
     options_model = ToyOptions
+    in_table2 = False  # the toy's runs are the paper's Table 1
 
     def __init__(self) -> None:
         self.spec_path = spec_path("toy")
         _register_env()
+
+    def paper_dataset_name(self, task: str) -> str:
+        """The task itself (stitch): the ablation layouts name the toy's runs so."""
+        return task
 
     def make_env(self, spec, render_mode=None) -> gym.Env:
         o = self.options(spec)

@@ -41,19 +41,18 @@ from ..plots import pyplot as _pyplot
 from ..scores import mean_std
 from .analysis import alpha_rtg_view, fig7_rows, spearman
 from .layouts import (
-    ABBREV,
     FIG4_VARIANTS,
     FIG5_VARIANTS,
     FIG_NAMES,
     FIGURES,
     LAYOUTS,
     PAPER_DIR,
-    SUITE_DOMAINS,
     bar_figure,
     label_keys,
     paper_dataset_name,
     paper_rows,
     setting_rows,
+    suite_of,
     table2_rows,
     variant_rows,
     write_layout,
@@ -79,13 +78,12 @@ from .stats import (
 from .tables import aggregate, collect_summaries, markdown_table, mean_of_last, to_csv, to_markdown
 
 __all__ = [
-    "ABBREV", "SUITE_DOMAINS",
     "BOOTSTRAP_SEED", "FIG4_VARIANTS", "FIG5_VARIANTS", "FIG_NAMES", "FIGURES", "LAYOUTS", "LOSS_PANELS",
     "MARKED_UP_TO", "PAPER_DIR", "REPS", "STATS_EXTRA", "aggregate", "alpha_histogram", "alpha_rtg_view",
     "bar_figure", "collect_summaries", "compare_pair", "draw_curve", "fig7_rows", "improvement_rows",
     "interval_rows", "label_keys", "markdown_table", "mean_of_last", "paper_dataset_name", "paper_rows",
     "plot_curves", "plot_improvement", "plot_intervals", "plot_losses", "plot_profiles", "resolve_label",
-    "rliable_modules", "score_matrix", "scores_by_label", "setting_rows", "spearman", "stats_markdown",
+    "rliable_modules", "score_matrix", "scores_by_label", "setting_rows", "spearman", "stats_markdown", "suite_of",
     "table2_rows", "to_csv", "to_markdown", "variant_rows", "write_layout", "write_report", "write_stats",
 ]
 

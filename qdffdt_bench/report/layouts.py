@@ -15,22 +15,31 @@ from .. import runs
 from ..errors import UnknownNameError
 from ..plots import png as _png
 from ..plots import pyplot as _pyplot
+from ..registry import default_registry
 from ..scores import mean_std
+from ..suite import Suite
 from .analysis import fig7_rows
 from .tables import _spec, aggregate, collect_summaries, markdown_table, to_csv
 
 PAPER_DIR = "specs/paper"
-ABBREV = {"medium": "m", "replay": "r", "expert": "e", "umaze": "u", "large": "l", "diverse": "d", "play": "p"}
+
+
+def suite_of(name: str) -> Suite:
+    """The installed suite ``name`` (the registry's), which says what the paper calls its datasets and where its
+    runs go. Runs of a suite no installed plugin provides (kept after their plugin was removed) still lay out,
+    with the defaults of :class:`~qdffdt_bench.suite.Suite`: a run tree is data, whatever made it."""
+    registry = default_registry()
+    if name in registry.suites:
+        return registry.suite(name)
+    unknown = Suite()
+    unknown.name = name
+    return unknown
 
 
 def paper_dataset_name(suite: str, task: str) -> str:
-    """Our (suite, task) as the paper's Table 2 spells it: hopper-medium-replay → hopper-m-r, maze2d umaze →
-    maze2d-u, antmaze umaze-diverse → antmaze-u-d, kitchen mixed → kitchen-mixed."""
-    if suite == "kitchen":
-        return f"kitchen-{task}"
-    parts = [ABBREV.get(p, p) for p in task.split("-")]
-    name = "-".join(parts)
-    return f"{suite}-{name}" if suite in ("maze2d", "antmaze") else name
+    """Our (suite, task) as the paper's tables spell it, as the suite says (``Suite.paper_dataset_name``): e.g.
+    hopper-medium-replay → hopper-m-r, maze2d umaze → maze2d-u, kitchen mixed → kitchen-mixed."""
+    return suite_of(suite).paper_dataset_name(task)
 
 
 def paper_rows(table: str) -> list[dict]:
@@ -49,15 +58,12 @@ def _cell(mean, std) -> str:
 
 
 
-# Table 2's domain names, for our datasets the paper's table does not list (e.g. kitchen-complete)
-SUITE_DOMAINS = {"mujoco": "Gym", "maze2d": "Maze2D", "antmaze": "AntMaze", "kitchen": "Kitchen", "adroit": "Adroit"}
-
-
 def table2_rows(summaries: list[dict]) -> list[dict]:
     """Table 2's layout, long form: per dataset (in the paper's order), our variants (final score mean ± std
-    over seeds, best during training, seeds, data provenance), then the paper's methods (marked as such). The
-    toy's runs are Table 1's, not Table 2's, and are left out."""
-    ours = aggregate([s for s in summaries if s["suite"] != "toy"])
+    over seeds, best during training, seeds, data provenance), then the paper's methods (marked as such). Runs
+    of a suite whose runs are another table's (``Suite.in_table2``; the toy's are Table 1's) are left out; our
+    datasets the paper's table does not list go under their suite's ``paper_domain``."""
+    ours = aggregate([s for s in summaries if suite_of(s["suite"]).in_table2])
     by_dataset: dict[str, list[dict]] = defaultdict(list)
     for r in ours:
         by_dataset[paper_dataset_name(r["suite"], r["task"])].append(r)
@@ -66,7 +72,7 @@ def table2_rows(summaries: list[dict]) -> list[dict]:
     rows = []
     for dataset in order:
         domain = next((p["domain"] for p in paper if p["dataset"] == dataset),
-                      SUITE_DOMAINS.get(by_dataset[dataset][0]["suite"], "") if by_dataset.get(dataset) else "")
+                      suite_of(by_dataset[dataset][0]["suite"]).paper_domain if by_dataset.get(dataset) else "")
         for r in by_dataset.get(dataset, []):
             rows.append({"dataset": dataset, "domain": domain, "method": r["variant"], "source": "ours",
                          "final score": _cell(r["final_mean"], r["final_std"]),
