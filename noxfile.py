@@ -47,7 +47,7 @@ def lint(session: nox.Session) -> None:
 def unit(session: nox.Session) -> None:
     """The unit tests alone (tests/unit): seconds, for the edit-test loop."""
     install(session)
-    session.run("pytest", "-q", "tests/unit", *session.posargs, env=ENV)
+    session.run("pytest", "-q", "-m", "not slow", "tests/unit", *session.posargs, env=ENV)
 
 
 @nox.session
