@@ -9,7 +9,10 @@ suite is first asked for.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # imported lazily (__getattr__): ``import qdffdt_bench`` stays light
+    from .api import load, train
 
 __version__ = "0.1.0"
 __all__ = ["train", "load"]

@@ -15,9 +15,9 @@ from __future__ import annotations
 import datetime
 import platform
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -34,6 +34,13 @@ from .registry import Registry, default_registry
 from .scores import episode_scores
 from .specs import deep_merge, flatten, nest, parse_set
 from .trainer import Trainer, set_seed
+
+if TYPE_CHECKING:
+    from .data.normalizers import Normalizer
+    from .data.trajectories import Dataset
+    from .progress import ProgressDisplay
+    from .specs.schema import TaskSpec
+    from .suite import Suite
 
 
 def resolve_device(device: str) -> str:
@@ -53,8 +60,8 @@ def _overrides(overrides: Mapping[str, Any] | Iterable[str] | None) -> dict[str,
     return nest(dict(overrides)) if isinstance(overrides, Mapping) else parse_set(list(overrides))
 
 
-def resolve(suite, task: str, variant: str = "qdffdt", preset: str = "paper", overrides=None,
-            alpha_fixed: float | None = None):
+def resolve(suite: Suite, task: str, variant: str = "qdffdt", preset: str = "paper",
+            overrides: Mapping[str, Any] | Iterable[str] | None = None, alpha_fixed: float | None = None):
     """(spec, run label) of one task: the label names the variant, ``alpha=X``, every override by its
     whole dotted key and a non-default preset, e.g. ``qdffdt_model.fusion=cat_preset=smoke``. A spec the
     suite's own checks (``Suite.check``) refuse is an error here, before anything runs."""
@@ -75,7 +82,7 @@ def resolve(suite, task: str, variant: str = "qdffdt", preset: str = "paper", ov
     return spec, runs.run_label(variant, extra)
 
 
-def data_score(spec, suite, dataset) -> tuple[float | None, float | None]:
+def data_score(spec: TaskSpec, suite: Suite, dataset: Dataset) -> tuple[float | None, float | None]:
     """Mean and max over the dataset's trajectories of the evaluation's own score: normalised returns, or
     for ``score = "success"`` the suite's verdict on each trajectory (None, None when it has none)."""
     successes = np.zeros(len(dataset.trajectories), bool)
@@ -87,7 +94,7 @@ def data_score(spec, suite, dataset) -> tuple[float | None, float | None]:
     return float(np.mean(scores)), float(np.max(scores))
 
 
-def steps_record(suite, stored: int | None, used: int) -> dict:
+def steps_record(suite: Suite, stored: int | None, used: int) -> dict:
     """provenance.json's word on ``dataset_steps`` (the transitions training uses) where the store holds
     another number: the suite's ``postprocess`` changed them (AntMaze cuts episodes into goal segments and
     drops the steps spent inside the goal), said in the suite's own words (its docstring's first sentence)."""
@@ -100,8 +107,9 @@ def steps_record(suite, stored: int | None, used: int) -> dict:
                                   f"the dataset stores, after suite '{suite.name}''s postprocess: {why}"}
 
 
-def train_one(spec, suite, registry: Registry, out_dir: Path, seed: int, device: str = "cpu", progress=None,
-              console: Console | None = None, allow_collect: bool = True, loggers: tuple[str, ...] = ("csv",)) -> dict:
+def train_one(spec: TaskSpec, suite: Suite, registry: Registry, out_dir: Path, seed: int, device: str = "cpu",
+              progress: ProgressDisplay | None = None, console: Console | None = None, allow_collect: bool = True,
+              loggers: tuple[str, ...] = ("csv",)) -> dict:
     """Train and evaluate one (suite, task, variant, seed) into ``out_dir``; resume or skip if the run exists.
     ``loggers``: metric sinks besides the JSONL files (:mod:`qdffdt_bench.loggers`). Returns the run's
     summary (also in summary.json)."""
@@ -114,8 +122,9 @@ def train_one(spec, suite, registry: Registry, out_dir: Path, seed: int, device:
         return _train_one(spec, suite, registry, run, seed, device, progress, console, allow_collect, loggers)
 
 
-def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, device: str, progress, console: Console,
-               allow_collect: bool, loggers: tuple[str, ...]) -> dict:
+def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDir, seed: int, device: str,
+               progress: ProgressDisplay | None, console: Console, allow_collect: bool,
+               loggers: tuple[str, ...]) -> dict:
     if spec.train.threads:
         torch.set_num_threads(spec.train.threads)
     t_start = time.time()
@@ -181,10 +190,11 @@ def _train_one(spec, suite, registry: Registry, run: runs.RunDir, seed: int, dev
     return run.write_summary(summary)
 
 
-def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: int | None = None,
-          preset: str = "paper", out: str | Path = "runs", overrides=None, *, alpha_fixed: float | None = None,
-          device: str = "cpu", allow_collect: bool = True, registry: Registry | None = None,
-          console: Console | None = None, on_result=None, loggers: tuple[str, ...] = ("csv",),
+def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: int | None = None, preset: str = "paper",
+          out: str | Path = "runs", overrides: Mapping[str, Any] | Iterable[str] | None = None, *,
+          alpha_fixed: float | None = None, device: str = "cpu", allow_collect: bool = True,
+          registry: Registry | None = None, console: Console | None = None,
+          on_result: Callable[[dict, Path], object] | None = None, loggers: tuple[str, ...] = ("csv",),
           plan: bool = False, dry_run: bool = False) -> list[dict]:
     """Train ``variant`` on every task (``task`` or the suite's ``default_tasks``) × seed 0..seeds−1 (default:
     the spec's ``seeds``) under ``out/<suite>/<task>/<label>/seed<k>``; finished runs are skipped, killed ones
@@ -242,7 +252,8 @@ class Agent:
     and the M RTG candidates of Algorithm 1, decremented by ``reward``, the reward received on arriving at
     ``obs``); ``reset()`` before each episode; ``evaluate()`` runs the run's evaluation protocol."""
 
-    def __init__(self, path: Path, spec, suite, learner: QDFFDT, normalizer, seed: int = 0):
+    def __init__(self, path: Path, spec: TaskSpec, suite: Suite, learner: QDFFDT, normalizer: Normalizer,
+                 seed: int = 0):
         self.path, self.spec, self.suite, self.learner, self.normalizer = Path(path), spec, suite, learner, normalizer
         self.seed = seed
         self.reset()
@@ -260,7 +271,7 @@ class Agent:
         env = self.suite.make_env(self.spec, render_mode=render_mode) if render_mode else self.suite.make_env(self.spec)
         return gym.wrappers.TimeLimit(env, self.spec.eval.horizon)
 
-    def predict(self, obs, reward: float = 0.0):
+    def predict(self, obs: np.ndarray | int, reward: float = 0.0):
         """The action for raw observation ``obs`` (a numpy array, or an int for discrete actions)."""
         o = torch.as_tensor(self.normalizer.apply(np.asarray(obs)[None]), device=self.learner.device)
         if self._ctx is None:
@@ -268,13 +279,14 @@ class Agent:
             self._ctx.start(0, o[0])
         else:
             units = self.suite.reward_units(self.spec, np.asarray([reward], dtype=np.float64))
-            self._ctx.push(self._last, units, o, np.array([False]))
+            last = cast(torch.Tensor, self._last)  # the action of the step before, set with the context
+            self._ctx.push(last, units, o, np.array([False]))
         self._last = self._ctx.act()
         a = self._last[0].cpu().numpy()
         return int(a) if self.learner.discrete else a
 
     def evaluate(self, episodes: int | None = None, seed: int = 0, video_dir: Path | None = None,
-                 progress=None) -> dict:
+                 progress: ProgressDisplay | None = None) -> dict:
         """``episodes`` episodes (default: the spec's) of the run's evaluation; ``video_dir``: MP4s there."""
         return evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=seed, episodes=episodes,
                         progress=progress, video_dir=video_dir)

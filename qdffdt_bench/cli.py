@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 from collections import defaultdict
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, overload
 
 import typer
 from rich.console import Console
@@ -21,6 +22,10 @@ from .errors import BenchError, SpecError
 from .progress import num
 from .registry import default_registry, quiet_third_party
 from .specs import flatten, load_suite_file, parse_set, validate_file
+
+if TYPE_CHECKING:
+    from .registry import Registry
+    from .suite import Suite
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Train, evaluate and compare QDFFDT and its ablations on offline-RL suites.")
@@ -110,7 +115,7 @@ def run(
 METRIC_NAMES = {"success": "success rate %", "normalized": "normalized score"}
 
 
-def summary_text(s: dict, run_dir: Path) -> str:
+def summary_text(s: dict[str, Any], run_dir: Path) -> str:
     """What ``run`` prints for one finished run (summary.json's fields); any score may be missing (None, or
     absent in an older summary): a task without a behaviour policy (pen-cloned) or a data score, a run with
     per-target scores (variants without Q), a success rate instead of a normalised score."""
@@ -119,13 +124,13 @@ def summary_text(s: dict, run_dir: Path) -> str:
     def score(x: float | None) -> str:
         return num(x) + (" %" if x is not None and g("metric") == "success" else "")
 
-    name = {"success": "success rate", "normalized": "normalized score"}.get(g("metric"), "score")
+    name = {"success": "success rate", "normalized": "normalized score"}.get(g("metric") or "", "score")
     best_at = f" at step {g('best_step')}" if g("best_step") is not None else ""
     lines = [f"{g('suite')}/{g('task')} {g('label')} seed {g('seed')}: {name} {score(g('final_score'))} "
              f"(best during training {score(g('best_score_during_training'))}{best_at})"]
     if g("final_per_target"):
         lines.append("  per target: " + ", ".join(f"{num(p.get('target'), 'g')} → {num(p.get('score_mean'))}"
-                                                  for p in g("final_per_target")))
+                                                  for p in s["final_per_target"]))
     scores = dict(g("behavior") or {})
     # "behavior" is the suite's behaviour policy itself, the others are related controllers (named)
     own = num(scores.pop("behavior")) if "behavior" in scores else ("" if scores else "—")
@@ -137,6 +142,10 @@ def summary_text(s: dict, run_dir: Path) -> str:
     return "\n".join(lines)
 
 
+@overload
+def _csv(value: str) -> list[str]: ...
+@overload
+def _csv(value: str | None) -> list[str] | None: ...
 def _csv(value: str | None) -> list[str] | None:
     return [v.strip() for v in value.split(",") if v.strip()] if value else None
 
@@ -326,7 +335,7 @@ def spec_validate(paths: list[Path] = typer.Argument(..., help="Spec files (spec
     console.print(f"ok: {', '.join(map(str, paths))}")
 
 
-def suite_check_lines(suite, path) -> list[str]:
+def suite_check_lines(suite: Suite, path: str | Path) -> list[str]:
     """``Suite.check`` on every task × preset of ``path`` (qdffdt's structure), one line per problem."""
     from .algo.variants import variant_structure
     from .specs import resolve_spec
@@ -397,7 +406,7 @@ def report(
 _mounted: set[str] = set()
 
 
-def app_with_plugins(registry=None) -> typer.Typer:
+def app_with_plugins(registry: Registry | None = None) -> typer.Typer:
     """``app`` with every plugin's command group mounted under the plugin's name (idempotent)."""
     reg = registry or default_registry()
     for name in reg.commands.names():

@@ -13,7 +13,9 @@ serves a loaded run acting one step at a time (:class:`qdffdt_bench.api.Agent`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -22,8 +24,15 @@ import torch
 from .errors import BenchError
 from .scores import episode_scores
 
+if TYPE_CHECKING:
+    from .algo.learner import QDFFDT
+    from .data.normalizers import Normalizer
+    from .progress import ProgressDisplay
+    from .specs.schema import EvalSpec, TaskSpec
+    from .suite import Suite
 
-def candidate_rtgs(eval_spec, rtg_scale: float, m: int, gen: torch.Generator) -> torch.Tensor:
+
+def candidate_rtgs(eval_spec: EvalSpec, rtg_scale: float, m: int, gen: torch.Generator) -> torch.Tensor:
     """M initial RTGs (scaled): the targets tiled, with N(0, noise²) on rows beyond len(targets)."""
     targets = torch.tensor(eval_spec.targets, dtype=torch.float32) / rtg_scale
     rows = targets.repeat(m // len(targets) + 1)[:m].clone()
@@ -32,7 +41,7 @@ def candidate_rtgs(eval_spec, rtg_scale: float, m: int, gen: torch.Generator) ->
     return rows
 
 
-def n_candidates(spec) -> int:
+def n_candidates(spec: TaskSpec) -> int:
     """m of Algorithm 1 for this variant: the spec's for Q-augmented variants, else 1 (the first target)."""
     return spec.eval.n_candidates if spec.variant.q_learning else 1
 
@@ -41,7 +50,7 @@ class Contexts:
     """Algorithm 1's inference state for E environments: right-padded K-step contexts of (normalised)
     observations, timesteps and past actions, and M RTG histories (the candidates) per environment."""
 
-    def __init__(self, learner, spec, n_envs: int, n_cand: int, obs_example: torch.Tensor,
+    def __init__(self, learner: QDFFDT, spec: TaskSpec, n_envs: int, n_cand: int, obs_example: torch.Tensor,
                  generator: torch.Generator):
         E, M, K, dev = n_envs, n_cand, learner.K, learner.device
         self.learner, self.spec, self.gen, self.K, self.M = learner, spec, generator, K, M
@@ -103,15 +112,16 @@ class VideoRecorder(gym.Wrapper):
     def __init__(self, env: gym.Env, out_dir: Path, prefix: str, max_episodes: int):
         super().__init__(env)
         self.out_dir, self.prefix, self.max_episodes = Path(out_dir), prefix, max_episodes
-        self.episode, self.frames = 0, []
+        self.episode = 0
+        self.frames: list[Any] = []  # rgb_array frames (gymnasium types render()'s result loosely)
         self.fps = int(env.metadata.get("render_fps") or 30)
 
-    def reset(self, **kw):
+    def reset(self, **kw: Any):
         out = self.env.reset(**kw)
         self.frames = [self.env.render()] if self.episode < self.max_episodes else []
         return out
 
-    def step(self, action):
+    def step(self, action: Any):
         out = self.env.step(action)
         if self.episode < self.max_episodes:
             self.frames.append(self.env.render())
@@ -131,8 +141,9 @@ class VideoRecorder(gym.Wrapper):
         self.frames = []
 
 
-def make_vector_env(suite, spec, n_envs: int, video_dir: Path | None = None,
-                    quota: list[int] | None = None, say=print) -> gym.vector.VectorEnv:
+def make_vector_env(suite: Suite, spec: TaskSpec, n_envs: int, video_dir: Path | None = None,
+                    quota: list[int] | None = None,
+                    say: Callable[[str], object] = print) -> gym.vector.SyncVectorEnv | gym.vector.AsyncVectorEnv:
     """``say``: where the one line naming a headless OpenGL backend goes (video of a MuJoCo env, no display)."""
     from .headless import use_headless_gl, uses_mujoco
 
@@ -151,7 +162,8 @@ def make_vector_env(suite, spec, n_envs: int, video_dir: Path | None = None,
                 except BenchError:
                     env.close()
                     raise
-            return VideoRecorder(gym.wrappers.TimeLimit(env, spec.eval.horizon), video_dir, f"env{i}", quota[i])
+            episodes = cast(list[int], quota)[i]  # given with video_dir (evaluate's quota per env)
+            return VideoRecorder(gym.wrappers.TimeLimit(env, spec.eval.horizon), video_dir, f"env{i}", episodes)
         return thunk
 
     thunks = [make(i) for i in range(n_envs)]
@@ -160,7 +172,8 @@ def make_vector_env(suite, spec, n_envs: int, video_dir: Path | None = None,
     return gym.vector.SyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
-def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None = None, progress=None,
+def evaluate(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int,
+             episodes: int | None = None, progress: ProgressDisplay | None = None,
              video_dir: Path | None = None) -> dict:
     """Run ``episodes`` episodes; returns per-episode returns, successes and scores. ``video_dir``: also
     write every episode there as an MP4 (needs the ``video`` extra).
@@ -182,8 +195,8 @@ def evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None =
 
 
 @torch.no_grad()
-def _evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None, progress,
-              video_dir: Path | None) -> dict:
+def _evaluate(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int, episodes: int | None,
+              progress: ProgressDisplay | None, video_dir: Path | None) -> dict:
     es = spec.eval
     episodes = es.episodes if episodes is None else episodes
     if episodes < 1:
@@ -197,7 +210,7 @@ def _evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None,
     env = make_vector_env(suite, spec, E, video_dir, quota.tolist(), say)
     obs_np, _ = env.reset(seed=[seed * 1000 + i for i in range(E)])
 
-    def norm(o):
+    def norm(o: np.ndarray):
         return torch.as_tensor(normalizer.apply(np.asarray(o)), device=dev)
 
     first = norm(obs_np)
@@ -222,14 +235,14 @@ def _evaluate(learner, suite, spec, normalizer, seed: int, episodes: int | None,
                     returns.append(float(ep_ret[i]))
                     ok = "success" in final_info and final_info.get("_success", np.ones(E, bool))[i]
                     successes.append(bool(final_info["success"][i]) if ok else False)
-                    if task is not None:
+                    if progress is not None and task is not None:
                         progress.update(task, advance=1, info=f"last return {returns[-1]:.1f}")
                 done[i] += 1
                 ep_ret[i] = 0.0
             ctx.push(action, suite.reward_units(spec, np.asarray(rew)), norm(obs_np), ended)
     finally:
         env.close()
-    if task is not None:
+    if progress is not None and task is not None:
         progress.remove_task(task)
     scores = episode_scores(returns, successes, es)
     return {

@@ -14,8 +14,13 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from .errors import BenchError
+
+if TYPE_CHECKING:
+    import gymnasium as gym
 
 BACKENDS = ("egl", "osmesa")
 """Headless OpenGL backends of MuJoCo, in the order tried."""
@@ -25,7 +30,7 @@ _PROBE = "from mujoco.{0} import GLContext\nc = GLContext(16, 16)\nc.make_curren
 _chosen: str | None = None
 
 
-def uses_mujoco(env) -> bool:
+def uses_mujoco(env: gym.Env) -> bool:
     """Whether ``env`` simulates with MuJoCo: an ``MjModel`` on its unwrapped env or on one of its parts
     (gymnasium-robotics' mazes and kitchen hold the MuJoCo env they drive)."""
     mujoco = sys.modules.get("mujoco")
@@ -56,7 +61,7 @@ def probe(backend: str) -> str | None:
     return lines[-1] if lines else f"exit code {res.returncode}"
 
 
-def use_headless_gl(say=print) -> str | None:
+def use_headless_gl(say: Callable[[str], object] = print) -> str | None:
     """Choose and set a headless backend where one is needed (see the module's docstring), once per process;
     ``say`` gets the one line that names it. Returns the backend chosen (None when none was needed)."""
     global _chosen

@@ -13,6 +13,11 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+from types import FrameType
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rich.console import Console
 
 _requested = threading.Event()
 
@@ -31,7 +36,7 @@ def stop(what: str) -> None:
 
 
 @contextlib.contextmanager
-def graceful_interrupt(console=None):
+def graceful_interrupt(console: Console | None = None):
     """Install the two-stage SIGINT handler for the duration (nested uses share the outermost one)."""
     if threading.current_thread() is not threading.main_thread() or \
             signal.getsignal(signal.SIGINT) is _handler:
@@ -47,7 +52,7 @@ def graceful_interrupt(console=None):
         _requested.clear()
 
 
-def _handler(signum, frame) -> None:
+def _handler(signum: int, frame: FrameType | None) -> None:
     if _requested.is_set():  # the second Ctrl-C: stop now
         raise KeyboardInterrupt
     _requested.set()
@@ -65,7 +70,7 @@ def sigterm_as_interrupt():
         yield
         return
 
-    def handler(signum, frame):
+    def handler(signum: int, frame: FrameType | None):
         raise KeyboardInterrupt("SIGTERM")
 
     previous = signal.signal(signal.SIGTERM, handler)

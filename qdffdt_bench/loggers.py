@@ -41,7 +41,7 @@ class Loggers:
             self.tb = SummaryWriter(str(run.file("tb")), purge_step=resume_step or None)
 
     @staticmethod
-    def check(names) -> None:
+    def check(names: tuple[str, ...]) -> None:
         """Fail before any training when a logger is unknown or its package is missing."""
         unknown = [n for n in names if n not in LOGGERS]
         if unknown:

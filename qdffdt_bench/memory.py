@@ -15,13 +15,17 @@ from __future__ import annotations
 
 import math
 import os
+from typing import TYPE_CHECKING
 
 from .errors import BenchError
+
+if TYPE_CHECKING:
+    from .specs.schema import TaskSpec
 
 FLOAT = 4  # bytes: estimates are for fp32, the default
 
 
-def estimate(spec, obs_shape: tuple[int, ...], action_dim: int, n_steps: int) -> dict[str, float]:
+def estimate(spec: TaskSpec, obs_shape: tuple[int, ...], action_dim: int, n_steps: int) -> dict[str, float]:
     """Bytes by part (``params``, ``activations``, ``value_stage``, ``sampler``)."""
     m, tr, vs, v = spec.model, spec.train, spec.value, spec.variant
     d, L, H, K = m.embed_dim, m.n_layers, m.n_heads, m.context_len
@@ -73,13 +77,13 @@ def gib(n: float) -> str:
     return f"{n / 2**30:.1f} GiB"
 
 
-def check(spec, obs_shape: tuple[int, ...], action_dim: int, n_steps: int, device: str, where: str) -> None:
+def check(spec: TaskSpec, obs_shape: tuple[int, ...], action_dim: int, n_steps: int, device: str, where: str) -> None:
     """Refuse, in one line naming the estimate, its largest part and what is free, a run that cannot fit."""
     parts = estimate(spec, obs_shape, action_dim, n_steps)
     need, free = sum(parts.values()), available(device)
     if free is None or need <= free:
         return
-    big = max(parts, key=parts.get)
+    big = max(parts, key=lambda k: parts[k])
     hint = {"activations": "train.batch_size, model.context_len or model.embed_dim",
             "params": "model.embed_dim, model.n_layers or the hidden widths",
             "value_stage": "value.batch_size", "sampler": "data.collect_steps (a smaller dataset)"}[big]

@@ -27,8 +27,10 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import torch
@@ -37,6 +39,13 @@ from . import memory, runs
 from .data import minari_io
 from .data.sources import dataset_status
 from .evaluate import n_candidates
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+
+    from .registry import Registry
+    from .specs.schema import TaskSpec
+    from .suite import Suite
 
 PROBE_S = {"v": 0.25, "alpha": 0.25, "policy": 0.6, "act": 0.3, "env": 0.3}
 """Seconds of timed calls per part of a probe (after one warm-up call each)."""
@@ -82,13 +91,13 @@ class Probe:
 class EnvProbe:
     """The task's evaluation env: its spaces, and the seconds to make it and to step it (random actions)."""
 
-    obs_space: object
-    action_space: object
+    obs_space: gym.Space
+    action_space: gym.Space
     make_s: float
     step_s: float
 
 
-def _per_call(fn, budget: float) -> float:
+def _per_call(fn: Callable[[], object], budget: float) -> float:
     """Seconds per call of ``fn``: one warm-up call (allocator, Adam's state, autocast caches), then calls until
     ``budget`` seconds have passed, or 50 calls and a tenth of a second (a small model), or one call when the
     warm-up alone took longer than the budget (a GPU-scale model on a CPU)."""
@@ -104,14 +113,15 @@ def _per_call(fn, budget: float) -> float:
             return elapsed / n
 
 
-def _random_dataset(spec, obs_space, action_space, rng: np.random.Generator):
+def _random_dataset(spec: TaskSpec, obs_space: gym.Space, action_space: gym.Space, rng: np.random.Generator):
     """Four trajectories of random data in the env's spaces (stored frames when ``data.frame_stack`` > 1)."""
     from gymnasium import spaces
 
     from .data.trajectories import Dataset, DatasetInfo, Trajectory
 
     discrete = isinstance(action_space, spaces.Discrete)
-    shape = tuple(obs_space.shape)[1:] if spec.data.frame_stack > 1 else tuple(obs_space.shape)
+    obs_shape = cast(tuple[int, ...], obs_space.shape)  # a Box, or what a suite's obs_transform makes of one
+    shape = tuple(obs_shape)[1:] if spec.data.frame_stack > 1 else tuple(obs_shape)
     T = max(2 * (spec.model.context_len + 1), 64)
 
     def obs():
@@ -120,17 +130,18 @@ def _random_dataset(spec, obs_space, action_space, rng: np.random.Generator):
         return rng.standard_normal((T + 1, *shape)).astype(np.float32)
 
     def actions():
-        if discrete:
+        if isinstance(action_space, spaces.Discrete):
             return rng.integers(0, int(action_space.n), size=T).astype(np.int64)
-        low, high = (np.nan_to_num(b, posinf=1.0, neginf=-1.0) for b in (action_space.low, action_space.high))
-        return rng.uniform(low, high, size=(T, *action_space.shape)).astype(np.float32)
+        box = cast(spaces.Box, action_space)  # continuous actions: a Box (data.validate)
+        low, high = (np.nan_to_num(b, posinf=1.0, neginf=-1.0) for b in (box.low, box.high))
+        return rng.uniform(low, high, size=(T, *box.shape)).astype(np.float32)
 
     trajs = [Trajectory(obs(), actions(), rng.standard_normal(T).astype(np.float32), False) for _ in range(4)]
-    action_dim = int(action_space.n) if discrete else int(np.prod(action_space.shape))
+    action_dim = int(action_space.n) if discrete else int(np.prod(cast(tuple[int, ...], action_space.shape)))
     return Dataset(trajs, discrete, action_dim, DatasetInfo("probe", "probe", stand_in=True))
 
 
-def probe_env(spec, suite) -> EnvProbe:
+def probe_env(spec: TaskSpec, suite: Suite) -> EnvProbe:
     """Make the task's evaluation env once and step it with random actions for a moment."""
     import gymnasium as gym
 
@@ -151,7 +162,7 @@ def probe_env(spec, suite) -> EnvProbe:
         env.close()
 
 
-def probe(spec, suite, registry, device: str, env: EnvProbe) -> Probe:
+def probe(spec: TaskSpec, suite: Suite, registry: Registry, device: str, env: EnvProbe) -> Probe:
     """Time the updates of each stage, the evaluation's inference step and a checkpoint of one run of ``spec``
     on ``device``, on random data in ``env``'s spaces (see the module docstring); a few seconds at most."""
     from .algo.learner import build_learner
@@ -212,7 +223,7 @@ def probe(spec, suite, registry, device: str, env: EnvProbe) -> Probe:
     return out
 
 
-def _probe_key(spec, env: EnvProbe) -> str:
+def _probe_key(spec: TaskSpec, env: EnvProbe) -> str:
     """Specs with the same key cost the same per update (a suite's tasks often share their model)."""
     d = spec.model_dump(mode="json")
     return json.dumps([{k: d[k] for k in ("model", "value", "train", "eval", "variant")},
@@ -226,7 +237,7 @@ PARTS = ("collection", "V", "α", "policy", "evaluation", "other")
 @dataclass
 class TaskPlan:
     task: str
-    spec: object
+    spec: TaskSpec
     runs: int
     """Runs of this task still to do (the others are already complete)."""
     done: int
@@ -251,7 +262,8 @@ class TaskPlan:
 
     def run_s(self) -> dict[str, float]:
         """Seconds of one run, by part."""
-        p, env, sp, tr = self.probe, self.env, self.spec, self.spec.train
+        # probed by Plan.estimate, which asks for this
+        p, env, sp, tr = cast(Probe, self.probe), cast(EnvProbe, self.env), self.spec, self.spec.train
         steps, E = self.eval_env_steps()
         step_s = env.step_s * E / (min(E, os.cpu_count() or 1) if sp.eval.vector == "async" else 1)
         learned = sp.variant.alpha == "learned"
@@ -271,7 +283,7 @@ class TaskPlan:
 
 @dataclass
 class Plan:
-    suite: object
+    suite: Suite
     variant: str
     preset: str
     device: str
@@ -300,7 +312,7 @@ class Plan:
                 f"run{'s' * (self.n_runs != 1)}" + (f" ({done} already complete: skipped)" if done else ""))
 
     # ---------------------------------------------------------------- the estimate
-    def estimate(self, registry) -> None:
+    def estimate(self, registry: Registry) -> None:
         """Probe every task's env and every distinct model of the tasks with work to do; total the job."""
         t0, probes = time.perf_counter(), {}
         for t in self.tasks:
@@ -311,11 +323,12 @@ class Plan:
                     probes[key] = probe(t.spec, self.suite, registry, self.device, t.env)
                 t.probe = probes[key]
         self.probe_s = time.perf_counter() - t0
-        totals, counts = dict.fromkeys(PARTS, 0.0), dict.fromkeys(PARTS, 0)
+        totals: dict[str, float] = dict.fromkeys(PARTS, 0.0)
+        counts: dict[str, int] = dict.fromkeys(PARTS, 0)
         stated = getattr(self.suite, "collect_steps_per_s", None)
         for t in self.tasks:
             if t.collect_steps:
-                rate = float(stated) if stated else 1.0 / max(t.env.step_s, 1e-9)
+                rate = float(stated) if stated else 1.0 / max(cast(EnvProbe, t.env).step_s, 1e-9)  # probed above
                 totals["collection"] += t.collect_steps / rate
                 counts["collection"] += t.collect_steps
             if t.runs:
@@ -360,7 +373,7 @@ class Plan:
         out = [f"estimate: about {human(self.total_s)} on this {self.device}{least}, from a {self.probe_s:.1f} s probe "
                "of the real model and env here:"]
 
-        def rate(k):
+        def rate(k: str):
             r = cnt[k] / tot[k] if tot[k] > 0 else 0.0
             return f"{r:,.0f}/s" if r >= 100 else f"{r:.2g}/s"
 
@@ -384,7 +397,7 @@ class Plan:
         return out
 
 
-def _source_text(spec, status: str) -> str:
+def _source_text(spec: TaskSpec, status: str) -> str:
     did = spec.data.dataset_id
     if status == "minari":
         meta_file = minari_io.local_path(did) / "data" / "metadata.json"
@@ -409,7 +422,8 @@ def _source_text(spec, status: str) -> str:
     return f"the suite's own source '{status}'"
 
 
-def make_plan(suite, cells, variant: str, preset: str, device: str, allow_collect: bool) -> Plan:
+def make_plan(suite: Suite, cells: list[tuple[str, TaskSpec, Path]], variant: str, preset: str, device: str,
+              allow_collect: bool) -> Plan:
     """The plan of ``cells`` [(task, spec, run directory)]; reads only what exists (no probe yet)."""
     by_task: dict[str, TaskPlan] = {}
     collecting: set[str] = set()

@@ -5,8 +5,14 @@ draw without depending on ``report`` (which reads finished runs through ``api``)
 from __future__ import annotations
 
 import io
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 
 def pyplot():
@@ -18,7 +24,7 @@ def pyplot():
     return plt
 
 
-def png(fig, dpi: int) -> bytes:
+def png(fig: Figure, dpi: int) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     pyplot().close(fig)
@@ -43,7 +49,8 @@ def alpha_histogram(values: np.ndarray, title: str) -> tuple[dict, bytes]:
 MARKED_UP_TO = 50  # a curve of at most this many points marks each one (a loss logged every step is a line)
 
 
-def draw_curve(ax, steps, values, std=None, label: str | None = None):
+def draw_curve(ax: Axes, steps: Sequence[float] | np.ndarray, values: Sequence[float] | np.ndarray,
+               std: Sequence[float] | np.ndarray | None = None, label: str | None = None):
     """One curve of a report figure: a line through (steps, values), each point marked where there are few
     (``MARKED_UP_TO``), so a curve of one evaluation is a dot rather than an empty plot; with ``std``, the
     ± band around it, an error bar where there is one point (a band needs two). Returns the line (Line2D)."""

@@ -9,9 +9,14 @@ bf16 where it is native and fp32 everywhere else (what the CPU presets ask for).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 
 from .errors import BenchError
+
+if TYPE_CHECKING:
+    from .specs.schema import TaskSpec
 
 
 def bf16_native(device: str | torch.device) -> bool:
@@ -44,7 +49,7 @@ def resolve(field: str, value: str, device: str | torch.device) -> str:
     return value
 
 
-def of_spec(spec, device: str | torch.device) -> dict[str, str]:
+def of_spec(spec: TaskSpec, device: str | torch.device) -> dict[str, str]:
     """``{"train": …, "eval": …}``: the spec's training and inference precision as resolved on ``device``."""
     return {"train": resolve("train.precision", spec.train.precision, device),
             "eval": resolve("eval.precision", spec.eval.precision, device)}

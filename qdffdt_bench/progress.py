@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import os
 import time
+from typing import Any, Protocol
 
 from rich.console import Console
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    Task,
+    TaskID,
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
@@ -25,7 +28,21 @@ from rich.text import Text
 EVERY_ENV = "QDFFDT_BENCH_PROGRESS_EVERY"
 
 
-def make_progress(console: Console | None = None, every: float | None = None):
+class ProgressDisplay(Protocol):
+    """What the harness (training, evaluation, collectors) asks of a progress display: what
+    :func:`make_progress` returns, rich's bars or :class:`LineProgress`. Extra keywords are a task's fields
+    (``info=``; ``quiet=`` for LineProgress)."""
+
+    def add_task(self, description: str, *, total: float | None = ..., completed: float = ...,
+                 **fields: Any) -> TaskID: ...
+
+    def update(self, task_id: TaskID, *, advance: float | None = ..., completed: float | None = ...,
+               **fields: Any) -> None: ...
+
+    def remove_task(self, task_id: TaskID) -> None: ...
+
+
+def make_progress(console: Console | None = None, every: float | None = None) -> _Bars | LineProgress:
     """rich bars on a terminal, :class:`LineProgress` otherwise (a line every ``every`` seconds at most; default
     ``$QDFFDT_BENCH_PROGRESS_EVERY`` or 30; 0: a line at every update, e.g. each episode of ``evaluate``)."""
     console = console or Console()
@@ -41,15 +58,17 @@ class _Bars(Progress):
     """rich's Progress, remembering where each task started (a resumed run's bar starts at its checkpoint)."""
 
     def add_task(self, description: str, start: bool = True, total: float | None = 100.0, completed: float = 0,
-                 visible: bool = True, **fields) -> int:
-        return super().add_task(description, start, total, completed, visible, started_at=completed, **fields)
+                 visible: bool = True, **fields: Any) -> TaskID:
+        # rich annotates ``completed`` as int but keeps it as a float (a task's completed steps are floats)
+        return super().add_task(description, start, total, completed, visible,  # pyright: ignore[reportArgumentType]
+                                started_at=completed, **fields)
 
 
 class EtaColumn(TimeRemainingColumn):
     """rich's ETA, which rests on the updates of the last 30 s only: a bar that moves once per run (the overall
     "runs 2/3" of a suite) has none and showed ``-:--:--`` to the end. Then: the mean time per step so far."""
 
-    def render(self, task):
+    def render(self, task: Task) -> Text:
         done = task.completed - task.fields.get("started_at", 0)
         if task.time_remaining is None and task.total and task.elapsed and 0 < done and task.completed < task.total:
             return Text(hms(task.elapsed / done * (task.total - task.completed)), style="progress.remaining")
@@ -86,20 +105,20 @@ class LineProgress:
     def __enter__(self) -> LineProgress:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         return None
 
     def add_task(self, description: str, total: float | None = None, completed: float = 0, info: str = "",
-                 quiet: bool = False, **_) -> int:
+                 quiet: bool = False, **_: Any) -> TaskID:
         """``quiet``: no start and end lines, only the periodic ones (short sub-phases such as evaluations)."""
-        tid, self._next = self._next, self._next + 1
+        tid, self._next = TaskID(self._next), self._next + 1
         self.tasks[tid] = _Task(description, total, completed, info, quiet)
         if not quiet:
             self._print(self.tasks[tid])
         return tid
 
     def update(self, task_id: int, advance: float | None = None, completed: float | None = None,
-               info: str | None = None, **_) -> None:
+               info: str | None = None, **_: Any) -> None:
         t = self.tasks[task_id]
         if completed is not None:
             t.completed = completed

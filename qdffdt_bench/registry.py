@@ -22,9 +22,13 @@ import importlib.metadata as md
 import os
 import sys
 from collections.abc import Callable, Iterator
-from typing import Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from .errors import PluginError, UnknownNameError
+
+if TYPE_CHECKING:
+    from .data.normalizers import Normalizer
+    from .suite import Suite
 
 GROUP = "qdffdt_bench.plugins"
 DISABLE_ENV = "QDFFDT_BENCH_DISABLE_PLUGIN_AUTOLOAD"
@@ -94,11 +98,11 @@ class Registry:
     def __init__(self, builtins: bool = True):
         self.current_plugin: str | None = None
         self.plugins: dict[str, str] = {}  # plugin name -> entry point value
-        self.suites: Table[Callable[[], Any]] = Table(self, "suite")
+        self.suites: Table[Callable[[], Suite]] = Table(self, "suite")
         self.encoders: Table[Callable[..., Any]] = Table(self, "encoder")
-        self.normalizers: Table[Callable[..., Any]] = Table(self, "normalizer")
+        self.normalizers: Table[Callable[[], Normalizer]] = Table(self, "normalizer")
         self.commands: Table[Any] = Table(self, "command")  # plugin name -> typer.Typer
-        self._suite_cache: dict[str, Any] = {}
+        self._suite_cache: dict[str, Suite] = {}
         self.broken: dict[str, str] = {}  # plugin name -> why it failed to load (load_plugins(skip_broken=True))
         if builtins:
             self.encoders.add("vector", "qdffdt_bench.nn.encoders:VectorEncoder")
@@ -115,8 +119,8 @@ class Registry:
         finally:
             self.current_plugin = prev
 
-    def register_plugin(self, name: str, register: Callable[[Registry], None], source: str = "") -> None:
-        """Run one plugin's ``register`` function inside its namespace."""
+    def register_plugin(self, name: str, register: Callable[[Registry], object], source: str = "") -> None:
+        """Run one plugin's ``register`` function inside its namespace (what it returns is ignored)."""
         if name in self.plugins:
             raise PluginError(f"duplicate plugin '{name}': {self.plugins[name]} and {source}")
         self.plugins[name] = source or repr(register)
@@ -128,7 +132,7 @@ class Registry:
             except (Exception, SystemExit) as exc:  # noqa: BLE001 - a plugin calling sys.exit() must not end the CLI
                 raise PluginError(f"plugin '{name}' ({source}) failed in register(): {exc!r}") from exc
 
-    def suite(self, name: str) -> Any:
+    def suite(self, name: str) -> Suite:
         """The suite object for ``name`` (built once, then cached)."""
         plugin = name.split("/")[0]
         if name not in self.suites and plugin in self.broken:

@@ -29,13 +29,16 @@ import subprocess
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from . import summary as run_summary
 from .errors import BenchError
 
+if TYPE_CHECKING:
+    from .specs.schema import TaskSpec
 
-def atomic_save(path: Path, save: Callable[[Path], None]) -> None:
+
+def atomic_save(path: Path, save: Callable[[Path], object]) -> None:
     """Write ``path`` by ``save(tmp)`` on a temporary file beside it, then rename it over ``path``: a
     reader (or a resumed run) sees the old file or the new one, never a torn one. The temporary name
     ends in ``path``'s suffix, for writers that add or check one (numpy, stable-baselines3)."""
@@ -81,7 +84,7 @@ def make_dir(path: Path) -> Path:
 
 
 @contextlib.contextmanager
-def pid_lock(path: Path, busy: Callable[[str], None]):
+def pid_lock(path: Path, busy: Callable[[str], object]):
     """Hold an exclusive flock on ``path`` (released when the process exits, however it exits, so never stale),
     with this process's pid written in it. The file is opened without following a symbolic link (one is refused
     in one line). If another process holds the lock, ``busy(its pid)`` is called first: raise to give up, return
@@ -282,7 +285,7 @@ def run_label(variant: str, extra: dict[str, Any]) -> str:
     return label
 
 
-def run_dir(out: Path, suite: str, task: str, label: str, seed: int) -> Path:
+def run_dir(out: str | Path, suite: str, task: str, label: str, seed: int) -> Path:
     return Path(out) / suite / task / label / f"seed{seed}"
 
 
@@ -296,7 +299,7 @@ class RunDir:
         "value.jsonl"
     CHECKPOINT, SUMMARY, ALPHA_HIST = "checkpoint.pt", "summary.json", "alpha_hist"
 
-    def __init__(self, path: Path, spec_hash: str | None = None):
+    def __init__(self, path: str | Path, spec_hash: str | None = None):
         self.path, self.spec_hash = Path(path), spec_hash
         held = self.provenance().get("spec_hash") if spec_hash is not None else None
         if held is not None and held != spec_hash:
@@ -359,7 +362,7 @@ class RunDir:
                     self.file(".lock").unlink()
                     self.path.rmdir()
 
-    def begin(self, spec, provenance: dict[str, Any], session: dict[str, Any]) -> None:
+    def begin(self, spec: TaskSpec, provenance: dict[str, Any], session: dict[str, Any]) -> None:
         """Record the spec and this session: the first session writes ``provenance``; every later one
         (a resume) appends its ``session`` record, so each commit that touched the run stays visible."""
         write_json(self.file(self.SPEC), spec.model_dump(mode="json"))

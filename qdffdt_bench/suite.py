@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -20,6 +20,10 @@ from pydantic import BaseModel
 
 from .errors import BenchError, DatasetError
 from .specs import TaskSpec, load_suite_file, nest, resolve_spec
+
+if TYPE_CHECKING:
+    from .data.trajectories import Dataset
+    from .progress import ProgressDisplay
 
 PAPER_ABBREV = {"medium": "m", "replay": "r", "expert": "e", "umaze": "u", "large": "l", "diverse": "d", "play": "p"}
 
@@ -126,7 +130,7 @@ class Suite:
         after the Minari store and D4RL HDF5 and before collection (Atari: DQN-Replay logs)."""
         return []
 
-    def postprocess(self, spec: TaskSpec, dataset):
+    def postprocess(self, spec: TaskSpec, dataset: Dataset):
         """Applied to every loaded dataset, whatever its source, before ``reward_units`` (maze2d relabels
         rewards for the fixed evaluation goal). Reward *units* belong in ``reward_units``."""
         return dataset
@@ -150,11 +154,11 @@ class Suite:
         scores. Default: nothing of the suite's own differs. Refuse (DatasetError) what the task cannot become."""
         return {}
 
-    def collect(self, spec: TaskSpec, steps: int, seed: int, progress=None) -> None:
+    def collect(self, spec: TaskSpec, steps: int, seed: int, progress: ProgressDisplay | None = None) -> None:
         """Generate ``spec.data.dataset_id`` locally as a Minari dataset (a stand-in)."""
         raise DatasetError(f"suite '{self.name}' has no local collector; provide the dataset")
 
-    def episode_successes(self, spec: TaskSpec, dataset) -> np.ndarray | None:
+    def episode_successes(self, spec: TaskSpec, dataset: Dataset) -> np.ndarray | None:
         """For ``eval.score = "success"``: whether each dataset trajectory succeeded by the same rule as
         ``info["success"]`` at evaluation (the data's own success rate is reported beside results).
         None = unknown: the data score is then not reported."""

@@ -35,13 +35,19 @@ import contextlib
 import os
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from .errors import BenchError
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from .registry import Registry
 
 
 class Grid(BaseModel):
@@ -87,7 +93,7 @@ class Cell:
         return f"{self.suite}/{self.task} {self.label} seed{self.seed}"
 
 
-def expand(grids: list[Grid], out: Path, registry) -> list[Cell]:
+def expand(grids: list[Grid], out: Path, registry: Registry) -> list[Cell]:
     """Every cell of the grids, in order, without duplicates (a cell named twice runs once)."""
     from . import runs
     from .api import resolve
@@ -109,7 +115,7 @@ def expand(grids: list[Grid], out: Path, registry) -> list[Cell]:
     return list(cells.values())
 
 
-def prepare_datasets(cells: list[Cell], registry, console, fingerprints: bool = False) -> list[Cell]:
+def prepare_datasets(cells: list[Cell], registry: Registry, console: Console, fingerprints: bool = False) -> list[Cell]:
     """Each distinct dataset made sure of once (collected where that is its source), before any worker starts,
     so no two workers ever collect the same one; workers load (and validate) their own. ``fingerprints``: each
     cell also carries where its dataset lies and its hash, which the worker checks (Ray)."""
@@ -176,7 +182,7 @@ def default_jobs(threads: int) -> int:
 
 
 def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None = None, threads: int = 1,
-          address: str | None = None, registry=None, console=None) -> list[dict]:
+          address: str | None = None, registry: Registry | None = None, console: Console | None = None) -> list[dict]:
     """Run every cell of ``grids`` not done yet; returns one result per cell (``ok``, ``summary`` or ``error``,
     ``log``). Finished cells are skipped by the run directories themselves."""
     from rich.console import Console
@@ -234,7 +240,7 @@ def _worker_init() -> None:
         pass
 
 
-def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished) -> None:
+def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished: Callable[[dict], None]) -> None:
     if jobs == 1:
         for cell in cells:
             finished(run_cell(cell, out, threads))
@@ -266,6 +272,8 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished) -> No
         # no new cell starts; each running one gets one SIGINT (it checkpoints at its next step and stops)
         def signal_workers(sig: int) -> None:
             for p in list((pool._processes or {}).values()):  # noqa: SLF001 - no public handle on the workers
+                if p.pid is None:  # not started
+                    continue
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(p.pid, sig)
 
@@ -280,7 +288,7 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished) -> No
     pool.shutdown(wait=True)
 
 
-def _ray(cells: list[Cell], out: str, threads: int, address: str | None, finished) -> None:
+def _ray(cells: list[Cell], out: str, threads: int, address: str | None, finished: Callable[[dict], None]) -> None:
     try:
         import ray
     except ImportError as exc:

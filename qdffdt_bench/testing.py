@@ -46,14 +46,21 @@ import shutil
 import tempfile
 import time
 import traceback
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from .errors import BenchError, SpecError, UnknownNameError
 from .suite import Suite
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+
+    from .data.trajectories import Dataset
+    from .registry import Registry
+    from .specs.schema import TaskSpec
 
 ENV_STEPS = 5
 """Random-action steps taken in the evaluation env (fewer when an episode ends)."""
@@ -75,7 +82,7 @@ class SuiteCheckError(BenchError, AssertionError):
         super().__init__("\n".join(lines))
 
 
-def check_suite(suite: Suite | type[Suite] | str, task: str | None = None, *, registry=None,
+def check_suite(suite: Suite | type[Suite] | str, task: str | None = None, *, registry: Registry | None = None,
                 store: str | Path | None = None, variant: str = "qdffdt", preset: str = "smoke",
                 collect_steps: int | None = 500, steps: int = 4, horizon: int | None = 50, train: bool = True,
                 overrides: Mapping[str, Any] | None = None) -> dict[str, float]:
@@ -153,7 +160,7 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}{where}"
 
 
-def _space(space) -> str:
+def _space(space: gym.Space) -> str:
     return " ".join(repr(space).split())
 
 
@@ -162,7 +169,7 @@ class _Failed(Exception):
 
 
 class _Check:
-    def __init__(self, suite: Suite, registry, task: str | None) -> None:
+    def __init__(self, suite: Suite, registry: Registry, task: str | None) -> None:
         self.suite, self.registry, self.task = suite, registry, task
         self.failures: list[str] = []
         self.skipped: list[str] = []
@@ -179,7 +186,7 @@ class _Check:
             self.failures.append(line)
             self.broken.add(phase)
 
-    def phase(self, name: str, fn, *args, needs: tuple[str, ...] = ()):
+    def phase(self, name: str, fn: Callable[..., Any], *args: Any, needs: tuple[str, ...] = ()):
         if any(n in self.broken for n in needs):
             if name != "setup":
                 self.skipped.append(name)
@@ -255,7 +262,7 @@ class _Check:
         for problem, tasks in where.items():
             self.fail("spec", f"{path}: {_places(tasks)}: {problem}")
 
-    def unregistered(self, spec) -> list[str]:
+    def unregistered(self, spec: TaskSpec) -> list[str]:
         """The spec's encoder and normaliser, where the registry has no such name."""
         out = []
         for kind, table, name, key in (("encoder", self.registry.encoders, spec.model.encoder, "model.encoder"),
@@ -266,7 +273,8 @@ class _Check:
                            "plugin's own: pass check_suite its registry)")
         return out
 
-    def tiny_spec(self, variant: str, preset: str, collect_steps, steps: int, horizon, overrides):
+    def tiny_spec(self, variant: str, preset: str, collect_steps: int | None, steps: int, horizon: int | None,
+                  overrides: Mapping[str, Any] | None):
         from .specs import nest
 
         if self.task is None:
@@ -298,7 +306,7 @@ class _Check:
         return spec
 
     # ------------------------------------------------------------------ env
-    def env_phase(self, spec):
+    def env_phase(self, spec: TaskSpec):
         import gymnasium as gym
 
         s = self.suite
@@ -346,12 +354,12 @@ class _Check:
         finally:
             env.close()
 
-    def rollout(self, env) -> None:
+    def rollout(self, env: gym.Env) -> None:
         """Reset and a few random steps, checked against the env's own spaces (whether those are ``env_spaces``'
         is its own line)."""
         space, act_space = env.observation_space, env.action_space
 
-        def bad_obs(obs, where: str) -> str | None:
+        def bad_obs(obs: Any, where: str) -> str | None:
             a = np.asarray(obs)
             if a.shape != space.shape:
                 return f"{where} returns an observation of shape {a.shape}; its observation space's is {space.shape}"
@@ -374,8 +382,9 @@ class _Check:
                 return
             obs, reward, terminated, truncated, info = out
             obs_problem = obs_problem or bad_obs(obs, "step()")
-            if not (np.ndim(reward) == 0 and np.issubdtype(np.asarray(reward).dtype, np.number)
-                    and math.isfinite(float(reward))):
+            # numpy's stubs take no SupportsFloat (gymnasium's reward type); np.ndim takes any object
+            if not (np.ndim(reward) == 0  # pyright: ignore[reportArgumentType]
+                    and np.issubdtype(np.asarray(reward).dtype, np.number) and math.isfinite(float(reward))):
                 self.fail("env", f"step(): reward {reward!r}: expected a finite real number")
             for flag, v in (("terminated", terminated), ("truncated", truncated)):
                 if not isinstance(v, (bool, np.bool_)):
@@ -388,7 +397,7 @@ class _Check:
             self.fail("env", obs_problem)
 
     # ------------------------------------------------------------------ data
-    def data_phase(self, spec) -> None:
+    def data_phase(self, spec: TaskSpec) -> None:
         from .data.sources import dataset_status, load_dataset, prepare_dataset, source_chain
         from .data.trajectories import Dataset
 
@@ -415,7 +424,7 @@ class _Check:
         before = self.data_shapes(raw, f"{what} (after obs_transform)")
         if before is None:
             raise _Failed
-        obs_space, act_space = spaces = self.spaces
+        obs_space, act_space = spaces = cast(tuple, self.spaces)  # set by env_phase (this phase needs "spaces")
         stacked = (spec.data.frame_stack, *before["obs"][0]) if spec.data.frame_stack > 1 else before["obs"][0]
         if stacked != tuple(obs_space.shape):
             stack = f" stacked {spec.data.frame_stack} deep" if spec.data.frame_stack > 1 else ""
@@ -451,7 +460,7 @@ class _Check:
     def data_broken(self) -> bool:
         return "data" in self.broken or "declared" in self.broken
 
-    def data_shapes(self, ds, what: str) -> dict | None:
+    def data_shapes(self, ds: Dataset, what: str) -> dict | None:
         """Per-step (shape, dtype) of observations, actions and rewards, the same in every episode."""
         found: dict[str, tuple] = {}
         for e, t in enumerate(ds.trajectories):
@@ -474,7 +483,7 @@ class _Check:
                     return None
         return found
 
-    def actions_fit(self, ds, act_space, what: str) -> None:
+    def actions_fit(self, ds: Dataset, act_space: gym.Space, what: str) -> None:
         import gymnasium as gym
 
         kinds = np.asarray(ds.trajectories[0].actions)
@@ -488,7 +497,7 @@ class _Check:
                 self.fail("data", f"{what}: actions of shape {kinds.shape[1:]} per step (discrete {ds.discrete}, "
                                   f"action_dim {ds.action_dim}), but the env's action space is {_space(act_space)}")
 
-    def declared(self, spec, raw, what: str, made: bool) -> None:
+    def declared(self, spec: TaskSpec, raw: Dataset, what: str, made: bool) -> None:
         decl = raw.info.metadata.get("declared")
         if not decl or not decl.get("env_spec"):
             if made:
@@ -516,7 +525,7 @@ class _Check:
                                       f"evaluates {_short(want)}; a dataset the suite collects must pass its own task "
                                       "check")
 
-    def reward_units(self, spec, ds) -> None:
+    def reward_units(self, spec: TaskSpec, ds: Dataset) -> None:
         env_like = np.array([1.0, -2.5, 0.0], np.float64)  # one reward per env at evaluation
         for label, r in (("a trajectory's rewards", ds.trajectories[0].rewards), ("the envs' rewards", env_like)):
             r = np.asarray(r)
@@ -535,7 +544,7 @@ class _Check:
                                   "scores the data from the rewards it passed)")
                 return
 
-    def successes(self, spec, ds) -> None:
+    def successes(self, spec: TaskSpec, ds: Dataset) -> None:
         if spec.eval.score != "success":
             return
         got = self.suite.episode_successes(spec, ds)
@@ -547,7 +556,7 @@ class _Check:
                               f"{len(ds.trajectories)} episodes; expected one bool per episode")
 
     # ------------------------------------------------------------------ train
-    def train_phase(self, spec, variant: str, preset: str) -> None:
+    def train_phase(self, spec: TaskSpec, variant: str, preset: str) -> None:
         import torch
         from rich.console import Console
 

@@ -19,11 +19,11 @@ import contextlib
 import math
 import random
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from rich.console import Console
-from rich.progress import Progress
 
 from . import interrupt
 from .errors import BenchError
@@ -32,6 +32,14 @@ from .loggers import Loggers
 from .plots import alpha_histogram
 from .progress import hms, make_progress
 from .runs import RunDir
+
+if TYPE_CHECKING:
+    from .algo.learner import QDFFDT
+    from .data.normalizers import Normalizer
+    from .data.trajectories import WindowSampler
+    from .progress import ProgressDisplay
+    from .specs.schema import TaskSpec
+    from .suite import Suite
 
 
 def set_seed(seed: int) -> None:
@@ -81,8 +89,9 @@ class StageClock:
 class Trainer:
     """Runs the stages of Algorithm 1 for one (spec, seed) into one :class:`RunDir`."""
 
-    def __init__(self, spec, suite, learner, sampler, normalizer, run: RunDir, seed: int,
-                 progress: Progress | None = None, console: Console | None = None, loggers: tuple[str, ...] = ("csv",)):
+    def __init__(self, spec: TaskSpec, suite: Suite, learner: QDFFDT, sampler: WindowSampler, normalizer: Normalizer,
+                 run: RunDir, seed: int, progress: ProgressDisplay | None = None, console: Console | None = None,
+                 loggers: tuple[str, ...] = ("csv",)):
         self.spec, self.suite, self.learner, self.sampler, self.normalizer = spec, suite, learner, sampler, normalizer
         self.run, self.seed, self.logger_names = run, seed, loggers
         self.console = console or Console()
@@ -138,28 +147,30 @@ class Trainer:
     def fit(self) -> dict:
         """Run (or finish) every stage; returns the final state (``evals``, ``wall_s``) and α̂'s statistics."""
         self._t_mark = time.time()
-        own = self.progress is None
-        self.progress = self.progress or make_progress(self.console)
+        own = None  # the display fit opens and closes, when it was given none
+        if self.progress is None:
+            own = self.progress = make_progress(self.console)
+        progress = self.progress
         self.log = Loggers(self.run, self.logger_names, self.state["step"])
         try:
-            with self.progress if own else contextlib.nullcontext(), interrupt.graceful_interrupt(self.console):
+            with own if own is not None else contextlib.nullcontext(), interrupt.graceful_interrupt(self.console):
                 if self.spec.variant.alpha == "learned":
-                    self._value_stages()
+                    self._value_stages(progress)
                 self.state["stage"] = "policy"
                 alpha_stats = self._freeze_alpha()  # after the stages or after resuming past them
-                self._policy_stage()
+                self._policy_stage(progress)
         finally:
             self.log.close()
         return {**self.state, "alpha": alpha_stats}
 
-    def _value_stages(self) -> None:
+    def _value_stages(self, progress: ProgressDisplay) -> None:
         """Stages 1-2: V (Eq. 2), then α (Eq. 3) against the frozen V; a checkpoint after each."""
         vs, ln = self.spec.value, self.learner
         for stage, n, update, nxt in (("v", vs.v_steps, ln.update_v, "alpha"),
                                       ("alpha", vs.alpha_steps, ln.update_alpha, "policy")):
             if self.state["stage"] != stage:
                 continue
-            task = self.progress.add_task(f"{self.label} {stage}", total=n, info="")
+            task = progress.add_task(f"{self.label} {stage}", total=n, info="")
             clock = StageClock(self.console, self.label, stage, n, 0)
             rows = []
             for i in range(1, n + 1):
@@ -168,12 +179,12 @@ class Trainer:
                                    "starts over)")
                 loss = update(self.sampler.sample_states(vs.batch_size, self.rng))
                 self.diverged(stage, i, {f"{stage}_loss": loss})
-                self.progress.update(task, advance=1)
+                progress.update(task, advance=1)
                 clock.tick(i)
                 if i % self.spec.train.log_every == 0 or i == n:
                     rows.append({"stage": stage, "step": i, "loss": float(loss)})  # full precision
-                    self.progress.update(task, info=f"loss {loss:.4g}")
-            self.progress.remove_task(task)
+                    progress.update(task, info=f"loss {loss:.4g}")
+            progress.remove_task(task)
             self.run.write_stage_rows(stage, rows)
             self.log.value(stage, rows)
             self.state["stage"] = nxt
@@ -193,10 +204,10 @@ class Trainer:
         self.run.write_alpha_hist(stats, png)
         return stats
 
-    def _policy_stage(self) -> None:
+    def _policy_stage(self, progress: ProgressDisplay) -> None:
         """Stage 3: policy (+ critics) updates, evaluation every eval_every, checkpoints every checkpoint_every."""
         tr, state, run = self.spec.train, self.state, self.run
-        task = self.progress.add_task(f"{self.label} train", total=tr.steps, completed=state["step"], info="")
+        task = progress.add_task(f"{self.label} train", total=tr.steps, completed=state["step"], info="")
         clock = StageClock(self.console, self.label, "train", tr.steps, state["step"])
         log_rows: list[dict] = []
         while state["step"] < tr.steps:
@@ -209,14 +220,14 @@ class Trainer:
             state["step"] += 1
             step = state["step"]
             self.diverged("policy", step, metrics)
-            self.progress.update(task, advance=1)  # before the step's evaluation: the bar shows N/N during it
+            progress.update(task, advance=1)  # before the step's evaluation: the bar shows N/N during it
             clock.tick(step)
             if step % tr.log_every == 0 or step == tr.steps:
                 log_rows.append({"step": step, **{k: float(x) for k, x in metrics.items()}})
             if step % tr.eval_every == 0 or step == tr.steps:
                 t_eval = time.perf_counter()
                 res = evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=self.seed * 100_003 + step,
-                               progress=self.progress)
+                               progress=progress)
                 clock.evaluated(step, time.perf_counter() - t_eval,
                                 (tr.steps - 1) // tr.eval_every - step // tr.eval_every + 1)
                 state["evals"].append({"step": step, "score": res["score_mean"], "return": res["return_mean"],
@@ -224,10 +235,10 @@ class Trainer:
                                        **({"per_target": res["per_target"]} if "per_target" in res else {})})
                 run.append(run.EVAL, [{"step": step, **res}])
                 self.log.evaluation(step, res["score_mean"], res["return_mean"])
-                self.progress.update(task, info=f"score {res['score_mean']:.1f}")
+                progress.update(task, info=f"score {res['score_mean']:.1f}")
             if step % tr.checkpoint_every == 0 or step == tr.steps:
                 run.append(run.METRICS, log_rows)
                 self.log.metrics(log_rows)
                 log_rows = []
                 self.checkpoint()
-        self.progress.remove_task(task)
+        progress.remove_task(task)

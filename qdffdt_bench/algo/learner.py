@@ -28,6 +28,9 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -39,6 +42,15 @@ from ..errors import BenchError
 from ..nn.policy import Policy
 from ..nn.value import AlphaNetwork, TwinCritic, VNetwork
 from . import losses
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+
+    from ..data.trajectories import Dataset, FlatData
+    from ..nn.encoders import Encoder
+    from ..registry import Registry
+    from ..specs.schema import TaskSpec
+    from ..suite import Suite
 
 
 def _lr_lambda(warmup: int, total: int, schedule: str, floor: float = 0.0):
@@ -69,8 +81,11 @@ def frozen(module: torch.nn.Module):
 
 
 class QDFFDT:
-    def __init__(self, spec, obs_shape, action_dim: int, discrete: bool, encoder_factory, device="cpu",
-                 action_low=None, action_high=None, exact_q=None):
+    def __init__(self, spec: TaskSpec, obs_shape: Sequence[int], action_dim: int, discrete: bool,
+                 encoder_factory: Callable[[tuple[int, ...], int], Encoder], device: str | torch.device = "cpu",
+                 action_low: Sequence[float] | np.ndarray | None = None,
+                 action_high: Sequence[float] | np.ndarray | None = None,
+                 exact_q: Callable[[torch.Tensor], torch.Tensor] | None = None):
         """``exact_q``: for ``train.q_source = "exact"``, the suite's Q*(s, ·) (a function of normalised
         observations (..., *obs_shape) → (..., A)); it replaces the twin critics, which are then neither
         built nor trained (discrete actions only)."""
@@ -100,9 +115,9 @@ class QDFFDT:
                                             weight_decay=tr.weight_decay)
         self.policy_sched = torch.optim.lr_scheduler.LambdaLR(
             self.policy_opt, _lr_lambda(tr.warmup_steps, tr.lr_decay_steps or tr.steps, tr.lr_schedule, tr.lr_floor))
-        self.modules = {"policy": self.policy}
+        self.modules: dict[str, torch.nn.Module] = {"policy": self.policy}
         self._compiled_policy = None  # eval.compile's wrapper (_inference_policy)
-        self.optims = {"policy_opt": self.policy_opt, "policy_sched": self.policy_sched}
+        self.optims: dict[str, Any] = {"policy_opt": self.policy_opt, "policy_sched": self.policy_sched}
         self.exact = v.q_learning and tr.q_source == "exact"
         if self.exact:  # Table 1's QT rows: Q assigned by dynamic programming, no value learning
             if not discrete or exact_q is None:
@@ -141,10 +156,10 @@ class QDFFDT:
         if v.alpha == "learned":
             return losses.alpha_hat(self.alphanet(obs), self.spec.value.alpha_min)
         lead = obs.shape[: obs.dim() - self.policy.encoder.obs_ndim]
-        return torch.full(lead, v.alpha_fixed, device=obs.device)
+        return torch.full(lead, cast(float, v.alpha_fixed), device=obs.device)  # set when alpha = "fixed" (VariantSpec)
 
     @torch.no_grad()
-    def dataset_alpha_hat(self, flat, chunk: int = 4096) -> np.ndarray:
+    def dataset_alpha_hat(self, flat: FlatData, chunk: int = 4096) -> np.ndarray:
         """α̂ of every observation of ``flat`` (a :class:`~qdffdt_bench.data.trajectories.FlatData`; frames
         stacked as the networks see them), (rows,) float32, in forwards of about ``chunk`` rows.
 
@@ -169,7 +184,8 @@ class QDFFDT:
             out[idx[:n - lo]] = self.alpha_hat(obs).float().cpu().numpy()[:n - lo]
         return out
 
-    def _step(self, opt, loss, params, clip: float | None):
+    def _step(self, opt: torch.optim.Optimizer, loss: torch.Tensor, params: Iterable[torch.nn.Parameter],
+              clip: float | None):
         opt.zero_grad(set_to_none=True)
         loss.backward()
         norm = torch.nn.utils.clip_grad_norm_(params, clip) if clip else None
@@ -217,7 +233,7 @@ class QDFFDT:
                 y = losses.onestep_targets(b.rew[:, :K], b.term[:, :K], q_next, tr.gamma)
         return y.float()
 
-    def _value_of(self, critic: TwinCritic, obs, policy_out) -> torch.Tensor:
+    def _value_of(self, critic: TwinCritic | ExactCritic, obs: torch.Tensor, policy_out: torch.Tensor) -> torch.Tensor:
         """min_i Q_i(s, π(τ)): at the action (continuous) or in expectation under softmax π (discrete)."""
         if self.discrete:
             return (F.softmax(policy_out.float(), -1) * critic.min(obs).float()).sum(-1)
@@ -252,7 +268,7 @@ class QDFFDT:
             p_loss = losses.policy_loss(bc, q_term, tr.lambda_bc)
         self._step(self.policy_opt, p_loss, self.policy.parameters(), tr.grad_clip)
         self.policy_sched.step()
-        metrics.update(bc_loss=bc.item(), policy_loss=p_loss.item(), lr=self.policy_sched.get_last_lr()[0])
+        metrics.update(bc_loss=bc.item(), policy_loss=p_loss.item(), lr=float(self.policy_sched.get_last_lr()[0]))
         if q_term is not None:
             metrics["q_term"] = q_term.item()
         if v.q_learning and not self.exact:
@@ -264,7 +280,9 @@ class QDFFDT:
         """θ' ← ρθ' + (1 − ρ)θ for the target policy and both target critics."""
         w = 1.0 - self.spec.train.target_rho
         for tgt, src in ((self.policy_target, self.policy), (self.critic_target, self.critic)):
-            torch._foreach_lerp_(list(tgt.parameters()), list(src.parameters()), w)
+            # torch's fused in-place lerp; public, but not in torch's __all__
+            torch._foreach_lerp_(list(tgt.parameters()),  # pyright: ignore[reportPrivateImportUsage]
+                                 list(src.parameters()), w)
 
     # ------------------------------------------------------------------ inference (Algorithm 1, end)
     @torch.no_grad()
@@ -290,7 +308,7 @@ class QDFFDT:
         self.policy.eval()
         alpha = self.alpha_hat(obs)
 
-        def rows(x):  # (E, ...) → (E·M, ...), candidate-major within each environment
+        def rows(x: torch.Tensor):  # (E, ...) → (E·M, ...), candidate-major within each environment
             return x.repeat_interleave(M, 0)
 
         # read=: the policy computes only the position read (length − 1), not all K; repeat=: it encodes each
@@ -332,7 +350,7 @@ class QDFFDT:
             m.load_state_dict(state[k])
 
     @classmethod
-    def load(cls, run_dir, registry=None, device: str = "cpu") -> tuple[QDFFDT, dict]:
+    def load(cls, run_dir: str | Path, registry: Registry | None = None, device: str = "cpu") -> tuple[QDFFDT, dict]:
         """The learner of a run directory's latest checkpoint, and that checkpoint (which also holds the
         normaliser's state). ``registry`` resolves the spec's encoder (default: every installed plugin)."""
         from ..registry import default_registry
@@ -358,11 +376,11 @@ class ExactCritic(torch.nn.Module):
     """Stands in for :class:`TwinCritic` (and its target) when Q is given, not learned: ``min(obs)`` is the
     suite's Q*(s, ·) for every action (discrete). No parameters, so nothing to train or checkpoint."""
 
-    def __init__(self, exact_q):
+    def __init__(self, exact_q: Callable[[torch.Tensor], torch.Tensor]):
         super().__init__()
         self.exact_q = exact_q
 
-    def min(self, obs: torch.Tensor, action=None) -> torch.Tensor:
+    def min(self, obs: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
         return self.exact_q(obs)
 
 
@@ -375,13 +393,15 @@ def select_candidates(actions: torch.Tensor, q: torch.Tensor | None) -> torch.Te
     return actions[torch.arange(actions.shape[0], device=actions.device), best]
 
 
-def build_learner(spec, suite, dataset, flat, registry, device: str, action_space) -> QDFFDT:
+def build_learner(spec: TaskSpec, suite: Suite, dataset: Dataset, flat: FlatData, registry: Registry, device: str,
+                  action_space: gym.Space) -> QDFFDT:
     """The learner a run trains (and ``plan`` probes): the spec's networks for ``flat``'s observation shape and
     the dataset's actions, the tanh head scaled to the env's action bounds, the suite's exact Q where the spec
     asks for it (``train.q_source = "exact"``), the encoder from ``registry``."""
     low = high = None
     if not dataset.discrete:  # the tanh head is scaled to the env's action bounds
-        low, high = action_space.low, action_space.high
+        box = cast("gym.spaces.Box", action_space)  # continuous actions: a Box (the dataset's checks)
+        low, high = box.low, box.high
     exact_q = suite.exact_q(spec) if spec.train.q_source == "exact" else None
     return QDFFDT(spec, flat.obs_shape, dataset.action_dim, dataset.discrete,
                   registry.encoders.get(spec.model.encoder), device, action_low=low, action_high=high,

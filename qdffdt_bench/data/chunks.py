@@ -20,13 +20,17 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .trajectories import Trajectory
+
+if TYPE_CHECKING:
+    from ..progress import ProgressDisplay
+    from ..specs.schema import TaskSpec
 
 _partial: contextvars.ContextVar[Path | None] = contextvars.ContextVar("partial", default=None)
 
@@ -46,9 +50,9 @@ def chunk_seed(seed: int, c: int) -> int:
     return int(seed) if c == 0 else int(np.random.SeedSequence([int(seed), c]).generate_state(1)[0])
 
 
-def collect_in_chunks(spec, steps: int, seed: int, chunk_steps: int,
-                      generate: Callable[[int, int], tuple[list[Trajectory], Any]], progress=None,
-                      ) -> list[tuple[list[Trajectory], Any]]:
+def collect_in_chunks(spec: TaskSpec, steps: int, seed: int, chunk_steps: int,
+                      generate: Callable[[int, int], tuple[list[Trajectory], Any]],
+                      progress: ProgressDisplay | None = None) -> list[tuple[list[Trajectory], Any]]:
     """``generate(n, seed_c)`` → (trajectories, JSON-able stats) for each chunk of ``steps`` (n ≤ ``chunk_steps``);
     returns every chunk's (trajectories, stats) in order, reading kept chunks back instead of generating them."""
     n_chunks = max(1, -(-steps // chunk_steps))
@@ -74,7 +78,7 @@ def collect_in_chunks(spec, steps: int, seed: int, chunk_steps: int,
                 if path is not None:
                     _write(path, trajs, stats)
                 out.append((trajs, stats))
-            if task is not None:
+            if progress is not None and task is not None:
                 progress.update(task, completed=c + 1, info=f"{kept} read back" if kept else "")
     except KeyboardInterrupt:
         from ..interrupt import Interrupted
@@ -85,7 +89,7 @@ def collect_in_chunks(spec, steps: int, seed: int, chunk_steps: int,
         raise Interrupted(f"collecting {spec.data.dataset_id}: {done} of {n_chunks} chunks "
                           f"({min(done * chunk_steps, steps)} of {steps} steps) kept in {where}") from None
     finally:
-        if task is not None:
+        if progress is not None and task is not None:
             progress.remove_task(task)
     return out
 
@@ -104,7 +108,7 @@ def _flat(prefix: str, obs: Any, arrays: dict) -> Any:
     return None
 
 
-def _unflat(prefix: str, structure: Any, f) -> Any:
+def _unflat(prefix: str, structure: Any, f: Mapping[str, np.ndarray]) -> Any:
     if isinstance(structure, dict):
         return {k: _unflat(f"{prefix}/{k}", v, f) for k, v in structure.items()}
     return f[prefix]
@@ -121,7 +125,9 @@ def _write(path: Path, trajs: list[Trajectory], stats: Any) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, __meta__=np.frombuffer(meta.encode(), np.uint8), **arrays)
+            # numpy's stubs read **arrays as possibly holding allow_pickle=; its keys are "<i>/..." paths
+            np.savez(fh, __meta__=np.frombuffer(meta.encode(), np.uint8),
+                     **arrays)  # pyright: ignore[reportArgumentType]
         os.replace(tmp, path)  # whole or absent: a stop mid-write leaves no chunk behind
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

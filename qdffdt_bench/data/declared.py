@@ -13,13 +13,18 @@ there: the provenance says so. The outcome goes to the run's provenance either w
 from __future__ import annotations
 
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..errors import DatasetError
 from .minari_io import declared, env_name, read_declared  # noqa: F401 - env_name: the plugins' import
 
+if TYPE_CHECKING:
+    from ..specs.schema import TaskSpec
+    from ..suite import Suite
+    from .trajectories import DatasetInfo
 
-def check_task(spec, suite, info, where: str) -> dict:
+
+def check_task(spec: TaskSpec, suite: Suite, info: DatasetInfo, where: str) -> dict:
     """Compare what the dataset declares with what ``spec``'s task evaluates (``Suite.declared_fields``);
     raise :class:`DatasetError` on a mismatch unless ``spec.data.check_task`` is false. Returns the record for
     the provenance: ``{"checked", "passed", "fields": {name: {"dataset", "task"}}, "mismatches": [names]}``."""
@@ -54,7 +59,7 @@ def _short(v: Any) -> str:
     return s if len(s) <= 120 else s[:117] + "..."
 
 
-def dataset_protocol(spec, suite) -> dict:
+def dataset_protocol(spec: TaskSpec, suite: Suite) -> dict:
     """Spec overrides that make ``spec``'s task the one its dataset declares for evaluation: the suite's part
     (``Suite.dataset_protocol``: a maze's start and goal cells, a kitchen's targets) and the core's: the eval
     env's ``max_episode_steps`` as ``eval.horizon`` and, for normalised scores, the dataset's reference scores."""

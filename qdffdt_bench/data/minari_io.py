@@ -13,15 +13,19 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..errors import DatasetError
 from ..specs.schema import DATASET_ID_PATTERN
 from .trajectories import Dataset, DatasetInfo, Trajectory
+
+if TYPE_CHECKING:
+    from gymnasium import spaces
+    from minari import MinariDataset
 
 META_KEY = "qdffdt_bench"  # our provenance block inside the dataset's metadata
 READ_CHUNK = 500  # episodes per opening of the file (read_minari)
@@ -72,15 +76,16 @@ def local_path(dataset_id: str) -> Path:
 
 def disk_full(exc: BaseException) -> bool:
     """An ENOSPC anywhere in ``exc``'s chain (h5py and Minari wrap the OSError, or keep only its text)."""
-    while exc is not None:
-        if getattr(exc, "errno", None) == errno.ENOSPC or "No space left on device" in str(exc):
+    e: BaseException | None = exc
+    while e is not None:
+        if getattr(e, "errno", None) == errno.ENOSPC or "No space left on device" in str(e):
             return True
-        exc = exc.__cause__ or exc.__context__
+        e = e.__cause__ or e.__context__
     return False
 
 
 @contextlib.contextmanager
-def store_lock(dataset_id: str, wait=None):
+def store_lock(dataset_id: str, wait: Callable[[str], object] | None = None):
     """Hold the store-level lock of ``dataset_id`` (an flock on ``<store>/.locks/<id>.lock``, released when the
     process exits however it exits): one process collects or replaces a dataset, the others wait. ``wait(pid)``
     is called once if another process holds it. The lock file is opened without following symbolic links."""
@@ -172,8 +177,9 @@ def write_minari(
         EpisodeBuffer(
             id=i,
             seed=seed if i == 0 else None,
-            observations=t.observations,
-            actions=t.actions,
+            # Minari annotates these fields as lists, dicts or tuples; it stores arrays as they are
+            observations=t.observations,  # pyright: ignore[reportArgumentType]
+            actions=t.actions,  # pyright: ignore[reportArgumentType]
             rewards=list(np.asarray(t.rewards, dtype=np.float64)),
             terminations=[False] * (len(t) - 1) + [bool(t.terminated)],
             truncations=[False] * (len(t) - 1) + [not t.terminated],
@@ -210,7 +216,7 @@ def write_minari(
         os.replace(tmp_store / dataset_id, final)
 
 
-def _stamp(ds, provenance: dict[str, Any]) -> None:
+def _stamp(ds: MinariDataset, provenance: dict[str, Any]) -> None:
     """Our provenance block in the dataset's metadata."""
     ds.storage.update_metadata({META_KEY: json.dumps(provenance, sort_keys=True)})
 
@@ -280,12 +286,12 @@ def read_minari(
     return Dataset(trajectories=packer.trajectories, discrete=discrete, action_dim=action_dim, info=info)
 
 
-def _h5_readable(ds) -> bool:
+def _h5_readable(ds: MinariDataset) -> bool:
     """Whether :func:`_hdf5_episodes` can read ``ds``: HDF5 storage, no JPEG-encoded frames, Box or (nested)
     Dict-of-Box observations, Box or Discrete actions."""
     from gymnasium import spaces
 
-    def plain(space) -> bool:
+    def plain(space: spaces.Space) -> bool:
         if isinstance(space, spaces.Dict):
             return all(plain(s) for s in space.spaces.values())
         return isinstance(space, spaces.Box)
@@ -296,21 +302,24 @@ def _h5_readable(ds) -> bool:
             and isinstance(ds.action_space, (spaces.Box, spaces.Discrete)))
 
 
-def _hdf5_episodes(ds, indices):
+def _hdf5_episodes(ds: MinariDataset, indices: Iterable[int]):
     """(id, observations, actions, rewards, last termination, last truncation) per episode, read from Minari's
     HDF5 layout (``episode_<i>/{observations, actions, rewards, terminations, truncations}``, a Dict space as a
     group per key) as Minari's ``HDF5Storage.get_episodes`` reads it, minus the ``infos`` group: decoding it was
     most of the ~2 ms per episode Minari's reader spends (52 s for maze2d-large's 23,035 episodes)."""
     import h5py
 
-    def read(node):
+    # h5py types every node as Group | Dataset | Datatype; in Minari's layout an episode is a group, its fields
+    # datasets (or groups of them, a Dict space)
+    def read(node: Any) -> Any:
         if isinstance(node, h5py.Group):
             return {k: read(node[k]) for k in node.keys()}
         return node[()]
 
-    with h5py.File(ds.storage._file_path, "r") as f:
+    # HDF5Storage's file (_h5_readable checked that the storage has one)
+    with h5py.File(ds.storage._file_path, "r") as f:  # pyright: ignore[reportAttributeAccessIssue]
         for i in indices:
-            g = f[f"episode_{int(i)}"]
+            g: Any = f[f"episode_{int(i)}"]
             yield (int(i), read(g["observations"]), g["actions"][()], g["rewards"][()], g["terminations"][-1],
                    g["truncations"][-1])
 
@@ -324,16 +333,18 @@ class _Packer:
 
     def __init__(self, total_steps: int, total_episodes: int, discrete: bool):
         self.rows, self.discrete = total_steps + total_episodes, discrete
-        self.obs = self.act = self.rew = None
+        self.obs: np.ndarray | None = None  # the three buffers, allocated at the first episode
+        self.act: np.ndarray | None = None
+        self.rew: np.ndarray | None = None
         self.at = 0
         self.trajectories: list[Trajectory] = []
 
-    def add(self, obs: np.ndarray, actions, rewards, terminated: bool, where: str) -> None:
+    def add(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, terminated: bool, where: str) -> None:
         act = np.asarray(actions)
         act = act.astype(np.int64).reshape(len(act)) if self.discrete else \
             act.astype(np.float32).reshape(len(act), -1)
         T, s = len(act), self.at
-        if self.obs is None:
+        if self.obs is None or self.act is None or self.rew is None:
             self.obs = np.empty((self.rows, *obs.shape[1:]), dtype=obs.dtype)
             self.act = np.zeros((self.rows, *act.shape[1:]), dtype=act.dtype)
             self.rew = np.zeros(self.rows, dtype=np.float32)

@@ -6,7 +6,23 @@ environment observations at evaluation, and saved in checkpoints.
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
+
+from ..errors import BenchError
+
+
+class Normalizer(Protocol):
+    """What the core asks of a registered normalizer (``Registry.normalizers``' factories make one)."""
+
+    def fit(self, observations: np.ndarray) -> Normalizer: ...
+
+    def apply(self, obs: np.ndarray, inplace: bool = False) -> np.ndarray: ...
+
+    def state_dict(self) -> dict: ...
+
+    def load_state_dict(self, d: dict) -> None: ...
 
 
 class StandardNormalizer:
@@ -36,6 +52,8 @@ class StandardNormalizer:
 
     def apply(self, obs: np.ndarray, inplace: bool = False) -> np.ndarray:
         """``inplace``: normalise ``obs`` itself when it is float32 (FlatData with a dataset it may consume)."""
+        if self.mean is None or self.std is None:
+            raise BenchError("StandardNormalizer: applied before fit() or load_state_dict()")
         out = obs if inplace and obs.dtype == np.float32 else np.array(obs, dtype=np.float32)
         out -= self.mean
         out /= self.std + 1e-6

@@ -3,17 +3,23 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .trajectories import Trajectory
 
+if TYPE_CHECKING:
+    import gymnasium as gym
+    from numpy.typing import DTypeLike
 
-def record_episodes(env, act: Callable[[Any, int], Any], steps: int | None, seed: int, *, episodes: int | None = None,
-                    obs_dtype=None, act_dtype=None, on_reset: Callable[[], None] | None = None,
-                    infos: list | None = None, close: bool = True, progress=None,
-                    label: str = "collect") -> list[Trajectory]:
+    from ..progress import ProgressDisplay
+
+
+def record_episodes(env: gym.Env, act: Callable[[Any, int], Any], steps: int | None, seed: int, *,
+                    episodes: int | None = None, obs_dtype: DTypeLike | None = None, act_dtype: DTypeLike | None = None,
+                    on_reset: Callable[[], None] | None = None, infos: list | None = None, close: bool = True,
+                    progress: ProgressDisplay | None = None, label: str = "collect") -> list[Trajectory]:
     """Episodes of ``act(obs, n)`` (n = steps taken so far), the k-th reset with seed ``seed + k``: until
     ``steps`` environment steps are taken (the last episode cut there) and/or ``episodes`` episodes are
     done. ``on_reset`` runs after every reset (e.g. to clear a scripted player's memory); each episode's
@@ -47,10 +53,10 @@ def record_episodes(env, act: Callable[[Any, int], Any], steps: int | None, seed
         if infos is not None:
             infos.append(info)
         ep += 1
-        if task is not None:
+        if progress is not None and task is not None:
             progress.update(task, completed=n if steps else ep, info=f"{ep} episodes, last return {sum(rw):.0f}")
     if close:
         env.close()
-    if task is not None:
+    if progress is not None and task is not None:
         progress.remove_task(task)
     return trajs

@@ -22,12 +22,22 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from ..errors import DatasetError
 from . import minari_io
 from .trajectories import Dataset, Trajectory
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+    from rich.console import Console
+
+    from ..progress import ProgressDisplay
+    from ..specs.schema import TaskSpec
+    from ..suite import Suite
+    from .trajectories import DatasetInfo
 
 OWN_NAMESPACE = "qdffdt/"
 
@@ -37,7 +47,7 @@ OWN_NAMESPACE = "qdffdt/"
 OFFICIAL_NAMESPACES = ("D4RL", "mujoco", "atari", "minigrid", "metaworld", "babyai", "procgen")
 
 
-def own_namespaces(spec) -> tuple[str, ...]:
+def own_namespaces(spec: TaskSpec) -> tuple[str, ...]:
     """Minari namespaces a collector may fill: ours, and the suite's (its plugin's) own unless it is official."""
     suite_ns = spec.suite.split("/")[0]
     return (OWN_NAMESPACE,) if suite_ns in OFFICIAL_NAMESPACES else (OWN_NAMESPACE, suite_ns + "/")
@@ -55,7 +65,8 @@ class Source:
     missing: str = ""
 
 
-def source_chain(spec, suite, allow_collect: bool = True, progress=None) -> list[Source]:
+def source_chain(spec: TaskSpec, suite: Suite, allow_collect: bool = True,
+                 progress: ProgressDisplay | None = None) -> list[Source]:
     """The task's sources, in the order they are tried (``progress`` is handed to the collector)."""
     obs_transform = suite.obs_transform(spec)
     did, h5 = spec.data.dataset_id, Path(spec.data.hdf5_path).expanduser() if spec.data.hdf5_path else None
@@ -63,7 +74,8 @@ def source_chain(spec, suite, allow_collect: bool = True, progress=None) -> list
     def read_hdf5() -> Dataset:
         from .hdf5_io import read_d4rl_hdf5
 
-        return read_d4rl_hdf5(h5, obs_transform, suite.hdf5_terminals_end_episodes)
+        # tried only where the file exists (the source's present())
+        return read_d4rl_hdf5(cast(Path, h5), obs_transform, suite.hdf5_terminals_end_episodes)
 
     def collect() -> Dataset:  # another process may have collected it meanwhile: then this one only waited
         collect_dataset(spec, suite, progress, console=getattr(progress, "console", None))
@@ -82,8 +94,8 @@ def source_chain(spec, suite, allow_collect: bool = True, progress=None) -> list
     ]
 
 
-def collect_dataset(spec, suite, progress=None, *, steps: int | None = None, seed: int | None = None,
-                    force: bool = False, console=None) -> bool:
+def collect_dataset(spec: TaskSpec, suite: Suite, progress: ProgressDisplay | None = None, *, steps: int | None = None,
+                    seed: int | None = None, force: bool = False, console: Console | None = None) -> bool:
     """Run the suite's collector for ``spec.data.dataset_id`` (``steps``/``seed``: the spec's by default).
 
     One process at a time per id (:func:`~.minari_io.store_lock`; the others wait, with a line on ``console``,
@@ -129,13 +141,14 @@ def _pick(chain: list[Source]) -> tuple[Source | None, list[Source]]:
     return next((s for s in candidates if s.present()), None), [s for s in named if not s.present()]
 
 
-def dataset_status(spec, suite) -> str:
+def dataset_status(spec: TaskSpec, suite: Suite) -> str:
     """Which source would be used: 'minari', 'hdf5', a suite source's name, 'collect' or 'missing'."""
     src, _ = _pick(source_chain(spec, suite))
     return src.name if src is not None else "missing"
 
 
-def prepare_dataset(spec, suite, progress=None, console=None) -> str:
+def prepare_dataset(spec: TaskSpec, suite: Suite, progress: ProgressDisplay | None = None,
+                    console: Console | None = None) -> str:
     """Make sure the task's dataset exists, collecting it if that is its source, without loading it (a sweep's
     driver does this once per dataset before dispatching cells). Returns the source's name."""
     src = _source(spec, suite, True, progress)
@@ -144,7 +157,7 @@ def prepare_dataset(spec, suite, progress=None, console=None) -> str:
     return src.name
 
 
-def _source(spec, suite, allow_collect: bool, progress) -> Source:
+def _source(spec: TaskSpec, suite: Suite, allow_collect: bool, progress: ProgressDisplay | None) -> Source:
     src, missing = _pick(source_chain(spec, suite, allow_collect, progress))
     if src is None and missing:
         raise DatasetError(f"{spec.suite}/{spec.task}: {missing[0].missing}")
@@ -157,7 +170,8 @@ def _source(spec, suite, allow_collect: bool, progress) -> Source:
     return src
 
 
-def load_dataset(spec, suite, allow_collect: bool = True, progress=None, spaces=None) -> Dataset:
+def load_dataset(spec: TaskSpec, suite: Suite, allow_collect: bool = True, progress: ProgressDisplay | None = None,
+                 spaces: tuple[gym.Space, gym.Space] | None = None) -> Dataset:
     """The task's dataset from the first source present, then ``postprocess``, ``reward_units`` and the checks
     of :mod:`.validate` against the env's ``spaces`` (``Suite.env_spaces``, computed here when not given)."""
     from .declared import check_task
@@ -179,7 +193,7 @@ def load_dataset(spec, suite, allow_collect: bool = True, progress=None, spaces=
     return ds
 
 
-def dataset_record(spec, info) -> dict:
+def dataset_record(spec: TaskSpec, info: DatasetInfo) -> dict:
     """The provenance of a loaded dataset: its source kind and location (with the HDF5 file's sha256), what it
     declares about itself (env spec, eval env spec, reference scores, totals, author), the task check's outcome,
     and the horizon its data score used. Behaviour scores are the suite's own controllers' (``behavior`` in
@@ -196,14 +210,14 @@ def dataset_record(spec, info) -> dict:
     return out
 
 
-def dataset_location(info) -> str:
+def dataset_location(info: DatasetInfo) -> str:
     """Where a loaded dataset lives on disk (for the console and the provenance)."""
     if info.source in ("minari", "collected"):
         return str(minari_io.local_path(info.dataset_id))
     return str(info.metadata.get("path", info.dataset_id))
 
 
-def fingerprint(spec, suite) -> dict | None:
+def fingerprint(spec: TaskSpec, suite: Suite) -> dict | None:
     """Where the task's dataset lies and what it holds: ``{"source", "store", "path", "sha256"}`` for a Minari
     dataset (its files, metadata included) or an HDF5 file; None for a suite's own formats. A sweep's driver
     sends it with each Ray cell, so a worker never trains on another copy at the same id (:func:`check_fingerprint`)."""
@@ -232,7 +246,7 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def check_fingerprint(expected: dict, spec) -> None:
+def check_fingerprint(expected: dict, spec: TaskSpec) -> None:
     """In a worker: read the dataset where the driver found it, and refuse a copy that differs or is missing."""
     import os
 

@@ -19,9 +19,15 @@ and the learner computes α̂ from the observations, as it does at evaluation.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
+    from numpy.typing import DTypeLike
+
+    from .normalizers import Normalizer
 
 
 @dataclass
@@ -88,7 +94,7 @@ def returns_to_go(rewards: np.ndarray) -> np.ndarray:
 class FlatData:
     """All trajectories concatenated, indexed by observation (see module docstring)."""
 
-    def __init__(self, ds: Dataset, normalizer, rtg_scale: float, reward_scale: float, frame_stack: int = 1,
+    def __init__(self, ds: Dataset, normalizer: Normalizer, rtg_scale: float, reward_scale: float, frame_stack: int = 1,
                  fit_normalizer: bool = False, consume: bool = False):
         """``fit_normalizer`` fits ``normalizer`` on the concatenated observations before applying it, so the
         dataset is concatenated once (a second copy of a 500k-frame Atari set is 3.5 GB).
@@ -161,7 +167,8 @@ class FlatData:
         if self.frame_stack == 1:
             return self.obs[idx]
         back = np.arange(self.frame_stack - 1, -1, -1)
-        return self.obs[np.maximum(idx[..., None] - back, self.traj_start[idx][..., None])]
+        starts = cast(np.ndarray, self.traj_start)  # set wherever frames are stacked
+        return self.obs[np.maximum(idx[..., None] - back, starts[idx][..., None])]
 
 
 @dataclass
@@ -180,7 +187,7 @@ class Batch:
     step_mask: Any  # (B, K+1)
     alpha: Any = None  # (B, K+1): the frozen α̂ of each observation (FlatData.alpha), or None: computed by the learner
 
-    def to(self, device) -> Batch:
+    def to(self, device: str | torch.device) -> Batch:
         return Batch(**{f.name: None if (x := getattr(self, f.name)) is None else _tensor(x, device)
                         for f in fields(self)})
 
@@ -192,11 +199,11 @@ class StateBatch:
     obs: Any
     rtg: Any
 
-    def to(self, device) -> StateBatch:
+    def to(self, device: str | torch.device) -> StateBatch:
         return StateBatch(_tensor(self.obs, device), _tensor(self.rtg, device))
 
 
-def _tensor(x, device):
+def _tensor(x: np.ndarray | torch.Tensor, device: str | torch.device):
     """``x`` as a tensor on ``device``; a numpy array is copied into torch's own memory even on the CPU. Sharing
     numpy's buffer (16-byte aligned, wherever malloc put it) lets the matmul library pick its kernel by the
     address, so the same batch could round differently from one process to the next: a killed-and-resumed
@@ -247,7 +254,8 @@ class WindowSampler:
         return StateBatch(self.flat.observations(idx), self.flat.rtg[idx])
 
 
-def _in_layout(arrays: list[np.ndarray], starts: np.ndarray, ends: np.ndarray, rows: int, dtype, own: bool = False):
+def _in_layout(arrays: list[np.ndarray], starts: np.ndarray, ends: np.ndarray, rows: int, dtype: DTypeLike,
+               own: bool = False):
     """Per-step arrays (array i: rows ``starts[i]`` … ``ends[i]`` − 1, a zero row at ``ends[i]``) as one ``dtype``
     array of ``rows`` rows: the buffer they are views of when it is laid out so already (see :func:`_packed`) and
     ``own`` is not asked, else a new array filled from them."""

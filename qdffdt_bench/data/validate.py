@@ -15,23 +15,32 @@ A failure is one line, ``<where>: <field>: <what is wrong> (<first offending pla
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING
+
 import numpy as np
 from gymnasium import spaces
 
 from ..errors import DatasetError
 from .trajectories import Dataset
 
+if TYPE_CHECKING:
+    from numpy.typing import DTypeLike
+
+    from ..specs.schema import TaskSpec
+
 ACTION_TOLERANCE = 1e-3
 """How far (absolute) a stored continuous action may lie outside the action space's bounds (float32
 rounding in published datasets); further out is an error."""
 
 
-def real_dtype(dtype) -> bool:
+def real_dtype(dtype: DTypeLike) -> bool:
     """Integers, floats or bools: what a dataset field may hold (not complex, byte strings or objects)."""
     return any(np.issubdtype(dtype, kind) for kind in (np.integer, np.floating, np.bool_))
 
 
-def _first_bad(arrays, ok) -> tuple[int, tuple, object] | None:
+def _first_bad(arrays: Iterable[np.ndarray],
+               ok: Callable[[np.ndarray], np.ndarray]) -> tuple[int, tuple, object] | None:
     """(episode, index within it, value) of the first element where ``ok`` is False, or None."""
     for e, a in enumerate(arrays):
         good = ok(a)
@@ -41,7 +50,7 @@ def _first_bad(arrays, ok) -> tuple[int, tuple, object] | None:
     return None
 
 
-def validate_dataset(ds: Dataset, spec, obs_space: spaces.Space, act_space: spaces.Space, where: str) -> None:
+def validate_dataset(ds: Dataset, spec: TaskSpec, obs_space: spaces.Space, act_space: spaces.Space, where: str) -> None:
     trajs = ds.trajectories
     if not trajs:
         raise DatasetError(f"{where}: holds no episodes")

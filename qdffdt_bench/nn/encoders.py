@@ -11,7 +11,15 @@ import torch
 from torch import nn
 
 
-class VectorEncoder(nn.Module):
+class Encoder(nn.Module):
+    """What the networks ask of an encoder (a registered factory's module): it maps (..., *obs_shape) to
+    (..., out_dim) features, ``obs_ndim`` being len(obs_shape)."""
+
+    obs_ndim: int
+    out_dim: int
+
+
+class VectorEncoder(Encoder):
     """State vectors pass through unchanged (the branches embed them themselves)."""
 
     def __init__(self, obs_shape: tuple[int, ...], embed_dim: int):
@@ -23,7 +31,7 @@ class VectorEncoder(nn.Module):
         return obs.float().flatten(start_dim=obs.dim() - self.obs_ndim)
 
 
-class NatureCNN(nn.Module):
+class NatureCNN(Encoder):
     """Nature-DQN trunk (32, 64, 64 channels; 8, 4, 3 kernels; strides 4, 2, 1; ReLU; Table 7),
     then Linear → embed_dim. Takes uint8 (or float 0-255) 4×84×84 stacks; divides by 255."""
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -145,7 +146,8 @@ class CausalTransformer(nn.Module):
         of the work."""
         for blk in self.blocks[:-1]:
             x = blk(x)
-        return self.blocks[-1].forward_at(x, pos)
+        last = cast(Block, self.blocks[-1])  # ModuleList types its items as Modules
+        return last.forward_at(x, pos)
 
 
 def fuse_add(h_loc: torch.Tensor, h_glo: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:

@@ -12,10 +12,16 @@ so the policy stays a plain module and single-branch variants never compute the 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, cast
+
 import torch
 from torch import nn
 
+from .encoders import Encoder
 from .layers import CatFusion, CausalTransformer, Dropout, fuse_add, mlp
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
 def gpt_init(m: nn.Module) -> None:
@@ -30,14 +36,18 @@ def gpt_init(m: nn.Module) -> None:
     (the official DT keeps nn.Embedding's default for its timestep table: a deviation, in docs/method.md)."""
     if isinstance(m, (nn.Linear, nn.Embedding)):
         nn.init.normal_(m.weight, 0.0, 0.02)
-        if getattr(m, "bias", None) is not None:
-            nn.init.zeros_(m.bias)
+        bias = getattr(m, "bias", None)
+        if bias is not None:
+            nn.init.zeros_(bias)
 
 
 class Policy(nn.Module):
+    act_scale: torch.Tensor  # buffers (continuous actions): the tanh head's scale and offset
+    act_bias: torch.Tensor
+
     def __init__(
         self,
-        encoder: nn.Module,
+        encoder: Encoder,
         action_dim: int,
         discrete: bool,
         *,
@@ -53,8 +63,8 @@ class Policy(nn.Module):
         mlp_layers: int,
         fusion: str,
         max_timestep: int,
-        action_low: torch.Tensor | None = None,
-        action_high: torch.Tensor | None = None,
+        action_low: ArrayLike | None = None,
+        action_high: ArrayLike | None = None,
     ):
         super().__init__()
         if not (use_global or use_local):
@@ -89,7 +99,9 @@ class Policy(nn.Module):
             self.register_buffer("act_scale", (high - low) / 2)
             self.register_buffer("act_bias", (high + low) / 2)
 
-    def features(self, obs, rtg, timestep, alpha, actions=None, read=None, repeat: int = 1) -> torch.Tensor:
+    def features(self, obs: torch.Tensor, rtg: torch.Tensor, timestep: torch.Tensor, alpha: torch.Tensor,
+                 actions: torch.Tensor | None = None, read: torch.Tensor | None = None,
+                 repeat: int = 1) -> torch.Tensor:
         """Fused per-position features h_i, (B, K, d); with ``read`` (B,) positions, only h_read, (B, d) (what
         inference reads: the last transformer layer, the local branch and the fusion run there alone).
         ``repeat``: ``obs`` holds B / repeat histories, each shared by ``repeat`` consecutive rows of the other
@@ -121,12 +133,13 @@ class Policy(nn.Module):
         if self.use_local:
             h_loc = self.ln_loc(self.local(torch.cat([rtg.unsqueeze(-1), f], dim=-1)))
         if h_glo is None:
-            return h_loc
+            return cast(torch.Tensor, h_loc)  # a policy has at least one branch (__init__)
         if h_loc is None:
             return h_glo
         return self.cat(h_loc, h_glo, alpha) if self.cat is not None else fuse_add(h_loc, h_glo, alpha)
 
-    def forward(self, obs, rtg, timestep, alpha, actions=None, read=None, repeat: int = 1) -> torch.Tensor:
+    def forward(self, obs: torch.Tensor, rtg: torch.Tensor, timestep: torch.Tensor, alpha: torch.Tensor,
+                actions: torch.Tensor | None = None, read: torch.Tensor | None = None, repeat: int = 1) -> torch.Tensor:
         """Actions in the env's bounds (continuous) or logits (discrete), (B, K, A); at ``read`` only, (B, A)."""
         out = self.head(self.features(obs, rtg, timestep, alpha, actions, read, repeat))
         if self.discrete:

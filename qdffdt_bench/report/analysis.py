@@ -4,6 +4,7 @@ fixed states (:func:`alpha_rtg_view`, per run: :func:`fig7_rows`), measured with
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -11,6 +12,12 @@ from .. import runs
 from ..plots import png as _png
 from ..plots import pyplot as _pyplot
 from .tables import _spec, collect_summaries
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from ..api import Agent
+    from ..data.trajectories import Dataset
 
 
 def _ranks(x: np.ndarray) -> np.ndarray:
@@ -22,7 +29,7 @@ def _ranks(x: np.ndarray) -> np.ndarray:
     return (np.bincount(inv, weights=ranks) / counts)[inv]
 
 
-def spearman(x, y) -> float:
+def spearman(x: ArrayLike, y: ArrayLike) -> float:
     """Spearman's rank correlation (Pearson's of the tie-averaged ranks); NaN when either side is constant."""
     rx, ry = _ranks(np.asarray(x)), _ranks(np.asarray(y))
     rx, ry = rx - rx.mean(), ry - ry.mean()
@@ -30,8 +37,8 @@ def spearman(x, y) -> float:
     return float((rx * ry).sum() / den) if den > 0 else float("nan")
 
 
-def alpha_rtg_view(agent, dataset, n_panels: int = 4, n_anchors: int = 300, k: int = 64, max_states: int = 50_000,
-                   seed: int = 0) -> tuple[dict, bytes]:
+def alpha_rtg_view(agent: Agent, dataset: Dataset, n_panels: int = 4, n_anchors: int = 300, k: int = 64,
+                   max_states: int = 50_000, seed: int = 0) -> tuple[dict, bytes]:
     """Fig. 7 / App. D.3 for one trained run: α̂ against the RTG distribution around fixed states.
 
     Around each anchor state s (the ``k`` dataset states nearest to it, normalised), the panels scatter the
@@ -70,13 +77,13 @@ def alpha_rtg_view(agent, dataset, n_panels: int = 4, n_anchors: int = 300, k: i
         nb = neighbours(i)
         a_alpha.append(alpha[i])
         a_std.append(rtg[nb].std())
-        if has_v:
+        if v is not None:
             a_gap.append(float(np.mean(rtg[nb] - v[nb])))
     stats = {"anchors": len(anchors), "k": k, "states": len(idx),
              "spearman_alpha_vs_rtg_std": spearman(a_alpha, a_std),
              "spearman_alpha_vs_mean_rtg_minus_v": spearman(a_alpha, a_gap) if has_v else None,
              "alpha_mean": float(alpha.mean()), "alpha_std": float(alpha.std())}
-    if has_v:  # per transition: does α̂(s) separate returns below V(s) (suboptimal continuations) from the rest?
+    if v is not None:  # per transition: does α̂(s) separate returns below V(s) (suboptimal continuations) from the rest?
         gap = rtg - v
         q = np.quantile(gap, [0.25, 0.5, 0.75])
         bins = np.digitize(gap, q)

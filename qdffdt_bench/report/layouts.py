@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,7 @@ def paper_rows(table: str) -> list[dict]:
         return [r for r in csv.DictReader(f) if r["table"] == table]
 
 
-def _cell(mean, std) -> str:
+def _cell(mean: float | str | None, std: float | str | None) -> str:
     """``mean ± std``; a missing value is "—", never a zero."""
     if mean in (None, ""):
         return "—"
@@ -138,7 +139,8 @@ def _bellman_setting(spec: dict) -> str | None:
     return f"QDFFDT(K={spec['model']['context_len']} {'n-step' if spec['train']['bellman'] == 'nstep' else '1-step'})"
 
 
-def setting_rows(summaries: list[dict], setting, keys: set[str], table: str) -> list[dict]:
+def setting_rows(summaries: list[dict], setting: Callable[[dict], str | None], keys: set[str],
+                 table: str) -> list[dict]:
     """A paper ablation table in long form: per dataset (the paper's order first), each setting of ours that
     ``setting(spec)`` names (final score mean ± std over seeds, best during training, seeds, data provenance),
     then the paper's rows of ``table`` for that dataset, marked as the paper's. A run is part of the table
@@ -236,7 +238,7 @@ def bar_figure(rows: list[dict], title: str, ylabel: str) -> bytes:
     return _png(fig, 120)
 
 
-def _tables(rows_of):
+def _tables(rows_of: Callable[[list[dict]], list[dict]]):
     """A layout builder from a function of the run summaries alone (tables: no figures of their own)."""
     return lambda root, out, last: (rows_of(collect_summaries(root, last)), [])
 

@@ -5,7 +5,10 @@ over all tasks, the probability of improvement of one label over another, and th
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 
@@ -29,7 +32,7 @@ def rliable_modules():
     return library, metrics
 
 
-def _bootstrap(library, scores, func, reps: int):
+def _bootstrap(library: ModuleType, scores: np.ndarray | list[np.ndarray], func: Callable[..., Any], reps: int):
     """rliable's point estimate of ``func(scores)`` and its 95 % stratified-bootstrap CI (percentile method):
     ``scores`` is a (runs × tasks) matrix whose runs are resampled with replacement within each task; a list of
     such matrices is resampled each on its own (the two sides of P(X > Y)). Returns (point, [lower, upper]).
@@ -68,7 +71,7 @@ def interval_rows(summaries: list[dict], reps: int = REPS) -> list[dict]:
     (rliable's aggregate_iqm: scipy's trim_mean(x, 0.25))."""
     library, metrics = rliable_modules()
 
-    def mean_iqm(x):
+    def mean_iqm(x: np.ndarray):
         return np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
 
     def row(label: str, by_task: dict, scope: list[tuple[str, str]], one_task: bool) -> dict:

@@ -115,7 +115,7 @@ def resolve_spec(
         return spec.with_options_model(options_model)
     except ValidationError as exc:
         raise SpecError(error_lines(path, exc, layers, prefix=("options",),
-                                    known=field_paths(options_model, "options."))) from None
+                                    known=field_paths(options_model, "options.") if options_model else None)) from None
 
 
 def validate_file(path: str | Path, variants: dict[str, tuple[dict, dict]],

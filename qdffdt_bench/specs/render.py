@@ -44,7 +44,7 @@ def _models(tp: Any) -> list[type[BaseModel]]:
     return []
 
 
-def error_lines(path: Path, exc: ValidationError, layers: list[tuple[str, dict]], prefix=(),
+def error_lines(path: Path, exc: ValidationError, layers: list[tuple[str, dict]], prefix: tuple[str, ...] = (),
                 known: list[str] | None = None) -> list[str]:
     """One line per error: ``file: layer.field.path: message (got value)``. The layer is the last one
     that holds the field; a missing key belongs in the first layer (``[defaults]``). An unknown key gets

@@ -1,8 +1,11 @@
 """The package's import graph, from its source with ``ast`` (every import, at module level or inside a
-function): no module of qdffdt_bench reaches itself again."""
+function): no module of qdffdt_bench reaches itself again. Imports under ``if TYPE_CHECKING:`` are left out:
+they never run, so annotations may name a type whose runtime import would close a cycle."""
 
 import ast
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TypeGuard
 
 PKG = Path(__file__).resolve().parents[2] / "qdffdt_bench"
 
@@ -12,12 +15,34 @@ def module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+def is_type_checking(node: ast.AST) -> TypeGuard[ast.If]:
+    """``if TYPE_CHECKING:`` or ``if typing.TYPE_CHECKING:``"""
+    if not isinstance(node, ast.If):
+        return False
+    test = node.test
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+def runtime_nodes(tree: ast.AST) -> Iterator[ast.AST]:
+    """Every node of ``tree`` but those inside an ``if TYPE_CHECKING:`` block's body (its ``else`` still runs)."""
+    todo: list[ast.AST] = [tree]
+    while todo:
+        node = todo.pop()
+        yield node
+        if is_type_checking(node):
+            todo.extend(node.orelse)
+            todo.append(node.test)
+        else:
+            todo.extend(ast.iter_child_nodes(node))
+
+
 def import_graph() -> dict[str, set[str]]:
     modules = {module_name(p): p for p in PKG.rglob("*.py")}
     graph: dict[str, set[str]] = {m: set() for m in modules}
     for m, path in modules.items():
         package = m if path.name == "__init__.py" else m.rpartition(".")[0]
-        for node in ast.walk(ast.parse(path.read_text())):
+        for node in runtime_nodes(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom):
                 base = node.module or ""
                 if node.level:
@@ -59,6 +84,13 @@ def test_the_graph_is_read_from_the_source():
     g = import_graph()
     assert "qdffdt_bench.plots" in g["qdffdt_bench.trainer"] and "qdffdt_bench.trainer" in g["qdffdt_bench.api"]
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]  # the finder finds one
+
+
+def test_type_checking_imports_are_left_out():
+    tree = ast.parse("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import a\nelse:\n    import b\n"
+                     "def f():\n    import c\n")
+    names = {a.name for n in runtime_nodes(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert names == {"b", "c"}
 
 
 def test_no_import_cycle_in_the_package():
