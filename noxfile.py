@@ -1,6 +1,6 @@
 """Test sessions. `nox -s tests` is the README's test command (and CI's).
 
-    nox -s lint             ruff
+    nox -s lint             ruff, and pyright (basic) over qdffdt_bench/
     nox -s unit             tests/unit alone: the package's own functions, no training run, no CLI (< 1 min)
     nox -s tests            every test but the long end-to-end ones (tests/unit, tests/e2e, tests/<suite>):
                             the README's test command
@@ -29,6 +29,9 @@ ENV = {"OMP_NUM_THREADS": "1"}  # two 2-thread torch jobs side by side run ~4x s
 # module-scoped fixture (a finished toy run, a collected dataset) is still made once. Every worker has its
 # own private Minari store (tests/conftest.py). `nox -s tests -- -n 0` runs in one process.
 PARALLEL = ("-n", "auto", "--dist", "loadscope")
+# The slow session's 16 tests are few and long (AntMaze's six tasks alone ~6.5 min; nine pixel cells of one
+# module ~6 min): tests, not modules, are spread (--dist worksteal), at the price of a small fixture twice.
+PARALLEL_SLOW = ("-n", "auto", "--dist", "worksteal")
 
 
 def install(session: nox.Session, extras: str = "test") -> None:
@@ -38,9 +41,12 @@ def install(session: nox.Session, extras: str = "test") -> None:
 
 @nox.session
 def lint(session: nox.Session) -> None:
-    """ruff over the package, plugins, tests and benchmarks."""
-    session.install("ruff")
+    """ruff over the package, plugins, tests and benchmarks; pyright (basic, pyproject's [tool.pyright]) over the
+    package, which needs the project and its dependencies installed to resolve their types."""
+    install(session)
+    session.install("ruff", "pyright[nodejs]")
     session.run("ruff", "check", ".")
+    session.run("pyright")
 
 
 @nox.session(default=False)
@@ -61,7 +67,7 @@ def tests(session: nox.Session) -> None:
 def slow(session: nox.Session) -> None:
     """The long end-to-end tests (e.g. a suite's whole smoke preset through the CLI)."""
     install(session)
-    session.run("pytest", "-q", "-m", "slow", *PARALLEL, *session.posargs, env=ENV)
+    session.run("pytest", "-q", "-m", "slow", *PARALLEL_SLOW, *session.posargs, env=ENV)
 
 
 @nox.session(default=False)

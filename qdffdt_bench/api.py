@@ -164,7 +164,7 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
         **steps_record(suite, ds.info.metadata.get("total_steps"), n_steps),
         "dataset_episodes": n_episodes, "torch": torch.__version__, "dataset": dataset_record(spec, ds.info),
     }, session={
-        "git_commit": commit, "started": datetime.datetime.now(datetime.timezone.utc).isoformat(
+        "git_commit": commit, "started": datetime.datetime.now(datetime.UTC).isoformat(
             timespec="seconds"), "host": platform.node(), "device": device, "torch": torch.__version__,
         "precision": learner.precision,  # as resolved on this machine ("auto" differs between machines)
         "resumed_from": {"stage": trainer.state["stage"], "step": trainer.state["step"]} if resumed else None,

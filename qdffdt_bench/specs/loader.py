@@ -17,10 +17,10 @@ error is reported against the layer that supplied the bad value (:mod:`.render`)
 from __future__ import annotations
 
 import copy
+import tomllib
 from pathlib import Path
 from typing import Any, TypeVar
 
-import tomllib
 from pydantic import BaseModel, ValidationError
 
 from ..errors import BenchError, SpecError, UnknownNameError

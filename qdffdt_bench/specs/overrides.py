@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import tomllib
+from typing import Any
 
 from ..errors import SpecError
 

@@ -7,9 +7,9 @@ import ast
 import importlib
 import inspect
 import re
+import tomllib
 
 import pytest
-import tomllib
 
 from conftest import REPO
 from qdffdt_bench.specs import schema
@@ -61,10 +61,12 @@ def test_the_template_writes_out_every_key_of_the_schema():
         assert d[sec][key] == default, name
 
 
-def test_the_templates_smoke_preset_is_about_a_minute(tmp_path, monkeypatch, registry):
-    """The template's smoke preset behind a small continuous-control env (Pendulum-v1), costed by `run`'s own
-    plan (qdffdt_bench/plan.py: a probe of the real model here): about a minute on 2 CPU cores (41-56 s
-    measured, estimated 43-54 s); at the defaults' K = 20, batch 256 and two evaluations it was 7 min."""
+def test_the_templates_smoke_preset_is_about_a_minutes_work(tmp_path, monkeypatch, registry):
+    """The template's smoke preset behind a small continuous-control env (Pendulum-v1), as `run`'s own plan
+    counts it (qdffdt_bench/plan.py): the work that made it about a minute on 2 CPU cores (41-56 s measured,
+    estimated 43-54 s; at the defaults' K = 20, batch 256 and two evaluations it was 7 min). The plan's time
+    estimate itself is a probe of this machine under whatever else runs beside the test, so the test holds the
+    counts, not the seconds (a timing is a benchmark's job): its steps, batch, context, width and episodes."""
     import gymnasium as gym
 
     from qdffdt_bench.plan import make_plan
@@ -81,8 +83,10 @@ def test_the_templates_smoke_preset_is_about_a_minute(tmp_path, monkeypatch, reg
     spec = suite.spec("walk", preset="smoke")
     plan = make_plan(suite, [("walk", spec, run_dir(tmp_path, "mysuite", "walk", "qdffdt", 0))], "qdffdt", "smoke",
                      "cpu", True)
-    plan.estimate(registry)
-    assert plan.total_s < 180, "\n".join(plan.lines())
+    (task,) = plan.tasks
+    assert task.collect_steps == 5000 and task.run_steps() == {"V": 200, "α": 200, "policy": 500, "evaluation": 1000}
+    assert (spec.train.batch_size, spec.model.context_len, spec.model.embed_dim) == (64, 5, 64)
+    assert (spec.eval.episodes, len(spec.eval.targets)) == (5, 1)
 
 
 def suite_signature(name: str) -> list[tuple]:
