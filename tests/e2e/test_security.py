@@ -294,16 +294,25 @@ def test_sigint_stops_a_sweep_and_starts_no_new_cell(tmp_path):
            "qrc-mlp", "--preset", "smoke", "--seeds", "3", "--set", "train.steps=100000", "--set",
            "train.checkpoint_every=100000", "--set", "train.eval_every=100000", "--out", str(tmp_path / "runs"),
            "--jobs", "2"]
-    proc = subprocess.Popen(cli, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    runs = tmp_path / "runs" / "toy" / "stitch"
-    deadline = time.time() + 240
-    while time.time() < deadline and len(list(runs.glob("*/seed*/metrics.jsonl"))) < 2:
-        time.sleep(0.2)  # both running cells are in their policy stage (metrics are flushed at a checkpoint...)
-        if len(list(runs.glob("*/seed*/provenance.json"))) >= 2:
-            time.sleep(3)
-            break
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=120)
+    # SIGINT's default disposition in the driver, whatever pytest inherited: a shell without job control starts
+    # a background job (`pytest ... &`, `nohup ... &`) with SIGINT ignored, that carries through exec into every
+    # child, and Python then installs no KeyboardInterrupt handler at all (the driver would never stop)
+    proc = subprocess.Popen(cli, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        runs = tmp_path / "runs" / "toy" / "stitch"
+        deadline = time.time() + 240
+        while time.time() < deadline and len(list(runs.glob("*/seed*/metrics.jsonl"))) < 2:
+            time.sleep(0.2)  # both running cells are in their policy stage (metrics are flushed at a checkpoint...)
+            if len(list(runs.glob("*/seed*/provenance.json"))) >= 2:
+                time.sleep(3)
+                break
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:  # a driver that did not stop is killed (its workers die with it: PR_SET_PDEATHSIG), not left training
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
     assert proc.returncode == 130, out + err
     assert "stopped:" in err and "the same command resumes" in err, err
     started = sorted(p.parent.name for p in runs.glob("*/seed*/provenance.json"))
