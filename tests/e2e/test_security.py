@@ -183,22 +183,30 @@ def _collect_cmd():
     return [sys.executable, "-m", "qdffdt_bench.cli", "collect", "--suite", "toy", "--task", "stitch"]
 
 
-def test_two_collectors_of_one_dataset_wait_for_each_other(tmp_path):
+def test_two_collectors_of_one_dataset_wait_for_each_other(tmp_path, tmp_path_factory):
     """Both start while a third process holds the dataset's store lock: one collects, the other waits and then
     uses what it wrote; both succeed and the dataset is whole."""
     from qdffdt_bench.data import minari_io
     from qdffdt_bench.data.sources import load_dataset
     from qdffdt_bench.registry import default_registry
 
-    env = dict(os.environ, MINARI_DATASETS_PATH=str(tmp_path), OMP_NUM_THREADS="1")
+    env = dict(os.environ, MINARI_DATASETS_PATH=str(tmp_path), OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     os.environ["MINARI_DATASETS_PATH"], previous = str(tmp_path), os.environ["MINARI_DATASETS_PATH"]
+    logs = [tmp_path_factory.mktemp("collector-logs") / f"collector{i}.log" for i in range(2)]  # not in the store
     try:
         with minari_io.store_lock("qdffdt/toy/stitch-v0"):
-            procs = [subprocess.Popen(_collect_cmd(), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                      text=True) for _ in range(2)]
-            time.sleep(8)  # both are past their imports and blocked on the lock
+            procs = [subprocess.Popen(_collect_cmd(), env=env, stdout=log.open("w"), stderr=subprocess.STDOUT,
+                                      text=True) for log in logs]
+            # the lock is let go once both say they wait on it (not after a fixed sleep: on a loaded machine a
+            # collector may reach the lock only after it is free, and then never waits)
+            deadline = time.time() + 240
+            while time.time() < deadline and not all("is collecting it; waiting" in log.read_text() for log in logs):
+                assert all(p.poll() is None for p in procs), [log.read_text() for log in logs]
+                time.sleep(0.2)
             assert all(p.poll() is None for p in procs)
-        outs = [p.communicate(timeout=300)[0] for p in procs]
+        for p in procs:
+            p.wait(timeout=300)
+        outs = [log.read_text() for log in logs]
         assert [p.returncode for p in procs] == [0, 0], outs
         assert sum("written to" in o for o in outs) == 1 and sum("collected meanwhile" in o for o in outs) == 1
         assert all("is collecting it; waiting" in o for o in outs), outs
