@@ -281,8 +281,9 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
     fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4), squeeze=False)
     for ax, (task, by_impl) in zip(axes[0], curves.items(), strict=True):
         for impl, runs in by_impl.items():
-            steps = [p["step"] for p in runs[0]]
-            sc = np.array([[p["score"] for p in run] for run in runs])
+            # the steps every seed evaluated at (a resumed run may hold an extra point at its resume step)
+            steps = sorted(set.intersection(*({p["step"] for p in run} for run in runs)))
+            sc = np.array([[{p["step"]: p["score"] for p in run}[s] for s in steps] for run in runs])
             ax.plot(steps, sc.mean(0), marker="o", label=impl, linestyle="-" if impl in PARITY else "--",
                     linewidth=2 if impl in PARITY else 1)
             if impl in PARITY:
