@@ -1,10 +1,11 @@
-"""The α̂ study's fixed half (issue 30, item 3): read the learned runs of specs/sweeps/alpha_study_toy.toml
-and write specs/sweeps/alpha_study_toy_fixed.toml, one option set per alpha_steps whose learned runs are all
-finished, with alpha_fixed = the mean over those runs of summary.json's alpha_hat.mean (rounded to 4 places).
+"""The α̂ study's fixed half (issue 30, item 3): read the learned runs of a learned-α̂ sweep file (default
+specs/sweeps/alpha_study_toy.toml) and write its fixed twin (``<stem>_fixed.toml`` beside it), one option set
+per alpha_steps whose learned runs are all finished, with alpha_fixed = the mean over those runs of
+summary.json's alpha_hat.mean (rounded to 4 places).
 
-    python benchmarks/alpha_study_fixed.py RUNS [--out specs/sweeps/alpha_study_toy_fixed.toml]
+    python benchmarks/alpha_study_fixed.py RUNS [--learned specs/sweeps/alpha_study_maze2d.toml] [--out FILE]
 
-RUNS is the sweep's --out. The seeds and every other setting are the learned sweep file's.
+RUNS is the sweep's --out. The suite, task, preset, seeds and every other setting are the learned file's.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from qdffdt_bench.sweep import expand, load_sweep
 LEARNED = Path(__file__).resolve().parents[1] / "specs" / "sweeps" / "alpha_study_toy.toml"
 
 
-def learned_means(runs: Path) -> dict[int, tuple[float, int]]:
+def learned_means(runs: Path, learned: Path = LEARNED) -> dict[int, tuple[float, int]]:
     """alpha_steps → (mean α̂ over its learned runs, runs), for the alpha_steps whose runs are all done."""
-    grid = load_sweep(LEARNED).grid
+    grid = load_sweep(learned).grid
     found: dict[int, list[float | None]] = {}
     for cell in expand(grid, runs, default_registry()):
         steps = cell.spec.value.alpha_steps
@@ -32,21 +33,26 @@ def learned_means(runs: Path) -> dict[int, tuple[float, int]]:
     return {s: (statistics.fmean(v), len(v)) for s, v in found.items() if v and None not in v}
 
 
-def write(means: dict[int, tuple[float, int]], seeds: int, out: Path) -> str:
+def write(means: dict[int, tuple[float, int]], learned: Path, out: Path) -> str:
+    sweep = load_sweep(learned)
+    g = sweep.grid[0]
+    def q(x: object) -> str:  # TOML's basic strings and arrays of them read as JSON's
+        return json.dumps(x, ensure_ascii=False)
+    what = sweep.description.split(":")[0] + ": qdffdt with α̂ fixed at the learned runs' mean"
     lines = [
         "# The α̂ study's fixed half (issue 30, item 3), written by benchmarks/alpha_study_fixed.py from the",
-        "# learned runs of specs/sweeps/alpha_study_toy.toml: for each value.alpha_steps, α̂ fixed (Table 3's",
+        f"# learned runs of {learned.name}: for each value.alpha_steps, α̂ fixed (Table 3's",
         "# --alpha-fixed) at the mean over the learned runs of their summary.json alpha_hat.mean. Everything",
-        "# else is the learned half's. Regenerate, run and report: bash benchmarks/alpha_study.sh RUNS",
-        'name = "alpha-study-toy-fixed"',
-        'description = "Table 3\'s question on stitch-paper: qdffdt with α̂ fixed at the learned runs\' mean"',
+        "# else is the learned half's. Regenerate, run and report: see benchmarks/alpha_study.sh",
+        f"name = {q(sweep.name + '-fixed')}",
+        f"description = {q(what)}",
         "",
         "[[grid]]",
-        'suites = ["toy"]',
-        'tasks = ["stitch-paper"]',
-        'variants = ["qdffdt"]',
-        'presets = ["paper"]',
-        f"seeds = {seeds}",
+        f"suites = {q(list(g.suites))}",
+        *([f"tasks = {q(list(g.tasks))}"] if g.tasks else []),
+        f"variants = {q(list(g.variants))}",
+        f"presets = {q(list(g.presets))}",
+        f"seeds = {g.seeds}",
         "options = [",
     ]
     for steps, (mean, n) in means.items():
@@ -61,13 +67,14 @@ def write(means: dict[int, tuple[float, int]], seeds: int, out: Path) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", type=Path)
-    ap.add_argument("--out", type=Path, default=LEARNED.with_name("alpha_study_toy_fixed.toml"))
+    ap.add_argument("--learned", type=Path, default=LEARNED, help="the learned-α̂ sweep file")
+    ap.add_argument("--out", type=Path, help="default: <learned stem>_fixed.toml beside it")
     args = ap.parse_args()
-    means = learned_means(args.runs)
+    out = args.out or args.learned.with_name(args.learned.stem + "_fixed.toml")
+    means = learned_means(args.runs, args.learned)
     if not means:
-        raise SystemExit(f"no alpha_steps of {LEARNED.name} has all its learned runs finished under {args.runs}")
-    seeds = load_sweep(LEARNED).grid[0].seeds
-    print(write(means, seeds, args.out), end="")
+        raise SystemExit(f"no alpha_steps of {args.learned.name} has all its learned runs finished under {args.runs}")
+    print(write(means, args.learned, out), end="")
 
 
 if __name__ == "__main__":
