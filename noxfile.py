@@ -24,6 +24,8 @@ nox.options.sessions = ["lint", "tests"]
 # otherwise resolves to a multi-GB CUDA build.
 TORCH = "torch==2.13.0"
 DOMAINS = ["toy", "maze2d", "mujoco", "atari", "antmaze", "kitchen", "adroit"]
+DOMAIN_EXTRAS = {"toy": [], "maze2d": ["maze"], "mujoco": ["mujoco"], "atari": ["atari"], "antmaze": ["maze"],
+                 "kitchen": ["kitchen"], "adroit": ["adroit"]}  # pyproject's per-domain extras
 ENV = {"OMP_NUM_THREADS": "1"}  # two 2-thread torch jobs side by side run ~4x slower here
 # pytest-xdist: one 1-thread worker per core; a module's tests stay on one worker (--dist loadscope), so a
 # module-scoped fixture (a finished toy run, a collected dataset) is still made once. Every worker has its
@@ -73,8 +75,9 @@ def slow(session: nox.Session) -> None:
 @nox.session(default=False)
 @nox.parametrize("domain", [nox.param(d, id=d) for d in DOMAINS])
 def domain(session: nox.Session, domain: str) -> None:
-    """One domain's tests (marked with its name)."""
-    install(session)
+    """One domain's tests (marked with its name), with only that domain's extra installed: the toy runs without
+    MuJoCo or ALE, each suite with its own simulator (tests/conftest.py leaves the others' modules out)."""
+    install(session, ",".join(["test-base", *DOMAIN_EXTRAS[domain]]))
     session.run("pytest", "-q", "-m", domain, *PARALLEL, *session.posargs, env=ENV)
 
 

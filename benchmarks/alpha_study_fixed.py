@@ -1,9 +1,10 @@
 """The α̂ study's fixed half (issue 30, item 3): read the learned runs of a learned-α̂ sweep file (default
-specs/sweeps/alpha_study_toy.toml) and write its fixed twin (``<stem>_fixed.toml`` beside it), one option set
-per alpha_steps whose learned runs are all finished, with alpha_fixed = the mean over those runs of
+plugins/qdffdt_toy/sweeps/alpha_study_toy.toml) and write its fixed twin (``<stem>_fixed.toml`` beside it), one
+option set per alpha_steps whose learned runs are all finished, with alpha_fixed = the mean over those runs of
 summary.json's alpha_hat.mean (rounded to 4 places).
 
-    python benchmarks/alpha_study_fixed.py RUNS [--learned specs/sweeps/alpha_study_maze2d.toml] [--out FILE]
+    python benchmarks/alpha_study_fixed.py RUNS [--learned plugins/qdffdt_maze/sweeps/alpha_study_maze2d.toml]
+        [--out FILE]
 
 RUNS is the sweep's --out. The suite, task, preset, seeds and every other setting are the learned file's.
 """
@@ -18,7 +19,7 @@ from pathlib import Path
 from qdffdt_bench.registry import default_registry
 from qdffdt_bench.sweep import expand, load_sweep
 
-LEARNED = Path(__file__).resolve().parents[1] / "specs" / "sweeps" / "alpha_study_toy.toml"
+LEARNED = Path(__file__).resolve().parents[1] / "plugins" / "qdffdt_toy" / "sweeps" / "alpha_study_toy.toml"
 
 
 def learned_means(runs: Path, learned: Path = LEARNED) -> dict[int, tuple[float, int]]:

@@ -6,7 +6,7 @@ resume) under MATCHED/<suite>/<task>/<label>/seed<k>, one 1-thread run at a time
 
     OMP_NUM_THREADS=1 python benchmarks/alpha_study_matched.py RUNS MATCHED [--alpha-steps 2000] [--seeds 10]
 
-RUNS: the learned sweep's --out (specs/sweeps/alpha_study_toy.toml). Prints one line per pair.
+RUNS: the learned sweep's --out (plugins/qdffdt_toy/sweeps/alpha_study_toy.toml). Prints one line per pair.
 """
 
 from __future__ import annotations

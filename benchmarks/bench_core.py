@@ -33,7 +33,7 @@ from qdffdt_bench.nn.encoders import VectorEncoder
 from qdffdt_bench.precision import bf16_native
 from qdffdt_bench.specs import resolve_spec
 
-SPEC = Path(__file__).resolve().parents[1] / "specs" / "toy.toml"  # benchmarks run from a checkout
+SPEC = Path(__file__).resolve().parents[1] / "plugins" / "qdffdt_toy" / "toy.toml"  # benchmarks run from a checkout
 
 
 def spec_for(variant: str, K: int, batch: int, embed: int, precision: str, bellman: str = "nstep",

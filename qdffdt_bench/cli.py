@@ -18,7 +18,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from .algo.variants import VARIANTS, all_structures
-from .errors import BenchError, SpecError
+from .errors import BenchError, PluginError, SpecError
 from .progress import num
 from .registry import default_registry, quiet_third_party
 from .specs import flatten, load_suite_file, parse_set, validate_file
@@ -60,7 +60,7 @@ def run(
     variant: str = typer.Option("qdffdt", help=f"One of: {', '.join(VARIANTS)}."),
     seeds: int | None = typer.Option(None, help="Number of seeds (0..N-1); default: the spec's."),
     preset: str = typer.Option("paper", help="A preset of the suite's spec file: paper = the paper's hyperparameters, "
-                               "smoke = minutes on 2 CPUs; some suites have more (mujoco: cpu). "
+                               "smoke = minutes on 2 CPUs; most suites add cpu, a longer CPU budget. "
                                "`qdffdt-bench suites` lists each suite's."),
     out: Path = typer.Option(Path("runs"), help="Root of the run directories."),
     device: str = typer.Option("auto", help="auto (CUDA when torch sees a GPU, else cpu) | cpu | cuda."),
@@ -152,7 +152,8 @@ def _csv(value: str | None) -> list[str] | None:
 
 @app.command("sweep")
 def sweep_cmd(
-    sweep_file: Path | None = typer.Argument(None, help="A sweep file (specs/sweeps/*.toml); or give the grid below."),
+    sweep_file: str | None = typer.Argument(None, help="A sweep file, or the name of sweep files the plugins "
+                                            "ship (`qdffdt-bench suites` lists them); or give the grid below."),
     suites: str | None = typer.Option(None, help="Comma-separated suites."),
     tasks: str | None = typer.Option(None, help="Comma-separated tasks; default: each suite's default_tasks."),
     variants: str | None = typer.Option(None, help="Comma-separated variants."),
@@ -167,12 +168,13 @@ def sweep_cmd(
 ) -> None:
     """Run a grid of suites × tasks × variants × options × presets × seeds; every cell is an ordinary run
     directory (finished cells are skipped, killed ones resume), one line per finished cell."""
+    from .registry import default_registry
     from .specs import flatten
-    from .sweep import Grid, load_sweep, sweep
+    from .sweep import Grid, sweep, sweep_grids
 
     try:
         if sweep_file is not None:
-            grids = list(load_sweep(sweep_file).grid)
+            grids = sweep_grids(sweep_file, default_registry())
             if seeds is not None:
                 grids = [g.model_copy(update={"seeds": seeds}) for g in grids]
         else:
@@ -280,10 +282,17 @@ def suites() -> None:
     try:
         reg = default_registry()
         listing = []  # (suite, plugin, presets, [(task, dataset id, source)])
+        sweeps: dict[str, list[str]] = {}  # sweep name -> the suites whose plugins ship a file of that name
         for name in reg.suites.names():
+            why = reg.missing(reg.suites.owner[name])
+            if why:
+                listing.append((name, reg.suites.owner[name], "—", [("—", "—", f"unavailable: {why}")]))
+                continue
             s = reg.suite(name)
             rows = [(t, s.spec(t).data.dataset_id, dataset_status(s.spec(t), s)) for t in s.tasks()]
             listing.append((name, reg.suites.owner[name], ", ".join(s.presets()), rows))
+            for sweep_name in s.sweep_files():
+                sweeps.setdefault(sweep_name, []).append(name)
     except BenchError as exc:
         fail(exc)
     # names are what this command is for: never cut. The table only where it fits whole, plain lines otherwise
@@ -297,17 +306,21 @@ def suites() -> None:
     natural = Measurement.get(console, console.options.update_width(10_000), table).maximum  # unwrapped width
     if console.is_terminal and natural <= console.width:
         console.print(table)
-        return
-    every = [row for *_, rows in listing for row in rows]
-    wt, wd = (max((len(row[i]) for row in every), default=0) for i in (0, 1))
-    for name, plugin, presets, rows in listing:
-        console.print(f"{name}  (plugin {plugin}; presets {presets})", highlight=False, soft_wrap=True, markup=False)
-        for t, did, source in rows:
-            console.print(f"  {t:<{wt}}  {did:<{wd}}  {source}", highlight=False, soft_wrap=True, markup=False)
+    else:
+        every = [row for *_, rows in listing for row in rows]
+        wt, wd = (max((len(row[i]) for row in every), default=0) for i in (0, 1))
+        for name, plugin, presets, rows in listing:
+            console.print(f"{name}  (plugin {plugin}; presets {presets})", highlight=False, soft_wrap=True,
+                          markup=False)
+            for t, did, source in rows:
+                console.print(f"  {t:<{wt}}  {did:<{wd}}  {source}", highlight=False, soft_wrap=True, markup=False)
+    if sweeps:  # `qdffdt-bench sweep NAME` runs every plugin's file of that name
+        console.print("sweeps: " + ", ".join(f"{n} ({'+'.join(by)})" for n, by in sorted(sweeps.items())),
+                      highlight=False, soft_wrap=True, markup=False)
 
 
 @spec_app.command("validate")
-def spec_validate(paths: list[Path] = typer.Argument(..., help="Spec files (specs/*.toml).")) -> None:
+def spec_validate(paths: list[Path] = typer.Argument(..., help="Spec files (a plugin's <suite>.toml).")) -> None:
     """Resolve every task × variant × preset of each file; one line per error, exit code 2."""
     reg = default_registry()
     errors: list[str] = []
@@ -411,9 +424,20 @@ def app_with_plugins(registry: Registry | None = None) -> typer.Typer:
     reg = registry or default_registry()
     for name in reg.commands.names():
         if name not in _mounted:
-            app.add_typer(reg.commands.get(name), name=name)
+            why = reg.missing(reg.commands.owner[name])
+            if why:  # its modules are not installed: the group is one command that says so
+                _unavailable(name, why)
+            else:
+                app.add_typer(reg.commands.get(name), name=name)
             _mounted.add(name)
     return app
+
+
+def _unavailable(name: str, why: str) -> None:
+    @app.command(name, help=f"(unavailable here: {why})", add_help_option=False,
+                 context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+    def _stub(ctx: typer.Context) -> None:
+        fail(PluginError(why))
 
 
 def main() -> None:

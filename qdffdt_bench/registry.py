@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import importlib.metadata as md
+import importlib.util
 import os
 import sys
 from collections.abc import Callable, Iterator
@@ -104,6 +105,7 @@ class Registry:
         self.commands: Table[Any] = Table(self, "command")  # plugin name -> typer.Typer
         self._suite_cache: dict[str, Suite] = {}
         self.broken: dict[str, str] = {}  # plugin name -> why it failed to load (load_plugins(skip_broken=True))
+        self._requires: dict[str, tuple[tuple[str, ...], str]] = {}  # plugin -> (modules, how to install them)
         if builtins:
             self.encoders.add("vector", "qdffdt_bench.nn.encoders:VectorEncoder")
             self.encoders.add("nature_cnn", "qdffdt_bench.nn.encoders:NatureCNN")
@@ -132,14 +134,39 @@ class Registry:
             except (Exception, SystemExit) as exc:  # noqa: BLE001 - a plugin calling sys.exit() must not end the CLI
                 raise PluginError(f"plugin '{name}' ({source}) failed in register(): {exc!r}") from exc
 
+    def requires(self, modules: tuple[str, ...], install: str) -> None:
+        """Declare, inside a plugin's ``register``, the modules its suites and commands import (a simulator
+        installed by an extra: ``("mujoco",)``, ``"pip install 'qdffdt-bench[mujoco]'"``). The plugin still
+        registers without them; using one of its suites says in one line what is missing and how to install it."""
+        if self.current_plugin is None:
+            raise PluginError("registry.requires() is for a plugin's register(registry)")
+        self._requires[self.current_plugin] = (tuple(modules), install)
+
+    def missing(self, plugin: str) -> str | None:
+        """Why ``plugin``'s suites cannot run here (its declared modules that are not installed), or None."""
+        modules, install = self._requires.get(plugin, ((), ""))
+        absent = [m for m in modules if not _installed(m)]
+        if not absent:
+            return None
+        return f"plugin '{plugin}' needs {', '.join(absent)}, not installed here: {install}"
+
     def suite(self, name: str) -> Suite:
         """The suite object for ``name`` (built once, then cached)."""
         plugin = name.split("/")[0]
         if name not in self.suites and plugin in self.broken:
             raise PluginError(self.broken[plugin])
+        if name in self.suites and (why := self.missing(self.suites.owner[name])):
+            raise PluginError(why)
         if name not in self._suite_cache:
             self._suite_cache[name] = self.suites.get(name)()
         return self._suite_cache[name]
+
+
+def _installed(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):  # an import hook that refuses it, or a broken half-installed package
+        return False
 
 
 def load_plugins(registry: Registry, entry_points: list[md.EntryPoint] | None = None,

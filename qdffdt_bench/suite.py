@@ -38,7 +38,8 @@ class Suite:
     name: str = ""
     """The suite's name (the plugin's entry-point name)."""
     spec_path: Path
-    """Its spec file (in-tree suites: ``qdffdt_bench.resources.spec_path("<suite>")``)."""
+    """Its spec file, package data of the plugin (``Path(__file__).with_name("<suite>.toml")``). Sweep files
+    the plugin ships sit in ``sweeps/`` beside it (:meth:`sweep_files`)."""
     options_model: type[BaseModel] | None = None
     """pydantic model validating the spec's ``[defaults.options]`` table."""
     collect_chunk_steps: int | None = None
@@ -66,6 +67,12 @@ class Suite:
         never beside the paper's numbers for another dataset). Suites of D4RL's datasets override it, most with
         :func:`paper_abbreviation`."""
         return f"{self.name}-{task}"
+
+    def sweep_files(self) -> dict[str, Path]:
+        """The sweep files this suite's plugin ships, by name (``sweeps/<name>.toml`` beside its spec file):
+        ``qdffdt-bench sweep <name>`` finds them in every installed plugin."""
+        folder = Path(self.spec_path).parent / "sweeps"
+        return {p.stem: p for p in sorted(folder.glob("*.toml"))} if folder.is_dir() else {}
 
     def tasks(self) -> list[str]:
         return list(load_suite_file(self.spec_path).tasks)
@@ -169,7 +176,7 @@ class Suite:
         as a function of normalised observation tensors (..., *obs_shape) → (..., n_actions). The policy
         loss divides Q by mean|Q|, so its units do not matter."""
         raise BenchError(f"suite '{self.name}' has no exact Q (train.q_source = 'exact' is for suites that "
-                         "compute Q* themselves, e.g. the toy)")
+                         "compute Q* themselves)")
 
     def behavior_score(self, spec: TaskSpec) -> dict[str, float] | None:
         """Scores of the behaviour policy itself on the evaluation env (same score rule as the agent),

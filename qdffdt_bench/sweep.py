@@ -1,7 +1,7 @@
 """Sweeps: a grid of suites × tasks × variants × option sets × presets × seeds, every cell an ordinary run.
 
-A sweep is one or more *grids*, from the command line or a sweep file (``specs/sweeps/*.toml``,
-validated like the specs: frozen pydantic models, ``extra="forbid"``, one line per error)::
+A sweep is one or more *grids*, from the command line or a sweep file (a plugin's ``sweeps/*.toml``, by path or
+by name; validated like the specs: frozen pydantic models, ``extra="forbid"``, one line per error)::
 
     name = "table1"
     [[grid]]
@@ -75,6 +75,33 @@ def load_sweep(path: Path) -> SweepFile:
     from .specs.loader import load_toml_model
 
     return load_toml_model(path, SweepFile)
+
+
+def find_sweep(name: str, registry: Registry) -> list[Path]:
+    """The plugins' sweep files called ``name`` (:meth:`Suite.sweep_files`), one per plugin that ships one: a
+    study over several domains (Fig. 4) is one file per plugin under one name, run as one sweep."""
+    found: dict[Path, None] = {}
+    known: set[str] = set()
+    for suite_name in registry.suites.names():
+        try:
+            files = registry.suite(suite_name).sweep_files()
+        except Exception:  # noqa: BLE001 - a broken plugin is reported when its suite is used, not here
+            continue
+        known |= set(files)
+        if name in files:
+            found[files[name].resolve()] = None
+    if not found:
+        raise BenchError(f"sweep {name!r}: not a file, and no installed plugin ships a sweep of that name "
+                         f"(plugins' sweeps: {', '.join(sorted(known)) or 'none'})")
+    return list(found)
+
+
+def sweep_grids(source: str | Path, registry: Registry) -> list[Grid]:
+    """The grids of a sweep file (a path), or of every plugin's sweep file of that name joined in plugin order."""
+    path = Path(source)
+    if path.exists() or path.suffix == ".toml" or len(path.parts) > 1:
+        return list(load_sweep(path).grid)
+    return [g for p in find_sweep(str(source), registry) for g in load_sweep(p).grid]
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,20 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 
 REPO = Path(__file__).resolve().parents[1]
+# Each suite's test directory and the plugin whose extra it needs: `nox -s "domain(d)"` installs only its domain's
+# extra, so the other suites' modules (which import their simulators) are not collected there. With every extra
+# installed (`nox -s tests`, CI) nothing is left out.
+SUITE_TEST_DIRS = {"maze2d": "maze2d", "antmaze": "antmaze", "mujoco_suite": "mujoco", "kitchen": "kitchen",
+                   "adroit": "adroit", "atari": "atari"}
+
+
+def pytest_ignore_collect(collection_path: Path, config) -> bool | None:
+    rel = collection_path.relative_to(REPO / "tests").parts if collection_path.is_relative_to(REPO / "tests") else ()
+    if rel and rel[0] in SUITE_TEST_DIRS:
+        from qdffdt_bench.registry import default_registry
+
+        return True if default_registry().missing(SUITE_TEST_DIRS[rel[0]]) else None
+    return None
 
 
 @pytest.fixture(scope="session")

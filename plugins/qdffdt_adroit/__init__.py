@@ -9,5 +9,8 @@ from __future__ import annotations
 
 
 def register(registry) -> None:
+    # its simulator is the [adroit] extra's: without it the suite is listed and says how to install it
+    registry.requires(("gymnasium_robotics", "mujoco"),
+                      'pip install "qdffdt-bench[adroit]" (in a clone: pip install -e ".[adroit]")')
     registry.suites.add("adroit", "qdffdt_adroit.suite:AdroitSuite")
     registry.commands.add("adroit", "qdffdt_adroit.commands:app")

@@ -3,8 +3,8 @@
     qdffdt-bench adroit demonstrate --episodes 25    # the model-predictive demonstrator → the committed demos
     qdffdt-bench adroit bc                           # BC on the demos → the committed policy, its score measured
 
-Both write ``behavior/adroit/manifest.json`` (what was run, how long it took, what it scored). Nothing heavy
-is imported here: the program imports this module at start-up to mount it.
+Both write the package's ``behavior/adroit/manifest.json`` (what was run, how long it took, what it scored).
+Nothing heavy is imported here: the program imports this module at start-up to mount it.
 """
 
 from __future__ import annotations
@@ -24,11 +24,12 @@ console = Console()
 
 def _paths() -> tuple[Path, Path, Path]:
     """The committed demonstrations, BC policy and manifest (the spec's ``options``)."""
-    from qdffdt_bench.resources import resource, spec_path
     from qdffdt_bench.specs import load_suite_file
 
-    o = load_suite_file(spec_path("adroit")).defaults["options"]
-    demos, bc = resource(o["demo_file"], missing_ok=True), resource(o["bc_policy_file"], missing_ok=True)
+    from .suite import AdroitSuite, asset
+
+    o = load_suite_file(AdroitSuite.spec_path).defaults["options"]
+    demos, bc = asset(o["demo_file"]), asset(o["bc_policy_file"])
     return demos, bc, demos.parent / "manifest.json"
 
 

@@ -27,17 +27,22 @@ from qdffdt_bench.data.declared import env_name
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
-from qdffdt_bench.resources import resource, spec_path
 from qdffdt_bench.suite import Suite, paper_abbreviation
 
 from .env import ENV_ID, make_pen
+
+
+def asset(relpath: str) -> Path:
+    """A file the spec's options name (``behavior/...``): relative paths are inside this plugin's package (its
+    package data, committed beside the code); an absolute path is used as it is."""
+    return Path(__file__).parent / relpath
 
 
 class AdroitOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     data_mode: Literal["human", "cloned"]
     demo_file: str
-    """The demonstrator's episodes (``.npz``), relative to the data root (repository or $QDFFDT_BENCH_HOME)."""
+    """The demonstrator's episodes (``.npz``), relative to this plugin's package (:func:`asset`)."""
     bc_policy_file: str
     """The behaviour-cloning policy (``bc.BCPolicy``) behind ``cloned``."""
     cloned_noise: float = Field(ge=0)
@@ -82,11 +87,11 @@ def save_demos(path: Path, trajs: list[Trajectory], info: dict) -> None:
 
 class AdroitSuite(Suite):
     name = "adroit"
+    spec_path = Path(__file__).with_name("adroit.toml")  # the plugin's package data
     options_model = AdroitOptions
     paper_domain = "Adroit"
 
     def __init__(self) -> None:
-        self.spec_path = spec_path(self.name)
         self._behavior: dict[tuple, dict] = {}
 
     def paper_dataset_name(self, task: str) -> str:
@@ -115,7 +120,7 @@ class AdroitSuite(Suite):
         return transform
 
     def demos(self, spec) -> list[Trajectory]:
-        return load_demos(resource(self.options(spec).demo_file, missing_ok=True))
+        return load_demos(asset(self.options(spec).demo_file))
 
     def rollouts(self, spec, policy, noise: float, seed: int, steps: int | None = None, episodes: int | None = None,
                  progress=None, successes: list | None = None) -> list[Trajectory]:
@@ -149,7 +154,7 @@ class AdroitSuite(Suite):
     def bc_policy(self, spec):
         from .bc import BCPolicy
 
-        path = resource(self.options(spec).bc_policy_file, missing_ok=True)
+        path = asset(self.options(spec).bc_policy_file)
         if not path.exists():
             raise DatasetError(f"no BC policy at {path}; train it with `qdffdt-bench adroit bc`")
         return BCPolicy.load(path)
@@ -160,7 +165,7 @@ class AdroitSuite(Suite):
         o = self.options(spec)
         key = (o.model_dump_json(), spec.eval.horizon)
         if key not in self._behavior:
-            info = demo_info(resource(o.demo_file, missing_ok=True))
+            info = demo_info(asset(o.demo_file))
             scores = self.policy_scores(spec, self.bc_policy(spec), o.behavior_episodes)
             # "behavior" is what the generic report shows: the demonstrator, whose episodes pen-human holds; the
             # cloned data mix two policies, so none (its data score is the report's other column)

@@ -10,5 +10,8 @@ from __future__ import annotations
 
 
 def register(registry) -> None:
+    # its simulator is the [maze] extra's: without it the suite is listed and says how to install it
+    registry.requires(("gymnasium_robotics", "mujoco"),
+                      'pip install "qdffdt-bench[maze]" (in a clone: pip install -e ".[maze]")')
     registry.suites.add("antmaze", "qdffdt_antmaze.suite:AntMazeSuite")
     registry.commands.add("antmaze", "qdffdt_antmaze.commands:app")

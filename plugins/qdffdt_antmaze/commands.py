@@ -28,17 +28,19 @@ GATE_TASKS = ("umaze", "medium-diverse", "large-diverse")  # one task per maze: 
 
 def _committed() -> Path:
     """The committed ant's path (the spec's ``options.policy_file``)."""
-    from qdffdt_bench.resources import resource, spec_path
     from qdffdt_bench.specs import load_suite_file
 
-    return resource(load_suite_file(spec_path("antmaze")).defaults["options"]["policy_file"], missing_ok=True)
+    from .suite import AntMazeSuite, asset
+
+    return asset(load_suite_file(AntMazeSuite.spec_path).defaults["options"]["policy_file"])
 
 
 @behavior_app.command("train")
 def train(
     algo: str = typer.Option("ppo", help="ppo or sac (stable-baselines3)."),
     steps: int = typer.Option(3_000_000, help="Total environment steps (a re-run resumes and continues)."),
-    out: Path | None = typer.Option(None, help="Checkpoint directory; default: behavior/antmaze/runs/<algo>."),
+    out: Path | None = typer.Option(None, help="Checkpoint directory; default: behavior/antmaze/runs/<algo> in "
+                                    "this plugin's package."),
     every: int = typer.Option(0, help="Checkpoint (and measure) every N steps; 0 = 200k for PPO, 10k for SAC."),
     seed: int = typer.Option(0),
     device: str = typer.Option("cpu", help="torch device for the networks (cuda where a GPU is available)."),

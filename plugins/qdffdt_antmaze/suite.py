@@ -36,14 +36,19 @@ from qdffdt_bench.data.chunks import collect_in_chunks, joined
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
-from qdffdt_bench.resources import resource
-from qdffdt_maze.base import GridMazeSuite
-from qdffdt_maze.planner import WaypointController, cell_centre
+from qdffdt_gridmaze.base import GridMazeSuite
+from qdffdt_gridmaze.planner import WaypointController, cell_centre
 
 from .ant import AntActor, features, is_flipped
 
 Cell = tuple[int, int]
 MAZE_SCALING = 4.0  # gymnasium-robotics' AntMaze cell size (maze_size_scaling), m
+
+
+def asset(relpath: str) -> Path:
+    """A file the spec's options name (``behavior/...``): relative paths are inside this plugin's package (its
+    package data, committed beside the code); an absolute path is used as it is."""
+    return Path(__file__).parent / relpath
 
 
 class AntMazeOptions(BaseModel):
@@ -66,15 +71,15 @@ class AntMazeOptions(BaseModel):
     episode_steps: int = Field(gt=0)
     """Collector: every episode lasts this many steps (a timeout, as D4RL's data)."""
     policy_file: str
-    """The goal-reaching ant (an ``AntActor`` file), relative to the data root (the repository or
-    ``$QDFFDT_BENCH_HOME``); its directory's ``manifest.json`` records how it was trained and gated."""
+    """The goal-reaching ant (an ``AntActor`` file), relative to this plugin's package (:func:`asset`);
+    its directory's ``manifest.json`` records how it was trained and gated."""
     gate: float = Field(ge=0, le=1)
     """Collection refuses unless the planner + ant reaches the evaluation goal in at least this
     fraction of evaluation episodes (measured by ``qdffdt-bench antmaze behavior gate``, in the manifest)."""
     behavior_episodes: int = Field(gt=0)
     """Episodes for the behaviour policy's own score on the evaluation env."""
     # A default, not a spec-file value, only so that the options (hashed into every run directory's name) of
-    # runs made before it existed keep their hash; specs/antmaze.toml names it in a comment
+    # runs made before it existed keep their hash; plugins/qdffdt_antmaze/antmaze.toml names it in a comment
     hdf5_frame: Literal["d4rl", "gymnasium"] = "d4rl"
     reward_shift: float = 0.0
     """Added to every reward the agent trains and conditions on (``reward_units``; scores keep the env's 0/1):
@@ -167,6 +172,7 @@ class Navigator:
 
 class AntMazeSuite(GridMazeSuite):
     name = "antmaze"
+    spec_path = Path(__file__).with_name("antmaze.toml")  # the plugin's package data
     options_model = AntMazeOptions
     paper_domain = "AntMaze"
     # D4RL's AntMaze files flag every step inside the goal as terminal without ending the episode (its
@@ -273,7 +279,7 @@ class AntMazeSuite(GridMazeSuite):
 
     # -------------------------------------------------------------------- behaviour policy
     def policy_path(self, spec) -> Path:
-        return resource(self.options(spec).policy_file, missing_ok=True)
+        return asset(self.options(spec).policy_file)
 
     def actor(self, spec) -> AntActor:
         path = self.policy_path(spec)

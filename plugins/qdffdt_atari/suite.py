@@ -28,7 +28,6 @@ from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.rollouts import record_episodes
 from qdffdt_bench.data.sources import Source
 from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.resources import spec_path
 from qdffdt_bench.suite import Suite, paper_abbreviation
 
 from .env import GAMES, make_eval_env, make_frames_env, ram
@@ -60,10 +59,8 @@ def epsilon_at(epsilon: float | tuple[float, float], step: int, steps: int) -> f
 
 class AtariSuite(Suite):
     name = "atari"
+    spec_path = Path(__file__).with_name("atari.toml")  # the plugin's package data
     options_model = AtariOptions
-
-    def __init__(self) -> None:
-        self.spec_path = spec_path("atari")
 
     def paper_dataset_name(self, task: str) -> str:
         """The game and its data's tier, shortened as the paper's Table 2 shortens D4RL's (pong-expert →

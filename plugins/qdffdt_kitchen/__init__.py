@@ -9,4 +9,7 @@ from __future__ import annotations
 
 
 def register(registry) -> None:
+    # its simulator is the [kitchen] extra's: without it the suite is listed and says how to install it
+    registry.requires(("gymnasium_robotics", "mujoco"),
+                      'pip install "qdffdt-bench[kitchen]" (in a clone: pip install -e ".[kitchen]")')
     registry.suites.add("kitchen", "qdffdt_kitchen.suite:KitchenSuite")

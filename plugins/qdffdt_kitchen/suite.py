@@ -26,6 +26,7 @@
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 from typing import Literal
 
 import gymnasium as gym
@@ -37,7 +38,6 @@ from qdffdt_bench.data.declared import env_name
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
-from qdffdt_bench.resources import spec_path
 from qdffdt_bench.suite import Suite
 
 from .control import PLANS, SUBTASKS, Demonstrator
@@ -146,6 +146,7 @@ def sequences(mode: str, targets: list[str], length: int = 4) -> list[list[str]]
 
 class KitchenSuite(Suite):
     name = "kitchen"
+    spec_path = Path(__file__).with_name("kitchen.toml")  # the plugin's package data
     options_model = KitchenOptions
     paper_domain = "Kitchen"  # its datasets' names are the default paper_dataset_name, kitchen-<task>
     collect_chunk_steps = 20_000  # ≈ 1 minute of collection here (366 steps/s): what a stop can lose
@@ -153,7 +154,6 @@ class KitchenSuite(Suite):
     def __init__(self) -> None:
         import gymnasium_robotics
 
-        self.spec_path = spec_path(self.name)
         gym.register_envs(gymnasium_robotics)
         self._behavior: dict[tuple, dict] = {}  # demonstrator scores, per options (the same for every variant)
 

@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal
 
 import gymnasium as gym
@@ -26,9 +27,8 @@ from qdffdt_bench.data.chunks import collect_in_chunks, joined
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.scores import normalized_score
-
-from .base import GridMazeSuite
-from .planner import WaypointController, cell_centre
+from qdffdt_gridmaze.base import GridMazeSuite
+from qdffdt_gridmaze.planner import WaypointController, cell_centre
 
 
 class MazeOptions(BaseModel):
@@ -88,6 +88,7 @@ class FixedGoalEnv(gym.Wrapper):
 
 class Maze2DSuite(GridMazeSuite):
     name = "maze2d"
+    spec_path = Path(__file__).with_name("maze2d.toml")  # the plugin's package data
     options_model = MazeOptions
     paper_domain = "Maze2D"
     collect_chunk_steps = 100_000  # chunks that survive a stop (qdffdt_bench.data.chunks)
@@ -153,7 +154,7 @@ class Maze2DSuite(GridMazeSuite):
             description=f"qdffdt-bench local stand-in for D4RL maze2d-{spec.task}: random goals, rewards "
                         "relabelled for the fixed evaluation goal",
             provenance={"stand_in": True, "stand_in_for": f"maze2d-{spec.task}-v1",
-                        "behavior_policy": "qdffdt_maze.planner:WaypointController", "action_noise": o.action_noise,
+                        "behavior_policy": "qdffdt_gridmaze.planner:WaypointController", "action_noise": o.action_noise,
                         "seed": seed, "steps": steps, "goals_reached": goals_reached, "episodes": len(trajs)},
             ref_min_score=spec.eval.ref_min, ref_max_score=spec.eval.ref_max, seed=seed,
         )

@@ -28,12 +28,11 @@ def _dir(env: str, out: Path | None) -> Path:
         raise BenchError(f"suite 'mujoco': --env {env!r} is not one of {list(ENV_NAMES)}")
     if out is not None:
         return out
-    from qdffdt_bench.resources import spec_path
     from qdffdt_bench.specs import load_suite_file
 
-    from .suite import policy_dir
+    from .suite import MujocoSuite, policy_dir
 
-    return policy_dir(load_suite_file(spec_path("mujoco")).defaults["options"]["policy_dir"], env)
+    return policy_dir(load_suite_file(MujocoSuite.spec_path).defaults["options"]["policy_dir"], env)
 
 
 @behavior_app.command("train")

@@ -1,8 +1,8 @@
 """MuJoCo locomotion (HalfCheetah / Hopper / Walker2d-v5) with locally generated D4RL-style data.
 
 Behaviour policies are SAC actors we trained (``behavior.py``, run by ``qdffdt-bench mujoco behavior
-train``, see ``commands.py``) and committed under ``behavior/mujoco/<env>/`` with a manifest of their
-checkpoint scores:
+train``, see ``commands.py``) and committed in this package under ``behavior/mujoco/<env>/`` with a manifest
+of their checkpoint scores:
 - ``medium``: the committed checkpoint whose normalised score is closest to
   ``options.medium_normalized`` (one third of D4RL's expert reference);
 - ``expert``: the best committed checkpoint;
@@ -28,7 +28,6 @@ from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.rollouts import record_episodes
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
-from qdffdt_bench.resources import resource, spec_path
 from qdffdt_bench.suite import Suite, paper_abbreviation
 
 from .behavior import ENVS, load_replay
@@ -36,9 +35,9 @@ from .policy import SACActor
 
 
 def policy_dir(base: str, env: str) -> Path:
-    """``<base>/<env>`` under the data root (``qdffdt_bench.resources``): the committed actors of ``env``
-    (a directory not there yet is reported by the caller, with how to train one)."""
-    return resource(base, missing_ok=True) / env
+    """``<base>/<env>`` inside this plugin's package (its package data; an absolute ``base`` as it is): the
+    actors of ``env`` (a directory not there yet is reported by the caller, with how to train one)."""
+    return Path(__file__).parent / base / env
 
 
 class MujocoOptions(BaseModel):
@@ -46,7 +45,7 @@ class MujocoOptions(BaseModel):
     env: Literal["halfcheetah", "hopper", "walker2d"]
     quality: Literal["medium", "expert", "medium-expert", "medium-replay"]
     policy_dir: str
-    """Directory (relative to the data root: the repository, or ``$QDFFDT_BENCH_HOME``) of the committed
+    """Directory (relative to this plugin's package, which ships them as package data) of the committed
     actors and their manifests, one sub-directory per env."""
     medium_normalized: float = Field(gt=0)
     """Target normalised score of the "medium" checkpoint (D4RL: about a third of expert)."""
@@ -54,11 +53,9 @@ class MujocoOptions(BaseModel):
 
 class MujocoSuite(Suite):
     name = "mujoco"
+    spec_path = Path(__file__).with_name("mujoco.toml")  # the plugin's package data
     options_model = MujocoOptions
     paper_domain = "Gym"
-
-    def __init__(self) -> None:
-        self.spec_path = spec_path("mujoco")
 
     def paper_dataset_name(self, task: str) -> str:
         """D4RL's dataset without the suite, shortened as the paper's Table 2 has it (hopper-medium-replay →

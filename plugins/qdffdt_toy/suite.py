@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal
 
 import gymnasium as gym
@@ -12,7 +13,6 @@ from pydantic import BaseModel, ConfigDict, Field
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import BenchError, DatasetError
-from qdffdt_bench.resources import spec_path
 from qdffdt_bench.suite import Suite
 
 from .env import DOWN, NEXT, UP, StitchToyEnv, q_star
@@ -68,11 +68,11 @@ def dataset_trajectories(opts: ToyOptions, rng: np.random.Generator) -> list[Tra
 
 class ToySuite(Suite):
     name = "toy"
+    spec_path = Path(__file__).with_name("toy.toml")  # the plugin's package data
     options_model = ToyOptions
     in_table2 = False  # the toy's runs are the paper's Table 1
 
     def __init__(self) -> None:
-        self.spec_path = spec_path("toy")
         _register_env()
 
     def paper_dataset_name(self, task: str) -> str:

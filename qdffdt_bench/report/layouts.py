@@ -22,7 +22,7 @@ from ..suite import Suite
 from .analysis import fig7_rows
 from .tables import _spec, aggregate, collect_summaries, markdown_table, to_csv
 
-PAPER_DIR = "specs/paper"
+PAPER_DIR = Path(__file__).resolve().parents[1] / "paper"  # the paper's own tables (package data)
 
 
 def suite_of(name: str) -> Suite:
@@ -44,10 +44,8 @@ def paper_dataset_name(suite: str, task: str) -> str:
 
 
 def paper_rows(table: str) -> list[dict]:
-    """The paper's own numbers for ``table`` (``specs/paper/table<N>.csv``, transcribed from the paper)."""
-    from ..resources import resource
-
-    with open(resource(f"{PAPER_DIR}/table{table}.csv")) as f:
+    """The paper's own numbers for ``table`` (``qdffdt_bench/paper/table<N>.csv``, transcribed from the paper)."""
+    with open(PAPER_DIR / f"table{table}.csv") as f:
         return [r for r in csv.DictReader(f) if r["table"] == table]
 
 

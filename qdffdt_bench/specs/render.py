@@ -1,5 +1,5 @@
 """One line per validation error, naming the file, the layer that supplied the value, the field and
-the value: ``specs/toy.toml: presets.smoke.train.batch_size: Input should be greater than 0 (got 0)``."""
+the value: ``toy.toml: presets.smoke.train.batch_size: Input should be greater than 0 (got 0)``."""
 
 from __future__ import annotations
 

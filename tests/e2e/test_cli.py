@@ -111,9 +111,9 @@ def test_spec_show_and_validate(tmp_path):
     spec = json.loads(res.stdout)
     assert spec["variant"]["name"] == "ssdt" and spec["model"]["context_len"] == 1 and spec["train"]["steps"] == 300
 
-    assert invoke("spec", "validate", REPO / "specs" / "toy.toml").exit_code == 0
+    assert invoke("spec", "validate", REPO / "plugins" / "qdffdt_toy" / "toy.toml").exit_code == 0
     bad = tmp_path / "toy.toml"
-    bad.write_text((REPO / "specs" / "toy.toml").read_text().replace("sigma = 0.7", "sigma = 1.5"))
+    bad.write_text((REPO / "plugins" / "qdffdt_toy" / "toy.toml").read_text().replace("sigma = 0.7", "sigma = 1.5"))
     res = invoke("spec", "validate", bad)
     assert res.exit_code == 2
     assert res.output.strip().splitlines() == [f"{bad}: defaults.value.sigma: Input should be less than 1 (got 1.5)"]

@@ -1,11 +1,13 @@
 """A non-editable install works from any directory: the project built as a wheel, installed into a fresh
-venv, runs the README's main command outside the source tree (specs found among the wheel's data files)."""
+venv, runs the README's main command outside the source tree (each plugin's spec, sweeps and behaviour files are
+its package data, installed with it)."""
 
 import os
 import subprocess
 import sys
 import sysconfig
 import venv
+from pathlib import Path
 
 from conftest import REPO
 
@@ -32,8 +34,8 @@ def test_wheel_in_a_fresh_venv_runs_the_main_command(tmp_path):
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("QDFFDT_BENCH_HOME", "PYTHONPATH")}
     env.update(MINARI_DATASETS_PATH=str(tmp_path / "store"), OMP_NUM_THREADS="1")
-    where = subprocess.run([str(py), "-c", "import qdffdt_bench, qdffdt_toy; from qdffdt_bench.resources import "
-                            "spec_path; print(qdffdt_bench.__file__, qdffdt_toy.__file__, spec_path('toy'))"],
+    where = subprocess.run([str(py), "-c", "import qdffdt_bench, qdffdt_toy.suite as t; print(qdffdt_bench.__file__, "
+                            "t.__file__, t.ToySuite.spec_path)"],
                            cwd=work, env=env, check=True, capture_output=True, text=True).stdout.split()
     assert all(p.startswith(str(env_dir)) for p in where), where  # code and specs from the install, not the repo
 
@@ -42,9 +44,11 @@ def test_wheel_in_a_fresh_venv_runs_the_main_command(tmp_path):
     assert res.returncode == 0, res.stderr
     assert "success rate %" in res.stdout
     assert (work / "runs" / "toy" / "stitch" / "qdffdt_preset=smoke" / "seed0" / "summary.json").exists()
-    # every suite's spec and the MuJoCo behaviour files came with the wheel
+    # every suite's spec and sweeps and the MuJoCo behaviour files came with the wheel, inside its packages
     res = subprocess.run([cli, "suites"], cwd=work, env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     for suite in ("toy", "maze2d", "mujoco", "atari"):
         assert suite in res.stdout
-    assert (env_dir / "share" / "qdffdt-bench" / "behavior" / "mujoco" / "hopper" / "manifest.json").exists()
+    assert "fig4 (maze2d+mujoco)" in res.stdout  # the plugins' sweep files, by name
+    assert (Path(site) / "qdffdt_mujoco" / "behavior" / "mujoco" / "hopper" / "manifest.json").exists()
+    assert (Path(site) / "qdffdt_bench" / "paper" / "table2.csv").exists()

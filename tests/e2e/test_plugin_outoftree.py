@@ -1,6 +1,8 @@
-"""A third-party plugin package, pip-installed (into a directory of its own), is found and run through the CLI."""
+"""A third-party plugin package, built as a wheel and pip-installed (into a directory of its own), is found and run
+through the CLI: it needs no file outside its own package."""
 
 import os
+import shutil
 import subprocess
 import sys
 
@@ -16,9 +18,15 @@ def installed_corridor(tmp_path):
     """The plugin pip-installed into a directory of its own (its entry point with it), seen only by the
     subprocesses given it on PYTHONPATH: the shared venv is never changed, so tests running beside this one
     (pytest-xdist) never see a corridor suite appear and vanish."""
-    site = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "-q", "install", "--no-deps", "--no-build-isolation",
-                    "--target", str(site), str(PLUGIN)], check=True, capture_output=True)
+    site, wheels, src = tmp_path / "site", tmp_path / "wheels", tmp_path / "src"
+    # built from a copy: setuptools writes build/ and *.egg-info into the tree it builds, never into the repository
+    shutil.copytree(PLUGIN, src, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
+    subprocess.run([sys.executable, "-m", "pip", "-q", "wheel", "--no-deps", "--no-build-isolation", "-w", str(wheels),
+                    str(src)], check=True, capture_output=True)
+    (wheel,) = wheels.glob("qdffdt_corridor-*.whl")  # built as a third party would publish it
+    subprocess.run([sys.executable, "-m", "pip", "-q", "install", "--no-deps", "--target", str(site), str(wheel)],
+                   check=True, capture_output=True)
+    assert (site / "qdffdt_corridor" / "corridor.toml").is_file()  # its spec is its own package data
     return site
 
 

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
-from qdffdt_bench.errors import SpecError
+from qdffdt_bench.errors import BenchError, SpecError
 from qdffdt_bench.runs import read_jsonl
-from qdffdt_bench.sweep import Grid, expand, load_sweep, sweep
+from qdffdt_bench.sweep import Grid, expand, load_sweep, sweep, sweep_grids
 
 TINY = {"train.steps": 20, "train.eval_every": 10, "train.checkpoint_every": 10, "value.v_steps": 5,
         "value.alpha_steps": 5, "eval.episodes": 5}
@@ -38,11 +38,18 @@ options = [{{ {tiny} }}, {{ {tiny}, "train.lambda_bc" = 10.0 }}]
 
 
 def test_shipped_sweep_files_resolve_to_their_cells(registry, tmp_path):
-    files = sorted((REPO / "specs" / "sweeps").glob("*.toml"))
-    assert {f.stem for f in files} >= {"table1", "fig4", "fig5"}
+    """Every sweep file a plugin ships (``sweeps/`` in its package) expands; ``fig4``, one file in each of two
+    plugins, is both joined; a name no plugin ships is refused naming those that exist."""
+    files = sorted((REPO / "plugins").glob("qdffdt_*/sweeps/*.toml"))
+    assert {f.stem for f in files} >= {"table1", "fig4", "fig5", "antmaze_cpu", "kitchen_cpu", "adroit_cpu"}
     for f in files:
         assert expand(list(load_sweep(f).grid), tmp_path, registry), f
-    cells = expand(list(load_sweep(REPO / "specs" / "sweeps" / "table1.toml").grid), tmp_path, registry)
+    fig4 = sweep_grids("fig4", registry)
+    assert [g.suites for g in fig4] == [["maze2d"], ["mujoco"]]  # in plugin order
+    assert sweep_grids(REPO / "plugins" / "qdffdt_maze" / "sweeps" / "fig4.toml", registry) == fig4[:1]  # a path
+    with pytest.raises(BenchError, match=r"sweep 'fig44': not a file, and no installed plugin ships .*fig4, fig5"):
+        sweep_grids("fig44", registry)
+    cells = expand(sweep_grids("table1", registry), tmp_path, registry)
     assert len(cells) == 2 * 10 + 2 * 4 * 10  # DT, SSDT; QT-style variants at four λ (η = 1/λ); 10 seeds each
     assert len({c.run_dir for c in cells}) == len(cells)
 

@@ -8,7 +8,7 @@ from conftest import make_spec
 from qdffdt_bench.cli import app
 from qdffdt_bench.data import minari_io
 from qdffdt_bench.data.sources import dataset_status, load_dataset
-from qdffdt_maze.planner import GridPlanner
+from qdffdt_gridmaze.planner import GridPlanner
 from qdffdt_maze.suite import fixed_goal_reward
 
 pytestmark = pytest.mark.maze2d
@@ -135,7 +135,8 @@ def test_a_goal_inside_a_wall_is_caught_without_running(tmp_path):
     from conftest import REPO
 
     bad = tmp_path / "maze2d.toml"
-    bad.write_text((REPO / "specs" / "maze2d.toml").read_text().replace("goal_cell = [1, 1]", "goal_cell = [0, 0]"))
+    spec = REPO / "plugins" / "qdffdt_maze" / "maze2d.toml"
+    bad.write_text(spec.read_text().replace("goal_cell = [1, 1]", "goal_cell = [0, 0]"))
     res = CliRunner().invoke(app, ["spec", "validate", str(bad)])
     assert res.exit_code == 2
     assert res.output.strip().splitlines() == [
@@ -146,7 +147,7 @@ def test_a_goal_inside_a_wall_is_caught_without_running(tmp_path):
                                    "--set", "options.goal_cell=[0, 0]"])
     assert res.exit_code == 2 and "options.goal_cell: [0, 0] is a wall of PointMaze_UMaze-v3" in res.output
     assert [line for line in res.output.splitlines() if line.startswith("error:")] == res.output.strip().splitlines()
-    assert CliRunner().invoke(app, ["spec", "validate", str(REPO / "specs" / "maze2d.toml")]).exit_code == 0
+    assert CliRunner().invoke(app, ["spec", "validate", str(spec)]).exit_code == 0
 
 
 @pytest.mark.parametrize("env_id", ["PointMaze_UMaze-v3", "PointMaze_Large-v3", "AntMaze_Medium-v4"])
@@ -154,7 +155,7 @@ def test_cell_centres_match_the_envs_own_maze(env_id):
     """planner.cell_centre (no env built) is gymnasium-robotics' Maze.cell_rowcol_to_xy for every free cell."""
     import gymnasium as gym
 
-    from qdffdt_maze.planner import cell_centre
+    from qdffdt_gridmaze.planner import cell_centre
 
     env = gym.make(env_id)
     maze = env.unwrapped.maze

@@ -9,7 +9,7 @@ from conftest import REPO
 
 pytestmark = pytest.mark.mujoco
 
-POLICIES = sorted((REPO / "behavior" / "mujoco").glob("*/policy_*.pt"))
+POLICIES = sorted((REPO / "plugins" / "qdffdt_mujoco" / "behavior" / "mujoco").glob("*/policy_*.pt"))
 
 
 def recorded(path):
@@ -38,7 +38,7 @@ def test_policy_reaches_its_recorded_score(path):
 
 
 def test_manifests_state_they_are_stand_ins():
-    manifests = sorted((REPO / "behavior" / "mujoco").glob("*/manifest.json"))
+    manifests = sorted((REPO / "plugins" / "qdffdt_mujoco" / "behavior" / "mujoco").glob("*/manifest.json"))
     for m in manifests:
         data = json.loads(m.read_text())
         assert "stand-ins" in data["note"] and data["command"] and data["checkpoints"]

@@ -1,8 +1,9 @@
-"""The report names no suite (issue 32): what the paper calls a suite's datasets, the domain heading over them and
+"""The core names no suite (issue 32): what the paper calls a suite's datasets, the domain heading over them and
 whether its runs are Table 2's are the suite's to say (``Suite.paper_dataset_name``, ``paper_domain``,
-``in_table2``), so a third-party suite lays out as well as an in-tree one, and adding a suite never edits the
-report. The in-tree suites keep the names test_report.py checks; these tests check the defaults a suite the
-paper did not run gets, and that no in-tree suite's name has crept back into ``qdffdt_bench/report/``."""
+``in_table2``), its files are its own package's data, and its extras its own ``registry.requires``, so a third-party
+suite works as well as an in-tree one and adding a suite never edits ``qdffdt_bench/``. The in-tree suites keep the
+names test_report.py checks; these tests check the defaults a suite the paper did not run gets, and that no in-tree
+suite's name has crept into the core's code."""
 
 import ast
 import re
@@ -11,7 +12,15 @@ from pathlib import Path
 from qdffdt_bench.report import paper_dataset_name, table2_rows
 
 REPO = Path(__file__).resolve().parents[2]
-REPORT = REPO / "qdffdt_bench" / "report"
+CORE = REPO / "qdffdt_bench"
+# Where the core may say a word that is also a suite's name, and why: these name a library or another tool's
+# namespaces, not our suites.
+ALLOWED = {
+    ("headless.py", "mujoco"): "MuJoCo the rendering library (its OpenGL backends, MUJOCO_GL), used by any env",
+    ("evaluate.py", "mujoco"): "asks headless.uses_mujoco whether an env renders with the MuJoCo library",
+    ("sources.py", "mujoco"): "Minari's own remote namespace mujoco/, where no stand-in may be written",
+    ("sources.py", "atari"): "Minari's own remote namespace atari/, where no stand-in may be written",
+}
 
 
 def in_tree_suite_names() -> set[str]:
@@ -27,15 +36,11 @@ def in_tree_suite_names() -> set[str]:
 
 
 def docstrings(tree: ast.AST) -> set[int]:
-    """The ids of the docstring constants (module, class, function): they may keep examples of suite names."""
-    out = set()
-    for node in ast.walk(tree):
-        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
-            first = node.body[0]
-            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) \
-                    and isinstance(first.value.value, str):
-                out.add(id(first.value))
-    return out
+    """The ids of the docstring constants (a string standing alone as a statement: module, class, function and
+    attribute docstrings): they may keep examples of suite names."""
+    return {id(node.value) for node in ast.walk(tree)
+            if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
+            and isinstance(node.value.value, str)}
 
 
 def suite_names_in(path: Path, suites: set[str]) -> list[str]:
@@ -58,22 +63,32 @@ def suite_names_in(path: Path, suites: set[str]) -> list[str]:
             words, what = re.split(r"[_.]+", text.lower()), text
         else:
             continue
-        found += [f"{path.name}:{node.lineno}: {what}" for w in words if w in suites]
+        found += [f"{path.name}:{node.lineno}: {what}" for w in words
+                  if w in suites and (path.name, w) not in ALLOWED]
     return found
 
 
 def test_the_finder_finds_a_suite_name_in_code_and_not_in_docstrings(tmp_path):
     src = tmp_path / "x.py"
     src.write_text('"""A docstring may say kitchen."""\n\n\ndef f(toy_rows):\n    """Or maze2d."""\n'
+                   '    x: int = 1\n    """An attribute\'s docstring may say adroit."""\n'
                    '    return f"{toy_rows}-antmaze", "Gym"  # a comment may say atari\n')
-    assert suite_names_in(src, {"toy", "kitchen", "maze2d", "antmaze", "atari"}) == [
-        "x.py:4: toy_rows", "x.py:6: '-antmaze'", "x.py:6: toy_rows"]
+    assert suite_names_in(src, {"toy", "kitchen", "maze2d", "antmaze", "atari", "adroit"}) == [
+        "x.py:4: toy_rows", "x.py:8: '-antmaze'", "x.py:8: toy_rows"]
 
 
-def test_the_report_package_names_no_in_tree_suite():
+def test_the_core_names_no_in_tree_suite():
     suites = in_tree_suite_names()
     assert suites == {"toy", "maze2d", "mujoco", "antmaze", "kitchen", "adroit", "atari"}
-    assert [hit for path in sorted(REPORT.rglob("*.py")) for hit in suite_names_in(path, suites)] == []
+    assert [hit for path in sorted(CORE.rglob("*.py")) for hit in suite_names_in(path, suites)] == []
+
+
+def test_the_core_ships_no_file_of_a_suite():
+    """Spec files, sweeps and behaviour assets live in their plugin's package; the core's package data is the
+    paper's own tables."""
+    data = sorted(p.relative_to(CORE).as_posix() for p in CORE.rglob("*") if p.is_file()
+                  and p.suffix not in (".py", ".pyc"))
+    assert data == ["paper/table2.csv", "paper/table3.csv", "paper/table8.csv", "paper/table9.csv"]
 
 
 def test_a_suite_the_paper_did_not_run_gets_names_of_its_own(fake):

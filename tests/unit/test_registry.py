@@ -3,6 +3,7 @@
 import importlib.metadata as md
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -95,16 +96,18 @@ def test_plugin_command_groups_are_named_after_the_plugin_and_mounted_by_the_pro
     assert "export-replay" in out and "train" in out
 
 
-def test_data_files_search_order(tmp_path, monkeypatch):
-    """$QDFFDT_BENCH_HOME first, then the checkout; a missing file names every place tried."""
-    from conftest import REPO
-    from qdffdt_bench import resources
-    from qdffdt_bench.errors import BenchError
+def test_every_in_tree_suite_ships_its_files_in_its_own_package(registry):
+    """A suite's spec file, sweeps and behaviour assets are its plugin package's data, next to its code (as a
+    third-party plugin ships them), never the core's or the repository's top level."""
+    import importlib
 
-    assert resources.spec_path("toy") == REPO / "specs" / "toy.toml"  # tests run from the checkout
-    (tmp_path / "specs").mkdir()
-    (tmp_path / "specs" / "toy.toml").write_text("")
-    monkeypatch.setenv(resources.HOME_ENV, str(tmp_path))
-    assert resources.spec_path("toy") == tmp_path / "specs" / "toy.toml"
-    with pytest.raises(BenchError, match=r"specs/nope\.toml: not found in any data root \(" + str(tmp_path)):
-        resources.spec_path("nope")
+    from conftest import REPO
+
+    for name in registry.suites.names():
+        if registry.suites.owner[name] == "builtin" or registry.missing(registry.suites.owner[name]):
+            continue
+        suite = registry.suite(name)
+        package = Path(importlib.import_module(type(suite).__module__).__file__).parent
+        assert suite.spec_path.parent == package and suite.spec_path.is_file(), (name, suite.spec_path)
+        assert all(p.parent == package / "sweeps" for p in suite.sweep_files().values()), name
+    assert not (REPO / "specs").exists() and not (REPO / "behavior").exists()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import gymnasium as gym
 
 from qdffdt_bench.data.declared import env_name
-from qdffdt_bench.resources import spec_path
 from qdffdt_bench.suite import Suite, paper_abbreviation
 
 from .planner import cell_errors
@@ -34,12 +33,11 @@ class GridMazeSuite(Suite):
     """Registers gymnasium-robotics' envs, reads an env's grid, and checks a spec's env id and cells.
 
     Subclasses set ``name``/``options_model`` (with an ``env_id`` option) and say which cells a spec
-    names (``spec_cells``)."""
+    names (``spec_cells``), and ``spec_path`` (the spec file in their own package)."""
 
     def __init__(self) -> None:
         import gymnasium_robotics
 
-        self.spec_path = spec_path(self.name)
         gym.register_envs(gymnasium_robotics)
         self._behavior: dict[tuple, dict] = {}  # behaviour scores, per options (the same for every variant)
 
