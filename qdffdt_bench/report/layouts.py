@@ -13,13 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from .. import runs
-from ..errors import UnknownNameError
+from ..errors import BenchError, UnknownNameError
 from ..plots import png as _png
 from ..plots import pyplot as _pyplot
 from ..registry import default_registry
 from ..scores import mean_std
 from ..suite import Suite
 from .analysis import fig7_rows
+from .stats import REPS, _bootstrap, rliable_modules
 from .tables import _spec, aggregate, collect_summaries, markdown_table, to_csv
 
 PAPER_DIR = Path(__file__).resolve().parents[1] / "paper"  # the paper's own tables (package data)
@@ -57,12 +58,34 @@ def _cell(mean: float | str | None, std: float | str | None) -> str:
 
 
 
+def _ci_cell(x: np.ndarray) -> str:
+    """The 95 % stratified-bootstrap CI of the mean of ``x`` (runs × datasets: seeds resampled within each
+    dataset, as ``report``'s CIs are; rliable, :data:`REPS` resamples) as ``[low, high]``; "—" for fewer than two
+    runs per dataset or without rliable (the ``stats`` extra)."""
+    if x.ndim != 2 or x.shape[0] < 2:
+        return "—"
+    try:
+        library, metrics = rliable_modules()
+    except BenchError:
+        return "—"
+    _, ci = _bootstrap(library, x, lambda m: np.array([metrics.aggregate_mean(m)]), REPS)
+    return f"[{float(ci[0, 0]):.1f}, {float(ci[1, 0]):.1f}]"
+
+
+def _seed_ci(values: list[float]) -> str:
+    return _ci_cell(np.asarray(values, float)[:, None])
+
+
 def table2_rows(summaries: list[dict]) -> list[dict]:
     """Table 2's layout, long form: per dataset (in the paper's order), our variants (final score mean ± std
     over seeds, best during training, seeds, data provenance), then the paper's methods (marked as such). Runs
     of a suite whose runs are another table's (``Suite.in_table2``; the toy's are Table 1's) are left out; our
     datasets the paper's table does not list go under their suite's ``paper_domain``."""
-    ours = aggregate([s for s in summaries if suite_of(s["suite"]).in_table2])
+    mine = [s for s in summaries if suite_of(s["suite"]).in_table2]
+    finals: dict[tuple, list[float]] = defaultdict(list)
+    for s in mine:
+        finals[(s["suite"], s["task"], s["label"])].append(s["final_score"])
+    ours = aggregate(mine)
     by_dataset: dict[str, list[dict]] = defaultdict(list)
     for r in ours:
         by_dataset[paper_dataset_name(r["suite"], r["task"])].append(r)
@@ -75,13 +98,15 @@ def table2_rows(summaries: list[dict]) -> list[dict]:
         for r in by_dataset.get(dataset, []):
             rows.append({"dataset": dataset, "domain": domain, "method": r["variant"], "source": "ours",
                          "final score": _cell(r["final_mean"], r["final_std"]),
+                         "95 % CI": _seed_ci(finals[(r["suite"], r["task"], r["variant"])]),
                          "best during training": _cell(r["best_mean"], r["best_std"]), "seeds": str(r["seeds"]),
                          "data": "local stand-in" if r["stand_in"] else "Minari/D4RL"})
         if dataset in by_dataset:  # the paper's numbers beside ours, for the datasets we ran
             for p in (p for p in paper if p["dataset"] == dataset):
                 rows.append({"dataset": dataset, "domain": domain, "method": p["method"], "source": "paper, Table 2",
-                             "final score": _cell(p["mean"], p["std"]), "best during training": "—",
-                             "seeds": "5" if p["method"] == "QDFFDT" else "—", "data": "D4RL"})
+                             "final score": _cell(p["mean"], p["std"]), "95 % CI": "—",
+                             "best during training": "—", "seeds": "5" if p["method"] == "QDFFDT" else "—",
+                             "data": "D4RL"})
     return rows
 
 
@@ -165,13 +190,14 @@ def setting_rows(summaries: list[dict], setting: Callable[[dict], str | None], k
             fm, fs = mean_std([x["final_score"] for x in ss])
             bm, bs = mean_std([x["best_score_during_training"] for x in ss])
             rows.append({"dataset": dataset, "domain": domain, "setting": name, "source": "ours",
-                         "final score": _cell(fm, fs), "best during training": _cell(bm, bs), "seeds": str(len(ss)),
+                         "final score": _cell(fm, fs), "95 % CI": _seed_ci([x["final_score"] for x in ss]),
+                         "best during training": _cell(bm, bs), "seeds": str(len(ss)),
                          "data": "local stand-in" if ss[0]["stand_in"] else "Minari/D4RL"})
         for p in (p for p in paper if p["dataset"] == dataset):
             rows.append({"dataset": dataset, "domain": domain, "setting": p["method"],
                          "source": f"paper, Table {table}",
-                         "final score": _cell(p["mean"], p["std"]), "best during training": "—", "seeds": "5",
-                         "data": "D4RL"})
+                         "final score": _cell(p["mean"], p["std"]), "95 % CI": "—", "best during training": "—",
+                         "seeds": "5", "data": "D4RL"})
     return rows
 
 
@@ -200,11 +226,15 @@ def variant_rows(summaries: list[dict], variants: tuple[str, ...], group: str) -
         for name in variants:
             cells = [(d, xs) for (gg, d, n), xs in per.items() if gg == g and n == name]
             if not cells:
-                rows.append({"group": g, "method": FIG_NAMES[name], "score": "—", "datasets": "0", "seeds": "—"})
+                rows.append({"group": g, "method": FIG_NAMES[name], "score": "—", "95 % CI": "—", "datasets": "0",
+                             "seeds": "—"})
                 continue
             means = [mean_std(xs) for _, xs in cells]
+            # the mean over datasets' CI: seeds resampled within each dataset (needs as many seeds in each)
+            same = len({len(xs) for _, xs in cells}) == 1
             rows.append({"group": g, "method": FIG_NAMES[name],
                          "score": _cell(float(np.mean([m for m, _ in means])), float(np.mean([sd for _, sd in means]))),
+                         "95 % CI": _ci_cell(np.array([xs for _, xs in cells], float).T) if same else "—",
                          "datasets": str(len(cells)), "seeds": "/".join(sorted({str(len(xs)) for _, xs in cells}))})
     return rows
 
@@ -244,7 +274,7 @@ def _tables(rows_of: Callable[[list[dict]], list[dict]]):
 # layout → (builder(root, out, last) → (rows, the figure files it wrote), caption)
 LAYOUTS = {
     "table2": (_tables(table2_rows), "Normalised scores on the D4RL tasks, ours (final evaluation, mean ± std over "
-                                     "seeds) beside the paper's Table 2"),
+                                     "seeds, the mean's 95 % bootstrap CI) beside the paper's Table 2"),
     "table3": (_tables(lambda ss: setting_rows(ss, _alpha_setting, {"alpha"}, "3")),
                "The effect of α̂: QDFFDT with fixed α̂ against learned, ours beside the paper's Table 3"),
     "table8": (_tables(lambda ss: setting_rows(ss, _fusion_setting, {"model.fusion"}, "8")),

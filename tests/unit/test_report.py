@@ -65,12 +65,15 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
                                    str(tmp_path / "tables")])
     assert res.exit_code == 0, res.output
     rows = list(csv.DictReader((tmp_path / "tables" / "table2.csv").open()))
-    assert list(rows[0]) == ["dataset", "domain", "method", "source", "final score", "best during training", "seeds",
-                             "data"]
+    assert list(rows[0]) == ["dataset", "domain", "method", "source", "final score", "95 % CI", "best during training",
+                             "seeds", "data"]
     ours = {(r["dataset"], r["method"]): r for r in rows if r["source"] == "ours"}
+    # two seeds, 4 and 6: the bootstrap means are 4, 5 or 6, so the mean's 95 % CI spans both seeds
     assert ours[("hopper-m-r", "qdffdt_preset=cpu")] == {
         "dataset": "hopper-m-r", "domain": "Gym", "method": "qdffdt_preset=cpu", "source": "ours",
-        "final score": "5.0 ± 1.4", "best during training": "7.0 ± 1.4", "seeds": "2", "data": "local stand-in"}
+        "final score": "5.0 ± 1.4", "95 % CI": "[4.0, 6.0]", "best during training": "7.0 ± 1.4", "seeds": "2",
+        "data": "local stand-in"}
+    assert ours[("antmaze-l-p", "qdffdt")]["95 % CI"] == "—"  # one seed: no interval
     assert ours[("antmaze-l-p", "qdffdt")]["data"] == "Minari/D4RL"
     paper = [r for r in rows if r["source"] == "paper, Table 2"]
     assert {r["dataset"] for r in paper} == {"hopper-m-r", "maze2d-u", "antmaze-l-p", "kitchen-mixed"}  # where we ran
@@ -83,9 +86,10 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
     assert next(r for r in paper if r["dataset"] == "antmaze-l-p" and r["method"] == "LSDT")["final score"] == "—"
     assert [r["dataset"] for r in rows][0] == "hopper-m-r"  # the paper's order: Gym, Maze2D, AntMaze, ...
     md = (tmp_path / "tables" / "table2.md").read_text()
-    assert "| hopper-m-r | Gym | qdffdt_preset=cpu | ours | 5.0 ± 1.4 | 7.0 ± 1.4 | 2 | local stand-in |" in md
+    assert "| hopper-m-r | Gym | qdffdt_preset=cpu | ours | 5.0 ± 1.4 | [4.0, 6.0] | 7.0 ± 1.4 | 2 | local stand-in |" \
+        in md
     tex = (tmp_path / "tables" / "table2.tex").read_text()
-    assert "\\begin{tabular}{llllllll}" in tex and "5.0 $\\pm$ 1.4" in tex and "qdffdt\\_preset=cpu" in tex
+    assert "\\begin{tabular}{lllllllll}" in tex and "5.0 $\\pm$ 1.4" in tex and "qdffdt\\_preset=cpu" in tex
     assert "qdffdt_preset" not in tex  # underscores escaped
     bad = CliRunner().invoke(app, ["report", str(runs), "--layout", "tabel2"])
     assert bad.exit_code == 2 and "unknown report layout 'tabel2'. Did you mean: table2" in bad.output
@@ -119,6 +123,7 @@ def test_ablation_tables_read_each_runs_spec(tmp_path):
             and r["dataset"] == "antmaze-m-p"]
     assert ours == [("QDFFDT(α̂=0)", "40.5 ± 0.7", "2"), ("QDFFDT(α̂=0.5)", "60.5 ± 0.7", "2"),
                     ("QDFFDT", "80.5 ± 0.7", "2")]  # the paper's row order; dffdt is not part of Table 3
+    assert next(r for r in t3 if r["setting"] == "QDFFDT(α̂=0)")["95 % CI"] == "[40.0, 41.0]"  # seeds 40 and 41
     paper = [r for r in t3 if r["source"] == "paper, Table 3"]
     # hopper's default qdffdt runs are QDFFDT's cell there; the cat and K/Bellman runs are not Table 3's
     assert [(r["dataset"], r["setting"]) for r in t3 if r["dataset"] != "antmaze-m-p"] == [("hopper-m-r", "QDFFDT")]
@@ -163,6 +168,10 @@ def test_figure_layouts_average_each_domain_and_draw_bars(tmp_path):
     f4 = {(r["group"], r["method"]): r for r in csv.DictReader((out / "fig4.csv").open())}
     assert f4[("maze2d", "DT")]["score"] == "21.0 ± 1.0" and f4[("maze2d", "DT")]["datasets"] == "2"
     assert f4[("maze2d", "QDFFDT")]["score"] == "41.0 ± 1.0"  # the α̂ = 0.5 run (999) is not QDFFDT's cell
+    # the mean over the two datasets' CI, seeds resampled within each dataset: inside [20, 22], around 21
+    low, high = map(float, f4[("maze2d", "DT")]["95 % CI"].strip("[]").split(","))
+    assert 20.0 <= low < 21.0 < high <= 22.0
+    assert f4[("mujoco", "DT")]["95 % CI"] == "—"  # one seed
     assert f4[("maze2d", "RC-MLP")]["score"] == "—" and ("mujoco", "SSDT") not in f4  # SSDT: not in Fig. 4
     assert f4[("mujoco", "DT")]["score"] == "5.0 ± 0.0"
     f5 = [(r["group"], r["method"], r["score"]) for r in csv.DictReader((out / "fig5.csv").open())]
