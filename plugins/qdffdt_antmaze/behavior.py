@@ -3,7 +3,8 @@
     qdffdt-bench antmaze behavior train --algo ppo        # resumes from the last checkpoint on re-run
 
 Every ``--every`` steps the run saves what it needs to resume (``last.zip`` plus the replay buffer
-for SAC or the observation normaliser for PPO; not for committing), measures the deterministic
+for SAC or the observation normaliser's statistics for PPO, as arrays: a resume unpickles nothing; not for
+committing), measures the deterministic
 controller with ``waypoint_eval``, exports the actor alone as ``actor_<steps>.pt`` (an ``AntActor``,
 loadable without SB3: the files to commit) and appends the measurement to ``manifest.json``.
 torch runs on 1 thread (small MLPs; two 1-thread jobs can share this 2-core box).
@@ -19,6 +20,7 @@ import numpy as np
 import torch
 
 from qdffdt_bench.runs import atomic_save, atomic_write_text
+from qdffdt_bench.sb3_state import quiet_logger, restore_vecnormalize, resume, save_buffer, save_vecnormalize
 
 from .ant import AntActor, WaypointAntEnv, features
 
@@ -105,24 +107,23 @@ def train(algo: str, steps: int, out: Path, every: int, seed: int = 0, device: s
         "eval": "waypoint_eval: 10 episodes × 5 waypoints 4 m apart in random directions, 200 steps each; "
                 "noise_0.2: the same with N(0, 0.2²) action noise",
         "note": "a locally trained stand-in for D4RL's goal-reaching ant, not D4RL's"}
+    # A resume builds the model afresh with these settings and takes from the checkpoint only data (tensors,
+    # counters, the buffer or the normaliser's statistics), never unpickling it (qdffdt_bench.sb3_state).
     vecnorm = None
     if algo == "ppo":
         venv = DummyVecEnv([lambda: WaypointAntEnv(action_noise=action_noise) for _ in range(n_envs)])
+        vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
+        model = PPO("MlpPolicy", vecnorm, seed=seed, device=device, verbose=0, n_steps=256, batch_size=512,
+                    n_epochs=10, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95,
+                    policy_kwargs={"net_arch": {"pi": [256, 256], "vf": [256, 256]}, "log_std_init": -0.5})
         if (out / "last.zip").exists():
-            vecnorm = VecNormalize.load(str(out / "vecnormalize.pkl"), venv)
-            model = PPO.load(out / "last.zip", env=vecnorm, device=device)
-        else:
-            vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
-            model = PPO("MlpPolicy", vecnorm, seed=seed, device=device, verbose=0, n_steps=256, batch_size=512,
-                        n_epochs=10, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95,
-                        policy_kwargs={"net_arch": {"pi": [256, 256], "vf": [256, 256]}, "log_std_init": -0.5})
+            restore_vecnormalize(vecnorm, out / "vecnormalize.npz")
     else:
-        env = WaypointAntEnv(action_noise=action_noise)
-        if (out / "last.zip").exists():
-            model = SAC.load(out / "last.zip", env=env, device=device)
-            model.load_replay_buffer(out / "replay.pkl")
-        else:
-            model = SAC("MlpPolicy", env, seed=seed, device=device, verbose=0, learning_starts=5000)
+        model = SAC("MlpPolicy", WaypointAntEnv(action_noise=action_noise), seed=seed, device=device, verbose=0,
+                    learning_starts=5000)
+    if (out / "last.zip").exists():
+        resume(model, out)
+    quiet_logger(model)  # SB3's default logger makes a directory in /tmp on every learn
     if model.num_timesteps:
         print(f"resuming at {model.num_timesteps} steps", flush=True)
     manifest.setdefault("sessions", []).append({
@@ -140,9 +141,9 @@ def train(algo: str, steps: int, out: Path, every: int, seed: int = 0, device: s
         m = waypoint_eval(lambda f: actor.act(f))
         noisy = waypoint_eval(lambda f: actor.act(f), noise=0.2)
         if algo == "sac":
-            atomic_save(out / "replay.pkl", model.save_replay_buffer)
+            atomic_save(out / "replay.npz", lambda f: save_buffer(model.replay_buffer, f))
         else:
-            atomic_save(out / "vecnormalize.pkl", lambda f: vecnorm.save(f))
+            atomic_save(out / "vecnormalize.npz", lambda f: save_vecnormalize(vecnorm, f))
         atomic_save(out / "last.zip", model.save)
         atomic_save(out / f"actor_{n}.pt", lambda f: actor.save(f, steps=n, algo=algo))
         manifest["checkpoints"].append({"steps": n, **m, "noise_0.2": noisy, "trained_with_noise": action_noise,

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from qdffdt_bench.runs import atomic_save, atomic_write_text
+from qdffdt_bench.sb3_state import checkpoint_counters, quiet_logger, read_buffer, resume, save_buffer
 
 ENVS = {"halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "Walker2d-v5"}
 REF = {"halfcheetah": (-280.178953, 12135.0), "hopper": (-20.272305, 3234.3), "walker2d": (1.629008, 4592.3)}
@@ -71,6 +72,7 @@ def train(env: str, steps: int, out: Path, every: int = 25_000, seed: int = 0, p
         "note": "locally trained stand-ins for D4RL's behaviour policies, not D4RL's"}
     train_env = gym.make(env_id)
     model = SAC("MlpPolicy", train_env, seed=seed, device="cpu", verbose=0)
+    quiet_logger(model)  # SB3's default logger makes a directory in /tmp on every learn
     if (out / "last.zip").exists():
         resume(model, out)
         print(f"resuming at {model.num_timesteps} steps")
@@ -111,40 +113,6 @@ def train(env: str, steps: int, out: Path, every: int = 25_000, seed: int = 0, p
         model.learn(total_timesteps=remaining, callback=Checkpoint(), reset_num_timesteps=False)
 
 
-BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
-
-
-def save_buffer(buf, path: Path) -> None:
-    """SB3's replay buffer as plain arrays (what it holds so far, and its position)."""
-    held = buf.buffer_size if buf.full else buf.pos
-    np.savez(path, pos=buf.pos, full=buf.full, **{k: getattr(buf, k)[:held] for k in BUFFER_ARRAYS})
-
-
-def read_buffer(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as f:
-        return {k: f[k] for k in f.files}
-
-
-def resume(model, out: Path) -> None:
-    """Restore a fresh SAC from ``out``'s checkpoint without unpickling anything: tensors through torch's
-    weights-only loader, counters from the archive's JSON, the buffer from ``replay.npz``."""
-    import zipfile
-
-    from stable_baselines3.common.save_util import load_from_zip_file
-
-    _, params, variables = load_from_zip_file(out / "last.zip", load_data=False, device="cpu")
-    model.set_parameters(params, exact_match=True, device="cpu")
-    for name, value in (variables or {}).items():  # log_ent_coef (a leaf the entropy optimiser holds)
-        getattr(model, name).data.copy_(value)
-    data = json.loads(zipfile.ZipFile(out / "last.zip").read("data"))  # plain JSON: read, never unpickled
-    model.num_timesteps, model._n_updates = int(data["num_timesteps"]), int(data["_n_updates"])
-    buf, held = model.replay_buffer, read_buffer(out / "replay.npz")
-    n = len(held["observations"])
-    for k in BUFFER_ARRAYS:
-        getattr(buf, k)[:n] = held[k]
-    buf.pos, buf.full = int(held["pos"]), bool(held["full"])
-
-
 def export_replay(out: Path, upto: int) -> Path:
     """Write the first ``upto`` transitions of ``out/replay.npz`` (SB3's buffer) to ``out/replay_<upto>.npz``.
 
@@ -156,11 +124,10 @@ def export_replay(out: Path, upto: int) -> Path:
     named after the checkpoint it ends at; asking for more rows than the buffer holds is an
     error, unless the run was saved at exactly ``upto`` steps (then the whole buffer is meant).
     """
-    import zipfile
 
     buf = read_buffer(out / "replay.npz")
     held = len(buf["observations"])
-    saved_at = json.loads(zipfile.ZipFile(out / "last.zip").read("data"))["num_timesteps"]
+    saved_at = checkpoint_counters(out / "last.zip")["num_timesteps"]
     path = out / f"replay_{upto}.npz"  # named after the checkpoint it ends at
     if upto > held and saved_at == upto:
         # The run stopped at this very checkpoint, so all it stored is "up to" it. Runs checkpointed

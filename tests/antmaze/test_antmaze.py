@@ -425,3 +425,45 @@ def test_antmaze_passes_the_conformance_checker(antmaze, registry):
 
     assert asset(antmaze.options(make_spec(antmaze, task="umaze")).policy_file).is_file()
     check_suite(antmaze, "umaze", registry=registry, collect_steps=2000, overrides={"options.behavior_episodes": 1})
+
+
+@pytest.mark.slow
+def test_behaviour_training_resumes_without_unpickling_and_writes_nothing_to_tmp(tmp_path, monkeypatch):
+    """The ant's PPO training (2 envs, one 512-step checkpoint), resumed to 1024 steps from a checkpoint whose
+    SB3 archive and a planted vecnormalize.pkl carry pickles that would write a marker file if unpickled (as
+    SB3's own ``PPO.load`` / ``VecNormalize.load`` would): the resume continues the run from its arrays and
+    weights-only tensors, the marker never appears, and SB3's logger makes no directory in the temp dir."""
+    import base64
+    import pickle
+    import tempfile
+    import zipfile
+
+    pytest.importorskip("stable_baselines3")
+    from qdffdt_antmaze.behavior import train
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    out, marker = tmp_path / "ppo", tmp_path / "pwned"
+    train("ppo", 512, out, every=512, n_envs=2)
+    assert sorted(p.name for p in out.iterdir()) == ["actor_512.pt", "last.zip", "manifest.json",
+                                                     "vecnormalize.npz"]
+
+    class Evil:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    (out / "vecnormalize.pkl").write_bytes(pickle.dumps(Evil()))
+    with zipfile.ZipFile(out / "last.zip") as z:
+        entries = {n: z.read(n) for n in z.namelist()}
+    data = json.loads(entries["data"])
+    data["observation_space"][":serialized:"] = base64.b64encode(pickle.dumps(Evil())).decode()
+    entries["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(out / "last.zip", "w") as z:
+        for n, b in entries.items():
+            z.writestr(n, b)
+    train("ppo", 1024, out, every=512, n_envs=2)
+    assert not marker.exists()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [c["steps"] for c in manifest["checkpoints"]] == [512, 1024]  # continued, not restarted
+    assert [s["from_steps"] for s in manifest["sessions"]] == [0, 512]
+    assert list((tmp_path / "tmp").glob("SB3-*")) == []  # no SB3-<date> log directory

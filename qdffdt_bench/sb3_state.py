@@ -1,0 +1,90 @@
+"""Resumable stable-baselines3 training without unpickling anything, for plugins that train their behaviour
+policies with SB3 (the ``behavior`` extra; imported only by those commands).
+
+SB3's own ``load``, ``load_replay_buffer`` and ``VecNormalize.load`` unpickle their files, so a crafted
+checkpoint directory would run code when a training run resumes from it. Here a resume builds a fresh model
+with the run's own settings and takes from the checkpoint only data:
+
+- ``last.zip`` (``model.save``): its tensors through SB3's ``load_from_zip_file(load_data=False)``, which reads
+  them with torch's weights-only loader, and its counters from the archive's ``data`` entry parsed as plain
+  JSON (its serialised objects are never decoded);
+- ``replay.npz`` (:func:`save_buffer`): an off-policy algorithm's replay buffer as arrays;
+- ``vecnormalize.npz`` / ``.json`` (:func:`save_vecnormalize`): the observation and return normaliser's
+  running statistics.
+
+:func:`quiet_logger` gives a model a logger that writes nothing: SB3's default logger makes a
+``SB3-<date>`` directory in the system's temporary directory on every ``learn``.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+RMS = ("obs_rms", "ret_rms")  # VecNormalize's RunningMeanStd statistics
+
+
+def quiet_logger(model: Any) -> None:
+    """A logger without outputs (no directory made), set before ``learn`` so SB3 keeps it."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
+
+def save_buffer(buf: Any, path: Any) -> None:
+    """SB3's replay buffer as plain arrays (what it holds so far, and its position)."""
+    held = buf.buffer_size if buf.full else buf.pos
+    np.savez(path, pos=buf.pos, full=buf.full, **{k: getattr(buf, k)[:held] for k in BUFFER_ARRAYS})
+
+
+def read_buffer(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path, allow_pickle=False) as f:
+        return {k: f[k] for k in f.files}
+
+
+def checkpoint_counters(zip_path: Path) -> dict[str, Any]:
+    """``last.zip``'s ``data`` entry as plain JSON (never decoded: its serialised objects stay strings)."""
+    return json.loads(zipfile.ZipFile(zip_path).read("data"))
+
+
+def resume(model: Any, out: Path) -> None:
+    """Restore a freshly built model from ``out``'s checkpoint: parameters and optimiser states from
+    ``last.zip`` (weights-only), ``num_timesteps`` and ``_n_updates`` from its JSON, and, for an off-policy
+    model, its replay buffer from ``replay.npz``."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    _, params, variables = load_from_zip_file(out / "last.zip", load_data=False, device=model.device)
+    model.set_parameters(params, exact_match=True, device=model.device)
+    for name, value in (variables or {}).items():  # SAC's log_ent_coef (a leaf the entropy optimiser holds)
+        getattr(model, name).data.copy_(value)
+    data = checkpoint_counters(out / "last.zip")
+    model.num_timesteps, model._n_updates = int(data["num_timesteps"]), int(data["_n_updates"])
+    if getattr(model, "replay_buffer", None) is not None:
+        buf, held = model.replay_buffer, read_buffer(out / "replay.npz")
+        n = len(held["observations"])
+        for k in BUFFER_ARRAYS:
+            getattr(buf, k)[:n] = held[k]
+        buf.pos, buf.full = int(held["pos"]), bool(held["full"])
+
+
+def save_vecnormalize(vecnorm: Any, path: Any) -> None:
+    """VecNormalize's running statistics (mean, var, count of observations and returns) and each env's
+    running return, as arrays; its settings are the run's own and are not saved."""
+    arrays: dict[str, Any] = {f"{r}_{k}": np.asarray(getattr(getattr(vecnorm, r), k)) for r in RMS
+                              for k in ("mean", "var", "count")}
+    arrays["returns"] = np.asarray(vecnorm.returns)
+    np.savez(path, **arrays)
+
+
+def restore_vecnormalize(vecnorm: Any, path: Path) -> None:
+    """Put :func:`save_vecnormalize`'s statistics back into a VecNormalize built with the run's settings."""
+    held = read_buffer(path)
+    for r in RMS:
+        rms = getattr(vecnorm, r)
+        rms.mean, rms.var, rms.count = held[f"{r}_mean"], held[f"{r}_var"], float(held[f"{r}_count"])
+    vecnorm.returns = held["returns"]
