@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from qdffdt_bench.errors import BenchError
 from qdffdt_bench.runs import atomic_save, atomic_write_text
 from qdffdt_bench.sb3_state import quiet_logger, restore_vecnormalize, resume, save_buffer, save_vecnormalize
 
@@ -116,13 +117,17 @@ def train(algo: str, steps: int, out: Path, every: int, seed: int = 0, device: s
         model = PPO("MlpPolicy", vecnorm, seed=seed, device=device, verbose=0, n_steps=256, batch_size=512,
                     n_epochs=10, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95,
                     policy_kwargs={"net_arch": {"pi": [256, 256], "vf": [256, 256]}, "log_std_init": -0.5})
-        if (out / "last.zip").exists():
-            restore_vecnormalize(vecnorm, out / "vecnormalize.npz")
     else:
         model = SAC("MlpPolicy", WaypointAntEnv(action_noise=action_noise), seed=seed, device=device, verbose=0,
                     learning_starts=5000)
     if (out / "last.zip").exists():
+        need = out / ("vecnormalize.npz" if algo == "ppo" else "replay.npz")
+        if not need.exists():  # a checkpoint of the versions that saved pickles (.pkl): never read
+            raise BenchError(f"{out}: last.zip has no {need.name} beside it (a checkpoint that saved pickles is not "
+                             "resumed: they are never unpickled); start again in a new --out")
         resume(model, out)
+        if vecnorm is not None:
+            restore_vecnormalize(vecnorm, need)
     quiet_logger(model)  # SB3's default logger makes a directory in /tmp on every learn
     if model.num_timesteps:
         print(f"resuming at {model.num_timesteps} steps", flush=True)

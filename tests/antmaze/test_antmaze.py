@@ -467,3 +467,9 @@ def test_behaviour_training_resumes_without_unpickling_and_writes_nothing_to_tmp
     assert [c["steps"] for c in manifest["checkpoints"]] == [512, 1024]  # continued, not restarted
     assert [s["from_steps"] for s in manifest["sessions"]] == [0, 512]
     assert list((tmp_path / "tmp").glob("SB3-*")) == []  # no SB3-<date> log directory
+    (out / "vecnormalize.npz").unlink()  # as a checkpoint of the versions that saved only vecnormalize.pkl
+    from qdffdt_bench.errors import BenchError
+
+    with pytest.raises(BenchError, match="last.zip has no vecnormalize.npz beside it .* never unpickled"):
+        train("ppo", 1536, out, every=512, n_envs=2)
+    assert not marker.exists()
