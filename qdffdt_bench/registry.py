@@ -150,12 +150,14 @@ class Registry:
             return None
         return f"plugin '{plugin}' needs {', '.join(absent)}, not installed here: {install}"
 
-    def suite(self, name: str) -> Suite:
-        """The suite object for ``name`` (built once, then cached)."""
+    def suite(self, name: str, require: bool = True) -> Suite:
+        """The suite object for ``name`` (built once, then cached). ``require``: refuse, in one line, a suite whose
+        plugin's declared modules are missing; False builds it anyway if its module imports (what only reads its
+        spec and names, e.g. ``report``'s layouts, needs no simulator)."""
         plugin = name.split("/")[0]
         if name not in self.suites and plugin in self.broken:
             raise PluginError(self.broken[plugin])
-        if name in self.suites and (why := self.missing(self.suites.owner[name])):
+        if require and name in self.suites and (why := self.missing(self.suites.owner[name])):
             raise PluginError(why)
         if name not in self._suite_cache:
             self._suite_cache[name] = self.suites.get(name)()

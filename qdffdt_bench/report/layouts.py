@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import runs
-from ..errors import BenchError, UnknownNameError
+from ..errors import BenchError, PluginError, UnknownNameError
 from ..plots import png as _png
 from ..plots import pyplot as _pyplot
 from ..registry import default_registry
@@ -28,11 +28,15 @@ PAPER_DIR = Path(__file__).resolve().parents[1] / "paper"  # the paper's own tab
 
 def suite_of(name: str) -> Suite:
     """The installed suite ``name`` (the registry's), which says what the paper calls its datasets and where its
-    runs go. Runs of a suite no installed plugin provides (kept after their plugin was removed) still lay out,
-    with the defaults of :class:`~qdffdt_bench.suite.Suite`: a run tree is data, whatever made it."""
+    runs go. Runs of a suite no installed plugin provides (kept after their plugin was removed, or whose suite
+    cannot be imported without its simulator's extra) still lay out, with the defaults of
+    :class:`~qdffdt_bench.suite.Suite`: a run tree is data, whatever made it."""
     registry = default_registry()
     if name in registry.suites:
-        return registry.suite(name)
+        try:
+            return registry.suite(name, require=False)  # naming needs no simulator
+        except PluginError:
+            pass
     unknown = Suite()
     unknown.name = name
     return unknown

@@ -54,3 +54,26 @@ def test_without_the_simulators_the_toy_runs_and_the_other_suites_say_which_extr
 
     res = cli(tmp_path, "mujoco", "behavior", "train", "--env", "hopper")  # the plugin's own commands
     assert res.returncode != 0 and "plugin 'mujoco' needs mujoco" in res.stderr, res.stderr
+
+
+def test_without_the_simulators_report_still_lays_out_every_suites_runs(tmp_path):
+    """A run tree is data: reading it needs no simulator. MuJoCo's suite imports without MuJoCo, so its runs keep
+    the paper's names (hopper-m-r); Kitchen's cannot (its module imports MuJoCo), so its runs lay out under the
+    defaults (kitchen-mixed, no domain) instead of failing the report."""
+    import csv
+    import json
+
+    for suite, task in (("mujoco", "hopper-medium-replay"), ("kitchen", "mixed")):
+        for seed, score in ((0, 40.0), (1, 60.0)):
+            d = tmp_path / "runs" / suite / task / "qdffdt" / f"seed{seed}"
+            d.mkdir(parents=True)
+            (d / "summary.json").write_text(json.dumps({
+                "suite": suite, "task": task, "variant": "qdffdt", "label": "qdffdt", "seed": seed,
+                "final_score": score, "best_score_during_training": score, "data_score_mean": 10.0, "behavior": {},
+                "steps": 100, "episodes": 10, "stand_in": True, "metric": "normalized"}))
+            (d / "eval.jsonl").write_text(json.dumps({"step": 100, "score_mean": score}) + "\n")
+    res = cli(tmp_path, "report", str(tmp_path / "runs"), "--layout", "table2", "--out", str(tmp_path / "t"))
+    assert res.returncode == 0, res.stderr[-2000:]
+    ours = {r["dataset"]: r for r in csv.DictReader((tmp_path / "t" / "table2.csv").open()) if r["source"] == "ours"}
+    assert ours["hopper-m-r"]["final score"] == "50.0 ± 14.1" and ours["hopper-m-r"]["domain"] == "Gym"
+    assert ours["kitchen-mixed"]["final score"] == "50.0 ± 14.1"
