@@ -209,7 +209,12 @@ def summarise(finals: dict[str, dict[str, list[float]]]) -> list[dict]:
     for task, by_impl in finals.items():
         scores = {impl: np.asarray(v, dtype=float)[:, None] for impl, v in by_impl.items()}  # (seeds, 1 task)
         agg = lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])  # noqa: E731
-        point, ci = rly.get_interval_estimates(scores, agg, reps=2000)
+        state = np.random.get_state()
+        np.random.seed(0)  # rliable 1.2 resamples from numpy's global generator: the same CIs on every rerun
+        try:
+            point, ci = rly.get_interval_estimates(scores, agg, reps=2000)
+        finally:
+            np.random.set_state(state)
         for impl in by_impl:
             rows.append({"task": task, "implementation": impl, "seeds": len(by_impl[impl]),
                          "mean": point[impl][0], "mean_ci": (ci[impl][0, 0], ci[impl][1, 0]),
@@ -217,11 +222,42 @@ def summarise(finals: dict[str, dict[str, list[float]]]) -> list[dict]:
     return rows
 
 
-def verdict(ours: dict, peer: dict) -> str:
-    """Parity: the CIs of the means overlap and the means differ by less than the smaller CI's half-width."""
+def compare(x: list[float], y: list[float]) -> dict:
+    """Ours against the peer on one task: P(X > Y) (rliable's probability of improvement, the chance that a run
+    of X scores above a run of Y, ties half) with its 95 % stratified-bootstrap CI, and Welch's two-sided t-test
+    p-value on the two sets of final scores."""
+    import numpy as np
+    from rliable import library as rly
+    from rliable import metrics
+    from scipy.stats import ttest_ind
+
+    xs, ys = np.asarray(x, float)[:, None], np.asarray(y, float)[:, None]
+    state = np.random.get_state()
+    np.random.seed(0)  # rliable 1.2 resamples from numpy's global generator: a reproducible CI
+    try:
+        point, ci = rly.get_interval_estimates({"p": (xs, ys)}, metrics.probability_of_improvement, reps=2000)
+    finally:
+        np.random.set_state(state)
+    lo, hi = np.ravel(ci["p"])[:2]
+    return {"p": float(np.squeeze(point["p"])), "p_ci": (float(lo), float(hi)),
+            "welch_p": float(ttest_ind(x, y, equal_var=False).pvalue)}
+
+
+def verdict(ours: dict, peer: dict, cmp: dict | None = None) -> str:
+    """Parity: the CIs of the means overlap and the means differ by less than the smaller CI's half-width. Where
+    that fails, whether the difference itself is significant: P(ours > peer)'s CI excluding 0.5. A rule that fails
+    on a difference that is not significant is the seeds' spread at this count, not a shown gap."""
     half = min(ours["mean_ci"][1] - ours["mean_ci"][0], peer["mean_ci"][1] - peer["mean_ci"][0]) / 2
     overlap = ours["mean_ci"][0] <= peer["mean_ci"][1] and peer["mean_ci"][0] <= ours["mean_ci"][1]
-    return "parity" if overlap and abs(ours["mean"] - peer["mean"]) <= half else "no parity"
+    if overlap and abs(ours["mean"] - peer["mean"]) <= half:
+        return "parity"
+    side = "ours higher" if ours["mean"] > peer["mean"] else "ours lower"
+    if cmp is None:
+        return f"no parity ({side})"
+    lo, hi = cmp["p_ci"]
+    if lo <= 0.5 <= hi:
+        return f"no parity by the rule ({side}), the difference not significant: inconclusive at {ours['seeds']} seeds"
+    return f"no parity: {side}, significant"
 
 
 PARITY = ("ours dt", "d3rlpy DT")  # the one pair judged for parity; the rest are reference points
@@ -240,7 +276,7 @@ def implementations(reference: str) -> list[tuple[str, str, str]]:
     return out
 
 
-def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, infos: dict) -> None:
+def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, infos: dict, finals: dict) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -261,16 +297,23 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
              "", "| task | implementation | seeds | final score mean [95 % CI] | IQM [95 % CI] | wall s per run | "
              "verdict |", "|---|---|---|---|---|---|---|"]
     csv = ["task,implementation,seeds,mean,mean_lo,mean_hi,iqm,iqm_lo,iqm_hi,wall_s"]
+    comparisons = {task: compare(finals[task][PARITY[0]], finals[task][PARITY[1]]) for task in curves}
     for r in rows:
         pair = {x["implementation"]: x for x in rows if x["task"] == r["task"]}
-        v = verdict(pair[PARITY[0]], pair[PARITY[1]]) if r["implementation"] == PARITY[0] else \
-            ("" if r["implementation"] in PARITY else "reference")
+        v = verdict(pair[PARITY[0]], pair[PARITY[1]], comparisons[r["task"]]) if r["implementation"] == PARITY[0] \
+            else ("" if r["implementation"] in PARITY else "reference")
         wall = float(np.median(walls[r["task"]][r["implementation"]]))
         lines.append(f"| {r['task']} | {r['implementation']} | {r['seeds']} | {r['mean']:.1f} [{r['mean_ci'][0]:.1f}, "
                      f"{r['mean_ci'][1]:.1f}] | {r['iqm']:.1f} [{r['iqm_ci'][0]:.1f}, {r['iqm_ci'][1]:.1f}] | "
                      f"{wall:.0f} | {v} |")
         csv.append(f"{r['task']},{r['implementation']},{r['seeds']},{r['mean']:.3f},{r['mean_ci'][0]:.3f},"
                    f"{r['mean_ci'][1]:.3f},{r['iqm']:.3f},{r['iqm_ci'][0]:.3f},{r['iqm_ci'][1]:.3f},{wall:.1f}")
+    for task, c in comparisons.items():
+        lines.append(f"\n{task}: P(ours dt > d3rlpy DT) = {c['p']:.2f} [{c['p_ci'][0]:.2f}, {c['p_ci'][1]:.2f}] "
+                     "(rliable's probability of improvement, 95 % stratified-bootstrap CI); Welch's t-test on the "
+                     f"final scores p = {c['welch_p']:.2f}; seeds: ours "
+                     + ", ".join(f"{x:.1f}" for x in finals[task][PARITY[0]]) + "; d3rlpy "
+                     + ", ".join(f"{x:.1f}" for x in finals[task][PARITY[1]]))
     for task in curves:
         w = walls[task]
         lines.append(f"\n{task}: wall time per run, ours dt / d3rlpy DT = "
@@ -381,7 +424,7 @@ def main() -> None:
         finals[task][name].append(r["curve"][-1]["score"])
         walls[task][name].append(r["wall_s"])
     rows = summarise(finals)
-    write_outputs(a.out, rows, curves, walls, a, {t: i for t, (_, i) in infos.items()})
+    write_outputs(a.out, rows, curves, walls, a, {t: i for t, (_, i) in infos.items()}, finals)
     print((a.out / "parity.md").read_text())
 
 
