@@ -111,8 +111,11 @@ class QDFFDT:
             dropout=m.dropout, activation=m.activation, mlp_hidden=m.mlp_hidden, mlp_layers=m.mlp_layers,
             fusion=m.fusion, max_timestep=m.max_timestep, action_low=action_low, action_high=action_high,
         ).to(self.device)
+        # foreach=True: the multi-tensor path, the same arithmetic per element as the per-parameter loop torch
+        # picks by default on CPU, with less Python per step (~4 % of a cpu-preset qdffdt step here; results
+        # bit-identical, tests/unit/test_learner.py); fused=True would be faster but rounds differently
         self.policy_opt = torch.optim.AdamW(self.policy.parameters(), lr=tr.lr, betas=tr.betas,
-                                            weight_decay=tr.weight_decay)
+                                            weight_decay=tr.weight_decay, foreach=True)
         self.policy_sched = torch.optim.lr_scheduler.LambdaLR(
             self.policy_opt, _lr_lambda(tr.warmup_steps, tr.lr_decay_steps or tr.steps, tr.lr_schedule, tr.lr_floor))
         self.modules: dict[str, torch.nn.Module] = {"policy": self.policy}
@@ -128,15 +131,15 @@ class QDFFDT:
             self.critic = TwinCritic(enc, action_dim, discrete, m.critic_hidden, m.critic_layers).to(self.device)
             self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
             self.policy_target = copy.deepcopy(self.policy).requires_grad_(False).eval()
-            self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=tr.critic_lr)
+            self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=tr.critic_lr, foreach=True)
             self.modules.update(critic=self.critic, critic_target=self.critic_target,
                                 policy_target=self.policy_target)
             self.optims["critic_opt"] = self.critic_opt
         if v.alpha == "learned":  # VARIANT: learned α̂ (qdffdt, dffdt)
             self.vnet = VNetwork(enc(), m.value_hidden).to(self.device)
             self.alphanet = AlphaNetwork(enc(), m.alpha_hidden).to(self.device)
-            self.v_opt = torch.optim.Adam(self.vnet.parameters(), lr=spec.value.lr)
-            self.alpha_opt = torch.optim.Adam(self.alphanet.parameters(), lr=spec.value.lr)
+            self.v_opt = torch.optim.Adam(self.vnet.parameters(), lr=spec.value.lr, foreach=True)
+            self.alpha_opt = torch.optim.Adam(self.alphanet.parameters(), lr=spec.value.lr, foreach=True)
             self.modules.update(vnet=self.vnet, alphanet=self.alphanet)
             self.optims.update(v_opt=self.v_opt, alpha_opt=self.alpha_opt)
 

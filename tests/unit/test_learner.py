@@ -77,6 +77,27 @@ def test_polyak_update(fake):
         assert torch.allclose(tgt, 0.5 * old + 0.5 * src, atol=1e-6)
 
 
+def test_multi_tensor_optimisers_update_bit_for_bit_as_the_per_parameter_loop(fake):
+    """The learner's optimisers take torch's multi-tensor path (foreach=True, less Python per step): every
+    parameter and optimiser state after 5 updates of every stage equals, bit for bit, the per-parameter loop's
+    (foreach=False), which is what torch picks by default on CPU."""
+    a, b = continuous_learner(fake, "nstep"), continuous_learner(fake, "nstep")
+    for opt in (b.policy_opt, b.critic_opt, b.v_opt, b.alpha_opt):
+        assert a.optims and all(g["foreach"] for g in opt.param_groups)
+        for g in opt.param_groups:
+            g["foreach"] = False
+    for ln in (a, b):
+        torch.manual_seed(1)  # dropout draws alike
+        for i in range(5):
+            batch = random_batch(ln.K, B=8, seed=i)
+            ln.update_v(batch), ln.update_alpha(batch), ln.update(batch)
+    for (name, x), y in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
+        flat_x, flat_y = torch.utils._pytree.tree_leaves(x), torch.utils._pytree.tree_leaves(y)
+        for u, w in zip(flat_x, flat_y, strict=True):
+            if isinstance(u, torch.Tensor):
+                assert torch.equal(u, w), name
+
+
 def test_updates_reduce_losses(fake):
     ln = continuous_learner(fake, "nstep")
     batch = random_batch(ln.K, B=16)
