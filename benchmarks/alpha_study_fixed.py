@@ -36,6 +36,8 @@ def learned_means(runs: Path, learned: Path = LEARNED) -> dict[int, tuple[float,
 
 def write(means: dict[int, tuple[float, int]], learned: Path, out: Path) -> str:
     sweep = load_sweep(learned)
+    if len(sweep.grid) != 1:
+        raise SystemExit(f"{learned}: expected one [[grid]] (the learned half), found {len(sweep.grid)}")
     g = sweep.grid[0]
     def q(x: object) -> str:  # TOML's basic strings and arrays of them read as JSON's
         return json.dumps(x, ensure_ascii=False)
@@ -53,11 +55,15 @@ def write(means: dict[int, tuple[float, int]], learned: Path, out: Path) -> str:
         *([f"tasks = {q(list(g.tasks))}"] if g.tasks else []),
         f"variants = {q(list(g.variants))}",
         f"presets = {q(list(g.presets))}",
-        f"seeds = {g.seeds}",
+        *([f"seeds = {g.seeds}"] if g.seeds is not None else []),
         "options = [",
     ]
+    learned_options = {o["value.alpha_steps"]: o for o in g.options if "value.alpha_steps" in o}
     for steps, (mean, n) in means.items():
-        lines.append(f'  {{ "value.alpha_steps" = {steps}, alpha_fixed = {round(mean, 4)} }},'
+        # the learned option set's other keys too: only α̂ differs between the two halves
+        rest = "".join(f", {q(k)} = {json.dumps(v)}" for k, v in learned_options.get(steps, {}).items()
+                       if k != "value.alpha_steps")
+        lines.append(f'  {{ "value.alpha_steps" = {steps}{rest}, alpha_fixed = {round(mean, 4)} }},'
                      f"  # mean α̂ of {n} learned runs: {mean:.6f}")
     lines.append("]")
     text = "\n".join(lines) + "\n"

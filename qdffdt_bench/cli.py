@@ -278,11 +278,11 @@ def suites() -> None:
     from rich.measure import Measurement
 
     from .data.sources import dataset_status
+    from .sweep import plugin_sweeps
 
     try:
         reg = default_registry()
         listing = []  # (suite, plugin, presets, [(task, dataset id, source)])
-        sweeps: dict[str, list[str]] = {}  # sweep name -> the suites whose plugins ship a file of that name
         for name in reg.suites.names():
             why = reg.missing(reg.suites.owner[name])
             if why:
@@ -291,8 +291,11 @@ def suites() -> None:
             s = reg.suite(name)
             rows = [(t, s.spec(t).data.dataset_id, dataset_status(s.spec(t), s)) for t in s.tasks()]
             listing.append((name, reg.suites.owner[name], ", ".join(s.presets()), rows))
-            for sweep_name in s.sweep_files():
-                sweeps.setdefault(sweep_name, []).append(name)
+        sweeps: dict[str, list[str]] = {}  # sweep name -> the suites whose plugins ship a file of that name
+        for name, files in plugin_sweeps(reg).items():
+            for sweep_name in files:
+                sweeps.setdefault(sweep_name, []).append(name + (" (unavailable)" if reg.missing(
+                    reg.suites.owner[name]) else ""))
     except BenchError as exc:
         fail(exc)
     # names are what this command is for: never cut. The table only where it fits whole, plain lines otherwise

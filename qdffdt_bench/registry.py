@@ -89,6 +89,11 @@ class Table(Generic[T]):
     def names(self) -> list[str]:
         return sorted(self._items)
 
+    def registered(self, name: str) -> Any:
+        """What was registered under ``name`` as it was given: a factory, or its ``"module:attr"`` string not
+        yet imported."""
+        return self._items[name]
+
     def __contains__(self, name: str) -> bool:
         return name in self._items
 
@@ -160,7 +165,12 @@ class Registry:
         if require and name in self.suites and (why := self.missing(self.suites.owner[name])):
             raise PluginError(why)
         if name not in self._suite_cache:
-            self._suite_cache[name] = self.suites.get(name)()
+            factory = self.suites.get(name)
+            try:
+                self._suite_cache[name] = factory()
+            except ImportError as exc:  # a module its constructor imports is missing (require=False)
+                raise PluginError(f"suite '{name}' of plugin '{self.suites.owner[name]}' cannot be built: "
+                                  f"{exc}") from exc
         return self._suite_cache[name]
 
 

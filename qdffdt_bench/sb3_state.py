@@ -9,8 +9,12 @@ with the run's own settings and takes from the checkpoint only data:
   them with torch's weights-only loader, and its counters from the archive's ``data`` entry parsed as plain
   JSON (its serialised objects are never decoded);
 - ``replay.npz`` (:func:`save_buffer`): an off-policy algorithm's replay buffer as arrays;
-- ``vecnormalize.npz`` / ``.json`` (:func:`save_vecnormalize`): the observation and return normaliser's
-  running statistics.
+- ``vecnormalize.npz`` (:func:`save_vecnormalize`): the observation and return normaliser's running
+  statistics.
+
+Not restored (a resumed run is a continuation, not a bit-identical replay): the RNG states (the run re-seeds),
+episodes in progress (cut at the checkpoint) and the logger's episode buffer. Needs stable-baselines3 ≥ 2.4,
+whose ``load_from_zip_file`` reads tensors with ``weights_only=True`` (:func:`resume` checks its source).
 
 :func:`quiet_logger` gives a model a logger that writes nothing: SB3's default logger makes a
 ``SB3-<date>`` directory in the system's temporary directory on every ``learn``.
@@ -49,14 +53,30 @@ def read_buffer(path: Path) -> dict[str, np.ndarray]:
 
 def checkpoint_counters(zip_path: Path) -> dict[str, Any]:
     """``last.zip``'s ``data`` entry as plain JSON (never decoded: its serialised objects stay strings)."""
-    return json.loads(zipfile.ZipFile(zip_path).read("data"))
+    with zipfile.ZipFile(zip_path) as z:
+        return json.loads(z.read("data"))
 
 
 def resume(model: Any, out: Path) -> None:
     """Restore a freshly built model from ``out``'s checkpoint: parameters and optimiser states from
     ``last.zip`` (weights-only), ``num_timesteps`` and ``_n_updates`` from its JSON, and, for an off-policy
-    model, its replay buffer from ``replay.npz``."""
+    model, its replay buffer from ``replay.npz``. A checkpoint of a version that saved pickles (``last.zip``
+    without its ``.npz`` beside it) is refused in one line, never read."""
+    import inspect
+
+    import stable_baselines3
     from stable_baselines3.common.save_util import load_from_zip_file
+
+    from .errors import BenchError
+
+    # what safety rests on, checked in the code itself: older releases torch.load these tensors without
+    # weights_only (a full unpickle where torch's default is not weights-only, before torch 2.6)
+    if "weights_only=True" not in inspect.getsource(load_from_zip_file):
+        raise BenchError(f"stable-baselines3 {stable_baselines3.__version__}: its load_from_zip_file does not read "
+                         "tensors weights-only, so a resume would unpickle them; pip install 'stable-baselines3>=2.4'")
+    if getattr(model, "replay_buffer", None) is not None and not (out / "replay.npz").exists():
+        raise BenchError(f"{out}: last.zip has no replay.npz beside it (a checkpoint that saved pickles is not "
+                         "resumed: they are never unpickled); start again in a new --out")
 
     _, params, variables = load_from_zip_file(out / "last.zip", load_data=False, device=model.device)
     model.set_parameters(params, exact_match=True, device=model.device)

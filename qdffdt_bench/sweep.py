@@ -77,29 +77,54 @@ def load_sweep(path: Path) -> SweepFile:
     return load_toml_model(path, SweepFile)
 
 
-def find_sweep(name: str, registry: Registry) -> list[Path]:
-    """The plugins' sweep files called ``name`` (:meth:`Suite.sweep_files`), one per plugin that ships one: a
-    study over several domains (Fig. 4) is one file per plugin under one name, run as one sweep."""
-    found: dict[Path, None] = {}
-    known: set[str] = set()
+def plugin_sweeps(registry: Registry) -> dict[str, dict[str, Path]]:
+    """Every installed suite's sweep files by name (:meth:`Suite.sweep_files`), suite by suite; a suite whose
+    plugin lacks its simulator is asked too (its files are data: building it needs no simulator where its module
+    imports without one), and one that cannot be built at all is left out."""
+    import importlib.util
+
+    out = {}
     for suite_name in registry.suites.names():
         try:
-            files = registry.suite(suite_name).sweep_files()
-        except Exception:  # noqa: BLE001 - a broken plugin is reported when its suite is used, not here
-            continue
-        known |= set(files)
+            out[suite_name] = registry.suite(suite_name, require=False).sweep_files()
+        except BenchError:  # it cannot be built here: its class's spec file, or its package (not imported)
+            factory = registry.suites.registered(suite_name)
+            folder = None
+            if isinstance(getattr(factory, "spec_path", None), (str, Path)):
+                folder = Path(factory.spec_path).parent / "sweeps"
+            elif isinstance(factory, str):
+                spec = importlib.util.find_spec(factory.split(":")[0].split(".")[0])
+                places = list(spec.submodule_search_locations or []) if spec else []
+                folder = Path(places[0]) / "sweeps" if places else None
+            if folder is not None and folder.is_dir():
+                out[suite_name] = {q.stem: q for q in sorted(folder.glob("*.toml"))}
+    return out
+
+
+def find_sweep(name: str, registry: Registry) -> list[Path]:
+    """The plugins' sweep files called ``name``, one per plugin that ships one: a study over several domains
+    (Fig. 4) is one file per plugin under one name, run as one sweep. Every plugin whose suites cannot run here
+    (its simulator's extra missing) is named in the error, so such a study never runs half of itself."""
+    found: dict[Path, None] = {}
+    by_suite = plugin_sweeps(registry)
+    for files in by_suite.values():
         if name in files:
             found[files[name].resolve()] = None
+    absent = sorted({why for s in registry.suites.names() if (why := registry.missing(registry.suites.owner[s]))
+                     and (s not in by_suite or name in by_suite[s])})
+    if absent:
+        raise BenchError(f"sweep {name!r}: " + "; ".join(absent))
     if not found:
+        known = sorted({n for files in by_suite.values() for n in files})
         raise BenchError(f"sweep {name!r}: not a file, and no installed plugin ships a sweep of that name "
-                         f"(plugins' sweeps: {', '.join(sorted(known)) or 'none'})")
+                         f"(plugins' sweeps: {', '.join(known) or 'none'})")
     return list(found)
 
 
 def sweep_grids(source: str | Path, registry: Registry) -> list[Grid]:
     """The grids of a sweep file (a path), or of every plugin's sweep file of that name joined in plugin order."""
     path = Path(source)
-    if path.exists() or path.suffix == ".toml" or len(path.parts) > 1:
+    if path.is_file() or path.suffix == ".toml" or len(path.parts) > 1:
         return list(load_sweep(path).grid)
     return [g for p in find_sweep(str(source), registry) for g in load_sweep(p).grid]
 

@@ -2,7 +2,7 @@
 
 ``ant`` is the goal-reaching ant (heading-free features, the open-ground training env, an SB3-free
 actor); ``behavior`` trains it with stable-baselines3 and measures it; ``suite`` drives it along the
-maze plugin's grid-planner waypoints to collect D4RL-style data; ``commands`` mounts
+shared grid planner's (``qdffdt_gridmaze.planner``) waypoints to collect D4RL-style data; ``commands`` mounts
 ``qdffdt-bench antmaze behavior train | select | gate``.
 """
 

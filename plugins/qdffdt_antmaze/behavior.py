@@ -121,11 +121,11 @@ def train(algo: str, steps: int, out: Path, every: int, seed: int = 0, device: s
         model = SAC("MlpPolicy", WaypointAntEnv(action_noise=action_noise), seed=seed, device=device, verbose=0,
                     learning_starts=5000)
     if (out / "last.zip").exists():
-        need = out / ("vecnormalize.npz" if algo == "ppo" else "replay.npz")
-        if not need.exists():  # a checkpoint of the versions that saved pickles (.pkl): never read
+        need = out / "vecnormalize.npz"
+        if vecnorm is not None and not need.exists():  # a checkpoint of the versions that saved pickles: never read
             raise BenchError(f"{out}: last.zip has no {need.name} beside it (a checkpoint that saved pickles is not "
                              "resumed: they are never unpickled); start again in a new --out")
-        resume(model, out)
+        resume(model, out)  # refuses a SAC checkpoint without replay.npz the same way
         if vecnorm is not None:
             restore_vecnormalize(vecnorm, need)
     quiet_logger(model)  # SB3's default logger makes a directory in /tmp on every learn

@@ -1,7 +1,7 @@
 """The Maze2D suite (PointMaze umaze / medium / large) as a qdffdt-bench plugin.
 
-``planner`` (grid BFS + waypoint PD controller) drives the behaviour data; it knows only the maze
-grid, so other maze suites can reuse it.
+``qdffdt_gridmaze.planner`` (grid BFS + waypoint PD controller, shared with AntMaze) drives the behaviour
+data; ``qdffdt_gridmaze.base`` is the suite base both maze plugins build on.
 """
 
 from __future__ import annotations

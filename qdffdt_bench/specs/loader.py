@@ -47,6 +47,8 @@ def load_toml_model(path: str | Path, model: type[M]) -> M:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise SpecError([f"{path}: file not found"]) from None
+    except OSError as exc:  # a directory, no permission, ...
+        raise SpecError([f"{path}: cannot be read as a file ({exc.strerror or exc})"]) from None
     except tomllib.TOMLDecodeError as exc:
         raise SpecError([f"{path}: invalid TOML: {exc}"]) from None
     try:

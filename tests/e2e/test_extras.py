@@ -55,6 +55,14 @@ def test_without_the_simulators_the_toy_runs_and_the_other_suites_say_which_extr
     res = cli(tmp_path, "mujoco", "behavior", "train", "--env", "hopper")  # the plugin's own commands
     assert res.returncode != 0 and "plugin 'mujoco' needs mujoco" in res.stderr, res.stderr
 
+    # a study over two plugins whose simulators are missing is refused whole, naming both, never run in part
+    assert "fig4 (maze2d (unavailable)+mujoco (unavailable))" in listed
+    res = cli(tmp_path, "sweep", "fig4", "--out", str(tmp_path / "fig4"))
+    err = res.stderr.strip().splitlines()
+    assert res.returncode != 0 and len(err) == 1 and "plugin 'maze2d' needs" in err[0] \
+        and "plugin 'mujoco' needs" in err[0], res.stderr
+    assert not (tmp_path / "fig4").exists()
+
 
 def test_without_the_simulators_report_still_lays_out_every_suites_runs(tmp_path):
     """A run tree is data: reading it needs no simulator. MuJoCo's suite imports without MuJoCo, so its runs keep

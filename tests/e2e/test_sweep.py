@@ -37,7 +37,7 @@ options = [{{ {tiny} }}, {{ {tiny}, "train.lambda_bc" = 10.0 }}]
     return p
 
 
-def test_shipped_sweep_files_resolve_to_their_cells(registry, tmp_path):
+def test_shipped_sweep_files_resolve_to_their_cells(registry, tmp_path, monkeypatch):
     """Every sweep file a plugin ships (``sweeps/`` in its package) expands; ``fig4``, one file in each of two
     plugins, is both joined; a name no plugin ships is refused naming those that exist."""
     files = sorted((REPO / "plugins").glob("qdffdt_*/sweeps/*.toml"))
@@ -49,6 +49,11 @@ def test_shipped_sweep_files_resolve_to_their_cells(registry, tmp_path):
     assert sweep_grids(REPO / "plugins" / "qdffdt_maze" / "sweeps" / "fig4.toml", registry) == fig4[:1]  # a path
     with pytest.raises(BenchError, match=r"sweep 'fig44': not a file, and no installed plugin ships .*fig4, fig5"):
         sweep_grids("fig44", registry)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "fig4").mkdir()  # a directory of that name (a sweep's --out) is not the sweep file
+    assert sweep_grids("fig4", registry) == fig4
+    with pytest.raises(SpecError, match=r"fig4: cannot be read as a file"):
+        load_sweep(tmp_path / "fig4")
     cells = expand(sweep_grids("table1", registry), tmp_path, registry)
     assert len(cells) == 2 * 10 + 2 * 4 * 10  # DT, SSDT; QT-style variants at four λ (η = 1/λ); 10 seeds each
     assert len({c.run_dir for c in cells}) == len(cells)
