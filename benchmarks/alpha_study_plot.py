@@ -24,10 +24,11 @@ import numpy as np
 from qdffdt_bench.report import collect_summaries, write_report
 
 
-def runs_by_setting(runs: Path) -> dict[tuple[int, str], list[dict]]:
-    """(alpha_steps, "learned" | "fixed") → the summaries of its runs, read from each run's spec.json."""
+def runs_by_setting(runs: Path, last: int = 1) -> dict[tuple[int, str], list[dict]]:
+    """(alpha_steps, "learned" | "fixed") → the summaries of its runs, read from each run's spec.json (final
+    score: the mean of each run's last ``last`` evaluations, as report's)."""
     out: dict[tuple[int, str], list[dict]] = defaultdict(list)
-    for s in collect_summaries(runs):
+    for s in collect_summaries(runs, last):
         spec = json.loads((Path(s["_dir"]) / "spec.json").read_text())
         out[(spec["value"]["alpha_steps"], spec["variant"]["alpha"])].append(s)
     return dict(sorted(out.items()))
@@ -81,7 +82,7 @@ def main() -> None:
     ap.add_argument("--matched", type=Path, default=None,
                     help="the seed-matched control's run tree (benchmarks/alpha_study_matched.py)")
     args = ap.parse_args()
-    groups = runs_by_setting(args.runs)
+    groups = runs_by_setting(args.runs, args.last)
     steps = sorted({a for a, _ in groups})
     label = {k: v[0]["label"] for k, v in groups.items()}
     pairs = [f"{label[(a, 'learned')]},{label[(a, 'fixed')]}" for a in steps
