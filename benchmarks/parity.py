@@ -8,8 +8,8 @@ torch 2.13.0 first, then d3rlpy 2.8.1 and mujoco 3.3.7) and runs this at its def
 
 Beside the parity pair, ``--reference`` adds reference points on the same data and budget (not parity:
 other algorithms at their own settings): d3rlpy's TD3+BC and IQL at d3rlpy's defaults (their papers'), and
-our ``qrc-mlp``, ``qdffdt``, ``qrc-transformer`` at the mujoco ``cpu`` preset. ``--jobs 2`` runs our runs and
-d3rlpy's in two chains side by side (each still a 1-thread process).
+our ``qrc-mlp``, ``qdffdt``, ``qrc-transformer`` at the mujoco ``cpu`` preset. ``--jobs 2`` runs two at a time
+(each still a 1-thread process).
 
 For each task (our MuJoCo stand-ins, collected if absent), the Minari file is read once through our own reader
 and written as plain arrays (``<work>/<task>.npz``: observations, actions, rewards, terminals, timeouts, one row
@@ -289,7 +289,7 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
     cpu = _cpu()
     lines = [f"Budget: {a.steps} gradient steps (policy steps for our Q variants, after their V and α̂ stages), "
              f"{a.seeds} seeds, {a.episodes} evaluation episodes per point, 1 torch thread each, fp32, {cpu}, "
-             + ("one run at a time; " if a.jobs == 1 else "ours and d3rlpy's side by side (2 runs at a time); ") +
+             + ("one run at a time; " if a.jobs == 1 else f"{a.jobs} runs at a time; ") +
              "data: our local stand-ins (" + ", ".join(
                  f"{i['dataset_id']}: {i['episodes']} episodes, {i['steps']} steps" for i in infos.values()) + ").",
              "Parity is judged for our dt against d3rlpy's DT only (same algorithm, same settings); the other rows "
@@ -368,8 +368,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--reference", default="td3+bc,iql,qrc-mlp,qdffdt,qrc-transformer",
                     help="reference points beside the parity pair ('' for none)")
-    ap.add_argument("--jobs", type=int, choices=(1, 2), default=1,
-                    help="1: one run at a time, alternating; 2: our runs and d3rlpy's in two chains side by side")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="1: one run at a time, alternating; N: N runs at a time (each a 1-thread process)")
     ap.add_argument("--out", type=Path, default=Path("docs/results/parity"))
     ap.add_argument("--work", type=Path, default=Path("/tmp/qdffdt-parity"))
     # the peer worker's own arguments
@@ -383,6 +383,8 @@ def main() -> None:
     a = ap.parse_args()
     if a.worker == "d3rlpy":
         return d3rlpy_worker(a)
+    if a.jobs < 1:
+        sys.exit(f"--jobs: expected a number of runs at a time >= 1 (got {a.jobs})")
     if not Path(a.peer_python).exists():
         sys.exit(f"--peer-python {a.peer_python}: no such interpreter; `nox -s parity` makes it")
     impls = implementations(a.reference)
@@ -403,20 +405,28 @@ def main() -> None:
         print(f"{task} seed {seed} {name}: final {r['curve'][-1]['score']:.1f} ({r['wall_s']:.0f} s)", flush=True)
         return r
 
-    # --jobs 1: every run alternates with the next, one process at a time (none competes with another);
-    # --jobs 2: two chains side by side, ours and d3rlpy's, each run still a 1-thread process of its own
+    # --jobs 1: every run alternates with the next, one process at a time (none competes with another).
+    # --jobs N: N workers take units off one queue, each run still a 1-thread process of its own. A d3rlpy run is a
+    # unit by itself (its own process and result file); our seeds of one (task, variant) are one unit, in seed
+    # order, since the CLI's run directories take one writer each. d3rlpy's DT units go first: the longest.
     order = [(t, s, n, side, al) for t in tasks for s in range(a.seeds) for n, side, al in impls]
-    chains = [order] if a.jobs == 1 else [[j for j in order if j[3] == side] for side in ("ours", "peer")]
+    if a.jobs == 1:
+        units = [[j] for j in order]
+    else:
+        chains: dict = {}
+        for j in order:
+            chains.setdefault((j[0], j[2]) if j[3] == "ours" else j, []).append(j)
+        units = sorted(chains.values(), key=lambda u: not (u[0][3] == "peer" and u[0][4] == "dt"))
     results: dict = {}
 
-    def run_chain(chain: list) -> None:
-        for j in chain:
+    def run_unit(unit: list) -> None:
+        for j in unit:
             results[j] = job(*j)
 
     from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(len(chains)) as pool:
-        for f in [pool.submit(run_chain, c) for c in chains]:
+    with ThreadPoolExecutor(a.jobs) as pool:
+        for f in [pool.submit(run_unit, u) for u in units]:
             f.result()
     for (task, _seed, name, _side, _algo) in order:
         r = results[(task, _seed, name, _side, _algo)]
