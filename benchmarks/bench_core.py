@@ -37,11 +37,11 @@ SPEC = Path(__file__).resolve().parents[1] / "plugins" / "qdffdt_toy" / "toy.tom
 
 
 def spec_for(variant: str, K: int, batch: int, embed: int, precision: str, bellman: str = "nstep",
-             eval_precision: str = "fp32", eval_compile: bool = False):
+             eval_precision: str = "fp32", eval_compile: bool = False, hidden: int = 256):
     structure, forced = variant_structure(variant)
     over = {
-        "model": {"context_len": K, "embed_dim": embed, "n_layers": 3, "n_heads": 1, "mlp_hidden": 256,
-                  "mlp_layers": 3, "critic_hidden": 256, "critic_layers": 4, "max_timestep": 1000},
+        "model": {"context_len": K, "embed_dim": embed, "n_layers": 3, "n_heads": 1, "mlp_hidden": hidden,
+                  "mlp_layers": 3, "critic_hidden": hidden, "critic_layers": 4, "max_timestep": 1000},
         "train": {"batch_size": batch, "precision": precision, "bellman": bellman},
         "eval": {"precision": eval_precision, "compile": eval_compile},
     }
