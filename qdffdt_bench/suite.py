@@ -34,6 +34,11 @@ def paper_abbreviation(task: str) -> str:
     return "-".join(PAPER_ABBREV.get(p, p) for p in task.split("-"))
 
 
+
+def sweeps_in(folder: Path) -> dict[str, Path]:
+    """The sweep files in a plugin's ``sweeps/`` folder, by name (none where there is no such folder)."""
+    return {p.stem: p for p in sorted(folder.glob("*.toml"))} if folder.is_dir() else {}
+
 class Suite:
     name: str = ""
     """The suite's name (the plugin's entry-point name)."""
@@ -71,8 +76,7 @@ class Suite:
     def sweep_files(self) -> dict[str, Path]:
         """The sweep files this suite's plugin ships, by name (``sweeps/<name>.toml`` beside its spec file):
         ``qdffdt-bench sweep <name>`` finds them in every installed plugin."""
-        folder = Path(self.spec_path).parent / "sweeps"
-        return {p.stem: p for p in sorted(folder.glob("*.toml"))} if folder.is_dir() else {}
+        return sweeps_in(Path(self.spec_path).parent / "sweeps")
 
     def tasks(self) -> list[str]:
         return list(load_suite_file(self.spec_path).tasks)

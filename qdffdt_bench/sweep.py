@@ -83,6 +83,8 @@ def plugin_sweeps(registry: Registry) -> dict[str, dict[str, Path]]:
     imports without one), and one that cannot be built at all is left out."""
     import importlib.util
 
+    from .suite import sweeps_in
+
     out = {}
     for suite_name in registry.suites.names():
         try:
@@ -97,7 +99,7 @@ def plugin_sweeps(registry: Registry) -> dict[str, dict[str, Path]]:
                 places = list(spec.submodule_search_locations or []) if spec else []
                 folder = Path(places[0]) / "sweeps" if places else None
             if folder is not None and folder.is_dir():
-                out[suite_name] = {q.stem: q for q in sorted(folder.glob("*.toml"))}
+                out[suite_name] = sweeps_in(folder)
     return out
 
 
