@@ -137,10 +137,14 @@ def export(task: str, work: Path) -> tuple[Path, dict]:
     last = np.cumsum(ends) - 1
     terminals[last] = [t.terminated for t in ds.trajectories]
     timeouts[last] = [not t.terminated for t in ds.trajectories]
-    np.savez(path, observations=np.concatenate([t.observations[:-1] for t in ds.trajectories]).astype(np.float32),
-             actions=np.concatenate([t.actions for t in ds.trajectories]).astype(np.float32),
-             rewards=np.concatenate([t.rewards for t in ds.trajectories]).astype(np.float32),
-             terminals=terminals, timeouts=timeouts)
+    from qdffdt_bench.runs import atomic_save
+
+    arrays = dict(observations=np.concatenate([t.observations[:-1] for t in ds.trajectories]).astype(np.float32),
+                  actions=np.concatenate([t.actions for t in ds.trajectories]).astype(np.float32),
+                  rewards=np.concatenate([t.rewards for t in ds.trajectories]).astype(np.float32),
+                  terminals=terminals, timeouts=timeouts)
+    # atomic: a second benchmark started beside a running one rewrites the file its d3rlpy workers read
+    atomic_save(path, lambda tmp: np.savez(tmp, **arrays))
     info = {"dataset_id": spec.data.dataset_id, "episodes": len(ends), "steps": int(sum(ends)),
             "env": ENVS[task.split("-")[0]], "ref": [spec.eval.ref_min, spec.eval.ref_max],
             "target": spec.eval.targets[0], "n_envs": spec.eval.n_envs}
@@ -160,14 +164,22 @@ def ours_cmd(task: str, seeds: int, a, out: Path, variant: str = "dt") -> list[s
 
 
 def run_ours(task: str, seed: int, a, out: Path, variant: str = "dt") -> dict:
-    """Our ``variant``, seed ``seed``, through the CLI in a process of its own (1 thread, like d3rlpy's)."""
+    """Our ``variant``, seed ``seed``, through the CLI in a process of its own (1 thread, like d3rlpy's);
+    ``--report-only``: the finished run's result, or None."""
     t0 = time.perf_counter()
+    if a.report_only:
+        done = [r for r in (out / "mujoco" / task).glob(f"{variant}_*/seed{seed}") if (r / "summary.json").exists()]
+        return _ours_result(done[0], t0) if len(done) == 1 else None
     cmd = ours_cmd(task, seed + 1, a, out, variant)
     cmd[0] = str(Path(sys.executable).with_name("qdffdt-bench"))
     res = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True)
     if res.returncode != 0:
         raise SystemExit(f"ours {variant} {task} seed {seed} failed:\n{(res.stdout + res.stderr)[-3000:]}")
     (run,) = (out / "mujoco" / task).glob(f"{variant}_*/seed{seed}")  # one label: every seed runs the same settings
+    return _ours_result(run, t0)
+
+
+def _ours_result(run: Path, t0: float) -> dict:
     rows = [json.loads(x) for x in (run / "eval.jsonl").read_text().splitlines()]
     # the run's own wall time (a re-run skips a finished run: its process's time would say nothing)
     wall = json.loads((run / "summary.json").read_text())["total_wall_s"] or time.perf_counter() - t0
@@ -182,6 +194,8 @@ def run_peer(a, npz: Path, info: dict, seed: int, algo: str = "dt") -> dict:
     done = a.work / "peer" / key
     if done.exists():
         return json.loads(done.read_text())
+    if a.report_only:
+        return None
     me = str(Path(__file__).resolve())
     cmd = [a.peer_python, me, "--worker", "d3rlpy", "--algo", algo, "--npz", str(npz), "--seed", str(seed),
            "--steps", str(a.steps),
@@ -276,7 +290,8 @@ def implementations(reference: str) -> list[tuple[str, str, str]]:
     return out
 
 
-def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, infos: dict, finals: dict) -> None:
+def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, infos: dict, finals: dict,
+                  missing: list[str]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -297,10 +312,12 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
              "", "| task | implementation | seeds | final score mean [95 % CI] | IQM [95 % CI] | wall s per run | "
              "verdict |", "|---|---|---|---|---|---|---|"]
     csv = ["task,implementation,seeds,mean,mean_lo,mean_hi,iqm,iqm_lo,iqm_hi,wall_s"]
-    comparisons = {task: compare(finals[task][PARITY[0]], finals[task][PARITY[1]]) for task in curves}
+    comparisons = {task: compare(finals[task][PARITY[0]], finals[task][PARITY[1]]) for task in curves
+                   if min(len(finals[task].get(n, [])) for n in PARITY) >= 2}
     for r in rows:
         pair = {x["implementation"]: x for x in rows if x["task"] == r["task"]}
         v = verdict(pair[PARITY[0]], pair[PARITY[1]], comparisons[r["task"]]) if r["implementation"] == PARITY[0] \
+            and r["task"] in comparisons \
             else ("" if r["implementation"] in PARITY else "reference")
         wall = float(np.median(walls[r["task"]][r["implementation"]]))
         lines.append(f"| {r['task']} | {r['implementation']} | {r['seeds']} | {r['mean']:.1f} [{r['mean_ci'][0]:.1f}, "
@@ -314,7 +331,9 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
                      f"final scores p = {c['welch_p']:.2f}; seeds: ours "
                      + ", ".join(f"{x:.1f}" for x in finals[task][PARITY[0]]) + "; d3rlpy "
                      + ", ".join(f"{x:.1f}" for x in finals[task][PARITY[1]]))
-    for task in curves:
+    if missing:
+        lines.append("\nNot run yet (left out above): " + "; ".join(missing) + ".")
+    for task in comparisons:
         w = walls[task]
         lines.append(f"\n{task}: wall time per run, ours dt / d3rlpy DT = "
                      f"{np.median(w[PARITY[0]]) / np.median(w[PARITY[1]]):.2f} (medians, same run, "
@@ -370,6 +389,8 @@ def main() -> None:
                     help="reference points beside the parity pair ('' for none)")
     ap.add_argument("--jobs", type=int, default=1,
                     help="1: one run at a time, alternating; N: N runs at a time (each a 1-thread process)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="train nothing: lay out the finished runs in --work (what is missing is named)")
     ap.add_argument("--out", type=Path, default=Path("docs/results/parity"))
     ap.add_argument("--work", type=Path, default=Path("/tmp/qdffdt-parity"))
     # the peer worker's own arguments
@@ -399,9 +420,11 @@ def main() -> None:
     walls: dict = {t: {name: [] for name, _, _ in impls} for t in tasks}
     # one run tree per budget: a variant's label does not name steps, episodes or eval points
     runs_dir = a.work / "runs" / f"steps{a.steps}-every{a.eval_every}-episodes{a.episodes}"
-    def job(task: str, seed: int, name: str, side: str, algo: str) -> dict:
+    def job(task: str, seed: int, name: str, side: str, algo: str) -> dict | None:
         npz, info = infos[task]
         r = run_ours(task, seed, a, runs_dir, algo) if side == "ours" else run_peer(a, npz, info, seed, algo)
+        if r is None:  # --report-only, not run yet
+            return None
         print(f"{task} seed {seed} {name}: final {r['curve'][-1]['score']:.1f} ({r['wall_s']:.0f} s)", flush=True)
         return r
 
@@ -430,11 +453,19 @@ def main() -> None:
             f.result()
     for (task, _seed, name, _side, _algo) in order:
         r = results[(task, _seed, name, _side, _algo)]
+        if r is None:
+            continue
         curves[task][name].append(r["curve"])
         finals[task][name].append(r["curve"][-1]["score"])
         walls[task][name].append(r["wall_s"])
+    # what has no result (--report-only) is left out of the table, and named under it
+    missing = [f"{name} on {t} ({a.seeds - len(v)} of {a.seeds} seeds missing)" for t in tasks for name, v in finals[t].items()
+               if len(v) < a.seeds]
+    for t in tasks:
+        for store in (finals, curves, walls):
+            store[t] = {name: v for name, v in store[t].items() if v}
     rows = summarise(finals)
-    write_outputs(a.out, rows, curves, walls, a, {t: i for t, (_, i) in infos.items()}, finals)
+    write_outputs(a.out, rows, curves, walls, a, {t: i for t, (_, i) in infos.items()}, finals, missing)
     print((a.out / "parity.md").read_text())
 
 
