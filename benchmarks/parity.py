@@ -459,8 +459,8 @@ def main() -> None:
         finals[task][name].append(r["curve"][-1]["score"])
         walls[task][name].append(r["wall_s"])
     # what has no result (--report-only) is left out of the table, and named under it
-    missing = [f"{name} on {t} ({a.seeds - len(v)} of {a.seeds} seeds missing)" for t in tasks for name, v in finals[t].items()
-               if len(v) < a.seeds]
+    missing = [f"{name} on {t} ({a.seeds - len(v)} of {a.seeds} seeds missing)"
+               for t in tasks for name, v in finals[t].items() if len(v) < a.seeds]
     for t in tasks:
         for store in (finals, curves, walls):
             store[t] = {name: v for name, v in store[t].items() if v}
