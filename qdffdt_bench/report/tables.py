@@ -90,6 +90,7 @@ def to_markdown(rows: list[dict], last: int = 1) -> str:
         lines.append(f"| {r['suite']} | {task} | {r['variant']} | {r['seeds']} | {r['final_mean']:.1f} ± "
                      f"{r['final_std']:.1f} | {r['best_mean']:.1f} ± {r['best_std']:.1f} | {beh} | "
                      f"{data} | {r['steps']} |")
+    lines.append("\n± is the sample std over seeds (ddof = 1).")
     return "\n".join(lines) + "\n"
 
 
