@@ -1,0 +1,49 @@
+"""The parity rule of benchmarks/parity.py (issue 28), tested from its definition: our DT is at parity with
+d3rlpy's when the two means' 95 % CIs overlap and the means differ by no more than half the narrower CI's width;
+where the rule fails, the difference is called significant only when P(ours > peer)'s CI excludes 0.5."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def parity():
+    spec = importlib.util.spec_from_file_location("parity_benchmark", REPO / "benchmarks" / "parity.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def row(mean: float, lo: float, hi: float, seeds: int = 5) -> dict:
+    return {"mean": mean, "mean_ci": (lo, hi), "seeds": seeds}
+
+
+def test_verdict_follows_the_rule(parity) -> None:
+    # overlapping CIs, |50 − 52| = 2 ≤ min(20, 14) / 2 = 7: parity
+    assert parity.verdict(row(50, 40, 60), row(52, 45, 59)) == "parity"
+    # overlapping, but |50 − 60| = 10 > min(40, 4) / 2 = 2: the rule fails; P's CI holds 0.5, so inconclusive
+    v = parity.verdict(row(50, 30, 70), row(60, 58, 62), {"p_ci": (0.3, 0.9)})
+    assert v == "no parity by the rule (ours lower), the difference not significant: inconclusive at 5 seeds"
+    # disjoint CIs and P's CI above 0.5: a shown gap
+    gap = parity.verdict(row(80, 75, 85), row(20, 15, 25), {"p_ci": (0.9, 1.0)})
+    assert gap == "no parity: ours higher, significant"
+    # exactly at the half-width still counts as parity (≤)
+    assert parity.verdict(row(50, 46, 54), row(54, 50, 58)) == "parity"
+
+
+def test_compare_gives_rliables_probability_of_improvement_and_welch(parity) -> None:
+    pytest.importorskip("rliable")
+    high, low = [90.0, 91.0, 92.0, 93.0, 94.0], [10.0, 11.0, 12.0, 13.0, 14.0]
+    c = parity.compare(high, low)
+    assert c["p"] == pytest.approx(1.0) and c["p_ci"] == pytest.approx((1.0, 1.0))  # every run of X above every Y
+    assert c["welch_p"] < 1e-6
+    same = parity.compare(high, high)  # ties count half: P = 0.5 exactly, no difference
+    assert same["p"] == pytest.approx(0.5) and same["welch_p"] == pytest.approx(1.0)
+    assert parity.compare(high, low) == c  # numpy's global generator seeded around rliable: reproducible CIs
