@@ -97,6 +97,7 @@ def bench(session: nox.Session) -> None:
     session.run("python", "benchmarks/bench_peer.py", "--peer-python", str(peer / "bin" / "python"), "--sizes", "small",
                 "--threads", "1")  # the cpu preset's sizes, as the CPU studies run them
     session.run("python", "benchmarks/bench_eval.py")
+    session.run("python", "benchmarks/bench_eval.py", "--preset", "cpu", "--threads", "1")  # and where its time goes
     session.run("python", "benchmarks/bench_frozen.py")  # 1 thread, the small presets: α̂ read from its table
     session.run("python", "benchmarks/bench_scale.py", "steps", "--plot", "docs/img/step_time_vs_K.png")
     session.run("python", "benchmarks/bench_scale.py", "memory", "maze2d:large")

@@ -11,10 +11,12 @@ randomly initialised networks (the speed does not depend on the weights), interl
 Where the CPU has no native bf16 (an AVX2-only one runs it hundreds of times slower) the bf16 modes give way
 to ``fp32+compile``.
 
-    python benchmarks/bench_eval.py [suite:task ...] [--steps 8] [--rounds 2] [--threads 2]
+    python benchmarks/bench_eval.py [suite:task ...] [--steps 8] [--rounds 2] [--threads 2] [--preset cpu]
 
-Prints env steps/s per mode and each against ``full`` (target: ≥ 3×). Env stepping is included, as
-evaluation pays it; env construction is not.
+Prints env steps/s per mode and each against ``full`` (target at the paper settings: ≥ 3×), and where the fp32
+loop's time goes: the policy (forward and candidate scoring), the envs, the context update. Env stepping is
+included, as evaluation pays it; env construction is not. ``--preset cpu`` times the small presets the CPU
+studies run (issue 33, item 4; Atari has no cpu preset and is skipped there).
 """
 
 from __future__ import annotations
@@ -82,8 +84,10 @@ def normalizer_for(spec, obs_space):
 
 
 @torch.no_grad()
-def block(ln, suite, spec, env, norm, steps: int, seed: int) -> float:
-    """Env steps per second over ``steps`` batched steps of the evaluation loop."""
+def block(ln, suite, spec, env, norm, steps: int, seed: int, parts: dict | None = None) -> float:
+    """Env steps per second over ``steps`` batched steps of the evaluation loop; ``parts``, if given, gains the
+    seconds spent in the policy (``act``: the forward and the candidates' scoring), the envs (``env``) and the
+    context update with its normalisation (``push``)."""
     from qdffdt_bench.evaluate import Contexts, n_candidates
 
     E = env.num_envs
@@ -92,13 +96,25 @@ def block(ln, suite, spec, env, norm, steps: int, seed: int) -> float:
     ctx = Contexts(ln, spec, E, n_candidates(spec), first[0], torch.Generator().manual_seed(seed))
     for i in range(E):
         ctx.start(i, first[i])
-    t = time.perf_counter()
+    clock = time.perf_counter
+    t = t0 = clock()
+    spent = {"act": 0.0, "env": 0.0, "push": 0.0}
     for _ in range(steps):
         action = ctx.act()
+        t1 = clock()
         obs_np, rew, term, trunc, _ = env.step(action.cpu().numpy())
+        t2 = clock()
         ctx.push(action, suite.reward_units(spec, np.asarray(rew)), torch.as_tensor(norm.apply(np.asarray(obs_np))),
                  term | trunc)
-    return steps * E / (time.perf_counter() - t)
+        t3 = clock()
+        spent["act"] += t1 - t0
+        spent["env"] += t2 - t1
+        spent["push"] += t3 - t2
+        t0 = t3
+    if parts is not None:
+        for k, v in spent.items():
+            parts[k] = parts.get(k, 0.0) + v
+    return steps * E / (clock() - t)
 
 
 def main() -> None:
@@ -107,6 +123,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=8, help="batched steps (E env steps each) per timed block")
     ap.add_argument("--rounds", type=int, default=2, help="interleaved blocks per mode")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--preset", default="paper", help="the suites' preset whose settings are timed (e.g. cpu; a "
+                    "suite without it is skipped)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     from qdffdt_bench.evaluate import make_vector_env, n_candidates
@@ -116,13 +134,18 @@ def main() -> None:
     registry = default_registry()
     ms = modes(bf16_native("cpu"))
     print(f"torch {torch.__version__}, {a.threads} threads; {a.rounds} interleaved blocks of {a.steps} batched steps "
-          "per mode, median env steps/s" + ("" if "bf16" in ms else "; bf16 is not native on this CPU: no bf16 modes"))
+          f"per mode, median env steps/s; preset {a.preset}; {_cpu()}"
+          + ("" if "bf16" in ms else "; bf16 is not native on this CPU: no bf16 modes"))
     print("| suite/task | E envs | M candidates | K | embed | full (before) | " + " | ".join(ms[1:]) + " | "
-          + " | ".join(f"{m} / full" for m in ms[1:]) + " | target |\n" + "|---" * (7 + 2 * len(ms[1:])) + "|")
+          + " | ".join(f"{m} / full" for m in ms[1:]) + " | fp32's time: policy / envs / context | target |\n"
+          + "|---" * (8 + 2 * len(ms[1:])) + "|")
     for name in a.tasks:
         suite_name, task = name.split(":")
         suite = registry.suite(suite_name)
-        spec = suite.spec(task, "qdffdt", "paper")
+        if a.preset not in suite.presets():
+            print(f"| {suite_name}/{task} | no preset {a.preset!r} |")
+            continue
+        spec = suite.spec(task, "qdffdt", a.preset)
         spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": "sync"})})
         spaces = suite.env_spaces(spec)
         E = spec.eval.n_envs
@@ -132,14 +155,28 @@ def main() -> None:
         for ln in learners.values():
             block(ln, suite, spec, env, norm, 2, 0)  # warm-up (and compilation)
         rates: dict[str, list[float]] = {m: [] for m in learners}
+        parts: dict[str, float] = {}
         for r in range(a.rounds):
             for m, ln in learners.items():
-                rates[m].append(block(ln, suite, spec, env, norm, a.steps, r))
+                rates[m].append(block(ln, suite, spec, env, norm, a.steps, r, parts if m == "fp32" else None))
+        total = sum(parts.values())
+        shares = " / ".join(f"{100 * parts[k] / total:.0f} %" for k in ("act", "env", "push"))
         env.close()
         med = {m: statistics.median(v) for m, v in rates.items()}
         print(f"| {suite_name}/{task} | {E} | {n_candidates(spec)} | {spec.model.context_len} | {spec.model.embed_dim} "
               f"| {med['full']:.1f} | " + " | ".join(f"{med[m]:.1f}" for m in ms[1:]) + " | "
-              + " | ".join(f"{med[m] / med['full']:.2f}x" for m in ms[1:]) + " | ≥ 3x |", flush=True)
+              + " | ".join(f"{med[m] / med['full']:.2f}x" for m in ms[1:]) + f" | {shares} | "
+              + ("≥ 3x |" if a.preset == "paper" else "— |"), flush=True)
+
+
+def _cpu() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "CPU unknown"
 
 
 if __name__ == "__main__":
