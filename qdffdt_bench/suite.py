@@ -73,6 +73,12 @@ class Suite:
         :func:`paper_abbreviation`."""
         return f"{self.name}-{task}"
 
+    @classmethod
+    def asset(cls, relpath: str | Path) -> Path:
+        """A file or folder the spec's options name (``behavior/...``): a relative path is inside the plugin's
+        package, beside its spec file (package data, committed with the code); an absolute path as it is."""
+        return Path(cls.spec_path).parent / relpath
+
     def sweep_files(self) -> dict[str, Path]:
         """The sweep files this suite's plugin ships, by name (``sweeps/<name>.toml`` beside its spec file):
         ``qdffdt-bench sweep <name>`` finds them in every installed plugin."""

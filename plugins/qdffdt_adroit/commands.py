@@ -26,10 +26,10 @@ def _paths() -> tuple[Path, Path, Path]:
     """The committed demonstrations, BC policy and manifest (the spec's ``options``)."""
     from qdffdt_bench.specs import load_suite_file
 
-    from .suite import AdroitSuite, asset
+    from .suite import AdroitSuite
 
     o = load_suite_file(AdroitSuite.spec_path).defaults["options"]
-    demos, bc = asset(o["demo_file"]), asset(o["bc_policy_file"])
+    demos, bc = AdroitSuite.asset(o["demo_file"]), AdroitSuite.asset(o["bc_policy_file"])
     return demos, bc, demos.parent / "manifest.json"
 
 

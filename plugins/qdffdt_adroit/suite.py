@@ -32,17 +32,11 @@ from qdffdt_bench.suite import Suite, paper_abbreviation
 from .env import ENV_ID, make_pen
 
 
-def asset(relpath: str) -> Path:
-    """A file the spec's options name (``behavior/...``): relative paths are inside this plugin's package (its
-    package data, committed beside the code); an absolute path is used as it is."""
-    return Path(__file__).parent / relpath
-
-
 class AdroitOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     data_mode: Literal["human", "cloned"]
     demo_file: str
-    """The demonstrator's episodes (``.npz``), relative to this plugin's package (:func:`asset`)."""
+    """The demonstrator's episodes (``.npz``), relative to this plugin's package (:meth:`Suite.asset`)."""
     bc_policy_file: str
     """The behaviour-cloning policy (``bc.BCPolicy``) behind ``cloned``."""
     cloned_noise: float = Field(ge=0)
@@ -120,7 +114,7 @@ class AdroitSuite(Suite):
         return transform
 
     def demos(self, spec) -> list[Trajectory]:
-        return load_demos(asset(self.options(spec).demo_file))
+        return load_demos(self.asset(self.options(spec).demo_file))
 
     def rollouts(self, spec, policy, noise: float, seed: int, steps: int | None = None, episodes: int | None = None,
                  progress=None, successes: list | None = None) -> list[Trajectory]:
@@ -154,7 +148,7 @@ class AdroitSuite(Suite):
     def bc_policy(self, spec):
         from .bc import BCPolicy
 
-        path = asset(self.options(spec).bc_policy_file)
+        path = self.asset(self.options(spec).bc_policy_file)
         if not path.exists():
             raise DatasetError(f"no BC policy at {path}; train it with `qdffdt-bench adroit bc`")
         return BCPolicy.load(path)
@@ -165,7 +159,7 @@ class AdroitSuite(Suite):
         o = self.options(spec)
         key = (o.model_dump_json(), spec.eval.horizon)
         if key not in self._behavior:
-            info = demo_info(asset(o.demo_file))
+            info = demo_info(self.asset(o.demo_file))
             scores = self.policy_scores(spec, self.bc_policy(spec), o.behavior_episodes)
             # "behavior" is what the generic report shows: the demonstrator, whose episodes pen-human holds; the
             # cloned data mix two policies, so none (its data score is the report's other column)

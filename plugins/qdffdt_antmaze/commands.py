@@ -30,9 +30,9 @@ def _committed() -> Path:
     """The committed ant's path (the spec's ``options.policy_file``)."""
     from qdffdt_bench.specs import load_suite_file
 
-    from .suite import AntMazeSuite, asset
+    from .suite import AntMazeSuite
 
-    return asset(load_suite_file(AntMazeSuite.spec_path).defaults["options"]["policy_file"])
+    return AntMazeSuite.asset(load_suite_file(AntMazeSuite.spec_path).defaults["options"]["policy_file"])
 
 
 @behavior_app.command("train")

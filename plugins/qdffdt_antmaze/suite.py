@@ -45,11 +45,6 @@ Cell = tuple[int, int]
 MAZE_SCALING = 4.0  # gymnasium-robotics' AntMaze cell size (maze_size_scaling), m
 
 
-def asset(relpath: str) -> Path:
-    """A file the spec's options name (``behavior/...``): relative paths are inside this plugin's package (its
-    package data, committed beside the code); an absolute path is used as it is."""
-    return Path(__file__).parent / relpath
-
 
 class AntMazeOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -71,7 +66,7 @@ class AntMazeOptions(BaseModel):
     episode_steps: int = Field(gt=0)
     """Collector: every episode lasts this many steps (a timeout, as D4RL's data)."""
     policy_file: str
-    """The goal-reaching ant (an ``AntActor`` file), relative to this plugin's package (:func:`asset`);
+    """The goal-reaching ant (an ``AntActor`` file), relative to this plugin's package (:meth:`Suite.asset`);
     its directory's ``manifest.json`` records how it was trained and gated."""
     gate: float = Field(ge=0, le=1)
     """Collection refuses unless the planner + ant reaches the evaluation goal in at least this
@@ -279,7 +274,7 @@ class AntMazeSuite(GridMazeSuite):
 
     # -------------------------------------------------------------------- behaviour policy
     def policy_path(self, spec) -> Path:
-        return asset(self.options(spec).policy_file)
+        return self.asset(self.options(spec).policy_file)
 
     def actor(self, spec) -> AntActor:
         path = self.policy_path(spec)

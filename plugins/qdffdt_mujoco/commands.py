@@ -30,9 +30,9 @@ def _dir(env: str, out: Path | None) -> Path:
         return out
     from qdffdt_bench.specs import load_suite_file
 
-    from .suite import MujocoSuite, policy_dir
+    from .suite import MujocoSuite
 
-    return policy_dir(load_suite_file(MujocoSuite.spec_path).defaults["options"]["policy_dir"], env)
+    return MujocoSuite.asset(load_suite_file(MujocoSuite.spec_path).defaults["options"]["policy_dir"]) / env
 
 
 @behavior_app.command("train")

@@ -34,12 +34,6 @@ from .behavior import ENVS, load_replay
 from .policy import SACActor
 
 
-def policy_dir(base: str, env: str) -> Path:
-    """``<base>/<env>`` inside this plugin's package (its package data; an absolute ``base`` as it is): the
-    actors of ``env`` (a directory not there yet is reported by the caller, with how to train one)."""
-    return Path(__file__).parent / base / env
-
-
 class MujocoOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     env: Literal["halfcheetah", "hopper", "walker2d"]
@@ -73,7 +67,7 @@ class MujocoSuite(Suite):
     def checkpoints(self, spec) -> tuple[dict, list[dict]]:
         """The manifest and its checkpoints whose policy file is committed."""
         o = self.options(spec)
-        d = policy_dir(o.policy_dir, o.env)
+        d = self.asset(o.policy_dir) / o.env
         if not (d / "manifest.json").exists():
             raise DatasetError(
                 f"no behaviour policy for {o.env}: {d / 'manifest.json'} is missing; train one with "
@@ -94,7 +88,7 @@ class MujocoSuite(Suite):
     def rollouts(self, spec, which: str, steps: int, seed: int, progress=None) -> tuple[list[Trajectory], dict]:
         o = self.options(spec)
         ck = self.pick(spec, which)
-        actor = SACActor.load(policy_dir(o.policy_dir, o.env) / f"policy_{ck['steps']}.pt")
+        actor = SACActor.load(self.asset(o.policy_dir) / o.env / f"policy_{ck['steps']}.pt")
         rng = np.random.default_rng(seed)
         trajs = record_episodes(self.make_env(spec), lambda obs, _: actor.act(obs, deterministic=False, rng=rng),
                                 steps, seed, obs_dtype=np.float32, act_dtype=np.float32, progress=progress,
@@ -105,7 +99,7 @@ class MujocoSuite(Suite):
         """The first ``steps`` transitions (at most) of SAC's buffer up to the medium checkpoint."""
         o = self.options(spec)
         ck = self.pick(spec, "medium")
-        path = policy_dir(o.policy_dir, o.env) / f"replay_{ck['steps']}.npz"
+        path = self.asset(o.policy_dir) / o.env / f"replay_{ck['steps']}.npz"
         if not path.exists():
             raise DatasetError(
                 f"no replay buffer for {o.env}-medium-replay: {path} is missing; export it from a training run with "

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from conftest import make_spec, write_d4rl_hdf5, write_minari_layout
 from qdffdt_adroit.env import DROP_HEIGHT, SUCCESS_STEPS, pen_height
-from qdffdt_adroit.suite import asset, demo_info
+from qdffdt_adroit.suite import AdroitSuite, demo_info
 from qdffdt_bench.cli import app
 from qdffdt_bench.data.sources import load_dataset
 
@@ -71,7 +71,7 @@ def test_committed_demonstrations_and_bc_policy_reproduce_their_records(adroit):
     """The committed demos are the recorded episodes; the committed BC policy scores what it recorded."""
     spec = make_spec(adroit, task="pen-cloned", preset="paper")
     demos = adroit.demos(spec)
-    info = demo_info(asset(adroit.options(spec).demo_file))
+    info = demo_info(AdroitSuite.asset(adroit.options(spec).demo_file))
     assert len(demos) == info["episodes"] == 25
     scores = [100 * (t.rewards.sum() - 96.262883) / (3076.8331 - 96.262883) for t in demos]
     assert np.isclose(np.mean(scores), info["score_mean"], atol=1e-3)
@@ -164,8 +164,8 @@ def test_train_and_eval_through_the_cli_from_an_empty_store(adroit, tmp_path, mo
     assert summary["behavior"]["behavior"] == summary["behavior"]["demonstrator"]  # the report's column
     assert np.isfinite(summary["final_score"]) and 0.0 <= summary["final_success_rate"] <= 1.0
     spec = make_spec(adroit, task="pen-human")
-    assert np.isclose(summary["data_score_mean"], demo_info(asset(adroit.options(spec).demo_file))["score_mean"],
-                      atol=1e-3)
+    demos = demo_info(AdroitSuite.asset(adroit.options(spec).demo_file))
+    assert np.isclose(summary["data_score_mean"], demos["score_mean"], atol=1e-3)
 
 
 def test_the_planners_model_of_the_reward_is_the_envs(adroit):
@@ -253,5 +253,5 @@ def test_adroit_passes_the_conformance_checker(adroit, registry):
     from qdffdt_bench.testing import check_suite
 
     o = adroit.options(make_spec(adroit, task="pen-human"))
-    assert asset(o.demo_file).is_file() and asset(o.bc_policy_file).is_file()
+    assert AdroitSuite.asset(o.demo_file).is_file() and AdroitSuite.asset(o.bc_policy_file).is_file()
     check_suite(adroit, "pen-human", registry=registry, overrides={"options.behavior_episodes": 1})

@@ -420,10 +420,9 @@ def test_a_reward_shift_moves_the_agents_units_not_the_score(antmaze, tmp_path):
 def test_antmaze_passes_the_conformance_checker(antmaze, registry):
     """qdffdt_bench.testing.check_suite on umaze, collected by the committed ant (checked to be there first):
     2000 steps, 4 training steps, one 50-step episode, one behaviour episode."""
-    from qdffdt_antmaze.suite import asset
     from qdffdt_bench.testing import check_suite
 
-    assert asset(antmaze.options(make_spec(antmaze, task="umaze")).policy_file).is_file()
+    assert antmaze.asset(antmaze.options(make_spec(antmaze, task="umaze")).policy_file).is_file()
     check_suite(antmaze, "umaze", registry=registry, collect_steps=2000, overrides={"options.behavior_episodes": 1})
 
 

@@ -122,8 +122,7 @@ def test_mujoco_passes_the_conformance_checker(mujoco, registry):
     """qdffdt_bench.testing.check_suite on hopper-medium, collected by the committed actor (checked to be there
     first): 1000 steps, 4 training steps, one 50-step episode."""
     from qdffdt_bench.testing import check_suite
-    from qdffdt_mujoco.suite import policy_dir
 
     spec = make_spec(mujoco, task="hopper-medium")
-    assert (policy_dir(mujoco.options(spec).policy_dir, "hopper") / "manifest.json").is_file()
+    assert (mujoco.asset(mujoco.options(spec).policy_dir) / "hopper" / "manifest.json").is_file()
     check_suite(mujoco, "hopper-medium", registry=registry, collect_steps=1000)
