@@ -120,5 +120,6 @@ def parity(session: nox.Session) -> None:
     the table, curves and commands in docs/results/parity/; extra arguments go to the script."""
     install(session, "test,parity")
     peer = peer_venv(session)
-    session.run("python", "benchmarks/parity.py", "--peer-python", str(peer / "bin" / "python"), *session.posargs,
-                env=ENV)
+    # two 1-thread runs at a time on a 2-core machine (argparse keeps the last --jobs: posargs can change it)
+    session.run("python", "benchmarks/parity.py", "--peer-python", str(peer / "bin" / "python"), "--jobs", "2",
+                *session.posargs, env=ENV)

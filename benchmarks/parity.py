@@ -28,8 +28,11 @@ Differences left in on purpose (they are each library's own design, not settings
 linear layer, d3rlpy's a 128-unit ReLU layer), padding side (right, ours; left, d3rlpy's), the BC loss's
 reduction (mean over action dimensions and valid positions, ours; sum over dimensions, d3rlpy's) and timesteps
 counted from 0 (ours) or 1 (d3rlpy's). Writes ``parity.md`` / ``parity.csv`` (per task and implementation: final
-score mean, IQM and 95 % stratified-bootstrap CIs from rliable, and wall time), ``curves.png`` and
-``commands.md`` into ``--out``. Prints numbers; it is never a test.
+score mean, IQM and 95 % stratified-bootstrap CIs from rliable, and wall time), ``curves.png``, ``commands.md``
+and ``runs.jsonl`` into ``--out``. ``runs.jsonl`` is the record the table is laid out from (one line per run: its
+task, implementation, seed, budget, learning curve and wall time); a run it already holds at the same budget is
+not trained again, so ``--report-only`` re-lays out a committed table without the work dir (which lives in /tmp
+and may be gone). Prints numbers; it is never a test.
 """
 
 from __future__ import annotations
@@ -275,6 +278,31 @@ def verdict(ours: dict, peer: dict, cmp: dict | None = None) -> str:
 
 
 PARITY = ("ours dt", "d3rlpy DT")  # the one pair judged for parity; the rest are reference points
+RECORD = "runs.jsonl"  # in --out: every run the table rests on
+
+
+def budget(a) -> dict:
+    """What makes two runs of one (task, implementation, seed) the same run."""
+    return {"steps": a.steps, "eval_every": a.eval_every, "episodes": a.episodes}
+
+
+def read_record(out: Path, a) -> tuple[dict, list[str]]:
+    """``--out``'s record: (task, implementation, seed) -> {curve, wall_s} for the runs at this budget, and the
+    lines of runs at other budgets (kept as they are when the record is rewritten)."""
+    path, want, found, other = out / RECORD, budget(a), {}, []
+    if not path.exists():
+        return found, other
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            r = json.loads(line)
+            key = (r["task"], r["implementation"], int(r["seed"]))
+            if {k: r["budget"][k] for k in want} == want:
+                found[key] = {"curve": r["curve"], "wall_s": float(r["wall_s"])}
+            else:
+                other.append(line + "\n")
+        except (ValueError, KeyError, TypeError) as e:
+            raise SystemExit(f"{path}: line {n}: not a run record ({e!r})") from None
+    return found, other
 
 
 def implementations(reference: str) -> list[tuple[str, str, str]]:
@@ -420,8 +448,12 @@ def main() -> None:
     walls: dict = {t: {name: [] for name, _, _ in impls} for t in tasks}
     # one run tree per budget: a variant's label does not name steps, episodes or eval points
     runs_dir = a.work / "runs" / f"steps{a.steps}-every{a.eval_every}-episodes{a.episodes}"
+    record, other_budgets = read_record(a.out, a)
+
     def job(task: str, seed: int, name: str, side: str, algo: str) -> dict | None:
         npz, info = infos[task]
+        if (task, name, seed) in record:  # a run of the committed record: not trained again
+            return record[(task, name, seed)]
         r = run_ours(task, seed, a, runs_dir, algo) if side == "ours" else run_peer(a, npz, info, seed, algo)
         if r is None:  # --report-only, not run yet
             return None
@@ -455,6 +487,7 @@ def main() -> None:
         r = results[(task, _seed, name, _side, _algo)]
         if r is None:
             continue
+        record[(task, name, _seed)] = r
         curves[task][name].append(r["curve"])
         finals[task][name].append(r["curve"][-1]["score"])
         walls[task][name].append(r["wall_s"])
@@ -466,6 +499,12 @@ def main() -> None:
             store[t] = {name: v for name, v in store[t].items() if v}
     rows = summarise(finals)
     write_outputs(a.out, rows, curves, walls, a, {t: i for t, (_, i) in infos.items()}, finals, missing)
+    # the record keeps every run it held (other tasks' included) beside this table's
+    from qdffdt_bench.runs import atomic_write_text
+
+    atomic_write_text(a.out / RECORD, "".join(other_budgets) + "".join(
+        json.dumps({"task": t, "implementation": n, "seed": s, "budget": budget(a), **r}) + "\n"
+        for (t, n, s), r in sorted(record.items())))
     print((a.out / "parity.md").read_text())
 
 

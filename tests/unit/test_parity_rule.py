@@ -47,3 +47,25 @@ def test_compare_gives_rliables_probability_of_improvement_and_welch(parity) -> 
     same = parity.compare(high, high)  # ties count half: P = 0.5 exactly, no difference
     assert same["p"] == pytest.approx(0.5) and same["welch_p"] == pytest.approx(1.0)
     assert parity.compare(high, low) == c  # numpy's global generator seeded around rliable: reproducible CIs
+
+
+def test_the_run_record_reads_back_this_budget_and_keeps_the_others(parity, tmp_path) -> None:
+    """runs.jsonl, the record a parity table is laid out from: runs at the asked budget come back by (task,
+    implementation, seed); runs at another budget are kept verbatim; a broken line names the file and line."""
+    import json
+    from types import SimpleNamespace
+
+    here = SimpleNamespace(steps=3000, eval_every=1000, episodes=10)
+    curve = [{"step": 1000, "score": 20.0}, {"step": 3000, "score": 41.5}]
+    lines = [{"task": "hopper-medium-replay", "implementation": "ours dt", "seed": 2, "budget": parity.budget(here),
+              "curve": curve, "wall_s": 512.0},
+             {"task": "hopper-medium-replay", "implementation": "ours dt", "seed": 2,
+              "budget": {"steps": 1000, "eval_every": 500, "episodes": 10}, "curve": curve[:1], "wall_s": 170.0}]
+    (tmp_path / parity.RECORD).write_text("".join(json.dumps(x) + "\n" for x in lines))
+    found, other = parity.read_record(tmp_path, here)
+    assert found == {("hopper-medium-replay", "ours dt", 2): {"curve": curve, "wall_s": 512.0}}
+    assert [json.loads(x)["wall_s"] for x in other] == [170.0]
+    assert parity.read_record(tmp_path / "absent", here) == ({}, [])
+    (tmp_path / parity.RECORD).write_text('{"task": "hopper-medium-replay"}\n')
+    with pytest.raises(SystemExit, match=r"runs\.jsonl: line 1: not a run record"):
+        parity.read_record(tmp_path, here)
