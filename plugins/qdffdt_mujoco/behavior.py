@@ -151,8 +151,7 @@ def export_replay(out: Path, upto: int) -> Path:
 
 def load_replay(path: Path) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, bool]]:
     """Episodes of an exported buffer as (observations (T+1, d), actions, rewards, terminated)."""
-    with np.load(path, allow_pickle=False) as f:
-        z = {k: f[k] for k in f.files}  # an NpzFile decompresses on every access: read each array once
+    z = read_buffer(path)  # every array read once (an NpzFile decompresses on each access), never unpickled
     ends = np.flatnonzero(z["terminals"] | z["timeouts"])
     episodes, start = [], 0
     for i, end in enumerate(ends):
