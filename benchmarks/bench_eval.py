@@ -128,13 +128,13 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     from qdffdt_bench.evaluate import make_vector_env, n_candidates
-    from qdffdt_bench.precision import bf16_native
+    from qdffdt_bench.precision import bf16_native, cpu_name
     from qdffdt_bench.registry import default_registry
 
     registry = default_registry()
     ms = modes(bf16_native("cpu"))
     print(f"torch {torch.__version__}, {a.threads} threads; {a.rounds} interleaved blocks of {a.steps} batched steps "
-          f"per mode, median env steps/s; preset {a.preset}; {_cpu()}"
+          f"per mode, median env steps/s; preset {a.preset}; {cpu_name()}"
           + ("" if "bf16" in ms else "; bf16 is not native on this CPU: no bf16 modes"))
     print("| suite/task | E envs | M candidates | K | embed | full (before) | " + " | ".join(ms[1:]) + " | "
           + " | ".join(f"{m} / full" for m in ms[1:]) + " | fp32's time: policy / envs / context | target |\n"
@@ -167,16 +167,6 @@ def main() -> None:
               f"| {med['full']:.1f} | " + " | ".join(f"{med[m]:.1f}" for m in ms[1:]) + " | "
               + " | ".join(f"{med[m] / med['full']:.2f}x" for m in ms[1:]) + f" | {shares} | "
               + ("≥ 3x |" if a.preset == "paper" else "— |"), flush=True)
-
-
-def _cpu() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "CPU unknown"
 
 
 if __name__ == "__main__":

@@ -15,23 +15,15 @@ over the dataset that α̂'s histogram made before the table, now made once for 
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
-import subprocess
 import time
 
 import numpy as np
 import torch
 
+from qdffdt_bench.precision import cpu_name
+
 DEFAULT = ["toy:stitch:smoke", "maze2d:umaze:cpu", "atari:breakout:smoke"]
-
-
-def cpu_name() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        return next(line.split(":", 1)[1].strip() for line in out.splitlines() if line.startswith("Model name"))
-    except (OSError, subprocess.CalledProcessError, StopIteration):
-        return platform.processor() or "unknown CPU"
 
 
 def synthetic_flat(spec, obs_space, act_space, n_steps: int, rng: np.random.Generator):

@@ -136,11 +136,13 @@ def main() -> None:
         for p in procs.values():
             p.stdin.close()
             p.wait()
+    from qdffdt_bench.precision import cpu_name
+
     med = {n: statistics.median(t) for n, t in times.items()}
     peer = med["d3rlpy DT (fp32)"]
     s = SIZES[a.sizes]
     print(f"\n--sizes {a.sizes}: K={s['K']} batch={s['batch']} embed={s['embed']} widths {s['hidden']}, 3 layers, "
-          f"1 head, {a.threads} threads, {_cpu()}; median ms per update step over {a.rounds} interleaved blocks "
+          f"1 head, {a.threads} threads, {cpu_name()}; median ms per update step over {a.rounds} interleaved blocks "
           f"of {a.steps}")
     print("| model | ms per step | ratio to d3rlpy DT | target |\n|---|---|---|---|")
     paper = a.sizes == "paper"
@@ -151,16 +153,6 @@ def main() -> None:
             print(f"| {name} | — | — | {target} (not native here) |")
             continue
         print(f"| {name} | {med[name]:.0f} | {med[name] / peer:.2f} | {target} |")
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "CPU unknown"
 
 
 if __name__ == "__main__":

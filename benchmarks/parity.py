@@ -329,7 +329,9 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
     from qdffdt_bench.runs import atomic_write_text, make_dir
 
     make_dir(out)
-    cpu = _cpu()
+    from qdffdt_bench.precision import cpu_name
+
+    cpu = cpu_name()
     lines = [f"Budget: {a.steps} gradient steps (policy steps for our Q variants, after their V and α̂ stages), "
              f"{a.seeds} seeds, {a.episodes} evaluation episodes per point, 1 torch thread each, fp32, {cpu}, "
              + ("one run at a time; " if a.jobs == 1 else f"{a.jobs} runs at a time; ") +
@@ -393,16 +395,6 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
             for _, side, v in implementations(a.reference) if side == "ours"]
     atomic_write_text(out / "commands.md", f"```bash\n{cmd}\n```\n\nOur side, as commands:\n\n" +
                       "".join(f"- `{c}`\n" for c in ours))
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "CPU unknown"
 
 
 def main() -> None:

@@ -9,6 +9,8 @@ bf16 where it is native and fp32 everywhere else (what the CPU presets ask for).
 
 from __future__ import annotations
 
+import platform
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import torch
@@ -17,6 +19,18 @@ from .errors import BenchError
 
 if TYPE_CHECKING:
     from .specs.schema import TaskSpec
+
+
+def cpu_name() -> str:
+    """This machine's CPU model as /proc/cpuinfo names it (every benchmark prints it beside its numbers: the
+    CPU differs between sessions), or "CPU unknown" where that file is absent."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "CPU unknown"
 
 
 def bf16_native(device: str | torch.device) -> bool:

@@ -72,3 +72,12 @@ def test_a_cpu_without_avx512_or_amx_is_not_native():
         assert not precision.bf16_native("cpu")
     if {"avx512bw", "avx512vl", "avx512dq"} <= flags or {"avx512_bf16", "amx_bf16"} & flags:
         assert precision.bf16_native("cpu")
+
+
+
+@pytest.mark.skipif(not Path("/proc/cpuinfo").exists(), reason="reads /proc/cpuinfo")
+def test_cpu_name_is_the_model_cpuinfo_names():
+    """What every benchmark prints beside its numbers: the first 'model name' of /proc/cpuinfo."""
+    names = [x.split(":", 1)[1].strip() for x in Path("/proc/cpuinfo").read_text().splitlines()
+             if x.startswith("model name")]
+    assert precision.cpu_name() == (names[0] if names else platform.processor() or "CPU unknown")
