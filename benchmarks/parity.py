@@ -455,7 +455,7 @@ def main() -> None:
     # --jobs 1: every run alternates with the next, one process at a time (none competes with another).
     # --jobs N: N workers take units off one queue, each run still a 1-thread process of its own. A d3rlpy run is a
     # unit by itself (its own process and result file); our seeds of one (task, variant) are one unit, in seed
-    # order, since the CLI's run directories take one writer each. d3rlpy's DT units go first: the longest.
+    # order, since the CLI's run directories take one writer each.
     order = [(t, s, n, side, al) for t in tasks for s in range(a.seeds) for n, side, al in impls]
     if a.jobs == 1:
         units = [[j] for j in order]
@@ -463,7 +463,10 @@ def main() -> None:
         chains: dict = {}
         for j in order:
             chains.setdefault((j[0], j[2]) if j[3] == "ours" else j, []).append(j)
-        units = sorted(chains.values(), key=lambda u: not (u[0][3] == "peer" and u[0][4] == "dt"))
+        # the parity pair first (d3rlpy's DT, the longest, then ours), then d3rlpy's short reference runs, then our
+        # reference chains in --reference's order: stopped early, the pair and the cheap points are the ones done
+        rank = {("peer", True): 0, ("ours", True): 1, ("peer", False): 2, ("ours", False): 3}
+        units = sorted(chains.values(), key=lambda u: rank[(u[0][3], u[0][4] == "dt")])
     results: dict = {}
 
     def run_unit(unit: list) -> None:
