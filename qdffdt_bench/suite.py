@@ -34,10 +34,10 @@ def paper_abbreviation(task: str) -> str:
     return "-".join(PAPER_ABBREV.get(p, p) for p in task.split("-"))
 
 
-
 def sweeps_in(folder: Path) -> dict[str, Path]:
     """The sweep files in a plugin's ``sweeps/`` folder, by name (none where there is no such folder)."""
     return {p.stem: p for p in sorted(folder.glob("*.toml"))} if folder.is_dir() else {}
+
 
 class Suite:
     name: str = ""

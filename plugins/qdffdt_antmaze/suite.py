@@ -45,7 +45,6 @@ Cell = tuple[int, int]
 MAZE_SCALING = 4.0  # gymnasium-robotics' AntMaze cell size (maze_size_scaling), m
 
 
-
 class AntMazeOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     env_id: str

@@ -64,10 +64,16 @@ class MujocoSuite(Suite):
     def make_env(self, spec, render_mode=None) -> gym.Env:
         return gym.make(ENVS[self.options(spec).env], render_mode=render_mode)
 
+    @classmethod
+    def actors_dir(cls, o: MujocoOptions) -> Path:
+        """``<policy_dir>/<env>`` inside this plugin's package (:meth:`Suite.asset`): the actors of ``o.env``
+        (a directory not there yet is reported by the caller, with how to train one)."""
+        return cls.asset(o.policy_dir) / o.env
+
     def checkpoints(self, spec) -> tuple[dict, list[dict]]:
         """The manifest and its checkpoints whose policy file is committed."""
         o = self.options(spec)
-        d = self.asset(o.policy_dir) / o.env
+        d = self.actors_dir(o)
         if not (d / "manifest.json").exists():
             raise DatasetError(
                 f"no behaviour policy for {o.env}: {d / 'manifest.json'} is missing; train one with "
@@ -88,7 +94,7 @@ class MujocoSuite(Suite):
     def rollouts(self, spec, which: str, steps: int, seed: int, progress=None) -> tuple[list[Trajectory], dict]:
         o = self.options(spec)
         ck = self.pick(spec, which)
-        actor = SACActor.load(self.asset(o.policy_dir) / o.env / f"policy_{ck['steps']}.pt")
+        actor = SACActor.load(self.actors_dir(o) / f"policy_{ck['steps']}.pt")
         rng = np.random.default_rng(seed)
         trajs = record_episodes(self.make_env(spec), lambda obs, _: actor.act(obs, deterministic=False, rng=rng),
                                 steps, seed, obs_dtype=np.float32, act_dtype=np.float32, progress=progress,
@@ -99,7 +105,7 @@ class MujocoSuite(Suite):
         """The first ``steps`` transitions (at most) of SAC's buffer up to the medium checkpoint."""
         o = self.options(spec)
         ck = self.pick(spec, "medium")
-        path = self.asset(o.policy_dir) / o.env / f"replay_{ck['steps']}.npz"
+        path = self.actors_dir(o) / f"replay_{ck['steps']}.npz"
         if not path.exists():
             raise DatasetError(
                 f"no replay buffer for {o.env}-medium-replay: {path} is missing; export it from a training run with "

@@ -124,5 +124,5 @@ def test_mujoco_passes_the_conformance_checker(mujoco, registry):
     from qdffdt_bench.testing import check_suite
 
     spec = make_spec(mujoco, task="hopper-medium")
-    assert (mujoco.asset(mujoco.options(spec).policy_dir) / "hopper" / "manifest.json").is_file()
+    assert (mujoco.actors_dir(mujoco.options(spec)) / "manifest.json").is_file()  # hopper-medium: hopper's
     check_suite(mujoco, "hopper-medium", registry=registry, collect_steps=1000)
