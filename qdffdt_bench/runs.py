@@ -25,8 +25,10 @@ import io
 import json
 import os
 import re
+import shutil
 import subprocess
 import tempfile
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -81,6 +83,27 @@ def make_dir(path: Path) -> Path:
     except OSError as exc:
         raise unwritable(path, exc) from None
     return Path(path)
+
+
+_TEMPDIR_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def contained_tempdir():
+    """Within the block, the temp dir (``tempfile.gettempdir()``) is a private one, removed with all it holds on
+    exit: for library code that leaves files there. gymnasium-robotics 1.4's ``Maze.make_maze`` writes every maze
+    env's MJCF to ``dirname(TemporaryDirectory())``, the system temp dir itself (``ant_maze<time>.xml``, PointMaze's
+    too), and never deletes it: one file per env made, by us or by Minari writing a dataset. The model is read
+    from the file in the env's constructor and never again. ``tempfile.tempdir`` is process-wide: one block at a
+    time (a lock), and other threads' temp files made meanwhile land in it too, so keep the block to the call."""
+    with _TEMPDIR_LOCK:
+        private, before = tempfile.mkdtemp(prefix="qdffdt-tmp-"), tempfile.tempdir
+        tempfile.tempdir = private
+        try:
+            yield Path(private)
+        finally:
+            tempfile.tempdir = before
+            shutil.rmtree(private, ignore_errors=True)
 
 
 @contextlib.contextmanager

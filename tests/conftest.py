@@ -3,11 +3,14 @@ private Minari store, always: neither ~/.minari nor a $MINARI_DATASETS_PATH the 
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
 _STORE = tempfile.mkdtemp(prefix="qdffdt-minari-")
+atexit.register(shutil.rmtree, _STORE, ignore_errors=True)  # each pytest process's store goes with it
 os.environ["MINARI_DATASETS_PATH"] = _STORE  # not setdefault: a user's own store stays untouched
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 

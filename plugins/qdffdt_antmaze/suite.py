@@ -36,7 +36,7 @@ from qdffdt_bench.data.chunks import collect_in_chunks, joined
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
-from qdffdt_gridmaze.base import GridMazeSuite
+from qdffdt_gridmaze.base import GridMazeSuite, make_maze_env
 from qdffdt_gridmaze.planner import WaypointController, cell_centre
 
 from .ant import AntActor, features, is_flipped
@@ -220,13 +220,13 @@ class AntMazeSuite(GridMazeSuite):
         o = self.options(spec)
         # continuing + reset_target: the underlying env never ends an episode nor moves the goal; the
         # wrapper ends it at the first success (D4RL's evaluation)
-        return gym.make(o.env_id, maze_map=self.eval_map(spec), continuing_task=True, reset_target=True,
+        return make_maze_env(o.env_id, maze_map=self.eval_map(spec), continuing_task=True, reset_target=True,
                         max_episode_steps=spec.eval.horizon, render_mode=render_mode)
 
     def data_env(self, spec) -> gym.Env:
         """The collector's env: the plain maze; the collector picks starts and goals itself."""
         o = self.options(spec)
-        return gym.make(o.env_id, maze_map=self.base_map(o.env_id), continuing_task=True, reset_target=True,
+        return make_maze_env(o.env_id, maze_map=self.base_map(o.env_id), continuing_task=True, reset_target=True,
                         max_episode_steps=o.episode_steps)
 
     def goal_xy(self, spec) -> np.ndarray:

@@ -5,9 +5,17 @@ from __future__ import annotations
 import gymnasium as gym
 
 from qdffdt_bench.data.declared import env_name
+from qdffdt_bench.runs import contained_tempdir
 from qdffdt_bench.suite import Suite, paper_abbreviation
 
 from .planner import cell_errors
+
+
+def make_maze_env(env_id: str, **kwargs) -> gym.Env:
+    """``gym.make(env_id, **kwargs)`` for a gymnasium-robotics maze, leaving no file in the system temp dir (its
+    maze builder writes one there per env and never deletes it: see ``contained_tempdir``)."""
+    with contained_tempdir():
+        return gym.make(env_id, **kwargs)
 
 
 def walls(maze: list[list]) -> list[list[int]]:

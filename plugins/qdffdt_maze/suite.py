@@ -27,7 +27,7 @@ from qdffdt_bench.data.chunks import collect_in_chunks, joined
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.scores import normalized_score
-from qdffdt_gridmaze.base import GridMazeSuite
+from qdffdt_gridmaze.base import GridMazeSuite, make_maze_env
 from qdffdt_gridmaze.planner import WaypointController, cell_centre
 
 
@@ -110,7 +110,7 @@ class Maze2DSuite(GridMazeSuite):
 
     def raw_eval_env(self, spec, render_mode: str | None = None) -> gym.Env:
         o = self.options(spec)
-        return gym.make(o.env_id, maze_map=self.eval_map(o), continuing_task=True, reset_target=False,
+        return make_maze_env(o.env_id, maze_map=self.eval_map(o), continuing_task=True, reset_target=False,
                         max_episode_steps=spec.eval.horizon, render_mode=render_mode)
 
     def goal_xy(self, spec) -> np.ndarray:
@@ -149,7 +149,7 @@ class Maze2DSuite(GridMazeSuite):
         trajs, goals_reached = joined(collect_in_chunks(spec, steps, seed, self.collect_chunk_steps,
                                                         lambda n, s: self.generate(spec, n, s, progress), progress))
         write_minari(
-            spec.data.dataset_id, trajs, gym.make(o.env_id, continuing_task=True, reset_target=True),
+            spec.data.dataset_id, trajs, make_maze_env(o.env_id, continuing_task=True, reset_target=True),
             eval_env=self.raw_eval_env(spec), algorithm_name="grid BFS waypoints + PD controller, N(0, 0.5) noise",
             description=f"qdffdt-bench local stand-in for D4RL maze2d-{spec.task}: random goals, rewards "
                         "relabelled for the fixed evaluation goal",
@@ -164,7 +164,7 @@ class Maze2DSuite(GridMazeSuite):
         reached). Deterministic given ``seed``."""
         o = self.options(spec)
         rng = np.random.default_rng(seed)
-        env = gym.make(o.env_id, continuing_task=True, reset_target=True, max_episode_steps=steps + 1)
+        env = make_maze_env(o.env_id, continuing_task=True, reset_target=True, max_episode_steps=steps + 1)
         ctrl = WaypointController(env.unwrapped.maze, o.action_noise, rng)
         goal, radius = self.goal_xy(spec), o.goal_radius
         obs, _ = env.reset(seed=seed)
@@ -233,7 +233,7 @@ class Maze2DSuite(GridMazeSuite):
         """Fraction of episodes in which the noisy controller reaches a random goal from a random start
         within the evaluation horizon (the collector's success rate)."""
         o = self.options(spec)
-        env = gym.make(o.env_id, continuing_task=False, max_episode_steps=spec.eval.horizon)
+        env = make_maze_env(o.env_id, continuing_task=False, max_episode_steps=spec.eval.horizon)
         ctrl = WaypointController(env.unwrapped.maze, o.action_noise, np.random.default_rng(seed))
         hits = 0
         for ep in range(episodes):

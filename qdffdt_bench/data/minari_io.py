@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import DatasetError
+from ..runs import contained_tempdir
 from ..specs.schema import DATASET_ID_PATTERN
 from .trajectories import Dataset, DatasetInfo, Trajectory
 
@@ -196,7 +197,9 @@ def write_minari(
     # Written whole into a private store beside the real one, provenance included, then moved into place by
     # one rename: a kill or a full disk mid-write never leaves a dataset that looks complete (or one without
     # its stand-in flag). A killed write leaves only a hidden .tmp-* directory in the store.
-    with private_store(".tmp-") as tmp_store:
+    # contained_tempdir: Minari makes the env (and eval env) from its spec to describe it, and a maze env made
+    # leaves a file in the system temp dir
+    with private_store(".tmp-") as tmp_store, contained_tempdir():
         ds = minari.create_dataset_from_buffers(
             dataset_id=dataset_id,
             buffer=buffers,

@@ -3,7 +3,6 @@
 
 import json
 
-import gymnasium as gym
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -15,6 +14,7 @@ from qdffdt_antmaze.suite import fixed_goal_reward, flat_state, goal_segments
 from qdffdt_bench.cli import app
 from qdffdt_bench.data.sources import load_dataset
 from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_gridmaze.base import make_maze_env
 
 pytestmark = pytest.mark.antmaze
 
@@ -168,7 +168,7 @@ def test_a_minari_dataset_in_d4rls_layout_loads_by_id(antmaze, tmp_path, monkeyp
     from minari.data_collector import EpisodeBuffer
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
-    env = gym.make("AntMaze_UMaze-v4", continuing_task=True, max_episode_steps=150)
+    env = make_maze_env("AntMaze_UMaze-v4", continuing_task=True, max_episode_steps=150)
     buffers = []
     for ep in range(2):
         obs, _ = env.reset(seed=ep, options={"reset_cell": np.array([1, 3])})  # far from the goal cell (3, 1)
@@ -249,7 +249,7 @@ def _minari_umaze(tmp_path, monkeypatch, maze_map, steps=40):
     import copy
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
-    env = gym.make("AntMaze_UMaze-v4", maze_map=maze_map, continuing_task=True, reset_target=False,
+    env = make_maze_env("AntMaze_UMaze-v4", maze_map=maze_map, continuing_task=True, reset_target=False,
                    max_episode_steps=1000)
     eval_spec = copy.deepcopy(env.spec)  # as Minari's generation script makes it: D4RL's eval map
     eval_spec.kwargs["maze_map"] = [[1, 1, 1, 1, 1], [1, 0, 0, "r", 1], [1, 0, 1, 1, 1], [1, 0, 0, "g", 1],
@@ -291,7 +291,7 @@ def test_data_on_another_maze_are_refused(antmaze, tmp_path, monkeypatch):
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     write_minari_layout("D4RL/antmaze/medium-play-v1",
-                        gym.make("AntMaze_Medium-v4", continuing_task=True, max_episode_steps=1000))
+                        make_maze_env("AntMaze_Medium-v4", continuing_task=True, max_episode_steps=1000))
     sets = ['data.dataset_id="D4RL/antmaze/medium-play-v1"', "data.collect=false"]
     spec = make_spec(antmaze, task="umaze", sets=sets)
     with pytest.raises(DatasetError, match=r"declares env_spec.kwargs.maze_map \(walls\) = \[\[1, 1, 1, 1, 1, 1, 1,"):

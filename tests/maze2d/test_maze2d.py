@@ -8,6 +8,7 @@ from conftest import make_spec
 from qdffdt_bench.cli import app
 from qdffdt_bench.data import minari_io
 from qdffdt_bench.data.sources import dataset_status, load_dataset
+from qdffdt_gridmaze.base import make_maze_env
 from qdffdt_gridmaze.planner import GridPlanner
 from qdffdt_maze.suite import fixed_goal_reward
 
@@ -153,11 +154,10 @@ def test_a_goal_inside_a_wall_is_caught_without_running(tmp_path):
 @pytest.mark.parametrize("env_id", ["PointMaze_UMaze-v3", "PointMaze_Large-v3", "AntMaze_Medium-v4"])
 def test_cell_centres_match_the_envs_own_maze(env_id):
     """planner.cell_centre (no env built) is gymnasium-robotics' Maze.cell_rowcol_to_xy for every free cell."""
-    import gymnasium as gym
 
     from qdffdt_gridmaze.planner import cell_centre
 
-    env = gym.make(env_id)
+    env = make_maze_env(env_id)
     maze = env.unwrapped.maze
     for cell in GridPlanner(maze.maze_map).cells:
         assert np.allclose(cell_centre(maze.maze_map, cell, maze.maze_size_scaling),
@@ -215,18 +215,17 @@ def test_minaris_pointmaze_layout_loads_and_a_goal_elsewhere_is_refused(maze, tm
     """Minari's ``D4RL/pointmaze/umaze-v2`` layout (dict observations, random goals on the registered map)
     loads for the umaze task; data collected with a fixed goal in another cell are refused by what their map
     declares, with the ``--set`` that evaluates the data's own goal."""
-    import gymnasium as gym
 
     from conftest import write_minari_layout
     from qdffdt_bench.errors import DatasetError
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
-    write_minari_layout("D4RL/pointmaze/umaze-v2", gym.make("PointMaze_UMaze-v3", continuing_task=True), steps=10)
+    write_minari_layout("D4RL/pointmaze/umaze-v2", make_maze_env("PointMaze_UMaze-v3", continuing_task=True), steps=10)
     sets = ['data.dataset_id="D4RL/pointmaze/umaze-v2"', "data.collect=false"]
     ds = load_dataset(make_spec(maze, task="umaze", sets=sets), maze)
     assert ds.info.metadata["task_check"]["passed"] and ds.trajectories[0].observations.shape == (11, 4)
     fixed = [[1, 1, 1, 1, 1], [1, 0, 0, 0, 1], [1, 1, 1, 0, 1], [1, "g", 0, 0, 1], [1, 1, 1, 1, 1]]
-    write_minari_layout("D4RL/pointmaze/fixed-v2", gym.make("PointMaze_UMaze-v3", maze_map=fixed), steps=5)
+    write_minari_layout("D4RL/pointmaze/fixed-v2", make_maze_env("PointMaze_UMaze-v3", maze_map=fixed), steps=5)
     sets = ['data.dataset_id="D4RL/pointmaze/fixed-v2"', "data.collect=false"]
     with pytest.raises(DatasetError, match=r"declares env_spec.kwargs.maze_map \(goal cells\) = \[\[3, 1\]\], "
                                            r"but task maze2d/umaze evaluates \[\[1, 1\]\].* "
@@ -240,3 +239,30 @@ def test_maze2d_passes_the_conformance_checker(maze, registry):
     from qdffdt_bench.testing import check_suite
 
     check_suite(maze, "umaze", registry=registry, collect_steps=2000, overrides={"options.behavior_episodes": 1})
+
+
+def test_maze_envs_leave_no_file_in_the_temp_dir(registry):
+    """gymnasium-robotics writes each maze's MJCF into the system temp dir and never deletes it; the suites make
+    their envs through make_maze_env, which leaves nothing there (and the env still runs)."""
+    import glob
+    import os
+    import tempfile
+
+    import gymnasium as gym
+
+    def xmls() -> set[str]:
+        return set(glob.glob(os.path.join(tempfile.gettempdir(), "ant_maze*.xml")))
+
+    suite = registry.suite("maze2d")  # registers gymnasium-robotics' envs
+    before = xmls()
+    bare = gym.make("PointMaze_UMaze-v3")  # the leak this guards against, so the check below can fail
+    leaked = xmls() - before
+    bare.close()
+    for f in leaked:
+        os.remove(f)
+    assert len(leaked) == 1
+    env = suite.raw_eval_env(make_spec(suite, "umaze", "dt", "smoke"))
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    env.close()
+    assert xmls() == before
