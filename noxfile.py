@@ -7,7 +7,8 @@
     nox -s slow             the long end-to-end tests (pytest -m slow; CI runs them after `tests`)
     nox -s "domain(toy)"    one domain's tests (pytest -m toy)
     nox -s parity           our dt against d3rlpy's DecisionTransformer on the same data (its own venv, made on
-                            first use): docs/results/parity/ (hours on 2 cores at its defaults)
+                            first use): one task's table in docs/results/parity/<task>/ (hopper-medium-replay
+                            by default, about 2.5 hours on 2 cores; `-- --tasks walker2d-medium-replay`)
     nox -s bench            the speed benchmarks (prints numbers and ratios; never a test): the core step and
                             inference, d3rlpy's DT beside our step (its own venv, made on first use),
                             evaluation throughput per suite, scale and memory
@@ -116,8 +117,9 @@ def peer_venv(session: nox.Session) -> Path:
 
 @nox.session(default=False)
 def parity(session: nox.Session) -> None:
-    """benchmarks/parity.py at its defaults (hopper and walker2d medium-replay, 5 seeds, 3k steps each side):
-    the table, curves and commands in docs/results/parity/; extra arguments go to the script."""
+    """benchmarks/parity.py at its defaults (hopper-medium-replay: the pair and five reference points, 5 seeds,
+    3k steps each): the table, curves, commands and run record in docs/results/parity/hopper-medium-replay/;
+    extra arguments go to the script (`-- --tasks walker2d-medium-replay` for the other table)."""
     install(session, "test,parity")
     peer = peer_venv(session)
     # two 1-thread runs at a time on a 2-core machine (argparse keeps the last --jobs: posargs can change it)

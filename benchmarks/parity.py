@@ -1,10 +1,13 @@
 """Parity with a trusted implementation on the same data: our ``dt`` against d3rlpy 2.8.1's DecisionTransformer.
 
-    python benchmarks/parity.py --peer-python /tmp/d3rlpy-venv/bin/python [--tasks hopper-medium-replay,...]
-        [--seeds 5] [--steps 3000] [--eval-every 1000] [--out docs/results/parity] [--work /tmp/qdffdt-parity]
+    python benchmarks/parity.py --peer-python /tmp/d3rlpy-venv/bin/python [--tasks hopper-medium-replay]
+        [--seeds 5] [--steps 3000] [--eval-every 1000] [--out docs/results/parity/<task>] [--work /tmp/qdffdt-parity]
 
 ``nox -s parity`` makes the peer venv on first use (d3rlpy pins gymnasium 1.0.0, so it cannot share ours:
-torch 2.13.0 first, then d3rlpy 2.8.1 and mujoco 3.3.7) and runs this at its defaults.
+torch 2.13.0 first, then d3rlpy 2.8.1 and mujoco 3.3.7) and runs this at its defaults: one task's table
+(hopper-medium-replay; the pair and the five reference points, 5 seeds, two runs at a time: about 2.5 hours on
+2 cores), in docs/results/parity/<task>/. ``nox -s parity -- --tasks walker2d-medium-replay`` makes the other.
+One table per task, since two tasks' pairs alone (d3rlpy's DT step is ~0.35 s on one EPYC core) take ~3 hours.
 
 Beside the parity pair, ``--reference`` adds reference points on the same data and budget (not parity:
 other algorithms at their own settings): d3rlpy's TD3+BC and IQL at d3rlpy's defaults (their papers'), and
@@ -42,6 +45,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -224,14 +228,16 @@ def summarise(finals: dict[str, dict[str, list[float]]]) -> list[dict]:
 
     rows = []
     for task, by_impl in finals.items():
-        scores = {impl: np.asarray(v, dtype=float)[:, None] for impl, v in by_impl.items()}  # (seeds, 1 task)
         agg = lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])  # noqa: E731
-        state = np.random.get_state()
-        np.random.seed(0)  # rliable 1.2 resamples from numpy's global generator: the same CIs on every rerun
-        try:
-            point, ci = rly.get_interval_estimates(scores, agg, reps=2000)
-        finally:
-            np.random.set_state(state)
+        point, ci = {}, {}
+        for impl, v in by_impl.items():  # one call each: an implementation's CI does not depend on the other rows
+            state = np.random.get_state()
+            np.random.seed(0)  # rliable 1.2 resamples from numpy's global generator: the same CIs on every rerun
+            try:
+                p, c = rly.get_interval_estimates({impl: np.asarray(v, dtype=float)[:, None]}, agg, reps=2000)
+            finally:
+                np.random.set_state(state)
+            point[impl], ci[impl] = p[impl], c[impl]
         for impl in by_impl:
             rows.append({"task": task, "implementation": impl, "seeds": len(by_impl[impl]),
                          "mean": point[impl][0], "mean_ci": (ci[impl][0, 0], ci[impl][1, 0]),
@@ -363,6 +369,9 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
                      + ", ".join(f"{x:.1f}" for x in finals[task][PARITY[1]]))
     if missing:
         lines.append("\nNot run yet (left out above): " + "; ".join(missing) + ".")
+    total = sum(sum(v) for by_impl in walls.values() for v in by_impl.values())
+    lines.append(f"\nCompute: the runs above sum to {total / 3600:.1f} h of 1-thread wall time "
+                 f"(≈ {total / 3600 / a.jobs:.1f} h at {a.jobs} at a time, before the datasets and venvs are made).")
     for task in comparisons:
         w = walls[task]
         lines.append(f"\n{task}: wall time per run, ours dt / d3rlpy DT = "
@@ -400,7 +409,8 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--peer-python", default="/tmp/d3rlpy-venv/bin/python")
-    ap.add_argument("--tasks", default="hopper-medium-replay,walker2d-medium-replay")
+    ap.add_argument("--tasks", default="hopper-medium-replay",
+                    help="comma-separated; one table for all of them (default --out: docs/results/parity/<tasks>)")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--eval-every", type=int, default=1000)
@@ -411,7 +421,7 @@ def main() -> None:
                     help="1: one run at a time, alternating; N: N runs at a time (each a 1-thread process)")
     ap.add_argument("--report-only", action="store_true",
                     help="train nothing: lay out the finished runs in --work (what is missing is named)")
-    ap.add_argument("--out", type=Path, default=Path("docs/results/parity"))
+    ap.add_argument("--out", type=Path, default=None, help="default: docs/results/parity/<tasks joined by +>")
     ap.add_argument("--work", type=Path, default=Path("/tmp/qdffdt-parity"))
     # the peer worker's own arguments
     ap.add_argument("--worker", help=argparse.SUPPRESS)
@@ -422,6 +432,7 @@ def main() -> None:
     ap.add_argument("--target", type=float, help=argparse.SUPPRESS)
     ap.add_argument("--ref", type=float, nargs=2, help=argparse.SUPPRESS)
     a = ap.parse_args()
+    started = time.perf_counter()
     if a.worker == "d3rlpy":
         return d3rlpy_worker(a)
     if a.jobs < 1:
@@ -431,6 +442,7 @@ def main() -> None:
     impls = implementations(a.reference)
     a.work.mkdir(parents=True, exist_ok=True)
     tasks = [t.strip() for t in a.tasks.split(",") if t.strip()]
+    a.out = a.out or Path("docs/results/parity") / "+".join(tasks)
     infos, a.targets = {}, {}
     for task in tasks:
         infos[task] = export(task, a.work)
@@ -441,6 +453,16 @@ def main() -> None:
     # one run tree per budget: a variant's label does not name steps, episodes or eval points
     runs_dir = a.work / "runs" / f"steps{a.steps}-every{a.eval_every}-episodes{a.episodes}"
     record, other_budgets = read_record(a.out, a)
+    record_lock = threading.Lock()
+
+    def save_record() -> None:
+        """The record, rewritten whole (atomically): the runs at other budgets as they were, then this budget's."""
+        from qdffdt_bench.runs import atomic_write_text, make_dir
+
+        make_dir(a.out)
+        atomic_write_text(a.out / RECORD, "".join(other_budgets) + "".join(
+            json.dumps({"task": t, "implementation": n, "seed": s, "budget": budget(a), **r}) + "\n"
+            for (t, n, s), r in sorted(record.items())))
 
     def job(task: str, seed: int, name: str, side: str, algo: str) -> dict | None:
         npz, info = infos[task]
@@ -449,6 +471,9 @@ def main() -> None:
         r = run_ours(task, seed, a, runs_dir, algo) if side == "ours" else run_peer(a, npz, info, seed, algo)
         if r is None:  # --report-only, not run yet
             return None
+        with record_lock:  # into --out's record as soon as it finishes: a stopped benchmark loses no run
+            record[(task, name, seed)] = r
+            save_record()
         print(f"{task} seed {seed} {name}: final {r['curve'][-1]['score']:.1f} ({r['wall_s']:.0f} s)", flush=True)
         return r
 
@@ -482,7 +507,6 @@ def main() -> None:
         r = results[(task, _seed, name, _side, _algo)]
         if r is None:
             continue
-        record[(task, name, _seed)] = r
         curves[task][name].append(r["curve"])
         finals[task][name].append(r["curve"][-1]["score"])
         walls[task][name].append(r["wall_s"])
@@ -494,13 +518,9 @@ def main() -> None:
             store[t] = {name: v for name, v in store[t].items() if v}
     rows = summarise(finals)
     write_outputs(a.out, rows, curves, walls, a, {t: i for t, (_, i) in infos.items()}, finals, missing)
-    # the record keeps every run it held (other tasks' included) beside this table's
-    from qdffdt_bench.runs import atomic_write_text
-
-    atomic_write_text(a.out / RECORD, "".join(other_budgets) + "".join(
-        json.dumps({"task": t, "implementation": n, "seed": s, "budget": budget(a), **r}) + "\n"
-        for (t, n, s), r in sorted(record.items())))
+    save_record()  # the record keeps every run it held (other tasks' included) beside this table's
     print((a.out / "parity.md").read_text())
+    print(f"this invocation: {time.perf_counter() - started:.0f} s wall ({len(units)} units, {a.jobs} at a time)")
 
 
 if __name__ == "__main__":

@@ -69,3 +69,16 @@ def test_the_run_record_reads_back_this_budget_and_keeps_the_others(parity, tmp_
     (tmp_path / parity.RECORD).write_text('{"task": "hopper-medium-replay"}\n')
     with pytest.raises(SystemExit, match=r"runs\.jsonl: line 1: not a run record"):
         parity.read_record(tmp_path, here)
+
+
+def test_an_implementations_ci_does_not_depend_on_the_other_rows(parity) -> None:
+    """rliable resamples from numpy's global generator: one bootstrap per implementation, each from the same seed,
+    so a row's CI is the same whichever reference points stand beside it (and the mean is the seeds' mean)."""
+    ours, peer, ref = [50.5, 34.0, 51.6, 38.9, 51.1], [35.1, 53.3, 24.6, 36.9, 32.0], [6.0, 17.1, 22.8, 27.2, 15.0]
+    alone = {r["implementation"]: r for r in parity.summarise({"t": {"ours dt": ours, "d3rlpy DT": peer}})}
+    beside = {r["implementation"]: r for r in parity.summarise({"t": {"ref": ref, "d3rlpy DT": peer, "ours dt": ours}})}
+    for impl in ("ours dt", "d3rlpy DT"):
+        assert alone[impl]["mean_ci"] == beside[impl]["mean_ci"] and alone[impl]["iqm_ci"] == beside[impl]["iqm_ci"]
+    assert alone["ours dt"]["mean"] == pytest.approx(sum(ours) / 5)
+    lo, hi = alone["ours dt"]["mean_ci"]
+    assert lo < sum(ours) / 5 < hi and min(ours) <= lo and hi <= max(ours)
