@@ -283,8 +283,29 @@ def verdict(ours: dict, peer: dict, cmp: dict | None = None) -> str:
     return f"no parity: {side}, significant"
 
 
+# Seconds per run, measured on the 2-core EPYC two at a time (walker2d's table): only the order of the units
+# (--jobs N) uses them.
+RUN_S = {("peer", "dt"): 1250, ("ours", "dt"): 900, ("peer", "td3+bc"): 75, ("peer", "iql"): 100,
+         ("ours", "qdffdt"): 450, ("ours", "qrc-mlp"): 100, ("ours", "qrc-transformer"): 400}
 PARITY = ("ours dt", "d3rlpy DT")  # the one pair judged for parity; the rest are reference points
 RECORD = "runs.jsonl"  # in --out: every run the table rests on
+
+
+def schedule(order: list[tuple], jobs: int) -> list[list[tuple]]:
+    """The runs ``order`` holds, (task, seed, name, side, algorithm) each, as units of work in the order they are
+    started. ``jobs`` 1: one run at a time, alternating (none competes with another). ``jobs`` N: N workers take
+    units off one queue, each run still a 1-thread process of its own; a d3rlpy run is a unit by itself (its own
+    process and result file), our seeds of one (task, variant) are one unit, in seed order, since the CLI's run
+    directories take one writer each. The parity pair's units first (stopped early, the pair is what is done),
+    then the reference points'; within each, the longest first (an ours chain is its seeds end to end), so the
+    last units to start are short and the workers finish together. (The old order, d3rlpy's runs, then ours,
+    then our reference chains, left one worker idle through the last qrc-transformer chain.)"""
+    if jobs == 1:
+        return [[j] for j in order]
+    chains: dict = {}
+    for j in order:
+        chains.setdefault((j[0], j[2]) if j[3] == "ours" else j, []).append(j)
+    return sorted(chains.values(), key=lambda u: (u[0][2] not in PARITY, -len(u) * RUN_S.get((u[0][3], u[0][4]), 500)))
 
 
 def budget(a) -> dict:
@@ -477,21 +498,8 @@ def main() -> None:
         print(f"{task} seed {seed} {name}: final {r['curve'][-1]['score']:.1f} ({r['wall_s']:.0f} s)", flush=True)
         return r
 
-    # --jobs 1: every run alternates with the next, one process at a time (none competes with another).
-    # --jobs N: N workers take units off one queue, each run still a 1-thread process of its own. A d3rlpy run is a
-    # unit by itself (its own process and result file); our seeds of one (task, variant) are one unit, in seed
-    # order, since the CLI's run directories take one writer each.
     order = [(t, s, n, side, al) for t in tasks for s in range(a.seeds) for n, side, al in impls]
-    if a.jobs == 1:
-        units = [[j] for j in order]
-    else:
-        chains: dict = {}
-        for j in order:
-            chains.setdefault((j[0], j[2]) if j[3] == "ours" else j, []).append(j)
-        # the parity pair first (d3rlpy's DT, the longest, then ours), then d3rlpy's short reference runs, then our
-        # reference chains in --reference's order: stopped early, the pair and the cheap points are the ones done
-        rank = {("peer", True): 0, ("ours", True): 1, ("peer", False): 2, ("ours", False): 3}
-        units = sorted(chains.values(), key=lambda u: rank[(u[0][3], u[0][4] == "dt")])
+    units = schedule(order, a.jobs)
     results: dict = {}
 
     def run_unit(unit: list) -> None:

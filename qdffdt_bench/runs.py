@@ -85,7 +85,7 @@ def make_dir(path: Path) -> Path:
     return Path(path)
 
 
-_TEMPDIR_LOCK = threading.Lock()
+_TEMPDIR_LOCK = threading.RLock()  # re-entrant: a block inside a block (each restores the one outside)
 
 
 @contextlib.contextmanager
@@ -95,7 +95,8 @@ def contained_tempdir():
     env's MJCF to ``dirname(TemporaryDirectory())``, the system temp dir itself (``ant_maze<time>.xml``, PointMaze's
     too), and never deletes it: one file per env made, by us or by Minari writing a dataset. The model is read
     from the file in the env's constructor and never again. ``tempfile.tempdir`` is process-wide: one block at a
-    time (a lock), and other threads' temp files made meanwhile land in it too, so keep the block to the call."""
+    time (a lock; one may nest in another), and other threads' temp files made meanwhile land in it too, so keep
+    the block to the call."""
     with _TEMPDIR_LOCK:
         private, before = tempfile.mkdtemp(prefix="qdffdt-tmp-"), tempfile.tempdir
         tempfile.tempdir = private

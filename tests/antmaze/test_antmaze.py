@@ -369,7 +369,8 @@ def test_gymnasiums_v4_notice_is_silenced_knowingly():
         return res.stderr
 
     bare = stderr("import gymnasium as gym, gymnasium_robotics\ngym.register_envs(gymnasium_robotics)\n"
-                  "gym.make('AntMaze_UMaze-v4').close()")
+                  "e = gym.make('AntMaze_UMaze-v4'); e.close()\n"
+                  "import os; os.remove(e.unwrapped.tmp_xml_file_path)")  # the file gymnasium-robotics leaves
     assert "AntMaze_UMaze-v4 is out of date" in bare  # the notice exists, so the check below can fail
     ours = stderr("from qdffdt_bench.registry import default_registry\n"
                   "from qdffdt_antmaze.ant import WaypointAntEnv\n"

@@ -82,3 +82,35 @@ def test_an_implementations_ci_does_not_depend_on_the_other_rows(parity) -> None
     assert alone["ours dt"]["mean"] == pytest.approx(sum(ours) / 5)
     lo, hi = alone["ours dt"]["mean_ci"]
     assert lo < sum(ours) / 5 < hi and min(ours) <= lo and hi <= max(ours)
+
+
+def makespan(units: list[list[tuple]], jobs: int, cost) -> float:
+    """Wall time of ``jobs`` workers taking ``units`` off one queue in order (as the benchmark's pool does)."""
+    free = [0.0] * jobs
+    for u in units:
+        i = free.index(min(free))
+        free[i] += sum(cost(j) for j in u)
+    return max(free)
+
+
+def test_the_schedule_runs_the_pair_first_longest_first_and_keeps_our_seeds_in_one_chain(parity) -> None:
+    order = [("hopper", s, n, side, al) for s in range(5) for n, side, al in parity.implementations(
+        "td3+bc,iql,qrc-mlp,qdffdt,qrc-transformer")]
+    units = parity.schedule(order, 2)
+    assert sorted(j for u in units for j in u) == sorted(order)  # every run once
+    names = [u[0][2] for u in units]
+    assert names[0] == "ours dt" and set(names[:6]) == set(parity.PARITY)  # the pair's 6 units before the rest
+    for u in units:  # our seeds of one variant: one unit, in seed order (one writer per run directory)
+        assert len({j[2] for j in u}) == 1 and [j[1] for j in u] == sorted(j[1] for j in u)
+        assert len(u) == (5 if u[0][3] == "ours" else 1)
+
+    def cost(j):
+        return parity.RUN_S[(j[3], j[4])]
+
+    refs = [sum(cost(j) for j in u) for u in units[6:]]
+    assert refs == sorted(refs, reverse=True)
+    # the order this replaced: d3rlpy's DT runs, our dt, d3rlpy's reference runs, our reference chains
+    rank = {("peer", True): 0, ("ours", True): 1, ("peer", False): 2, ("ours", False): 3}
+    old = sorted(units, key=lambda u: rank[(u[0][3], u[0][2] in parity.PARITY)])
+    assert makespan(units, 2, cost) < makespan(old, 2, cost)
+    assert parity.schedule(order, 1) == [[j] for j in order]  # one at a time: the runs alternate
