@@ -158,8 +158,9 @@ def export(task: str, work: Path) -> tuple[Path, dict]:
     return path, info
 
 
-def ours_cmd(task: str, seeds: int, a, out: Path, variant: str = "dt") -> list[str]:
-    """Our side as the CLI runs it: seeds 0..seeds-1 of ``variant`` (finished seeds skipped). ``dt`` at the
+def ours_cmd(task: str, seeds: str, a, out: Path, variant: str = "dt") -> list[str]:
+    """Our side as the CLI runs it: ``seeds``, ``--seeds N`` (0..N-1) or ``--seed K`` (that one), of ``variant``
+    (a finished seed is skipped, a killed one resumes). ``dt`` at the
     parity settings; the reference variants (qrc-mlp, qdffdt, qrc-transformer) at the mujoco ``cpu`` preset's
     own settings, with the same policy steps, evaluation episodes and target."""
     common = {"train.steps": a.steps, "train.eval_every": a.eval_every, "train.checkpoint_every": a.steps,
@@ -167,7 +168,7 @@ def ours_cmd(task: str, seeds: int, a, out: Path, variant: str = "dt") -> list[s
               "eval.targets": f"[{a.targets[task]}]"}
     sets = {**SETTINGS, **common} if variant == "dt" else common
     return ["qdffdt-bench", "run", "--suite", "mujoco", "--task", task, "--variant", variant, "--preset", "cpu",
-            "--seeds", str(seeds), "--out", str(out), *[x for k, v in sets.items() for x in ("--set", f"{k}={v}")]]
+            *seeds.split(), "--out", str(out), *[x for k, v in sets.items() for x in ("--set", f"{k}={v}")]]
 
 
 def run_ours(task: str, seed: int, a, out: Path, variant: str = "dt") -> dict:
@@ -177,7 +178,7 @@ def run_ours(task: str, seed: int, a, out: Path, variant: str = "dt") -> dict:
     if a.report_only:
         done = [r for r in (out / "mujoco" / task).glob(f"{variant}_*/seed{seed}") if (r / "summary.json").exists()]
         return _ours_result(done[0], t0) if len(done) == 1 else None
-    cmd = ours_cmd(task, seed + 1, a, out, variant)
+    cmd = ours_cmd(task, f"--seed {seed}", a, out, variant)  # one seed: no other seed is (re)trained
     cmd[0] = str(Path(sys.executable).with_name("qdffdt-bench"))
     res = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True)
     if res.returncode != 0:
@@ -283,7 +284,7 @@ def verdict(ours: dict, peer: dict, cmp: dict | None = None) -> str:
     return f"no parity: {side}, significant"
 
 
-# Seconds per run, measured on the 2-core EPYC two at a time (walker2d's table): only the order of the units
+# Seconds per run, measured on the 2-core EPYC two at a time (walker2d's table): only the order of the runs
 # (--jobs N) uses them.
 RUN_S = {("peer", "dt"): 1250, ("ours", "dt"): 900, ("peer", "td3+bc"): 75, ("peer", "iql"): 100,
          ("ours", "qdffdt"): 450, ("ours", "qrc-mlp"): 100, ("ours", "qrc-transformer"): 400}
@@ -291,21 +292,17 @@ PARITY = ("ours dt", "d3rlpy DT")  # the one pair judged for parity; the rest ar
 RECORD = "runs.jsonl"  # in --out: every run the table rests on
 
 
-def schedule(order: list[tuple], jobs: int) -> list[list[tuple]]:
-    """The runs ``order`` holds, (task, seed, name, side, algorithm) each, as units of work in the order they are
-    started. ``jobs`` 1: one run at a time, alternating (none competes with another). ``jobs`` N: N workers take
-    units off one queue, each run still a 1-thread process of its own; a d3rlpy run is a unit by itself (its own
-    process and result file), our seeds of one (task, variant) are one unit, in seed order, since the CLI's run
-    directories take one writer each. The parity pair's units first (stopped early, the pair is what is done),
-    then the reference points'; within each, the longest first (an ours chain is its seeds end to end), so the
-    last units to start are short and the workers finish together. (The old order, d3rlpy's runs, then ours,
-    then our reference chains, left one worker idle through the last qrc-transformer chain.)"""
+def schedule(order: list[tuple], jobs: int) -> list[tuple]:
+    """The runs ``order`` holds, (task, seed, name, side, algorithm) each, in the order they are started.
+    ``jobs`` 1: as given, one at a time, so the implementations alternate (none competes with another).
+    ``jobs`` N: N workers take runs off one queue, each run a 1-thread process of its own (ours through
+    ``run --seed K``: every seed its own run directory and process). The parity pair's runs first (stopped early,
+    the pair is what is done), then the reference points'; within each, the longest first, so the last runs to
+    start are short and the workers finish together. (The old order, d3rlpy's runs, then ours, then each of
+    our reference variants as one chain of seeds, left one worker idle through the last chain.)"""
     if jobs == 1:
-        return [[j] for j in order]
-    chains: dict = {}
-    for j in order:
-        chains.setdefault((j[0], j[2]) if j[3] == "ours" else j, []).append(j)
-    return sorted(chains.values(), key=lambda u: (u[0][2] not in PARITY, -len(u) * RUN_S.get((u[0][3], u[0][4]), 500)))
+        return list(order)
+    return sorted(order, key=lambda j: (j[2] not in PARITY, -RUN_S.get((j[3], j[4]), 500)))
 
 
 def budget(a) -> dict:
@@ -324,7 +321,8 @@ def read_record(out: Path, a) -> tuple[dict, list[str]]:
             r = json.loads(line)
             key = (r["task"], r["implementation"], int(r["seed"]))
             if {k: r["budget"][k] for k in want} == want:
-                found[key] = {"curve": r["curve"], "wall_s": float(r["wall_s"])}
+                found[key] = {"curve": r["curve"], "wall_s": float(r["wall_s"]),
+                              **({"jobs": r["jobs"]} if "jobs" in r else {})}
             else:
                 other.append(line + "\n")
         except (ValueError, KeyError, TypeError) as e:
@@ -346,7 +344,8 @@ def implementations(reference: str) -> list[tuple[str, str, str]]:
 
 
 def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, infos: dict, finals: dict,
-                  missing: list[str]) -> None:
+                  missing: list[str], runs: list[dict]) -> None:
+    """parity.md / parity.csv / curves.png / commands.md from the table's ``runs`` (their record entries)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -359,9 +358,12 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
     from qdffdt_bench.precision import cpu_name
 
     cpu = cpu_name()
+    # runs at a time, as the runs were made (the record says; a --report-only's own --jobs does not)
+    made = {r.get("jobs") for r in runs} - {None}
+    jobs = made.pop() if len(made) == 1 else a.jobs
     lines = [f"Budget: {a.steps} gradient steps (policy steps for our Q variants, after their V and α̂ stages), "
              f"{a.seeds} seeds, {a.episodes} evaluation episodes per point, 1 torch thread each, fp32, {cpu}, "
-             + ("one run at a time; " if a.jobs == 1 else f"{a.jobs} runs at a time; ") +
+             + ("one run at a time; " if jobs == 1 else f"{jobs} runs at a time; ") +
              "data: our local stand-ins (" + ", ".join(
                  f"{i['dataset_id']}: {i['episodes']} episodes, {i['steps']} steps" for i in infos.values()) + ").",
              "Parity is judged for our dt against d3rlpy's DT only (same algorithm, same settings); the other rows "
@@ -392,12 +394,12 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
         lines.append("\nNot run yet (left out above): " + "; ".join(missing) + ".")
     total = sum(sum(v) for by_impl in walls.values() for v in by_impl.values())
     lines.append(f"\nCompute: the runs above sum to {total / 3600:.1f} h of 1-thread wall time "
-                 f"(≈ {total / 3600 / a.jobs:.1f} h at {a.jobs} at a time, before the datasets and venvs are made).")
+                 f"(≈ {total / 3600 / jobs:.1f} h at {jobs} at a time, before the datasets and venvs are made).")
     for task in comparisons:
         w = walls[task]
         lines.append(f"\n{task}: wall time per run, ours dt / d3rlpy DT = "
                      f"{np.median(w[PARITY[0]]) / np.median(w[PARITY[1]]):.2f} (medians, same run, "
-                     f"{'alternating' if a.jobs == 1 else 'side by side'})")
+                     f"{'alternating' if jobs == 1 else 'side by side'})")
     atomic_write_text(out / "parity.md", "\n".join(lines) + "\n")
     atomic_write_text(out / "parity.csv", "\n".join(csv) + "\n")
     fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4), squeeze=False)
@@ -419,9 +421,10 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
     plt.close(fig)
     cmd = f"python benchmarks/parity.py --peer-python {a.peer_python} --tasks {','.join(curves)} --seeds {a.seeds} " \
           f"--steps {a.steps} --eval-every {a.eval_every} --episodes {a.episodes} --reference '{a.reference}' " \
-          f"--jobs {a.jobs} " \
+          f"--jobs {jobs} " \
           f"--out {out}"
-    ours = [" ".join(f"'{x}'" if "[" in x else x for x in ours_cmd(next(iter(curves)), a.seeds, a, Path("RUNS"), v))
+    first = next(iter(curves))
+    ours = [" ".join(f"'{x}'" if "[" in x else x for x in ours_cmd(first, f"--seeds {a.seeds}", a, Path("RUNS"), v))
             for _, side, v in implementations(a.reference) if side == "ours"]
     atomic_write_text(out / "commands.md", f"```bash\n{cmd}\n```\n\nOur side, as commands:\n\n" +
                       "".join(f"- `{c}`\n" for c in ours))
@@ -492,6 +495,8 @@ def main() -> None:
         r = run_ours(task, seed, a, runs_dir, algo) if side == "ours" else run_peer(a, npz, info, seed, algo)
         if r is None:  # --report-only, not run yet
             return None
+        if not a.report_only:  # how it ran: its wall time depends on what ran beside it
+            r = {**r, "jobs": r.get("jobs", a.jobs)}
         with record_lock:  # into --out's record as soon as it finishes: a stopped benchmark loses no run
             record[(task, name, seed)] = r
             save_record()
@@ -499,18 +504,22 @@ def main() -> None:
         return r
 
     order = [(t, s, n, side, al) for t in tasks for s in range(a.seeds) for n, side, al in impls]
-    units = schedule(order, a.jobs)
+    queue = schedule(order, a.jobs)
     results: dict = {}
 
-    def run_unit(unit: list) -> None:
-        for j in unit:
-            results[j] = job(*j)
+    def run_one(j: tuple) -> None:
+        results[j] = job(*j)
 
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(a.jobs) as pool:
-        for f in [pool.submit(run_unit, u) for u in units]:
-            f.result()
+        futures = [pool.submit(run_one, j) for j in queue]
+        try:
+            for f in futures:
+                f.result()
+        except BaseException:  # a failed run (or ^C): start nothing more; the finished runs are in the record
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
     for (task, _seed, name, _side, _algo) in order:
         r = results[(task, _seed, name, _side, _algo)]
         if r is None:
@@ -525,10 +534,11 @@ def main() -> None:
         for store in (finals, curves, walls):
             store[t] = {name: v for name, v in store[t].items() if v}
     rows = summarise(finals)
-    write_outputs(a.out, rows, curves, walls, a, {t: i for t, (_, i) in infos.items()}, finals, missing)
+    write_outputs(a.out, rows, curves, walls, a, {t: i for t, (_, i) in infos.items()}, finals, missing,
+                  [r for r in results.values() if r is not None])
     save_record()  # the record keeps every run it held (other tasks' included) beside this table's
     print((a.out / "parity.md").read_text())
-    print(f"this invocation: {time.perf_counter() - started:.0f} s wall ({len(units)} units, {a.jobs} at a time)")
+    print(f"this invocation: {time.perf_counter() - started:.0f} s wall ({len(queue)} runs, {a.jobs} at a time)")
 
 
 if __name__ == "__main__":

@@ -195,9 +195,10 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
           alpha_fixed: float | None = None, device: str = "cpu", allow_collect: bool = True,
           registry: Registry | None = None, console: Console | None = None,
           on_result: Callable[[dict, Path], object] | None = None, loggers: tuple[str, ...] = ("csv",),
-          plan: bool = False, dry_run: bool = False) -> list[dict]:
+          plan: bool = False, dry_run: bool = False, seed: int | None = None) -> list[dict]:
     """Train ``variant`` on every task (``task`` or the suite's ``default_tasks``) × seed 0..seeds−1 (default:
-    the spec's ``seeds``) under ``out/<suite>/<task>/<label>/seed<k>``; finished runs are skipped, killed ones
+    the spec's ``seeds``; ``seed``: that one seed only, e.g. one seed of a set rerun, or seeds run side by side
+    by separate processes) under ``out/<suite>/<task>/<label>/seed<k>``; finished runs are skipped, killed ones
     resume. ``overrides``: spec keys, as ``{"train.steps": 500}``, a nested dict or ``["train.steps=500"]``.
     ``on_result(summary, run_dir)`` is called after each run; ``loggers``: ``("csv",)`` or
     ``("csv", "tensorboard")``. ``plan``: first print the plan and its estimated time on this device
@@ -209,6 +210,9 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
     console = console or Console()
     if seeds is not None and seeds < 1:
         raise BenchError(f"--seeds: expected a number of seeds >= 1 (got {seeds})")
+    if seed is not None and (seed < 0 or seeds is not None):
+        raise BenchError(f"--seed: expected one seed >= 0, without --seeds (got --seed {seed}"
+                         + (f" --seeds {seeds})" if seeds is not None else ")"))
     dev = resolve_device(device)
     Loggers.check(loggers)
     s = registry.suite(suite)
@@ -219,11 +223,12 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
             precision.of_spec(spec, dev)
         except BenchError as exc:
             raise BenchError(f"{s.spec_path} (task {t}, preset {preset}): {exc}") from None
-    cells = [(t, spec, label, seed) for t, spec, label in resolved for seed in range(seeds or spec.seeds)]
+    cells = [(t, spec, label, k) for t, spec, label in resolved
+             for k in ([seed] if seed is not None else range(seeds or spec.seeds))]
     if plan or dry_run:  # before any collection or training: what will run, from which data, at what cost
         from .plan import make_plan
 
-        p = make_plan(s, [(t, spec, runs.run_dir(out, suite, t, label, seed)) for t, spec, label, seed in cells],
+        p = make_plan(s, [(t, spec, runs.run_dir(out, suite, t, label, k)) for t, spec, label, k in cells],
                       variant, preset, dev, allow_collect)
         console.print(p.header(), highlight=False, soft_wrap=True, markup=False)
         p.estimate(registry)
@@ -234,14 +239,14 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
     summaries = []
     with make_progress(console) as progress:
         overall = progress.add_task(f"{suite} {variant}: runs", total=len(cells), info="") if len(cells) > 1 else None
-        for t, spec, label, seed in cells:
-            d = runs.run_dir(out, suite, t, label, seed)
-            summary = train_one(spec, s, registry, d, seed, dev, progress, console, allow_collect, loggers)
+        for t, spec, label, k in cells:
+            d = runs.run_dir(out, suite, t, label, k)
+            summary = train_one(spec, s, registry, d, k, dev, progress, console, allow_collect, loggers)
             summaries.append(summary)
             if on_result is not None:
                 on_result(summary, d)
             if overall is not None:
-                progress.update(overall, advance=1, info=f"last: {t} seed {seed} score {num(summary['final_score'])}")
+                progress.update(overall, advance=1, info=f"last: {t} seed {k} score {num(summary['final_score'])}")
         if overall is not None:
             progress.remove_task(overall)
     return summaries

@@ -59,6 +59,8 @@ def run(
     task: str | None = typer.Option(None, help="One task; default: the suite's default_tasks."),
     variant: str = typer.Option("qdffdt", help=f"One of: {', '.join(VARIANTS)}."),
     seeds: int | None = typer.Option(None, help="Number of seeds (0..N-1); default: the spec's."),
+    seed: int | None = typer.Option(None, help="Only this seed (instead of --seeds): one seed of a set, rerun or "
+                                    "run beside the others by another process."),
     preset: str = typer.Option("paper", help="A preset of the suite's spec file: paper = the paper's hyperparameters, "
                                "smoke = minutes on 2 CPUs; most suites add cpu, a longer CPU budget. "
                                "`qdffdt-bench suites` lists each suite's."),
@@ -92,7 +94,7 @@ def run(
         summaries = train(suite, task, variant, seeds, preset, out, overrides, alpha_fixed=alpha_fixed,
                           device=device, allow_collect=collect, console=console, on_result=line,
                           loggers=("csv", *[name for name in logger if name != "csv"]), plan=True,
-                          dry_run=dry_run)
+                          dry_run=dry_run, seed=seed)
     except BenchError as exc:
         fail(exc)
     except KeyboardInterrupt as exc:

@@ -82,6 +82,14 @@ def test_the_plan_comes_first_and_its_estimate_is_within_2x_of_the_job(tmp_path,
     again = invoke(*TOY_SMOKE, "--dry-run", "--out", tmp_path / "runs")
     assert "= 1 run (1 already complete: skipped)" in again.output
     assert "estimate: nothing to do (every run is complete)" in again.output
+    # --seed K: that seed's run alone (seed 0 is the one just made; seed 1 is not)
+    assert "= 1 run (1 already complete: skipped)" in invoke(*TOY_SMOKE, "--seed", 0, "--dry-run", "--out",
+                                                             tmp_path / "runs").output
+    other = invoke(*TOY_SMOKE, "--seed", 1, "--dry-run", "--out", tmp_path / "runs")
+    assert other.exit_code == 0 and "= 1 run\n" in other.output and "already complete" not in other.output
+    both = invoke(*TOY_SMOKE, "--seed", 1, "--seeds", 2, "--dry-run", "--out", tmp_path / "runs")
+    assert both.exit_code != 0 and "--seed: expected one seed >= 0, without --seeds (got --seed 1 --seeds 2)" \
+        in both.output
 
 
 def test_a_gpu_scale_job_on_a_cpu_is_called_one_and_the_small_presets_named(tmp_path, empty_store):

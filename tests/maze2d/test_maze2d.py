@@ -243,26 +243,23 @@ def test_maze2d_passes_the_conformance_checker(maze, registry):
 
 def test_maze_envs_leave_no_file_in_the_temp_dir(registry):
     """gymnasium-robotics writes each maze's MJCF into the system temp dir and never deletes it; the suites make
-    their envs through make_maze_env, which leaves nothing there (and the env still runs)."""
-    import glob
+    their envs through make_maze_env, which leaves nothing there (and the env still runs). Each env's own file is
+    checked, not a listing of the temp dir, which other tests running beside this one write to."""
     import os
     import tempfile
 
     import gymnasium as gym
 
-    def xmls() -> set[str]:
-        return set(glob.glob(os.path.join(tempfile.gettempdir(), "ant_maze*.xml")))
-
     suite = registry.suite("maze2d")  # registers gymnasium-robotics' envs
-    before = xmls()
     bare = gym.make("PointMaze_UMaze-v3")  # the leak this guards against, so the check below can fail
-    leaked = xmls() - before
+    leaked = bare.unwrapped.tmp_xml_file_path
     bare.close()
-    for f in leaked:
-        os.remove(f)
-    assert len(leaked) == 1
+    assert os.path.dirname(leaked) == tempfile.gettempdir() and os.path.isfile(leaked)
+    os.remove(leaked)
     env = suite.raw_eval_env(make_spec(suite, "umaze", "dt", "smoke"))
     env.reset(seed=0)
     env.step(env.action_space.sample())
     env.close()
-    assert xmls() == before
+    made = env.unwrapped.tmp_xml_file_path
+    assert not os.path.exists(made) and not os.path.exists(os.path.dirname(made))
+    assert os.path.dirname(os.path.dirname(made)) == tempfile.gettempdir()  # it was in a private dir, now gone

@@ -85,7 +85,8 @@ def test_an_implementations_ci_does_not_depend_on_the_other_rows(parity) -> None
 
 
 def makespan(units: list[list[tuple]], jobs: int, cost) -> float:
-    """Wall time of ``jobs`` workers taking ``units`` off one queue in order (as the benchmark's pool does)."""
+    """Wall time of ``jobs`` workers taking ``units`` (each a list of runs done end to end) off one queue in order,
+    as the benchmark's pool does."""
     free = [0.0] * jobs
     for u in units:
         i = free.index(min(free))
@@ -93,24 +94,26 @@ def makespan(units: list[list[tuple]], jobs: int, cost) -> float:
     return max(free)
 
 
-def test_the_schedule_runs_the_pair_first_longest_first_and_keeps_our_seeds_in_one_chain(parity) -> None:
+def test_the_schedule_runs_the_pair_first_and_the_longest_first(parity) -> None:
     order = [("hopper", s, n, side, al) for s in range(5) for n, side, al in parity.implementations(
         "td3+bc,iql,qrc-mlp,qdffdt,qrc-transformer")]
-    units = parity.schedule(order, 2)
-    assert sorted(j for u in units for j in u) == sorted(order)  # every run once
-    names = [u[0][2] for u in units]
-    assert names[0] == "ours dt" and set(names[:6]) == set(parity.PARITY)  # the pair's 6 units before the rest
-    for u in units:  # our seeds of one variant: one unit, in seed order (one writer per run directory)
-        assert len({j[2] for j in u}) == 1 and [j[1] for j in u] == sorted(j[1] for j in u)
-        assert len(u) == (5 if u[0][3] == "ours" else 1)
+    queue = parity.schedule(order, 2)
+    assert sorted(queue) == sorted(order)  # every run once
+    assert {j[2] for j in queue[:10]} == set(parity.PARITY)  # the pair's 10 runs before any reference point
 
     def cost(j):
         return parity.RUN_S[(j[3], j[4])]
 
-    refs = [sum(cost(j) for j in u) for u in units[6:]]
-    assert refs == sorted(refs, reverse=True)
-    # the order this replaced: d3rlpy's DT runs, our dt, d3rlpy's reference runs, our reference chains
+    assert [cost(j) for j in queue[:10]] == sorted((cost(j) for j in queue[:10]), reverse=True)
+    assert [cost(j) for j in queue[10:]] == sorted((cost(j) for j in queue[10:]), reverse=True)
+    # the order this replaced: d3rlpy's DT runs, our dt's seeds as one chain, d3rlpy's reference runs, then each of
+    # our reference variants' seeds as one chain, in --reference's order
+    chains: dict = {}
+    for j in order:
+        chains.setdefault((j[0], j[2]) if j[3] == "ours" else j, []).append(j)
     rank = {("peer", True): 0, ("ours", True): 1, ("peer", False): 2, ("ours", False): 3}
-    old = sorted(units, key=lambda u: rank[(u[0][3], u[0][2] in parity.PARITY)])
-    assert makespan(units, 2, cost) < makespan(old, 2, cost)
-    assert parity.schedule(order, 1) == [[j] for j in order]  # one at a time: the runs alternate
+    old = sorted(chains.values(), key=lambda u: rank[(u[0][3], u[0][2] in parity.PARITY)])
+    total = sum(cost(j) for j in order)
+    assert makespan([[j] for j in queue], 2, cost) <= total / 2 + max(cost(j) for j in order)  # list scheduling
+    assert makespan([[j] for j in queue], 2, cost) < makespan(old, 2, cost)
+    assert parity.schedule(order, 1) == order  # one at a time: the implementations alternate, seed by seed
