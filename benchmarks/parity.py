@@ -221,49 +221,36 @@ def run_peer(a, npz: Path, info: dict, seed: int, algo: str = "dt") -> dict:
 
 
 # ------------------------------------------------------------------------------------- statistics
+def _summaries(task: str, by_impl: dict[str, list[float]]) -> list[dict]:
+    """Final scores as the run summaries qdffdt_bench.report.stats takes (one per implementation and seed)."""
+    return [{"label": impl, "suite": "mujoco", "task": task, "seed": i, "final_score": float(x)}
+            for impl, xs in by_impl.items() for i, x in enumerate(xs)]
+
+
 def summarise(finals: dict[str, dict[str, list[float]]]) -> list[dict]:
-    """Per task and implementation: mean and IQM with 95 % stratified-bootstrap CIs (rliable)."""
-    import numpy as np
-    from rliable import library as rly
-    from rliable import metrics
+    """Per task and implementation: mean and IQM with 95 % stratified-bootstrap CIs, by ``report``'s own
+    statistics (rliable; each CI resampled from the same seed, so a row's CI does not depend on the others)."""
+    from qdffdt_bench.report.stats import interval_rows
 
     rows = []
     for task, by_impl in finals.items():
-        agg = lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])  # noqa: E731
-        point, ci = {}, {}
-        for impl, v in by_impl.items():  # one call each: an implementation's CI does not depend on the other rows
-            state = np.random.get_state()
-            np.random.seed(0)  # rliable 1.2 resamples from numpy's global generator: the same CIs on every rerun
-            try:
-                p, c = rly.get_interval_estimates({impl: np.asarray(v, dtype=float)[:, None]}, agg, reps=2000)
-            finally:
-                np.random.set_state(state)
-            point[impl], ci[impl] = p[impl], c[impl]
-        for impl in by_impl:
-            rows.append({"task": task, "implementation": impl, "seeds": len(by_impl[impl]),
-                         "mean": point[impl][0], "mean_ci": (ci[impl][0, 0], ci[impl][1, 0]),
-                         "iqm": point[impl][1], "iqm_ci": (ci[impl][0, 1], ci[impl][1, 1])})
+        got = {r["variant"]: r for r in interval_rows(_summaries(task, by_impl)) if r["task"] == task}
+        rows += [{"task": task, "implementation": impl, "seeds": len(by_impl[impl]), "mean": got[impl]["mean"],
+                  "mean_ci": (got[impl]["mean_ci_low"], got[impl]["mean_ci_high"]), "iqm": got[impl]["iqm"],
+                  "iqm_ci": (got[impl]["iqm_ci_low"], got[impl]["iqm_ci_high"])} for impl in by_impl]
     return rows
 
 
 def compare(x: list[float], y: list[float]) -> dict:
     """Ours against the peer on one task: P(X > Y) (rliable's probability of improvement, the chance that a run
-    of X scores above a run of Y, ties half) with its 95 % stratified-bootstrap CI, and Welch's two-sided t-test
-    p-value on the two sets of final scores."""
-    import numpy as np
-    from rliable import library as rly
-    from rliable import metrics
+    of X scores above a run of Y, ties half) with its 95 % stratified-bootstrap CI, by ``report``'s statistics,
+    and Welch's two-sided t-test p-value on the two sets of final scores."""
     from scipy.stats import ttest_ind
 
-    xs, ys = np.asarray(x, float)[:, None], np.asarray(y, float)[:, None]
-    state = np.random.get_state()
-    np.random.seed(0)  # rliable 1.2 resamples from numpy's global generator: a reproducible CI
-    try:
-        point, ci = rly.get_interval_estimates({"p": (xs, ys)}, metrics.probability_of_improvement, reps=2000)
-    finally:
-        np.random.set_state(state)
-    lo, hi = np.ravel(ci["p"])[:2]
-    return {"p": float(np.squeeze(point["p"])), "p_ci": (float(lo), float(hi)),
+    from qdffdt_bench.report.stats import improvement_rows
+
+    (row,) = [r for r in improvement_rows(_summaries("t", {"x": x, "y": y}), [("x", "y")]) if r["task"] == "t"]
+    return {"p": row["p"], "p_ci": (row["p_ci_low"], row["p_ci_high"]),
             "welch_p": float(ttest_ind(x, y, equal_var=False).pvalue)}
 
 
