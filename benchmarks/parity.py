@@ -346,8 +346,8 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
 
     cpu = cpu_name()
     # runs at a time, as the runs were made (the record says; a --report-only's own --jobs does not)
-    made = {r.get("jobs") for r in runs} - {None}
-    jobs = made.pop() if len(made) == 1 else a.jobs
+    made = {r.get("jobs") for r in runs}  # None: a run recorded before the record said
+    jobs = made.pop() if len(made) == 1 and None not in made else a.jobs
     lines = [f"Budget: {a.steps} gradient steps (policy steps for our Q variants, after their V and α̂ stages), "
              f"{a.seeds} seeds, {a.episodes} evaluation episodes per point, 1 torch thread each, fp32, {cpu}, "
              + ("one run at a time; " if jobs == 1 else f"{jobs} runs at a time; ") +
