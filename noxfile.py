@@ -8,7 +8,7 @@
     nox -s "domain(toy)"    one domain's tests (pytest -m toy)
     nox -s parity           our dt against d3rlpy's DecisionTransformer on the same data (its own venv, made on
                             first use): one task's table in docs/results/parity/<task>/ (hopper-medium-replay
-                            by default, about 2.5 hours on 2 cores; `-- --tasks walker2d-medium-replay`)
+                            by default, about 2.3 hours on 2 cores; `-- --tasks walker2d-medium-replay`)
     nox -s bench            the speed benchmarks (prints numbers and ratios; never a test): the core step and
                             inference, d3rlpy's DT beside our step (its own venv, made on first use),
                             evaluation throughput per suite, scale and memory

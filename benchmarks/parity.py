@@ -5,7 +5,7 @@
 
 ``nox -s parity`` makes the peer venv on first use (d3rlpy pins gymnasium 1.0.0, so it cannot share ours:
 torch 2.13.0 first, then d3rlpy 2.8.1 and mujoco 3.3.7) and runs this at its defaults: one task's table
-(hopper-medium-replay; the pair and the five reference points, 5 seeds, two runs at a time: about 2.5 hours on
+(hopper-medium-replay; the pair and the five reference points, 5 seeds, two runs at a time: about 2.3 hours on
 2 cores), in docs/results/parity/<task>/. ``nox -s parity -- --tasks walker2d-medium-replay`` makes the other.
 One table per task, since two tasks' pairs alone (d3rlpy's DT step is ~0.35 s on one EPYC core) take ~3 hours.
 
