@@ -389,7 +389,8 @@ def report(
     layout: str | None = typer.Option(None, help="A paper layout: table2, table3, table8, table9 (ours beside the "
                                       "paper's numbers), fig4, fig5 (a table and a PNG), fig7 (per run with a learned "
                                       "α̂: statistics and a PNG each)."),
-    out: Path | None = typer.Option(None, help="Where the layout's files go; default: ROOT."),
+    out: Path | None = typer.Option(None, help="Where the report's (or the layout's) files go, e.g. "
+                                    "docs/results/NAME; default: ROOT."),
     last: int = typer.Option(1, min=1, help="The final score of a run: the mean of its last N evaluations "
                              "(eval.jsonl). Default 1: its last evaluation, as summary.json records it (the tables "
                              "before this option)."),
@@ -413,7 +414,7 @@ def report(
         if layout and (compare or stats or reps):
             raise BenchError("--compare, --stats and --reps apply to the plain report, not to --layout")
         md, paths = write_layout(root, layout, out, last) if layout else \
-            write_report(root, last, stats, tuple(compare), reps)
+            write_report(root, last, stats, tuple(compare), reps, out)
     except BenchError as exc:
         fail(exc)
     sys.stdout.write(md)

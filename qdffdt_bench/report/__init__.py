@@ -169,13 +169,14 @@ def plot_losses(summaries: list[dict], out_dir: Path) -> list[Path]:
 
 
 def write_report(root: Path, last: int = 1, stats: bool | None = None, compare: tuple[str, ...] = (),
-                 reps: int | None = None) -> tuple[str, list[Path]]:
+                 reps: int | None = None, out: Path | None = None) -> tuple[str, list[Path]]:
     """report.md and report.csv (mean ± sample std per suite, task and label), curve and loss plots, and the
     statistics of :func:`write_stats`. ``last``: the final score is the mean of each run's last ``last``
     evaluations (1: its last, as summary.json has it). ``stats``: None computes the statistics when rliable is
     installed and says in one line of report.md when it is not; True requires rliable (a one-line error without
     it); False leaves them out. ``compare``: "X,Y" pairs of labels (or variants) for P(X > Y); asks for rliable.
-    ``reps``: bootstrap resamples per CI (default :data:`REPS`)."""
+    ``reps``: bootstrap resamples per CI (default :data:`REPS`). ``out``: where every file goes (default ``root``;
+    a results folder such as docs/results/<name>, so the run tree stays as the runs left it)."""
     reps = reps or REPS
     if compare and stats is False:
         raise BenchError("--compare needs the statistics: drop --no-stats")
@@ -183,6 +184,7 @@ def write_report(root: Path, last: int = 1, stats: bool | None = None, compare: 
     pairs = [compare_pair(c, summaries) for c in compare]  # a wrong name fails before any work
     rows = aggregate(summaries)
     md = to_markdown(rows, last)
+    out = runs.make_dir(Path(out or root))
     paths: list[Path] = []
     if summaries and stats is not False:
         try:
@@ -192,10 +194,10 @@ def write_report(root: Path, last: int = 1, stats: bool | None = None, compare: 
                 raise
             md += f"\n{exc}\n"
         else:
-            section, paths = write_stats(summaries, root, pairs, reps, last)
+            section, paths = write_stats(summaries, out, pairs, reps, last)
             md += section
-    runs.atomic_write_text(Path(root) / "report.md", md)
-    runs.atomic_write_text(Path(root) / "report.csv", to_csv(rows))
+    runs.atomic_write_text(out / "report.md", md)
+    runs.atomic_write_text(out / "report.csv", to_csv(rows))
     if not summaries:
         return md, []
-    return md, paths + plot_curves(summaries, root) + plot_losses(summaries, root)
+    return md, paths + plot_curves(summaries, out) + plot_losses(summaries, out)

@@ -302,6 +302,23 @@ def test_probability_of_improvement_is_near_one_for_a_clearly_better_variant_and
     assert bad.exit_code == 2 and "unknown run label or variant 'qdfdt'. Did you mean: qdffdt" in bad.output
 
 
+def test_out_takes_the_plain_report_elsewhere_and_leaves_the_run_tree_alone(tmp_path):
+    """report ROOT --out DIR: report.md/.csv, stats.csv, improvement.csv and every plot go to DIR (a results
+    folder), none into ROOT; before, --out applied to --layout alone and the plain report ignored it."""
+    root, out = tmp_path / "runs", tmp_path / "docs" / "results" / "x"
+    for seed in range(3):
+        real_run(root, "mujoco", TASKS[0], "qdffdt", seed, [50.0 + seed])
+        real_run(root, "mujoco", TASKS[0], "dt", seed, [10.0 + seed])
+    before = sorted(p.relative_to(root) for p in root.rglob("*"))
+    res = CliRunner().invoke(app, ["report", str(root), "--out", str(out), "--compare", "qdffdt,dt", "--reps", "200"])
+    assert res.exit_code == 0, res.output
+    assert sorted(p.relative_to(root) for p in root.rglob("*")) == before
+    for name in ("report.md", "report.csv", "stats.csv", "improvement.csv", "intervals.png", "profiles.png",
+                 "improvement.png", f"curves_mujoco_{TASKS[0]}.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert float(next(csv.DictReader((out / "improvement.csv").open()))["p"]) == 1.0
+
+
 def test_last_n_evaluations_give_the_final_score(tmp_path):
     """--last 3: each run's final score is the mean of its last three evaluations (30 and 60 here, so the table
     reads 45.0 ± 21.2, the sample std); the default is the last evaluation alone (40 and 80), as before. A run with
