@@ -7,6 +7,7 @@ module loads no plugin.
 
 from __future__ import annotations
 
+import shlex
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -413,8 +414,13 @@ def report(
     try:
         if layout and (compare or stats or reps):
             raise BenchError("--compare, --stats and --reps apply to the plain report, not to --layout")
-        md, paths = write_layout(root, layout, out, last) if layout else \
-            write_report(root, last, stats, tuple(compare), reps, out)
+        command = shlex.join(["qdffdt-bench", "report", str(root), *(["--layout", layout] if layout else []),
+                              *(["--last", str(last)] if last != 1 else []),
+                              *[a for c in compare for a in ("--compare", c)],
+                              *({True: ["--stats"], False: ["--no-stats"]}.get(stats, [])),
+                              *(["--reps", str(reps)] if reps else []), *(["--out", str(out)] if out else [])])
+        md, paths = write_layout(root, layout, out, last, command) if layout else \
+            write_report(root, last, stats, tuple(compare), reps, out, command)
     except BenchError as exc:
         fail(exc)
     sys.stdout.write(md)

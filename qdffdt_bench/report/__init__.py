@@ -75,14 +75,14 @@ from .stats import (
     stats_markdown,
     write_stats,
 )
-from .tables import aggregate, collect_summaries, markdown_table, mean_of_last, to_csv, to_markdown
+from .tables import aggregate, collect_summaries, markdown_table, mean_of_last, provenance, to_csv, to_markdown
 
 __all__ = [
     "BOOTSTRAP_SEED", "FIG4_VARIANTS", "FIG5_VARIANTS", "FIG_NAMES", "FIGURES", "LAYOUTS", "LOSS_PANELS",
     "MARKED_UP_TO", "PAPER_DIR", "REPS", "STATS_EXTRA", "aggregate", "alpha_histogram", "alpha_rtg_view",
     "bar_figure", "collect_summaries", "compare_pair", "draw_curve", "fig7_rows", "improvement_rows",
     "interval_rows", "label_keys", "markdown_table", "mean_of_last", "paper_dataset_name", "paper_rows",
-    "plot_curves", "plot_improvement", "plot_intervals", "plot_losses", "plot_profiles", "resolve_label",
+    "plot_curves", "plot_improvement", "plot_intervals", "plot_losses", "plot_profiles", "provenance", "resolve_label",
     "rliable_modules", "score_matrix", "scores_by_label", "setting_rows", "spearman", "stats_markdown", "suite_of",
     "table2_rows", "to_csv", "to_markdown", "variant_rows", "write_layout", "write_report", "write_stats",
 ]
@@ -169,21 +169,23 @@ def plot_losses(summaries: list[dict], out_dir: Path) -> list[Path]:
 
 
 def write_report(root: Path, last: int = 1, stats: bool | None = None, compare: tuple[str, ...] = (),
-                 reps: int | None = None, out: Path | None = None) -> tuple[str, list[Path]]:
+                 reps: int | None = None, out: Path | None = None,
+                 command: str | None = None) -> tuple[str, list[Path]]:
     """report.md and report.csv (mean ± sample std per suite, task and label), curve and loss plots, and the
     statistics of :func:`write_stats`. ``last``: the final score is the mean of each run's last ``last``
     evaluations (1: its last, as summary.json has it). ``stats``: None computes the statistics when rliable is
     installed and says in one line of report.md when it is not; True requires rliable (a one-line error without
     it); False leaves them out. ``compare``: "X,Y" pairs of labels (or variants) for P(X > Y); asks for rliable.
     ``reps``: bootstrap resamples per CI (default :data:`REPS`). ``out``: where every file goes (default ``root``;
-    a results folder such as docs/results/<name>, so the run tree stays as the runs left it)."""
+    a results folder such as docs/results/<name>, so the run tree stays as the runs left it). ``command``: what
+    report.md's first line says made it (:func:`provenance`, with the runs' budgets and data)."""
     reps = reps or REPS
     if compare and stats is False:
         raise BenchError("--compare needs the statistics: drop --no-stats")
     summaries = collect_summaries(root, last)
     pairs = [compare_pair(c, summaries) for c in compare]  # a wrong name fails before any work
     rows = aggregate(summaries)
-    md = to_markdown(rows, last)
+    md = provenance(summaries, command, last) + to_markdown(rows, last)
     out = runs.make_dir(Path(out or root))
     paths: list[Path] = []
     if summaries and stats is not False:

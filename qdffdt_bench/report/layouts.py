@@ -21,7 +21,7 @@ from ..scores import mean_std
 from ..suite import Suite
 from .analysis import fig7_rows
 from .stats import REPS, _bootstrap, rliable_modules
-from .tables import _spec, aggregate, collect_summaries, markdown_table, to_csv
+from .tables import _spec, aggregate, collect_summaries, markdown_table, provenance, to_csv
 
 PAPER_DIR = Path(__file__).resolve().parents[1] / "paper"  # the paper's own tables (package data)
 
@@ -295,9 +295,11 @@ LAYOUTS = {
 FIGURES = {"fig4": "normalised score (mean over datasets)", "fig5": "normalised score"}
 
 
-def write_layout(root: Path, layout: str, out: Path | None = None, last: int = 1) -> tuple[str, list[Path]]:
+def write_layout(root: Path, layout: str, out: Path | None = None, last: int = 1,
+                 command: str | None = None) -> tuple[str, list[Path]]:
     """One of the paper's layouts from the runs under ``root``: ``<layout>.md``, ``.csv`` and ``.tex`` in ``out``.
-    ``last``: final scores as the mean of each run's last ``last`` evaluations (:func:`collect_summaries`)."""
+    ``last``: final scores as the mean of each run's last ``last`` evaluations (:func:`collect_summaries`).
+    The Markdown opens with the command, the runs' budgets and their data (:func:`provenance`)."""
     if layout not in LAYOUTS:
         raise UnknownNameError("report layout", layout, LAYOUTS)
     build, caption = LAYOUTS[layout]
@@ -305,7 +307,7 @@ def write_layout(root: Path, layout: str, out: Path | None = None, last: int = 1
         caption += f"; final score: the mean of each run's last {last} evaluations"
     out = runs.make_dir(Path(out or root))
     rows, figures = build(root, out, last)
-    md = markdown_table(rows)
+    md = provenance(collect_summaries(root, last), command, last, layout=True) + markdown_table(rows)
     paths = [out / f"{layout}.md", out / f"{layout}.csv", out / f"{layout}.tex"] + figures
     runs.atomic_write_text(paths[0], md)
     runs.atomic_write_text(paths[1], to_csv(rows))
