@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import shutil
+import shlex
 import statistics
 import sys
 from collections import defaultdict
@@ -89,13 +89,11 @@ def main() -> None:
              if (a, "learned") in label and (a, "fixed") in label]
     between = [tuple(int(v) for v in c.split(",")) for c in args.compare_steps]
     pairs += [f"{label[(a, 'learned')]},{label[(b, 'learned')]}" for a, b in between]
-    # the plain report writes into the run tree (its --out is for --layout only): written there, copied here
-    _, paths = write_report(args.runs, args.last, None, tuple(pairs))
-    args.out.mkdir(parents=True, exist_ok=True)
-    for p in [args.runs / "report.md", args.runs / "report.csv", *paths]:
-        shutil.copy(p, args.out / p.name)
-    stats = {r["variant"]: r for r in read_csv(args.runs / "stats.csv") if r["task"]}
-    poi = {(r["x"], r["y"]): r for r in read_csv(args.runs / "improvement.csv") if r["task"]}
+    # report's own files (report.md names the command that ran this script) go straight into --out
+    command = shlex.join(["python", "benchmarks/alpha_study_plot.py", *sys.argv[1:]])
+    write_report(args.runs, args.last, None, tuple(pairs), out=args.out, command=command)
+    stats = {r["variant"]: r for r in read_csv(args.out / "stats.csv") if r["task"]}
+    poi = {(r["x"], r["y"]): r for r in read_csv(args.out / "improvement.csv") if r["task"]}
 
     first = next(iter(groups.values()))[0]
     spec0 = json.loads((Path(first["_dir"]) / "spec.json").read_text())
