@@ -417,7 +417,7 @@ def report(
         command = shlex.join(["qdffdt-bench", "report", str(root), *(["--layout", layout] if layout else []),
                               *(["--last", str(last)] if last != 1 else []),
                               *[a for c in compare for a in ("--compare", c)],
-                              *({True: ["--stats"], False: ["--no-stats"]}.get(stats, [])),
+                              *([] if stats is None else ["--stats" if stats else "--no-stats"]),
                               *(["--reps", str(reps)] if reps else []), *(["--out", str(out)] if out else [])])
         md, paths = write_layout(root, layout, out, last, command) if layout else \
             write_report(root, last, stats, tuple(compare), reps, out, command)
