@@ -11,7 +11,7 @@ import numpy as np
 from .. import runs
 from ..plots import png as _png
 from ..plots import pyplot as _pyplot
-from .tables import _spec, collect_summaries
+from .tables import _spec
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -109,15 +109,15 @@ def alpha_rtg_view(agent: Agent, dataset: Dataset, n_panels: int = 4, n_anchors:
     return stats, _png(fig, 120)
 
 
-def fig7_rows(root: Path, out: Path) -> tuple[list[dict], list[Path]]:
-    """Fig. 7 for every run under ``root`` with a learned α̂ (qdffdt, dffdt; one figure per run, from its
-    checkpoint and its dataset, which must be present locally): a row of :func:`alpha_rtg_view`'s
-    statistics per run and ``fig7_<suite>_<task>_<label>_seed<k>.png``."""
+def fig7_rows(summaries: list[dict], out: Path) -> tuple[list[dict], list[Path]]:
+    """Fig. 7 for every run of ``summaries`` (``collect_summaries``) with a learned α̂ (qdffdt, dffdt; one figure
+    per run, from its checkpoint and its dataset, which must be present locally): a row of
+    :func:`alpha_rtg_view`'s statistics per run and ``fig7_<suite>_<task>_<label>_seed<k>.png``."""
     from ..api import load
     from ..data.sources import load_dataset
 
     rows, paths = [], []
-    for sm in collect_summaries(root):
+    for sm in summaries:
         if _spec(sm)["variant"]["alpha"] != "learned":
             continue
         agent = load(sm["_dir"])

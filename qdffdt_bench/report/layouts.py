@@ -272,10 +272,10 @@ def bar_figure(rows: list[dict], title: str, ylabel: str) -> bytes:
 
 def _tables(rows_of: Callable[[list[dict]], list[dict]]):
     """A layout builder from a function of the run summaries alone (tables: no figures of their own)."""
-    return lambda root, out, last: (rows_of(collect_summaries(root, last)), [])
+    return lambda summaries, out: (rows_of(summaries), [])
 
 
-# layout → (builder(root, out, last) → (rows, the figure files it wrote), caption)
+# layout → (builder(the runs' summaries, out) → (rows, the figure files it wrote), caption)
 LAYOUTS = {
     "table2": (_tables(table2_rows), "Normalised scores on the D4RL tasks, ours (final evaluation, mean ± std over "
                                      "seeds, the mean's 95 % bootstrap CI) beside the paper's Table 2"),
@@ -289,7 +289,7 @@ LAYOUTS = {
              "Fig. 4: sequential-only, immediate-only and fused architectures per domain (mean over its datasets)"),
     "fig5": (_tables(lambda ss: variant_rows(ss, FIG5_VARIANTS, "dataset")),
              "Fig. 5: DT, DT without action tokens and SSDT per dataset"),
-    "fig7": (lambda root, out, last: fig7_rows(Path(root), out),
+    "fig7": (fig7_rows,
              "Fig. 7: α̂ against the RTG distribution around fixed states, per run with a learned α̂"),
 }
 FIGURES = {"fig4": "normalised score (mean over datasets)", "fig5": "normalised score"}
@@ -306,8 +306,9 @@ def write_layout(root: Path, layout: str, out: Path | None = None, last: int = 1
     if last > 1:
         caption += f"; final score: the mean of each run's last {last} evaluations"
     out = runs.make_dir(Path(out or root))
-    rows, figures = build(root, out, last)
-    md = provenance(collect_summaries(root, last), command, last, layout=True) + markdown_table(rows)
+    summaries = collect_summaries(root, last)  # once: the layout's rows and its first line read the same runs
+    rows, figures = build(summaries, out)
+    md = provenance(summaries, command, last, layout=True) + markdown_table(rows)
     paths = [out / f"{layout}.md", out / f"{layout}.csv", out / f"{layout}.tex"] + figures
     runs.atomic_write_text(paths[0], md)
     runs.atomic_write_text(paths[1], to_csv(rows))
