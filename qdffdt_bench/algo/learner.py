@@ -18,7 +18,7 @@ Choices the paper leaves open, and deviations (also in docs/method.md):
 - the policy's Q term and inference use min(Q1, Q2) (QT flips a coin between the critics);
 - discrete actions: Q(s, ·) heads; the Q term is E_{a∼softmax π}[min_i Q_i(s, a)], the bootstrap is
   E_{a∼softmax π'}[min_i Q'_i(s', a)]; no conservatism term is added (none in the paper);
-- optimiser: AdamW with the spec's weight decay (0 = Adam, as Table 4), linear warm-up, then
+- optimiser: AdamW with the spec's weight decay (0 = Adam, as Table 4; torch's fused kernel), linear warm-up, then
   constant or cosine decay to lr_floor·lr at lr_decay_steps (0 = train.steps);
 - ``train.q_source = "exact"`` (a toy option, Table 1's QT rows): the suite's Q* replaces the critics.
 """
@@ -67,10 +67,33 @@ def _lr_lambda(warmup: int, total: int, schedule: str, floor: float = 0.0):
     return f
 
 
+FUSED_DEVICES = ("cpu", "cuda")  # where torch has a fused Adam kernel
+
+
+def adam(cls: type[torch.optim.Adam] | type[torch.optim.AdamW], params: Iterable[torch.nn.Parameter],
+         device: torch.device, **kwargs: Any) -> torch.optim.Optimizer:
+    """``cls`` (Adam or AdamW) on torch's fused kernel where the device has one (else the multi-tensor path):
+    one kernel over every parameter instead of a dozen ops per parameter (torch's default on CPU is the
+    per-parameter loop). The same update rule; it rounds differently from the loop, within fp32 rounding
+    (tests/unit/test_learner.py). On a cpu-preset qdffdt step (maze2d/umaze, 1 thread, AVX2 EPYC) the fused
+    kernel took 0.95× the step time of the multi-tensor path (interleaved blocks)."""
+    if device.type in FUSED_DEVICES:
+        return cls(params, fused=True, **kwargs)
+    return cls(params, foreach=True, **kwargs)
+
+
+def use_fused_kernel(opt: torch.optim.Optimizer, device: torch.device) -> None:
+    """After ``load_state_dict`` (which restores the saved groups' flags): back on the fused kernel where
+    :func:`adam` would have chosen it, so a run resumed from an older checkpoint steps as a fresh one."""
+    if device.type in FUSED_DEVICES:
+        for g in opt.param_groups:
+            g["foreach"], g["fused"] = None, True
+
+
 @contextlib.contextmanager
-def frozen(module: torch.nn.Module):
-    """Parameters of ``module`` take no gradient inside the block (the critics in the actor step)."""
-    params = [p for p in module.parameters() if p.requires_grad]
+def frozen(parameters: Iterable[torch.nn.Parameter]):
+    """These parameters take no gradient inside the block (the critics in the actor step)."""
+    params = [p for p in parameters if p.requires_grad]
     for p in params:
         p.requires_grad_(False)
     try:
@@ -111,11 +134,8 @@ class QDFFDT:
             dropout=m.dropout, activation=m.activation, mlp_hidden=m.mlp_hidden, mlp_layers=m.mlp_layers,
             fusion=m.fusion, max_timestep=m.max_timestep, action_low=action_low, action_high=action_high,
         ).to(self.device)
-        # foreach=True: the multi-tensor path, the same arithmetic per element as the per-parameter loop torch
-        # picks by default on CPU, with less Python per step (~4 % of a cpu-preset qdffdt step here; results
-        # bit-identical, tests/unit/test_learner.py); fused=True would be faster but rounds differently
-        self.policy_opt = torch.optim.AdamW(self.policy.parameters(), lr=tr.lr, betas=tr.betas,
-                                            weight_decay=tr.weight_decay, foreach=True)
+        self.policy_opt = adam(torch.optim.AdamW, self.policy.parameters(), self.device, lr=tr.lr, betas=tr.betas,
+                               weight_decay=tr.weight_decay)
         self.policy_sched = torch.optim.lr_scheduler.LambdaLR(
             self.policy_opt, _lr_lambda(tr.warmup_steps, tr.lr_decay_steps or tr.steps, tr.lr_schedule, tr.lr_floor))
         self.modules: dict[str, torch.nn.Module] = {"policy": self.policy}
@@ -131,15 +151,19 @@ class QDFFDT:
             self.critic = TwinCritic(enc, action_dim, discrete, m.critic_hidden, m.critic_layers).to(self.device)
             self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
             self.policy_target = copy.deepcopy(self.policy).requires_grad_(False).eval()
-            self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=tr.critic_lr, foreach=True)
+            self.critic_opt = adam(torch.optim.Adam, self.critic.parameters(), self.device, lr=tr.critic_lr)
             self.modules.update(critic=self.critic, critic_target=self.critic_target,
                                 policy_target=self.policy_target)
             self.optims["critic_opt"] = self.critic_opt
+            # Polyak's (target, source) parameter lists, made once: walking the module trees every step cost
+            # more than the lerp itself at the small presets (the lists hold the same tensors a checkpoint loads into)
+            self._polyak_pairs = [(list(tgt.parameters()), list(src.parameters())) for tgt, src in
+                                  ((self.policy_target, self.policy), (self.critic_target, self.critic))]
         if v.alpha == "learned":  # VARIANT: learned α̂ (qdffdt, dffdt)
             self.vnet = VNetwork(enc(), m.value_hidden).to(self.device)
             self.alphanet = AlphaNetwork(enc(), m.alpha_hidden).to(self.device)
-            self.v_opt = torch.optim.Adam(self.vnet.parameters(), lr=spec.value.lr, foreach=True)
-            self.alpha_opt = torch.optim.Adam(self.alphanet.parameters(), lr=spec.value.lr, foreach=True)
+            self.v_opt = adam(torch.optim.Adam, self.vnet.parameters(), self.device, lr=spec.value.lr)
+            self.alpha_opt = adam(torch.optim.Adam, self.alphanet.parameters(), self.device, lr=spec.value.lr)
             self.modules.update(vnet=self.vnet, alphanet=self.alphanet)
             self.optims.update(v_opt=self.v_opt, alpha_opt=self.alpha_opt)
 
@@ -187,11 +211,15 @@ class QDFFDT:
             out[idx[:n - lo]] = self.alpha_hat(obs).float().cpu().numpy()[:n - lo]
         return out
 
-    def _step(self, opt: torch.optim.Optimizer, loss: torch.Tensor, params: Iterable[torch.nn.Parameter],
-              clip: float | None):
+    @staticmethod
+    def _params(opt: torch.optim.Optimizer) -> list[torch.nn.Parameter]:
+        """The parameters ``opt`` steps (its one group): the module's, without walking its tree again."""
+        return opt.param_groups[0]["params"]
+
+    def _step(self, opt: torch.optim.Optimizer, loss: torch.Tensor, clip: float | None):
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        norm = torch.nn.utils.clip_grad_norm_(params, clip) if clip else None
+        norm = torch.nn.utils.clip_grad_norm_(self._params(opt), clip) if clip else None
         opt.step()
         return norm
 
@@ -201,7 +229,7 @@ class QDFFDT:
         with self.autocast():
             u = b.rtg - self.vnet(b.obs).float()
             loss = losses.expectile_loss(u, self.spec.value.sigma)
-        self._step(self.v_opt, loss, self.vnet.parameters(), None)
+        self._step(self.v_opt, loss, None)
         return loss.item()
 
     def update_alpha(self, batch: StateBatch) -> float:
@@ -210,7 +238,7 @@ class QDFFDT:
             with torch.no_grad():
                 v = self.vnet(b.obs).float()
             loss = losses.alpha_loss(self.alphanet(b.obs).float(), v, b.rtg, self.spec.value.temperature)
-        self._step(self.alpha_opt, loss, self.alphanet.parameters(), None)
+        self._step(self.alpha_opt, loss, None)
         return loss.item()
 
     # ------------------------------------------------------------------ stage 3
@@ -258,7 +286,7 @@ class QDFFDT:
                     idx = b.act[:, cur].unsqueeze(-1)
                     q1, q2 = q1.gather(-1, idx).squeeze(-1), q2.gather(-1, idx).squeeze(-1)
                 c_loss = losses.critic_loss(q1.float(), q2.float(), y, mask)
-            self._step(self.critic_opt, c_loss, self.critic.parameters(), tr.grad_clip)
+            self._step(self.critic_opt, c_loss, tr.grad_clip)
             metrics.update(critic_loss=c_loss.item(), q_mean=losses.masked_mean(q1.detach().float(), mask).item())
         with self.autocast():
             pred = self.policy(b.obs[:, cur], b.rtg[:, cur], b.timestep[:, cur], alpha[:, cur],
@@ -266,10 +294,10 @@ class QDFFDT:
             bc = losses.bc_loss(pred.float(), b.act[:, cur], mask, self.discrete)
             q_term = None
             if v.q_learning:
-                with frozen(self.critic):
+                with frozen(self.critic.parameters()):
                     q_term = losses.q_improvement(self._value_of(self.critic, b.obs[:, cur], pred), mask)
             p_loss = losses.policy_loss(bc, q_term, tr.lambda_bc)
-        self._step(self.policy_opt, p_loss, self.policy.parameters(), tr.grad_clip)
+        self._step(self.policy_opt, p_loss, tr.grad_clip)
         self.policy_sched.step()
         metrics.update(bc_loss=bc.item(), policy_loss=p_loss.item(), lr=float(self.policy_sched.get_last_lr()[0]))
         if q_term is not None:
@@ -282,10 +310,9 @@ class QDFFDT:
     def polyak(self) -> None:
         """θ' ← ρθ' + (1 − ρ)θ for the target policy and both target critics."""
         w = 1.0 - self.spec.train.target_rho
-        for tgt, src in ((self.policy_target, self.policy), (self.critic_target, self.critic)):
+        for tgt, src in self._polyak_pairs:
             # torch's fused in-place lerp; public, but not in torch's __all__
-            torch._foreach_lerp_(list(tgt.parameters()),  # pyright: ignore[reportPrivateImportUsage]
-                                 list(src.parameters()), w)
+            torch._foreach_lerp_(tgt, src, w)  # pyright: ignore[reportPrivateImportUsage]
 
     # ------------------------------------------------------------------ inference (Algorithm 1, end)
     @torch.no_grad()
@@ -351,6 +378,8 @@ class QDFFDT:
     def load_state_dict(self, state: dict) -> None:
         for k, m in {**self.modules, **self.optims}.items():
             m.load_state_dict(state[k])
+            if isinstance(m, torch.optim.Optimizer):
+                use_fused_kernel(m, self.device)
 
     @classmethod
     def load(cls, run_dir: str | Path, registry: Registry | None = None, device: str = "cpu") -> tuple[QDFFDT, dict]:

@@ -10,13 +10,37 @@ import torch.nn.functional as F
 from torch import nn
 
 
+class _MishFunction(torch.autograd.Function):
+    """Mish(x) = x · tanh(softplus(x)) through one exponential: with e = eˣ and n = e(e + 2),
+    tanh(softplus(x)) = ((1 + e)² − 1) / ((1 + e)² + 1) = n / (n + 2); its derivative
+    d/dx Mish = t + x (1 − t²) σ(x), t = n / (n + 2), σ(x) = e / (1 + e).
+
+    Why: on an AVX2-only CPU torch's ``tanh`` and ``softplus`` run at ~0.3 G elements/s against ``exp``'s ~1.0
+    (1 thread, a 1280 × 256 tensor), so the three-op form spent most of its time in two transcendentals; this
+    one is 1.6-1.8× faster forward + backward and 2.5-3× without grad (the target critics and inference) at
+    the critics' shapes (640 × 64 and 5120 × 256). eˣ is taken of min(x, 20): above 20, t is 1 in fp32, as
+    ``F.mish``'s softplus returns x there. Equal to ``F.mish`` (fp64) within fp32 rounding of the input."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        e = x.clamp(max=20.0).exp_()
+        n = (e + 2.0).mul_(e)
+        t = n.div_(n + 2.0)
+        ctx.save_for_backward(x, e, t)
+        return x * t
+
+    @staticmethod
+    def backward(ctx, *grads: torch.Tensor) -> torch.Tensor:
+        x, e, t = ctx.saved_tensors
+        sigmoid = e / (e + 1.0)
+        return grads[0] * (1.0 - t * t).mul_(sigmoid).mul_(x).add_(t)
+
+
 class Mish(nn.Module):
-    """Mish(x) = x · tanh(softplus(x)) (the critics' activation), written as those three vectorised ops: on
-    this CPU 1.7× faster forward + backward than ``F.mish``'s fused kernel in fp32, 1.5× in bf16 (a 5120 × 256
-    activation, 1 thread: 7.0 vs 11.8 ms); equal to it within 1e-6 (softplus returns x above 20, as F.mish)."""
+    """Mish(x) = x · tanh(softplus(x)), the critics' activation (:class:`_MishFunction` computes it)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x * torch.tanh(F.softplus(x))
+        return cast(torch.Tensor, _MishFunction.apply(x))
 
 
 ACTIVATIONS = {"gelu": nn.GELU, "relu": nn.ReLU, "mish": Mish}

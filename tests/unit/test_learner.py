@@ -77,25 +77,35 @@ def test_polyak_update(fake):
         assert torch.allclose(tgt, 0.5 * old + 0.5 * src, atol=1e-6)
 
 
-def test_multi_tensor_optimisers_update_bit_for_bit_as_the_per_parameter_loop(fake):
-    """The learner's optimisers take torch's multi-tensor path (foreach=True, less Python per step): every
-    parameter and optimiser state after 5 updates of every stage equals, bit for bit, the per-parameter loop's
-    (foreach=False), which is what torch picks by default on CPU."""
-    a, b = continuous_learner(fake, "nstep"), continuous_learner(fake, "nstep")
+def test_fused_optimisers_update_as_the_per_parameter_loop(fake):
+    """The learner's optimisers run torch's fused Adam kernel (one kernel for every parameter): after 5 updates
+    of every stage each parameter and optimiser state equals the per-parameter loop's (foreach=False,
+    fused=False, what torch picks by default on CPU) within rounding amplified over 5 steps, and differs from a
+    learner that skipped the last update by far more (so the comparison can tell a missed or wrong step).
+    Loading a checkpoint written by the multi-tensor path puts the optimisers back on the fused kernel."""
+    a, b, c = (continuous_learner(fake, "nstep") for _ in range(3))
     for opt in (b.policy_opt, b.critic_opt, b.v_opt, b.alpha_opt):
-        assert a.optims and all(g["foreach"] for g in opt.param_groups)
+        assert all(g["fused"] for g in opt.param_groups)
         for g in opt.param_groups:
-            g["foreach"] = False
-    for ln in (a, b):
+            g["fused"], g["foreach"] = False, False
+    for ln, n in ((a, 5), (b, 5), (c, 4)):
         torch.manual_seed(1)  # dropout draws alike
-        for i in range(5):
+        for i in range(n):
             batch = random_batch(ln.K, B=8, seed=i)
             ln.update_v(batch), ln.update_alpha(batch), ln.update(batch)
-    for (name, x), y in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
-        flat_x, flat_y = torch.utils._pytree.tree_leaves(x), torch.utils._pytree.tree_leaves(y)
-        for u, w in zip(flat_x, flat_y, strict=True):
-            if isinstance(u, torch.Tensor):
-                assert torch.equal(u, w), name
+    worst = missed = 0.0
+    for x, y, z in zip(a.state_dict().values(), b.state_dict().values(), c.state_dict().values(), strict=True):
+        leaves = zip(*(torch.utils._pytree.tree_leaves(t) for t in (x, y, z)), strict=True)
+        for u, w, v in leaves:
+            if isinstance(u, torch.Tensor) and u.is_floating_point():
+                scale = w.abs().max().clamp_min(1e-3)
+                worst = max(worst, ((u - w).abs().max() / scale).item())
+                missed = max(missed, ((v - w).abs().max() / scale).item())
+    assert worst < 1e-3 and missed > 0.1  # measured: 3.5e-4 and 0.57 (relative to each tensor's largest entry)
+    for g in b.policy_opt.param_groups:
+        g["fused"], g["foreach"] = None, True
+    a.load_state_dict(b.state_dict())
+    assert all(g["fused"] and not g["foreach"] for g in a.policy_opt.param_groups)
 
 
 def test_updates_reduce_losses(fake):

@@ -199,14 +199,22 @@ def test_dropout_is_inverted_dropout_with_the_mask_in_its_gradient():
 
 
 def test_mish_equals_torchs_own_value_and_gradient():
-    x = torch.cat([torch.linspace(-30, 30, 2001), torch.randn(1000) * 3]).requires_grad_()
-    ref = x.detach().clone().requires_grad_()
+    """Mish through one exponential (n / (n + 2) for tanh(softplus(x))) against F.mish in fp64: values and
+    gradients within fp32 rounding over ±100 (eˣ is capped at x = 20, where F.mish's softplus returns x), finite
+    everywhere; fp64 gradcheck of the hand-written backward; the same values without grad; bf16 stays bf16."""
+    x = torch.cat([torch.linspace(-100, 100, 20001), torch.randn(1000) * 3, torch.tensor([0.0, 20.0, 20.5])])
+    x = x.requires_grad_()
+    ref = x.detach().double().requires_grad_()
     y, y_ref = Mish()(x), torch.nn.functional.mish(ref)
-    assert torch.allclose(y, y_ref, atol=1e-6, rtol=1e-6)
+    assert torch.allclose(y.double(), y_ref, atol=1e-6, rtol=1e-6)
     y.sum().backward()
     y_ref.sum().backward()
-    assert torch.allclose(x.grad, ref.grad, atol=1e-5, rtol=1e-5)
+    assert torch.allclose(x.grad.double(), ref.grad, atol=1e-5, rtol=1e-5)
     assert torch.isfinite(x.grad).all()
+    with torch.no_grad():
+        assert torch.equal(Mish()(x), y)
+    assert torch.autograd.gradcheck(Mish(), (torch.randn(64, dtype=torch.float64, requires_grad=True) * 5,))
+    assert Mish()(x.detach().bfloat16()).dtype == torch.bfloat16
 
 
 def test_the_sequence_branch_starts_at_gpts_initialisation():
