@@ -123,7 +123,11 @@ class Block(nn.Module):
         h = self.ln1(x)
         if queries is None:
             q, k, v = self.qkv(h).view(B, T, 3, H, D // H).permute(2, 0, 3, 1, 4)
-            att = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=p_att)
+            if p_att and x.device.type == "cpu":
+                at = torch.arange(T, device=x.device)
+                att = self._attend_with_dropout(q, k, v, at[:, None] >= at[None, :])
+            else:
+                att = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=p_att)
         else:
             w, b = self.qkv.weight, self.qkv.bias  # rows [0, D) make queries, [D, 3D) keys and values
             k, v = F.linear(h, w[D:], b[D:]).view(B, T, 2, H, D // H).permute(2, 0, 3, 1, 4)
@@ -131,10 +135,24 @@ class Block(nn.Module):
             q = q.view(B, q.shape[1], H, D // H).transpose(1, 2)
             at = torch.arange(T, device=x.device)
             visible = at[queries][:, None] >= at[None, :]  # the causal mask, rows at the query positions
-            att = F.scaled_dot_product_attention(q, k, v, attn_mask=visible, dropout_p=p_att)
+            if p_att and x.device.type == "cpu":
+                att = self._attend_with_dropout(q, k, v, visible)
+            else:
+                att = F.scaled_dot_product_attention(q, k, v, attn_mask=visible, dropout_p=p_att)
             x = x[:, queries]
         x = x + self.drop(self.proj(att.transpose(1, 2).reshape(B, x.shape[1], D)))
         return x + self.drop(self.ff(self.ln2(x)))
+
+    def _attend_with_dropout(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
+                             visible: torch.Tensor) -> torch.Tensor:
+        """softmax(q kᵀ / √d_h, masked to ``visible``) with dropout on the weights, then · v: what
+        ``F.scaled_dot_product_attention(..., dropout_p=p)`` computes on CPU (dropout sends it to its math path),
+        with the weights' keep mask from :class:`Dropout` instead of ``bernoulli_`` (2 % of a cpu-preset MuJoCo
+        step here: 0.6 ms per call for a 64 × 40 × 40 mask). Training only; the same rounded drop rate as every
+        other dropout (docs/method.md)."""
+        scores = (q @ k.transpose(-2, -1)).mul_(1.0 / math.sqrt(q.shape[-1]))
+        weights = torch.softmax(scores.masked_fill_(~visible, float("-inf")), dim=-1)
+        return self.drop(weights) @ v
 
     def forward_at(self, x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
         """The block's output at one position per row, (B, D): ``forward(x)[b, pos[b]]`` without computing the

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from qdffdt_bench.nn.encoders import NatureCNN, VectorEncoder
-from qdffdt_bench.nn.layers import CatFusion, CausalTransformer, Dropout, Mish, dropout_keep_mask, fuse_add
+from qdffdt_bench.nn.layers import Block, CatFusion, CausalTransformer, Dropout, Mish, dropout_keep_mask, fuse_add
 from qdffdt_bench.nn.policy import Policy
 from qdffdt_bench.nn.value import AlphaNetwork, TwinCritic
 
@@ -118,6 +118,34 @@ def test_last_layer_at_the_read_positions_equals_the_full_layer(start, step):
     grads_sel = torch.autograd.grad((y_sel * w).sum(), [x, *net.parameters()])
     for a, b in zip(grads_full, grads_sel, strict=True):
         assert torch.allclose(a, b, atol=1e-5)
+
+
+@pytest.mark.parametrize("queries", [None, slice(1, None, 2)])
+def test_attention_dropout_is_softmax_attention_with_a_dropout_keep_mask(queries):
+    """In training with dropout (CPU), a block's attention is softmax(q kᵀ / √d_h) under the causal mask, its
+    weights dropped by dropout_keep_mask's mask and rescaled by 1 / (1 − p), then · v: the block's output equals
+    that recomputation, drawn with the same seed (without dropout the block calls F.scaled_dot_product_attention,
+    which test_last_layer_at_the_read_positions_equals_the_full_layer covers)."""
+    torch.manual_seed(0)
+    blk = Block(16, 2, 0.3, "gelu")
+    x = torch.randn(3, 8, 16)
+    sel = slice(None) if queries is None else queries
+    torch.manual_seed(5)
+    y = blk(x, queries)
+    torch.manual_seed(5)  # the same draws, in the block's order: the attention weights' mask, then the residuals'
+    B, T, D, H = 3, 8, 16, 2
+    h = blk.ln1(x)
+    q, k, v = blk.qkv(h).view(B, T, 3, H, D // H).permute(2, 0, 3, 1, 4)
+    q = q[:, :, sel]
+    at = torch.arange(T)
+    scores = q @ k.transpose(-2, -1) / math.sqrt(D // H)
+    weights = torch.softmax(scores.masked_fill(~(at[sel][:, None] >= at[None, :]), float("-inf")), -1)
+    keep = dropout_keep_mask(weights.shape, 0.3, x.device)
+    att = (weights * keep / 0.7) @ v
+    xs = x[:, sel]
+    r = xs + blk.drop(blk.proj(att.transpose(1, 2).reshape(B, xs.shape[1], D)))
+    ref = r + blk.drop(blk.ff(blk.ln2(r)))
+    assert 0 < (~keep).float().mean() < 0.6 and torch.allclose(y, ref, atol=1e-6)
 
 
 def test_continuous_head_respects_action_bounds():
