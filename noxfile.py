@@ -84,24 +84,30 @@ def domain(session: nox.Session, domain: str) -> None:
 
 @nox.session(default=False)
 def bench(session: nox.Session) -> None:
-    """Speed benchmarks at the paper's sizes (2 threads; run on an idle machine): bench_core (step, inference,
-    GFLOP/s against the matmul rate), bench_peer (d3rlpy 2.8.1's DecisionTransformer, interleaved with our
-    step; d3rlpy pins gymnasium 1.0.0, so it gets a venv of its own), bench_eval (evaluation env steps/s at each
-    suite's paper settings against the pre-issue-18 inference), bench_frozen (the policy-stage step with the frozen
-    α̂ read from the sampler's table against the alpha network per batch) and bench_scale (step time against K and batch,
-    with the plot; peak memory loading maze2d-large, whose 4M-step dataset must have been collected:
-    `qdffdt-bench collect --suite maze2d --task large` — a missing one prints a row saying so)."""
+    """Every speed and memory figure of issues 18 and 33, each with its target and the ratio measured in the same
+    run (run on an idle machine): bench_core (the paper-size step, inference, GFLOP/s against the matmul rate;
+    2 threads), bench_peer (d3rlpy 2.8.1's DecisionTransformer interleaved with our step, at the paper's sizes and
+    at the cpu preset's; d3rlpy pins gymnasium 1.0.0, so it gets a venv of its own), bench_small (each suite's
+    small preset: the training step and the evaluation loop against the code at bench_small.BASELINE, 1 thread),
+    bench_eval (evaluation at the paper settings against the pre-issue-18 inference, and where the cpu preset's
+    evaluation time goes), bench_frozen (α̂ read from the sampler's table against the alpha network per batch)
+    and bench_scale (step time against K and batch, with the plot; peak memory loading maze2d-large, a 2M-step
+    hopper-medium-expert and a 500k-frame Atari set, which must have been collected: `qdffdt-bench collect
+    --suite maze2d --task large`, `--suite mujoco --task hopper-medium-expert`, `--suite atari --task breakout`;
+    a missing one prints a row saying so)."""
     install(session)
     session.run("python", "benchmarks/bench_core.py", *session.posargs)
     peer = peer_venv(session)
     session.run("python", "benchmarks/bench_peer.py", "--peer-python", str(peer / "bin" / "python"))
     session.run("python", "benchmarks/bench_peer.py", "--peer-python", str(peer / "bin" / "python"), "--sizes", "small",
                 "--threads", "1")  # the cpu preset's sizes, as the CPU studies run them
+    session.run("python", "benchmarks/bench_small.py")  # issue 33 items 2 and 4: ≥ 2× the baseline's rates
     session.run("python", "benchmarks/bench_eval.py")
     session.run("python", "benchmarks/bench_eval.py", "--preset", "cpu", "--threads", "1")  # and where its time goes
     session.run("python", "benchmarks/bench_frozen.py")  # 1 thread, the small presets: α̂ read from its table
     session.run("python", "benchmarks/bench_scale.py", "steps", "--plot", "docs/img/step_time_vs_K.png")
-    session.run("python", "benchmarks/bench_scale.py", "memory", "maze2d:large")
+    session.run("python", "benchmarks/bench_scale.py", "memory", "maze2d:large", "mujoco:hopper-medium-expert",
+                "atari:breakout")
 
 
 def peer_venv(session: nox.Session) -> Path:

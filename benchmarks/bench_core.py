@@ -216,7 +216,7 @@ def main() -> None:
           f"[{a.batch * 2 * a.K}, {a.embed}] x [{a.embed}, {4 * a.embed}] matmul (the feed-forward's) in the same run")
     print("| precision | GFLOP per step | ms per step | achieved GFLOP/s | matmul GFLOP/s | fraction | target |\n"
           "|---|---|---|---|---|---|---|")
-    for p, target in (("fp32", "≥ 0.60"), ("bf16", "≥ 0.30"))[:len(precs)]:
+    for p, target in (("fp32", "≥ 0.65"), ("bf16", "≥ 0.30"))[:len(precs)]:  # issue 33 item 3; issue 18
         lrn = learners[("qdffdt", p)]
         fc = FlopCounterMode(display=False)
         with fc:

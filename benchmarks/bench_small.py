@@ -15,8 +15,9 @@ speed-up the median of the rounds' ratios. Target: ≥ 2× (issue 33, item 2).
 
 The last columns say how far the target is from what the step's dense kernels allow: torch.profiler's self
 time of the matrix products, attention and convolutions in the "after" step as a share of the step's CPU time
-(env stepping included in evaluation), and the speed-up over "before" if everything else cost nothing. The
-profiler's own per-op cost inflates the step's time, so the share is a lower bound and that speed-up an upper one.
+(in evaluation the vector env's stepping is added: on one core nothing the model does removes it), and the
+speed-up over "before" if everything else cost nothing. The profiler's own per-op cost inflates the step's
+time, so the share is a lower bound and that speed-up an upper one.
 
 ``eval`` (the second table) times one batched step of the evaluation loop (``ctx.act()``, the suite's vector env
 in process, the context update) at the preset's E envs × M candidates: env steps/s (issue 33, item 4: ≥ 2×).
@@ -64,6 +65,7 @@ def worker(kind: str, task: str, threads: int) -> None:
     suite = registry.suite(suite_name)
     spec = suite.spec(name, "qdffdt", preset, {})
     rng = np.random.default_rng(0)
+    env_s = [0.0]  # CPU seconds in the envs' step (evaluation): work no change to the model can remove
     if kind == "train":
         from bench_frozen import synthetic_flat
 
@@ -105,7 +107,9 @@ def worker(kind: str, task: str, threads: int) -> None:
         @torch.no_grad()
         def step() -> None:  # one batched step of the evaluation loop, as bench_eval.block runs it
             action = ctx.act()
+            c = time.process_time()
             obs, rew, term, trunc, _ = env.step(action.cpu().numpy())
+            env_s[0] += time.process_time() - c
             ctx.push(action, suite.reward_units(spec, np.asarray(rew)), torch.as_tensor(norm.apply(np.asarray(obs))),
                      term | trunc)
 
@@ -120,13 +124,13 @@ def worker(kind: str, task: str, threads: int) -> None:
         if "profile" in ask:
             from torch.profiler import ProfilerActivity, profile
 
-            c = time.process_time()
+            c, env_s[0] = time.process_time(), 0.0
             with profile(activities=[ProfilerActivity.CPU]) as prof:
                 for _ in range(ask["profile"]):
                     step()
             total_us = 1e6 * (time.process_time() - c)  # the whole loop's CPU time: env stepping included
             dense = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in DENSE)
-            print(json.dumps({"dense": dense / total_us}), flush=True)
+            print(json.dumps({"dense": dense / total_us, "env": 1e6 * env_s[0] / total_us}), flush=True)
             continue
         c, t = time.process_time(), time.perf_counter()
         for _ in range(ask["steps"]):
@@ -166,14 +170,14 @@ def compare(trees: dict[str, Path], kind: str, task: str, a) -> dict:
         for r in range(a.rounds):
             for name in (("before", "after") if r % 2 == 0 else ("after", "before")):
                 ms[name].append(ask(procs[name][0], {"steps": n})["cpu_ms"])
-        dense = ask(procs["after"][0], {"profile": max(2, n // 2)})["dense"]
+        floor = ask(procs["after"][0], {"profile": max(2, n // 2)})
     finally:
         for p, _ in procs.values():
             if p.stdin:
                 p.stdin.close()
             p.wait()
     info = procs["after"][1]
-    return {"about": info["about"], "env_steps": info["env_steps"], "dense": dense,
+    return {"about": info["about"], "env_steps": info["env_steps"], "dense": floor["dense"], "env": floor["env"],
             "before": statistics.median(ms["before"]), "after": statistics.median(ms["after"]),
             "speedup": statistics.median(x / y for x, y in zip(ms["before"], ms["after"], strict=True))}
 
@@ -209,16 +213,18 @@ def main() -> None:
             unit = "ms per step" if kind == "train" else "env steps/s"
             what = ("policy-stage step (sample + update)" if kind == "train" else
                     "evaluation loop (act + vector-env step + context update)")
+            floor = "dense kernels'" if kind == "train" else "dense kernels' + envs'"
             print(f"\n{kind}: the {what}\n| suite/task preset | sizes | before {unit} | after {unit} | speed-up "
-                  "| target | dense kernels' share of after | speed-up if nothing else cost |\n"
+                  f"| target | {floor} share of after | speed-up if nothing else cost |\n"
                   "|---|---|---|---|---|---|---|---|")
             for task in a.tasks:
                 r = compare(trees, kind, task, a)
                 b, f = r["before"], r["after"]
                 shown = (f"{b:.1f} | {f:.1f}" if kind == "train" else
                          f"{1000 * r['env_steps'] / b:.0f} | {1000 * r['env_steps'] / f:.0f}")
-                print(f"| {task} | {r['about']} | {shown} | {r['speedup']:.2f}× | ≥ 2× | {r['dense']:.2f} | "
-                      f"{b / (f * r['dense']):.2f}× |", flush=True)
+                share = r["dense"] + r["env"]
+                print(f"| {task} | {r['about']} | {shown} | {r['speedup']:.2f}× | ≥ 2× | {share:.2f} | "
+                      f"{b / (f * share):.2f}× |", flush=True)
 
 
 if __name__ == "__main__":
