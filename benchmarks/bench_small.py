@@ -13,11 +13,10 @@ issue 33's figures were taken), extracted with ``git archive`` and imported in a
 background load hit both alike; ms are the workers' process CPU time per step, medians over blocks, and the
 speed-up the median of the rounds' ratios. Target: ≥ 2× (issue 33, item 2).
 
-The last columns say how far the target is from what the step's dense kernels allow: torch.profiler's self
-time of the matrix products, attention and convolutions in the "after" step as a share of the step's CPU time
-(in evaluation the vector env's stepping is added: on one core nothing the model does removes it), and the
-speed-up over "before" if everything else cost nothing. The profiler's own per-op cost inflates the step's
-time, so the share is a lower bound and that speed-up an upper one.
+The last columns say how far the target is from what the step's dense kernels allow: the self time of the
+matrix products, attention and convolutions in the "after" step (torch.profiler, per step) as a share of its
+CPU time per step (unprofiled), in evaluation with the vector env's stepping added (on one core nothing the
+model does removes it), and the speed-up over "before" if everything else cost nothing.
 
 ``eval`` (the second table) times one batched step of the evaluation loop (``ctx.act()``, the suite's vector env
 in process, the context update) at the preset's E envs × M candidates: env steps/s (issue 33, item 4: ≥ 2×).
@@ -49,8 +48,8 @@ DENSE = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::mkldnn_
 # ------------------------------------------------------------------------------------------- worker
 def worker(kind: str, task: str, threads: int) -> None:
     """Build ``kind``'s work for ``task`` in whichever qdffdt_bench is first on sys.path, then answer
-    ``{"steps": n}`` with ``{"cpu_ms", "wall_ms"}`` per step and ``{"profile": n}`` with the dense kernels'
-    share of the step's CPU time (the process's, while profiled). ``train``: a policy-stage step; ``eval``:
+    ``{"steps": n}`` with ``{"cpu_ms", "env_ms", "wall_ms"}`` per step and ``{"profile": n}`` with the dense kernels'
+    CPU time per step (ms, torch.profiler's self time). ``train``: a policy-stage step; ``eval``:
     one batched step of the evaluation loop (the suite's vector env, E env steps)."""
     import numpy as np
     import torch
@@ -124,19 +123,17 @@ def worker(kind: str, task: str, threads: int) -> None:
         if "profile" in ask:
             from torch.profiler import ProfilerActivity, profile
 
-            c, env_s[0] = time.process_time(), 0.0
             with profile(activities=[ProfilerActivity.CPU]) as prof:
                 for _ in range(ask["profile"]):
                     step()
-            total_us = 1e6 * (time.process_time() - c)  # the whole loop's CPU time: env stepping included
-            dense = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in DENSE)
-            print(json.dumps({"dense": dense / total_us, "env": 1e6 * env_s[0] / total_us}), flush=True)
+            dense_us = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in DENSE)
+            print(json.dumps({"dense_ms": dense_us / 1000 / ask["profile"]}), flush=True)
             continue
-        c, t = time.process_time(), time.perf_counter()
+        c, t, env_s[0] = time.process_time(), time.perf_counter(), 0.0
         for _ in range(ask["steps"]):
             step()
         n = ask["steps"]
-        print(json.dumps({"cpu_ms": 1000 * (time.process_time() - c) / n,
+        print(json.dumps({"cpu_ms": 1000 * (time.process_time() - c) / n, "env_ms": 1000 * env_s[0] / n,
                           "wall_ms": 1000 * (time.perf_counter() - t) / n}), flush=True)
 
 
@@ -167,17 +164,21 @@ def compare(trees: dict[str, Path], kind: str, task: str, a) -> dict:
             procs[name] = start(tree, kind, task, a.threads)
         n = max(2, round(1000 * a.block_s / max(info["warm_ms"] for _, info in procs.values())))
         ms: dict[str, list[float]] = {name: [] for name in trees}
+        env_ms: list[float] = []
         for r in range(a.rounds):
             for name in (("before", "after") if r % 2 == 0 else ("after", "before")):
-                ms[name].append(ask(procs[name][0], {"steps": n})["cpu_ms"])
-        floor = ask(procs["after"][0], {"profile": max(2, n // 2)})
+                got = ask(procs[name][0], {"steps": n})
+                ms[name].append(got["cpu_ms"])
+                if name == "after":
+                    env_ms.append(got["env_ms"])
+        dense_ms = ask(procs["after"][0], {"profile": max(2, n // 2)})["dense_ms"]
     finally:
         for p, _ in procs.values():
             if p.stdin:
                 p.stdin.close()
             p.wait()
     info = procs["after"][1]
-    return {"about": info["about"], "env_steps": info["env_steps"], "dense": floor["dense"], "env": floor["env"],
+    return {"about": info["about"], "env_steps": info["env_steps"], "floor_ms": dense_ms + statistics.median(env_ms),
             "before": statistics.median(ms["before"]), "after": statistics.median(ms["after"]),
             "speedup": statistics.median(x / y for x, y in zip(ms["before"], ms["after"], strict=True))}
 
@@ -207,8 +208,8 @@ def main() -> None:
         print(f"{cpu_name()}; torch {torch.__version__}, {a.threads} thread(s), fp32; before = {a.baseline}, after = "
               f"this checkout; {a.rounds} rounds of ABBA blocks of ~{a.block_s} s, each revision in a worker of its "
               "own; times are the worker's CPU time, medians of blocks; speed-up = median of the rounds' before / "
-              "after. Dense kernels: matrix products, attention, convolutions (torch.profiler self time; the "
-              "profiler's per-op cost makes the share a lower bound, the last column an upper one)")
+              "after. Dense kernels: matrix products, attention, convolutions (their torch.profiler self time per "
+              "step, over the after step's CPU time; envs: the vector env's step, CPU time)")
         for kind in a.kinds:
             unit = "ms per step" if kind == "train" else "env steps/s"
             what = ("policy-stage step (sample + update)" if kind == "train" else
@@ -222,9 +223,8 @@ def main() -> None:
                 b, f = r["before"], r["after"]
                 shown = (f"{b:.1f} | {f:.1f}" if kind == "train" else
                          f"{1000 * r['env_steps'] / b:.0f} | {1000 * r['env_steps'] / f:.0f}")
-                share = r["dense"] + r["env"]
-                print(f"| {task} | {r['about']} | {shown} | {r['speedup']:.2f}× | ≥ 2× | {share:.2f} | "
-                      f"{b / (f * share):.2f}× |", flush=True)
+                print(f"| {task} | {r['about']} | {shown} | {r['speedup']:.2f}× | ≥ 2× | {r['floor_ms'] / f:.2f} | "
+                      f"{b / r['floor_ms']:.2f}× |", flush=True)
 
 
 if __name__ == "__main__":
