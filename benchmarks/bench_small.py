@@ -16,7 +16,8 @@ speed-up the median of the rounds' ratios. Target: ≥ 2× (issue 33, item 2).
 The last columns say how far the target is from what the step's dense kernels allow: the self time of the
 matrix products, attention and convolutions in the "after" step (torch.profiler, per step) as a share of its
 CPU time per step (unprofiled), in evaluation with the vector env's stepping added (on one core nothing the
-model does removes it), and the speed-up over "before" if everything else cost nothing.
+model does removes it), and the speed-up over "before" if everything else cost nothing. An estimate of that
+limit: the profiler's own cost inflates the dense kernels' time a little, so it may read a little low.
 
 ``eval`` (the second table) times one batched step of the evaluation loop (``ctx.act()``, the suite's vector env
 in process, the context update) at the preset's E envs × M candidates: env steps/s (issue 33, item 4: ≥ 2×).
@@ -138,22 +139,34 @@ def worker(kind: str, task: str, threads: int) -> None:
 
 
 # -------------------------------------------------------------------------------------------- driver
+def read_reply(p: subprocess.Popen) -> dict:
+    """The worker's next JSON line; lines that are not JSON (a library's banner on stdout) are skipped."""
+    assert p.stdout is not None
+    for line in p.stdout:
+        if line.startswith("{"):
+            try:
+                return json.loads(line)
+            except json.JSONDecodeError:
+                pass
+    raise RuntimeError(f"the worker stopped (exit {p.wait()}); its error is above")
+
+
 def start(tree: Path, kind: str, task: str, threads: int) -> tuple[subprocess.Popen, dict]:
     env = {**os.environ, "PYTHONPATH": f"{tree}{os.pathsep}{tree / 'plugins'}", "OMP_NUM_THREADS": str(threads)}
     p = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--worker", kind, task, "--threads",
                           str(threads)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
-    assert p.stdout is not None
-    info = json.loads(p.stdout.readline())
+    info = read_reply(p)
     if Path(info["ready"]).resolve() != tree.resolve():  # the worker must run the tree it was given
-        sys.exit(f"worker for {tree} imported qdffdt_bench from {info['ready']}")
+        p.kill()
+        raise RuntimeError(f"the worker for {tree} imported qdffdt_bench from {info['ready']}")
     return p, info
 
 
 def ask(p: subprocess.Popen, msg: dict) -> dict:
-    assert p.stdin is not None and p.stdout is not None
+    assert p.stdin is not None
     p.stdin.write(json.dumps(msg) + "\n")
     p.stdin.flush()
-    return json.loads(p.stdout.readline())
+    return read_reply(p)
 
 
 def compare(trees: dict[str, Path], kind: str, task: str, a) -> dict:
@@ -174,8 +187,11 @@ def compare(trees: dict[str, Path], kind: str, task: str, a) -> dict:
         dense_ms = ask(procs["after"][0], {"profile": max(2, n // 2)})["dense_ms"]
     finally:
         for p, _ in procs.values():
-            if p.stdin:
-                p.stdin.close()
+            if p.stdin and not p.stdin.closed:
+                try:
+                    p.stdin.close()
+                except BrokenPipeError:  # the worker is gone already
+                    pass
             p.wait()
     info = procs["after"][1]
     return {"about": info["about"], "env_steps": info["env_steps"], "floor_ms": dense_ms + statistics.median(env_ms),
@@ -219,7 +235,11 @@ def main() -> None:
                   f"| target | {floor} share of after | speed-up if nothing else cost |\n"
                   "|---|---|---|---|---|---|---|---|")
             for task in a.tasks:
-                r = compare(trees, kind, task, a)
+                try:
+                    r = compare(trees, kind, task, a)
+                except (RuntimeError, OSError) as e:  # one task's failure leaves the others' rows
+                    print(f"| {task} | failed: {e} | | | | | | |", flush=True)
+                    continue
                 b, f = r["before"], r["after"]
                 shown = (f"{b:.1f} | {f:.1f}" if kind == "train" else
                          f"{1000 * r['env_steps'] / b:.0f} | {1000 * r['env_steps'] / f:.0f}")

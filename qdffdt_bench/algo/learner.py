@@ -83,11 +83,19 @@ def adam(cls: type[torch.optim.Adam] | type[torch.optim.AdamW], params: Iterable
 
 
 def use_fused_kernel(opt: torch.optim.Optimizer, device: torch.device) -> None:
-    """After ``load_state_dict`` (which restores the saved groups' flags): back on the fused kernel where
-    :func:`adam` would have chosen it, so a run resumed from an older checkpoint steps as a fresh one."""
-    if device.type in FUSED_DEVICES:
-        for g in opt.param_groups:
-            g["foreach"], g["fused"] = None, True
+    """After ``load_state_dict`` (which restores the saved groups' flags): back on the kernel :func:`adam` picks
+    for ``device``, so a run resumed from a checkpoint of another kernel (an older one's multi-tensor path, or a
+    fused one moved to a device without the fused kernel) steps as a fresh one. The fused kernel wants each
+    state's ``step`` as a float32 tensor on its parameter's device; ``load_state_dict`` moves it there only when
+    the saved group was fused, so it is moved here."""
+    fused = device.type in FUSED_DEVICES
+    for g in opt.param_groups:
+        g["foreach"], g["fused"] = (None, True) if fused else (True, None)
+        if fused:
+            for p in g["params"]:
+                state = opt.state.get(p, {})
+                if isinstance(state.get("step"), torch.Tensor):
+                    state["step"] = state["step"].to(device=p.device, dtype=torch.float32)
 
 
 @contextlib.contextmanager

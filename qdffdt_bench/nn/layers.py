@@ -8,6 +8,7 @@ from typing import cast
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 
 class _MishFunction(torch.autograd.Function):
@@ -19,21 +20,27 @@ class _MishFunction(torch.autograd.Function):
     (1 thread, a 1280 × 256 tensor), so the three-op form spent most of its time in two transcendentals; this
     one is 1.6-1.8× faster forward + backward and 2.5-3× without grad (the target critics and inference) at
     the critics' shapes (640 × 64 and 5120 × 256). eˣ is taken of min(x, 20): above 20, t is 1 in fp32, as
-    ``F.mish``'s softplus returns x there. Equal to ``F.mish`` (fp64) within fp32 rounding of the input."""
+    ``F.mish``'s softplus returns x there. Computed in fp32 at least (bf16 under autocast: 1 − t² would cancel in
+    bf16), returned in the input's dtype. Equal to ``F.mish`` (fp64) within fp32 rounding of
+    the input. Once differentiable (its saved values are outside the graph): nothing here takes a second
+    derivative."""
 
     @staticmethod
     def forward(ctx, x: torch.Tensor) -> torch.Tensor:
-        e = x.clamp(max=20.0).exp_()
+        x32 = x.to(torch.promote_types(x.dtype, torch.float32))  # bf16 → fp32; fp32, fp64 as they are
+        e = x32.clamp(max=20.0).exp_()
         n = (e + 2.0).mul_(e)
         t = n.div_(n + 2.0)
-        ctx.save_for_backward(x, e, t)
-        return x * t
+        ctx.save_for_backward(x32, e, t)
+        return (x32 * t).to(x.dtype)
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, *grads: torch.Tensor) -> torch.Tensor:
         x, e, t = ctx.saved_tensors
         sigmoid = e / (e + 1.0)
-        return grads[0] * (1.0 - t * t).mul_(sigmoid).mul_(x).add_(t)
+        g = grads[0]
+        return (g.to(x.dtype) * (1.0 - t * t).mul_(sigmoid).mul_(x).add_(t)).to(g.dtype)
 
 
 class Mish(nn.Module):
@@ -150,9 +157,10 @@ class Block(nn.Module):
         with the weights' keep mask from :class:`Dropout` instead of ``bernoulli_`` (2 % of a cpu-preset MuJoCo
         step here: 0.6 ms per call for a 64 × 40 × 40 mask). Training only; the same rounded drop rate as every
         other dropout (docs/method.md)."""
-        scores = (q @ k.transpose(-2, -1)).mul_(1.0 / math.sqrt(q.shape[-1]))
+        scores = (q @ k.transpose(-2, -1)).float().mul_(1.0 / math.sqrt(q.shape[-1]))
+        # the weights in fp32, as SDPA's math path keeps them (bf16 under autocast doubled their error)
         weights = torch.softmax(scores.masked_fill_(~visible, float("-inf")), dim=-1)
-        return self.drop(weights) @ v
+        return self.drop(weights).to(v.dtype) @ v
 
     def forward_at(self, x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
         """The block's output at one position per row, (B, D): ``forward(x)[b, pos[b]]`` without computing the

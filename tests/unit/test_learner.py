@@ -105,7 +105,11 @@ def test_fused_optimisers_update_as_the_per_parameter_loop(fake):
     for g in b.policy_opt.param_groups:
         g["fused"], g["foreach"] = None, True
     a.load_state_dict(b.state_dict())
-    assert all(g["fused"] and not g["foreach"] for g in a.policy_opt.param_groups)
+    for opt in (a.policy_opt, a.critic_opt, a.v_opt, a.alpha_opt):
+        assert all(g["fused"] and not g["foreach"] for g in opt.param_groups)
+    before = [p.clone() for p in a.policy.parameters()]
+    a.update(random_batch(a.K, B=8, seed=9))  # and it steps on the fused kernel from there
+    assert any(not torch.equal(p, q) for p, q in zip(before, a.policy.parameters(), strict=True))
 
 
 def test_updates_reduce_losses(fake):

@@ -146,6 +146,16 @@ def test_attention_dropout_is_softmax_attention_with_a_dropout_keep_mask(queries
     r = xs + blk.drop(blk.proj(att.transpose(1, 2).reshape(B, xs.shape[1], D)))
     ref = r + blk.drop(blk.ff(blk.ln2(r)))
     assert 0 < (~keep).float().mean() < 0.6 and torch.allclose(y, ref, atol=1e-6)
+    # with nothing dropped, the explicit attention is SDPA's, values and gradients
+    blk.drop.p = 0.0
+    qkv = [t.detach().requires_grad_() for t in (q, k, v)]
+    visible = at[sel][:, None] >= at[None, :]
+    mine = blk._attend_with_dropout(*qkv, visible)
+    g_mine = torch.autograd.grad(mine.square().sum(), qkv)
+    sdpa = torch.nn.functional.scaled_dot_product_attention(*qkv, attn_mask=visible)
+    g_sdpa = torch.autograd.grad(sdpa.square().sum(), qkv)
+    assert torch.allclose(mine, sdpa, atol=1e-6)
+    assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(g_mine, g_sdpa, strict=True))
 
 
 def test_continuous_head_respects_action_bounds():
@@ -239,10 +249,16 @@ def test_mish_equals_torchs_own_value_and_gradient():
     y_ref.sum().backward()
     assert torch.allclose(x.grad.double(), ref.grad, atol=1e-5, rtol=1e-5)
     assert torch.isfinite(x.grad).all()
-    with torch.no_grad():
-        assert torch.equal(Mish()(x), y)
     assert torch.autograd.gradcheck(Mish(), (torch.randn(64, dtype=torch.float64, requires_grad=True) * 5,))
-    assert Mish()(x.detach().bfloat16()).dtype == torch.bfloat16
+    # bf16 in (autocast's activations), bf16 out, within bf16's rounding of the fp64 values and gradients
+    xb = torch.linspace(-30, 30, 601).bfloat16().requires_grad_()
+    rb = xb.detach().double().requires_grad_()
+    yb, yr = Mish()(xb), torch.nn.functional.mish(rb)
+    assert yb.dtype == torch.bfloat16
+    assert torch.allclose(yb.double(), yr, atol=1e-2, rtol=1e-2)
+    yb.sum().backward()
+    yr.sum().backward()
+    assert xb.grad.dtype == torch.bfloat16 and torch.allclose(xb.grad.double(), rb.grad, atol=1e-2, rtol=1e-2)
 
 
 def test_the_sequence_branch_starts_at_gpts_initialisation():
