@@ -165,8 +165,9 @@ class QDFFDT:
             self.optims["critic_opt"] = self.critic_opt
             # Polyak's (target, source) parameter lists, made once: walking the module trees every step cost
             # more than the lerp itself at the small presets (the lists hold the same tensors a checkpoint loads into)
-            self._polyak_pairs = [(list(tgt.parameters()), list(src.parameters())) for tgt, src in
-                                  ((self.policy_target, self.policy), (self.critic_target, self.critic))]
+            self._polyak_pairs: list[tuple[list[torch.Tensor], list[torch.Tensor]]] = [
+                (list(tgt.parameters()), list(src.parameters()))
+                for tgt, src in ((self.policy_target, self.policy), (self.critic_target, self.critic))]
         if v.alpha == "learned":  # VARIANT: learned α̂ (qdffdt, dffdt)
             self.vnet = VNetwork(enc(), m.value_hidden).to(self.device)
             self.alphanet = AlphaNetwork(enc(), m.alpha_hidden).to(self.device)
