@@ -130,25 +130,29 @@ class Block(nn.Module):
         h = self.ln1(x)
         if queries is None:
             q, k, v = self.qkv(h).view(B, T, 3, H, D // H).permute(2, 0, 3, 1, 4)
-            if p_att and x.device.type == "cpu":
-                at = torch.arange(T, device=x.device)
-                att = self._attend_with_dropout(q, k, v, at[:, None] >= at[None, :])
-            else:
-                att = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=p_att)
         else:
             w, b = self.qkv.weight, self.qkv.bias  # rows [0, D) make queries, [D, 3D) keys and values
             k, v = F.linear(h, w[D:], b[D:]).view(B, T, 2, H, D // H).permute(2, 0, 3, 1, 4)
             q = F.linear(h[:, queries], w[:D], b[:D])
             q = q.view(B, q.shape[1], H, D // H).transpose(1, 2)
-            at = torch.arange(T, device=x.device)
-            visible = at[queries][:, None] >= at[None, :]  # the causal mask, rows at the query positions
-            if p_att and x.device.type == "cpu":
-                att = self._attend_with_dropout(q, k, v, visible)
-            else:
-                att = F.scaled_dot_product_attention(q, k, v, attn_mask=visible, dropout_p=p_att)
             x = x[:, queries]
+        att = self._attend(q, k, v, p_att, queries)
         x = x + self.drop(self.proj(att.transpose(1, 2).reshape(B, x.shape[1], D)))
         return x + self.drop(self.ff(self.ln2(x)))
+
+    def _attend(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, p_att: float,
+                queries: slice | None) -> torch.Tensor:
+        """Causal attention of the queries at positions ``queries`` (all when None) over every key: SDPA, but in
+        training with dropout on CPU :meth:`_attend_with_dropout`."""
+        explicit = bool(p_att) and q.device.type == "cpu"
+        if queries is None and not explicit:
+            return F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=p_att)
+        at = torch.arange(k.shape[2], device=q.device)
+        rows = at if queries is None else at[queries]
+        visible = rows[:, None] >= at[None, :]  # the causal mask, rows at the query positions
+        if explicit:
+            return self._attend_with_dropout(q, k, v, visible)
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=visible, dropout_p=p_att)
 
     def _attend_with_dropout(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
                              visible: torch.Tensor) -> torch.Tensor:
