@@ -83,11 +83,8 @@ def normalizer_for(spec, obs_space):
     return norm
 
 
-@torch.no_grad()
-def block(ln, suite, spec, env, norm, steps: int, seed: int, parts: dict | None = None) -> float:
-    """Env steps per second over ``steps`` batched steps of the evaluation loop; ``parts``, if given, gains the
-    seconds spent in the policy (``act``: the forward and the candidates' scoring), the envs (``env``) and the
-    context update with its normalisation (``push``)."""
+def start_contexts(ln, spec, env, norm, seed: int):
+    """The evaluation's contexts for ``env``'s E envs, reset with seeds seed·1000 + i."""
     from qdffdt_bench.evaluate import Contexts, n_candidates
 
     E = env.num_envs
@@ -96,25 +93,36 @@ def block(ln, suite, spec, env, norm, steps: int, seed: int, parts: dict | None 
     ctx = Contexts(ln, spec, E, n_candidates(spec), first[0], torch.Generator().manual_seed(seed))
     for i in range(E):
         ctx.start(i, first[i])
-    clock = time.perf_counter
-    t = t0 = clock()
+    return ctx
+
+
+@torch.no_grad()
+def loop_step(ctx, suite, spec, env, norm, clock=time.perf_counter) -> tuple[float, float, float]:
+    """One batched step of the evaluation loop (E env steps); the ``clock`` seconds spent in the policy (``act``:
+    the forward and the candidates' scoring), the envs and the context update with its normalisation."""
+    t0 = clock()
+    action = ctx.act()
+    t1 = clock()
+    obs_np, rew, term, trunc, _ = env.step(action.cpu().numpy())
+    t2 = clock()
+    ctx.push(action, suite.reward_units(spec, np.asarray(rew)), torch.as_tensor(norm.apply(np.asarray(obs_np))),
+             term | trunc)
+    return t1 - t0, t2 - t1, clock() - t2
+
+
+def block(ln, suite, spec, env, norm, steps: int, seed: int, parts: dict | None = None) -> float:
+    """Env steps per second over ``steps`` batched steps of the evaluation loop; ``parts``, if given, gains the
+    seconds spent in the policy (``act``), the envs (``env``) and the context update (``push``)."""
+    ctx = start_contexts(ln, spec, env, norm, seed)
+    t = time.perf_counter()
     spent = {"act": 0.0, "env": 0.0, "push": 0.0}
     for _ in range(steps):
-        action = ctx.act()
-        t1 = clock()
-        obs_np, rew, term, trunc, _ = env.step(action.cpu().numpy())
-        t2 = clock()
-        ctx.push(action, suite.reward_units(spec, np.asarray(rew)), torch.as_tensor(norm.apply(np.asarray(obs_np))),
-                 term | trunc)
-        t3 = clock()
-        spent["act"] += t1 - t0
-        spent["env"] += t2 - t1
-        spent["push"] += t3 - t2
-        t0 = t3
+        for k, dt in zip(spent, loop_step(ctx, suite, spec, env, norm), strict=True):
+            spent[k] += dt
     if parts is not None:
         for k, v in spent.items():
             parts[k] = parts.get(k, 0.0) + v
-    return steps * E / (clock() - t)
+    return steps * env.num_envs / (time.perf_counter() - t)
 
 
 def main() -> None:

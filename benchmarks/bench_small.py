@@ -49,7 +49,7 @@ DENSE = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::mkldnn_
 # ------------------------------------------------------------------------------------------- worker
 def worker(kind: str, task: str, threads: int) -> None:
     """Build ``kind``'s work for ``task`` in whichever qdffdt_bench is first on sys.path, then answer
-    ``{"steps": n}`` with ``{"cpu_ms", "env_ms", "wall_ms"}`` per step and ``{"profile": n}`` with the dense kernels'
+    ``{"steps": n}`` with ``{"cpu_ms", "env_ms"}`` per step and ``{"profile": n}`` with the dense kernels'
     CPU time per step (ms, torch.profiler's self time). ``train``: a policy-stage step; ``eval``:
     one batched step of the evaluation loop (the suite's vector env, E env steps)."""
     import numpy as np
@@ -87,31 +87,20 @@ def worker(kind: str, task: str, threads: int) -> None:
         def step() -> None:
             ln.update(sampler.sample(B, rng))
     else:
-        from bench_eval import learner_for, normalizer_for
+        from bench_eval import learner_for, loop_step, normalizer_for, start_contexts
 
-        from qdffdt_bench.evaluate import Contexts, make_vector_env, n_candidates
+        from qdffdt_bench.evaluate import make_vector_env, n_candidates
 
         spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": "sync"})})
         spaces = suite.env_spaces(spec)
         E = spec.eval.n_envs
         env = make_vector_env(suite, spec, E)
         norm = normalizer_for(spec, spaces[0])
-        learner = learner_for(suite, spec, spaces, "fp32")
-        obs_np, _ = env.reset(seed=list(range(E)))
-        first = torch.as_tensor(norm.apply(np.asarray(obs_np)))
-        ctx = Contexts(learner, spec, E, n_candidates(spec), first[0], torch.Generator().manual_seed(0))
-        for i in range(E):
-            ctx.start(i, first[i])
+        ctx = start_contexts(learner_for(suite, spec, spaces, "fp32"), spec, env, norm, 0)
         about = f"E {E} envs × M {n_candidates(spec)}, K {spec.model.context_len}, embed {spec.model.embed_dim}"
 
-        @torch.no_grad()
         def step() -> None:  # one batched step of the evaluation loop, as bench_eval.block runs it
-            action = ctx.act()
-            c = time.process_time()
-            obs, rew, term, trunc, _ = env.step(action.cpu().numpy())
-            env_s[0] += time.process_time() - c
-            ctx.push(action, suite.reward_units(spec, np.asarray(rew)), torch.as_tensor(norm.apply(np.asarray(obs))),
-                     term | trunc)
+            env_s[0] += loop_step(ctx, suite, spec, env, norm, time.process_time)[1]
 
     t = time.perf_counter()
     for _ in range(3):
@@ -130,12 +119,12 @@ def worker(kind: str, task: str, threads: int) -> None:
             dense_us = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in DENSE)
             print(json.dumps({"dense_ms": dense_us / 1000 / ask["profile"]}), flush=True)
             continue
-        c, t, env_s[0] = time.process_time(), time.perf_counter(), 0.0
+        c, env_s[0] = time.process_time(), 0.0
         for _ in range(ask["steps"]):
             step()
         n = ask["steps"]
-        print(json.dumps({"cpu_ms": 1000 * (time.process_time() - c) / n, "env_ms": 1000 * env_s[0] / n,
-                          "wall_ms": 1000 * (time.perf_counter() - t) / n}), flush=True)
+        print(json.dumps({"cpu_ms": 1000 * (time.process_time() - c) / n, "env_ms": 1000 * env_s[0] / n}),
+              flush=True)
 
 
 # -------------------------------------------------------------------------------------------- driver
