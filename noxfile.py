@@ -5,6 +5,8 @@
     nox -s tests            every test but the long end-to-end ones (tests/unit, tests/e2e, tests/<suite>):
                             the README's test command
     nox -s slow             the long end-to-end tests (pytest -m slow; CI runs them after `tests`)
+    nox -s kernels          the tests that compare two computations of floats (pytest -m kernels), again with
+                            torch's CPU kernels capped one and two levels below this machine's own (CI runs it)
     nox -s "domain(toy)"    one domain's tests (pytest -m toy)
     nox -s parity           our dt against d3rlpy's DecisionTransformer on the same data (its own venv, made on
                             first use): one task's table in docs/results/parity/<task>/ (hopper-medium-replay
@@ -12,8 +14,14 @@
     nox -s bench            the speed benchmarks (prints numbers and ratios; never a test): the core step and
                             inference, d3rlpy's DT beside our step (its own venv, made on first use),
                             evaluation throughput per suite, scale and memory
+
+`nox --no-venv -s …` runs the sessions in the environment it is called from, which must already hold
+`pip install -e ".[dev]"` (the README's test command: one install, not a second one per session). Sessions that
+need an environment of their own (`domain(…)`: one extra only; the d3rlpy peer of `bench` and `parity`) still
+make theirs beside.
 """
 
+import os
 from pathlib import Path
 
 import nox
@@ -38,8 +46,44 @@ PARALLEL_SLOW = ("-n", "auto", "--dist", "worksteal")
 
 
 def install(session: nox.Session, extras: str = "test") -> None:
+    if session.venv_backend == "none":  # `nox --no-venv`: the calling environment has `.[dev]` (module docstring)
+        return
     session.install(TORCH)
     session.install("-e", f".[{extras}]")
+
+
+# Kernel levels of x86 CPUs, lowest first, as the caps of torch's CPU libraries name them: ATen's vectorised ops
+# (ATEN_CPU_CAPABILITY: default, avx2, avx512), oneDNN (ONEDNN_MAX_CPU_ISA) and MKL (MKL_ENABLE_INSTRUCTIONS).
+# A matrix product or an elementwise op rounds differently from level to level (issue 43: a test that held on
+# an AVX2 EPYC failed on an AVX-512 one), so `kernels` reruns the comparing tests below the machine's level.
+KERNEL_LEVELS = [
+    ("sse4.2", {"ATEN_CPU_CAPABILITY": "default", "ONEDNN_MAX_CPU_ISA": "SSE41", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"}),
+    ("avx", {"ATEN_CPU_CAPABILITY": "default", "ONEDNN_MAX_CPU_ISA": "AVX", "MKL_ENABLE_INSTRUCTIONS": "AVX"}),
+    ("avx2", {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}),
+    ("avx512", {"ATEN_CPU_CAPABILITY": "avx512", "ONEDNN_MAX_CPU_ISA": "AVX512_CORE",
+                "MKL_ENABLE_INSTRUCTIONS": "AVX512"}),
+    ("avx512-bf16", {"ATEN_CPU_CAPABILITY": "avx512", "ONEDNN_MAX_CPU_ISA": "AVX512_CORE_BF16",
+                     "MKL_ENABLE_INSTRUCTIONS": "AVX512"}),
+    ("amx", {"ATEN_CPU_CAPABILITY": "avx512", "ONEDNN_MAX_CPU_ISA": "AVX512_CORE_AMX",
+             "MKL_ENABLE_INSTRUCTIONS": "AVX512"}),
+]
+LEVEL_FLAGS = [{"sse4_2"}, {"avx"}, {"avx2", "fma"}, {"avx512f", "avx512bw", "avx512vl", "avx512dq"},
+               {"avx512_bf16"}, {"amx_tile", "amx_bf16"}]  # /proc/cpuinfo's flags each level needs
+
+
+def kernel_level() -> int:
+    """This machine's kernel level (an index of KERNEL_LEVELS): the highest whose flags /proc/cpuinfo lists, with
+    every level below it; lowered to a oneDNN cap already set (a CI run that is itself capped)."""
+    try:
+        line = next(x for x in Path("/proc/cpuinfo").read_text().splitlines() if x.startswith("flags"))
+    except (OSError, StopIteration):
+        return 0
+    flags, level = set(line.split(":", 1)[1].split()), -1
+    while level + 1 < len(LEVEL_FLAGS) and LEVEL_FLAGS[level + 1] <= flags:
+        level += 1
+    cap = os.environ.get("ONEDNN_MAX_CPU_ISA", "").upper()
+    capped = [i for i, (_, env) in enumerate(KERNEL_LEVELS) if env["ONEDNN_MAX_CPU_ISA"] == cap]
+    return min([max(level, 0), *capped])
 
 
 @nox.session
@@ -47,7 +91,8 @@ def lint(session: nox.Session) -> None:
     """ruff over the package, plugins, tests and benchmarks; pyright (basic, pyproject's [tool.pyright]) over the
     package, which needs the project and its dependencies installed to resolve their types."""
     install(session)
-    session.install("ruff", "pyright[nodejs]")
+    if session.venv_backend != "none":  # `.[dev]` has them
+        session.install("ruff", "pyright[nodejs]")
     session.run("ruff", "check", ".")
     session.run("pyright")
 
@@ -71,6 +116,21 @@ def slow(session: nox.Session) -> None:
     """The long end-to-end tests (e.g. a suite's whole smoke preset through the CLI)."""
     install(session)
     session.run("pytest", "-q", "-m", "slow", *PARALLEL_SLOW, *session.posargs, env=ENV)
+
+
+@nox.session(default=False)
+def kernels(session: nox.Session) -> None:
+    """The tests marked ``kernels`` (they compare two computations of floats, exactly where that is exact by
+    construction, else to a stated tolerance) with the kernels capped one and two levels below the machine's
+    own (`tests` has run them at its own): a test that holds on one kind of CPU only fails here, on whatever
+    CPU CI has."""
+    install(session)
+    level = kernel_level()
+    session.log(f"kernel level of this machine: {KERNEL_LEVELS[level][0]}")
+    for below in range(level - 1, max(level - 3, -1), -1):
+        name, caps = KERNEL_LEVELS[below]
+        session.log(f"capped at {name}: {caps}")
+        session.run("pytest", "-q", "-m", "kernels and not slow", *PARALLEL, *session.posargs, env={**ENV, **caps})
 
 
 @nox.session(default=False)
@@ -112,7 +172,8 @@ def bench(session: nox.Session) -> None:
 
 def peer_venv(session: nox.Session) -> Path:
     """d3rlpy 2.8.1 in a venv of its own (it pins gymnasium 1.0.0), beside nox's: made once, then reused."""
-    peer = Path(session.virtualenv.location).parent / "d3rlpy-peer"
+    own = session.virtualenv.location  # None under `nox --no-venv`
+    peer = (Path(own).parent if own else Path(".nox")) / "d3rlpy-peer"
     if not (peer / "bin" / "python").exists():
         session.run("python", "-m", "venv", str(peer))
         pip = str(peer / "bin" / "pip")

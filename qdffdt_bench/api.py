@@ -33,7 +33,7 @@ from .loggers import Loggers
 from .registry import Registry, default_registry
 from .scores import episode_scores
 from .specs import deep_merge, flatten, nest, parse_set
-from .trainer import Trainer, set_seed
+from .trainer import Trainer, eval_seed, set_seed
 
 if TYPE_CHECKING:
     from .data.normalizers import Normalizer
@@ -150,7 +150,7 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
     flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
                     fit_normalizer=True, consume=True)
     learner = build_learner(spec, suite, ds, flat, registry, device, spaces[1])
-    if "auto" in (spec.train.precision, spec.eval.precision):  # machine-dependent: say what it resolved to
+    if "auto" in (spec.train.precision, spec.eval.precision):  # say what it resolved to
         console.print(f"precision (auto): training {learner.precision['train']}, inference "
                       f"{learner.precision['eval']} on {device}", highlight=False)
     sampler = WindowSampler(flat, spec.model.context_len, spec.train.window_start)
@@ -166,7 +166,8 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
     }, session={
         "git_commit": commit, "started": datetime.datetime.now(datetime.UTC).isoformat(
             timespec="seconds"), "host": platform.node(), "device": device, "torch": torch.__version__,
-        "precision": learner.precision,  # as resolved on this machine ("auto" differs between machines)
+        "precision": learner.precision,  # as resolved on this machine
+        "kernels": precision.kernels(),  # the CPU's kernel level: the same spec rounds differently at another
         "resumed_from": {"stage": trainer.state["stage"], "step": trainer.state["step"]} if resumed else None,
     })
     result = trainer.fit()
@@ -177,6 +178,7 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
         "seed": seed, "spec_hash": spec.hash(), "final_score": final["score"], "final_return": final["return"],
         "best_score_during_training": best["score"], "best_step": best["step"], "steps": spec.train.steps,
         "final_per_target": final.get("per_target"),
+        "final_rules": final.get("rules"),  # eval.rules: the same weights' final score under each further rule
         # the env's own success flag at each final episode's end (D4RL's goal-achieved rate for Adroit)
         "final_success_rate": final.get("success_rate"),
         "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": data_mean,
@@ -188,6 +190,9 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
         "total_wall_s": time.time() - t_start,
     }
     return run.write_summary(summary)
+
+
+MAX_SEEDS = 10_000  # as TaskSpec.seeds: a run per seed is made before the first one starts
 
 
 def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: int | None = None, preset: str = "paper",
@@ -208,8 +213,10 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
 
     registry = registry or default_registry()
     console = console or Console()
-    if seeds is not None and seeds < 1:
-        raise BenchError(f"--seeds: expected a number of seeds >= 1 (got {seeds})")
+    if seeds is not None and not 1 <= seeds <= MAX_SEEDS:  # the spec's own seeds field has the same bound
+        raise BenchError(f"--seeds: expected a number of seeds from 1 to {MAX_SEEDS} (got {seeds})")
+    if seed is not None and not 0 <= seed < 2**32:  # numpy's and torch's seeds are 32-bit here
+        raise BenchError(f"--seed: expected a seed from 0 to 2**32 - 1 (got {seed})")
     if seed is not None and (seed < 0 or seeds is not None):
         raise BenchError(f"--seed: expected one seed >= 0, without --seeds (got --seed {seed}"
                          + (f" --seeds {seeds})" if seeds is not None else ")"))
@@ -258,9 +265,12 @@ class Agent:
     ``obs``); ``reset()`` before each episode; ``evaluate()`` runs the run's evaluation protocol."""
 
     def __init__(self, path: Path, spec: TaskSpec, suite: Suite, learner: QDFFDT, normalizer: Normalizer,
-                 seed: int = 0):
+                 seed: int = 0, trained: tuple[str, int] | None = None):
         self.path, self.spec, self.suite, self.learner, self.normalizer = Path(path), spec, suite, learner, normalizer
         self.seed = seed
+        # (stage, policy step) of the checkpoint these weights are: a score is always said to be of that step
+        self.stage, self.step = trained if trained is not None else ("policy", spec.train.steps)
+        self.finished = self.stage == "policy" and self.step >= spec.train.steps
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -305,5 +315,47 @@ def load(run_dir: str | Path, device: str = "cpu", registry: Registry | None = N
     suite = registry.suite(spec.suite)
     spec.with_options_model(suite.options_model)
     normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
-    normalizer.load_state_dict(ck["normalizer"])
-    return Agent(Path(run_dir), spec, suite, learner, normalizer)
+    with runs.restoring(Path(run_dir) / "checkpoint.pt", "normalizer"):
+        normalizer.load_state_dict(ck["normalizer"])
+    state = ck["state"]
+    return Agent(Path(run_dir), spec, suite, learner, normalizer, trained=(state["stage"], state["step"]))
+
+
+def rescore(run_dir: str | Path, rules: Iterable[str], episodes: int | None = None, device: str = "cpu",
+            registry: Registry | None = None, progress: ProgressDisplay | None = None) -> list[dict]:
+    """Score a run's kept checkpoints (``train.keep_checkpoints``) under further evaluation ``rules`` without
+    retraining (issue 45): each with the env seeds its original evaluation used (:func:`eval_seed`), so the
+    run's own rule reproduces eval.jsonl's score. Appends ``{"step", "score_mean", "return_mean", "rules"}``
+    rows (the headline: the run's own rule) to the run's ``rescore.jsonl`` and returns them."""
+    from .specs.schema import RULES
+
+    registry = registry or default_registry()
+    run = runs.RunDir(run_dir)
+    kept = run.kept()
+    if not kept:
+        raise BenchError(f"{run.path}: keeps no checkpoints to rescore; train it with `--set "
+                         "train.keep_checkpoints=true`")
+    rules = list(rules)
+    bad = [r for r in rules if r not in RULES]
+    if bad or not rules:
+        raise BenchError(f"--rules: {bad[0] if bad else '(none)'!r} is not a rule (known: {', '.join(RULES)})")
+    seed = run.provenance().get("seed")
+    if not isinstance(seed, int):
+        raise BenchError(f"{run.file(run.PROVENANCE)}: field seed: missing, so the evaluations' seeds are unknown")
+    rows = []
+    for path in kept:
+        learner, ck = QDFFDT.load(run_dir, registry, resolve_device(device), checkpoint=path)
+        spec = learner.spec
+        suite = registry.suite(spec.suite)
+        spec.with_options_model(suite.options_model)
+        normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
+        with runs.restoring(path, "normalizer"):
+            normalizer.load_state_dict(ck["normalizer"])
+        step = ck["state"]["step"]
+        scored = spec.model_copy(update={"eval": spec.eval.model_copy(update={"rules": rules})})
+        res = evaluate(learner, suite, scored, normalizer, seed=eval_seed(seed, step), episodes=episodes,
+                       progress=progress)
+        rows.append({"step": step, "score_mean": res["score_mean"], "return_mean": res["return_mean"],
+                     "rules": res.get("rules", {}), "episodes": len(res["scores"])})
+    run.append("rescore.jsonl", rows)
+    return rows

@@ -44,10 +44,13 @@ def fail(exc: BenchError) -> None:
 
 
 def stopped(exc: KeyboardInterrupt) -> None:
-    """Ctrl-C: say what was kept and how to go on (exit code 130, as a shell reports SIGINT)."""
+    """Ctrl-C (or SIGTERM, SIGHUP): say what was kept and how to go on (exit code 128 + the signal's number, as a
+    shell reports it: 130 for SIGINT, 143 for SIGTERM, 129 for SIGHUP)."""
+    from .interrupt import last_signal
+
     err_console.print(f"[yellow]stopped:[/yellow] {escape(str(exc) or 'interrupted')}; the same command resumes",
                       highlight=False, soft_wrap=True)
-    raise typer.Exit(130)
+    raise typer.Exit(128 + last_signal())
 
 
 def _suite(name: str):
@@ -209,16 +212,54 @@ def evaluate_cmd(
     try:
         if episodes is not None and episodes < 1:
             raise BenchError(f"--episodes: expected a number of episodes >= 1 (got {episodes})")
+        if video is not None:  # before loading anything: the MP4 writer is an extra (issue 47, item 4)
+            try:
+                import imageio  # noqa: F401
+                import imageio_ffmpeg  # noqa: F401
+            except ImportError as exc:
+                raise BenchError(f"--video needs the video extra ({exc.name} is not installed): "
+                                 "pip install -e '.[video]'") from None
         agent = load(run_dir, device=device)
+        if not agent.finished:  # issue 47, item 1: a mid-training checkpoint is never scored silently
+            console.print(f"[yellow]warning: {run_dir} is unfinished: evaluating its checkpoint at stage "
+                          f"{agent.stage}, policy step {agent.step} of {agent.spec.train.steps}[/yellow]",
+                          highlight=False, soft_wrap=True)
         with make_progress(console, every=0) as progress:  # a line per episode when not on a terminal
             res = agent.evaluate(episodes=episodes, seed=seed, video_dir=video, progress=progress)
     except BenchError as exc:
         fail(exc)
     metric = "success rate %" if agent.spec.eval.score == "success" else "normalized score"
+    which = f"policy step {agent.step} of {agent.spec.train.steps}" + ("" if agent.finished else ", unfinished")
     console.print(f"{run_dir}: {metric} {res['score_mean']:.1f} over {len(res['scores'])} episodes "
-                  f"(return {res['return_mean']:.2f})", highlight=False, soft_wrap=True)
+                  f"(return {res['return_mean']:.2f}; the checkpoint at {which})", highlight=False, soft_wrap=True)
     if video is not None:
         console.print(f"videos: {video}", highlight=False, soft_wrap=True)
+
+
+@app.command("rescore")
+def rescore_cmd(
+    run_dir: Path = typer.Argument(..., help="A run directory (…/seed<k>) trained with train.keep_checkpoints."),
+    rules: str = typer.Option(..., help="Comma-separated: argmax, softmax, first, per_target (eval.rules)."),
+    episodes: int | None = typer.Option(None, help="Episodes; default: the run's eval.episodes."),
+    device: str = typer.Option("cpu", help="cpu | cuda | auto."),
+) -> None:
+    """Score a run's kept checkpoints under other evaluation rules, without retraining, into its rescore.jsonl
+    (each with its original evaluation's env seeds: the run's own rule gives back eval.jsonl's scores)."""
+    from .api import rescore
+    from .progress import make_progress
+
+    try:
+        if episodes is not None and episodes < 1:
+            raise BenchError(f"--episodes: expected a number of episodes >= 1 (got {episodes})")
+        with make_progress(console, every=0) as progress:
+            rows = rescore(run_dir, [r.strip() for r in rules.split(",") if r.strip()], episodes, device,
+                           progress=progress)
+    except BenchError as exc:
+        fail(exc)
+    for row in rows:
+        scores = ", ".join(f"{name} {r['score_mean']:.1f}" for name, r in row["rules"].items())
+        console.print(f"step {row['step']}: {scores}", highlight=False, soft_wrap=True)
+    console.print(f"written to {Path(run_dir) / 'rescore.jsonl'}", highlight=False, soft_wrap=True)
 
 
 @app.command("trust-checkpoint")

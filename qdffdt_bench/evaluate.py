@@ -73,8 +73,10 @@ class Contexts:
 
     def act(self) -> torch.Tensor:
         """(E, ...) actions for the current contexts (see ``QDFFDT.act``)."""
+        es = self.spec.eval
         return self.learner.act(self.obs, self.rtg, self.timestep, self.actions, self.length,
-                                sample=self.spec.eval.sample_discrete, generator=self.gen)
+                                sample=es.sample_discrete, generator=self.gen, selection=es.selection,
+                                temperature=es.softmax_temperature)
 
     def push(self, action: torch.Tensor, reward: np.ndarray, obs: torch.Tensor, ended: np.ndarray) -> None:
         """After a step: environments that ended start anew from ``obs`` (same-step autoreset); the others
@@ -182,16 +184,57 @@ def evaluate(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normaliz
     evaluated once per target of ``eval.targets`` (same seeds): ``per_target`` holds each target's
     ``score_mean`` and ``return_mean``; the top-level numbers are the first target's (the spec's primary
     one), so they mean the same for every variant."""
+    res = _headline(learner, suite, spec, normalizer, seed, episodes, progress, video_dir)
+    if spec.eval.rules:
+        res["rules"] = _rules(learner, suite, spec, normalizer, seed, episodes, progress, res)
+    return res
+
+
+def _with_eval(spec: TaskSpec, **update: Any) -> TaskSpec:
+    return spec.model_copy(update={"eval": spec.eval.model_copy(update=update)})
+
+
+def _headline(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int, episodes: int | None,
+              progress: ProgressDisplay | None, video_dir: Path | None) -> dict:
     targets = spec.eval.targets
     if spec.variant.q_learning or len(targets) == 1:
         return _evaluate(learner, suite, spec, normalizer, seed, episodes, progress, video_dir)
-    results = []
-    for i, target in enumerate(targets):
-        one = spec.model_copy(update={"eval": spec.eval.model_copy(update={"targets": [target]})})
-        results.append(_evaluate(learner, suite, one, normalizer, seed, episodes, progress,
-                                 video_dir if i == 0 else None))
-    return {**results[0], "per_target": [{"target": t, "score_mean": r["score_mean"], "return_mean": r["return_mean"]}
-                                         for t, r in zip(targets, results, strict=True)]}
+    per = _per_target(learner, suite, spec, normalizer, seed, episodes, progress, video_dir)
+    return {**per[0][1], "per_target": [row for row, _ in per]}
+
+
+def _per_target(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int,
+                episodes: int | None, progress: ProgressDisplay | None, video_dir: Path | None = None
+                ) -> list[tuple[dict, dict]]:
+    """Each target of ``eval.targets`` alone (one candidate, same seeds): its row and its whole result."""
+    out = []
+    for i, target in enumerate(spec.eval.targets):
+        r = _evaluate(learner, suite, _with_eval(spec, targets=[target], n_candidates=1), normalizer, seed,
+                      episodes, progress, video_dir if i == 0 else None)
+        out.append(({"target": target, "score_mean": r["score_mean"], "return_mean": r["return_mean"]}, r))
+    return out
+
+
+def _rules(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int, episodes: int | None,
+           progress: ProgressDisplay | None, headline: dict) -> dict[str, dict]:
+    """``eval.rules``: the same weights under each further rule, with the headline's env seeds. A rule that is
+    the headline's own is not run again; rules that need Q are left out for variants without it."""
+    es, q = spec.eval, spec.variant.q_learning
+    own = es.selection if q else "first"
+    out: dict[str, dict] = {}
+    for rule in es.rules:
+        if rule == "per_target":
+            rows = headline.get("per_target") if not q else None
+            if rows is None:
+                rows = [row for row, _ in _per_target(learner, suite, spec, normalizer, seed, episodes, progress)]
+            out[rule] = {"score_mean": float(np.mean([r["score_mean"] for r in rows])),
+                         "return_mean": float(np.mean([r["return_mean"] for r in rows])), "per_target": rows}
+        elif rule == own:
+            out[rule] = {"score_mean": headline["score_mean"], "return_mean": headline["return_mean"]}
+        elif q:
+            r = _evaluate(learner, suite, _with_eval(spec, selection=rule), normalizer, seed, episodes, progress, None)
+            out[rule] = {"score_mean": r["score_mean"], "return_mean": r["return_mean"]}
+    return out
 
 
 @torch.no_grad()
@@ -221,13 +264,19 @@ def _evaluate(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normali
     done = np.zeros(E, dtype=np.int64)
     returns: list[float] = []
     successes: list[bool] = []
+    diag = CriticDiagnostics(M, spec.train.gamma, spec.data.reward_scale, E) \
+        if spec.variant.q_learning and M > 1 and es.selection != "first" else None
     task = None if progress is None else progress.add_task(f"eval {spec.suite}/{spec.task}", total=episodes, info="",
                                                            quiet=True)
     try:  # the envs are closed however the loop ends (async workers are processes)
         while (done < quota).any():
             action = ctx.act()
+            if diag is not None and learner.last_pick is not None:
+                diag.step(learner.last_pick, ctx.t.cpu().numpy() == 0, done < quota)
             obs_np, rew, term, trunc, info = env.step(action.cpu().numpy())
             ended = term | trunc
+            if diag is not None:
+                diag.rewards(suite.reward_units(spec, np.asarray(rew)), ended, done < quota)
             final_info = info.get("final_info", {})
             ep_ret += rew
             for i in np.flatnonzero(ended):
@@ -245,10 +294,56 @@ def _evaluate(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normali
     if progress is not None and task is not None:
         progress.remove_task(task)
     scores = episode_scores(returns, successes, es)
-    return {
+    out = {
         "returns": [float(x) for x in returns],
         "successes": successes,
         "scores": [float(x) for x in scores],
         "score_mean": float(np.mean(scores)),
         "return_mean": float(np.mean(returns)),
     }
+    if diag is not None:
+        out["critic"] = diag.summary()
+    return out
+
+
+class CriticDiagnostics:
+    """What the critic did in a Q variant's evaluation (issue 45, item 2): how often each candidate was picked,
+    how far apart the candidates' min-Q′ were (to set beside the critic's TD error, √critic_loss in
+    metrics.jsonl), and the calibration at the start states: min-Q′(s₀, a₀) of the action taken against the
+    discounted return the episode then collected (Σ γᵗ rₜ · reward_scale: the units the critic learned in)."""
+
+    def __init__(self, m: int, gamma: float, reward_scale: float, n_envs: int):
+        self.gamma, self.scale = gamma, reward_scale
+        self.picks = np.zeros(m, dtype=np.int64)
+        self.spread_sum, self.spread_n = 0.0, 0
+        self.q_start: list[float] = []
+        self.disc, self.discount = np.zeros(n_envs), np.ones(n_envs)
+        self.disc_returns: list[float] = []
+
+    def step(self, last_pick: tuple[torch.Tensor, torch.Tensor | None], first: np.ndarray, counted: np.ndarray) -> None:
+        best, q = last_pick
+        if q is None:
+            return
+        idx, qv = best.cpu().numpy(), q.float().cpu().numpy()
+        self.picks += np.bincount(idx[counted], minlength=len(self.picks))
+        spread = (qv.max(1) - qv.min(1))[counted]
+        self.spread_sum, self.spread_n = self.spread_sum + float(spread.sum()), self.spread_n + len(spread)
+        starts = first & counted
+        self.q_start += qv[np.flatnonzero(starts), idx[starts]].tolist()
+
+    def rewards(self, rew: np.ndarray, ended: np.ndarray, counted: np.ndarray) -> None:
+        self.disc += self.discount * np.asarray(rew, dtype=np.float64) * self.scale
+        self.discount *= self.gamma
+        for i in np.flatnonzero(ended):
+            if counted[i]:
+                self.disc_returns.append(float(self.disc[i]))
+            self.disc[i], self.discount[i] = 0.0, 1.0
+
+    def summary(self) -> dict:
+        def mean(xs: list[float]) -> float | None:
+            return float(np.mean(xs)) if xs else None
+
+        spread = self.spread_sum / self.spread_n if self.spread_n else None
+        return {"picks": self.picks.tolist(), "steps": self.spread_n, "q_spread_mean": spread,
+                "q_start_mean": mean(self.q_start), "starts": len(self.q_start),
+                "return_discounted_mean": mean(self.disc_returns)}

@@ -3,12 +3,20 @@
 bf16 autocast pays only where the hardware computes bf16 natively. On an x86 CPU that is AVX-512 or AMX
 (oneDNN's bf16 kernels); elsewhere PyTorch falls back to a reference loop: measured on an AVX2-only AMD
 EPYC (torch 2.13, 2 threads), a 2048² matmul runs at 0.3 GFLOP/s in bf16 against 170 in fp32 — a run would
-take hundreds of times longer. So an explicit ``bf16`` there is refused in one line, and ``auto`` means
-bf16 where it is native and fp32 everywhere else (what the CPU presets ask for).
+take hundreds of times longer. So an explicit ``bf16`` there is refused in one line.
+
+``auto`` means fp32 on every machine, for now. It once meant "bf16 where native", which made one command
+train in bf16 on an AVX-512-bf16 EPYC or an AMX Xeon and in fp32 on an AVX2 EPYC, under the same label and
+spec hash — while bf16's effect on what a run *learns* has not been measured (issue 43: hopper- and
+walker2d-medium-replay, fp32 against bf16, 5 seeds; a job for a bf16-native machine). Until such a study
+shows bf16 harmless, ``auto`` resolves to fp32, so a label means one arithmetic everywhere; bf16 stays one
+explicit ``--set train.precision="bf16"`` away where it is native. Every run records the resolved
+precision beside the CPU's kernel level (:func:`kernels`) in its provenance.
 """
 
 from __future__ import annotations
 
+import os
 import platform
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -47,19 +55,36 @@ def bf16_native(device: str | torch.device) -> bool:
     return True
 
 
+# Where ``auto`` may pick bf16: nowhere until a learning study shows bf16 harmless (module docstring).
+AUTO_BF16 = False
+
+# The kernel caps torch's CPU libraries read from the environment (ATen's vectorised ops, oneDNN, MKL):
+# a capped run rounds as a lower CPU does (`nox -s kernels`), so provenance records them.
+KERNEL_CAPS = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTIONS")
+
+
+def kernels() -> dict[str, object]:
+    """The CPU's kernel level as this process uses it: ATen's capability (DEFAULT, AVX2, AVX512, ...), whether
+    oneDNN has bf16 kernels, the CPU's model and any cap set in the environment (provenance, beside the
+    precision: the same spec rounds differently at another level)."""
+    return {"cpu": cpu_name(), "aten": torch.backends.cpu.get_cpu_capability(), "bf16_native": bf16_native("cpu"),
+            "caps": {k: os.environ[k] for k in KERNEL_CAPS if k in os.environ}}
+
+
 def resolve(field: str, value: str, device: str | torch.device) -> str:
-    """The precision a run uses for ``field`` (e.g. ``"train.precision"``): ``value`` itself, ``auto`` → bf16
-    where :func:`bf16_native` holds, else fp32. Explicit bf16 where it is not native raises a one-line error."""
+    """The precision a run uses for ``field`` (e.g. ``"train.precision"``): ``value`` itself; ``auto`` → fp32
+    (bf16 only where :data:`AUTO_BF16` and :func:`bf16_native` hold). Explicit bf16 where it is not native
+    raises a one-line error."""
     if value == "fp32":
         return "fp32"
     native = bf16_native(device)
     if value == "auto":
-        return "bf16" if native else "fp32"
+        return "bf16" if AUTO_BF16 and native else "fp32"
     if value == "bf16" and not native:
         raise BenchError(
             f'{field} = "bf16": {torch.device(device)} has no native bf16 arithmetic (oneDNN has no bf16 kernels '
             f'for this CPU: no AVX-512 or AMX), where bf16 runs hundreds of times slower than fp32; set {field} '
-            'to "fp32", or "auto" (bf16 only where native)')
+            'to "fp32" (or "auto")')
     return value
 
 

@@ -26,6 +26,7 @@ import json
 import os
 import re
 import shutil
+import stat
 import subprocess
 import tempfile
 import threading
@@ -63,6 +64,9 @@ def atomic_save(path: Path, save: Callable[[Path], object]) -> None:
         if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
             raise BenchError(f"{path}: disk full while writing it; the previous version of the file (if any) is "
                              "intact") from None
+        if isinstance(exc, OSError) and exc.errno == errno.EISDIR:
+            raise BenchError(f"{path}: is a directory, not a file; delete it (or the run directory) to start "
+                             "over") from None
         if isinstance(exc, OSError) and exc.errno in UNWRITABLE:
             raise unwritable(path, exc) from None
         raise
@@ -74,6 +78,31 @@ UNWRITABLE = (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOTDIR, errno.EEXIS
 def unwritable(path: Path, exc: OSError) -> BenchError:
     return BenchError(f"{path}: cannot write it ({exc.strerror}); choose another --out or fix the directory's "
                       "permissions")
+
+
+def check_name(part: str, what: str = "name") -> str:
+    """``part`` if it is one plain path component (:func:`qdffdt_bench.summary.plain_name`), else a one-line
+    refusal: a name read from a file (a summary's task, a dataset id, a label) never becomes a path outside
+    the directory it is joined under."""
+    try:
+        return run_summary.plain_name(part)
+    except ValueError:
+        raise BenchError(f"{what} {str(part)[:80]!r}: not a plain file name (one path component of at most "
+                         f"{run_summary.NAME_MAX_BYTES} bytes, no '/', not '.' or '..'); refusing to build a path "
+                         "from it") from None
+
+
+def under(root: str | Path, *parts: str, what: str = "name") -> Path:
+    """``root / part / …``: the one way the harness builds a path it writes from names. Each part is checked
+    (:func:`check_name`) and no component below ``root`` may be a symbolic link (checked on each that exists;
+    ``root`` itself is the user's choice and may be one). A planted link anywhere on the way — a run's ``tb/``,
+    a collector's chunk folder — is refused in one line instead of written through."""
+    path = Path(root)
+    for part in parts:
+        path = path / check_name(part, what)
+        if path.is_symlink():
+            raise BenchError(f"{path}: is a symbolic link; refusing to write through it (delete it)")
+    return path
 
 
 def make_dir(path: Path) -> Path:
@@ -115,13 +144,7 @@ def pid_lock(path: Path, busy: Callable[[str], object]):
     to wait for it. The run directory's lock and the dataset store's locks."""
     import fcntl
 
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
-    except OSError as exc:
-        if exc.errno == errno.ELOOP:
-            raise BenchError(f"{path}: is a symbolic link; refusing to follow it (delete it)") from None
-        raise unwritable(path, exc) from None
-    with os.fdopen(fd, "r+") as f:
+    with os.fdopen(_lock_file(path), "r+") as f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -132,6 +155,27 @@ def pid_lock(path: Path, busy: Callable[[str], object]):
         f.write(f"{os.getpid()}\n")
         f.flush()
         yield
+
+
+@contextlib.contextmanager
+def shared_lock(path: Path, exclusive: bool = False):
+    """Hold an flock on ``path``, shared (readers: many at once) or ``exclusive`` (a writer: alone, after every
+    reader is done), released with the process however it ends. Opened without following a symbolic link."""
+    import fcntl
+
+    with os.fdopen(_lock_file(path), "r+") as f:
+        fcntl.flock(f, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        yield
+
+
+def _lock_file(path: Path) -> int:
+    """A lock file's descriptor, opened (made if absent) without following a symbolic link: one is refused."""
+    try:
+        return os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise BenchError(f"{path}: is a symbolic link; refusing to follow it (delete it)") from None
+        raise unwritable(path, exc) from None
 
 
 def _umask() -> int:
@@ -156,12 +200,47 @@ def write_json(path: Path, obj: Any) -> None:
 JSON_NAMES = {dict: "an object", list: "an array"}
 
 
+JSON_MAX_BYTES = 64 << 20  # no JSON file the harness reads is near this (a maze2d-large metadata.json: ~10 kB)
+
+
+def read_regular(path: Path, max_bytes: int, error: type[BenchError] = BenchError) -> bytes:
+    """The bytes of ``path`` if it is a regular file (not a link, FIFO, device or directory: a FIFO would hang
+    the reader) of at most ``max_bytes``; else a one-line ``error`` naming it. Opened without following a link
+    and without blocking, then checked on the open descriptor (no swap between the check and the read)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError as exc:
+        why = "a symbolic link" if exc.errno == errno.ELOOP else (exc.strerror or type(exc).__name__).lower()
+        raise error(f"{path}: cannot be read ({why})") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise error(f"{path}: not a regular file")
+    with os.fdopen(fd, "rb") as f:
+        if st.st_size > max_bytes:
+            raise error(f"{path}: {st.st_size} bytes, more than the {max_bytes} a file of its kind may hold")
+        data = f.read(max_bytes + 1)
+    if len(data) > max_bytes:  # grew while read
+        raise error(f"{path}: more than the {max_bytes} bytes a file of its kind may hold")
+    return data
+
+
+def parse_json(data: bytes, where: str, error: type[BenchError] = BenchError) -> Any:
+    """JSON from bytes, or a one-line ``error`` naming ``where`` (also for nesting too deep to parse)."""
+    try:
+        return json.loads(data)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{where}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise error(f"{where}: not valid JSON (nested too deep)") from None
+
+
 def read_json(path: Path, expect: type | None = None) -> Any:
     """A JSON file (of type ``expect``, when given), or a one-line error naming it."""
     try:
-        obj = json.loads(Path(path).read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise BenchError(f"{path}: not valid JSON ({exc}); delete it (or the run directory) to start over") from None
+        obj = parse_json(read_regular(Path(path), JSON_MAX_BYTES), str(path))
+    except BenchError as exc:
+        raise BenchError(f"{exc}; delete it (or the run directory) to start over") from None
     if expect is not None and not isinstance(obj, expect):
         want = JSON_NAMES.get(expect, expect.__name__)
         raise BenchError(f"{path}: holds a JSON {type(obj).__name__}, not {want}; delete it (or the run directory) "
@@ -174,17 +253,23 @@ def read_summary(path: Path) -> dict:
     return run_summary.parse(read_json(path, dict), path)
 
 
+JSONL_MAX_BYTES = 1 << 30  # a run's eval.jsonl at the paper's settings: a few MB
+
+
 def read_jsonl(path: Path) -> list[dict]:
-    if not Path(path).exists():
+    """The rows of a JSONL file (none if it is absent), each a JSON object fitting its file's row model
+    (:data:`qdffdt_bench.summary.ROWS`: eval, metrics and value rows), or one line naming file, line and field."""
+    if not Path(path).exists() and not Path(path).is_symlink():
         return []
     rows = []
-    for n, line in enumerate(Path(path).read_text(errors="replace").splitlines(), 1):
+    text = read_regular(Path(path), JSONL_MAX_BYTES).decode(errors="replace")
+    for n, line in enumerate(text.splitlines(), 1):
         if line.strip():
             try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError as exc:
-                raise BenchError(f"{path}: line {n} is not valid JSON ({exc}); delete the file (or the run "
-                                 "directory) to start over") from None
+                row = parse_json(line.encode(), f"{path}: line {n}")
+            except BenchError as exc:
+                raise BenchError(f"{exc}; delete the file (or the run directory) to start over") from None
+            rows.append(run_summary.check_row(row, Path(path).name, f"{path}: line {n}"))
     return rows
 
 
@@ -232,19 +317,31 @@ def load_checkpoint(path: Path) -> dict:
     import torch
 
     path = Path(path)
+    st = path.lstat()
+    if not stat.S_ISREG(st.st_mode):  # a FIFO would hang the zip check below; a link may point anywhere
+        raise BenchError(f"{path}: not a regular file; delete it to restart the run from its beginning")
     # torch.load aborts the whole process on some truncated files: check the zip container first
     if not zipfile.is_zipfile(path):
-        raise BenchError(f"{path}: not a readable checkpoint (empty or truncated, {path.stat().st_size} bytes); "
+        raise BenchError(f"{path}: not a readable checkpoint (empty or truncated, {st.st_size} bytes); "
                          "delete it to restart the run from its beginning")
+    with zipfile.ZipFile(path) as z:  # torch.save stores its members uncompressed: a deflated one can be a bomb
+        packed = [i.filename for i in z.infolist() if i.compress_type != zipfile.ZIP_STORED]
+    if packed:
+        raise BenchError(f"{path}: member {packed[0]} is compressed, which torch.save never writes (decompressing "
+                         "it could take any amount of memory); refused")
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         # torch names the first forbidden global ("Unsupported global: GLOBAL posix.system ..."): say which
         found = re.search(r"GLOBAL ([\w.]+)", str(exc))
-        what = f" ({found.group(1)})" if found else ""
-        raise BenchError(f"{path}: refused: it holds Python objects beyond tensors and plain data{what}, and "
-                         "loading those can run code (an older qdffdt-bench wrote it, or it was crafted); if you trust "
-                         f"where it came from, convert it once: `qdffdt-bench trust-checkpoint {path} --yes`") from None
+        name = found.group(1) if found else ""
+        if name.startswith("numpy"):  # what older qdffdt-bench checkpoints hold: converting is the way out
+            raise BenchError(f"{path}: refused: it holds Python objects beyond tensors and plain data ({name}), and "
+                             "loading those can run code (an older qdffdt-bench wrote it, or it was crafted); if you "
+                             f"trust where it came from, convert it once: `qdffdt-bench trust-checkpoint {path} "
+                             "--yes`") from None
+        raise BenchError(f"{path}: refused: it names {name or 'a Python object'}, which no qdffdt-bench checkpoint "
+                         "holds and whose loading can run code; do not load it, delete it") from None
     except Exception as exc:  # noqa: BLE001 - any other read failure is the same user-facing problem
         raise BenchError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc}); delete it to restart "
                          "the run from its beginning") from None
@@ -259,7 +356,20 @@ def load_checkpoint(path: Path) -> dict:
     if missing:
         raise BenchError(f"{path}: not a qdffdt-bench checkpoint (no '{missing[0]}' key); delete it to restart the "
                          "run from its beginning")
-    return ck
+    return run_summary.check_checkpoint(ck, path)
+
+
+@contextlib.contextmanager
+def restoring(path: Path, part: str):
+    """Around putting a checkpoint's ``part`` back into live objects (networks, optimisers, RNGs): a tensor of
+    the wrong shape, a missing key or an RNG state of the wrong type is one line naming the file and the part,
+    not a traceback from deep in torch or numpy."""
+    try:
+        yield
+    except (TypeError, ValueError, KeyError, RuntimeError, AttributeError, IndexError) as exc:
+        first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else ""
+        raise BenchError(f"{path}: field {part}: cannot be restored ({type(exc).__name__}: {first}); delete it to "
+                         "restart the run from its beginning") from None
 
 
 def trust_checkpoint(path: Path, spec_hash: str | None) -> None:
@@ -310,7 +420,7 @@ def run_label(variant: str, extra: dict[str, Any]) -> str:
 
 
 def run_dir(out: str | Path, suite: str, task: str, label: str, seed: int) -> Path:
-    return Path(out) / suite / task / label / f"seed{seed}"
+    return under(out, suite, task, label, f"seed{seed}", what="run directory name")
 
 
 class RunDir:
@@ -331,7 +441,7 @@ class RunDir:
                              "use another --out or delete it")
 
     def file(self, name: str) -> Path:
-        return self.path / name
+        return under(self.path, name, what="run file")
 
     # ---------------------------------------------------------------- state
     @property
@@ -343,7 +453,7 @@ class RunDir:
 
     def provenance(self) -> dict:
         p = self.file(self.PROVENANCE)
-        return read_json(p, dict) if p.exists() else {}
+        return run_summary.check_provenance(read_json(p, dict), p) if p.exists() or p.is_symlink() else {}
 
     def read_spec(self):
         """The run's resolved spec (a TaskSpec; suite options are revalidated by the suite when used)."""
@@ -397,11 +507,22 @@ class RunDir:
     def save_checkpoint(self, state: dict) -> None:
         save_checkpoint(self.file(self.CHECKPOINT), state)
 
-    def load_checkpoint(self) -> dict | None:
-        """The checkpoint, if any. It must belong to this run's spec: the hash it carries is compared with the
-        spec this RunDir was opened for (a resume), else with spec.json's (a load), whatever else is missing
-        or was rewritten in the directory."""
-        p = self.file(self.CHECKPOINT)
+    KEPT = "checkpoints"
+
+    def save_kept(self, state: dict, step: int) -> None:
+        """An evaluation's checkpoint, kept (``train.keep_checkpoints``): ``checkpoints/step_<N>.pt``."""
+        save_checkpoint(under(self.path, self.KEPT, f"step_{step:08d}.pt", what="kept checkpoint"), state)
+
+    def kept(self) -> list[Path]:
+        """The kept checkpoints, by step."""
+        d = under(self.path, self.KEPT)
+        return sorted(p for p in d.glob("step_*.pt") if not p.is_symlink()) if d.is_dir() else []
+
+    def load_checkpoint(self, path: Path | None = None) -> dict | None:
+        """The checkpoint (``path``: a kept one instead), if any. It must belong to this run's spec: the hash it
+        carries is compared with the spec this RunDir was opened for (a resume), else with spec.json's (a load),
+        whatever else is missing or was rewritten in the directory."""
+        p = self.file(self.CHECKPOINT) if path is None else path
         if not p.exists():
             return None
         ck = load_checkpoint(p)

@@ -12,9 +12,9 @@ by a later version) but checks the types of those it does; writing accepts exact
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .errors import BenchError
 
@@ -33,14 +33,30 @@ class AlphaHat(BaseModel):
     frac_below_0_9: float = Field(alias="frac_below_0.9")
 
 
+NAME_MAX_BYTES = 255  # a file name's limit on Linux filesystems
+
+
+def plain_name(v: str) -> str:
+    """``v`` if it is one plain path component (not empty, not ``.`` or ``..``, no ``/`` or NUL, at most 255
+    bytes), else ValueError: the one rule for every name a path is built from (``runs.check_name``) and for the
+    names report joins into file names (``curves_<suite>_<task>.png``), read from a summary."""
+    if (not isinstance(v, str) or v in ("", ".", "..") or "/" in v or "\0" in v
+            or len(v.encode(errors="replace")) > NAME_MAX_BYTES):
+        raise ValueError("not a plain file name (one path component of at most 255 bytes, no '/', not '.' or '..')")
+    return v
+
+
+Name = Annotated[str, AfterValidator(plain_name)]
+
+
 class RunSummary(BaseModel):
     model_config = ConfigDict(extra="allow")
     version: int = VERSION
-    suite: str
-    task: str
-    variant: str
+    suite: Name
+    task: Name
+    variant: Name
     seed: int
-    label: str | None = None
+    label: Name | None = None
     """The run directory's parent: variant and overrides (``runs.run_label``)."""
     spec_hash: str | None = None
     metric: str | None = None
@@ -51,6 +67,9 @@ class RunSummary(BaseModel):
     """Variants without Q: one ``{"target", "score_mean", "return_mean", ...}`` per ``eval.targets`` entry (the
     headline score is the first's)."""
     final_success_rate: float | None = None
+    final_rules: dict[str, dict[str, Any]] | None = None
+    """``eval.rules``: the final evaluation's ``score_mean`` / ``return_mean`` (and ``per_target``) under each
+    further rule, the same weights and env seeds as the headline (issue 45)."""
     """The env's own success flag at the end of each final episode, as a fraction."""
     best_score_during_training: float | None = None
     best_step: int | None = None
@@ -69,11 +88,11 @@ class RunSummary(BaseModel):
     total_wall_s: float | None = None
 
 
-def _one_line(path: Path, exc: ValidationError) -> BenchError:
+def _one_line(path: Any, exc: ValidationError, then: str = "delete the run directory to start over") -> BenchError:
+    """A model's first validation error as one line naming the file (or file and line), field and value."""
     e = exc.errors()[0]
     where = ".".join(str(x) for x in e["loc"]) or "(top level)"
-    return BenchError(f"{path}: field {where}: {e['msg']} (got {e.get('input')!r}); delete the run directory to "
-                      "start over")
+    return BenchError(f"{path}: field {where}: {e['msg']} (got {str(e.get('input'))[:60]!r}); {then}")
 
 
 def parse(d: dict[str, Any], path: Path) -> dict[str, Any]:
@@ -98,3 +117,144 @@ def check(summary: dict[str, Any], path: Path) -> dict[str, Any]:
         raise BenchError(f"{path}: summary fields {sorted(m.model_extra)} are not in RunSummary (version "
                          f"{VERSION}); add them to qdffdt_bench/summary.py")
     return m.model_dump(by_alias=True)
+
+
+# ------------------------------------------------------------------------------ the run's other records
+# Every record a run writes is read back through a model (issue 44, item 7): a malformed row or checkpoint field
+# is one line naming the file, the line or field and the value, not a traceback wherever it is first used.
+class _Row(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+
+class EvalRow(_Row):
+    """A row of eval.jsonl: one evaluation (evaluate.py's result at ``step``)."""
+
+    step: int = Field(ge=0)
+    score_mean: float
+    return_mean: float
+    returns: list[float]
+    scores: list[float]
+    successes: list[bool | float] = []
+    per_target: list[dict[str, Any]] | None = None
+    rules: dict[str, dict[str, Any]] | None = None
+
+
+class MetricsRow(_Row):
+    """A row of metrics.jsonl: the policy stage's losses and statistics at ``step`` (every other field a number)."""
+
+    step: int = Field(ge=0)
+
+    @model_validator(mode="after")
+    def _numbers(self) -> MetricsRow:
+        for k, v in (self.model_extra or {}).items():
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ValueError(f"field {k} is {type(v).__name__}, not a number")
+        return self
+
+
+class ValueRow(_Row):
+    """A row of value.jsonl: stage 1's or 2's loss at ``step``."""
+
+    stage: Literal["v", "alpha"]
+    step: int = Field(ge=0)
+    loss: float
+
+
+class RescoreRow(_Row):
+    """A row of rescore.jsonl: a kept checkpoint scored again (``qdffdt-bench rescore``) under further rules."""
+
+    step: int = Field(ge=0)
+    score_mean: float
+    return_mean: float
+    rules: dict[str, dict[str, Any]]
+
+
+ROWS: dict[str, type[_Row]] = {"eval.jsonl": EvalRow, "metrics.jsonl": MetricsRow, "value.jsonl": ValueRow,
+                               "rescore.jsonl": RescoreRow}
+
+
+def check_row(row: Any, name: str, where: str) -> dict[str, Any]:
+    """``row`` (a parsed JSONL line of the file called ``name``) as it is, if it is a JSON object that fits the
+    file's row model; else a one-line error naming ``where`` (file and line) and the field."""
+    if not isinstance(row, dict):
+        raise BenchError(f"{where}: holds a JSON {type(row).__name__}, not an object; delete the file (or the run "
+                         "directory) to start over")
+    model = ROWS.get(name)
+    return row if model is None else fits(model, row, where, "delete the file (or the run directory) to start over")
+
+
+def fits(model: type[BaseModel], obj: Any, where: Any, then: str = "delete the run directory to start over") -> Any:
+    """``obj`` as it is, if it fits ``model``; else its first error as one line (:func:`_one_line`)."""
+    try:
+        model.model_validate(obj)
+    except ValidationError as exc:
+        raise _one_line(where, exc, then) from None
+    return obj
+
+
+class StateEval(_Row):
+    step: int = Field(ge=0)
+    score: float
+    return_: float = Field(alias="return")
+
+
+class RunState(BaseModel):
+    """The trainer's state in a checkpoint: where the run is and its evaluations so far."""
+
+    model_config = ConfigDict(extra="allow")
+    stage: Literal["v", "alpha", "policy"]
+    step: int = Field(ge=0)
+    evals: list[StateEval]
+    wall_s: float = Field(ge=0)
+
+
+MAX_OBS_ELEMENTS = 1 << 24  # an observation of 16M numbers: far past any suite's (Atari's 4 x 84 x 84 = 28,224)
+
+
+class LearnerInit(BaseModel):
+    """What a checkpoint says the networks were built for; sizes bounded before anything is allocated."""
+
+    model_config = ConfigDict(extra="allow")
+    obs_shape: list[Annotated[int, Field(ge=1, le=MAX_OBS_ELEMENTS)]] = Field(min_length=1, max_length=4)
+    action_dim: int = Field(ge=1, le=1 << 16)
+    discrete: bool
+    action_low: list[float] | None = None
+    action_high: list[float] | None = None
+
+    @model_validator(mode="after")
+    def _bounded(self) -> LearnerInit:
+        n = 1
+        for d in self.obs_shape:
+            n *= d
+        if n > MAX_OBS_ELEMENTS:
+            raise ValueError(f"obs_shape {self.obs_shape} has {n} elements, more than {MAX_OBS_ELEMENTS}")
+        return self
+
+
+class CheckpointParts(BaseModel):
+    """The plain parts of a checkpoint.pt (the tensors' own shapes are checked as they are loaded)."""
+
+    model_config = ConfigDict(extra="allow", arbitrary_types_allowed=True)
+    learner: dict[str, Any]
+    learner_init: LearnerInit | None = None
+    normalizer: dict[str, Any]
+    rng: dict[str, Any]
+    state: RunState
+    spec_hash: str | None
+
+
+def check_checkpoint(ck: dict[str, Any], path: Path) -> dict[str, Any]:
+    """``ck`` as it is, if its plain parts fit :class:`CheckpointParts`; else one line naming the field."""
+    return fits(CheckpointParts, ck, path, "delete it to restart the run from its beginning")
+
+
+class Provenance(BaseModel):
+    """provenance.json: where a run came from (the first session's record) and every session since."""
+
+    model_config = ConfigDict(extra="allow")
+    spec_hash: str | None = None
+    sessions: list[dict[str, Any]] = []
+
+
+def check_provenance(d: dict[str, Any], path: Path) -> dict[str, Any]:
+    return fits(Provenance, d, path)

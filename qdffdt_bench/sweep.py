@@ -57,7 +57,7 @@ class Grid(BaseModel):
     """Tasks of every suite in the grid; None = each suite's default_tasks."""
     variants: list[str] = Field(min_length=1)
     presets: list[str] = Field(default=["paper"], min_length=1)
-    seeds: int | None = Field(default=None, ge=1)
+    seeds: int | None = Field(default=None, ge=1, le=10_000)
     """Seeds 0..seeds-1 of every cell; None = each spec's own."""
     options: list[dict[str, Any]] = Field(default=[{}], min_length=1)
     """Option sets, each crossed with every variant: spec overrides by dotted key (``"train.lambda_bc" = 10``),
@@ -314,31 +314,35 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished: Calla
         if cell is not None:
             running.add(pool.submit(run_cell, cell, out, threads))
 
-    try:
-        for _ in range(jobs):
-            submit_next()
-        while running:
-            done, running = cf.wait(running, return_when=cf.FIRST_COMPLETED)
-            for f in done:
-                finished(f.result())
-                submit_next()
-    except KeyboardInterrupt:
-        # no new cell starts; each running one gets one SIGINT (it checkpoints at its next step and stops)
-        def signal_workers(sig: int) -> None:
-            for p in list((pool._processes or {}).values()):  # noqa: SLF001 - no public handle on the workers
-                if p.pid is None:  # not started
-                    continue
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(p.pid, sig)
+    from .interrupt import sigterm_as_interrupt
 
-        signal_workers(signal.SIGINT)
+    # SIGTERM / SIGHUP to the driver act as its Ctrl-C: each running cell gets a SIGINT and checkpoints
+    with sigterm_as_interrupt():
         try:
-            pool.shutdown(wait=True, cancel_futures=True)
-        except KeyboardInterrupt:  # a second Ctrl-C: stop the workers now
-            signal_workers(signal.SIGKILL)
-            raise KeyboardInterrupt("sweep stopped at once (second Ctrl-C); running cells resume from their last "
-                                    "checkpoint") from None
-        raise KeyboardInterrupt("sweep stopped; running cells checkpointed") from None
+            for _ in range(jobs):
+                submit_next()
+            while running:
+                done, running = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+                for f in done:
+                    finished(f.result())
+                    submit_next()
+        except KeyboardInterrupt:
+            # no new cell starts; each running one gets one SIGINT (it checkpoints at its next step and stops)
+            def signal_workers(sig: int) -> None:
+                for p in list((pool._processes or {}).values()):  # noqa: SLF001 - no public handle on the workers
+                    if p.pid is None:  # not started
+                        continue
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(p.pid, sig)
+
+            signal_workers(signal.SIGINT)
+            try:
+                pool.shutdown(wait=True, cancel_futures=True)
+            except KeyboardInterrupt:  # a second Ctrl-C: stop the workers now
+                signal_workers(signal.SIGKILL)
+                raise KeyboardInterrupt("sweep stopped at once (second Ctrl-C); running cells resume from their last "
+                                        "checkpoint") from None
+            raise KeyboardInterrupt("sweep stopped; running cells checkpointed") from None
     pool.shutdown(wait=True)
 
 

@@ -4,8 +4,10 @@
     stage 2  alpha network, value.alpha_steps updates  (Eq. 3)      — then frozen
     stage 3  policy (+ critics), train.steps updates   (Eq. 6-8)    — eval every train.eval_every
 
-Between stages 2 and 3 the frozen α̂ of every dataset observation is computed once (and again on a
-resume, from the loaded alpha network); stage 3's batches read it from the sampler.
+Between stages 2 and 3 the frozen α̂ of every dataset observation is computed once into a table; stage 3's
+batches read it from the sampler. The table is part of every later checkpoint: a resume reads the table the
+run trained on, never a recomputation, which on other kernels (another CPU, another chunking) may round
+differently in the last bit — so no run mixes two tables.
 
 Checkpoints (every train.checkpoint_every steps and at the end of each stage) hold the learner,
 optimisers, the normaliser, the sampler's and torch's RNG states and the eval history, so a killed
@@ -31,7 +33,7 @@ from .evaluate import evaluate
 from .loggers import Loggers
 from .plots import alpha_histogram
 from .progress import hms, make_progress
-from .runs import RunDir
+from .runs import RunDir, restoring
 
 if TYPE_CHECKING:
     from .algo.learner import QDFFDT
@@ -86,6 +88,12 @@ class StageClock:
                                f"({1 / self.step_s:.0f} steps/s, {how})")
 
 
+def eval_seed(seed: int, step: int) -> int:
+    """The seed of the evaluation at ``step`` of the run of ``seed``: its own stream, never the training RNG's,
+    and the same for ``rescore``, so a stored checkpoint's evaluation can be repeated exactly."""
+    return seed * 100_003 + step
+
+
 class Trainer:
     """Runs the stages of Algorithm 1 for one (spec, seed) into one :class:`RunDir`."""
 
@@ -100,6 +108,7 @@ class Trainer:
         self.state = {"stage": "v", "step": 0, "evals": [], "wall_s": 0.0}
         self._t_mark = time.time()
         self._ckpt: tuple[str, int] | None = None  # (stage, step) of the last checkpoint written or resumed
+        self._alpha_table: torch.Tensor | None = None  # the frozen α̂ table read from a checkpoint (resume)
         self.label = f"{spec.suite}/{spec.task} {spec.variant.name} seed{seed}"
 
     # ---------------------------------------------------------------- checkpoints
@@ -108,13 +117,20 @@ class Trainer:
         ck = self.run.load_checkpoint()
         if ck is None:
             return False
-        self.learner.load_state_dict(ck["learner"])
-        self.normalizer.load_state_dict(ck["normalizer"])
-        self.rng.bit_generator.state = ck["rng"]
-        torch.set_rng_state(ck["torch_rng"])
+        path = self.run.file(self.run.CHECKPOINT)
+        with restoring(path, "learner"):
+            self.learner.load_state_dict(ck["learner"])
+        with restoring(path, "normalizer"):
+            self.normalizer.load_state_dict(ck["normalizer"])
+        with restoring(path, "rng"):
+            self.rng.bit_generator.state = ck["rng"]
+        with restoring(path, "torch_rng"):
+            torch.set_rng_state(ck["torch_rng"])
         if ck.get("cuda_rng") is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(ck["cuda_rng"])
+            with restoring(path, "cuda_rng"):
+                torch.cuda.set_rng_state_all(ck["cuda_rng"])
         self.state = ck["state"]
+        self._alpha_table = ck.get("alpha_table")
         self._ckpt = (self.state["stage"], self.state["step"])
         self.console.print(f"[yellow]resuming {self.run.path} at stage {self.state['stage']} step "
                            f"{self.state['step']}[/yellow]")
@@ -130,18 +146,27 @@ class Trainer:
             raise BenchError(f"{self.run.path}: training diverged at {stage} step {step}: {bad[0]} = {values[bad[0]]}; "
                              f"the last good checkpoint ({where}) is kept; lower the learning rate or check the data")
 
-    def checkpoint(self) -> None:
-        self._ckpt = (self.state["stage"], self.state["step"])
+    def checkpoint(self, kept: bool = False) -> None:
+        """The run's checkpoint.pt; with ``kept``, the same state into ``checkpoints/step_<N>.pt`` instead
+        (``train.keep_checkpoints``: the weights of every evaluation, for ``rescore``)."""
+        if not kept:
+            self._ckpt = (self.state["stage"], self.state["step"])
         now = time.time()
         self.state["wall_s"] += now - self._t_mark
         self._t_mark = now
-        self.run.save_checkpoint({
+        state = {
             "learner": self.learner.state_dict(), "learner_init": self.learner.init_args,
             "normalizer": self.normalizer.state_dict(), "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None, "state": self.state,
             "spec_hash": self.spec.hash(),  # a resume under any other spec is refused (RunDir.load_checkpoint)
-        })
+            # the frozen α̂ the policy stage reads (None before it is frozen, and for a constant α̂)
+            "alpha_table": None if self.sampler.flat.alpha is None else torch.from_numpy(self.sampler.flat.alpha),
+        }
+        if kept:
+            self.run.save_kept(state, self.state["step"])
+        else:
+            self.run.save_checkpoint(state)
 
     # ---------------------------------------------------------------- stages
     def fit(self) -> dict:
@@ -193,16 +218,36 @@ class Trainer:
     def _freeze_alpha(self) -> dict:
         """α̂ is frozen from here on: computed once for every dataset observation and, for a learned α̂, kept in
         the sampler's arrays (``FlatData.alpha``), which the policy stage's batches read instead of running the
-        alpha network on B × (K+1) observations each step. Reported over every state that starts a
+        alpha network on B × (K+1) observations each step. A resumed run reads the table of its checkpoint
+        instead (one table per run, whatever machine resumes it). Reported over every state that starts a
         transition: alpha_hist.json/.png."""
         flat = self.sampler.flat
-        table = self.learner.dataset_alpha_hat(flat)
+        if self._alpha_table is not None:
+            table = self._checked_table(self._alpha_table, len(flat.obs))
+        else:
+            table = self.learner.dataset_alpha_hat(flat)
         if self.spec.variant.alpha == "learned":  # VARIANT: a constant α̂ costs nothing to compute per step
             flat.alpha = table
         values = table[flat.step_index]
         stats, png = alpha_histogram(values, f"α̂ over {self.spec.suite}/{self.spec.task}")
         self.run.write_alpha_hist(stats, png)
         return stats
+
+    def _checked_table(self, table: object, rows: int) -> np.ndarray:
+        """A checkpoint's α̂ table, refused in one line unless it is float32 of one value per dataset row, each
+        in [α_min, 1] (Eq. 3's range): a checkpoint is a file handed around like any other."""
+        where = f"{self.run.file(self.run.CHECKPOINT)}: field alpha_table"
+        if not isinstance(table, torch.Tensor) or table.dtype != torch.float32 or tuple(table.shape) != (rows,):
+            got = (f"{table.dtype} of shape {tuple(table.shape)}" if isinstance(table, torch.Tensor)
+                   else type(table).__name__)
+            raise BenchError(f"{where} is {got}, not float32 of shape ({rows},) (one α̂ per dataset row); "
+                             "delete the run directory to start over")
+        out = table.numpy().copy()
+        lo = self.spec.value.alpha_min
+        if not (np.isfinite(out).all() and out.min() >= lo - 1e-6 and out.max() <= 1.0 + 1e-6):  # fp32 rounding
+            raise BenchError(f"{where} holds values outside [{lo}, 1] (min {np.nanmin(out)}, max {np.nanmax(out)}); "
+                             "delete the run directory to start over")
+        return out
 
     def _policy_stage(self, progress: ProgressDisplay) -> None:
         """Stage 3: policy (+ critics) updates, evaluation every eval_every, checkpoints every checkpoint_every."""
@@ -216,7 +261,8 @@ class Trainer:
                 self.log.metrics(log_rows)
                 self.checkpoint()
                 interrupt.stop(f"{run.path}: stopped at step {state['step']} (checkpointed); re-run to resume")
-            metrics = self.learner.update(self.sampler.sample(tr.batch_size, self.rng))
+            logged = (state["step"] + 1) % tr.log_every == 0 or state["step"] + 1 == tr.steps
+            metrics = self.learner.update(self.sampler.sample(tr.batch_size, self.rng), diagnose=logged)
             state["step"] += 1
             step = state["step"]
             self.diverged("policy", step, metrics)
@@ -226,14 +272,17 @@ class Trainer:
                 log_rows.append({"step": step, **{k: float(x) for k, x in metrics.items()}})
             if step % tr.eval_every == 0 or step == tr.steps:
                 t_eval = time.perf_counter()
-                res = evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=self.seed * 100_003 + step,
+                res = evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=eval_seed(self.seed, step),
                                progress=progress)
                 clock.evaluated(step, time.perf_counter() - t_eval,
                                 (tr.steps - 1) // tr.eval_every - step // tr.eval_every + 1)
                 state["evals"].append({"step": step, "score": res["score_mean"], "return": res["return_mean"],
                                        "success_rate": sum(res["successes"]) / max(len(res["successes"]), 1),
-                                       **({"per_target": res["per_target"]} if "per_target" in res else {})})
+                                       **({"per_target": res["per_target"]} if "per_target" in res else {}),
+                                       **({"rules": res["rules"]} if "rules" in res else {})})
                 run.append(run.EVAL, [{"step": step, **res}])
+                if tr.keep_checkpoints:
+                    self.checkpoint(kept=True)
                 self.log.evaluation(step, res["score_mean"], res["return_mean"])
                 progress.update(task, info=f"score {res['score_mean']:.1f}")
             if step % tr.checkpoint_every == 0 or step == tr.steps:

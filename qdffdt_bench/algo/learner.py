@@ -127,8 +127,8 @@ class QDFFDT:
                           "action_high": None if action_high is None else [float(x) for x in action_high]}
         m, v, tr = spec.model, spec.variant, spec.train
         self.K = m.context_len
-        # "auto" resolves to bf16 where the device computes it natively, else fp32; explicit bf16 where it is
-        # not native fails here, in one line (precision.py)
+        # "auto" resolves to fp32 (until bf16 is shown harmless for learning); explicit bf16 where it is not
+        # native fails here, in one line (precision.py)
         self.precision = precision.of_spec(spec, self.device)
         self.autocast_dtype = precision.autocast_dtype(self.precision["train"])
         self.eval_autocast_dtype = precision.autocast_dtype(self.precision["eval"])
@@ -148,6 +148,7 @@ class QDFFDT:
             self.policy_opt, _lr_lambda(tr.warmup_steps, tr.lr_decay_steps or tr.steps, tr.lr_schedule, tr.lr_floor))
         self.modules: dict[str, torch.nn.Module] = {"policy": self.policy}
         self._compiled_policy = None  # eval.compile's wrapper (_inference_policy)
+        self.last_pick: tuple[torch.Tensor, torch.Tensor | None] | None = None  # act's last picks and Q
         self.optims: dict[str, Any] = {"policy_opt": self.policy_opt, "policy_sched": self.policy_sched}
         self.exact = v.q_learning and tr.q_source == "exact"
         if self.exact:  # Table 1's QT rows: Q assigned by dynamic programming, no value learning
@@ -197,27 +198,18 @@ class QDFFDT:
     @torch.no_grad()
     def dataset_alpha_hat(self, flat: FlatData, chunk: int = 4096) -> np.ndarray:
         """α̂ of every observation of ``flat`` (a :class:`~qdffdt_bench.data.trajectories.FlatData`; frames
-        stacked as the networks see them), (rows,) float32, in forwards of about ``chunk`` rows.
+        stacked as the networks see them), (rows,) float32, in forwards of ``chunk`` rows.
 
-        These values replace a stage-3 batch's own forward, so they must round as it does. A matrix product
-        rounds the rows of its last, partial panel of rows differently (MKL on an AVX2 CPU: panels of 16 rows;
-        a batch of B·(K+1) rows not a multiple of 16 gets its last rows' α̂ a bit off, by where they fall in
-        it). So every forward here has a multiple of B·(K+1) rows: the last one overlaps the one before, and
-        a dataset smaller than one forward is padded with its own first rows. Wherever a batch has no
-        partial panel, neither does any forward here, whatever the panel's size, and the values are the
-        batch's bit for bit. Observations are copied into torch's memory as ``Batch.to`` does (its note:
-        alignment can change the matmul's rounding)."""
+        These values stand in for a stage-3 batch's own forward of the same network. They agree with it to
+        fp32 rounding, not bit for bit: a matrix product's rounding depends on the row count and on the
+        kernels the CPU picks (MKL's and oneDNN's panels differ between AVX2, AVX-512 and AMX). So a run
+        computes its table once and keeps it in its checkpoints (the trainer), and the training path never
+        mixes the table with per-batch forwards."""
         n = len(flat.obs)
-        rows = self.spec.train.batch_size * (self.K + 1)
-        size = rows * max(1, chunk // rows)
-        if n < size:
-            size = -(-n // rows) * rows
         out = np.empty(n, np.float32)
-        for start in range(0, n, size):
-            lo = max(0, min(start, n - size))
-            idx = np.arange(lo, lo + size) % n
-            obs = torch.tensor(flat.observations(idx), device=self.device)
-            out[idx[:n - lo]] = self.alpha_hat(obs).float().cpu().numpy()[:n - lo]
+        for lo in range(0, n, chunk):
+            obs = torch.tensor(flat.observations(np.arange(lo, min(n, lo + chunk))), device=self.device)
+            out[lo:lo + len(obs)] = self.alpha_hat(obs).float().cpu().numpy()
         return out
 
     @staticmethod
@@ -279,7 +271,10 @@ class QDFFDT:
             return (F.softmax(policy_out.float(), -1) * critic.min(obs).float()).sum(-1)
         return critic.min(obs, policy_out).float()
 
-    def update(self, batch: Batch) -> dict[str, float]:
+    def update(self, batch: Batch, diagnose: bool = False) -> dict[str, float]:
+        """One stage-3 update (critics, then policy, then Polyak). ``diagnose`` (the trainer's log steps) also
+        measures ‖∇(λ·L_BC)‖ and ‖∇(w·L_Q)‖ on the policy's parameters (``grad_bc``, ``grad_q``: which term
+        steers the policy; two extra backward passes that leave the update itself untouched)."""
         b = batch.to(self.device)
         K, tr, v = self.K, self.spec.train, self.spec.variant
         cur = slice(0, K)
@@ -302,15 +297,28 @@ class QDFFDT:
                                b.act[:, cur] if v.action_tokens else None)
             bc = losses.bc_loss(pred.float(), b.act[:, cur], mask, self.discrete)
             q_term = None
-            if v.q_learning:
+            # the scheduler has stepped once per policy update so far (resumed with it): this update's index
+            w = losses.q_weight(self.policy_sched.last_epoch, tr.q_warmup_steps, tr.q_ramp_steps)
+            if v.q_learning and w > 0:
                 with frozen(self.critic.parameters()):
                     q_term = losses.q_improvement(self._value_of(self.critic, b.obs[:, cur], pred), mask)
-            p_loss = losses.policy_loss(bc, q_term, tr.lambda_bc)
+            if v.q_learning and q_term is None:  # the warm-up (w = 0): the critics train, the policy takes λ·BC
+                p_loss = tr.lambda_bc * bc
+            else:
+                p_loss = losses.policy_loss(bc, q_term, tr.lambda_bc, w)
+        if diagnose and q_term is not None:
+            params = self._params(self.policy_opt)
+            for name, term in (("grad_bc", tr.lambda_bc * bc), ("grad_q", w * q_term)):
+                grads = torch.autograd.grad(term, params, retain_graph=True, allow_unused=True)
+                metrics[name] = float(torch.linalg.vector_norm(
+                    torch.stack([torch.linalg.vector_norm(g.float()) for g in grads if g is not None])))
         self._step(self.policy_opt, p_loss, tr.grad_clip)
         self.policy_sched.step()
         metrics.update(bc_loss=bc.item(), policy_loss=p_loss.item(), lr=float(self.policy_sched.get_last_lr()[0]))
         if q_term is not None:
             metrics["q_term"] = q_term.item()
+        if v.q_learning and (tr.q_warmup_steps or tr.q_ramp_steps):
+            metrics["q_weight"] = w
         if v.q_learning and not self.exact:
             self.polyak()
         return metrics
@@ -333,14 +341,17 @@ class QDFFDT:
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, rtg: torch.Tensor, timestep: torch.Tensor, actions: torch.Tensor,
-            length: torch.Tensor, sample: bool = False, generator: torch.Generator | None = None) -> torch.Tensor:
+            length: torch.Tensor, sample: bool = False, generator: torch.Generator | None = None,
+            selection: str = "argmax", temperature: float = 1.0) -> torch.Tensor:
         """One inference step for E environments with M RTG candidates each, in one batched forward.
 
         Args: right-padded contexts ``obs`` (E, K, *obs_shape) (normalised), ``rtg`` (E, M, K) (scaled, one
         history per candidate), ``timestep`` (E, K), ``actions`` (E, K[, A]) (the action tokens of ``dt``),
         ``length`` (E,) valid positions; ``sample``: discrete actions drawn from the softmax (else argmax).
         Returns (E, ...) actions: per environment, the candidate whose action ã^i maximises
-        min_i Q'_i(s_t, ã^i); the first candidate when there is one or the variant has no critics.
+        min_i Q'_i(s_t, ã^i) (``selection = "argmax"``), one drawn from softmax(min-Q' / ``temperature``)
+        (``"softmax"``, with ``generator``), or the first (``"first"``; also when there is one candidate or
+        the variant has no critics): :func:`select_candidates`.
         """
         E, M, K = rtg.shape
         was_training = self.policy.training
@@ -365,11 +376,13 @@ class QDFFDT:
         else:
             cand = out.argmax(-1)
         q = None
-        if M > 1 and self.spec.variant.q_learning:
+        if M > 1 and self.spec.variant.q_learning and selection != "first":
             s_now = obs[torch.arange(E, device=obs.device), length - 1]
             with self.autocast(inference=True):
                 q = self.candidate_values(rows(s_now), cand).view(E, M)
-        return select_candidates(cand.view(E, M, *cand.shape[1:]), q)
+        best = pick(q, E, selection, temperature, generator, cand.device)
+        self.last_pick = (best, q)  # for the evaluation's critic diagnostics: each env's pick and its (E, M) Q
+        return cand.view(E, M, *cand.shape[1:])[torch.arange(E, device=cand.device), best]
 
     def _inference_policy(self):
         """The policy as inference calls it: itself, or its ``torch.compile`` wrapper (``eval.compile``), made on
@@ -391,14 +404,16 @@ class QDFFDT:
                 use_fused_kernel(m, self.device)
 
     @classmethod
-    def load(cls, run_dir: str | Path, registry: Registry | None = None, device: str = "cpu") -> tuple[QDFFDT, dict]:
-        """The learner of a run directory's latest checkpoint, and that checkpoint (which also holds the
-        normaliser's state). ``registry`` resolves the spec's encoder (default: every installed plugin)."""
+    def load(cls, run_dir: str | Path, registry: Registry | None = None, device: str = "cpu",
+             checkpoint: Path | None = None) -> tuple[QDFFDT, dict]:
+        """The learner of a run directory's latest checkpoint (``checkpoint``: one it kept), and that checkpoint
+        (which also holds the normaliser's state). ``registry`` resolves the spec's encoder (default: every
+        installed plugin)."""
         from ..registry import default_registry
-        from ..runs import RunDir
+        from ..runs import RunDir, restoring
 
         run = RunDir(run_dir)
-        spec, ck = run.read_spec(), run.load_checkpoint()
+        spec, ck = run.read_spec(), run.load_checkpoint(checkpoint)
         if ck is None or "learner_init" not in ck:
             raise BenchError(f"{run.path}: no checkpoint to load (checkpoint.pt is missing or predates "
                              "qdffdt-bench's load API)")
@@ -407,9 +422,12 @@ class QDFFDT:
         exact_q = None
         if spec.train.q_source == "exact":
             exact_q = (registry or default_registry()).suite(spec.suite).exact_q(spec)
-        learner = cls(spec, tuple(init["obs_shape"]), init["action_dim"], init["discrete"], encoder, device,
-                      action_low=init["action_low"], action_high=init["action_high"], exact_q=exact_q)
-        learner.load_state_dict(ck["learner"])
+        path = checkpoint or run.file(run.CHECKPOINT)
+        with restoring(path, "learner_init"):  # its sizes were bounded when read (summary.LearnerInit)
+            learner = cls(spec, tuple(init["obs_shape"]), init["action_dim"], init["discrete"], encoder, device,
+                          action_low=init["action_low"], action_high=init["action_high"], exact_q=exact_q)
+        with restoring(path, "learner"):
+            learner.load_state_dict(ck["learner"])
         return learner, ck
 
 
@@ -425,13 +443,25 @@ class ExactCritic(torch.nn.Module):
         return self.exact_q(obs)
 
 
-def select_candidates(actions: torch.Tensor, q: torch.Tensor | None) -> torch.Tensor:
-    """a_t = argmax_i q[e, i] per environment e; the first candidate when there is no Q.
+def pick(q: torch.Tensor | None, E: int, selection: str = "argmax", temperature: float = 1.0,
+         generator: torch.Generator | None = None, device: torch.device | str = "cpu") -> torch.Tensor:
+    """i* per environment (E,): argmax_i q[e, i] (Algorithm 1), a draw i* ~ softmax(q[e] / temperature)
+    (``selection = "softmax"``, on the CPU with ``generator``), or 0 (``"first"``, and whenever q is None)."""
+    if q is None or selection == "first":
+        return torch.zeros(E, dtype=torch.long, device=device)
+    if selection == "softmax":
+        probs = torch.softmax(q.float().cpu() / temperature, dim=1)
+        return torch.multinomial(probs, 1, generator=generator).squeeze(1).to(q.device)
+    return q.argmax(1)
 
-    Args: actions (E, M, ...), q (E, M) or None. Returns (E, ...).
-    """
-    best = torch.zeros(actions.shape[0], dtype=torch.long, device=actions.device) if q is None else q.argmax(1)
-    return actions[torch.arange(actions.shape[0], device=actions.device), best]
+
+def select_candidates(actions: torch.Tensor, q: torch.Tensor | None, selection: str = "argmax",
+                      temperature: float = 1.0, generator: torch.Generator | None = None) -> torch.Tensor:
+    """a_t = ã^{i*} per environment, i* by :func:`pick`. Args: actions (E, M, ...), q (E, M) or None.
+    Returns (E, ...)."""
+    E = actions.shape[0]
+    best = pick(q, E, selection, temperature, generator, actions.device)
+    return actions[torch.arange(E, device=actions.device), best]
 
 
 def build_learner(spec: TaskSpec, suite: Suite, dataset: Dataset, flat: FlatData, registry: Registry, device: str,

@@ -78,6 +78,19 @@ def q_improvement(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return -masked_mean(q, mask) / masked_mean(q.abs(), mask).detach().clamp_min(1e-6)
 
 
-def policy_loss(bc: torch.Tensor, q_term: torch.Tensor | None, lam: float) -> torch.Tensor:
-    """Eq. 8: L_π = λ · L_BC + L_Q (λ weights the BC term; variants without Q: L_BC alone)."""
-    return bc if q_term is None else lam * bc + q_term
+def policy_loss(bc: torch.Tensor, q_term: torch.Tensor | None, lam: float, q_weight: float = 1.0) -> torch.Tensor:
+    """Eq. 8: L_π = λ · L_BC + w · L_Q (λ weights the BC term; w = 1 in the paper, :func:`q_weight` under the
+    warm-up / ramp options); variants without Q: L_BC alone. (1.0 · L_Q is L_Q exactly: the paper's runs are
+    unchanged.)"""
+    return bc if q_term is None else lam * bc + q_weight * q_term
+
+
+def q_weight(step: int, warmup: int, ramp: int) -> float:
+    """w(step) of the Q term (issue 45's options; the paper: 1 always): 0 for the first ``warmup`` policy steps,
+    then rising linearly to 1 over ``ramp`` steps: w = clip((step − warmup + 1) / ramp, 0, 1) for 0-based
+    ``step`` (the first ramp step already pushes a little), 1 when ``ramp`` = 0 past the warm-up."""
+    if step < warmup:
+        return 0.0
+    if ramp == 0:
+        return 1.0
+    return min(1.0, (step - warmup + 1) / ramp)

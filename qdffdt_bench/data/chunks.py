@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..runs import atomic_write_text, make_dir, under
 from .trajectories import Trajectory
 
 if TYPE_CHECKING:
@@ -61,15 +62,17 @@ def collect_in_chunks(spec: TaskSpec, steps: int, seed: int, chunk_steps: int,
     if root is not None:
         key = {"suite": spec.suite, "task": spec.task, "data": spec.data.model_dump(mode="json"),
                "options": spec.options, "steps": steps, "seed": seed, "chunk_steps": chunk_steps}
-        where = root / hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
-        where.mkdir(parents=True, exist_ok=True)
-        (where / "key.json").write_text(json.dumps(key, sort_keys=True, default=str))
+        # every component checked for a planted link, not only .partial/<id> (runs.under); key.json replaced, not
+        # written through whatever is there
+        where = under(root, hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16])
+        make_dir(where)
+        atomic_write_text(under(where, "key.json"), json.dumps(key, sort_keys=True, default=str))
     out, kept = [], 0
     task = progress.add_task(f"chunks of {spec.data.dataset_id}", total=n_chunks, info="") if progress else None
     try:
         for c in range(n_chunks):
             n = min(chunk_steps, steps - c * chunk_steps)
-            path = where / f"chunk_{c:05d}.npz" if where is not None else None
+            path = under(where, f"chunk_{c:05d}.npz") if where is not None else None
             if path is not None and path.exists():
                 out.append(_read(path))
                 kept += 1

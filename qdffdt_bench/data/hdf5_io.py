@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -20,6 +21,68 @@ from .trajectories import Dataset, DatasetInfo, Trajectory
 from .validate import real_dtype
 
 REQUIRED = ("observations", "actions", "rewards", "terminals", "timeouts")
+
+
+def check_links(f: Any, where: Any) -> None:
+    """Refuse, in one line, an open HDF5 file (``h5py.File``) with an external link anywhere in it: reading
+    through one trains on data that is not in the file the run names, and that its fingerprint never hashed.
+    Walks the links without following them (fast: no object is opened)."""
+    from h5py import h5l  # pyright: ignore[reportAttributeAccessIssue] - a compiled module pyright cannot see
+
+    # h5py's visitors stop at the first non-None return (an exception raised inside one does not propagate)
+    def visit(name: bytes, info: Any) -> str | None:
+        return name.decode(errors="replace") if info.type == h5l.TYPE_EXTERNAL else None
+
+    bad = f.id.links.visit(visit, info=True)
+    if bad is not None:
+        raise DatasetError(f"{where}: node {bad} is an external link; only data inside the file is read")
+
+
+def _outside(node: Any) -> str | None:
+    """Why an open HDF5 dataset's data lies outside its file (external raw storage, or a virtual dataset: a
+    map of other files' data), or None."""
+    from h5py import h5d  # pyright: ignore[reportAttributeAccessIssue] - compiled, as h5l
+
+    plist = node.id.get_create_plist()
+    if plist.get_layout() == h5d.VIRTUAL:
+        return "a virtual dataset (mapping other files)"
+    return "stored in external files" if plist.get_external_count() else None
+
+
+def check_storage(node: Any, where: Any) -> None:
+    """Refuse an open HDF5 dataset whose data lies outside its file (:func:`_outside`). Cheap on a dataset about
+    to be read (its creation properties only)."""
+    why = _outside(node)
+    if why:
+        raise DatasetError(f"{where}: dataset {node.name} is {why}; only data inside the file is read")
+
+
+def check_contained(f: Any, where: Any) -> None:
+    """:func:`check_links`, and :func:`check_storage` on every dataset of the file (each one opened: for files
+    of few datasets, such as D4RL's, or before a reader that is not ours opens them)."""
+    from h5py import h5o  # pyright: ignore[reportAttributeAccessIssue] - compiled, as h5l
+
+    check_links(f, where)
+
+    def visit(name: bytes, info: Any) -> str | None:
+        return name.decode() if info.type == h5o.TYPE_DATASET and _outside(f[name.decode()]) else None
+
+    bad = h5o.visit(f.id, visit, info=True)
+    if bad is not None:
+        check_storage(f[bad], where)
+
+
+def _check_size(f: Any, path: Any) -> None:
+    """Refuse a file whose arrays, as declared, would not fit in memory (a header can declare 10¹² rows in a few
+    bytes): their declared bytes against what the machine has free, before any is read (issue 44, item 5)."""
+    from ..memory import available
+
+    need = sum(int(np.prod(f[k].shape, dtype=np.float64)) * f[k].dtype.itemsize
+               for k in (*REQUIRED, "next_observations") if k in f and hasattr(f[k], "shape"))
+    free = available("cpu")
+    if free is not None and need > free:
+        raise DatasetError(f"{path}: its arrays declare {need / 2**30:.1f} GiB, more than the {free / 2**30:.1f} GiB "
+                           "this machine has free; refused before reading")
 
 
 def read_d4rl_hdf5(path: Path, obs_transform: Callable | None = None,
@@ -36,9 +99,11 @@ def read_d4rl_hdf5(path: Path, obs_transform: Callable | None = None,
     except OSError as exc:  # truncated, or not HDF5 at all
         raise DatasetError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0]})") from None
     with f:
+        check_contained(f, path)
         missing = [k for k in REQUIRED if k not in f]
         if missing:
             raise DatasetError(f"{path}: missing D4RL field(s) {', '.join(missing)} (has {', '.join(f.keys())})")
+        _check_size(f, path)
         d = {k: np.asarray(f[k]) for k in REQUIRED}
         nxt = np.asarray(f["next_observations"]) if "next_observations" in f else None
     n = len(d["rewards"])

@@ -15,13 +15,15 @@ import shutil
 import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ..errors import DatasetError
-from ..runs import contained_tempdir
+from ..errors import BenchError, DatasetError
+from ..runs import JSON_MAX_BYTES, contained_tempdir, parse_json, read_regular
 from ..specs.schema import DATASET_ID_PATTERN
+from .hdf5_io import check_contained, check_links, check_storage
 from .trajectories import Dataset, DatasetInfo, Trajectory
 
 if TYPE_CHECKING:
@@ -29,6 +31,7 @@ if TYPE_CHECKING:
     from minari import MinariDataset
 
 META_KEY = "qdffdt_bench"  # our provenance block inside the dataset's metadata
+MAX_DATASET_ROWS = 10**9  # steps or episodes a dataset may declare (D4RL's largest: 2M; DQN-Replay's: 50M a game)
 READ_CHUNK = 500  # episodes per opening of the file (read_minari)
 
 
@@ -100,17 +103,82 @@ def store_lock(dataset_id: str, wait: Callable[[str], object] | None = None):
 
 
 @contextlib.contextmanager
+def version_lock(dataset_id: str, exclusive: bool = False, root: Path | None = None):
+    """The lock that keeps a read whole (issue 44, item 4): a reader holds ``<store>/.locks/<id>.read`` shared
+    for the whole read (metadata, episodes, fingerprint), and :func:`install` exclusive for the swap of a
+    replaced dataset, so a read sees one version of a dataset and never half of each (a read reopens the
+    file every ``READ_CHUNK`` episodes). A collection itself takes none: only its last rename waits. ``root``:
+    the store (default :func:`store_root`; a collector names it, its own ``$MINARI_DATASETS_PATH`` being private)."""
+    from ..runs import shared_lock
+
+    root = store_root() if root is None else root
+    locks = inside(root / ".locks", root)
+    with contextlib.ExitStack() as stack:
+        try:
+            locks.mkdir(parents=True, exist_ok=True)
+            stack.enter_context(shared_lock(locks / (check_id(dataset_id).replace("/", "__") + ".read"), exclusive))
+        except (OSError, BenchError):
+            if exclusive:
+                raise
+            # a read-only store: nothing can replace its datasets either, so a read needs no lock
+        yield
+
+
+def sha256_of(path: Path) -> str:
+    """Of a file, or of a directory's files (names and contents, in sorted order)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    files = sorted(p for p in Path(path).rglob("*") if p.is_file()) if Path(path).is_dir() else [Path(path)]
+    for f in files:
+        h.update(str(f.relative_to(path) if f != Path(path) else f.name).encode() + b"\0")
+        with open(f, "rb") as fh:
+            while chunk := fh.read(1 << 22):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+@contextlib.contextmanager
 def private_store(prefix: str = ".collect-"):
     """A hidden store of this process's own inside the local store (same filesystem, so its datasets move into
     place by rename): ``$MINARI_DATASETS_PATH`` points there for the duration, so a collector's
-    :func:`write_minari` writes there. Removed afterwards, whatever happened; nothing else is touched."""
+    :func:`write_minari` writes there. Removed afterwards, whatever happened; a SIGKILL leaves it behind, so
+    those of this host whose process is gone are removed first (:func:`remove_leftovers`)."""
     root = store_root()
-    tmp = Path(tempfile.mkdtemp(prefix=f"{prefix}{os.getpid()}-", dir=root))
+    remove_leftovers(root, prefix)
+    tmp = Path(tempfile.mkdtemp(prefix=f"{prefix}{_host()}-{os.getpid()}-", dir=root))
     try:
         with store_at(tmp):
             yield tmp
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _host() -> str:
+    """This machine's name as it goes into a private store's name (a store may be shared between machines: a
+    pid means something on its own host only)."""
+    import socket
+
+    return re.sub(r"[^A-Za-z0-9_.]", "_", socket.gethostname())[:64] or "host"
+
+
+def remove_leftovers(root: Path, prefix: str) -> list[Path]:
+    """Remove the private stores ``<root>/<prefix><host>-<pid>-*`` of this host whose process no longer exists
+    (a killed collector's: 54 MB after five kills, before); returns what was removed. Another host's, a live
+    process's and anything that is not a plain directory are left alone."""
+    removed, mine = [], f"{prefix}{_host()}-"
+    for d in root.glob(f"{mine}*"):
+        pid = d.name[len(mine):].split("-")[0]
+        if not pid.isdigit() or d.is_symlink() or not d.is_dir():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:  # gone (PermissionError: alive, another user's)
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+        except (PermissionError, OverflowError):
+            pass
+    return removed
 
 
 @contextlib.contextmanager
@@ -127,9 +195,15 @@ def store_at(path: Path):
             os.environ["MINARI_DATASETS_PATH"] = previous
 
 
-def install(new: Path, final: Path, root: Path) -> None:
+def install(new: Path, final: Path, root: Path, dataset_id: str) -> None:
     """Move the complete dataset ``new`` to ``final`` in the store ``root``; an existing ``final`` is renamed
-    aside first and removed only once ``new`` is in place (the caller holds :func:`store_lock`)."""
+    aside first and removed only once ``new`` is in place (the caller holds :func:`store_lock`; the swap waits
+    for every read of the old version to end: :func:`version_lock`)."""
+    with version_lock(dataset_id, exclusive=True, root=root):
+        _swap(new, final, root)
+
+
+def _swap(new: Path, final: Path, root: Path) -> None:
     inside(final, root)
     final.parent.mkdir(parents=True, exist_ok=True)
     if not (final.exists() or final.is_symlink()):
@@ -142,6 +216,68 @@ def install(new: Path, final: Path, root: Path) -> None:
         old.unlink()
     else:
         shutil.rmtree(old, ignore_errors=True)
+
+
+class MinariMetadata(BaseModel):
+    """What a Minari dataset's ``data/metadata.json`` must hold before Minari is let read it. Its spaces are
+    required: without them ``MinariStorage.read`` calls ``gymnasium.make`` on the file's ``env_spec``, which
+    imports and calls whatever ``entry_point`` the file names (issue 44) — a dataset is data, never code.
+    Other keys are kept as they are (strings, never imported or called)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    data_format: Literal["hdf5", "arrow"]
+    observation_space: str = Field(max_length=JSON_MAX_BYTES)
+    action_space: str = Field(max_length=JSON_MAX_BYTES)
+    total_steps: int = Field(ge=1, le=MAX_DATASET_ROWS)
+    total_episodes: int = Field(ge=1, le=MAX_DATASET_ROWS)
+    env_spec: str | None = None
+    eval_env_spec: str | None = None
+
+
+def read_metadata(dataset_id: str) -> dict[str, Any]:
+    """A local dataset's ``data/metadata.json`` as plain JSON, checked (:class:`MinariMetadata`; its spaces
+    readable by Minari's space parser, which knows gymnasium's space types and nothing else), and its ``data``
+    directory checked to hold regular files only, its HDF5 file no external link
+    (:func:`~qdffdt_bench.data.hdf5_io.check_links`). One-line :class:`DatasetError` naming the file and field."""
+    from minari.serialization import deserialize_space
+
+    data = local_path(dataset_id) / "data"
+    path = data / "metadata.json"
+    meta = parse_json(read_regular(path, JSON_MAX_BYTES, DatasetError), str(path), DatasetError)
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{path}: holds a JSON {type(meta).__name__}, not an object")
+    for k in ("observation_space", "action_space"):
+        if k not in meta:
+            raise DatasetError(f"{path}: field {k}: missing; a dataset must declare its observation and action spaces "
+                               "(Minari would build the env its env_spec names to find them, running the code that "
+                               "names, which qdffdt-bench never does)")
+    try:
+        MinariMetadata.model_validate(meta)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        field = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        raise DatasetError(f"{path}: field {field}: {e['msg']} (got {str(e.get('input'))[:80]!r})") from None
+    for k in ("observation_space", "action_space"):
+        try:
+            deserialize_space(meta[k])
+        except Exception as exc:  # noqa: BLE001 - whatever the parser raises for a malformed space
+            raise DatasetError(f"{path}: field {k}: not a space Minari can read ({type(exc).__name__}: "
+                               f"{str(exc).splitlines()[0][:80] if str(exc) else ''})") from None
+    for entry in data.rglob("*"):
+        if entry.is_symlink() or not (entry.is_file() or entry.is_dir()):
+            raise DatasetError(f"{entry}: a dataset's files must be regular files inside it (not links, FIFOs or "
+                               "devices)")
+    if meta["data_format"] == "hdf5" and (data / "main_data.hdf5").is_file():
+        import h5py
+
+        try:  # datasets' storage: as each is read (_hdf5_episodes), or all of them before Minari's reader
+            with h5py.File(data / "main_data.hdf5", "r") as f:
+                check_links(f, data / "main_data.hdf5")
+        except OSError as exc:
+            raise DatasetError(f"{data / 'main_data.hdf5'}: not a readable HDF5 file "
+                               f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+    return meta
 
 
 def exists_locally(dataset_id: str) -> bool:
@@ -229,6 +365,17 @@ def read_minari(
     obs_transform: Callable[[Any], np.ndarray] | None = None,
     source: str = "minari",
 ) -> Dataset:
+    """Load a local Minari dataset into trajectories: one version of it whole (under :func:`version_lock`), with
+    the SHA-256 of the files read (``info.metadata["sha256"]``, for the provenance). :func:`_read_minari` reads."""
+    if not exists_locally(dataset_id):
+        raise DatasetError(f"Minari dataset '{dataset_id}' is not in the local store ({local_path(dataset_id)})")
+    with version_lock(dataset_id):
+        ds = _read_minari(dataset_id, obs_transform, source)
+        ds.info.metadata["sha256"] = sha256_of(local_path(dataset_id))
+    return ds
+
+
+def _read_minari(dataset_id: str, obs_transform: Callable[[Any], np.ndarray] | None, source: str) -> Dataset:
     """Load a local Minari dataset into trajectories.
 
     Args:
@@ -246,6 +393,7 @@ def read_minari(
 
     if not exists_locally(dataset_id):
         raise DatasetError(f"Minari dataset '{dataset_id}' is not in the local store ({local_path(dataset_id)})")
+    meta = read_metadata(dataset_id)  # before Minari sees the directory: nothing it names is run
     try:
         ds = minari.load_dataset(dataset_id)
     except Exception as exc:  # noqa: BLE001 - a damaged store entry, whatever Minari raises for it
@@ -254,9 +402,13 @@ def read_minari(
                            "collect --force` rebuilds one of ours") from None
     discrete = isinstance(ds.action_space, spaces.Discrete)
     action_dim = int(ds.action_space.n) if discrete else int(np.prod(ds.action_space.shape))
-    meta = ds.storage.metadata
     packer = _Packer(int(ds.total_steps), int(ds.total_episodes), discrete)
     fast, where = _h5_readable(ds), local_path(dataset_id)
+    if not fast and meta["data_format"] == "hdf5":  # Minari's own reader opens the datasets: check them all first
+        import h5py
+
+        with h5py.File(ds.storage._file_path, "r") as f:  # pyright: ignore[reportAttributeAccessIssue]
+            check_contained(f, ds.storage._file_path)  # pyright: ignore[reportAttributeAccessIssue]
     indices = ds.episode_indices
     ended = 0  # episodes whose last step carries a termination or a truncation
     # In chunks, the file reopened for each and the heap trimmed after it: HDF5 caches the metadata of every
@@ -314,17 +466,23 @@ def _hdf5_episodes(ds: MinariDataset, indices: Iterable[int]):
 
     # h5py types every node as Group | Dataset | Datatype; in Minari's layout an episode is a group, its fields
     # datasets (or groups of them, a Dict space)
+    # HDF5Storage's file (_h5_readable checked that the storage has one)
+    path = ds.storage._file_path  # pyright: ignore[reportAttributeAccessIssue]
+
+    def data(node: Any) -> Any:  # a dataset's values, refused if they lie outside the file
+        check_storage(node, path)
+        return node[()]
+
     def read(node: Any) -> Any:
         if isinstance(node, h5py.Group):
             return {k: read(node[k]) for k in node.keys()}
-        return node[()]
+        return data(node)
 
-    # HDF5Storage's file (_h5_readable checked that the storage has one)
-    with h5py.File(ds.storage._file_path, "r") as f:  # pyright: ignore[reportAttributeAccessIssue]
+    with h5py.File(path, "r") as f:
         for i in indices:
             g: Any = f[f"episode_{int(i)}"]
-            yield (int(i), read(g["observations"]), g["actions"][()], g["rewards"][()], g["terminations"][-1],
-                   g["truncations"][-1])
+            yield (int(i), read(g["observations"]), data(g["actions"]), data(g["rewards"]),
+                   data(g["terminations"])[-1], data(g["truncations"])[-1])
 
 
 class _Packer:
@@ -381,7 +539,12 @@ def env_name(env_id: str | None) -> str | None:
 def _env_spec(raw: Any) -> dict | None:
     if raw in (None, "", "null"):
         return None
-    d = json.loads(raw) if isinstance(raw, str) else dict(raw)
+    try:
+        d = json.loads(raw) if isinstance(raw, str) else dict(raw)
+    except (ValueError, TypeError, RecursionError):
+        raise DatasetError(f"env spec {str(raw)[:80]!r}: not a JSON object") from None
+    if not isinstance(d, dict):
+        raise DatasetError(f"env spec {str(raw)[:80]!r}: not a JSON object")
     return {"id": d.get("id"), "max_episode_steps": d.get("max_episode_steps"), "kwargs": d.get("kwargs") or {}}
 
 
@@ -403,12 +566,13 @@ def declared(meta: dict) -> dict:
 
 def read_declared(dataset_id: str) -> dict:
     """What a Minari dataset in the local store declares, from its ``data/metadata.json`` alone (no episode is
-    read); reference scores as numbers (Minari writes them as strings there)."""
+    read; the file checked as :func:`read_metadata` checks it); reference scores as numbers (Minari writes them
+    as strings there)."""
     path = local_path(dataset_id) / "data" / "metadata.json"
     if not path.exists():
         raise DatasetError(f"eval.protocol = dataset: Minari dataset '{dataset_id}' is not in the local store "
                            f"({path.parent.parent}); the protocol reads the dataset's own eval env spec")
-    meta = json.loads(path.read_text())
+    meta = dict(read_metadata(dataset_id))
     for k in ("ref_min_score", "ref_max_score", "total_steps", "total_episodes"):
         if isinstance(meta.get(k), str):
             try:

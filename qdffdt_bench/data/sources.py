@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
+from .. import runs
 from ..errors import DatasetError
 from . import minari_io
 from .trajectories import Dataset, Trajectory
@@ -114,7 +115,7 @@ def collect_dataset(spec: TaskSpec, suite: Suite, progress: ProgressDisplay | No
     from ..interrupt import sigterm_as_interrupt
     from .chunks import partial_dir, remove_partial
 
-    partial = minari_io.inside(root / ".partial" / did, root)  # chunks kept across a stop (.chunks)
+    partial = runs.under(root, ".partial", *did.split("/"), what="dataset id")  # chunks kept across a stop (.chunks)
     with minari_io.store_lock(did, waiting):
         if minari_io.exists_locally(did) and not force:
             return False
@@ -124,7 +125,7 @@ def collect_dataset(spec: TaskSpec, suite: Suite, progress: ProgressDisplay | No
                               seed=spec.data.collect_seed if seed is None else seed, progress=progress)
                 if not (store / did / "data" / "metadata.json").exists():
                     raise DatasetError(f"{spec.suite}/{spec.task}: the suite's collector wrote no dataset '{did}'")
-                minari_io.install(store / did, final, root)
+                minari_io.install(store / did, final, root, did)
             remove_partial(partial)
         except Exception as exc:
             if minari_io.disk_full(exc):
@@ -206,7 +207,9 @@ def dataset_record(spec: TaskSpec, info: DatasetInfo) -> dict:
            "eval_protocol": spec.eval.protocol, "ref_scores_used": [spec.eval.ref_min, spec.eval.ref_max],
            "data_score_horizon": spec.eval.horizon, "episode_steps_max": meta.get("episode_steps_max")}
     if info.source == "hdf5":
-        out["sha256"] = _sha256(Path(meta["path"]))
+        out["sha256"] = minari_io.sha256_of(Path(meta["path"]))
+    elif meta.get("sha256"):  # a Minari dataset's files, hashed under the read's lock: what was read
+        out["sha256"] = meta["sha256"]
     return out
 
 
@@ -229,21 +232,7 @@ def fingerprint(spec: TaskSpec, suite: Suite) -> dict | None:
         store = str(minari_io.store_root().resolve())
     else:
         path, store = Path(spec.data.hdf5_path).expanduser(), None
-    return {"source": src.name, "store": store, "path": str(path.resolve()), "sha256": _sha256(path)}
-
-
-def _sha256(path: Path) -> str:
-    """Of a file, or of a directory's files (names and contents, in sorted order)."""
-    import hashlib
-
-    h = hashlib.sha256()
-    files = sorted(p for p in Path(path).rglob("*") if p.is_file()) if Path(path).is_dir() else [Path(path)]
-    for f in files:
-        h.update(str(f.relative_to(path) if f != Path(path) else f.name).encode() + b"\0")
-        with open(f, "rb") as fh:
-            while chunk := fh.read(1 << 22):
-                h.update(chunk)
-    return h.hexdigest()
+    return {"source": src.name, "store": store, "path": str(path.resolve()), "sha256": minari_io.sha256_of(path)}
 
 
 def check_fingerprint(expected: dict, spec: TaskSpec) -> None:
@@ -256,7 +245,7 @@ def check_fingerprint(expected: dict, spec: TaskSpec) -> None:
     if not path.exists():
         raise DatasetError(f"{spec.suite}/{spec.task}: the dataset the sweep's driver used ({path}) is not on this "
                            "worker; the output and dataset store must be on a filesystem every worker shares")
-    got = _sha256(path)
+    got = minari_io.sha256_of(path)
     if got != expected["sha256"]:
         raise DatasetError(f"{path}: this worker's copy differs from the driver's (sha256 {got[:12]} vs "
                            f"{expected['sha256'][:12]}); refusing to train on other data")

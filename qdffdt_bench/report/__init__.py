@@ -104,13 +104,15 @@ def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
                 for e in curve:
                     per_step[e["step"]].append(e["score_mean"])
             steps = sorted(per_step)
+            if not steps:  # no evaluation recorded (an emptied eval.jsonl): nothing to draw for this label
+                continue
             mean, std = np.array([mean_std(per_step[st]) for st in steps]).T  # sample std, as every ± here
             draw_curve(ax, steps, mean, std, label=f"{label} (n={len(seed_curves)})")
         ylabel = "success rate (%)" if metrics.get((suite, task)) == "success" else "normalised score"
         ax.set(xlabel="training step", ylabel=ylabel, title=f"{suite}/{task}: score vs training steps")
         ax.legend(fontsize=7)
         fig.tight_layout()
-        path = Path(out_dir) / f"curves_{suite}_{task}.png"
+        path = runs.under(out_dir, f"curves_{suite}_{task}.png", what="plot name (from summary.json's suite/task)")
         runs.atomic_write_bytes(path, _png(fig, 110))
         paths.append(path)
     return paths
@@ -162,7 +164,7 @@ def plot_losses(summaries: list[dict], out_dir: Path) -> list[Path]:
         axes[0][0].legend(fontsize=6)
         fig.suptitle(f"{suite}/{task}: losses (mean over seeds)")
         fig.tight_layout()
-        path = Path(out_dir) / f"losses_{suite}_{task}.png"
+        path = runs.under(out_dir, f"losses_{suite}_{task}.png", what="plot name (from summary.json's suite/task)")
         runs.atomic_write_bytes(path, _png(fig, 100))
         paths.append(path)
     return paths

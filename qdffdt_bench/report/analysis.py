@@ -122,7 +122,8 @@ def fig7_rows(summaries: list[dict], out: Path) -> tuple[list[dict], list[Path]]
             continue
         agent = load(sm["_dir"])
         stats, png = alpha_rtg_view(agent, load_dataset(agent.spec, agent.suite, allow_collect=False))
-        path = out / f"fig7_{sm['suite']}_{sm['task']}_{sm['label']}_seed{sm['seed']}.png".replace("/", "-")
+        path = runs.under(out, f"fig7_{sm['suite']}_{sm['task']}_{sm['label']}_seed{sm['seed']}.png".replace("/", "-"),
+                          what="plot name (from summary.json)")
         runs.atomic_write_bytes(path, png)
         paths.append(path)
         rows.append({"suite": sm["suite"], "task": sm["task"], "run": sm["label"], "seed": str(sm["seed"]),

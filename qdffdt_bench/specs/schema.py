@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
@@ -22,7 +22,9 @@ DATASET_ID_PATTERN = r"^([A-Za-z0-9_\-]+/)*[A-Za-z0-9_\-]+-v\d+$"
 
 
 class _Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
+    # no float field takes inf or NaN (issue 44, item 8): `eval.targets=[inf]` or `data.rtg_scale=inf` would pass
+    # every bound and fail at the first evaluation, and again on every re-run
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True, allow_inf_nan=False)
 
 
 class DataSpec(_Spec):
@@ -111,6 +113,12 @@ class TrainSpec(_Spec):
     """The cosine decays to ``lr_floor · lr`` and stays there (DT: 0.1)."""
     lambda_bc: float = Field(ge=0)
     """λ of Eq. 8 (weights the BC term; Table 5)."""
+    q_warmup_steps: int = Field(0, ge=0)
+    """Deviation, off by default (issue 45's critic-maturity hypothesis): for the first N policy-stage steps the
+    critics train and the policy's loss is λ·BC alone; the paper applies the Q term from step 0."""
+    q_ramp_steps: int = Field(0, ge=0)
+    """Deviation, off by default: after ``q_warmup_steps`` the Q term's weight rises linearly from 0 to 1 over N
+    steps (``losses.q_weight``); 0 = at full weight at once, as the paper."""
     gamma: float = Field(gt=0, le=1)
     bellman: Literal["nstep", "1step"]
     q_source: Literal["learned", "exact"] = "learned"
@@ -124,18 +132,25 @@ class TrainSpec(_Spec):
     target_rho: float = Field(ge=0, lt=1)
     """Polyak factor: θ' ← ρθ' + (1 − ρ)θ every step."""
     precision: Literal["fp32", "bf16", "auto"]
-    """bf16 autocast (AMX / AVX-512 CPUs, GPUs); fp32 is the reference; ``auto``: bf16 where the device computes
-    it natively, else fp32 (explicit bf16 where it is not native is refused: qdffdt_bench/precision.py)."""
+    """bf16 autocast (AMX / AVX-512 CPUs, GPUs); fp32 is the reference; ``auto``: fp32 on every machine until
+    bf16 is shown harmless for learning (explicit bf16 where it is not native is refused: precision.py)."""
     threads: int = Field(ge=0)
     """torch threads (0 = leave torch's default)."""
     log_every: int = Field(ge=1)
     eval_every: int = Field(ge=1)
     checkpoint_every: int = Field(ge=1)
+    keep_checkpoints: bool = False
+    """Also keep the checkpoint of every evaluation (``checkpoints/step_<N>.pt``), so ``qdffdt-bench rescore``
+    can score those weights under other evaluation rules without retraining (issue 45)."""
+
+
+Rule = Literal["argmax", "softmax", "first", "per_target"]  # eval.rules' names (EvalSpec.rules)
+RULES: tuple[str, ...] = get_args(Rule)
 
 
 class EvalSpec(_Spec):
-    episodes: int = Field(ge=1)
-    n_envs: int = Field(ge=1)
+    episodes: int = Field(ge=1, le=1_000_000)
+    n_envs: int = Field(ge=1, le=4096)  # bounded, as every size a spec.json may carry (issue 44, item 5)
     """Parallel environments, batched into one policy forward with the candidates."""
     vector: Literal["sync", "async"] = "sync"
     """How the n_envs environments step: in this process one after another (``sync``), or each in a worker
@@ -157,8 +172,20 @@ class EvalSpec(_Spec):
     eager (fp32: 3e-7)."""
     targets: list[float] = Field(min_length=1)
     """Target returns for the RTG candidates, in the agent's reward units (``Suite.reward_units``)."""
-    n_candidates: int = Field(ge=1)
+    n_candidates: int = Field(ge=1, le=4096)
     """m of Algorithm 1; variants without Q use the first target only."""
+    selection: Literal["argmax", "softmax", "first"] = "argmax"
+    """How a Q variant picks among its candidates at each step (issue 45): ``argmax`` of min-Q' (Algorithm 1,
+    the paper's), ``softmax``: a draw from softmax(min-Q' / ``softmax_temperature``) (QT's kind of rule), or
+    ``first``: the first candidate, no selection. Variants without Q always take the first."""
+    softmax_temperature: float = Field(1.0, gt=0)
+    """The temperature of ``selection = "softmax"``, in the critic's units (an unscaled Q)."""
+    rules: list[Rule] = []
+    """More rules to score the same weights under in the same evaluation (same env seeds), each recorded beside
+    the headline score (eval.jsonl's and the summary's ``rules``): a selection rule, or ``per_target``: every
+    target of ``targets`` alone (one candidate), which variants without Q are always scored by. Rules that need
+    Q are left out for variants without it. The headline stays ``selection``'s, so a run's score does not
+    change when rules are added."""
     candidate_noise: float = Field(ge=0)
     """Std of Gaussian noise on the scaled RTG of candidates beyond len(targets)."""
     horizon: int = Field(ge=1)
@@ -167,6 +194,13 @@ class EvalSpec(_Spec):
     ref_max: float
     sample_discrete: bool
     """Discrete actions: sample from the softmax (True) or take its argmax."""
+
+    @model_validator(mode="after")
+    def _normalisation_is_defined(self) -> EvalSpec:
+        if self.score == "normalized" and self.ref_max == self.ref_min:
+            raise ValueError(f"score = 'normalized' needs ref_max != ref_min (both {self.ref_min}): "
+                             "100 × (R − ref_min) / (ref_max − ref_min) would divide by zero")
+        return self
 
 
 class VariantSpec(_Spec):
@@ -193,7 +227,7 @@ class VariantSpec(_Spec):
 class TaskSpec(_Spec):
     suite: str
     task: str
-    seeds: int = Field(ge=1)
+    seeds: int = Field(ge=1, le=10_000)
     data: DataSpec
     model: ModelSpec
     value: ValueSpec
@@ -242,7 +276,9 @@ class SuiteFile(_Spec):
 # spec predates them keeps its hash, so it still resumes (or is skipped when finished).
 HASH_STABLE_DEFAULTS = {("train", "q_source"): "learned", ("train", "window_start"): "anywhere",
                         ("eval", "vector"): "sync", ("eval", "precision"): "fp32", ("eval", "compile"): False,
-                        ("data", "check_task"): True, ("eval", "protocol"): "task"}
+                        ("data", "check_task"): True, ("eval", "protocol"): "task", ("eval", "selection"): "argmax",
+                        ("eval", "softmax_temperature"): 1.0, ("eval", "rules"): [], ("train", "q_warmup_steps"): 0,
+                        ("train", "q_ramp_steps"): 0, ("train", "keep_checkpoints"): False}
 
 
 def spec_hash(spec: BaseModel) -> str:

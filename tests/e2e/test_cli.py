@@ -220,7 +220,7 @@ def test_metrics_keep_full_precision_and_provenance_says_why_steps_differ(tmp_pa
     tiny = 7.1e-07
     update_alpha, update, postprocess = QDFFDT.update_alpha, QDFFDT.update, type(toy).postprocess
     monkeypatch.setattr(QDFFDT, "update_alpha", lambda self, batch: (update_alpha(self, batch), tiny)[1])
-    monkeypatch.setattr(QDFFDT, "update", lambda self, batch: {**update(self, batch), "tiny": tiny})
+    monkeypatch.setattr(QDFFDT, "update", lambda self, batch, **kw: {**update(self, batch, **kw), "tiny": tiny})
 
     def drop_first(self, spec, dataset):
         """Drop the first episode. Then the toy's own checks."""

@@ -9,7 +9,7 @@ import os
 import subprocess
 import sys
 
-BLOCKED = ("mujoco", "gymnasium_robotics", "ale_py", "cv2")
+BLOCKED = ("mujoco", "gymnasium_robotics", "ale_py", "cv2", "imageio", "imageio_ffmpeg")
 # Refuse the modules at import time, as an interpreter without them would (find_spec raises, import fails).
 PRELUDE = f"""
 import importlib.abc, sys
@@ -36,6 +36,12 @@ def test_without_the_simulators_the_toy_runs_and_the_other_suites_say_which_extr
               "--set", "train.steps=20", "--set", "train.eval_every=20", "--set", "eval.episodes=2")
     assert res.returncode == 0, res.stderr[-2000:]
     assert (tmp_path / "runs" / "toy" / "stitch").is_dir()
+    # without the video extra, `evaluate --video` is one line saying which, not imageio's traceback (issue 47)
+    (run,) = (tmp_path / "runs" / "toy" / "stitch").glob("*/seed0")
+    res = cli(tmp_path, "evaluate", str(run), "--episodes", "1", "--video", str(tmp_path / "videos"))
+    errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
+    assert res.returncode == 2 and len(errors) == 1 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    assert "--video needs the video extra" in errors[0] and "pip install -e '.[video]'" in errors[0]
 
     res = cli(tmp_path, "suites")
     assert res.returncode == 0, res.stderr[-2000:]

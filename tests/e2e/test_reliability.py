@@ -131,7 +131,8 @@ def finished_toy_run(tmp_path_factory):
     ("checkpoint.pt", lambda p: p.write_bytes(b""), "not a readable checkpoint (empty or truncated, 0 bytes)"),
     ("checkpoint.pt", lambda p: p.write_bytes(p.read_bytes()[: p.stat().st_size // 2]), "not a readable checkpoint"),
     ("provenance.json", lambda p: p.write_text('{"spec_hash": '), "not valid JSON"),
-    ("eval.jsonl", lambda p: p.write_text('{"step": 20}\n{"ste'), "line 2 is not valid JSON"),
+    ("eval.jsonl", lambda p: p.write_text(p.read_text().splitlines()[0] + '\n{"ste'), "line 2: not valid JSON"),
+    ("eval.jsonl", lambda p: p.write_text('{"step": 20}\n'), "line 1: field score_mean: Field required"),
 ])
 def test_a_corrupt_run_file_is_one_line(finished_toy_run, tmp_path, name, damage, want):
     import shutil
@@ -178,7 +179,7 @@ def test_long_labels_are_shortened_deterministically():
 
 
 @pytest.mark.parametrize("args,want", [
-    (["--seeds", "-1"], "--seeds: expected a number of seeds >= 1 (got -1)"),
+    (["--seeds", "-1"], "--seeds: expected a number of seeds from 1 to 10000 (got -1)"),
     (["--context", "0"], "model.context_len: Input should be greater than or equal to 1 (got 0)"),
 ])
 def test_out_of_range_options_are_one_line(tmp_path, args, want):

@@ -23,6 +23,7 @@ def run_dir(out: Path) -> Path:
 
 
 @pytest.mark.slow  # ~75 s on an AVX2 CPU: a long end-to-end test (`nox -s slow`, which CI runs)
+@pytest.mark.kernels
 def test_kill_and_resume_matches_uninterrupted(tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
     subprocess.run(CLI + ["--out", str(tmp_path / "a")], check=True, env=env, capture_output=True)

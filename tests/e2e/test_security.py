@@ -72,9 +72,10 @@ def test_a_crafted_checkpoint_never_runs_code(toy_run, tmp_path, door):
     ck = torch.load(d / "checkpoint.pt", weights_only=True)
     ck["learner"] = Evil(marker)
     torch.save(ck, d / "checkpoint.pt")
-    want = "refused: it holds Python objects beyond tensors and plain data"
+    want = "refused: it names io.open, which no qdffdt-bench checkpoint holds"  # no trust-checkpoint hint
     if door == "evaluate":
-        one_error_line(CliRunner().invoke(app, ["evaluate", str(d)]), str(d / "checkpoint.pt"), want)
+        line = one_error_line(CliRunner().invoke(app, ["evaluate", str(d)]), str(d / "checkpoint.pt"), want)
+        assert "trust-checkpoint" not in line
     elif door == "resume":
         (d / "summary.json").unlink()
         one_error_line(CliRunner().invoke(app, [*TOY, "--out", str(tmp_path / "runs")]), want)
@@ -87,6 +88,24 @@ def test_a_crafted_checkpoint_never_runs_code(toy_run, tmp_path, door):
     else:
         one_error_line(CliRunner().invoke(app, ["toy", "probe", str(tmp_path / "runs")]), want)
     assert not marker.exists()
+
+
+def test_a_compressed_or_fifo_checkpoint_is_refused_before_it_is_unpacked(toy_run, tmp_path):
+    """torch.save stores its members uncompressed: a deflated member (a decompression bomb's way in, issue 44
+    item 5) is refused before torch reads it; a FIFO in its place is refused instead of hanging the reader."""
+    import zipfile
+
+    d = copy_run(toy_run, tmp_path / "runs")
+    path = d / "checkpoint.pt"
+    with zipfile.ZipFile(path) as z:
+        members = [(i, z.read(i)) for i in z.infolist()]
+    with zipfile.ZipFile(path, "w") as z:
+        for i, data in members:
+            z.writestr(i.filename, data, compress_type=zipfile.ZIP_DEFLATED)
+    one_error_line(CliRunner().invoke(app, ["evaluate", str(d)]), str(path), "is compressed, which torch.save never")
+    path.unlink()
+    os.mkfifo(path)
+    one_error_line(CliRunner().invoke(app, ["evaluate", str(d)]), str(path), "not a regular file")
 
 
 def test_an_old_checkpoint_is_refused_until_trusted_explicitly(toy_run, tmp_path):
@@ -264,6 +283,7 @@ def test_a_cell_whose_copy_of_the_data_differs_fails_in_one_line(toy, tmp_path, 
 
 
 # ------------------------------------------------------------------------------ 7. Ctrl-C
+@pytest.mark.kernels
 def test_an_interrupted_run_checkpoints_and_resumes_exactly(fake, fake_registry, tmp_path, monkeypatch):
     """The first Ctrl-C stops the policy stage between two updates with a checkpoint there; the resumed run
     ends with the same weights and metrics as one never interrupted."""
@@ -276,11 +296,11 @@ def test_an_interrupted_run_checkpoints_and_resumes_exactly(fake, fake_registry,
     train_one(spec, fake, fake_registry, tmp_path / "a", seed=0)
     real, calls = QDFFDT.update, []
 
-    def update(self, batch):
+    def update(self, batch, **kw):
         calls.append(1)
         if len(calls) == 13:
             interrupt._requested.set()  # what the SIGINT handler does
-        return real(self, batch)
+        return real(self, batch, **kw)
 
     monkeypatch.setattr(QDFFDT, "update", update)
     with pytest.raises(interrupt.Interrupted, match="stopped at step 13 \\(checkpointed\\)"):
@@ -294,9 +314,11 @@ def test_an_interrupted_run_checkpoints_and_resumes_exactly(fake, fake_registry,
     assert rows[0] == rows[1]
 
 
-def test_sigint_stops_a_sweep_and_starts_no_new_cell(tmp_path):
-    """Two workers, three cells: SIGINT to the driver stops both running cells at their next step (each
-    checkpointed mid-stage), the third never starts, exit code 130 with one line saying how to go on."""
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["SIGINT", "SIGTERM"])
+def test_a_stop_signal_stops_a_sweep_and_starts_no_new_cell(tmp_path, sig, code):
+    """Two workers, three cells: SIGINT (or a scheduler's SIGTERM, issue 44 item 9) to the driver stops both
+    running cells at their next step (each checkpointed mid-stage), the third never starts, exit code 128 + the
+    signal's number with one line saying how to go on."""
     env = dict(os.environ, MINARI_DATASETS_PATH=str(tmp_path / "store"), OMP_NUM_THREADS="1")
     cli = [sys.executable, "-m", "qdffdt_bench.cli", "sweep", "--suites", "toy", "--tasks", "stitch", "--variants",
            "qrc-mlp", "--preset", "smoke", "--seeds", "3", "--set", "train.steps=100000", "--set",
@@ -315,13 +337,13 @@ def test_sigint_stops_a_sweep_and_starts_no_new_cell(tmp_path):
             if len(list(runs.glob("*/seed*/provenance.json"))) >= 2:
                 time.sleep(3)
                 break
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         out, err = proc.communicate(timeout=120)
     finally:  # a driver that did not stop is killed (its workers die with it: PR_SET_PDEATHSIG), not left training
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130, out + err
+    assert proc.returncode == code, out + err
     assert "stopped:" in err and "the same command resumes" in err, err
     started = sorted(p.parent.name for p in runs.glob("*/seed*/provenance.json"))
     assert started == ["seed0", "seed1"], started  # seed2 never started
@@ -331,12 +353,44 @@ def test_sigint_stops_a_sweep_and_starts_no_new_cell(tmp_path):
         assert 0 < ck["state"]["step"] < 100_000  # checkpointed where it stopped, not at a stage's end
 
 
+@pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)], ids=["SIGTERM", "SIGHUP"])
+def test_sigterm_and_sighup_stop_a_run_as_ctrl_c_does(tmp_path, sig, code):
+    """`kill` or a closed terminal mid-run (issue 44, item 9): the run checkpoints at its next step, says how
+    to go on in one line and exits 128 + the signal's number (before: 143 / 129 with no word and no checkpoint
+    at the stop); the same command then resumes from that step."""
+    env = dict(os.environ, MINARI_DATASETS_PATH=str(tmp_path / "store"), OMP_NUM_THREADS="1")
+    cli = [sys.executable, "-m", "qdffdt_bench.cli", "run", "--suite", "toy", "--task", "stitch", "--variant",
+           "qrc-mlp", "--preset", "smoke", "--set", "train.steps=100000", "--set", "train.checkpoint_every=100000",
+           "--set", "train.eval_every=100000", "--out", str(tmp_path / "runs")]
+    proc = subprocess.Popen(cli, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not list((tmp_path / "runs").rglob("provenance.json")):
+            time.sleep(0.2)
+        time.sleep(3)  # in the policy stage
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == code, out + err
+    assert "stopped:" in err and "the same command resumes" in err, err
+    (ck,) = (tmp_path / "runs").rglob("checkpoint.pt")
+    assert 0 < torch.load(ck, weights_only=True)["state"]["step"] < 100_000  # checkpointed where it stopped
+
+
 # ------------------------------------------------------------------------------ 8. absurd specs
 @pytest.mark.parametrize("override,want", [
     ("train.batch_size=1e9", "train.batch_size: Input should be less than or equal to 65536"),
     ("value.batch_size=1e9", "value.batch_size: Input should be less than or equal to 1048576"),
     ("model.context_len=1e6", "model.context_len: Input should be less than or equal to 1024"),
     ("model.embed_dim=1e6", "model.embed_dim: Input should be less than or equal to 8192"),
+    # issue 44, item 8: values that pass every bound and fail only at the first evaluation
+    ("data.rtg_scale=inf", "data.rtg_scale: Input should be a finite number"),
+    ("eval.candidate_noise=inf", "eval.candidate_noise: Input should be a finite number"),
+    ("eval.targets=[1.0, inf]", "eval.targets.1: Input should be a finite number"),
+    ("eval.ref_min=nan", "eval.ref_min: Input should be a finite number"),
 ])
 def test_absurd_spec_values_are_one_line(tmp_path, override, want):
     one_error_line(CliRunner().invoke(app, [*TOY, "--out", str(tmp_path), "--set", override]), want)
@@ -474,3 +528,32 @@ def test_a_stand_in_is_never_written_under_minaris_official_namespaces(tmp_path,
                                    "--out", str(tmp_path / "runs"), "--set", f'data.dataset_id="{did}"'])
     one_error_line(res, f"Minari dataset '{did}' is not in the local store", "only ids under qdffdt/ are collected")
     assert not any((tmp_path / "store").rglob("metadata.json"))
+
+
+def test_rescore_through_the_cli_says_how_to_keep_checkpoints(toy_run):
+    """`rescore` on a run trained without train.keep_checkpoints: one line saying how to keep them; a rule that
+    does not exist: one line naming the known ones."""
+    one_error_line(CliRunner().invoke(app, ["rescore", str(toy_run), "--rules", "first"]),
+                   "keeps no checkpoints to rescore", "train.keep_checkpoints=true")
+
+
+def test_evaluate_says_which_step_it_scores_and_warns_on_an_unfinished_run(toy_run, tmp_path):
+    """Issue 47, item 1: a finished run's evaluation names its checkpoint's step; an unfinished one (its
+    checkpoint short of train.steps) is scored with a warning and 'unfinished' on the score's line, and the
+    API's load() says the same (Agent.step, Agent.finished)."""
+    from qdffdt_bench import load
+
+    res = CliRunner().invoke(app, ["evaluate", str(toy_run), "--episodes", "2"])
+    steps = json.loads((toy_run / "spec.json").read_text())["train"]["steps"]
+    assert res.exit_code == 0 and f"the checkpoint at policy step {steps} of {steps})" in res.output, res.output
+    assert "unfinished" not in res.output
+    d = copy_run(toy_run, tmp_path / "runs")
+    ck = torch.load(d / "checkpoint.pt", weights_only=True)
+    ck["state"]["step"] = steps // 2
+    torch.save(ck, d / "checkpoint.pt")
+    res = CliRunner().invoke(app, ["evaluate", str(d), "--episodes", "2"])
+    assert res.exit_code == 0 and f"is unfinished: evaluating its checkpoint at stage policy, policy step " \
+        f"{steps // 2} of {steps}" in res.output, res.output
+    assert f"policy step {steps // 2} of {steps}, unfinished)" in res.output
+    agent = load(d)
+    assert agent.step == steps // 2 and not agent.finished

@@ -69,6 +69,7 @@ def test_a_bad_sweep_file_is_one_line_per_error(tmp_path):
 
 
 @pytest.mark.slow  # ~45 s on an AVX2 CPU: a long end-to-end test (`nox -s slow`, which CI runs)
+@pytest.mark.kernels
 def test_local_sweep_killed_and_rerun_matches_the_cells_run_one_by_one(tmp_path, registry):
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cli = [sys.executable, "-m", "qdffdt_bench.cli", "sweep", str(grid_file(tmp_path)), "--out", str(tmp_path / "a"),

@@ -2,6 +2,7 @@
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch
 
 from conftest import make_spec
@@ -9,6 +10,9 @@ from qdffdt_bench.algo.learner import QDFFDT, select_candidates
 from qdffdt_bench.data.normalizers import IdentityNormalizer
 from qdffdt_bench.evaluate import candidate_rtgs, evaluate
 from qdffdt_bench.nn.encoders import VectorEncoder
+
+# every test here compares two computations of floats: `nox -s kernels` reruns them at lower kernel levels
+pytestmark = pytest.mark.kernels
 
 
 def test_select_candidates_argmax_per_env():
@@ -94,3 +98,66 @@ def test_async_envs_give_the_episodes_of_sync_ones(fake):
         env = make_vector_env(fake, spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": mode})}), 3)
         assert isinstance(env, kind)
         env.close()
+
+
+def test_selection_rules_pick_by_argmax_softmax_or_first():
+    """argmax of Q (Algorithm 1), a draw from softmax(Q / T) (seeded: the same draws for the same generator), or
+    the first candidate whatever Q says."""
+    acts = torch.tensor([[[0.1], [0.2], [0.3]], [[1.0], [2.0], [3.0]]])
+    q = torch.tensor([[0.0, 0.0, 50.0], [3.0, 0.0, 0.0]])
+    assert torch.equal(select_candidates(acts, q, "first"), torch.tensor([[0.1], [1.0]]))
+    assert torch.equal(select_candidates(acts, q, "softmax", 1.0, torch.Generator().manual_seed(0)),
+                       select_candidates(acts, q, "argmax"))  # softmax's mass ~1 on the best at T = 1 here
+    flat = torch.zeros(1, 3)
+    picks = [select_candidates(acts[:1], flat, "softmax", 1.0, g).item()
+             for g in [torch.Generator().manual_seed(0)] for _ in range(300)]
+    assert {round(p, 1) for p in picks} == {0.1, 0.2, 0.3}  # equal Q: every candidate drawn
+    counts = np.bincount([int(round(p * 10)) - 1 for p in picks], minlength=3)
+    assert counts.min() > 60  # about a third each
+
+
+def _rollout_spec(fake, variant, *extra):
+    return make_spec(fake, variant=variant, sets=["eval.sample_discrete=false", "eval.n_candidates=4",
+                                                  "eval.targets=[1.0, 0.5]", "eval.candidate_noise=0.3",
+                                                  "options.branch_len=3", "eval.n_envs=2", *extra])
+
+
+def test_a_rule_scores_what_the_same_weights_do_under_it_alone(fake):
+    """eval.rules on fixed weights in the deterministic fork (greedy actions): "first" over 4 candidates gives
+    the episodes of the first target alone with one candidate; "per_target" gives each target alone; the
+    headline's own rule is the headline; rules that need Q are left out for a variant without it."""
+    torch.manual_seed(0)
+    spec = _rollout_spec(fake, "qdffdt", 'eval.rules=["first", "per_target", "argmax", "softmax"]')
+    ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+    res = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6)
+    alone = [evaluate(ln, fake, _rollout_spec(fake, "qdffdt", f"eval.targets=[{t}]", "eval.n_candidates=1"),
+                      IdentityNormalizer(), seed=0, episodes=6) for t in (1.0, 0.5)]
+    rules = res["rules"]
+    assert set(rules) == {"first", "per_target", "argmax", "softmax"}
+    assert rules["argmax"] == {"score_mean": res["score_mean"], "return_mean": res["return_mean"]}
+    assert rules["first"]["return_mean"] == alone[0]["return_mean"]
+    assert [r["score_mean"] for r in rules["per_target"]["per_target"]] == [a["score_mean"] for a in alone]
+    dt = _rollout_spec(fake, "dt", 'eval.rules=["argmax", "first", "per_target"]')
+    res = evaluate(QDFFDT(dt, (9,), 2, True, VectorEncoder), fake, dt, IdentityNormalizer(), seed=0, episodes=6)
+    assert set(res["rules"]) == {"first", "per_target"}  # no Q: no argmax
+    assert res["rules"]["first"]["score_mean"] == res["score_mean"] == res["per_target"][0]["score_mean"]
+    assert res["rules"]["per_target"]["per_target"] == res["per_target"]
+
+
+def test_a_q_evaluation_records_the_critics_picks_spread_and_calibration(fake):
+    """Issue 45, item 2, on fixed weights: one pick per counted step (every step of every counted episode), one
+    start-state Q per episode, and at γ = 1 the discounted return is the return times reward_scale; the first
+    rule picks nothing, so it records nothing; neither does a variant without Q."""
+    torch.manual_seed(0)
+    spec = _rollout_spec(fake, "qdffdt", "train.gamma=1.0", "data.reward_scale=2.0")
+    ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+    res = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6)
+    c = res["critic"]
+    assert len(c["picks"]) == 4 and sum(c["picks"]) == c["steps"] >= 6 and c["starts"] == 6
+    assert c["q_spread_mean"] >= 0 and c["q_start_mean"] is not None
+    assert c["return_discounted_mean"] == pytest.approx(2.0 * res["return_mean"])
+    first = _rollout_spec(fake, "qdffdt", 'eval.selection="first"')
+    assert "critic" not in evaluate(ln, fake, first, IdentityNormalizer(), seed=0, episodes=6)
+    dt = _rollout_spec(fake, "dt")
+    assert "critic" not in evaluate(QDFFDT(dt, (9,), 2, True, VectorEncoder), fake, dt, IdentityNormalizer(), seed=0,
+                                    episodes=6)

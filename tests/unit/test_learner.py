@@ -10,6 +10,9 @@ from qdffdt_bench.data.normalizers import IdentityNormalizer
 from qdffdt_bench.data.trajectories import Batch, FlatData, WindowSampler
 from qdffdt_bench.nn.encoders import VectorEncoder
 
+# every test here compares two computations of floats: `nox -s kernels` reruns them at lower kernel levels
+pytestmark = pytest.mark.kernels
+
 OBS, ACT = 5, 2
 
 
@@ -249,3 +252,31 @@ def test_shared_encoding_equals_encoding_every_candidate():
         shared = p(obs, rtg, ts, alpha, read=read, repeat=M)
         each = p(obs.repeat_interleave(M, 0), rtg, ts, alpha, read=read)
     assert shared.shape == (E * M, 3) and torch.allclose(shared, each, atol=1e-5)
+
+
+def test_q_warm_up_and_ramp_weight_the_policys_q_term(fake):
+    """train.q_warmup_steps = 2, q_ramp_steps = 2 (issue 45's options): the first two updates train the critics
+    and give the policy λ·BC alone (no Q term computed), the next two weigh the Q term by 0.5 and 1.0."""
+    torch.manual_seed(0)
+    spec = make_spec(fake, sets=["train.q_warmup_steps=2", "train.q_ramp_steps=2", "train.lambda_bc=0.5"])
+    ln = QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
+    rows = [ln.update(random_batch(ln.K, B=8, seed=i)) for i in range(5)]
+    assert [r["q_weight"] for r in rows] == [0.0, 0.0, 0.5, 1.0, 1.0]
+    assert all("critic_loss" in r for r in rows) and ["q_term" in r for r in rows] == [False, False, True, True, True]
+    assert rows[0]["policy_loss"] == pytest.approx(0.5 * rows[0]["bc_loss"], rel=1e-6)
+    assert rows[2]["policy_loss"] == pytest.approx(0.5 * rows[2]["bc_loss"] + 0.5 * rows[2]["q_term"], rel=1e-5)
+
+
+def test_diagnosed_updates_measure_both_terms_gradients_and_update_alike(fake):
+    """update(diagnose=True) adds ‖∇(λ·BC)‖ and ‖∇(w·L_Q)‖ on the policy, and leaves the update itself as it was:
+    the same weights after the same batches as without it (autograd.grad neither accumulates nor draws)."""
+    spec = make_spec(fake)
+    out = []
+    for diagnose in (False, True):
+        torch.manual_seed(0)
+        ln = QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
+        rows = [ln.update(random_batch(ln.K, B=8, seed=i), diagnose=diagnose) for i in range(3)]
+        out.append((rows, [p.detach().clone() for p in ln.policy.parameters()]))
+    (plain, a), (diagnosed, b) = out
+    assert all(r["grad_bc"] > 0 and r["grad_q"] > 0 for r in diagnosed) and "grad_bc" not in plain[0]
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))

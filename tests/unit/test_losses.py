@@ -2,9 +2,13 @@
 
 import math
 
+import pytest
 import torch
 
 from qdffdt_bench.algo import losses
+
+# every test here compares two computations of floats: `nox -s kernels` reruns them at lower kernel levels
+pytestmark = pytest.mark.kernels
 
 
 def test_expectile_loss_eq2():
@@ -104,3 +108,14 @@ def test_bc_loss_continuous_and_discrete():
     logits = torch.tensor([[[0.0, 0.0], [9.0, -9.0]]])
     ce = losses.bc_loss(logits, torch.tensor([[1, 1]]), mask, True)
     assert math.isclose(ce.item(), math.log(2), rel_tol=1e-6)
+
+
+def test_the_q_terms_weight_under_warm_up_and_ramp():
+    """Issue 45's options (off = the paper's w ≡ 1): w = 0 for the warm-up's steps, then (step − warmup + 1) / ramp
+    up to 1; L_π = λ·L_BC + w·L_Q (Eq. 8 with the weight), and w = 1 gives Eq. 8 exactly."""
+    assert [losses.q_weight(s, 0, 0) for s in (0, 5)] == [1.0, 1.0]
+    assert [losses.q_weight(s, 3, 0) for s in (0, 2, 3, 10)] == [0.0, 0.0, 1.0, 1.0]
+    assert [losses.q_weight(s, 2, 4) for s in (0, 1, 2, 3, 4, 5, 6, 100)] == [0.0, 0.0, 0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
+    bc, q = torch.tensor(2.0), torch.tensor(-3.0)
+    assert losses.policy_loss(bc, q, 0.5, 0.25).item() == 0.5 * 2.0 + 0.25 * -3.0
+    assert losses.policy_loss(bc, q, 0.5).item() == losses.policy_loss(bc, q, 0.5, 1.0).item() == 1.0 - 3.0

@@ -10,6 +10,9 @@ from qdffdt_bench.nn.layers import Block, CatFusion, CausalTransformer, Dropout,
 from qdffdt_bench.nn.policy import Policy
 from qdffdt_bench.nn.value import AlphaNetwork, TwinCritic
 
+# every test here compares two computations of floats: `nox -s kernels` reruns them at lower kernel levels
+pytestmark = pytest.mark.kernels
+
 OBS, ACT, K, B = 5, 2, 4, 3
 
 

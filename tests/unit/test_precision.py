@@ -1,5 +1,6 @@
 """train.precision / eval.precision: fp32, bf16 where the device computes it natively, auto (precision.py)."""
 
+import os
 import platform
 from pathlib import Path
 
@@ -22,8 +23,10 @@ def native(request, monkeypatch):
     return request.param
 
 
-def test_auto_follows_the_hardware_and_fp32_is_always_fp32(native):
-    assert precision.resolve("train.precision", "auto", "cpu") == ("bf16" if native else "fp32")
+def test_auto_is_fp32_on_every_cpu_until_bf16_is_shown_harmless(native):
+    """One label, one arithmetic: auto does not follow the hardware (issue 43; precision.py) ..."""
+    assert precision.resolve("train.precision", "auto", "cpu") == "fp32"
+    assert precision.resolve("eval.precision", "auto", "cpu") == "fp32"
     assert precision.resolve("train.precision", "fp32", "cpu") == "fp32"
     assert precision.autocast_dtype("bf16") is torch.bfloat16 and precision.autocast_dtype("fp32") is None
 
@@ -36,15 +39,17 @@ def test_explicit_bf16_without_native_support_fails_in_one_line(native):
         precision.resolve("eval.precision", "bf16", "cpu")
     msg = str(exc.value)
     assert "\n" not in msg and msg.startswith('eval.precision = "bf16": cpu has no native bf16')
-    assert '"fp32"' in msg and '"auto"' in msg
+    assert '"fp32"' in msg
 
 
 def test_the_learner_uses_the_resolved_precision(fake, native):
     spec = make_spec(fake, sets=['train.precision="auto"', 'eval.precision="auto"'])
     ln = QDFFDT(spec, (5,), 2, False, VectorEncoder)
-    want = "bf16" if native else "fp32"
-    assert ln.precision == {"train": want, "eval": want}
-    assert ln.autocast_dtype == ln.eval_autocast_dtype == (torch.bfloat16 if native else None)
+    assert ln.precision == {"train": "fp32", "eval": "fp32"}  # auto: fp32 everywhere for now
+    assert ln.autocast_dtype is None and ln.eval_autocast_dtype is None
+    if native:
+        ln = QDFFDT(make_spec(fake, sets=['train.precision="bf16"']), (5,), 2, False, VectorEncoder)
+        assert ln.precision["train"] == "bf16" and ln.autocast_dtype is torch.bfloat16
     if not native:
         with pytest.raises(BenchError, match='train.precision = "bf16"'):
             QDFFDT(make_spec(fake, sets=['train.precision="bf16"']), (5,), 2, False, VectorEncoder)
@@ -68,6 +73,10 @@ def test_a_cpu_without_avx512_or_amx_is_not_native():
     and AMX on x86, none without any of them."""
     flags = set(next(line for line in Path("/proc/cpuinfo").read_text().splitlines()
                      if line.startswith("flags")).split(":", 1)[1].split())
+    cap = os.environ.get("ONEDNN_MAX_CPU_ISA", "ALL").upper()
+    if not cap.startswith(("AVX512", "AVX10", "ALL", "DEFAULT")):  # oneDNN capped below AVX-512 (nox -s kernels)
+        assert not precision.bf16_native("cpu")
+        return
     if not any(f.startswith(("avx512", "amx")) for f in flags):
         assert not precision.bf16_native("cpu")
     if {"avx512bw", "avx512vl", "avx512dq"} <= flags or {"avx512_bf16", "amx_bf16"} & flags:
@@ -81,3 +90,12 @@ def test_cpu_name_is_the_model_cpuinfo_names():
     names = [x.split(":", 1)[1].strip() for x in Path("/proc/cpuinfo").read_text().splitlines()
              if x.startswith("model name")]
     assert precision.cpu_name() == (names[0] if names else platform.processor() or "CPU unknown")
+
+
+def test_kernels_names_the_level_and_the_caps_in_force(monkeypatch):
+    """Provenance's record of the CPU's kernel level: ATen's own capability, oneDNN's bf16 probe, the caps set."""
+    monkeypatch.setenv("MKL_ENABLE_INSTRUCTIONS", "AVX")
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA", raising=False)
+    k = precision.kernels()
+    assert k["aten"] == torch.backends.cpu.get_cpu_capability() and k["bf16_native"] == precision.bf16_native("cpu")
+    assert k["caps"]["MKL_ENABLE_INSTRUCTIONS"] == "AVX" and "ONEDNN_MAX_CPU_ISA" not in k["caps"]

@@ -12,7 +12,7 @@ README = REPO / "README.md"
 MAIN = ("python3 -m venv .venv && . .venv/bin/activate && pip install torch==2.13.0 && pip install -e . && "
         "qdffdt-bench run --suite toy --task stitch --variant qdffdt --preset smoke")
 TESTS = ("python3 -m venv .venv && . .venv/bin/activate && pip install torch==2.13.0 && pip install -e \".[dev]\" && "
-         "nox -s tests")
+         "nox --no-venv -s tests")  # the venv just made holds .[dev]: no second install (issue 43)
 FENCE = re.compile(r"^(```|~~~).*?^\1[ \t]*$", re.S | re.M)
 CODE_SPAN = re.compile(r"(`+).+?\1", re.S)
 LINK = re.compile(r"!?\[(?:[^\[\]]|\[[^\]]*\])*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")

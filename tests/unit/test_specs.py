@@ -148,7 +148,8 @@ variants.dt = { train = { steps = 75 } }''')
 
 def test_fields_added_later_leave_older_hashes_alone(fake):
     """train.q_source / train.window_start / eval.vector / eval.precision / eval.compile / data.check_task /
-    eval.protocol at their defaults are not hashed: a run directory whose spec.json predates them still matches
+    eval.protocol / eval.selection / eval.softmax_temperature / eval.rules / train.q_warmup_steps /
+    train.q_ramp_steps at their defaults are not hashed: a run directory whose spec.json predates them still matches
     its spec; set to anything else, they change the hash."""
     import hashlib
     import json
@@ -156,10 +157,13 @@ def test_fields_added_later_leave_older_hashes_alone(fake):
     spec = make_spec(fake)
     old = spec.model_dump(mode="json")
     for section, key in (("train", "q_source"), ("train", "window_start"), ("eval", "vector"), ("eval", "precision"),
-                         ("eval", "compile"), ("data", "check_task"), ("eval", "protocol")):
+                         ("eval", "compile"), ("data", "check_task"), ("eval", "protocol"), ("eval", "selection"),
+                         ("eval", "softmax_temperature"), ("eval", "rules"), ("train", "q_warmup_steps"),
+                         ("train", "q_ramp_steps"), ("train", "keep_checkpoints")):
         del old[section][key]
     assert spec.hash() == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:16]
     assert make_spec(fake, sets=["train.window_start=full"]).hash() != spec.hash()
+    assert make_spec(fake, sets=['eval.rules=["first"]']).hash() != spec.hash()
     assert make_spec(fake, sets=['eval.vector="async"']).hash() != spec.hash()
     assert make_spec(fake, sets=['eval.precision="bf16"']).hash() != spec.hash()
     assert make_spec(fake, sets=["eval.compile=true"]).hash() != spec.hash()
@@ -213,3 +217,11 @@ def test_dffdt_takes_table_6s_context_length(registry, suite):
     assert (m.n_layers, m.n_heads, m.embed_dim, m.activation, m.dropout) == (3, 1, 128, "relu", 0.1)
     assert (t.grad_clip, t.batch_size, t.lr, dffdt.value.temperature, dffdt.value.alpha_min) == (0.25, 64, 1e-4,
                                                                                                  1e5, 0.3)
+
+
+def test_a_normalised_score_needs_distinct_reference_scores(fake):
+    """100 × (R − ref_min) / (ref_max − ref_min) is undefined at ref_max = ref_min: refused at validation (issue 44,
+    item 8), not at the first evaluation; a success score does not use them."""
+    with pytest.raises(Exception, match="needs ref_max != ref_min"):
+        make_spec(fake, sets=['eval.score="normalized"', "eval.ref_min=3.0", "eval.ref_max=3.0"])
+    assert make_spec(fake, sets=['eval.score="success"', "eval.ref_min=3.0", "eval.ref_max=3.0"]).eval.ref_max == 3.0
