@@ -13,14 +13,16 @@ from pathlib import Path
 import numpy as np
 
 from .. import runs
-from ..errors import BenchError, PluginError, UnknownNameError
+from ..errors import PluginError, UnknownNameError
 from ..plots import png as _png
 from ..plots import pyplot as _pyplot
 from ..registry import default_registry
 from ..scores import mean_std
 from ..suite import Suite
 from .analysis import fig7_rows
-from .stats import REPS, _bootstrap, rliable_modules
+from .protocol import critic_rows, rules_rows
+from .stats import ci_cell as _ci_cell
+from .stats import seed_ci as _seed_ci
 from .tables import _spec, aggregate, collect_summaries, markdown_table, provenance, to_csv
 
 PAPER_DIR = Path(__file__).resolve().parents[1] / "paper"  # the paper's own tables (package data)
@@ -60,24 +62,6 @@ def _cell(mean: float | str | None, std: float | str | None) -> str:
         return "—"
     return f"{float(mean):.1f}" + ("" if std in (None, "") else f" ± {float(std):.1f}")
 
-
-
-def _ci_cell(x: np.ndarray) -> str:
-    """The 95 % stratified-bootstrap CI of the mean of ``x`` (runs × datasets: seeds resampled within each
-    dataset, as ``report``'s CIs are; rliable, :data:`REPS` resamples) as ``[low, high]``; "—" for fewer than two
-    runs per dataset or without rliable (the ``stats`` extra)."""
-    if x.ndim != 2 or x.shape[0] < 2:
-        return "—"
-    try:
-        library, metrics = rliable_modules()
-    except BenchError:
-        return "—"
-    _, ci = _bootstrap(library, x, lambda m: np.array([metrics.aggregate_mean(m)]), REPS)
-    return f"[{float(ci[0, 0]):.1f}, {float(ci[1, 0]):.1f}]"
-
-
-def _seed_ci(values: list[float]) -> str:
-    return _ci_cell(np.asarray(values, float)[:, None])
 
 
 def table2_rows(summaries: list[dict]) -> list[dict]:
@@ -291,6 +275,10 @@ LAYOUTS = {
              "Fig. 5: DT, DT without action tokens and SSDT per dataset"),
     "fig7": (fig7_rows,
              "Fig. 7: α̂ against the RTG distribution around fixed states, per run with a learned α̂"),
+    "rules": (rules_rows, "The same weights under each evaluation rule: score per step, mean and 95 % bootstrap CI "
+                          "over seeds, and each rule's paired difference from argmax"),
+    "critic": (critic_rows, "What the critic did in evaluation: min-Q′ at the start states against the return "
+                            "collected, the candidates' Q spread against the TD error, the picks, the gradients"),
 }
 FIGURES = {"fig4": "normalised score (mean over datasets)", "fig5": "normalised score"}
 

@@ -49,6 +49,24 @@ def _bootstrap(library: ModuleType, scores: np.ndarray | list[np.ndarray], func:
     return point["x"], ci["x"]
 
 
+def ci_cell(x: np.ndarray) -> str:
+    """The 95 % stratified-bootstrap CI of the mean of ``x`` (runs × datasets: seeds resampled within each
+    dataset, as ``report``'s CIs are; rliable, :data:`REPS` resamples) as ``[low, high]``; "—" for fewer than two
+    runs per dataset or without rliable (the ``stats`` extra)."""
+    if x.ndim != 2 or x.shape[0] < 2:
+        return "—"
+    try:
+        library, metrics = rliable_modules()
+    except BenchError:
+        return "—"
+    _, ci = _bootstrap(library, x, lambda m: np.array([metrics.aggregate_mean(m)]), REPS)
+    return f"[{float(ci[0, 0]):.1f}, {float(ci[1, 0]):.1f}]"
+
+
+def seed_ci(values: list[float]) -> str:
+    return ci_cell(np.asarray(values, float)[:, None])
+
+
 def scores_by_label(summaries: list[dict]) -> dict[str, dict[tuple[str, str], list[float]]]:
     """label → (suite, task) → the final scores of its runs, in seed order."""
     out: dict[str, dict[tuple[str, str], list[float]]] = defaultdict(dict)

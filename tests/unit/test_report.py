@@ -434,3 +434,76 @@ def test_a_curve_of_one_evaluation_is_drawn_as_a_marked_point(tmp_path, monkeypa
     assert np.allclose(segments.get_segments()[0][:, 1], [40.0 - 10 * 2 ** 0.5, 40.0 + 10 * 2 ** 0.5])
     assert by_title["BC loss (Eq. 6)"].get_lines()[0].get_marker() == "o"
     assert by_title["V loss (Eq. 2)"].get_lines()[0].get_marker() in ("None", "", None)
+
+
+def rules_run(root, seed, label, variant, evals, ramp=0):
+    """A run whose eval.jsonl rows carry ``rules`` (``eval.rules``) and ``critic``, as evaluate writes them:
+    ``evals``: per step, {rule: score} with per-target scores under "targets"."""
+    s = summary("maze2d", "umaze", label, seed, 0.0, 0.0)
+    sp = spec(variant)
+    sp["train"].update({"q_ramp_steps": ramp, "q_warmup_steps": 0})
+    sp["eval"]["selection"] = "argmax"
+    d = root / "maze2d" / "umaze" / label / f"seed{seed}"
+    d.mkdir(parents=True)
+    rows, metrics = [], []
+    for step, by_rule in evals:
+        own = by_rule["argmax"] if sp["variant"]["q_learning"] else by_rule["first"]
+        rules = {r: {"score_mean": v, "return_mean": v} for r, v in by_rule.items() if r != "targets"}
+        rules["per_target"] = {"score_mean": float(np.mean(list(by_rule["targets"].values()))), "return_mean": 0.0,
+                               "per_target": [{"target": t, "score_mean": v, "return_mean": v}
+                                              for t, v in by_rule["targets"].items()]}
+        row = {"step": step, "score_mean": own, "return_mean": own, "returns": [own], "scores": [own], "rules": rules}
+        if sp["variant"]["q_learning"]:
+            row["critic"] = {"picks": [3, 1, 0, 0], "q_spread_mean": 0.25, "q_start_mean": 1.0 + seed,
+                             "return_discounted_mean": 10.0, "starts": 4, "steps": 4}
+            metrics.append({"step": step, "critic_loss": 4.0, "grad_bc": 0.5, "grad_q": 0.25})
+        rows.append(row)
+    s["final_score"] = rows[-1]["score_mean"]
+    (d / "summary.json").write_text(json.dumps(s))
+    (d / "spec.json").write_text(json.dumps(sp))
+    (d / "eval.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in metrics))
+
+
+def test_rules_layout_scores_each_rule_per_step_and_pairs_it_with_argmax(tmp_path):
+    pytest.importorskip("rliable")
+    runs_dir, out = tmp_path / "runs", tmp_path / "out"
+    for seed in (0, 1):  # argmax falls, the first target holds: the paired differences are +40 and +50 at step 2000
+        ev = [(1000, {"argmax": 50.0, "softmax": 50.0, "first": 50.0, "targets": {300.0: 50.0, 20.0: 70.0}}),
+              (2000, {"argmax": 10.0 + seed * 10, "softmax": 30.0, "first": 50.0 + seed * 20,
+                      "targets": {300.0: 50.0 + seed * 20, 20.0: 80.0}})]
+        rules_run(runs_dir, seed, "qdffdt_x", "qdffdt", ev)
+        rules_run(runs_dir, seed, "qdffdt_y", "qdffdt", ev, ramp=500)
+        rules_run(runs_dir, seed, "dt_x", "dt", [(st, {k: v for k, v in r.items() if k not in ("argmax", "softmax")})
+                                                 for st, r in ev])
+    res = CliRunner().invoke(app, ["report", str(runs_dir), "--layout", "rules", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    rows = {(r["method"], r["rule"]): r for r in csv.DictReader((out / "rules.csv").open())}
+    assert set(m for m, _ in rows) == {"qdffdt", "qdffdt (Q ramp 500)", "dt"}
+    assert rows[("qdffdt", "argmax")]["step 2000"].startswith("15.0 [")
+    assert rows[("qdffdt", "first")]["step 2000"].startswith("60.0 [")
+    assert rows[("qdffdt", "target 20")]["step 1000"].startswith("70.0 [")
+    assert rows[("qdffdt", "per_target")]["step 2000"].startswith("70.0 [")
+    assert rows[("qdffdt", "first")]["last step − argmax (paired)"].startswith("45.0 [")
+    assert rows[("qdffdt", "argmax")]["last step − argmax (paired)"] == "—"
+    assert ("dt", "argmax") not in rows and rows[("dt", "first")]["seeds"] == "2"
+    assert (out / "rules_maze2d_umaze.png").read_bytes().startswith(PNG)
+    # the order a reader scans: the rules, then each target alone from the highest
+    order = [r["rule"] for r in csv.DictReader((out / "rules.csv").open()) if r["method"] == "qdffdt"]
+    assert order == ["argmax", "softmax", "first", "per_target", "target 300", "target 20"]
+
+
+def test_critic_layout_sets_q_beside_the_return_and_the_spread_beside_the_td_error(tmp_path):
+    runs_dir, out = tmp_path / "runs", tmp_path / "out"
+    for seed in (0, 1):
+        rules_run(runs_dir, seed, "qdffdt_x", "qdffdt", [(1000, {"argmax": 1.0, "first": 1.0, "targets": {1.0: 1.0}})])
+        rules_run(runs_dir, seed, "dt_x", "dt", [(1000, {"first": 1.0, "targets": {1.0: 1.0}})])
+    res = CliRunner().invoke(app, ["report", str(runs_dir), "--layout", "critic", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader((out / "critic.csv").open()))
+    assert [r["method"] for r in rows] == ["qdffdt"]  # DT has no critic to diagnose
+    r = rows[0]
+    assert (r["min-Q′(s₀, a₀)"], r["discounted return"], r["seeds"]) == ("1.50", "10.00", "2")
+    assert (r["candidates' Q spread"], r["critic TD error (√loss)"]) == ("0.250", "2.000")
+    assert (r["most-picked share"], r["candidates picked ≥ 5 %"]) == ("0.75", "2")
+    assert (r["‖∇λBC‖"], r["‖∇wQ‖"]) == ("0.500", "0.250")

@@ -1,0 +1,193 @@
+"""The evaluation protocol's layouts (issue 45): the same weights scored under every rule, and what the critic did.
+
+``report DIR --layout rules`` reads each run's eval.jsonl (its headline score and ``rules``: ``eval.rules``, or
+``rescore``'s rescore.jsonl for a kept checkpoint) and lays out, per dataset, method and rule, the score at every
+evaluated step (mean over seeds with its 95 % bootstrap CI), and the paired difference of each rule from
+Algorithm 1's argmax on the same seeds (so a rule's gain is measured on the same weights and env seeds).
+``--layout critic`` sets, per step, the critic's min-Q′ at the evaluation's start states beside the discounted
+return those episodes then collected (calibration), the spread of min-Q′ over the candidates beside the
+critic's TD error (√ of its loss), how the picks spread over the candidates, and ‖∇(λ·BC)‖ / ‖∇(w·Q)‖.
+
+A method is named by its spec, not its label: the variant, and the Q-term deviations it runs with
+(``train.q_warmup_steps``, ``train.q_ramp_steps``), e.g. ``qdffdt (Q ramp 2000)``.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .. import runs
+from ..plots import draw_curve
+from ..plots import png as _png
+from ..plots import pyplot as _pyplot
+from ..scores import mean_std
+from .stats import seed_ci
+from .tables import _spec
+
+# the rules in the order the tables list them; "target X" rows (each target alone) follow
+RULE_ORDER = ("argmax", "softmax", "first", "per_target")
+
+
+def method_name(spec: dict) -> str:
+    """The variant and the Q-term deviations of issue 45 it runs with (off = the paper's objective)."""
+    tr, name = spec["train"], spec["variant"]["name"]
+    extra = []
+    if tr.get("q_warmup_steps"):
+        extra.append(f"Q warm-up {tr['q_warmup_steps']}")
+    if tr.get("q_ramp_steps"):
+        extra.append(f"Q ramp {tr['q_ramp_steps']}")
+    return name + (f" ({', '.join(extra)})" if extra else "")
+
+
+def rule_scores(eval_row: dict, headline: str) -> dict[str, float]:
+    """One evaluation's scores by rule: the headline under its own rule, every rule of ``rules``, and each target
+    of ``per_target`` alone as ``target X`` (one candidate, conditioned on X)."""
+    out = {headline: float(eval_row["score_mean"])}
+    for rule, res in (eval_row.get("rules") or {}).items():
+        out[rule] = float(res["score_mean"])
+    per = (eval_row.get("rules") or {}).get("per_target", {}).get("per_target") or eval_row.get("per_target") or []
+    for row in per:
+        out[f"target {row['target']:g}"] = float(row["score_mean"])
+    return out
+
+
+def _headline_rule(spec: dict) -> str:
+    """The rule a run's own score was made by: a Q variant's eval.selection, the first target otherwise."""
+    return spec["eval"].get("selection", "argmax") if spec["variant"]["q_learning"] else "first"
+
+
+def _runs_by_method(summaries: list[dict]) -> dict[tuple[str, str], list[tuple[dict, dict]]]:
+    """(dataset, method) → [(summary, spec)] in seed order; dataset is ``suite/task``."""
+    groups: dict[tuple[str, str], list[tuple[dict, dict]]] = defaultdict(list)
+    for sm in sorted(summaries, key=lambda s: s["seed"]):
+        spec = _spec(sm)
+        groups[(f"{sm['suite']}/{sm['task']}", method_name(spec))].append((sm, spec))
+    return dict(sorted(groups.items()))
+
+
+def step_scores(summaries: list[dict]) -> dict[tuple[str, str], dict[str, dict[int, dict[int, float]]]]:
+    """(dataset, method) → rule → step → seed → score, from every run's eval.jsonl and rescore.jsonl (a rescored
+    checkpoint's rules are added to its step's, never replacing what training recorded)."""
+    out: dict[tuple[str, str], dict[str, dict[int, dict[int, float]]]] = {}
+    for key, members in _runs_by_method(summaries).items():
+        table: dict[str, dict[int, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
+        for sm, spec in members:
+            d, own = Path(sm["_dir"]), _headline_rule(spec)
+            for row in runs.read_jsonl(d / runs.RunDir.EVAL):
+                for rule, score in rule_scores(row, own).items():
+                    table[rule][row["step"]][sm["seed"]] = score
+            for row in runs.read_jsonl(d / "rescore.jsonl"):
+                for rule, score in rule_scores(row, own).items():
+                    table[rule][row["step"]].setdefault(sm["seed"], score)
+        out[key] = table
+    return out
+
+
+def _rule_key(rule: str) -> tuple:
+    if rule in RULE_ORDER:
+        return (RULE_ORDER.index(rule), 0.0)
+    return (len(RULE_ORDER), -float(rule.split()[-1]) if rule.startswith("target ") else 0.0)
+
+
+def _cell(values: list[float]) -> str:
+    """mean [95 % CI] over seeds; below two seeds the mean alone and the seed count (no interval of one)."""
+    if not values:
+        return "—"
+    m = float(np.mean(values))
+    return f"{m:.1f} {seed_ci(values)}" if len(values) > 1 else f"{m:.1f} (1 seed)"
+
+
+def rules_rows(summaries: list[dict], out: Path) -> tuple[list[dict], list[Path]]:
+    """``--layout rules``: per dataset, method and rule, the score at every step (mean [95 % CI] over seeds) and
+    the paired difference from argmax at the last step; plus ``rules_<suite>_<task>.png`` (each method a panel,
+    each rule a curve, ± the sample std over seeds)."""
+    table = step_scores(summaries)
+    steps = sorted({st for t in table.values() for r in t.values() for st in r})
+    rows = []
+    for (dataset, method), by_rule in table.items():
+        for rule in sorted(by_rule, key=_rule_key):
+            per_step = by_rule[rule]
+            row = {"dataset": dataset, "method": method, "rule": rule,
+                   "seeds": str(max((len(v) for v in per_step.values()), default=0))}
+            row.update({f"step {st}": _cell(list(per_step.get(st, {}).values())) for st in steps})
+            row["last step − argmax (paired)"] = _paired(by_rule, rule, max(per_step) if per_step else None)
+            rows.append(row)
+    return rows, _plot_rules(table, out)
+
+
+def _paired(by_rule: dict[str, dict[int, dict[int, float]]], rule: str, step: int | None) -> str:
+    """mean over seeds of (rule − argmax) at ``step`` on the seeds both have, with its 95 % bootstrap CI."""
+    if rule == "argmax" or "argmax" not in by_rule or step is None:
+        return "—"
+    a, b = by_rule[rule].get(step, {}), by_rule["argmax"].get(step, {})
+    diffs = [a[s] - b[s] for s in sorted(a) if s in b]
+    if not diffs:
+        return "—"
+    return _cell(diffs)
+
+
+def _plot_rules(table: dict, out: Path) -> list[Path]:
+    plt = _pyplot()
+    paths = []
+    for dataset in sorted({d for d, _ in table}):
+        methods = [(m, t) for (d, m), t in table.items() if d == dataset]
+        fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 3.4), squeeze=False, sharey=True)
+        for ax, (method, by_rule) in zip(axes[0], methods, strict=True):
+            for rule in sorted(by_rule, key=_rule_key):
+                if rule.startswith("target "):
+                    continue  # each target alone is in the table; the figure keeps the rules legible
+                steps = sorted(by_rule[rule])
+                mean, std = np.array([mean_std(list(by_rule[rule][st].values())) for st in steps]).T
+                draw_curve(ax, steps, mean, std, label=rule)
+            ax.set(title=method, xlabel="training step")
+        axes[0][0].set_ylabel("score (mean ± std over seeds)")
+        axes[0][0].legend(fontsize=7)
+        fig.suptitle(f"{dataset}: the same weights under each evaluation rule")
+        fig.tight_layout()
+        name = "rules_" + dataset.replace("/", "_") + ".png"
+        path = runs.under(out, name, what="plot name (from summary.json's suite/task)")
+        runs.atomic_write_bytes(path, _png(fig, 110))
+        paths.append(path)
+    return paths
+
+
+def critic_rows(summaries: list[dict], out: Path) -> tuple[list[dict], list[Path]]:
+    """``--layout critic``: per dataset, Q method and evaluated step, means over seeds of the critic's
+    diagnostics (eval.jsonl's ``critic``, the nearest logged metrics.jsonl row for the TD error and gradients)."""
+    rows = []
+    for (dataset, method), members in _runs_by_method(summaries).items():
+        per_step: dict[int, list[tuple[dict, dict]]] = defaultdict(list)
+        for sm, _ in members:
+            d = Path(sm["_dir"])
+            metrics = runs.read_jsonl(d / runs.RunDir.METRICS)
+            for row in runs.read_jsonl(d / runs.RunDir.EVAL):
+                if row.get("critic"):
+                    near = min(metrics, key=lambda m: abs(m["step"] - row["step"]), default={})
+                    per_step[row["step"]].append((row["critic"], near))
+        for step in sorted(per_step):
+            cs, ms = zip(*per_step[step], strict=True)
+            picks = np.sum([c["picks"] for c in cs], axis=0)
+            share = picks / max(int(picks.sum()), 1)
+            rows.append({
+                "dataset": dataset, "method": method, "step": str(step), "seeds": str(len(cs)),
+                "min-Q′(s₀, a₀)": _mean(c.get("q_start_mean") for c in cs),
+                "discounted return": _mean(c.get("return_discounted_mean") for c in cs),
+                "candidates' Q spread": _mean((c.get("q_spread_mean") for c in cs), 3),
+                "critic TD error (√loss)": _mean((np.sqrt(m["critic_loss"]) if "critic_loss" in m else None
+                                                  for m in ms), 3),
+                "most-picked share": f"{float(share.max()):.2f}",
+                "candidates picked ≥ 5 %": str(int((share >= 0.05).sum())),
+                "‖∇λBC‖": _mean((m.get("grad_bc") for m in ms), 3), "‖∇wQ‖": _mean((m.get("grad_q") for m in ms), 3),
+            })
+    return rows, []
+
+
+def _mean(values, digits: int = 2) -> str:
+    xs = [float(v) for v in values if v is not None]
+    return f"{np.mean(xs):.{digits}f}" if xs else "—"
+
+
+__all__ = ["RULE_ORDER", "critic_rows", "method_name", "rule_scores", "rules_rows", "step_scores"]
