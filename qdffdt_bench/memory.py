@@ -55,22 +55,58 @@ def estimate(spec: TaskSpec, obs_shape: tuple[int, ...], action_dim: int, n_step
 
 
 def available(device: str) -> int | None:
-    """Bytes the device has free now (CPU: MemAvailable; CUDA: free device memory); None if unknown."""
+    """Bytes the device has free now (CPU: MemAvailable, or less where this process's cgroup caps its memory —
+    a container's /proc/meminfo shows the host's; CUDA: free device memory); None if unknown."""
     if device.startswith("cuda"):
         import torch
 
         return int(torch.cuda.mem_get_info()[0])
+    free = None
     try:
         with open("/proc/meminfo") as f:
             for line in f:
                 if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
+                    free = int(line.split()[1]) * 1024
     except OSError:
         pass
+    if free is None:
+        try:
+            free = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            pass
+    capped = _cgroup_headroom()
+    return capped if free is None else free if capped is None else min(free, capped)
+
+
+def _cgroup_headroom() -> int | None:
+    """The cap of this process's memory cgroup less its use (v2: memory.max − memory.current; v1:
+    memory.limit_in_bytes − memory.usage_in_bytes), read where the cgroup's files are mounted (its own path, or
+    the namespace's root); None without a cap (v1 writes "no cap" as a number near 2⁶³)."""
     try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
+        with open("/proc/self/cgroup") as f:
+            lines = [line.strip().split(":", 2) for line in f if line.count(":") >= 2]
+    except OSError:
         return None
+    places = []
+    for _, controllers, rel in lines:
+        if controllers == "":
+            places += [(os.path.join("/sys/fs/cgroup", rel.lstrip("/")), "memory.max", "memory.current")]
+        elif "memory" in controllers.split(","):
+            places += [(os.path.join("/sys/fs/cgroup/memory", rel.lstrip("/")), "memory.limit_in_bytes",
+                        "memory.usage_in_bytes"), ("/sys/fs/cgroup/memory", "memory.limit_in_bytes",
+                                                   "memory.usage_in_bytes")]
+    for base, cap_file, use_file in places:
+        try:
+            with open(os.path.join(base, cap_file)) as f:
+                cap = f.read().strip()
+            with open(os.path.join(base, use_file)) as f:
+                used = int(f.read().strip())
+        except (OSError, ValueError):
+            continue
+        if cap == "max" or int(cap) >= 2**60:
+            return None
+        return max(int(cap) - used, 0)
+    return None
 
 
 def gib(n: float) -> str:

@@ -47,8 +47,10 @@ def save_buffer(buf: Any, path: Any) -> None:
 
 
 def read_buffer(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as f:
-        return {k: f[k] for k in f.files}
+    """A saved replay buffer's arrays (:func:`~qdffdt_bench.data.npy_io.read_npz`: headers checked, no pickles)."""
+    from .data.npy_io import read_npz
+
+    return read_npz(path)
 
 
 def checkpoint_counters(zip_path: Path) -> dict[str, Any]:

@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from qdffdt_bench.data.declared import env_name
 from qdffdt_bench.data.minari_io import write_minari
+from qdffdt_bench.data.npy_io import read_npz
 from qdffdt_bench.data.trajectories import Trajectory
 from qdffdt_bench.errors import DatasetError
 from qdffdt_bench.suite import Suite, paper_abbreviation
@@ -45,10 +46,18 @@ class AdroitOptions(BaseModel):
     """Episodes for the BC policy's own score on the evaluation env."""
 
 
-def _open_demos(path: Path):
+DEMO_ARRAYS = ("observations", "actions", "rewards", "lengths", "terminated", "info")  # what save_demos writes
+
+
+def _open_demos(path: Path) -> dict[str, np.ndarray]:
     if not path.exists():
         raise DatasetError(f"no demonstrations at {path}; make them with `qdffdt-bench adroit demonstrate`")
-    return np.load(path)
+    z = read_npz(path)  # headers checked, no pickles (qdffdt_bench.data.npy_io)
+    missing = [k for k in DEMO_ARRAYS if k not in z]
+    if missing:
+        raise DatasetError(f"{path}: array {missing[0]!r}: missing (a demonstrations file holds "
+                           f"{', '.join(DEMO_ARRAYS)})")
+    return z
 
 
 def load_demos(path: Path) -> list[Trajectory]:

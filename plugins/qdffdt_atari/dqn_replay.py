@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from qdffdt_bench.data.npy_io import read_npy_stream
 from qdffdt_bench.data.trajectories import Dataset, DatasetInfo, Trajectory
 
 NAMES = ("observation", "action", "reward", "terminal")
@@ -31,8 +32,9 @@ def has_replay(d: Path, checkpoints: list[int]) -> bool:
 
 
 def _load(path: Path) -> np.ndarray:
+    """One gzip'ed .npy array, its header checked before its data (shape against free memory, no objects)."""
     with gzip.open(path, "rb") as f:
-        return np.load(f, allow_pickle=False)
+        return read_npy_stream(f, str(path))
 
 
 def read_dqn_replay(d: Path, checkpoints: list[int], n_actions: int) -> Dataset:

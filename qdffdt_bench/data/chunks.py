@@ -139,10 +139,12 @@ def _write(path: Path, trajs: list[Trajectory], stats: Any) -> None:
 
 
 def _read(path: Path) -> tuple[list[Trajectory], Any]:
-    with np.load(path, allow_pickle=False) as f:
-        meta = json.loads(f["__meta__"].tobytes().decode())
-        trajs = [Trajectory(_unflat(f"{i}/obs", s, f), f[f"{i}/actions"], f[f"{i}/rewards"],
-                            bool(f[f"{i}/terminated"])) for i, s in enumerate(meta["structures"])]
+    from .npy_io import read_npz
+
+    f = read_npz(path)  # a chunk in .partial/ is a file on disk like any other: headers checked, no pickles
+    meta = json.loads(f["__meta__"].tobytes().decode())
+    trajs = [Trajectory(_unflat(f"{i}/obs", s, f), f[f"{i}/actions"], f[f"{i}/rewards"],
+                        bool(f[f"{i}/terminated"])) for i, s in enumerate(meta["structures"])]
     return trajs, meta["stats"]
 
 

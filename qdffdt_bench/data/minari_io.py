@@ -402,8 +402,8 @@ def _read_minari(dataset_id: str, obs_transform: Callable[[Any], np.ndarray] | N
                            "collect --force` rebuilds one of ours") from None
     discrete = isinstance(ds.action_space, spaces.Discrete)
     action_dim = int(ds.action_space.n) if discrete else int(np.prod(ds.action_space.shape))
-    packer = _Packer(int(ds.total_steps), int(ds.total_episodes), discrete)
     fast, where = _h5_readable(ds), local_path(dataset_id)
+    packer = _Packer(int(ds.total_steps), int(ds.total_episodes), discrete, str(where))
     if not fast and meta["data_format"] == "hdf5":  # Minari's own reader opens the datasets: check them all first
         import h5py
 
@@ -492,13 +492,26 @@ class _Packer:
     dtype) from the dataset's own totals, so memory is the data's size with no per-episode allocations left
     behind (malloc keeps a heap of freed small arrays: 0.15 GiB after maze2d-large's read episode by episode)."""
 
-    def __init__(self, total_steps: int, total_episodes: int, discrete: bool):
-        self.rows, self.discrete = total_steps + total_episodes, discrete
+    def __init__(self, total_steps: int, total_episodes: int, discrete: bool, where: str = "the dataset"):
+        self.rows, self.discrete, self.where = total_steps + total_episodes, discrete, where
         self.obs: np.ndarray | None = None  # the three buffers, allocated at the first episode
         self.act: np.ndarray | None = None
         self.rew: np.ndarray | None = None
         self.at = 0
         self.trajectories: list[Trajectory] = []
+
+    def _check_fits(self, obs: np.ndarray, act: np.ndarray) -> None:
+        """The buffers the dataset's declared totals ask for, against the memory free now, before they are
+        allocated: ``total_steps`` is a number in a file (10⁹ rows of a 17-d float64 observation: 127 GiB)."""
+        from ..memory import available
+
+        row = int(np.prod(obs.shape[1:], dtype=np.float64)) * obs.dtype.itemsize + \
+            int(np.prod(act.shape[1:], dtype=np.float64)) * act.dtype.itemsize + 4
+        need, free = float(self.rows) * row, available("cpu")
+        if free is not None and need > free:
+            raise DatasetError(f"{self.where}: total_steps + total_episodes = {self.rows:,} rows of "
+                               f"{row} bytes declare {need / 2**30:.1f} GiB, more than the {free / 2**30:.1f} GiB this "
+                               "machine has free; refused before reading")
 
     def add(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, terminated: bool, where: str) -> None:
         act = np.asarray(actions)
@@ -506,6 +519,7 @@ class _Packer:
             act.astype(np.float32).reshape(len(act), -1)
         T, s = len(act), self.at
         if self.obs is None or self.act is None or self.rew is None:
+            self._check_fits(obs, act)
             self.obs = np.empty((self.rows, *obs.shape[1:]), dtype=obs.dtype)
             self.act = np.zeros((self.rows, *act.shape[1:]), dtype=act.dtype)
             self.rew = np.zeros(self.rows, dtype=np.float32)

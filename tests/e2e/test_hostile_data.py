@@ -230,6 +230,25 @@ def test_a_d4rl_file_declaring_more_rows_than_memory_is_refused_before_reading(t
     one_error_line(run_with_hdf5(tmp_path, path), str(path), "GiB, more than the", "refused before reading")
 
 
+def test_a_minari_dataset_declaring_more_steps_than_memory_is_refused_before_its_buffers(toy, tmp_path, monkeypatch):
+    """metadata.json's totals size the reader's buffers (allocated once, at the first episode): 10⁹ steps and
+    10⁹ episodes of the toy's rows (≈ 40 GiB) are refused against the free memory, naming the file."""
+    from qdffdt_bench.data.minari_io import read_minari
+    from qdffdt_bench.memory import available
+
+    path = write_minari(toy, tmp_path / "store", monkeypatch) / "metadata.json"
+    meta = json.loads(path.read_text())
+    meta.update(total_steps=10**9, total_episodes=10**9)
+    path.write_text(json.dumps(meta))
+    free = available("cpu")
+    if free is None or free > 28 * 2**30:  # ≈ 29.8 GiB declared: a refusal is due only where that exceeds the machine
+        pytest.skip(f"this machine has {free} bytes free, more than the declared buffers")
+    with pytest.raises(DatasetError, match="total_steps \\+ total_episodes = 2,000,000,000 rows") as exc:
+        read_minari(DID)
+    assert "\n" not in str(exc.value) and str(path.parent.parent) in str(exc.value)
+    assert "refused before reading" in str(exc.value)
+
+
 @pytest.mark.parametrize("override,says", [("eval.n_envs=10000000", "eval.n_envs: Input should be less than"),
                                            ("eval.n_candidates=1000000000", "eval.n_candidates: Input should be"),
                                            ("seeds=1000000000", "seeds: Input should be less than")])
