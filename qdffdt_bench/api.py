@@ -135,10 +135,14 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
     where = "collected, written to" if ds.info.source == "collected" else f"{ds.info.source},"
     console.print(f"dataset {ds.info.dataset_id}: {where} {dataset_location(ds.info)}", highlight=False,
                   soft_wrap=True)
+    warnings = ds.info.metadata.get("collector_warnings") or []
     made_steps = ds.info.metadata.get("provenance", {}).get("steps")
-    if made_steps is not None and made_steps != spec.data.collect_steps:
-        console.print(f"[yellow]warning: {ds.info.dataset_id} was collected with {made_steps} steps, the spec asks "
-                      f"for {spec.data.collect_steps}; `qdffdt-bench collect --force` regenerates it[/yellow]")
+    if ds.info.metadata.get("collector") is None and made_steps is not None and made_steps != spec.data.collect_steps:
+        # a stand-in collected before the collector's record was kept: its provenance block says the steps
+        warnings.append(f"{ds.info.dataset_id} was collected with {made_steps} steps, the spec asks for "
+                        f"{spec.data.collect_steps}; `qdffdt-bench collect --force` regenerates it")
+    for line in warnings:
+        console.print(f"[yellow]warning: {line}[/yellow]", highlight=False, soft_wrap=True)
     shape = tuple(ds.trajectories[0].observations.shape[1:])
     memory.check(spec, (spec.data.frame_stack, *shape) if spec.data.frame_stack > 1 else shape, ds.action_dim,
                  ds.n_steps, device, f"{spec.suite}/{spec.task} {spec.variant.name}")  # before anything is allocated

@@ -92,6 +92,8 @@ class AdroitSuite(Suite):
     name = "adroit"
     spec_path = Path(__file__).with_name("adroit.toml")  # the plugin's package data
     options_model = AdroitOptions
+    # behavior_episodes scores the BC policy only
+    dataset_options = ("data_mode", "demo_file", "bc_policy_file", "cloned_noise")
     paper_domain = "Adroit"
 
     def __init__(self) -> None:

@@ -168,6 +168,11 @@ class AntMazeSuite(GridMazeSuite):
     name = "antmaze"
     spec_path = Path(__file__).with_name("antmaze.toml")  # the plugin's package data
     options_model = AntMazeOptions
+    # behavior_episodes scores the behaviour policy only
+    dataset_options = (
+        "env_id", "start_cell", "goal_cell", "goal_radius", "data_mode", "action_noise", "episode_steps",
+        "policy_file", "gate",
+    )
     paper_domain = "AntMaze"
     # D4RL's AntMaze files flag every step inside the goal as terminal without ending the episode (its
     # evaluation does not stop there either): episodes end at timeouts, and postprocess cuts goal segments

@@ -61,6 +61,8 @@ class AtariSuite(Suite):
     name = "atari"
     spec_path = Path(__file__).with_name("atari.toml")  # the plugin's package data
     options_model = AtariOptions
+    # eval_sticky and the DQN-Replay source options do not shape collected data
+    dataset_options = ("game", "epsilon", "collect_sticky", "clip_rewards")
 
     def paper_dataset_name(self, task: str) -> str:
         """The game and its data's tier, shortened as the paper's Table 2 shortens D4RL's (pong-expert →

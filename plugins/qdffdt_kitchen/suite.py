@@ -148,6 +148,8 @@ class KitchenSuite(Suite):
     name = "kitchen"
     spec_path = Path(__file__).with_name("kitchen.toml")  # the plugin's package data
     options_model = KitchenOptions
+    # behavior_episodes scores the behaviour policy only
+    dataset_options = ("targets", "data_mode", "target_fraction", "action_noise", "episode_steps")
     paper_domain = "Kitchen"  # its datasets' names are the default paper_dataset_name, kitchen-<task>
     collect_chunk_steps = 20_000  # ≈ 1 minute of collection here (366 steps/s): what a stop can lose
 

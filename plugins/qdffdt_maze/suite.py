@@ -90,6 +90,8 @@ class Maze2DSuite(GridMazeSuite):
     name = "maze2d"
     spec_path = Path(__file__).with_name("maze2d.toml")  # the plugin's package data
     options_model = MazeOptions
+    # behavior_episodes and hdf5_frame do not shape collected data
+    dataset_options = ("env_id", "goal_cell", "goal_radius", "action_noise", "max_episode_steps")
     paper_domain = "Maze2D"
     collect_chunk_steps = 100_000  # chunks that survive a stop (qdffdt_bench.data.chunks)
 

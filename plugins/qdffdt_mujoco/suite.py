@@ -49,6 +49,7 @@ class MujocoSuite(Suite):
     name = "mujoco"
     spec_path = Path(__file__).with_name("mujoco.toml")  # the plugin's package data
     options_model = MujocoOptions
+    dataset_options = ("env", "quality", "policy_dir")  # medium_normalized is a reference score
     paper_domain = "Gym"
 
     def paper_dataset_name(self, task: str) -> str:

@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from minari import MinariDataset
 
 META_KEY = "qdffdt_bench"  # our provenance block inside the dataset's metadata
+COLLECTOR_RECORD = "qdffdt_collector.json"  # beside data/: what `collect` made a stand-in with (sources)
 MAX_DATASET_ROWS = 10**9  # steps or episodes a dataset may declare (D4RL's largest: 2M; DQN-Replay's: 50M a game)
 READ_CHUNK = 500  # episodes per opening of the file (read_minari)
 
@@ -235,6 +236,13 @@ class MinariMetadata(BaseModel):
     eval_env_spec: str | None = None
 
 
+def invalid_line(path: Path, exc: ValidationError) -> str:
+    """A file's first validation error as one line: the file, the field, pydantic's message and the value."""
+    e = exc.errors()[0]
+    field = ".".join(str(x) for x in e["loc"]) or "(top level)"
+    return f"{path}: field {field}: {e['msg']} (got {str(e.get('input'))[:80]!r})"
+
+
 def read_metadata(dataset_id: str) -> dict[str, Any]:
     """A local dataset's ``data/metadata.json`` as plain JSON, checked (:class:`MinariMetadata`; its spaces
     readable by Minari's space parser, which knows gymnasium's space types and nothing else), and its ``data``
@@ -255,9 +263,7 @@ def read_metadata(dataset_id: str) -> dict[str, Any]:
     try:
         MinariMetadata.model_validate(meta)
     except ValidationError as exc:
-        e = exc.errors()[0]
-        field = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        raise DatasetError(f"{path}: field {field}: {e['msg']} (got {str(e.get('input'))[:80]!r})") from None
+        raise DatasetError(invalid_line(path, exc)) from None
     for k in ("observation_space", "action_space"):
         try:
             deserialize_space(meta[k])
@@ -372,7 +378,33 @@ def read_minari(
     with version_lock(dataset_id):
         ds = _read_minari(dataset_id, obs_transform, source)
         ds.info.metadata["sha256"] = sha256_of(local_path(dataset_id))
+        ds.info.metadata["collector"] = read_collector_record(dataset_id)  # the same version's
     return ds
+
+
+class CollectorRecord(BaseModel):
+    """:data:`COLLECTOR_RECORD`: the steps, seed and options a stand-in was collected with, and which of the
+    options its data depend on (``Suite.dataset_options``; None: all)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    collect_steps: int = Field(ge=1, le=MAX_DATASET_ROWS)
+    collect_seed: int = Field(ge=0, lt=2**63)
+    options: dict[str, Any]
+    dataset_options: list[str] | None = Field(default=None, max_length=1000)
+
+
+def read_collector_record(dataset_id: str) -> dict | None:
+    """The dataset's collector record as plain checked JSON, or None where there is none (a dataset not collected
+    here, or collected before records were kept)."""
+    path = local_path(dataset_id) / COLLECTOR_RECORD
+    if not (path.exists() or path.is_symlink()):
+        return None
+    data = parse_json(read_regular(path, JSON_MAX_BYTES, DatasetError), str(path), DatasetError)
+    try:
+        return CollectorRecord.model_validate(data).model_dump()
+    except ValidationError as exc:
+        raise DatasetError(invalid_line(path, exc)) from None
 
 
 def _read_minari(dataset_id: str, obs_transform: Callable[[Any], np.ndarray] | None, source: str) -> Dataset:

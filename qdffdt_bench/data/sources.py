@@ -19,6 +19,7 @@ naming it. Collection fills only our own namespaces (never ``D4RL/...``).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -116,15 +117,19 @@ def collect_dataset(spec: TaskSpec, suite: Suite, progress: ProgressDisplay | No
     from .chunks import partial_dir, remove_partial
 
     partial = runs.under(root, ".partial", *did.split("/"), what="dataset id")  # chunks kept across a stop (.chunks)
+    steps = spec.data.collect_steps if steps is None else steps
+    seed = spec.data.collect_seed if seed is None else seed
     with minari_io.store_lock(did, waiting):
         if minari_io.exists_locally(did) and not force:
             return False
         try:
             with minari_io.private_store() as store, partial_dir(partial), sigterm_as_interrupt():
-                suite.collect(spec, steps=spec.data.collect_steps if steps is None else steps,
-                              seed=spec.data.collect_seed if seed is None else seed, progress=progress)
+                suite.collect(spec, steps=steps, seed=seed, progress=progress)
                 if not (store / did / "data" / "metadata.json").exists():
                     raise DatasetError(f"{spec.suite}/{spec.task}: the suite's collector wrote no dataset '{did}'")
+                record = collector_record(spec, suite, steps, seed)
+                runs.atomic_write_text(runs.under(store, *did.split("/"), minari_io.COLLECTOR_RECORD,
+                                                  what="dataset id"), json.dumps(record, sort_keys=True, indent=1))
                 minari_io.install(store / did, final, root, did)
             remove_partial(partial)
         except Exception as exc:
@@ -133,6 +138,45 @@ def collect_dataset(spec: TaskSpec, suite: Suite, progress: ProgressDisplay | No
                                    "(an existing dataset is intact); free space and collect again") from None
             raise
     return True
+
+
+def _options_json(spec: TaskSpec, suite: Suite) -> dict:
+    """The spec's suite options as plain JSON values (validated by the suite's model where it has one)."""
+    opts = suite.options(spec)
+    return opts.model_dump(mode="json") if hasattr(opts, "model_dump") else json.loads(json.dumps(dict(opts)))
+
+
+def collector_record(spec: TaskSpec, suite: Suite, steps: int, seed: int) -> dict:
+    """What a stand-in is made of, kept with it (:data:`~.minari_io.COLLECTOR_RECORD`): the collector's steps and
+    seed, every option, and which options the data depend on (``Suite.dataset_options``)."""
+    names = None if suite.dataset_options is None else list(suite.dataset_options)
+    return {"collect_steps": steps, "collect_seed": seed, "options": _options_json(spec, suite),
+            "dataset_options": names}
+
+
+def check_collector(spec: TaskSpec, suite: Suite, info: DatasetInfo) -> list[str]:
+    """Refuse a stand-in collected with other values of the options its data depend on than ``spec`` names
+    (one line naming each option, both values and the ways out); returns warnings for the steps and seed, which
+    only resize or redraw the same behaviour (the run says so and goes on)."""
+    rec = info.metadata.get("collector")
+    if rec is None:
+        return []
+    mine = _options_json(spec, suite)
+    names = rec["dataset_options"] if rec["dataset_options"] is not None else sorted(set(mine) | set(rec["options"]))
+    differ = [k for k in names if rec["options"].get(k) != mine.get(k)]
+    did = info.dataset_id
+    if differ:
+        diffs = "; ".join(f"options.{k}: collected with {rec['options'].get(k)!r}, the spec asks {mine.get(k)!r}"
+                          for k in differ)
+        raise DatasetError(f"{minari_io.local_path(did) / minari_io.COLLECTOR_RECORD}: {diffs}; give this run a "
+                           f"dataset of its own (--set data.dataset_id=<a new id under qdffdt/>) or regenerate '{did}' "
+                           f"(`qdffdt-bench collect --suite {spec.suite} --task {spec.task} --force`)")
+    warn = []
+    for key, value in (("collect_steps", spec.data.collect_steps), ("collect_seed", spec.data.collect_seed)):
+        if rec[key] != value:
+            warn.append(f"{did} was collected with data.{key} = {rec[key]}, the spec says {value}; "
+                        "`qdffdt-bench collect --force` regenerates it")
+    return warn
 
 
 def _pick(chain: list[Source]) -> tuple[Source | None, list[Source]]:
@@ -180,6 +224,7 @@ def load_dataset(spec: TaskSpec, suite: Suite, allow_collect: bool = True, progr
 
     src = _source(spec, suite, allow_collect, progress)
     raw = src.load()
+    raw.info.metadata["collector_warnings"] = check_collector(spec, suite, raw.info)
     # before postprocess: a dataset of another task is refused as what it is, not by what relabelling makes of it
     raw.info.metadata["task_check"] = check_task(spec, suite, raw.info, dataset_location(raw.info))
     ds = suite.postprocess(spec, raw)
@@ -205,7 +250,8 @@ def dataset_record(spec: TaskSpec, info: DatasetInfo) -> dict:
     out = {"kind": kind, "source": info.source, "id": info.dataset_id, "location": dataset_location(info),
            "declared": meta.get("declared"), "task_check": meta.get("task_check"),
            "eval_protocol": spec.eval.protocol, "ref_scores_used": [spec.eval.ref_min, spec.eval.ref_max],
-           "data_score_horizon": spec.eval.horizon, "episode_steps_max": meta.get("episode_steps_max")}
+           "data_score_horizon": spec.eval.horizon, "episode_steps_max": meta.get("episode_steps_max"),
+           "collector": meta.get("collector")}
     if info.source == "hdf5":
         out["sha256"] = minari_io.sha256_of(Path(meta["path"]))
     elif meta.get("sha256"):  # a Minari dataset's files, hashed under the read's lock: what was read

@@ -262,3 +262,55 @@ def test_seed_flags_are_bounded_before_any_run_is_made(tmp_path, flag, says):
     """`--seeds 1e9` made a billion run records before the first started (minutes, then memory): one line."""
     one_error_line(CliRunner().invoke(app, [*TOY, "--out", str(tmp_path), *flag]), says)
     assert not (tmp_path / "toy").exists()
+
+
+# ------------------------------------------------------------------------------ 6. a dataset is what made it
+def test_a_stand_in_collected_with_other_options_is_refused_naming_them(tmp_path, monkeypatch):
+    """`--set options.X=…` once reused the dataset collected at the old value while the run's label said the new
+    one: the collector's record (steps, seed, options) is kept with the dataset, and a run asking for other values
+    of the options the data depend on is refused before it trains, in one line naming the option and both values."""
+    import os
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
+    from qdffdt_bench.data import minari_io
+
+    did = "qdffdt/toy/options-v0"
+    base = [*TOY, "--out", str(tmp_path / "runs"), "--set", f"data.dataset_id={did}"]
+    res = CliRunner().invoke(app, base)  # collects the dataset, then trains a few steps on it
+    assert res.exit_code == 0, res.output
+    record = json.loads((minari_io.local_path(did) / minari_io.COLLECTOR_RECORD).read_text())
+    assert record["options"]["copies"] > 1 and record["dataset_options"] is None  # the toy's data use every option
+    copies = record["options"]["copies"]
+    prov = json.loads(next((tmp_path / "runs").rglob("provenance.json")).read_text())
+    assert prov["dataset"]["collector"] == record  # the run names what its data were made with
+    line = one_error_line(CliRunner().invoke(app, [*base, "--set", f"options.copies={copies - 1}"]),
+                          f"options.copies: collected with {copies}, the spec asks {copies - 1}",
+                          "--set data.dataset_id=", "--force", minari_io.COLLECTOR_RECORD)
+    assert "\n" not in line
+    assert not os.path.exists(tmp_path / "runs" / "toy" / "stitch" / "qdffdt_options.copies=" f"{copies - 1}" / "seed0"
+                              / "summary.json")
+
+
+def test_only_the_options_a_suite_declares_its_data_depend_on_are_compared(registry, tmp_path):
+    """Maze2D's data depend on the maze, the goal, the controller's noise and the episode cap, not on how many
+    episodes score the behaviour policy: changing the latter reuses the dataset; the noise does not."""
+    from qdffdt_bench.data.sources import check_collector, collector_record
+    from qdffdt_bench.data.trajectories import DatasetInfo
+
+    maze = registry.suite("maze2d")
+    made = make_spec(maze, "umaze")
+    info = DatasetInfo(dataset_id=made.data.dataset_id, source="minari", stand_in=True,
+                       metadata={"collector": collector_record(made, maze, made.data.collect_steps,
+                                                               made.data.collect_seed)})
+    assert check_collector(make_spec(maze, "umaze", sets=["options.behavior_episodes=3"]), maze, info) == []
+    with pytest.raises(DatasetError, match="options.action_noise: collected with 0.5, the spec asks 0.3"):
+        check_collector(make_spec(maze, "umaze", sets=["options.action_noise=0.3"]), maze, info)
+    warned = check_collector(make_spec(maze, "umaze", sets=["data.collect_seed=7"]), maze, info)
+    assert len(warned) == 1 and "data.collect_seed = 0, the spec says 7" in warned[0]
+
+
+def test_every_suites_dataset_options_are_fields_of_its_options(registry):
+    for name in registry.suites.names():
+        suite = registry.suite(name, require=False)
+        if suite.dataset_options is not None and suite.options_model is not None:
+            assert set(suite.dataset_options) <= set(suite.options_model.model_fields), name
