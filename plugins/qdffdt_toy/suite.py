@@ -85,10 +85,12 @@ class ToySuite(Suite):
 
     def postprocess(self, spec, dataset):
         """Refuse a stored toy dataset made with other options than the spec's (rewards, labels, copies,
-        observation): the dataset id alone does not say, and a silent mismatch would train on other data."""
+        observation): the dataset id alone does not say, and a silent mismatch would train on other data. The
+        core does this for every stand-in with a collector record (``Suite.dataset_options``); this covers toy
+        datasets collected before records were kept, from the options the toy wrote into their provenance."""
         prov = dataset.info.metadata.get("provenance", {})
-        if "rewards" not in prov:  # not ours (e.g. a user's HDF5): nothing recorded to compare
-            return dataset
+        if "rewards" not in prov or dataset.info.metadata.get("collector") is not None:
+            return dataset  # not ours (e.g. a user's HDF5), or checked by the core from its record
         o = self.options(spec)
         wanted = {"rewards": [o.reward_cd, o.reward_de, o.reward_dk], "labels": o.labels, "copies": o.copies,
                   "observation": o.observation}

@@ -157,11 +157,19 @@ def test_stitch_paper_is_the_factorial_cell_that_reproduces_table1(toy):
                                                                             base.train.steps)
 
 
-def test_a_stored_dataset_made_with_other_options_is_refused(tmp_path):
+def test_a_stored_dataset_made_with_other_options_is_refused(tmp_path, monkeypatch):
     """`--set options.labels=fixed` on task stitch would otherwise train on the uniform-label data it finds
     under the same id: the run stops with one line naming the dataset, the option and both values."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))  # its dataset's record is changed below
     base = ["run", "--suite", "toy", "--variant", "rc-mlp", "--preset", "smoke", "--out", str(tmp_path)]
     assert CliRunner().invoke(app, base).exit_code == 0
+    res = CliRunner().invoke(app, [*base, "--set", "options.labels=fixed"])
+    assert res.exit_code == 2
+    assert "qdffdt_collector.json: options.labels: collected with 'uniform', the spec asks 'fixed'" in res.output
+    # a toy dataset collected before the core kept records: the toy's own provenance block still refuses it
+    from qdffdt_bench.data import minari_io
+
+    (minari_io.local_path("qdffdt/toy/stitch-v0") / minari_io.COLLECTOR_RECORD).unlink()
     res = CliRunner().invoke(app, [*base, "--set", "options.labels=fixed"])
     assert res.exit_code == 2
     assert "qdffdt/toy/stitch-v0: collected with labels = uniform, the spec asks fixed" in res.output
