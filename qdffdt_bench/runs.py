@@ -203,12 +203,13 @@ JSON_NAMES = {dict: "an object", list: "an array"}
 JSON_MAX_BYTES = 64 << 20  # no JSON file the harness reads is near this (a maze2d-large metadata.json: ~10 kB)
 
 
-def read_regular(path: Path, max_bytes: int, error: type[BenchError] = BenchError) -> bytes:
+def read_regular(path: Path, max_bytes: int, error: type[BenchError] = BenchError, follow_links: bool = False) -> bytes:
     """The bytes of ``path`` if it is a regular file (not a link, FIFO, device or directory: a FIFO would hang
     the reader) of at most ``max_bytes``; else a one-line ``error`` naming it. Opened without following a link
-    and without blocking, then checked on the open descriptor (no swap between the check and the read)."""
+    (unless ``follow_links``: a file the user names, such as a sweep file, may be a link to one) and without
+    blocking, then checked on the open descriptor (no swap between the check and the read)."""
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        fd = os.open(path, os.O_RDONLY | (0 if follow_links else os.O_NOFOLLOW) | os.O_NONBLOCK)
     except OSError as exc:
         why = "a symbolic link" if exc.errno == errno.ELOOP else (exc.strerror or type(exc).__name__).lower()
         raise error(f"{path}: cannot be read ({why})") from None

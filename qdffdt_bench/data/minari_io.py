@@ -58,9 +58,14 @@ def check_id(dataset_id: str) -> str:
 
 
 def store_root() -> Path:
-    """The local store: ``$MINARI_DATASETS_PATH``, else Minari's ``~/.minari/datasets``."""
+    """The local store: ``$MINARI_DATASETS_PATH``, else Minari's ``~/.minari/datasets``; a path there that is
+    not a directory is one line (Minari would fail in makedirs with a traceback)."""
     from minari.storage import get_dataset_path
 
+    env = os.environ.get("MINARI_DATASETS_PATH")
+    if env and os.path.lexists(env) and not os.path.isdir(env):
+        raise DatasetError(f"MINARI_DATASETS_PATH={env}: not a directory; point it at a directory for the local "
+                           "dataset store (or unset it for ~/.minari/datasets)")
     return Path(get_dataset_path())
 
 

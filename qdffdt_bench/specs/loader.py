@@ -40,17 +40,49 @@ def deep_merge(base: dict, over: dict) -> dict:
     return out
 
 
-def load_toml_model(path: str | Path, model: type[M]) -> M:
-    """A TOML file validated by ``model``; one line per problem (file not found, invalid TOML, each field)."""
-    path = Path(path)
+TOML_MAX_BYTES = 4 << 20  # a suite's spec file is ~10 kB; a sweep file less
+MAX_DEPTH = 16  # tables and arrays within each other: our deepest is 4 (variants.dt.train.steps)
+
+
+def parse_toml(text: str, where: str) -> dict:
+    """TOML text as plain data, or a one-line :class:`SpecError`: invalid TOML, or nested deeper than
+    :data:`MAX_DEPTH` (tomllib recurses per level, so 10⁵ brackets would end in a RecursionError)."""
     try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise SpecError([f"{path}: file not found"]) from None
-    except OSError as exc:  # a directory, no permission, ...
-        raise SpecError([f"{path}: cannot be read as a file ({exc.strerror or exc})"]) from None
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise SpecError([f"{path}: invalid TOML: {exc}"]) from None
+        raise SpecError([f"{where}: invalid TOML: {exc}"]) from None
+    except RecursionError:
+        raise SpecError([f"{where}: nested deeper than the {MAX_DEPTH} levels a spec may have"]) from None
+    stack: list[tuple[Any, int]] = [(raw, 1)]
+    while stack:
+        node, depth = stack.pop()
+        children = node.values() if isinstance(node, dict) else node if isinstance(node, list) else ()
+        for child in children:
+            if isinstance(child, dict | list):
+                if depth >= MAX_DEPTH:
+                    raise SpecError([f"{where}: nested deeper than the {MAX_DEPTH} levels a spec may have"])
+                stack.append((child, depth + 1))
+    return raw
+
+
+def load_toml_model(path: str | Path, model: type[M]) -> M:
+    """A TOML file validated by ``model``; one line per problem (file not found, not a regular file or too
+    large — a FIFO would hang the read —, invalid TOML or too deep, each field)."""
+    from ..errors import BenchError
+    from ..runs import read_regular
+
+    path = Path(path)
+    if not (path.exists() or path.is_symlink()):
+        raise SpecError([f"{path}: file not found"])
+    try:
+        data = read_regular(path, TOML_MAX_BYTES, follow_links=True)
+    except BenchError as exc:
+        raise SpecError([str(exc)]) from None
+    try:
+        text = data.decode()
+    except UnicodeDecodeError as exc:
+        raise SpecError([f"{path}: not UTF-8 text (byte {exc.start})"]) from None
+    raw = parse_toml(text, str(path))
     try:
         return model.model_validate(raw)
     except ValidationError as exc:

@@ -19,6 +19,8 @@ def parse_set(items: list[str]) -> dict[str, Any]:
             flat[key.strip()] = tomllib.loads(f"v = {val.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             flat[key.strip()] = val.strip()  # bare strings need no quotes
+        except RecursionError:
+            raise SpecError([f"--set {key.strip()}: its value is nested too deeply to be a spec value"]) from None
     return nest(flat)
 
 

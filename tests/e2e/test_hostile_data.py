@@ -314,3 +314,29 @@ def test_every_suites_dataset_options_are_fields_of_its_options(registry):
         suite = registry.suite(name, require=False)
         if suite.dataset_options is not None and suite.options_model is not None:
             assert set(suite.dataset_options) <= set(suite.options_model.model_fields), name
+
+
+# ------------------------------------------------------------------------------ 7. one line, never a traceback
+def test_deep_nesting_a_fifo_and_a_store_that_is_a_file_are_one_line_each(tmp_path, monkeypatch):
+    """tomllib recurses per nesting level (10⁵ brackets: RecursionError), a FIFO would hang the reader, and
+    Minari fails in makedirs on a store path that is a file: each is one line, exit 2."""
+    import os
+
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    one_error_line(CliRunner().invoke(app, ["sweep", str(deep), "--out", str(tmp_path)]),
+                   str(deep), "nested deeper than the 16 levels")
+    shallow_but_deep = tmp_path / "seventeen.toml"
+    shallow_but_deep.write_text("a = " + "[" * 17 + "]" * 17 + "\n")
+    one_error_line(CliRunner().invoke(app, ["sweep", str(shallow_but_deep), "--out", str(tmp_path)]),
+                   "nested deeper than the 16 levels")
+    one_error_line(CliRunner().invoke(app, [*TOY, "--out", str(tmp_path), "--set",
+                                            "train.steps=" + "[" * 5000 + "]" * 5000]),
+                   "--set train.steps: its value is nested too deeply")
+    os.mkfifo(tmp_path / "fifo.toml")
+    one_error_line(CliRunner().invoke(app, ["sweep", str(tmp_path / "fifo.toml"), "--out", str(tmp_path)]),
+                   "fifo.toml: not a regular file")
+    (tmp_path / "store-file").write_text("")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store-file"))
+    one_error_line(CliRunner().invoke(app, [*TOY, "--out", str(tmp_path / "runs")]),
+                   "MINARI_DATASETS_PATH=", "store-file: not a directory")
