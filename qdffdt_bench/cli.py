@@ -87,7 +87,7 @@ def run(
     collect: a local stand-in), training steps, model size, and the whole job's estimated time on this device
     from a probe of a few seconds."""
     from .api import train
-    from .scores import mean_std
+    from .scores import seeds_cell
 
     def line(s: dict, run_dir: Path) -> None:
         console.print(summary_text(s, run_dir), highlight=False, soft_wrap=True)
@@ -112,9 +112,8 @@ def run(
     for col in ("task", "variant", "metric", "final score (mean ± std)", "seeds"):
         table.add_column(col, overflow="fold")  # a long run label wraps, never ends in "…"
     for (t, label, metric), ss in groups.items():
-        scores = [s["final_score"] for s in ss if s.get("final_score") is not None]
-        m, sd = mean_std(scores) if scores else (None, None)
-        table.add_row(t, label, METRIC_NAMES.get(metric) or "—", f"{num(m)} ± {num(sd)}", str(len(scores)))
+        scores = [s.get("final_score") for s in ss]
+        table.add_row(t, label, METRIC_NAMES.get(metric) or "—", seeds_cell(scores), str(len(scores)))
     console.print(table)
 
 

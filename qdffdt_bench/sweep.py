@@ -193,8 +193,16 @@ def prepare_datasets(cells: list[Cell], registry: Registry, console: Console, fi
 
 
 def log_path(out: Path, cell: Cell) -> Path:
+    """``<out>/logs/<suite>-<task>-<label>-seed<k>.log``; a name past 200 bytes keeps a prefix and a hash of the
+    whole (cut to a prefix alone, two seeds of a long label shared one log)."""
+    import hashlib
+
+    from . import runs
+
     flat = f"{cell.suite}-{cell.task}-{cell.label}-seed{cell.seed}".replace("/", "-")
-    return Path(out) / "logs" / f"{flat[:200]}.log"
+    if len(flat.encode()) > 200:
+        flat = flat.encode()[:187].decode(errors="ignore") + "~" + hashlib.sha256(flat.encode()).hexdigest()[:12]
+    return runs.under(out, "logs", f"{flat}.log", what="cell log name")
 
 
 def run_cell(cell: Cell, out: str, threads: int) -> dict:

@@ -17,7 +17,7 @@ from ..errors import PluginError, UnknownNameError
 from ..plots import png as _png
 from ..plots import pyplot as _pyplot
 from ..registry import default_registry
-from ..scores import mean_std
+from ..scores import seed_spread
 from ..suite import Suite
 from .analysis import fig7_rows
 from .protocol import critic_rows, rules_rows
@@ -175,8 +175,8 @@ def setting_rows(summaries: list[dict], setting: Callable[[dict], str | None], k
                       key=lambda n: (paper_names.index(n) if n in paper_names else len(paper_names), n))
         for name in mine:
             ss = groups[(dataset, name)]
-            fm, fs = mean_std([x["final_score"] for x in ss])
-            bm, bs = mean_std([x["best_score_during_training"] for x in ss])
+            fm, fs = seed_spread([x["final_score"] for x in ss])
+            bm, bs = seed_spread([x["best_score_during_training"] for x in ss])
             rows.append({"dataset": dataset, "domain": domain, "setting": name, "source": "ours",
                          "final score": _cell(fm, fs), "95 % CI": _seed_ci([x["final_score"] for x in ss]),
                          "best during training": _cell(bm, bs), "seeds": str(len(ss)),
@@ -217,11 +217,14 @@ def variant_rows(summaries: list[dict], variants: tuple[str, ...], group: str) -
                 rows.append({"group": g, "method": FIG_NAMES[name], "score": "—", "95 % CI": "—", "datasets": "0",
                              "seeds": "—"})
                 continue
-            means = [mean_std(xs) for _, xs in cells]
+            cells = [(d, [x for x in xs if x is not None]) for d, xs in cells]  # a run without a score: left out
+            means = [(m, sd) for m, sd in (seed_spread(xs) for _, xs in cells if xs) if m is not None]
+            sds = [sd for _, sd in means if sd is not None]
             # the mean over datasets' CI: seeds resampled within each dataset (needs as many seeds in each)
-            same = len({len(xs) for _, xs in cells}) == 1
+            same = len({len(xs) for _, xs in cells}) == 1 and all(xs for _, xs in cells)
             rows.append({"group": g, "method": FIG_NAMES[name],
-                         "score": _cell(float(np.mean([m for m, _ in means])), float(np.mean([sd for _, sd in means]))),
+                         "score": _cell(float(np.mean([m for m, _ in means])) if means else None,
+                                        float(np.mean(sds)) if sds and len(sds) == len(means) else None),
                          "95 % CI": _ci_cell(np.array([xs for _, xs in cells], float).T) if same else "—",
                          "datasets": str(len(cells)), "seeds": "/".join(sorted({str(len(xs)) for _, xs in cells}))})
     return rows

@@ -13,7 +13,7 @@ import numpy as np
 
 from .. import runs
 from ..errors import BenchError
-from ..scores import mean_std
+from ..scores import seed_spread, seeds_cell
 
 
 def collect_summaries(root: Path, last: int = 1) -> list[dict]:
@@ -61,10 +61,12 @@ def aggregate(summaries: list[dict]) -> list[dict]:
         groups[(s["suite"], s["task"], s["label"])].append(s)
     out = []
     for (suite, task, label), ss in sorted(groups.items()):
-        fm, fs = mean_std([s["final_score"] for s in ss])
-        bm, bs = mean_std([s["best_score_during_training"] for s in ss])
+        finals, bests = [s["final_score"] for s in ss], [s["best_score_during_training"] for s in ss]
+        fm, fs = seed_spread(finals)
+        bm, bs = seed_spread(bests)
         out.append({"suite": suite, "task": task, "variant": label, "seeds": len(ss), "final_mean": fm,
-                    "final_std": fs, "best_mean": bm, "best_std": bs, "data_score": ss[0]["data_score_mean"],
+                    "final_std": fs, "best_mean": bm, "best_std": bs, "final": seeds_cell(finals),
+                    "best": seeds_cell(bests), "data_score": ss[0]["data_score_mean"],
                     # the suite's behaviour score: "behavior" where it has one, else its first (kitchen's
                     # demonstrator_to_targets, atari's tiers)
                     "behavior_score": _behavior(ss[0].get("behavior") or {}),
@@ -86,10 +88,10 @@ def to_markdown(rows: list[dict], last: int = 1) -> str:
         task = r["task"] + (" (local stand-in data)" if r["stand_in"] else "")
         beh = "—" if r["behavior_score"] is None else f"{r['behavior_score']:.1f}"
         data = "—" if r["data_score"] is None else f"{r['data_score']:.1f}"
-        lines.append(f"| {r['suite']} | {task} | {r['variant']} | {r['seeds']} | {r['final_mean']:.1f} ± "
-                     f"{r['final_std']:.1f} | {r['best_mean']:.1f} ± {r['best_std']:.1f} | {beh} | "
+        lines.append(f"| {r['suite']} | {task} | {r['variant']} | {r['seeds']} | {r['final']} | {r['best']} | {beh} | "
                      f"{data} | {r['steps']} |")
-    lines.append("\n± is the sample std over seeds (ddof = 1).")
+    lines.append("\n± is the sample std over seeds (ddof = 1); a cell of one seed has none, and a run without a "
+                 "score is left out of its cell (counted beside it).")
     return "\n".join(lines) + "\n"
 
 

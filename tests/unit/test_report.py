@@ -36,7 +36,9 @@ def write_tree(root, rows, specs=None):
         (d / "summary.json").write_text(json.dumps(s))
         if specs is not None:
             (d / "spec.json").write_text(json.dumps(specs[i]))
-        (d / "eval.jsonl").write_text(json.dumps({"step": 100, "score_mean": s["final_score"]}) + "\n")
+        x = s["final_score"]
+        row = {"step": 100, "score_mean": x, "return_mean": x, "returns": [x], "scores": [x]}
+        (d / "eval.jsonl").write_text(json.dumps(row) + "\n" if x is not None else "")
 
 
 def test_paper_names_and_the_transcribed_table():
@@ -193,9 +195,9 @@ def test_figure_layouts_average_each_domain_and_draw_bars(tmp_path):
     assert 20.0 <= low < 21.0 < high <= 22.0
     assert f4[("mujoco", "DT")]["95 % CI"] == "—"  # one seed
     assert f4[("maze2d", "RC-MLP")]["score"] == "—" and ("mujoco", "SSDT") not in f4  # SSDT: not in Fig. 4
-    assert f4[("mujoco", "DT")]["score"] == "5.0 ± 0.0"
+    assert f4[("mujoco", "DT")]["score"] == "5.0"  # one seed: no spread
     f5 = [(r["group"], r["method"], r["score"]) for r in csv.DictReader((out / "fig5.csv").open())]
-    assert ("hopper-m-r", "DT (remove actions)", "7.0 ± 0.0") in f5 and ("maze2d-u", "SSDT", "—") in f5
+    assert ("hopper-m-r", "DT (remove actions)", "7.0") in f5 and ("maze2d-u", "SSDT", "—") in f5
 
 
 def test_spearman_rank_correlation():
@@ -394,7 +396,7 @@ def test_report_without_rliable_keeps_the_plain_tables_and_says_so_in_one_line(t
     res = CliRunner().invoke(app, ["report", str(root)])
     assert res.exit_code == 0, res.output
     md = (root / "report.md").read_text()
-    assert "| mujoco | hopper-medium-replay (local stand-in data) | qdffdt | 1 | 20.0 ± 0.0 |" in md
+    assert "| mujoco | hopper-medium-replay (local stand-in data) | qdffdt | 1 | 20.0 (1 seed) |" in md
     assert md.count(hint) == 1 and not (root / "stats.csv").exists() and not (root / "intervals.png").exists()
     for ask in (["--compare", "qdffdt,dt"], ["--stats"]):
         bad = CliRunner().invoke(app, ["report", str(root), *ask])
@@ -507,3 +509,21 @@ def test_critic_layout_sets_q_beside_the_return_and_the_spread_beside_the_td_err
     assert (r["candidates' Q spread"], r["critic TD error (√loss)"]) == ("0.250", "2.000")
     assert (r["most-picked share"], r["candidates picked ≥ 5 %"]) == ("0.75", "2")
     assert (r["‖∇λBC‖"], r["‖∇wQ‖"]) == ("0.500", "0.250")
+
+
+def test_one_seed_has_no_spread_and_a_missing_score_is_no_nan(tmp_path):
+    """`report` once printed one seed as "43.6 ± 0.0" (a sample std of one value is undefined) and a run whose
+    summary has no final score as "nan ± 0.0": one seed shows its mean and "(1 seed)", a missing score is left out
+    of its cell and counted beside it, and a cell with no score is "—"."""
+    rows = [summary("toy", "stitch", "dt", 0, 43.6, 50.0),
+            summary("toy", "stitch", "qdffdt", 0, 10.0, 20.0), summary("toy", "stitch", "qdffdt", 1, None, 30.0),
+            summary("toy", "stitch", "qdffdt", 2, 20.0, 40.0), summary("toy", "stitch", "rc-mlp", 0, None, None)]
+    write_tree(tmp_path, rows)
+    res = CliRunner().invoke(app, ["report", str(tmp_path), "--no-stats"])
+    assert res.exit_code == 0, res.output
+    md = (tmp_path / "report.md").read_text()
+    assert "nan" not in md and "± 0.0" not in md
+    line = {r.split("|")[3].strip(): r for r in md.splitlines() if r.startswith("| toy")}
+    assert "| 43.6 (1 seed) | 50.0 (1 seed) |" in line["dt"]
+    assert "| 15.0 ± 7.1 (2 of 3 seeds) | 30.0 ± 10.0 |" in line["qdffdt"]
+    assert "| — | — |" in line["rc-mlp"]
