@@ -206,6 +206,9 @@ class RunState(BaseModel):
     step: int = Field(ge=0)
     evals: list[StateEval]
     wall_s: float = Field(ge=0)
+    eval_due: int | None = Field(default=None, ge=1)
+    """An evaluation at this step was started and did not finish (the suite's env raised): a resume runs it
+    first, so the run's evaluations are those of an uninterrupted run."""
 
 
 MAX_OBS_ELEMENTS = 1 << 24  # an observation of 16M numbers: far past any suite's (Atari's 4 x 84 x 84 = 28,224)

@@ -21,14 +21,14 @@ import contextlib
 import math
 import random
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from rich.console import Console
 
 from . import interrupt
-from .errors import BenchError
+from .errors import BenchError, PluginError
 from .evaluate import evaluate
 from .loggers import Loggers
 from .plots import alpha_histogram
@@ -249,12 +249,48 @@ class Trainer:
                              "delete the run directory to start over")
         return out
 
+    def _evaluate(self, progress: ProgressDisplay, task: Any, clock: StageClock, log_rows: list[dict]) -> None:
+        """The evaluation due at this step (``state["eval_due"]``). An env of the suite's that raises during it
+        (a plugin's bug, a simulator fault) ends the run in one line with a checkpoint at this step, the
+        evaluation still due, so nothing trained since the last checkpoint is lost and a resume evaluates first."""
+        tr, state, run = self.spec.train, self.state, self.run
+        step = state["step"]
+        t_eval = time.perf_counter()
+        try:
+            res = evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=eval_seed(self.seed, step),
+                           progress=progress)
+        except (BenchError, KeyboardInterrupt):
+            raise
+        except Exception as exc:  # noqa: BLE001 - whatever a plugin's env raises, it is reported the same way
+            run.append(run.METRICS, log_rows)
+            self.log.metrics(log_rows)
+            log_rows.clear()
+            self.checkpoint()
+            first = str(exc).splitlines()[0][:200] if str(exc) else ""
+            raise PluginError(f"{self.spec.suite}/{self.spec.task}: the suite's evaluation env raised "
+                              f"{type(exc).__name__}: {first} (evaluation at policy step {step}); {run.path}: "
+                              f"checkpointed at step {step}, re-run to resume (the evaluation is run again "
+                              "first)") from exc
+        clock.evaluated(step, time.perf_counter() - t_eval, (tr.steps - 1) // tr.eval_every - step // tr.eval_every + 1)
+        state["evals"].append({"step": step, "score": res["score_mean"], "return": res["return_mean"],
+                               "success_rate": sum(res["successes"]) / max(len(res["successes"]), 1),
+                               **({"per_target": res["per_target"]} if "per_target" in res else {}),
+                               **({"rules": res["rules"]} if "rules" in res else {})})
+        state["eval_due"] = None
+        run.append(run.EVAL, [{"step": step, **res}])
+        if tr.keep_checkpoints:
+            self.checkpoint(kept=True)
+        self.log.evaluation(step, res["score_mean"], res["return_mean"])
+        progress.update(task, info=f"score {res['score_mean']:.1f}")
+
     def _policy_stage(self, progress: ProgressDisplay) -> None:
         """Stage 3: policy (+ critics) updates, evaluation every eval_every, checkpoints every checkpoint_every."""
         tr, state, run = self.spec.train, self.state, self.run
         task = progress.add_task(f"{self.label} train", total=tr.steps, completed=state["step"], info="")
         clock = StageClock(self.console, self.label, "train", tr.steps, state["step"])
         log_rows: list[dict] = []
+        if state.get("eval_due") == state["step"]:  # the evaluation a failed env cut short, run again first
+            self._evaluate(progress, task, clock, log_rows)
         while state["step"] < tr.steps:
             if interrupt.requested():  # between two updates: the checkpoint is exact, so the resume is too
                 run.append(run.METRICS, log_rows)
@@ -271,20 +307,8 @@ class Trainer:
             if step % tr.log_every == 0 or step == tr.steps:
                 log_rows.append({"step": step, **{k: float(x) for k, x in metrics.items()}})
             if step % tr.eval_every == 0 or step == tr.steps:
-                t_eval = time.perf_counter()
-                res = evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=eval_seed(self.seed, step),
-                               progress=progress)
-                clock.evaluated(step, time.perf_counter() - t_eval,
-                                (tr.steps - 1) // tr.eval_every - step // tr.eval_every + 1)
-                state["evals"].append({"step": step, "score": res["score_mean"], "return": res["return_mean"],
-                                       "success_rate": sum(res["successes"]) / max(len(res["successes"]), 1),
-                                       **({"per_target": res["per_target"]} if "per_target" in res else {}),
-                                       **({"rules": res["rules"]} if "rules" in res else {})})
-                run.append(run.EVAL, [{"step": step, **res}])
-                if tr.keep_checkpoints:
-                    self.checkpoint(kept=True)
-                self.log.evaluation(step, res["score_mean"], res["return_mean"])
-                progress.update(task, info=f"score {res['score_mean']:.1f}")
+                state["eval_due"] = step
+                self._evaluate(progress, task, clock, log_rows)
             if step % tr.checkpoint_every == 0 or step == tr.steps:
                 run.append(run.METRICS, log_rows)
                 self.log.metrics(log_rows)

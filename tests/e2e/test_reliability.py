@@ -270,3 +270,46 @@ def test_summary_json_is_validated_on_every_write_and_read(tmp_path):
     with pytest.raises(BenchError, match=r"summary fields \['scroe'\] are not in RunSummary"):
         other.write_summary({**s, "scroe": 1.0})
     assert not (tmp_path / "other" / "summary.json").exists()
+
+
+def test_an_env_that_raises_mid_evaluation_is_one_line_and_a_resume_evaluates_first(fake, fake_registry, tmp_path):
+    """A plugin env that raised mid-evaluation printed a 147-line traceback and lost every step since the last
+    checkpoint: the run now ends in one line naming the suite, the error and the step, checkpointed at that step
+    with the evaluation still due, and a resume runs that evaluation first — its records equal an uninterrupted
+    run's, step for step."""
+    import gymnasium as gym
+
+    import fake as fake_plugin
+
+    sets = ["train.steps=40", "train.eval_every=20", "train.checkpoint_every=40", "value.v_steps=10",
+            "value.alpha_steps=10", "eval.episodes=2", "eval.n_envs=1"]
+
+    class Faulty(gym.Wrapper):
+        left = [3]  # env steps until the fault, across envs: it fires once, in the first evaluation
+
+        def step(self, action):
+            Faulty.left[0] -= 1
+            if Faulty.left[0] == 0:
+                raise RuntimeError("simulator fault: bad contact\ndetails on a second line")
+            return self.env.step(action)
+
+    class FaultySuite(fake_plugin.FakeSuite):
+        def make_env(self, spec, render_mode=None):
+            return Faulty(super().make_env(spec, render_mode))
+
+    faulty = FaultySuite()
+    with pytest.raises(PluginError) as exc:
+        train_one(make_spec(faulty, sets=sets), faulty, fake_registry, tmp_path / "cut", seed=0)
+    text = str(exc.value)
+    assert "\n" not in text
+    for part in ("fake/", "the suite's evaluation env raised RuntimeError: simulator fault: bad contact",
+                 "(evaluation at policy step 20)", "checkpointed at step 20"):
+        assert part in text, text
+    ck = RunDir(tmp_path / "cut").load_checkpoint()
+    assert (ck["state"]["stage"], ck["state"]["step"], ck["state"]["eval_due"]) == ("policy", 20, 20)
+    resumed = train_one(make_spec(fake, sets=sets), fake, fake_registry, tmp_path / "cut", seed=0)
+    whole = train_one(make_spec(fake, sets=sets), fake, fake_registry, tmp_path / "whole", seed=0)
+    rows = [RunDir(tmp_path / d).read(RunDir.EVAL) for d in ("cut", "whole")]
+    assert [r["step"] for r in rows[0]] == [20, 40]
+    assert [(r["step"], r["returns"]) for r in rows[0]] == [(r["step"], r["returns"]) for r in rows[1]]
+    assert resumed["final_score"] == whole["final_score"]
