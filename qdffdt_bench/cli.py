@@ -501,6 +501,10 @@ def main() -> None:
     except BenchError as exc:
         err_console.print(f"[red]error:[/red] {escape(str(exc))}", highlight=False, soft_wrap=True)
         raise SystemExit(2) from None
+    except KeyboardInterrupt as exc:  # a plugin that hangs in its import or register(), stopped with Ctrl-C
+        err_console.print(f"[yellow]stopped:[/yellow] {escape(str(exc) or 'interrupted')}", highlight=False,
+                          soft_wrap=True)
+        raise SystemExit(130) from None
     cli()
 
 

@@ -189,18 +189,26 @@ def load_plugins(registry: Registry, entry_points: list[md.EntryPoint] | None = 
     eps = list(md.entry_points(group=GROUP)) if entry_points is None else entry_points
     for ep in sorted(eps, key=lambda e: e.name):
         try:
-            try:
-                fn = ep.load()
-            except (Exception, SystemExit) as exc:  # noqa: BLE001
-                raise PluginError(f"plugin '{ep.name}' ({ep.value}) failed to import: {exc!r}") from exc
-            if not callable(fn):
-                raise PluginError(f"plugin '{ep.name}' ({ep.value}) must name a register(registry) function")
-            registry.register_plugin(ep.name, fn, ep.value)
+            _load_one(registry, ep)
         except PluginError as exc:
             if not skip_broken:
                 raise
             registry.broken[ep.name] = str(exc)
+        except KeyboardInterrupt:  # Ctrl-C on a plugin that hangs, or one that raises it: which one, in one line
+            raise KeyboardInterrupt(f"while loading plugin '{ep.name}' ({ep.value}): its import or register() did "
+                                    f"not return; {DISABLE_ENV}=1 runs without plugins, or uninstall it") from None
     return registry
+
+
+def _load_one(registry: Registry, ep: md.EntryPoint) -> None:
+    """Import one entry point's ``register`` and run it; any failure is a :class:`PluginError` naming it."""
+    try:
+        fn = ep.load()
+    except (Exception, SystemExit) as exc:  # noqa: BLE001
+        raise PluginError(f"plugin '{ep.name}' ({ep.value}) failed to import: {exc!r}") from exc
+    if not callable(fn):
+        raise PluginError(f"plugin '{ep.name}' ({ep.value}) must name a register(registry) function")
+    registry.register_plugin(ep.name, fn, ep.value)
 
 
 def quiet_third_party() -> None:

@@ -111,3 +111,14 @@ def test_every_in_tree_suite_ships_its_files_in_its_own_package(registry):
         assert suite.spec_path.parent == package and suite.spec_path.is_file(), (name, suite.spec_path)
         assert all(p.parent == package / "sweeps" for p in suite.sweep_files().values()), name
     assert not (REPO / "specs").exists() and not (REPO / "behavior").exists()
+
+
+def test_a_plugin_stopped_in_register_is_named(tmp_path, monkeypatch):
+    """Ctrl-C on a plugin that hangs in register() (or one that raises KeyboardInterrupt there) printed a
+    traceback through the loader: the interrupt now says which plugin it stopped in and how to go without it."""
+    (tmp_path / "stuckmod.py").write_text("def register(registry):\n    raise KeyboardInterrupt\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(KeyboardInterrupt, match=r"while loading plugin 'stuck' \(stuckmod:register\): its import or "
+                                                r"register\(\) did not return; QDFFDT_BENCH_DISABLE_PLUGIN_AUTOLOAD=1"):
+        load_plugins(Registry(), [ep("toy", "qdffdt_toy:register"), ep("stuck", "stuckmod:register")],
+                     skip_broken=True)
