@@ -22,7 +22,7 @@ whose ``load_from_zip_file`` reads tensors with ``weights_only=True`` (:func:`re
 
 from __future__ import annotations
 
-import json
+import re
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -53,10 +53,47 @@ def read_buffer(path: Path) -> dict[str, np.ndarray]:
     return read_npz(path)
 
 
+# what SB3's save_to_zip_file writes: the JSON "data", "<name>.pth" tensors (read weights-only), its version and
+# system info; nothing else is read from a zip, and a member of another name refuses the file
+ZIP_MEMBER = re.compile(r"^(data|_stable_baselines3_version|system_info\.txt|[A-Za-z0-9_.]+\.pth)$")
+ZIP_DATA_MAX = 16 << 20  # the JSON "data" entry: ~10 kB for our models
+
+
+def check_zip(zip_path: Path) -> None:
+    """Refuse an SB3 zip before any of it is read: a member SB3 does not write (a planted pickle, a path), or
+    members whose declared sizes exceed the memory free (their decompression is bounded by what they declare,
+    so the declaration is what is checked). One line naming the file and member."""
+    from .errors import BenchError
+    from .memory import available
+
+    try:
+        with zipfile.ZipFile(zip_path) as z:
+            infos = z.infolist()
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise BenchError(f"{zip_path}: not a readable zip ({str(exc)[:120]})") from None
+    for info in infos:
+        if not ZIP_MEMBER.match(info.filename):
+            raise BenchError(f"{zip_path}: member {info.filename!r}: not one that stable-baselines3 writes; the file "
+                             "is not read")
+        if info.filename == "data" and info.file_size > ZIP_DATA_MAX:
+            raise BenchError(f"{zip_path}: member 'data': {info.file_size:,} bytes, more than {ZIP_DATA_MAX:,}")
+    need, free = sum(i.file_size for i in infos), available("cpu")
+    if free is not None and need > free:
+        raise BenchError(f"{zip_path}: its members declare {need / 2**30:.1f} GiB, more than the "
+                         f"{free / 2**30:.1f} GiB this machine has free; refused before reading")
+
+
 def checkpoint_counters(zip_path: Path) -> dict[str, Any]:
     """``last.zip``'s ``data`` entry as plain JSON (never decoded: its serialised objects stay strings)."""
+    from .errors import BenchError
+    from .runs import parse_json
+
+    check_zip(zip_path)
     with zipfile.ZipFile(zip_path) as z:
-        return json.loads(z.read("data"))
+        data = parse_json(z.read("data"), f"{zip_path}: member 'data'")
+    if not isinstance(data, dict):
+        raise BenchError(f"{zip_path}: member 'data': a JSON {type(data).__name__}, not an object")
+    return data
 
 
 def resume(model: Any, out: Path) -> None:
@@ -80,6 +117,7 @@ def resume(model: Any, out: Path) -> None:
         raise BenchError(f"{out}: last.zip has no replay.npz beside it (a checkpoint that saved pickles is not "
                          "resumed: they are never unpickled); start again in a new --out")
 
+    check_zip(out / "last.zip")
     _, params, variables = load_from_zip_file(out / "last.zip", load_data=False, device=model.device)
     model.set_parameters(params, exact_match=True, device=model.device)
     for name, value in (variables or {}).items():  # SAC's log_ent_coef (a leaf the entropy optimiser holds)

@@ -140,3 +140,24 @@ def test_behavior_commands_reject_an_unknown_env_in_one_line(command):
     assert res.exit_code == 2
     want = "error: suite 'mujoco': --env 'ant' is not one of ['halfcheetah', 'hopper', 'walker2d']"
     assert res.output.strip() == want
+
+
+def test_a_planted_member_in_a_behaviour_checkpoint_refuses_the_resume(sac_run, tmp_path):
+    """SB3's zip holds JSON, weights-only tensors and two text files; a zip with another member (a planted
+    pickle) or a 'data' member past its bound is refused in one line before stable-baselines3 opens it."""
+    import shutil
+
+    for name, payload in (("payload.pkl", pickle.dumps({"x": 1})), ("data", b"{}" + b" " * (17 << 20))):
+        d = tmp_path / name.replace(".", "_") / "hopper"
+        shutil.copytree(sac_run, d)
+        with zipfile.ZipFile(sac_run / "last.zip") as src, zipfile.ZipFile(d / "last.zip", "w") as dst:
+            for info in src.infolist():
+                if info.filename != name:
+                    dst.writestr(info, src.read(info))
+            dst.writestr(name, payload)
+        res = CliRunner().invoke(app, ["mujoco", "behavior", "train", "--env", "hopper", "--steps", "800",
+                                       "--every", "200", "--out", str(d)])
+        assert res.exit_code == 2, res.output
+        says = "not one that stable-baselines3 writes" if name != "data" else "more than 16,777,216"
+        errors = [line for line in res.output.splitlines() if line.startswith("error:")]
+        assert len(errors) == 1 and f"member {name!r}" in errors[0] and says in errors[0], res.output
