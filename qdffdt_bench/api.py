@@ -114,7 +114,7 @@ def train_one(spec: TaskSpec, suite: Suite, registry: Registry, out_dir: Path, s
     ``loggers``: metric sinks besides the JSONL files (:mod:`qdffdt_bench.loggers`). Returns the run's
     summary (also in summary.json)."""
     console = console or Console()
-    run = runs.RunDir(out_dir, spec.hash())
+    run = runs.RunDir(out_dir, spec=spec)
     if run.done:
         console.print(f"[dim]{run.path}: already complete, skipping[/dim]", highlight=False, soft_wrap=True)
         return run.summary()

@@ -438,7 +438,7 @@ def make_plan(suite: Suite, cells: list[tuple[str, TaskSpec, Path]], variant: st
                 collecting.add(did)
             by_task[task] = TaskPlan(task, spec, 0, 0, status, steps)
         t = by_task[task]
-        if runs.RunDir(run_dir, spec.hash()).done:
+        if runs.RunDir(run_dir, spec=spec).done:
             t.done += 1
         else:
             t.runs += 1

@@ -406,6 +406,11 @@ def git_commit() -> str:
 MAX_LABEL = 200
 
 
+def _short(value: Any, width: int = 40) -> str:
+    text = json.dumps(value) if not isinstance(value, str) else value
+    return text if len(text) <= width else text[:width - 1] + "…"
+
+
 def run_label(variant: str, extra: dict[str, Any]) -> str:
     """Directory name of a variant with its options, e.g. ``qdffdt`` or ``qrc-transformer_train.lambda_bc=100``.
 
@@ -434,12 +439,33 @@ class RunDir:
         "value.jsonl"
     CHECKPOINT, SUMMARY, ALPHA_HIST = "checkpoint.pt", "summary.json", "alpha_hist"
 
-    def __init__(self, path: str | Path, spec_hash: str | None = None):
+    def __init__(self, path: str | Path, spec_hash: str | None = None, spec: TaskSpec | None = None):
+        """``spec`` (or its ``spec_hash``): the spec this directory must hold; a run of another is refused in one
+        line that names the keys that differ (with ``spec``)."""
+        if spec is not None:
+            spec_hash = spec.hash()
         self.path, self.spec_hash = Path(path), spec_hash
         held = self.provenance().get("spec_hash") if spec_hash is not None else None
         if held is not None and held != spec_hash:
-            raise BenchError(f"{self.path}: holds a run of a different spec (hash {held} vs {spec_hash}); "
-                             "use another --out or delete it")
+            differ = self._differences(spec) if spec is not None else ""
+            raise BenchError(f"{self.path}: holds a run of a different spec (hash {held} vs {spec_hash}"
+                             f"{differ}); use another --out or delete it")
+
+    def _differences(self, spec: TaskSpec) -> str:
+        """``; differs in a.b: old → new, …`` between this directory's spec.json and ``spec`` (the first few)."""
+        from .specs.overrides import flatten
+
+        try:
+            held = flatten(read_json(self.file(self.SPEC), dict))
+        except BenchError:
+            return ""
+        mine = flatten(spec.model_dump(mode="json"))
+        keys = sorted(k for k in set(held) | set(mine) if held.get(k, "(absent)") != mine.get(k, "(absent)"))
+        if not keys:
+            return ""
+        shown = ", ".join(f"{k}: {_short(held.get(k, '(absent)'))} → {_short(mine.get(k, '(absent)'))}"
+                          for k in keys[:5])
+        return f"; differs in {shown}" + (f" and {len(keys) - 5} more" if len(keys) > 5 else "")
 
     def file(self, name: str) -> Path:
         return under(self.path, name, what="run file")

@@ -116,8 +116,10 @@ def test_a_run_directory_holds_one_spec(trained):
     reg = default_registry()
     toy = reg.suite("toy")
     other = toy.spec("stitch", "qdffdt", "smoke", {"train": {"steps": 61}})
-    with pytest.raises(BenchError, match=r"holds a run of a different spec .*use another --out or delete it"):
+    held = json.loads((d / "spec.json").read_text())["train"]["steps"]
+    with pytest.raises(BenchError, match=r"holds a run of a different spec .*use another --out or delete it") as exc:
         train_one(other, toy, reg, d, seed=0)
+    assert "; differs in " in str(exc.value) and f"train.steps: {held} → 61" in str(exc.value)  # what changed
 
 
 def test_metrics_go_to_csv_and_tensorboard(trained):
