@@ -442,4 +442,9 @@ def make_plan(suite: Suite, cells: list[tuple[str, TaskSpec, Path]], variant: st
             t.done += 1
         else:
             t.runs += 1
+    for t in by_task.values():  # data that cannot be had: refused now, before the probe and before any run is made
+        if t.runs and t.source in ("missing", "collect-off"):
+            from .data.sources import refuse_missing
+
+            refuse_missing(t.spec, suite, allow_collect)
     return Plan(suite, variant, preset, device, list(by_task.values()))

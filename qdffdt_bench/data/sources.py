@@ -87,8 +87,11 @@ def source_chain(spec: TaskSpec, suite: Suite, allow_collect: bool = True,
     return [
         Source("minari", lambda: minari_io.exists_locally(did), lambda: minari_io.read_minari(did, obs_transform),
                named=not own, missing=f"data.dataset_id: Minari dataset '{did}' is not in the local store "
-                                      f"({minari_io.local_path(did)}); only ids under "
-                                      f"{' or '.join(own_namespaces(spec))} are collected here"),
+                                      f"({minari_io.local_path(did)}): download it there with `minari download {did}` "
+                                      "(the store is $MINARI_DATASETS_PATH, else ~/.minari/datasets), or set "
+                                      "data.hdf5_path to a D4RL file; only ids under "
+                                      f"{' or '.join(own_namespaces(spec))} are collected here (`qdffdt-bench "
+                                      "collect`)"),
         Source("hdf5", lambda: h5 is not None and h5.exists(), read_hdf5, named=h5 is not None,
                missing=f"data.hdf5_path: {h5}: no such file"),
         *suite.sources(spec, obs_transform),
@@ -200,6 +203,12 @@ def prepare_dataset(spec: TaskSpec, suite: Suite, progress: ProgressDisplay | No
     if src.name == "collect":
         collect_dataset(spec, suite, progress, console=console)
     return src.name
+
+
+def refuse_missing(spec: TaskSpec, suite: Suite, allow_collect: bool) -> None:
+    """The one-line error of a task whose dataset no source can give (a named file or id that is absent; an own
+    id with collection off), as loading it would raise: the plan calls it before anything runs."""
+    _source(spec, suite, allow_collect, None)
 
 
 def _source(spec: TaskSpec, suite: Suite, allow_collect: bool, progress: ProgressDisplay | None) -> Source:

@@ -313,3 +313,17 @@ def test_an_env_that_raises_mid_evaluation_is_one_line_and_a_resume_evaluates_fi
     assert [r["step"] for r in rows[0]] == [20, 40]
     assert [(r["step"], r["returns"]) for r in rows[0]] == [(r["step"], r["returns"]) for r in rows[1]]
     assert resumed["final_score"] == whole["final_score"]
+
+
+@pytest.mark.parametrize("sets,says", [
+    (["data.hdf5_path=/nonexistent/maze.hdf5"], "data.hdf5_path: /nonexistent/maze.hdf5: no such file"),
+    (["data.dataset_id=D4RL/pointmaze/umaze-v9"], "`minari download D4RL/pointmaze/umaze-v9`"),
+])
+def test_data_that_cannot_be_had_is_refused_before_the_plan_and_writes_nothing(tmp_path, sets, says):
+    """A missing named file or id was refused only after the plan and its probe (8-10 s), leaving an empty label
+    directory: now before either, in one line that says how to get the data, with nothing under --out."""
+    args = ["run", "--suite", "maze2d", "--task", "umaze", "--variant", "qdffdt", "--preset", "smoke",
+            "--out", str(tmp_path / "runs")]
+    res = CliRunner().invoke(app, [*args, *[x for s in sets for x in ("--set", s)]])
+    one_error_line(res, says)
+    assert "plan:" not in res.output and not (tmp_path / "runs").exists()
