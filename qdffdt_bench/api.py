@@ -28,7 +28,7 @@ from .algo.learner import QDFFDT, build_learner  # noqa: F401 - build_learner: p
 from .data.sources import dataset_location, dataset_record, load_dataset
 from .data.trajectories import FlatData, WindowSampler
 from .errors import BenchError
-from .evaluate import Contexts, evaluate, n_candidates
+from .evaluate import Contexts, data_targets, evaluate, n_candidates
 from .loggers import Loggers
 from .registry import Registry, default_registry
 from .scores import episode_scores
@@ -151,6 +151,7 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
     # observations in place and drops the list: the dataset's memory is not held twice)
     data_mean, data_max = data_score(spec, suite, ds)
     n_steps, n_episodes = ds.n_steps, len(ds.trajectories)
+    from_data = data_targets(spec, np.array([float(np.sum(t.rewards)) for t in ds.trajectories]))
     flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
                     fit_normalizer=True, consume=True)
     learner = build_learner(spec, suite, ds, flat, registry, device, spaces[1])
@@ -158,7 +159,8 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
         console.print(f"precision (auto): training {learner.precision['train']}, inference "
                       f"{learner.precision['eval']} on {device}", highlight=False)
     sampler = WindowSampler(flat, spec.model.context_len, spec.train.window_start)
-    trainer = Trainer(spec, suite, learner, sampler, normalizer, run, seed, progress, console, loggers)
+    trainer = Trainer(spec, suite, learner, sampler, normalizer, run, seed, progress, console, loggers,
+                      targets_from_data=from_data)
     resumed = trainer.resume()
     commit = runs.git_commit()
     run.begin(spec, provenance={
@@ -188,6 +190,9 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
         "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": data_mean,
         "data_score_max": data_max, "dataset_id": ds.info.dataset_id,
         "stand_in": ds.info.stand_in,
+        # the data's returns at eval.target_quantiles (rule data_targets'), beside the spec's eval.targets
+        "data_return_quantiles": dict(zip([f"q{q:g}" for q in sorted(spec.eval.target_quantiles, reverse=True)],
+                                          from_data, strict=True)),
         "alpha_hat": {k: result["alpha"][k] for k in ("mean", "std", "min", "max", "quantiles", "frac_below_0.9")},
         "train_wall_s": result["wall_s"], "precision": learner.precision,
         "behavior": suite.behavior_score(spec) or {},
@@ -346,6 +351,14 @@ def rescore(run_dir: str | Path, rules: Iterable[str], episodes: int | None = No
     seed = run.provenance().get("seed")
     if not isinstance(seed, int):
         raise BenchError(f"{run.file(run.PROVENANCE)}: field seed: missing, so the evaluations' seeds are unknown")
+    from_data = None
+    if "data_targets" in rules:  # the dataset's returns, read once: the same quantiles training used
+        learner0, _ = QDFFDT.load(run_dir, registry, resolve_device(device), checkpoint=kept[0])
+        spec0 = learner0.spec
+        suite0 = registry.suite(spec0.suite)
+        spec0.with_options_model(suite0.options_model)
+        ds = load_dataset(spec0, suite0, allow_collect=False)
+        from_data = data_targets(spec0, np.array([float(np.sum(t.rewards)) for t in ds.trajectories]))
     rows = []
     for path in kept:
         learner, ck = QDFFDT.load(run_dir, registry, resolve_device(device), checkpoint=path)
@@ -358,7 +371,7 @@ def rescore(run_dir: str | Path, rules: Iterable[str], episodes: int | None = No
         step = ck["state"]["step"]
         scored = spec.model_copy(update={"eval": spec.eval.model_copy(update={"rules": rules})})
         res = evaluate(learner, suite, scored, normalizer, seed=eval_seed(seed, step), episodes=episodes,
-                       progress=progress)
+                       progress=progress, targets_from_data=from_data)
         rows.append({"step": step, "score_mean": res["score_mean"], "return_mean": res["return_mean"],
                      "rules": res.get("rules", {}), "episodes": len(res["scores"])})
     run.append("rescore.jsonl", rows)

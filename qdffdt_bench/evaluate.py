@@ -174,19 +174,27 @@ def make_vector_env(suite: Suite, spec: TaskSpec, n_envs: int, video_dir: Path |
     return gym.vector.SyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
+def data_targets(spec: TaskSpec, episode_returns: np.ndarray) -> list[float]:
+    """Rule ``data_targets``' targets: the ``eval.target_quantiles`` of the dataset's episode returns (each
+    episode's sum of rewards in the agent's units: the RTG of its start state), highest quantile first."""
+    qs = sorted(spec.eval.target_quantiles, reverse=True)
+    return [float(x) for x in np.quantile(np.asarray(episode_returns, np.float64), qs)]
+
+
 def evaluate(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int,
              episodes: int | None = None, progress: ProgressDisplay | None = None,
-             video_dir: Path | None = None) -> dict:
+             video_dir: Path | None = None, targets_from_data: list[float] | None = None) -> dict:
     """Run ``episodes`` episodes; returns per-episode returns, successes and scores. ``video_dir``: also
     write every episode there as an MP4 (needs the ``video`` extra).
 
     Variants without Q have no candidates to choose among, so, as DT's own evaluation does, they are
     evaluated once per target of ``eval.targets`` (same seeds): ``per_target`` holds each target's
     ``score_mean`` and ``return_mean``; the top-level numbers are the first target's (the spec's primary
-    one), so they mean the same for every variant."""
+    one), so they mean the same for every variant. ``targets_from_data``: rule ``data_targets``' targets
+    (:func:`data_targets`); that rule is left out without them."""
     res = _headline(learner, suite, spec, normalizer, seed, episodes, progress, video_dir)
     if spec.eval.rules:
-        res["rules"] = _rules(learner, suite, spec, normalizer, seed, episodes, progress, res)
+        res["rules"] = _rules(learner, suite, spec, normalizer, seed, episodes, progress, res, targets_from_data)
     return res
 
 
@@ -216,14 +224,22 @@ def _per_target(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Norma
 
 
 def _rules(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int, episodes: int | None,
-           progress: ProgressDisplay | None, headline: dict) -> dict[str, dict]:
+           progress: ProgressDisplay | None, headline: dict, targets_from_data: list[float] | None = None
+           ) -> dict[str, dict]:
     """``eval.rules``: the same weights under each further rule, with the headline's env seeds. A rule that is
     the headline's own is not run again; rules that need Q are left out for variants without it."""
     es, q = spec.eval, spec.variant.q_learning
     own = es.selection if q else "first"
     out: dict[str, dict] = {}
     for rule in es.rules:
-        if rule == "per_target":
+        if rule == "data_targets":
+            if targets_from_data is None:
+                continue
+            data_spec = _with_eval(spec, targets=targets_from_data)
+            r = _headline(learner, suite, data_spec, normalizer, seed, episodes, progress, None)
+            out[rule] = {"score_mean": r["score_mean"], "return_mean": r["return_mean"], "targets": targets_from_data,
+                         **({"per_target": r["per_target"]} if "per_target" in r else {})}
+        elif rule == "per_target":
             rows = headline.get("per_target") if not q else None
             if rows is None:
                 rows = [row for row, _ in _per_target(learner, suite, spec, normalizer, seed, episodes, progress)]

@@ -67,10 +67,13 @@ class RunSummary(BaseModel):
     """Variants without Q: one ``{"target", "score_mean", "return_mean", ...}`` per ``eval.targets`` entry (the
     headline score is the first's)."""
     final_success_rate: float | None = None
+    """The env's own success flag at the end of each final episode, as a fraction."""
     final_rules: dict[str, dict[str, Any]] | None = None
     """``eval.rules``: the final evaluation's ``score_mean`` / ``return_mean`` (and ``per_target``) under each
     further rule, the same weights and env seeds as the headline (issue 45)."""
-    """The env's own success flag at the end of each final episode, as a fraction."""
+    data_return_quantiles: dict[str, float] | None = None
+    """The dataset's episode returns at eval.target_quantiles (``q1``: the best episode), in the agent's reward
+    units: rule data_targets' targets, and where eval.targets lie against the data (issue 45)."""
     best_score_during_training: float | None = None
     best_step: int | None = None
     steps: int | None = None

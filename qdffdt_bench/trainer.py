@@ -99,8 +99,9 @@ class Trainer:
 
     def __init__(self, spec: TaskSpec, suite: Suite, learner: QDFFDT, sampler: WindowSampler, normalizer: Normalizer,
                  run: RunDir, seed: int, progress: ProgressDisplay | None = None, console: Console | None = None,
-                 loggers: tuple[str, ...] = ("csv",)):
+                 loggers: tuple[str, ...] = ("csv",), targets_from_data: list[float] | None = None):
         self.spec, self.suite, self.learner, self.sampler, self.normalizer = spec, suite, learner, sampler, normalizer
+        self.targets_from_data = targets_from_data  # rule data_targets' (evaluate.data_targets of the dataset)
         self.run, self.seed, self.logger_names = run, seed, loggers
         self.console = console or Console()
         self.progress = progress
@@ -258,7 +259,7 @@ class Trainer:
         t_eval = time.perf_counter()
         try:
             res = evaluate(self.learner, self.suite, self.spec, self.normalizer, seed=eval_seed(self.seed, step),
-                           progress=progress)
+                           progress=progress, targets_from_data=self.targets_from_data)
         except (BenchError, KeyboardInterrupt):
             raise
         except Exception as exc:  # noqa: BLE001 - whatever a plugin's env raises, it is reported the same way

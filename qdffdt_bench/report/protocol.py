@@ -28,7 +28,7 @@ from .stats import seed_ci
 from .tables import _spec
 
 # the rules in the order the tables list them; "target X" rows (each target alone) follow
-RULE_ORDER = ("argmax", "softmax", "first", "per_target")
+RULE_ORDER = ("argmax", "softmax", "first", "per_target", "data_targets")
 
 
 def method_name(spec: dict) -> str:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import Any, Literal, get_args
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
@@ -144,7 +144,7 @@ class TrainSpec(_Spec):
     can score those weights under other evaluation rules without retraining (issue 45)."""
 
 
-Rule = Literal["argmax", "softmax", "first", "per_target"]  # eval.rules' names (EvalSpec.rules)
+Rule = Literal["argmax", "softmax", "first", "per_target", "data_targets"]  # eval.rules' names (EvalSpec.rules)
 RULES: tuple[str, ...] = get_args(Rule)
 
 
@@ -183,9 +183,16 @@ class EvalSpec(_Spec):
     rules: list[Rule] = []
     """More rules to score the same weights under in the same evaluation (same env seeds), each recorded beside
     the headline score (eval.jsonl's and the summary's ``rules``): a selection rule, or ``per_target``: every
-    target of ``targets`` alone (one candidate), which variants without Q are always scored by. Rules that need
-    Q are left out for variants without it. The headline stays ``selection``'s, so a run's score does not
-    change when rules are added."""
+    target of ``targets`` alone (one candidate), which variants without Q are always scored by, or
+    ``data_targets``: the targets replaced by quantiles of the dataset's own returns (``target_quantiles``; a Q
+    variant selects among them with ``selection``, one without Q takes each alone, its score the first's). Rules
+    that need Q are left out for variants without it. The headline stays ``selection``'s, so a run's score does
+    not change when rules are added."""
+    target_quantiles: list[Annotated[float, Field(ge=0, le=1)]] = Field([1.0, 0.9, 0.75, 0.5], min_length=1,
+                                                                        max_length=64)
+    """The quantiles of the dataset's episode returns (its start states' RTG, in the agent's reward units) that
+    rule ``data_targets`` conditions on, highest first (issue 45: the paper's targets can lie far outside the
+    data, e.g. Maze2D's 300…20 against umaze stand-in returns of at most ~50)."""
     candidate_noise: float = Field(ge=0)
     """Std of Gaussian noise on the scaled RTG of candidates beyond len(targets)."""
     horizon: int = Field(ge=1)
@@ -278,7 +285,8 @@ HASH_STABLE_DEFAULTS = {("train", "q_source"): "learned", ("train", "window_star
                         ("eval", "vector"): "sync", ("eval", "precision"): "fp32", ("eval", "compile"): False,
                         ("data", "check_task"): True, ("eval", "protocol"): "task", ("eval", "selection"): "argmax",
                         ("eval", "softmax_temperature"): 1.0, ("eval", "rules"): [], ("train", "q_warmup_steps"): 0,
-                        ("train", "q_ramp_steps"): 0, ("train", "keep_checkpoints"): False}
+                        ("train", "q_ramp_steps"): 0, ("train", "keep_checkpoints"): False,
+                        ("eval", "target_quantiles"): [1.0, 0.9, 0.75, 0.5]}
 
 
 def spec_hash(spec: BaseModel) -> str:

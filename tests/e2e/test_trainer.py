@@ -239,5 +239,9 @@ def test_rescore_of_kept_checkpoints_gives_back_their_evaluations_and_scores_oth
         assert r["score_mean"] == e["score_mean"] and r["rules"]["argmax"]["score_mean"] == e["score_mean"]
         assert set(r["rules"]) == {"argmax", "first"}
     assert read_jsonl(tmp_path / "rescore.jsonl") == rows
+    # data_targets: the quantiles of the dataset's returns, as training recorded them in the summary
+    quantiles = json.loads((tmp_path / "summary.json").read_text())["data_return_quantiles"]
+    (more,) = rescore(tmp_path, ["data_targets"], registry=fake_registry)[-1:]
+    assert more["rules"]["data_targets"]["targets"] == [quantiles[f"q{q:g}"] for q in (1, 0.9, 0.75, 0.5)]
     with pytest.raises(BenchError, match="--rules: 'best' is not a rule"):
         rescore(tmp_path, ["best"], registry=fake_registry)

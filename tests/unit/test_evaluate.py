@@ -144,6 +144,34 @@ def test_a_rule_scores_what_the_same_weights_do_under_it_alone(fake):
     assert res["rules"]["per_target"]["per_target"] == res["per_target"]
 
 
+def test_data_targets_condition_on_the_datas_own_return_quantiles(fake):
+    """Rule data_targets: the targets become eval.target_quantiles of the dataset's episode returns (numpy's
+    linear quantiles, highest first); on fixed weights its score is that of an evaluation with those targets as
+    eval.targets (a Q variant selecting among them, a variant without Q scored by the first alone)."""
+    from qdffdt_bench.evaluate import data_targets
+
+    spec = _rollout_spec(fake, "qdffdt", 'eval.rules=["data_targets"]', "eval.target_quantiles=[0.5, 1.0]")
+    returns = np.array([0.0, 0.0, 1.0, 1.0, 1.0])
+    assert data_targets(spec, returns) == [1.0, 1.0]  # max first, then the median
+    assert data_targets(spec, np.array([0.0, 1.0, 2.0, 4.0])) == [4.0, 1.5]
+    torch.manual_seed(0)
+    ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+    targets = [0.8, 0.2]
+    res = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6, targets_from_data=targets)
+    same = evaluate(ln, fake, _rollout_spec(fake, "qdffdt", "eval.targets=[0.8, 0.2]"), IdentityNormalizer(),
+                    seed=0, episodes=6)
+    assert res["rules"]["data_targets"]["score_mean"] == same["score_mean"]
+    assert res["rules"]["data_targets"]["targets"] == targets
+    assert "data_targets" not in evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6)["rules"]
+    dt = _rollout_spec(fake, "dt", 'eval.rules=["data_targets"]')
+    ln = QDFFDT(dt, (9,), 2, True, VectorEncoder)
+    res = evaluate(ln, fake, dt, IdentityNormalizer(), seed=0, episodes=6, targets_from_data=targets)
+    first = evaluate(ln, fake, _rollout_spec(fake, "dt", "eval.targets=[0.8]"), IdentityNormalizer(), seed=0,
+                     episodes=6)
+    rule = res["rules"]["data_targets"]
+    assert rule["score_mean"] == first["score_mean"] and [r["target"] for r in rule["per_target"]] == targets
+
+
 def test_a_q_evaluation_records_the_critics_picks_spread_and_calibration(fake):
     """Issue 45, item 2, on fixed weights: one pick per counted step (every step of every counted episode), one
     start-state Q per episode, and at γ = 1 the discounted return is the return times reward_scale; the first
