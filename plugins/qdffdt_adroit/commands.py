@@ -16,7 +16,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from qdffdt_bench.errors import BenchError
+from qdffdt_bench.plugin import BenchError
 
 app = typer.Typer(no_args_is_help=True, help="Adroit suite: the pen demonstrator and the BC policy behind its data.")
 console = Console()
@@ -24,7 +24,7 @@ console = Console()
 
 def _paths() -> tuple[Path, Path, Path]:
     """The committed demonstrations, BC policy and manifest (the spec's ``options``)."""
-    from qdffdt_bench.specs import load_suite_file
+    from qdffdt_bench.plugin import load_suite_file
 
     from .suite import AdroitSuite
 
@@ -34,7 +34,7 @@ def _paths() -> tuple[Path, Path, Path]:
 
 
 def _update_manifest(path: Path, key: str, value: dict) -> None:
-    from qdffdt_bench.runs import atomic_write_text
+    from qdffdt_bench.plugin import atomic_write_text
 
     manifest = json.loads(path.read_text()) if path.exists() else {}
     manifest[key] = value
@@ -51,8 +51,7 @@ def demonstrate(
 ) -> None:
     """Record the model-predictive demonstrator's episodes (minutes each on one core). Progress is saved after
     every episode; a re-run with the same arguments resumes."""
-    from qdffdt_bench.cli import fail
-    from qdffdt_bench.progress import make_progress
+    from qdffdt_bench.plugin import fail, make_progress
 
     from . import mpc
     from .suite import AdroitSuite
@@ -81,7 +80,7 @@ def bc(
 ) -> None:
     """Train the behaviour-cloning policy on the committed demonstrations, measure it on the evaluation env
     (with and without the cloned data's action noise) and commit it."""
-    from qdffdt_bench.cli import fail
+    from qdffdt_bench.plugin import fail
 
     from .bc import train_bc
     from .suite import AdroitSuite, load_demos

@@ -35,7 +35,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from qdffdt_bench.data.trajectories import Trajectory
+from qdffdt_bench.plugin import Trajectory
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 DEMO_NOISE = 0.1  # std of the N(0, σ²) noise on the demonstrations' executed actions
@@ -180,7 +180,7 @@ def run_episode(env, planner: PenMPC, seed: int, noise: float, max_steps: int = 
                 ) -> tuple[Trajectory, dict]:
     """One episode of ``planner`` on ``env`` (the evaluation env: it ends when the pen drops) with
     N(0, noise²) on the executed actions, which are what the trajectory records. Leaves ``env`` open."""
-    from qdffdt_bench.data.rollouts import record_episodes
+    from qdffdt_bench.plugin import record_episodes
 
     rng = np.random.default_rng(10_000 + seed)
 
@@ -202,7 +202,7 @@ def demonstrate(path: Path, episodes: int, seed: int, noise: float, refs: tuple[
     """Record ``episodes`` demonstrations (episode i: env seed ``seed + i``) into ``path`` (``save_demos``'
     npz); saved after every episode, so a re-run with the same arguments resumes. ``refs``: the score's
     (ref_min, ref_max). Returns the record."""
-    from qdffdt_bench.scores import normalized_score
+    from qdffdt_bench.plugin import normalized_score
 
     from .env import make_pen
     from .suite import demo_info, load_demos, save_demos

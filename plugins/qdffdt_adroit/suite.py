@@ -23,12 +23,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from qdffdt_bench.data.declared import env_name
-from qdffdt_bench.data.minari_io import write_minari
-from qdffdt_bench.data.npy_io import read_npz
-from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.errors import DatasetError
-from qdffdt_bench.suite import Suite, paper_abbreviation
+from qdffdt_bench.plugin import DatasetError, Suite, Trajectory, env_name, paper_abbreviation, read_npz, write_minari
 
 from .env import ENV_ID, make_pen
 
@@ -132,7 +127,7 @@ class AdroitSuite(Suite):
         """Episodes of ``policy`` with N(0, noise²) on its actions on the evaluation env (the k-th reset with
         seed ``seed + k``): ``episodes`` of them, or until ``steps`` env steps are taken (the last episode
         cut short). Each episode's D4RL verdict goes to ``successes``."""
-        from qdffdt_bench.data.rollouts import record_episodes
+        from qdffdt_bench.plugin import record_episodes
 
         rng, infos = np.random.default_rng(seed), []
         trajs = record_episodes(self.make_env(spec), lambda obs, n: policy.act(obs, noise, rng), steps, seed,
@@ -145,7 +140,7 @@ class AdroitSuite(Suite):
     def policy_scores(self, spec, policy, episodes: int, seed: int = 12345) -> dict[str, dict]:
         """``policy`` on the evaluation env without noise (``bc``) and with the cloned data's (``bc_noisy``):
         normalised score mean/std and the goal-achieved rate over ``episodes`` episodes."""
-        from qdffdt_bench.scores import normalized_score
+        from qdffdt_bench.plugin import normalized_score
 
         res = {}
         for name, noise in (("bc", 0.0), ("bc_noisy", self.options(spec).cloned_noise)):

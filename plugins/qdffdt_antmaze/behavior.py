@@ -19,9 +19,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from qdffdt_bench.errors import BenchError
-from qdffdt_bench.runs import atomic_save, atomic_write_text
-from qdffdt_bench.sb3_state import quiet_logger, restore_vecnormalize, resume, save_buffer, save_vecnormalize
+from qdffdt_bench.plugin import (
+    BenchError,
+    atomic_save,
+    atomic_write_text,
+    quiet_logger,
+    restore_vecnormalize,
+    resume,
+    save_buffer,
+    save_vecnormalize,
+)
 
 from .ant import AntActor, WaypointAntEnv, features
 

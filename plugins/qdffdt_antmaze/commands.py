@@ -17,7 +17,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from qdffdt_bench.errors import BenchError, DatasetError
+from qdffdt_bench.plugin import BenchError, DatasetError
 
 app = typer.Typer(no_args_is_help=True, help="AntMaze suite: the goal-reaching ant behind its datasets.")
 behavior_app = typer.Typer(no_args_is_help=True, help="Train, select and gate the goal-reaching ant.")
@@ -28,7 +28,7 @@ GATE_TASKS = ("umaze", "medium-diverse", "large-diverse")  # one task per maze: 
 
 def _committed() -> Path:
     """The committed ant's path (the spec's ``options.policy_file``)."""
-    from qdffdt_bench.specs import load_suite_file
+    from qdffdt_bench.plugin import load_suite_file
 
     from .suite import AntMazeSuite
 
@@ -48,8 +48,7 @@ def train(
 ) -> None:
     """Train (or resume) the waypoint-following ant on open ground; each checkpoint is measured (waypoints
     reached, speed) in the run's manifest.json."""
-    from qdffdt_bench.cli import fail
-    from qdffdt_bench.progress import make_progress
+    from qdffdt_bench.plugin import fail, make_progress
 
     try:
         if algo not in ("ppo", "sac"):
@@ -77,8 +76,7 @@ def select(
 ) -> None:
     """Copy one checkpoint's actor to the committed ant and record its training and measurement (and the
     curves of the runs it was compared with)."""
-    from qdffdt_bench.cli import fail
-    from qdffdt_bench.runs import atomic_write_text
+    from qdffdt_bench.plugin import atomic_write_text, fail
 
     try:
         src, manifest_path = run / f"actor_{steps}.pt", run / "manifest.json"
@@ -114,9 +112,7 @@ def gate(
     """Measure the planner + committed ant on each maze's evaluation task (fixed start → fixed goal, the
     evaluation horizon, no action noise) and record the success rates in the ant's manifest.json; collection
     refuses a maze whose rate is below its ``options.gate``."""
-    from qdffdt_bench.cli import fail
-    from qdffdt_bench.progress import make_progress
-    from qdffdt_bench.runs import atomic_write_text
+    from qdffdt_bench.plugin import atomic_write_text, fail, make_progress
 
     from .suite import AntMazeSuite
 

@@ -17,8 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from qdffdt_bench.data.npy_io import read_npy_stream
-from qdffdt_bench.data.trajectories import Dataset, DatasetInfo, Trajectory
+from qdffdt_bench.plugin import Dataset, DatasetInfo, Trajectory, read_npy_stream
 
 NAMES = ("observation", "action", "reward", "terminal")
 

@@ -23,12 +23,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from qdffdt_bench.data.declared import env_name
-from qdffdt_bench.data.minari_io import write_minari
-from qdffdt_bench.data.rollouts import record_episodes
-from qdffdt_bench.data.sources import Source
-from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.suite import Suite, paper_abbreviation
+from qdffdt_bench.plugin import Source, Suite, Trajectory, env_name, paper_abbreviation, record_episodes, write_minari
 
 from .env import GAMES, make_eval_env, make_frames_env, ram
 from .players import PLAYERS, EpsilonPlayer

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from qdffdt_bench.data.declared import env_name
-from qdffdt_bench.runs import contained_tempdir
-from qdffdt_bench.suite import Suite, paper_abbreviation
+from qdffdt_bench.plugin import Suite, contained_tempdir, env_name, paper_abbreviation
 
 from .planner import cell_errors
 
@@ -113,7 +111,7 @@ class GridMazeSuite(Suite):
         env = declared["eval_env_spec"]
         maze = declared_map(env) or []
         if walls(maze) != self.base_map(o.env_id):
-            from qdffdt_bench.errors import DatasetError
+            from qdffdt_bench.plugin import DatasetError
 
             raise DatasetError(f"eval.protocol = dataset: '{spec.data.dataset_id}' declares its evaluation on a map "
                                f"with other walls ({walls(maze)}) than {o.env_id}'s; the task cannot become it")

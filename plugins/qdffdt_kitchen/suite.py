@@ -33,12 +33,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from qdffdt_bench.data.chunks import collect_in_chunks, joined
-from qdffdt_bench.data.declared import env_name
-from qdffdt_bench.data.minari_io import write_minari
-from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.errors import DatasetError
-from qdffdt_bench.suite import Suite
+from qdffdt_bench.plugin import DatasetError, Suite, Trajectory, collect_in_chunks, env_name, joined, write_minari
 
 from .control import PLANS, SUBTASKS, Demonstrator
 

@@ -23,10 +23,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from qdffdt_bench.data.chunks import collect_in_chunks, joined
-from qdffdt_bench.data.minari_io import write_minari
-from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.scores import normalized_score
+from qdffdt_bench.plugin import Trajectory, collect_in_chunks, joined, normalized_score, write_minari
 from qdffdt_gridmaze.base import GridMazeSuite, make_maze_env
 from qdffdt_gridmaze.planner import WaypointController, cell_centre
 

@@ -29,8 +29,15 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from qdffdt_bench.runs import atomic_save, atomic_write_text
-from qdffdt_bench.sb3_state import checkpoint_counters, quiet_logger, read_buffer, resume, save_buffer
+from qdffdt_bench.plugin import (
+    atomic_save,
+    atomic_write_text,
+    checkpoint_counters,
+    quiet_logger,
+    read_buffer,
+    resume,
+    save_buffer,
+)
 
 ENVS = {"halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "Walker2d-v5"}
 REF = {"halfcheetah": (-280.178953, 12135.0), "hopper": (-20.272305, 3234.3), "walker2d": (1.629008, 4592.3)}

@@ -13,7 +13,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from qdffdt_bench.errors import BenchError, DatasetError
+from qdffdt_bench.plugin import BenchError, DatasetError
 
 app = typer.Typer(no_args_is_help=True, help="MuJoCo suite: behaviour policies and their replay buffers.")
 behavior_app = typer.Typer(no_args_is_help=True, help="Train SAC behaviour policies and export their replay buffers.")
@@ -28,7 +28,7 @@ def _dir(env: str, out: Path | None) -> Path:
         raise BenchError(f"suite 'mujoco': --env {env!r} is not one of {list(ENV_NAMES)}")
     if out is not None:
         return out
-    from qdffdt_bench.specs import load_suite_file
+    from qdffdt_bench.plugin import load_suite_file
 
     from .suite import MujocoSuite
 
@@ -44,8 +44,7 @@ def train(
 ) -> None:
     """Train (or resume) a SAC behaviour policy, checkpointing along the way (hours on a CPU: run it in the
     background)."""
-    from qdffdt_bench.cli import fail
-    from qdffdt_bench.progress import make_progress
+    from qdffdt_bench.plugin import fail, make_progress
 
     try:
         d = _dir(env, out)
@@ -70,7 +69,7 @@ def export_replay(
     out: Path | None = typer.Option(None, help="The training run's directory; default: the suite's committed one."),
 ) -> None:
     """Write the first --upto transitions of a training run's replay buffer as a compact, library-free file."""
-    from qdffdt_bench.cli import fail
+    from qdffdt_bench.plugin import fail
 
     try:
         d = _dir(env, out)

@@ -23,12 +23,15 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from qdffdt_bench.data.declared import env_name
-from qdffdt_bench.data.minari_io import write_minari
-from qdffdt_bench.data.rollouts import record_episodes
-from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.errors import DatasetError
-from qdffdt_bench.suite import Suite, paper_abbreviation
+from qdffdt_bench.plugin import (
+    DatasetError,
+    Suite,
+    Trajectory,
+    env_name,
+    paper_abbreviation,
+    record_episodes,
+    write_minari,
+)
 
 from .behavior import ENVS, load_replay
 from .policy import SACActor

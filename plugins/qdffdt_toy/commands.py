@@ -22,7 +22,7 @@ def probe_rows(root: Path) -> list[dict]:
     runs' final success rate."""
     import numpy as np
 
-    from qdffdt_bench.runs import read_summary
+    from qdffdt_bench.plugin import read_summary
 
     from .probe import p_up_at_d
 
@@ -51,10 +51,7 @@ def probe(root: Path = typer.Argument(..., help="A directory of toy runs (e.g. a
           ) -> None:
     """P(up at D) of each trained policy for the histories [B, C, D] and [I, J, D] crossed with R̂_D = 10 and 1
     (a rollout conditioned on 20 reaches D after A-B-C with R̂_D = 10); writes probe.md and probe.csv in ROOT."""
-    from qdffdt_bench.cli import fail
-    from qdffdt_bench.errors import BenchError
-    from qdffdt_bench.report import markdown_table, to_csv
-    from qdffdt_bench.runs import atomic_write_text
+    from qdffdt_bench.plugin import BenchError, atomic_write_text, fail, markdown_table, to_csv
 
     try:
         rows = probe_rows(root) if root.is_dir() else []

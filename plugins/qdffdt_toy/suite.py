@@ -10,10 +10,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from qdffdt_bench.data.minari_io import write_minari
-from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.errors import BenchError, DatasetError
-from qdffdt_bench.suite import Suite
+from qdffdt_bench.plugin import BenchError, DatasetError, Suite, Trajectory, write_minari
 
 from .env import DOWN, NEXT, UP, StitchToyEnv, q_star
 

@@ -69,7 +69,7 @@ def load_toml_model(path: str | Path, model: type[M]) -> M:
     """A TOML file validated by ``model``; one line per problem (file not found, not a regular file or too
     large — a FIFO would hang the read —, invalid TOML or too deep, each field)."""
     from ..errors import BenchError
-    from ..runs import read_regular
+    from ..files import read_regular
 
     path = Path(path)
     if not (path.exists() or path.is_symlink()):

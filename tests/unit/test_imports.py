@@ -95,3 +95,40 @@ def test_type_checking_imports_are_left_out():
 
 def test_no_import_cycle_in_the_package():
     assert cycles(import_graph()) == []
+
+
+ROOT = PKG.parent
+PLUGIN_SOURCES = [ROOT / "plugins", ROOT / "examples", ROOT / "tests" / "chain_plugin"]
+FRONT_DOORS = {"qdffdt_bench.plugin", "qdffdt_bench"}  # the plugin surface, and the top-level API (load, train)
+
+
+def core_imports(path: Path) -> Iterator[tuple[int, str]]:
+    """(line, module) of every import of the core in ``path``, whatever its form."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 and \
+                node.module.split(".")[0] == "qdffdt_bench":
+            yield node.lineno, node.module
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.split(".")[0] == "qdffdt_bench":
+                    yield node.lineno, alias.name
+
+
+def test_plugins_use_the_front_door_only():
+    """Issue 46, item 1: plugins, the corridor example and the chain test plugin import the core through
+    ``qdffdt_bench.plugin`` (and the top-level API) and nothing else, so docs/plugins.md's list is the contract."""
+    files = [f for d in PLUGIN_SOURCES for f in d.rglob("*.py")]
+    assert len(files) > 30  # the tree is where this test thinks it is
+    stray = [f"{f.relative_to(ROOT)}:{line}: {mod}" for f in files for line, mod in core_imports(f)
+             if mod not in FRONT_DOORS]
+    assert not stray, "\n".join(stray)
+
+
+def test_the_front_door_names_only_what_it_holds():
+    import qdffdt_bench.plugin as door
+
+    assert all(hasattr(door, name) for name in door.__all__)
+    used = {alias.name for f in (g for d in PLUGIN_SOURCES for g in d.rglob("*.py"))
+            for node in ast.walk(ast.parse(f.read_text()))
+            if isinstance(node, ast.ImportFrom) and node.module == "qdffdt_bench.plugin" for alias in node.names}
+    assert used <= set(door.__all__)

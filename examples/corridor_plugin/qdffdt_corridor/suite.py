@@ -10,9 +10,7 @@ import numpy as np
 from gymnasium import spaces
 from pydantic import BaseModel, ConfigDict, Field
 
-from qdffdt_bench.data.minari_io import write_minari
-from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.suite import Suite
+from qdffdt_bench.plugin import Suite, Trajectory, write_minari
 
 
 class CorridorEnv(gym.Env):

@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from qdffdt_bench.suite import Suite
+from qdffdt_bench.plugin import Suite
 
 ENV_ID = "qdffdt_chain/Chain-v0"
 N_STATES = 5
@@ -76,8 +76,7 @@ class ChainSuite(Suite):
         return gym.make(ENV_ID)
 
     def collect(self, spec, steps, seed, progress=None):
-        from qdffdt_bench.data.minari_io import write_minari
-        from qdffdt_bench.data.trajectories import Trajectory
+        from qdffdt_bench.plugin import Trajectory, write_minari
 
         p_right = self.options(spec).p_right
         rng = np.random.default_rng(seed)
