@@ -52,7 +52,7 @@ def test_shipped_sweep_files_resolve_to_their_cells(registry, tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     (tmp_path / "fig4").mkdir()  # a directory of that name (a sweep's --out) is not the sweep file
     assert sweep_grids("fig4", registry) == fig4
-    with pytest.raises(SpecError, match=r"fig4: cannot be read as a file"):
+    with pytest.raises(SpecError, match=r"fig4: not a regular file"):
         load_sweep(tmp_path / "fig4")
     cells = expand(sweep_grids("table1", registry), tmp_path, registry)
     assert len(cells) == 2 * 10 + 2 * 4 * 10  # DT, SSDT; QT-style variants at four λ (η = 1/λ); 10 seeds each
