@@ -51,7 +51,7 @@ def test_dry_run_prints_the_plan_and_writes_nothing(tmp_path, empty_store):
     assert "plan: toy qdffdt, preset smoke, on cpu: 1 task × 1 seed = 1 run" in out
     assert "data   qdffdt/toy/stitch-v0: not in the local store: to collect here, 4,000 env steps" in out
     assert "a locally generated stand-in" in out
-    assert "train  V 100 + α 100 + policy 300 steps, batch 64; 3 evaluations × 100 episodes" in out
+    assert "train  V 100 + α 100 + policy 1,000 steps, batch 64; 4 evaluations × 100 episodes" in out
     assert re.search(r"model  transformer \+ local MLP: K 3, embed 64, .*; [\d,]+ parameters \(policy", out)
     assert estimate_of(out) > 0
     assert not (tmp_path / "runs").exists()  # no run directory
