@@ -315,6 +315,7 @@ class Plan:
     def estimate(self, registry: Registry) -> None:
         """Probe every task's env and every distinct model of the tasks with work to do; total the job."""
         t0, probes = time.perf_counter(), {}
+        self.load = _load()  # what else ran while the probe measured: the estimate scales with it
         for t in self.tasks:
             if t.runs or t.collect_steps:
                 t.env = probe_env(t.spec, self.suite)
@@ -346,7 +347,8 @@ class Plan:
             sp, m, v = t.spec, t.spec.model, t.spec.variant
             n = t.runs + t.done
             each = (f", about {human(sum(t.run_s().values()))}" + (" each" if t.runs > 1 else "")
-                    if t.runs and t.probe else "")
+                    + (" (training and evaluation; the collection is in the estimate below)"
+                       if t.collect_steps else "") if t.runs and t.probe else "")
             out.append(f"  {t.task}: {n} run{'s' * (n != 1)}" + (f" ({t.done} complete)" if t.done else "") + each)
             out.append(f"    data   {sp.data.dataset_id}: {_source_text(sp, t.source)}")
             stages = f"V {sp.value.v_steps:,} + α {sp.value.alpha_steps:,} + " if v.alpha == "learned" else ""
@@ -370,8 +372,11 @@ class Plan:
         tot, cnt = self.totals, self.counts
         # the collection's lower bound makes the total one only where it is a sizeable part of it
         least = "" if self.collect_stated or tot["collection"] < 60 else " (at least: see collection)"
+        load = getattr(self, "load", None)
+        under = "" if load is None else (f", measured under a load of {load[0]:.1f} on {load[1]} cores (work that "
+                                         "runs beside the job slows it as much)")
         out = [f"estimate: about {human(self.total_s)} on this {self.device}{least}, from a {self.probe_s:.1f} s probe "
-               "of the real model and env here:"]
+               f"of the real model and env here{under}; the parts:"]
 
         def rate(k: str):
             r = cnt[k] / tot[k] if tot[k] > 0 else 0.0
@@ -395,6 +400,15 @@ class Plan:
             out.append(f"note: this is a GPU-scale job: the paper's settings, about {human(self.total_s)} on this CPU."
                        f"{alt} on a machine with a CUDA GPU, --device auto (the default) uses it.")
         return out
+
+
+def _load() -> tuple[float, int] | None:
+    """(the 1-minute load average, the cores this process may use), where the OS says; None otherwise."""
+    try:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return os.getloadavg()[0], cores
+    except OSError:
+        return None
 
 
 def _source_text(spec: TaskSpec, status: str) -> str:

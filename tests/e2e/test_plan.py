@@ -54,6 +54,9 @@ def test_dry_run_prints_the_plan_and_writes_nothing(tmp_path, empty_store):
     assert "train  V 100 + α 100 + policy 1,000 steps, batch 64; 4 evaluations × 100 episodes" in out
     assert re.search(r"model  transformer \+ local MLP: K 3, embed 64, .*; [\d,]+ parameters \(policy", out)
     assert estimate_of(out) > 0
+    # what the probe measured under, and which part of the total the task's own line leaves out (issue 47, item 6)
+    assert re.search(r"measured under a load of [\d.]+ on \d+ cores", out)
+    assert "(training and evaluation; the collection is in the estimate below)" in out and "  collection  " in out
     assert not (tmp_path / "runs").exists()  # no run directory
     assert not [p for p in empty_store.rglob("*") if p.is_file()]  # no dataset (Minari may make the empty store)
     assert "run directory" not in out and "collected" not in out
