@@ -92,17 +92,23 @@ def interval_rows(summaries: list[dict], reps: int = REPS) -> list[dict]:
     def mean_iqm(x: np.ndarray):
         return np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
 
+    metric = {(s["suite"], s["task"]): s.get("metric", "normalized") for s in summaries}
+
     def row(label: str, by_task: dict, scope: list[tuple[str, str]], one_task: bool) -> dict:
         x = score_matrix(by_task, scope)
         (mean, iqm), ci = _bootstrap(library, x, mean_iqm, reps)
         return {"suite": scope[0][0] if one_task else "", "task": scope[0][1] if one_task else "", "variant": label,
+                "metric": metric[scope[0]], "scope": " ".join(f"{s}/{t}" for s, t in scope),
                 "tasks": len(scope), "runs_per_task": x.shape[0], "mean": float(mean), "mean_ci_low": float(ci[0, 0]),
                 "mean_ci_high": float(ci[1, 0]), "iqm": float(iqm), "iqm_ci_low": float(ci[0, 1]),
                 "iqm_ci_high": float(ci[1, 1]), "reps": reps}
 
     by_label = sorted(scores_by_label(summaries).items())
     per_task = [row(label, by_task, [t], True) for label, by_task in by_label for t in by_task]
-    overall = [row(label, by_task, sorted(by_task), False) for label, by_task in by_label]
+    # over several tasks only in one unit: never a mean of success rates, normalised scores and raw returns
+    overall = [row(label, by_task, scope, False) for label, by_task in by_label
+               for unit in sorted({metric[t] for t in by_task})
+               for scope in [sorted(t for t in by_task if metric[t] == unit)] if len(scope) > 1]
     return sorted(per_task, key=lambda r: (r["suite"], r["task"], r["variant"])) + overall
 
 
@@ -163,14 +169,21 @@ def _short(label: str, width: int = 48) -> str:
     return label if len(label) <= width else label[:width - 1] + "…"
 
 
-def _ci(point: float, low: float, high: float, digits: int = 1) -> str:
+def _ci(point: float, low: float, high: float, digits: int = 1, runs: int = 2) -> str:
+    """``point [low, high]``; with fewer than two runs the point and "(1 seed)": no interval of one value."""
+    if runs < 2:
+        return f"{point:.{digits}f} (1 seed)"
     return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
-def plot_intervals(rows: list[dict], path: Path) -> Path:
-    """intervals.png: per label over all its tasks, the mean and the IQM (black ticks) with their 95 % CIs (bars)."""
+def plot_intervals(rows: list[dict], path: Path) -> Path | None:
+    """intervals.png: per label over all its tasks of one unit (else per task), the mean and the IQM (black ticks)
+    with their 95 % CIs (bars); rows of one seed have no interval and are left out (None if none is left)."""
     plt = _pyplot()
-    rows = [r for r in rows if r["task"] == ""]
+    rows = [r for r in rows if r["task"] == ""] or rows
+    rows = [r for r in rows if r["runs_per_task"] > 1]
+    if not rows:
+        return None
     fig, axes = plt.subplots(1, 2, figsize=(9, 1.2 + 0.4 * len(rows)), sharey=True, squeeze=False)
     for ax, (key, title) in zip(axes[0], (("mean", "mean"), ("iqm", "IQM")), strict=True):
         for i, r in enumerate(rows):
@@ -182,8 +195,8 @@ def plot_intervals(rows: list[dict], path: Path) -> Path:
     axes[0][0].set_yticks(range(len(rows)), [f"{_short(r['variant'])} ({r['tasks']} × {r['runs_per_task']})"
                                              for r in rows], fontsize=7)
     axes[0][0].invert_yaxis()  # the table's order, top down
-    fig.suptitle(f"over all tasks (tasks × runs): 95 % stratified-bootstrap CIs, {rows[0]['reps']} resamples",
-                 fontsize=9)
+    scope = "over all tasks of one unit" if rows[0]["task"] == "" else "per task"
+    fig.suptitle(f"{scope} (tasks × runs): 95 % stratified-bootstrap CIs, {rows[0]['reps']} resamples", fontsize=9)
     fig.tight_layout()
     runs.atomic_write_bytes(path, _png(fig, 110))
     return path
@@ -230,26 +243,29 @@ def plot_improvement(rows: list[dict], path: Path) -> Path:
     return path
 
 
+UNITS = {"normalized": "normalised scores", "success": "success rates"}
+
+
 def stats_markdown(rows: list[dict], poi: list[dict], last: int, short_runs: int) -> str:
     """The report's statistics section: the CIs' method, then a table of mean and IQM per task and over all tasks
     (that one only where the runs span several tasks), then P(X > Y) per pair."""
     final = "the last evaluation of each run (`--last 1`)" if last == 1 else \
         f"the mean of each run's last {last} evaluations (`--last {last}`" + \
         (f"; runs with fewer average all theirs: {short_runs})" if short_runs else ")")
-    several = len({(r["suite"], r["task"]) for r in rows if r["task"]}) > 1
     lines = ["", "## Reliable statistics (rliable)", "",
              f"Final score: {final}. 95 % CIs: stratified bootstrap (each task's runs resampled with replacement, "
              f"{rows[0]['reps']} resamples, percentile intervals, seed {BOOTSTRAP_SEED}). Over all tasks, each task "
-             "keeps its first n seeds, n the fewest any of that variant's tasks has. IQM: the mean of the middle 50 % "
+             "keeps its first n seeds, n the fewest any of that variant's tasks has, and only tasks scored in one unit "
+             "are pooled (named in the row). A cell of one seed has no interval. IQM: the mean of the middle 50 % "
              "of the scores.", "",
              "| suite | task | variant | tasks | runs per task | mean [95 % CI] | IQM [95 % CI] |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
-        if r["task"] == "" and not several:
-            continue
-        lines.append(f"| {r['suite'] or 'all'} | {r['task'] or 'all'} | {r['variant']} | {r['tasks']} | "
-                     f"{r['runs_per_task']} | {_ci(r['mean'], r['mean_ci_low'], r['mean_ci_high'])} | "
-                     f"{_ci(r['iqm'], r['iqm_ci_low'], r['iqm_ci_high'])} |")
+        task = r["task"] or f"all {UNITS.get(r['metric'], r['metric'])} ({r['scope']})"
+        n = r["runs_per_task"]
+        lines.append(f"| {r['suite'] or 'all'} | {task} | {r['variant']} | {r['tasks']} | "
+                     f"{n} | {_ci(r['mean'], r['mean_ci_low'], r['mean_ci_high'], runs=n)} | "
+                     f"{_ci(r['iqm'], r['iqm_ci_low'], r['iqm_ci_high'], runs=n)} |")
     if poi:
         lines += ["", "### Probability of improvement", "",
                   "P(X > Y): the chance that a run of X scores higher than a run of Y on the same task (ties count "
@@ -273,7 +289,8 @@ def write_stats(summaries: list[dict], root: Path, pairs: list[tuple[str, str]],
     short_runs = sum(1 for s in summaries if s.get("final_evals", last) < last)
     root = Path(root)
     runs.atomic_write_text(root / "stats.csv", to_csv(rows))
-    paths = [root / "stats.csv", plot_intervals(rows, root / "intervals.png"),
+    intervals = plot_intervals(rows, root / "intervals.png")
+    paths = [root / "stats.csv", *([intervals] if intervals else []),
              plot_profiles(summaries, root / "profiles.png", reps)]
     if poi:
         runs.atomic_write_text(root / "improvement.csv", to_csv(poi))

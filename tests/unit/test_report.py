@@ -286,7 +286,8 @@ def test_report_bootstrap_cis_hold_the_true_mean_and_the_iqm_is_the_hand_value(t
     dt_line = next(line for line in md.splitlines() if line.startswith("| mujoco | hopper-medium-replay | dt_preset"))
     assert dt_line.startswith("| mujoco | hopper-medium-replay | dt_preset=cpu | 1 | 8 | 151.2 [")
     assert "| 35.0 [" in dt_line
-    assert "| all | all | dt_preset=cpu | 2 | 8 |" in md  # the pooled row: the runs span several tasks
+    pooled = next(line for line in md.splitlines() if line.startswith("| all | all normalised scores (mujoco/"))
+    assert "| dt_preset=cpu | 2 | 8 |" in pooled  # pooled over tasks of one unit, each named
     for name in ("intervals.png", "profiles.png"):
         assert (root / name).read_bytes()[:8] == PNG and f"plot: {root / name}" in res.output.replace("\n", "")
     # the same tree, the same CIs: each cell's bootstrap starts from its own fixed seed
@@ -527,3 +528,24 @@ def test_one_seed_has_no_spread_and_a_missing_score_is_no_nan(tmp_path):
     assert "| 43.6 (1 seed) | 50.0 (1 seed) |" in line["dt"]
     assert "| 15.0 ± 7.1 (2 of 3 seeds) | 30.0 ± 10.0 |" in line["qdffdt"]
     assert "| — | — |" in line["rc-mlp"]
+
+
+def test_statistics_never_pool_units_and_give_one_seed_no_interval(tmp_path):
+    """An "all" row once pooled toy success rates, AntMaze scores and raw returns into one mean, and one seed
+    read "43.6 [43.6, 43.6]": a pooled row covers the tasks of one unit only, naming them; one seed is a point."""
+    pytest.importorskip("rliable")
+    rows = []
+    for seed in (0, 1):
+        for task in ("hopper-medium-replay", "walker2d-medium-replay"):
+            rows.append(summary("mujoco", task, "qdffdt", seed, 40.0 + seed, 50.0))
+        rows.append({**summary("toy", "stitch", "qdffdt", seed, 100.0, 100.0), "metric": "success"})
+    rows.append(summary("mujoco", "hopper-medium-replay", "dt", 0, 43.6, 50.0))
+    write_tree(tmp_path, rows)
+    res = CliRunner().invoke(app, ["report", str(tmp_path), "--stats"])
+    assert res.exit_code == 0, res.output
+    md = (tmp_path / "report.md").read_text()
+    pooled = [line for line in md.splitlines() if line.startswith("| all |")]
+    assert pooled == [next(x for x in pooled if "all normalised scores (mujoco/hopper-medium-replay "
+                                                "mujoco/walker2d-medium-replay) | qdffdt | 2 | 2 |" in x)]
+    dt = next(line for line in md.splitlines() if line.startswith("| mujoco | hopper-medium-replay | dt |"))
+    assert "43.6 (1 seed)" in dt and "[43.6, 43.6]" not in dt
