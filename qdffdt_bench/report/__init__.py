@@ -75,7 +75,16 @@ from .stats import (
     stats_markdown,
     write_stats,
 )
-from .tables import aggregate, collect_summaries, markdown_table, mean_of_last, provenance, to_csv, to_markdown
+from .tables import (
+    aggregate,
+    collect_summaries,
+    markdown_table,
+    mean_of_last,
+    provenance,
+    to_csv,
+    to_markdown,
+    unfinished_runs,
+)
 
 __all__ = [
     "BOOTSTRAP_SEED", "FIG4_VARIANTS", "FIG5_VARIANTS", "FIG_NAMES", "FIGURES", "LAYOUTS", "LOSS_PANELS",
@@ -188,6 +197,10 @@ def write_report(root: Path, last: int = 1, stats: bool | None = None, compare: 
     pairs = [compare_pair(c, summaries) for c in compare]  # a wrong name fails before any work
     rows = aggregate(summaries)
     md = provenance(summaries, command, last) + to_markdown(rows, last)
+    unfinished = unfinished_runs(Path(root))
+    if unfinished:  # partial runs are in no table: say so, and where each stopped
+        md += f"\n{len(unfinished)} unfinished run{'s' * (len(unfinished) != 1)} (no summary.json), not in the " \
+              "tables above:\n\n" + "".join(f"- {line}\n" for line in unfinished)
     out = runs.make_dir(Path(out or root))
     paths: list[Path] = []
     if summaries and stats is not False:

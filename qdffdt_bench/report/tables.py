@@ -45,6 +45,30 @@ def collect_summaries(root: Path, last: int = 1) -> list[dict]:
     return rows
 
 
+def unfinished_runs(root: Path) -> list[str]:
+    """Run directories under ``root`` without a summary.json (stopped or still training): one line each, with
+    the last step evaluated of the spec's train.steps, so a table's runs are never silently fewer."""
+    out, seen = [], set()
+    for d, dirs, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(d)
+        if real in seen:
+            dirs[:] = []
+            continue
+        seen.add(real)
+        if "spec.json" in files and "summary.json" not in files:
+            p = Path(d)
+            try:
+                total = runs.read_json(p / "spec.json", dict).get("train", {}).get("steps")
+                evals = runs.read_jsonl(p / runs.RunDir.EVAL)
+            except BenchError:
+                total, evals = None, []
+            last = max((e["step"] for e in evals), default=None)
+            at = f"last evaluated at policy step {last} of {total}" if last is not None else \
+                f"no evaluation yet (of {total} steps)"
+            out.append(f"{p.relative_to(root) if p.is_relative_to(root) else p}: unfinished, {at}")
+    return sorted(out)
+
+
 def mean_of_last(eval_path: Path, n: int) -> tuple[float, int]:
     """A run's final score as the mean of its last ``n`` evaluations, (1/k) Σ_{i=E−k+1..E} score_i with
     k = min(n, E) of its E evaluations (``score_mean`` of each eval.jsonl row, in step order), and k."""

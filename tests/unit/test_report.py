@@ -549,3 +549,19 @@ def test_statistics_never_pool_units_and_give_one_seed_no_interval(tmp_path):
                                                 "mujoco/walker2d-medium-replay) | qdffdt | 2 | 2 |" in x)]
     dt = next(line for line in md.splitlines() if line.startswith("| mujoco | hopper-medium-replay | dt |"))
     assert "43.6 (1 seed)" in dt and "[43.6, 43.6]" not in dt
+
+
+def test_unfinished_runs_are_named_with_where_they_stopped(tmp_path):
+    """A run stopped at step 1440 of 3000 has no summary, so no table holds it: report.md says so, with the
+    last step evaluated of how many (issue 47, item 1)."""
+    write_tree(tmp_path, [summary("toy", "stitch", "qdffdt", 0, 10.0, 20.0)])
+    d = tmp_path / "toy" / "stitch" / "qdffdt" / "seed1"
+    d.mkdir(parents=True)
+    (d / "spec.json").write_text(json.dumps({"train": {"steps": 3000}}))
+    (d / "eval.jsonl").write_text(json.dumps({"step": 1000, "score_mean": 5.0, "return_mean": 5.0, "returns": [5.0],
+                                              "scores": [5.0]}) + "\n")
+    res = CliRunner().invoke(app, ["report", str(tmp_path), "--no-stats"])
+    assert res.exit_code == 0, res.output
+    md = (tmp_path / "report.md").read_text()
+    assert "1 unfinished run (no summary.json), not in the tables above" in md
+    assert "- toy/stitch/qdffdt/seed1: unfinished, last evaluated at policy step 1000 of 3000" in md
