@@ -190,6 +190,9 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
         "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": data_mean,
         "data_score_max": data_max, "dataset_id": ds.info.dataset_id,
         "stand_in": ds.info.stand_in,
+        # what the paper calls this dataset and its domain, so report lays the run out without its plugin
+        "paper": {"dataset": suite.paper_dataset_name(spec.task), "domain": suite.paper_domain,
+                  "in_table2": suite.in_table2},
         # the data's returns at eval.target_quantiles (rule data_targets'), beside the spec's eval.targets
         "data_return_quantiles": dict(zip([f"q{q:g}" for q in sorted(spec.eval.target_quantiles, reverse=True)],
                                           from_data, strict=True)),

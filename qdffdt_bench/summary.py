@@ -71,6 +71,8 @@ class RunSummary(BaseModel):
     final_rules: dict[str, dict[str, Any]] | None = None
     """``eval.rules``: the final evaluation's ``score_mean`` / ``return_mean`` (and ``per_target``) under each
     further rule, the same weights and env seeds as the headline (issue 45)."""
+    paper: dict[str, str | bool] | None = None
+    """The suite's names for the paper's tables (``dataset``, ``domain``, ``in_table2``): report reads them here."""
     data_return_quantiles: dict[str, float] | None = None
     """The dataset's episode returns at eval.target_quantiles (``q1``: the best episode), in the agent's reward
     units: rule data_targets' targets, and where eval.targets lie against the data (issue 45)."""

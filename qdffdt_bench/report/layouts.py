@@ -44,6 +44,18 @@ def suite_of(name: str) -> Suite:
     return unknown
 
 
+def paper_of(summary: dict) -> dict:
+    """What the paper calls a run's dataset and domain, and whether its runs are Table 2's: the summary's own
+    record (``paper``, written at training time, so a run tree lays out without its plugin), else the installed
+    suite's answer (runs trained before the record was kept)."""
+    rec = summary.get("paper")
+    if isinstance(rec, dict) and {"dataset", "domain", "in_table2"} <= set(rec):
+        return rec
+    suite = suite_of(summary["suite"])
+    return {"dataset": suite.paper_dataset_name(summary["task"]), "domain": suite.paper_domain,
+            "in_table2": suite.in_table2}
+
+
 def paper_dataset_name(suite: str, task: str) -> str:
     """Our (suite, task) as the paper's tables spell it, as the suite says (``Suite.paper_dataset_name``): e.g.
     hopper-medium-replay → hopper-m-r, maze2d umaze → maze2d-u, kitchen mixed → kitchen-mixed."""
@@ -69,20 +81,22 @@ def table2_rows(summaries: list[dict]) -> list[dict]:
     over seeds, best during training, seeds, data provenance), then the paper's methods (marked as such). Runs
     of a suite whose runs are another table's (``Suite.in_table2``; the toy's are Table 1's) are left out; our
     datasets the paper's table does not list go under their suite's ``paper_domain``."""
-    mine = [s for s in summaries if suite_of(s["suite"]).in_table2]
+    named = {(s["suite"], s["task"]): paper_of(s) for s in summaries}
+    mine = [s for s in summaries if named[(s["suite"], s["task"])]["in_table2"]]
     finals: dict[tuple, list[float]] = defaultdict(list)
     for s in mine:
         finals[(s["suite"], s["task"], s["label"])].append(s["final_score"])
     ours = aggregate(mine)
     by_dataset: dict[str, list[dict]] = defaultdict(list)
     for r in ours:
-        by_dataset[paper_dataset_name(r["suite"], r["task"])].append(r)
+        by_dataset[named[(r["suite"], r["task"])]["dataset"]].append(r)
     paper = paper_rows("2")
     order = list(dict.fromkeys([p["dataset"] for p in paper] + sorted(by_dataset)))
     rows = []
     for dataset in order:
+        first = by_dataset[dataset][0] if by_dataset.get(dataset) else None
         domain = next((p["domain"] for p in paper if p["dataset"] == dataset),
-                      suite_of(by_dataset[dataset][0]["suite"]).paper_domain if by_dataset.get(dataset) else "")
+                      named[(first["suite"], first["task"])]["domain"] if first else "")
         for r in by_dataset.get(dataset, []):
             rows.append({"dataset": dataset, "domain": domain, "method": r["variant"], "source": "ours",
                          "final score": _cell(r["final_mean"], r["final_std"]),
@@ -162,7 +176,7 @@ def setting_rows(summaries: list[dict], setting: Callable[[dict], str | None], k
         spec = _spec(sm)
         name = setting(spec) if _only(spec, sm, keys) else None
         if name is not None:
-            groups[(paper_dataset_name(sm["suite"], sm["task"]), name)].append(sm)
+            groups[(paper_of(sm)["dataset"], name)].append(sm)
     paper = paper_rows(table)
     ours_datasets = {d for d, _ in groups}
     order = list(dict.fromkeys([p["dataset"] for p in paper if p["dataset"] in ours_datasets]
@@ -206,7 +220,7 @@ def variant_rows(summaries: list[dict], variants: tuple[str, ...], group: str) -
         name = spec["variant"]["name"]
         if name not in variants or not _only(spec, sm, set()):
             continue
-        dataset = paper_dataset_name(sm["suite"], sm["task"])
+        dataset = paper_of(sm)["dataset"]
         per[(sm["suite"] if group == "suite" else dataset, dataset, name)].append(sm["final_score"])
     groups = sorted({g for g, _, _ in per})
     rows = []

@@ -565,3 +565,17 @@ def test_unfinished_runs_are_named_with_where_they_stopped(tmp_path):
     md = (tmp_path / "report.md").read_text()
     assert "1 unfinished run (no summary.json), not in the tables above" in md
     assert "- toy/stitch/qdffdt/seed1: unfinished, last evaluated at policy step 1000 of 3000" in md
+
+
+def test_a_run_lays_out_by_the_paper_names_its_summary_records(tmp_path):
+    """report reads what the paper calls a dataset from the run itself (summary.json's ``paper``, written at
+    training), so a run of a suite no installed plugin provides still goes beside the paper's rows."""
+    s = {**summary("gone", "whatever", "qdffdt", 0, 42.0, 50.0),
+         "paper": {"dataset": "hopper-m-r", "domain": "Gym", "in_table2": True}}
+    write_tree(tmp_path / "runs", [s])
+    res = CliRunner().invoke(app, ["report", str(tmp_path / "runs"), "--layout", "table2", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader((tmp_path / "table2.csv").open()))
+    ours = [r for r in rows if r["source"] == "ours"]
+    assert [(r["dataset"], r["domain"], r["final score"]) for r in ours] == [("hopper-m-r", "Gym", "42.0")]
+    assert any(r["dataset"] == "hopper-m-r" and r["source"] == "paper, Table 2" for r in rows)
