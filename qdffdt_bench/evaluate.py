@@ -41,6 +41,12 @@ def candidate_rtgs(eval_spec: EvalSpec, rtg_scale: float, m: int, gen: torch.Gen
     return rows
 
 
+def n_eval_envs(spec: TaskSpec, episodes: int | None = None) -> int:
+    """The vector env's width for an evaluation of ``episodes`` (default ``eval.episodes``): no more envs than
+    episodes. The one place this is decided; the plan's probe and estimate ask it too."""
+    return min(spec.eval.n_envs, spec.eval.episodes if episodes is None else episodes)
+
+
 def n_candidates(spec: TaskSpec) -> int:
     """m of Algorithm 1 for this variant: the spec's for Q-augmented variants, else 1 (the first target)."""
     return spec.eval.n_candidates if spec.variant.q_learning else 1
@@ -260,7 +266,7 @@ def _evaluate(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normali
     episodes = es.episodes if episodes is None else episodes
     if episodes < 1:
         raise BenchError(f"episodes: expected a number of episodes >= 1 (got {episodes})")
-    E, M = min(es.n_envs, episodes), n_candidates(spec)
+    E, M = n_eval_envs(spec, episodes), n_candidates(spec)
     quota = np.array([episodes // E + (i < episodes % E) for i in range(E)])
     dev = learner.device
     gen = torch.Generator().manual_seed(seed)

@@ -38,7 +38,7 @@ import torch
 from . import memory, runs
 from .data import minari_io
 from .data.sources import dataset_status
-from .evaluate import n_candidates
+from .evaluate import n_candidates, n_eval_envs
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -199,7 +199,7 @@ def probe(spec: TaskSpec, suite: Suite, registry: Registry, device: str, env: En
         out.alpha_s = _per_call(lambda: learner.update_alpha(sampler.sample_states(vs.batch_size, rng)),
                                 PROBE_S["alpha"])
     out.policy_s = _per_call(lambda: learner.update(sampler.sample(tr.batch_size, rng)), PROBE_S["policy"])
-    E, M = min(spec.eval.n_envs, spec.eval.episodes), n_candidates(spec)
+    E, M = n_eval_envs(spec), n_candidates(spec)
     obs = torch.as_tensor(flat.observations(np.zeros(E, np.int64)), device=learner.device)
     ctx = Contexts(learner, spec, E, M, obs[0], torch.Generator().manual_seed(0))
     for i in range(E):
@@ -249,14 +249,15 @@ class TaskPlan:
     probe: Probe | None = None
 
     def evaluations(self) -> int:
-        tr = self.spec.train
-        return tr.steps // tr.eval_every + (tr.steps % tr.eval_every != 0)
+        from .trainer import n_evaluations
+
+        return n_evaluations(self.spec.train)
 
     def eval_env_steps(self) -> tuple[int, int]:
         """(vector-env steps of one evaluation, envs per step): every batch of E envs at the full horizon, once
         per target for variants without Q and several targets (evaluate.evaluate)."""
         es, v = self.spec.eval, self.spec.variant
-        E = min(es.n_envs, es.episodes)
+        E = n_eval_envs(self.spec)
         passes = len(es.targets) if not v.q_learning and len(es.targets) > 1 else 1
         return passes * math.ceil(es.episodes / E) * es.horizon, E
 
@@ -352,7 +353,7 @@ class Plan:
             out.append(f"  {t.task}: {n} run{'s' * (n != 1)}" + (f" ({t.done} complete)" if t.done else "") + each)
             out.append(f"    data   {sp.data.dataset_id}: {_source_text(sp, t.source)}")
             stages = f"V {sp.value.v_steps:,} + α {sp.value.alpha_steps:,} + " if v.alpha == "learned" else ""
-            evals, E = t.evaluations(), min(sp.eval.n_envs, sp.eval.episodes)
+            evals, E = t.evaluations(), n_eval_envs(sp)
             out.append(f"    train  {stages}policy {sp.train.steps:,} steps, batch {sp.train.batch_size}; "
                        f"{evals} evaluation{'s' * (evals != 1)} × {sp.eval.episodes} episodes "
                        f"(≤ {sp.eval.horizon} steps; {E} envs × {plural(n_candidates(sp), 'candidate')})")

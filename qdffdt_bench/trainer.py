@@ -40,7 +40,7 @@ if TYPE_CHECKING:
     from .data.normalizers import Normalizer
     from .data.trajectories import WindowSampler
     from .progress import ProgressDisplay
-    from .specs.schema import TaskSpec
+    from .specs.schema import TaskSpec, TrainSpec
     from .suite import Suite
 
 
@@ -55,6 +55,16 @@ ESTIMATE_AFTER = (3, 20)
 """Time steps 3..23 of a stage (after warm-up: allocator, autocast caches) to estimate its duration."""
 ESTIMATE_MIN_S = 120.0
 """Only stages estimated to take longer than this print an estimate (a smoke run stays quiet)."""
+
+
+def evaluates_at(tr: TrainSpec, step: int) -> bool:
+    """Whether the policy stage evaluates after update ``step``: every ``eval_every`` and at the last step."""
+    return step % tr.eval_every == 0 or step == tr.steps
+
+
+def n_evaluations(tr: TrainSpec) -> int:
+    """How many evaluations a run makes (:func:`evaluates_at` over steps 1..steps); the plan counts them so."""
+    return tr.steps // tr.eval_every + (tr.steps % tr.eval_every != 0)
 
 
 class StageClock:
@@ -307,7 +317,7 @@ class Trainer:
             clock.tick(step)
             if step % tr.log_every == 0 or step == tr.steps:
                 log_rows.append({"step": step, **{k: float(x) for k, x in metrics.items()}})
-            if step % tr.eval_every == 0 or step == tr.steps:
+            if evaluates_at(tr, step):
                 state["eval_due"] = step
                 self._evaluate(progress, task, clock, log_rows)
             if step % tr.checkpoint_every == 0 or step == tr.steps:
