@@ -156,8 +156,11 @@ def _plot_rules(table: dict, out: Path) -> list[Path]:
 
 def critic_rows(summaries: list[dict], out: Path) -> tuple[list[dict], list[Path]]:
     """``--layout critic``: per dataset, Q method and evaluated step, means over seeds of the critic's
-    diagnostics (eval.jsonl's ``critic``, the nearest logged metrics.jsonl row for the TD error and gradients)."""
-    rows = []
+    diagnostics (eval.jsonl's ``critic``, the nearest logged metrics.jsonl row for the TD error and gradients);
+    plus ``critic_<suite>_<task>.png``: calibration (min-Q′ at the start states against the discounted return) and
+    the candidates' Q spread against the TD error, per step."""
+    rows: list[dict] = []
+    curves: dict[str, dict[str, list[tuple[int, float, float, float, float]]]] = defaultdict(dict)
     for (dataset, method), members in _runs_by_method(summaries).items():
         per_step: dict[int, list[tuple[dict, dict]]] = defaultdict(list)
         for sm, _ in members:
@@ -171,6 +174,10 @@ def critic_rows(summaries: list[dict], out: Path) -> tuple[list[dict], list[Path
             cs, ms = zip(*per_step[step], strict=True)
             picks = np.sum([c["picks"] for c in cs], axis=0)
             share = picks / max(int(picks.sum()), 1)
+            q0, ret = _num(c.get("q_start_mean") for c in cs), _num(c.get("return_discounted_mean") for c in cs)
+            spread = _num(c.get("q_spread_mean") for c in cs)
+            td = _num(np.sqrt(m["critic_loss"]) if "critic_loss" in m else None for m in ms)
+            curves[dataset].setdefault(method, []).append((step, q0, ret, spread, td))
             rows.append({
                 "dataset": dataset, "method": method, "step": str(step), "seeds": str(len(cs)),
                 "min-Q′(s₀, a₀)": _mean(c.get("q_start_mean") for c in cs),
@@ -182,7 +189,36 @@ def critic_rows(summaries: list[dict], out: Path) -> tuple[list[dict], list[Path
                 "candidates picked ≥ 5 %": str(int((share >= 0.05).sum())),
                 "‖∇λBC‖": _mean((m.get("grad_bc") for m in ms), 3), "‖∇wQ‖": _mean((m.get("grad_q") for m in ms), 3),
             })
-    return rows, []
+    return rows, _plot_critic(curves, out)
+
+
+def _num(values) -> float:
+    xs = [float(v) for v in values if v is not None]
+    return float(np.mean(xs)) if xs else float("nan")
+
+
+def _plot_critic(curves: dict, out: Path) -> list[Path]:
+    plt = _pyplot()
+    paths = []
+    for dataset, methods in sorted(curves.items()):
+        fig, (cal, rank) = plt.subplots(1, 2, figsize=(10, 3.6))
+        for i, (method, pts) in enumerate(sorted(methods.items())):
+            steps, q0, ret, spread, td = (np.array(v) for v in zip(*sorted(pts), strict=True))
+            color = f"C{i % 10}"
+            cal.plot(steps, q0, "o-", color=color, label=f"{method}: min-Q′(s₀, a₀)")
+            cal.plot(steps, ret, "s--", color=color, alpha=0.7, label=f"{method}: discounted return")
+            rank.plot(steps, spread, "o-", color=color, label=f"{method}: candidates' Q spread")
+            rank.plot(steps, td, "s--", color=color, alpha=0.7, label=f"{method}: TD error (√loss)")
+        cal.set(title="calibration at the start states", xlabel="training step")
+        rank.set(title="can the critic rank the candidates?", xlabel="training step", yscale="log")
+        for ax in (cal, rank):
+            ax.legend(fontsize=6)
+        fig.suptitle(f"{dataset}: the critic in evaluation (means over seeds)")
+        fig.tight_layout()
+        path = runs.under(out, "critic_" + dataset.replace("/", "_") + ".png", what="plot name (from suite/task)")
+        runs.atomic_write_bytes(path, _png(fig, 110))
+        paths.append(path)
+    return paths
 
 
 def _mean(values, digits: int = 2) -> str:

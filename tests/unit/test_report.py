@@ -510,6 +510,7 @@ def test_critic_layout_sets_q_beside_the_return_and_the_spread_beside_the_td_err
     assert (r["candidates' Q spread"], r["critic TD error (√loss)"]) == ("0.250", "2.000")
     assert (r["most-picked share"], r["candidates picked ≥ 5 %"]) == ("0.75", "2")
     assert (r["‖∇λBC‖"], r["‖∇wQ‖"]) == ("0.500", "0.250")
+    assert (out / "critic_maze2d_umaze.png").read_bytes().startswith(PNG)
 
 
 def test_one_seed_has_no_spread_and_a_missing_score_is_no_nan(tmp_path):
