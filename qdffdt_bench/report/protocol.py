@@ -140,11 +140,12 @@ def _plot_rules(table: dict, out: Path) -> list[Path]:
                 if rule.startswith("target "):
                     continue  # each target alone is in the table; the figure keeps the rules legible
                 steps = sorted(by_rule[rule])
-                mean, std = np.array([mean_std(list(by_rule[rule][st].values())) for st in steps]).T
-                draw_curve(ax, steps, mean, std, label=rule)
+                mean = [mean_std(list(by_rule[rule][st].values()))[0] for st in steps]
+                line = draw_curve(ax, steps, mean, label=rule)  # the CIs are in rules.md: bands would hide the rules
+                line.set_color(f"C{RULE_ORDER.index(rule) % 10}")  # one colour per rule in every panel
             ax.set(title=method, xlabel="training step")
-        axes[0][0].set_ylabel("score (mean ± std over seeds)")
-        axes[0][0].legend(fontsize=7)
+            ax.legend(fontsize=7)
+        axes[0][0].set_ylabel("score (mean over seeds)")
         fig.suptitle(f"{dataset}: the same weights under each evaluation rule")
         fig.tight_layout()
         name = "rules_" + dataset.replace("/", "_") + ".png"
