@@ -109,7 +109,7 @@ def test_spec_show_and_validate(tmp_path):
     res = invoke("spec", "show", "--suite", "toy", "--task", "stitch", "--variant", "ssdt", "--preset", "smoke")
     assert res.exit_code == 0
     spec = json.loads(res.stdout)
-    assert spec["variant"]["name"] == "ssdt" and spec["model"]["context_len"] == 1 and spec["train"]["steps"] == 300
+    assert spec["variant"]["name"] == "ssdt" and spec["model"]["context_len"] == 1 and spec["train"]["steps"] == 1000
 
     assert invoke("spec", "validate", REPO / "plugins" / "qdffdt_toy" / "toy.toml").exit_code == 0
     bad = tmp_path / "toy.toml"
