@@ -82,6 +82,12 @@ def resolve(suite: Suite, task: str, variant: str = "qdffdt", preset: str = "pap
     return spec, runs.run_label(variant, extra)
 
 
+def episode_returns(dataset: Dataset) -> np.ndarray:
+    """Each episode's sum of rewards in the agent's units (its start state's RTG): what rule data_targets'
+    quantiles are taken of."""
+    return np.array([float(np.sum(t.rewards)) for t in dataset.trajectories])
+
+
 def data_score(spec: TaskSpec, suite: Suite, dataset: Dataset) -> tuple[float | None, float | None]:
     """Mean and max over the dataset's trajectories of the evaluation's own score: normalised returns, or
     for ``score = "success"`` the suite's verdict on each trajectory (None, None when it has none)."""
@@ -151,7 +157,7 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
     # observations in place and drops the list: the dataset's memory is not held twice)
     data_mean, data_max = data_score(spec, suite, ds)
     n_steps, n_episodes = ds.n_steps, len(ds.trajectories)
-    from_data = data_targets(spec, np.array([float(np.sum(t.rewards)) for t in ds.trajectories]))
+    from_data = data_targets(spec, episode_returns(ds))
     flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
                     fit_normalizer=True, consume=True)
     learner = build_learner(spec, suite, ds, flat, registry, device, spaces[1])
@@ -356,12 +362,10 @@ def rescore(run_dir: str | Path, rules: Iterable[str], episodes: int | None = No
         raise BenchError(f"{run.file(run.PROVENANCE)}: field seed: missing, so the evaluations' seeds are unknown")
     from_data = None
     if "data_targets" in rules:  # the dataset's returns, read once: the same quantiles training used
-        learner0, _ = QDFFDT.load(run_dir, registry, resolve_device(device), checkpoint=kept[0])
-        spec0 = learner0.spec
+        spec0 = run.read_spec()
         suite0 = registry.suite(spec0.suite)
         spec0.with_options_model(suite0.options_model)
-        ds = load_dataset(spec0, suite0, allow_collect=False)
-        from_data = data_targets(spec0, np.array([float(np.sum(t.rewards)) for t in ds.trajectories]))
+        from_data = data_targets(spec0, episode_returns(load_dataset(spec0, suite0, allow_collect=False)))
     rows = []
     for path in kept:
         learner, ck = QDFFDT.load(run_dir, registry, resolve_device(device), checkpoint=path)

@@ -109,6 +109,17 @@ def _cgroup_headroom() -> int | None:
     return None
 
 
+def refuse_beyond_free(need: float, declared: str) -> None:
+    """Raise the one-line refusal of sizes a file declares (``declared``: e.g. "x.hdf5: its arrays declare") when
+    ``need`` bytes exceed what the machine has free now; a header can declare 10¹² rows in a few bytes."""
+    from .errors import DatasetError
+
+    free = available("cpu")
+    if free is not None and need > free:
+        raise DatasetError(f"{declared} {need / 2**30:.1f} GiB, more than the {free / 2**30:.1f} GiB this machine has "
+                           "free; refused before reading")
+
+
 def gib(n: float) -> str:
     return f"{n / 2**30:.1f} GiB"
 

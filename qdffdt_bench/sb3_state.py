@@ -64,7 +64,7 @@ def check_zip(zip_path: Path) -> None:
     members whose declared sizes exceed the memory free (their decompression is bounded by what they declare,
     so the declaration is what is checked). One line naming the file and member."""
     from .errors import BenchError
-    from .memory import available
+    from .memory import refuse_beyond_free
 
     try:
         with zipfile.ZipFile(zip_path) as z:
@@ -77,10 +77,7 @@ def check_zip(zip_path: Path) -> None:
                              "is not read")
         if info.filename == "data" and info.file_size > ZIP_DATA_MAX:
             raise BenchError(f"{zip_path}: member 'data': {info.file_size:,} bytes, more than {ZIP_DATA_MAX:,}")
-    need, free = sum(i.file_size for i in infos), available("cpu")
-    if free is not None and need > free:
-        raise BenchError(f"{zip_path}: its members declare {need / 2**30:.1f} GiB, more than the "
-                         f"{free / 2**30:.1f} GiB this machine has free; refused before reading")
+    refuse_beyond_free(sum(i.file_size for i in infos), f"{zip_path}: its members declare")
 
 
 def checkpoint_counters(zip_path: Path) -> dict[str, Any]:

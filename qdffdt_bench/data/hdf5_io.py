@@ -75,14 +75,11 @@ def check_contained(f: Any, where: Any) -> None:
 def _check_size(f: Any, path: Any) -> None:
     """Refuse a file whose arrays, as declared, would not fit in memory (a header can declare 10¹² rows in a few
     bytes): their declared bytes against what the machine has free, before any is read (issue 44, item 5)."""
-    from ..memory import available
+    from ..memory import refuse_beyond_free
 
     need = sum(int(np.prod(f[k].shape, dtype=np.float64)) * f[k].dtype.itemsize
                for k in (*REQUIRED, "next_observations") if k in f and hasattr(f[k], "shape"))
-    free = available("cpu")
-    if free is not None and need > free:
-        raise DatasetError(f"{path}: its arrays declare {need / 2**30:.1f} GiB, more than the {free / 2**30:.1f} GiB "
-                           "this machine has free; refused before reading")
+    refuse_beyond_free(need, f"{path}: its arrays declare")
 
 
 def read_d4rl_hdf5(path: Path, obs_transform: Callable | None = None,

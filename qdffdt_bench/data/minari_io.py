@@ -540,15 +540,12 @@ class _Packer:
     def _check_fits(self, obs: np.ndarray, act: np.ndarray) -> None:
         """The buffers the dataset's declared totals ask for, against the memory free now, before they are
         allocated: ``total_steps`` is a number in a file (10⁹ rows of a 17-d float64 observation: 127 GiB)."""
-        from ..memory import available
+        from ..memory import refuse_beyond_free
 
         row = int(np.prod(obs.shape[1:], dtype=np.float64)) * obs.dtype.itemsize + \
             int(np.prod(act.shape[1:], dtype=np.float64)) * act.dtype.itemsize + 4
-        need, free = float(self.rows) * row, available("cpu")
-        if free is not None and need > free:
-            raise DatasetError(f"{self.where}: total_steps + total_episodes = {self.rows:,} rows of "
-                               f"{row} bytes declare {need / 2**30:.1f} GiB, more than the {free / 2**30:.1f} GiB this "
-                               "machine has free; refused before reading")
+        refuse_beyond_free(float(self.rows) * row,
+                           f"{self.where}: total_steps + total_episodes = {self.rows:,} rows of {row} bytes declare")
 
     def add(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, terminated: bool, where: str) -> None:
         act = np.asarray(actions)

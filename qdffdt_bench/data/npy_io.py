@@ -42,12 +42,9 @@ def _nbytes(shape: tuple[int, ...], dtype: np.dtype) -> int:
 
 
 def _check_memory(need: float, where: str) -> None:
-    from ..memory import available
+    from ..memory import refuse_beyond_free
 
-    free = available("cpu")
-    if free is not None and need > free:
-        raise DatasetError(f"{where}: its arrays declare {need / 2**30:.1f} GiB, more than the {free / 2**30:.1f} GiB "
-                           "this machine has free; refused before reading")
+    refuse_beyond_free(need, f"{where}: its arrays declare")
 
 
 def _regular(path: Path) -> None:

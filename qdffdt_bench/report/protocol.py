@@ -223,8 +223,8 @@ def _plot_critic(curves: dict, out: Path) -> list[Path]:
 
 
 def _mean(values, digits: int = 2) -> str:
-    xs = [float(v) for v in values if v is not None]
-    return f"{np.mean(xs):.{digits}f}" if xs else "—"
+    m = _num(values)
+    return "—" if np.isnan(m) else f"{m:.{digits}f}"
 
 
 __all__ = ["RULE_ORDER", "critic_rows", "method_name", "rule_scores", "rules_rows", "step_scores"]

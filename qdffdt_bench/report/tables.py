@@ -16,19 +16,24 @@ from ..errors import BenchError
 from ..scores import seed_spread, seeds_cell
 
 
+def _walk(root: Path):
+    """(directory, its file names) under ``root``, following symbolic links, each real directory once (a link
+    cycle, or two links to one run, is walked once)."""
+    seen = set()
+    for d, dirs, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(d)
+        if real in seen:
+            dirs[:] = []
+            continue
+        seen.add(real)
+        yield Path(d), files
+
+
 def collect_summaries(root: Path, last: int = 1) -> list[dict]:
     """Every run's summary under ``root``, following symbolic links: a directory of links to several sweeps'
     outputs reports them together (e.g. Table 2 over each suite's cpu sweep). With ``last`` > 1 each summary's
     ``final_score`` becomes :func:`mean_of_last` of its eval.jsonl (``final_evals``: how many it averaged)."""
-    found, seen = [], set()
-    for d, dirs, files in os.walk(root, followlinks=True):
-        real = os.path.realpath(d)
-        if real in seen:  # reached again through another link (or a cycle): once is enough
-            dirs[:] = []
-            continue
-        seen.add(real)
-        if "summary.json" in files:
-            found.append(Path(d) / "summary.json")
+    found = [d / "summary.json" for d, files in _walk(root) if "summary.json" in files]
     rows, ids = [], set()
     for p in sorted(found):
         s = runs.read_summary(p)
@@ -48,15 +53,9 @@ def collect_summaries(root: Path, last: int = 1) -> list[dict]:
 def unfinished_runs(root: Path) -> list[str]:
     """Run directories under ``root`` without a summary.json (stopped or still training): one line each, with
     the last step evaluated of the spec's train.steps, so a table's runs are never silently fewer."""
-    out, seen = [], set()
-    for d, dirs, files in os.walk(root, followlinks=True):
-        real = os.path.realpath(d)
-        if real in seen:
-            dirs[:] = []
-            continue
-        seen.add(real)
+    out = []
+    for p, files in _walk(root):
         if "spec.json" in files and "summary.json" not in files:
-            p = Path(d)
             try:
                 total = runs.read_json(p / "spec.json", dict).get("train", {}).get("steps")
                 evals = runs.read_jsonl(p / runs.RunDir.EVAL)
