@@ -159,9 +159,11 @@ def _csv(value: str | None) -> list[str] | None:
 def sweep_cmd(
     sweep_file: str | None = typer.Argument(None, help="A sweep file, or the name of sweep files the plugins "
                                             "ship (`qdffdt-bench suites` lists them); or give the grid below."),
-    suites: str | None = typer.Option(None, help="Comma-separated suites."),
-    tasks: str | None = typer.Option(None, help="Comma-separated tasks; default: each suite's default_tasks."),
-    variants: str | None = typer.Option(None, help="Comma-separated variants."),
+    suites: str | None = typer.Option(None, help="Comma-separated suites (with a sweep file: only its cells "
+                                      "on these)."),
+    tasks: str | None = typer.Option(None, help="Comma-separated tasks; default: each suite's default_tasks "
+                                     "(with a sweep file: only its cells on these)."),
+    variants: str | None = typer.Option(None, help="Comma-separated variants (with a sweep file: only these)."),
     seeds: int | None = typer.Option(None, help="Seeds per cell; default: each spec's (overrides a sweep file's)."),
     preset: str | None = typer.Option(None, help="Comma-separated presets; default: paper."),
     set_: list[str] = typer.Option([], "--set", help="A spec override for every cell of the command-line grid."),
@@ -175,11 +177,13 @@ def sweep_cmd(
     directory (finished cells are skipped, killed ones resume), one line per finished cell."""
     from .registry import default_registry
     from .specs import flatten
-    from .sweep import Grid, sweep, sweep_grids
+    from .sweep import Grid, narrow, sweep, sweep_grids
 
     try:
         if sweep_file is not None:
             grids = sweep_grids(sweep_file, default_registry())
+            if suites or tasks or variants:
+                grids = narrow(grids, default_registry(), _csv(suites), _csv(tasks), _csv(variants), sweep_file)
             if seeds is not None:
                 grids = [g.model_copy(update={"seeds": seeds}) for g in grids]
         else:

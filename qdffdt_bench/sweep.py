@@ -131,6 +131,34 @@ def sweep_grids(source: str | Path, registry: Registry) -> list[Grid]:
     return [g for p in find_sweep(str(source), registry) for g in load_sweep(p).grid]
 
 
+def narrow(grids: list[Grid], registry: Registry, suites: list[str] | None = None, tasks: list[str] | None = None,
+           variants: list[str] | None = None, name: str = "the sweep") -> list[Grid]:
+    """The part of a sweep file's grids on these suites, tasks and variants (None keeps all), so one domain of a
+    joined sweep runs alone (``sweep table2_cpu --suites kitchen``). Each grid is split per suite, its tasks
+    resolved to the suite's defaults where it names none; a name that matches no cell is an error, not an
+    empty sweep."""
+    out: list[Grid] = []
+    seen: dict[str, set[str]] = {"suites": set(), "tasks": set(), "variants": set()}
+    for g in grids:
+        for s in g.suites:
+            ts = g.tasks or registry.suite(s).default_tasks()
+            seen["suites"].add(s), seen["tasks"].update(ts), seen["variants"].update(g.variants)
+            if suites is not None and s not in suites:
+                continue
+            ts = [t for t in ts if tasks is None or t in tasks]
+            vs = [v for v in g.variants if variants is None or v in variants]
+            if ts and vs:
+                out.append(g.model_copy(update={"suites": [s], "tasks": ts, "variants": vs}))
+    for flag, given in (("suites", suites), ("tasks", tasks), ("variants", variants)):
+        missing = sorted(set(given or []) - seen[flag])
+        if missing:
+            raise BenchError(f"--{flag}: {', '.join(missing)} not in {name} (its {flag}: "
+                             f"{', '.join(sorted(seen[flag]))})")
+    if not out:
+        raise BenchError(f"{name}: no cell has these --suites, --tasks and --variants together")
+    return out
+
+
 @dataclass(frozen=True)
 class Cell:
     suite: str
