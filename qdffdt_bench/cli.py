@@ -242,8 +242,8 @@ def evaluate_cmd(
 @app.command("rescore")
 def rescore_cmd(
     run_dir: Path = typer.Argument(..., help="A run directory (…/seed<k>) trained with train.keep_checkpoints."),
-    rules: str = typer.Option(..., help="Comma-separated: argmax, softmax, first, per_target, data_targets "
-                                        "(eval.rules)."),
+    rules: str = typer.Option(..., help="Comma-separated: argmax, softmax, first, per_target, data_targets, "
+                                        "qt (eval.rules)."),
     episodes: int | None = typer.Option(None, help="Episodes; default: the run's eval.episodes."),
     device: str = typer.Option("cpu", help="cpu | cuda | auto."),
 ) -> None:

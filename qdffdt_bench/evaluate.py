@@ -13,6 +13,7 @@ serves a loaded run acting one step at a time (:class:`qdffdt_bench.api.Agent`).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -41,6 +42,39 @@ def candidate_rtgs(eval_spec: EvalSpec, rtg_scale: float, m: int, gen: torch.Gen
     return rows
 
 
+QT_CANDIDATES = 50
+"""The candidates of QT's official inference (rule ``qt``)."""
+
+
+def qt_candidate_rows(hist: torch.Tensor, length: torch.Tensor, m: int, gen: torch.Generator,
+                      critic_rtg: torch.Tensor | None = None, has_prev: torch.Tensor | None = None) -> torch.Tensor:
+    """QT's candidate set at one step (``eval.candidates = "qt"``), (E, m, K) scaled RTG histories from the T
+    targets' histories ``hist`` (E, T, K), read at position ``length − 1``:
+
+        rows 0 … T⌊m/T⌋−1   target j's history, ⌊m/T⌋ times each (target-major)
+        rows T⌊m/T⌋ … m−1    histories drawn afresh from N(0, 1)
+        every row ≥ T        N(0, 0.1²) added to its current RTG
+        row m−1              current RTG = ``critic_rtg`` (min-Q'(s_{t−1}, a_{t−1}) − r_{t−1}, scaled) where
+                             ``has_prev`` (the episode has a previous step)
+
+    As QT's code builds them; QT takes the critic's row at t = 0 too, from its zero padding, where we keep the
+    row as drawn (a deviation: there is no previous step to read)."""
+    E, T, K = hist.shape
+    rep = m // T
+    rows = hist.repeat_interleave(rep, dim=1)
+    if m > T * rep:
+        rows = torch.cat([rows, torch.randn((E, m - T * rep, K), generator=gen).to(hist.device)], 1)
+    else:
+        rows = rows.clone()
+    e, last = torch.arange(E, device=hist.device), length - 1
+    if m > T:
+        cols = torch.arange(T, m, device=hist.device)
+        rows[e[:, None], cols[None, :], last[:, None]] += 0.1 * torch.randn((E, m - T), generator=gen).to(hist.device)
+    if critic_rtg is not None and has_prev is not None and has_prev.any():
+        rows[e[has_prev], m - 1, last[has_prev]] = critic_rtg[has_prev].to(rows.dtype)
+    return rows
+
+
 def n_eval_envs(spec: TaskSpec, episodes: int | None = None) -> int:
     """The vector env's width for an evaluation of ``episodes`` (default ``eval.episodes``): no more envs than
     episodes. The one place this is decided; the plan's probe and estimate ask it too."""
@@ -60,8 +94,18 @@ class Contexts:
                  generator: torch.Generator):
         E, M, K, dev = n_envs, n_cand, learner.K, learner.device
         self.learner, self.spec, self.gen, self.K, self.M = learner, spec, generator, K, M
+        # QT's set keeps only the targets' histories and rebuilds its M rows at every step (qt_candidate_rows),
+        # with the step before's state, action and reward for its critic row
+        self.qt = spec.eval.candidates == "qt" and M > 1
+        H = len(spec.eval.targets) if self.qt else M
         self.obs = torch.zeros((E, K, *obs_example.shape), dtype=obs_example.dtype, device=dev)
-        self.rtg = torch.zeros((E, M, K), device=dev)
+        self.rtg = torch.zeros((E, H, K), device=dev)
+        if self.qt:
+            self.prev_obs = torch.zeros((E, *obs_example.shape), dtype=obs_example.dtype, device=dev)
+            self.prev_action = torch.zeros((E,), dtype=torch.long, device=dev) if learner.discrete else \
+                torch.zeros((E, learner.action_dim), device=dev)
+            self.prev_reward = torch.zeros(E, device=dev)
+            self.has_prev = torch.zeros(E, dtype=torch.bool, device=dev)
         self.timestep = torch.zeros((E, K), dtype=torch.long, device=dev)
         self.actions = torch.zeros((E, K), dtype=torch.long, device=dev) if learner.discrete else \
             torch.zeros((E, K, learner.action_dim), device=dev)
@@ -74,13 +118,25 @@ class Contexts:
         for buf in (self.obs, self.rtg, self.timestep, self.actions):
             buf[i].zero_()
         self.obs[i, 0] = obs
-        self.rtg[i, :, 0] = candidate_rtgs(self.spec.eval, self.spec.data.rtg_scale, self.M, self.gen).to(obs.device)
+        if self.qt:
+            self.rtg[i, :, 0] = torch.tensor(self.spec.eval.targets, device=obs.device) / self.spec.data.rtg_scale
+            self.has_prev[i] = False
+        else:
+            self.rtg[i, :, 0] = candidate_rtgs(self.spec.eval, self.spec.data.rtg_scale, self.M,
+                                               self.gen).to(obs.device)
         self.length[i], self.t[i] = 1, 0
 
     def act(self) -> torch.Tensor:
         """(E, ...) actions for the current contexts (see ``QDFFDT.act``)."""
         es = self.spec.eval
-        return self.learner.act(self.obs, self.rtg, self.timestep, self.actions, self.length,
+        rtg = self.rtg
+        if self.qt:
+            critic = None
+            if self.has_prev.any():
+                q = self.learner.candidate_values(self.prev_obs, self.prev_action)
+                critic = (q / self.spec.data.reward_scale - self.prev_reward) / self.spec.data.rtg_scale
+            rtg = qt_candidate_rows(self.rtg, self.length, self.M, self.gen, critic, self.has_prev)
+        return self.learner.act(self.obs, rtg, self.timestep, self.actions, self.length,
                                 sample=es.sample_discrete, generator=self.gen, selection=es.selection,
                                 temperature=es.softmax_temperature)
 
@@ -95,6 +151,12 @@ class Contexts:
         K, rows, last = self.K, self.rows, self.length - 1
         self.actions[rows[live], last[live]] = action[live].to(self.actions.dtype)
         spent = torch.as_tensor(reward, dtype=torch.float32, device=self.obs.device)
+        if self.qt:
+            r = rows[live]
+            self.prev_obs[r] = self.obs[r, last[live]]
+            self.prev_action[r] = action[live].to(self.prev_action.dtype)
+            self.prev_reward[r] = spent[live]
+            self.has_prev[r] = True
         new_rtg = self.rtg[rows, :, last] - spent[:, None] / self.spec.data.rtg_scale
         slide = live & (self.length == K)
         if slide.any():
@@ -158,7 +220,7 @@ def make_vector_env(suite: Suite, spec: TaskSpec, n_envs: int, video_dir: Path |
     def make(i: int):
         def thunk():
             if video_dir is None:
-                return gym.wrappers.TimeLimit(suite.make_env(spec), spec.eval.horizon)
+                return _time_limited_env(suite, spec)
             try:
                 env = suite.make_env(spec, render_mode="rgb_array")
             except TypeError as exc:
@@ -174,10 +236,17 @@ def make_vector_env(suite: Suite, spec: TaskSpec, n_envs: int, video_dir: Path |
             return VideoRecorder(gym.wrappers.TimeLimit(env, spec.eval.horizon), video_dir, f"env{i}", episodes)
         return thunk
 
-    thunks = [make(i) for i in range(n_envs)]
     if spec.eval.vector == "async" and n_envs > 1 and video_dir is None:  # video frames stay in this process
+        # each worker gets (suite, spec) alone: a closure would carry ``say`` and with it the console's lock,
+        # which cannot be pickled (a sweep's evaluations print through one)
+        thunks = [functools.partial(_time_limited_env, suite, spec) for _ in range(n_envs)]
         return gym.vector.AsyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-    return gym.vector.SyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    return gym.vector.SyncVectorEnv([make(i) for i in range(n_envs)],
+                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+
+
+def _time_limited_env(suite: Suite, spec: TaskSpec) -> gym.Env:
+    return gym.wrappers.TimeLimit(suite.make_env(spec), spec.eval.horizon)
 
 
 def data_targets(spec: TaskSpec, episode_returns: np.ndarray) -> list[float]:
@@ -251,6 +320,12 @@ def _rules(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer
                 rows = [row for row, _ in _per_target(learner, suite, spec, normalizer, seed, episodes, progress)]
             out[rule] = {"score_mean": float(np.mean([r["score_mean"] for r in rows])),
                          "return_mean": float(np.mean([r["return_mean"] for r in rows])), "per_target": rows}
+        elif rule == "qt":
+            if q:
+                qt = _with_eval(spec, candidates="qt", n_candidates=max(QT_CANDIDATES, len(es.targets)),
+                                selection="softmax")
+                r = _evaluate(learner, suite, qt, normalizer, seed, episodes, progress, None)
+                out[rule] = {"score_mean": r["score_mean"], "return_mean": r["return_mean"]}
         elif rule == own:
             out[rule] = {"score_mean": headline["score_mean"], "return_mean": headline["return_mean"]}
         elif q:

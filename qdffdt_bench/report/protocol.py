@@ -24,11 +24,12 @@ from ..plots import draw_curve
 from ..plots import png as _png
 from ..plots import pyplot as _pyplot
 from ..scores import mean_std
+from ..specs.schema import RULES
 from .stats import seed_ci
 from .tables import _spec
 
-# the rules in the order the tables list them; "target X" rows (each target alone) follow
-RULE_ORDER = ("argmax", "softmax", "first", "per_target", "data_targets")
+# the rules in the order the tables list them (the schema's); "target X" rows (each target alone) follow
+RULE_ORDER = RULES
 
 
 def method_name(spec: dict) -> str:

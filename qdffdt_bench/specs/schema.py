@@ -144,7 +144,7 @@ class TrainSpec(_Spec):
     can score those weights under other evaluation rules without retraining (issue 45)."""
 
 
-Rule = Literal["argmax", "softmax", "first", "per_target", "data_targets"]  # eval.rules' names (EvalSpec.rules)
+Rule = Literal["argmax", "softmax", "first", "per_target", "data_targets", "qt"]  # eval.rules' names (EvalSpec.rules)
 RULES: tuple[str, ...] = get_args(Rule)
 
 
@@ -180,12 +180,21 @@ class EvalSpec(_Spec):
     ``first``: the first candidate, no selection. Variants without Q always take the first."""
     softmax_temperature: float = Field(1.0, gt=0)
     """The temperature of ``selection = "softmax"``, in the critic's units (an unscaled Q)."""
+    candidates: Literal["paper", "qt"] = "paper"
+    """Which candidate set a Q variant selects among (``n_candidates`` rows): ``paper``: the targets tiled, the
+    rows beyond them with N(0, ``candidate_noise``²) on their initial RTG, each row its own RTG history for the
+    episode (Algorithm 1); ``qt``: QT's official inference, rebuilt at every step from the targets' histories —
+    each target ⌊m / T⌋ times, the rest fresh N(0, 1) histories, N(0, 0.1²) on the current RTG of every row past
+    the first T, and the last row's current RTG the critic's estimate min-Q'(s_{t-1}, a_{t-1}) − r_{t-1}
+    (:func:`qdffdt_bench.evaluate.qt_candidate_rows`). Rule ``qt`` scores this set at m = 50 with softmax
+    selection, as QT evaluates."""
     rules: list[Rule] = []
     """More rules to score the same weights under in the same evaluation (same env seeds), each recorded beside
     the headline score (eval.jsonl's and the summary's ``rules``): a selection rule, or ``per_target``: every
     target of ``targets`` alone (one candidate), which variants without Q are always scored by, or
     ``data_targets``: the targets replaced by quantiles of the dataset's own returns (``target_quantiles``; a Q
-    variant selects among them with ``selection``, one without Q takes each alone, its score the first's). Rules
+    variant selects among them with ``selection``, one without Q takes each alone, its score the first's), or
+    ``qt``: QT's whole inference (``candidates = "qt"``, 50 candidates, softmax at ``softmax_temperature``). Rules
     that need Q are left out for variants without it. The headline stays ``selection``'s, so a run's score does
     not change when rules are added."""
     target_quantiles: list[Annotated[float, Field(ge=0, le=1)]] = Field([1.0, 0.9, 0.75, 0.5], min_length=1,
@@ -201,6 +210,13 @@ class EvalSpec(_Spec):
     ref_max: float
     sample_discrete: bool
     """Discrete actions: sample from the softmax (True) or take its argmax."""
+
+    @model_validator(mode="after")
+    def _qt_candidates_hold_every_target(self) -> EvalSpec:
+        if self.candidates == "qt" and self.n_candidates < len(self.targets):
+            raise ValueError(f"candidates = 'qt' tiles every target: n_candidates ({self.n_candidates}) must be at "
+                             f"least the number of targets ({len(self.targets)})")
+        return self
 
     @model_validator(mode="after")
     def _normalisation_is_defined(self) -> EvalSpec:
@@ -286,7 +302,8 @@ HASH_STABLE_DEFAULTS = {("train", "q_source"): "learned", ("train", "window_star
                         ("data", "check_task"): True, ("eval", "protocol"): "task", ("eval", "selection"): "argmax",
                         ("eval", "softmax_temperature"): 1.0, ("eval", "rules"): [], ("train", "q_warmup_steps"): 0,
                         ("train", "q_ramp_steps"): 0, ("train", "keep_checkpoints"): False,
-                        ("eval", "target_quantiles"): [1.0, 0.9, 0.75, 0.5]}
+                        ("eval", "target_quantiles"): [1.0, 0.9, 0.75, 0.5],
+                        ("eval", "candidates"): "paper"}
 
 
 def spec_hash(spec: BaseModel) -> str:

@@ -1,5 +1,7 @@
 """Multi-candidate inference (Algorithm 1, end) and batched evaluation."""
 
+import io
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -90,6 +92,23 @@ def test_async_envs_give_the_episodes_of_sync_ones(fake):
     res = {mode: evaluate(ln, fake, spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": mode})}),
                           IdentityNormalizer(), seed=4, episodes=7) for mode in ("sync", "async")}
     assert len(res["sync"]["returns"]) == 7
+    # as a sweep's worker evaluates: spawned env workers (whatever the env is sent with is pickled) and progress
+    # printed through a console, whose lock cannot be pickled
+    import multiprocessing
+
+    from rich.console import Console
+
+    from qdffdt_bench.progress import make_progress
+
+    method = multiprocessing.get_start_method()
+    multiprocessing.set_start_method("spawn", force=True)
+    try:
+        with make_progress(Console(file=io.StringIO())) as progress:
+            async_spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": "async"})})
+            shown = evaluate(ln, fake, async_spec, IdentityNormalizer(), seed=4, episodes=7, progress=progress)
+    finally:
+        multiprocessing.set_start_method(method, force=True)
+    assert shown["returns"] == res["sync"]["returns"]
     for key in ("returns", "scores", "successes"):
         assert res["async"][key] == res["sync"][key]
     from qdffdt_bench.evaluate import make_vector_env
@@ -189,3 +208,55 @@ def test_a_q_evaluation_records_the_critics_picks_spread_and_calibration(fake):
     dt = _rollout_spec(fake, "dt")
     assert "critic" not in evaluate(QDFFDT(dt, (9,), 2, True, VectorEncoder), fake, dt, IdentityNormalizer(), seed=0,
                                     episodes=6)
+
+
+def test_qt_candidate_rows_are_built_as_qts_inference_builds_them():
+    """QT's set at one step: each target's history ⌊m/T⌋ times (target-major), the rest fresh N(0, 1) histories,
+    N(0, 0.1²) on the current RTG of every row past the first T only, the last row's current RTG the critic's
+    where the episode has a previous step; the histories before the current position untouched."""
+    from qdffdt_bench.evaluate import qt_candidate_rows
+
+    E, T, K, m = 2, 3, 4, 11
+    hist = torch.arange(E * T * K, dtype=torch.float32).view(E, T, K)
+    length = torch.tensor([2, 4])
+    critic = torch.tensor([-7.0, -9.0])
+    rows = qt_candidate_rows(hist, length, m, torch.Generator().manual_seed(0), critic, torch.tensor([False, True]))
+    assert rows.shape == (E, m, K)
+    tiled = hist.repeat_interleave(3, dim=1)  # ⌊11/3⌋ = 3 copies of each target, target-major
+    for e in range(E):
+        cur = int(length[e]) - 1
+        past = [k for k in range(K) if k != cur]
+        assert torch.equal(rows[e, :9][:, past], tiled[e][:, past])  # only the current RTG is touched
+        assert torch.equal(rows[e, :T, cur], tiled[e, :T, cur])  # the first T rows exactly the targets
+        jitter = rows[e, T:9, cur] - tiled[e, T:9, cur]
+        assert (jitter != 0).all() and jitter.abs().max() < 0.5  # N(0, 0.1²)
+        assert not torch.equal(rows[e, 9:], torch.zeros(2, K))  # two fresh N(0, 1) rows
+    assert rows[1, m - 1, 3] == -9.0  # the critic's row where there is a previous step
+    assert rows[0, m - 1, 1] != -7.0  # none at an episode's first step: the drawn row stays
+    same = qt_candidate_rows(hist, length, m, torch.Generator().manual_seed(0), critic, torch.tensor([False, True]))
+    assert torch.equal(rows, same)  # the evaluation's generator makes it reproducible
+
+
+def test_rule_qt_is_qts_inference_and_its_first_row_the_first_target(fake):
+    """Rule qt scores QT's 50-candidate softmax inference for Q variants only; with QT's set and no selection
+    (the first row), a Q variant does exactly what it does conditioned on the first target alone."""
+    torch.manual_seed(0)
+    spec = _rollout_spec(fake, "qdffdt", 'eval.rules=["qt"]')
+    ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+    res = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6)
+    assert set(res["rules"]) == {"qt"} and np.isfinite(res["rules"]["qt"]["score_mean"])
+    first_row = evaluate(ln, fake, _rollout_spec(fake, "qdffdt", 'eval.candidates="qt"', 'eval.selection="first"'),
+                         IdentityNormalizer(), seed=0, episodes=6)
+    alone = evaluate(ln, fake, _rollout_spec(fake, "qdffdt", "eval.targets=[1.0]", "eval.n_candidates=1"),
+                     IdentityNormalizer(), seed=0, episodes=6)
+    assert first_row["return_mean"] == alone["return_mean"]
+    dt = _rollout_spec(fake, "dt", 'eval.rules=["qt"]')
+    assert evaluate(QDFFDT(dt, (9,), 2, True, VectorEncoder), fake, dt, IdentityNormalizer(), seed=0,
+                    episodes=6)["rules"] == {}
+
+
+def test_qt_candidates_need_a_row_for_every_target(fake):
+    from qdffdt_bench.errors import BenchError
+
+    with pytest.raises((BenchError, ValueError), match="n_candidates"):
+        make_spec(fake, sets=['eval.candidates="qt"', "eval.n_candidates=1", "eval.targets=[1.0, 0.5]"])
