@@ -2,7 +2,7 @@
 
     from qdffdt_bench import train, load
 
-Importing this package loads no plugins and no torch (DESIGN §5): ``train`` and ``load`` are
+Importing this package loads no plugins and no torch (docs/design.md §5): ``train`` and ``load`` are
 imported from :mod:`qdffdt_bench.api` on first use, and plugins are loaded by the registry when a
 suite is first asked for.
 """

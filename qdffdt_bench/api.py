@@ -6,7 +6,7 @@
     agent.evaluate(episodes=10)                  # the run's evaluation protocol
     agent.reset(); action = agent.predict(obs)   # or act in an env yourself, one step at a time
 
-The flow of one run (DESIGN §5): spec → dataset (``data.sources``) → sampler → learner → Trainer →
+The flow of one run (docs/design.md §5): spec → dataset (``data.sources``) → sampler → learner → Trainer →
 RunDir → report.
 """
 

@@ -1,4 +1,4 @@
-"""Rollouts with multi-candidate RTG inference (Algorithm 1, end; DESIGN §2.7).
+"""Rollouts with multi-candidate RTG inference (Algorithm 1, end; docs/design.md §2.7).
 
 Each of E parallel environments (a gymnasium ``SyncVectorEnv``, same-step autoreset) carries M
 RTG candidates, each with its own RTG history, decremented by the reward each step (in the

@@ -4,7 +4,7 @@ Plugins are Python entry points in the group ``qdffdt_bench.plugins``; each name
 ``register(registry)`` function (a function, not a module, so that loading is explicit).
 :func:`load_plugins` runs them; nothing here runs on ``import qdffdt_bench``.
 
-Rules (DESIGN §5):
+Rules (docs/design.md §5):
 - a plugin registers suites only under its own entry-point name (``toy`` or ``toy/...``), its
   command group (a Typer app, mounted as ``qdffdt-bench <plugin> ...``) only as ``<plugin>``, and
   other components only as ``<plugin>/<name>``; built-ins (``vector``, ``nature_cnn``, ...) are

@@ -1,4 +1,4 @@
-"""Scores of the evaluation protocol (Table 2 caption, DESIGN §2.9).
+"""Scores of the evaluation protocol (Table 2 caption, docs/design.md §2.9).
 
 - ``normalized``: 100 · (return − ref_min) / (ref_max − ref_min) — D4RL; with random/gamer
   references this is Atari's gamer-normalised score;
@@ -29,7 +29,7 @@ def episode_scores(returns: ArrayLike, successes: ArrayLike, eval_spec: EvalSpec
 
 
 def mean_std(values: ArrayLike) -> tuple[float, float]:
-    """Mean and *sample* std over seeds (ddof = 1, DESIGN §2.9; 0 for one seed). Tables before 2026-12-17 showed
+    """Mean and *sample* std over seeds (ddof = 1, docs/design.md §2.9; 0 for one seed). Tables before 2026-12-17 showed
     the population std (ddof = 0), √((n − 1)/n) of this: 0.82× at 3 seeds."""
     v = np.asarray(values, dtype=np.float64)
     return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0

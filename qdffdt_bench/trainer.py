@@ -1,4 +1,4 @@
-"""The trainer: *when* each stage runs (DESIGN §6.3); the learner decides *how*.
+"""The trainer: *when* each stage runs (docs/design.md §6.2); the learner decides *how*.
 
     stage 1  V network, value.v_steps updates          (Eq. 2)      — learned-α̂ variants only
     stage 2  alpha network, value.alpha_steps updates  (Eq. 3)      — then frozen

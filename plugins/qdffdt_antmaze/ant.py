@@ -1,4 +1,4 @@
-"""The goal-reaching ant: a waypoint-following low-level policy (D4RL's antmaze behaviour, DESIGN §3).
+"""The goal-reaching ant: a waypoint-following low-level policy (D4RL's antmaze behaviour, docs/design.md §3).
 
 D4RL's antmaze data came from a goal-reaching ant policy commanded by a waypoint planner. Ours is
 trained here (``behavior.py``) on open ground — gymnasium's ``Ant-v4``, the very ant model and

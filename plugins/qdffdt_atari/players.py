@@ -1,5 +1,5 @@
 """Scripted behaviour players that read the game's RAM (no learning: DQN/PPO take ~a day per game
-on this CPU, see DESIGN's reference notes).
+on a 2-core CPU).
 
 RAM addresses follow the AtariARI annotations (Anand et al. 2019). Each player maps RAM to one of
 the game's minimal-set actions; ``EpsilonPlayer`` mixes in uniform-random actions, which is how

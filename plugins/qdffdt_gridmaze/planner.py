@@ -1,4 +1,4 @@
-"""A waypoint planner on the maze grid and a PD controller (the D4RL/Minari maze behaviour, DESIGN §3).
+"""A waypoint planner on the maze grid and a PD controller (the D4RL/Minari maze behaviour, docs/design.md §3).
 
 The planner runs a breadth-first search from the goal cell over free cells (4-connected) and
 steers towards the centre of the next cell on a shortest path; inside the goal cell it steers at

@@ -1,4 +1,4 @@
-"""Maze2D: PointMaze_{UMaze, Medium, Large}-v3 with D4RL's fixed evaluation goals (DESIGN §3).
+"""Maze2D: PointMaze_{UMaze, Medium, Large}-v3 with D4RL's fixed evaluation goals (docs/design.md §3).
 
 - **Evaluation**: the D4RL goal cell of each maze ("G" in the map), random free start cells, a
   continuing task (the ball may stay at the goal and keep collecting reward), horizons 300 / 600 /

@@ -1,4 +1,4 @@
-"""A deterministic MDP where sequence models must stitch (paper §2, DESIGN §7).
+"""A deterministic MDP where sequence models must stitch (paper §2, docs/design.md §7).
 
 States A, B, C, D, E, I, J, K (one-hot observations); actions 0 = up, 1 = down.
 A: up→B, down→I;  B→C, C→D, I→J, J→D (either action);  D: up→E, down→K;  E and K end the episode.

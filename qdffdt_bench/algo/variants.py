@@ -1,4 +1,4 @@
-"""Variants of DESIGN §2.8, all presets of the one core (never copies of it).
+"""Variants of docs/design.md §2.8, all presets of the one core (never copies of it).
 
 | variant         | branches                   | α̂            | Q-learning |
 |-----------------|----------------------------|---------------|------------|

@@ -1,4 +1,4 @@
-"""Dataset sources, tried in order for every task (DESIGN §3), in one pass:
+"""Dataset sources, tried in order for every task (docs/design.md §3), in one pass:
 
 1. a Minari dataset id in the local store;
 2. a D4RL-format HDF5 file (``data.hdf5_path``);

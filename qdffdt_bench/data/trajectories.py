@@ -1,4 +1,4 @@
-"""The trajectory container, returns-to-go and the window sampler (DESIGN §2.1).
+"""The trajectory container, returns-to-go and the window sampler (docs/design.md §2.1).
 
 Layout: every trajectory keeps T+1 observations (the last is the state after the final action,
 as Minari stores it) and T actions/rewards. Flattened, every *observation* index i has:

@@ -1,4 +1,4 @@
-"""Every dataset is checked before anything trains on it, whatever its source (DESIGN §3).
+"""Every dataset is checked before anything trains on it, whatever its source (docs/design.md §3).
 
 A failure is one line, ``<where>: <field>: <what is wrong> (<first offending place>)``, raised as a
 :class:`DatasetError` (exit code 2 at the command line), before the run directory is written:

@@ -1,1 +1,1 @@
-"""Plain ``nn.Module``s: no I/O, no config parsing, no logging (DESIGN §6.4)."""
+"""Plain ``nn.Module``s: no I/O, no config parsing, no logging (docs/design.md §6.3)."""

@@ -1,4 +1,4 @@
-"""Tables and plots generated from run outputs, never typed by hand (DESIGN §6.10).
+"""Tables and plots generated from run outputs, never typed by hand (docs/design.md §6.8).
 
 ``report DIR`` finds every ``summary.json`` under DIR and renders, per (suite, task, label),
 mean ± sample std over seeds of the final score and of the best-during-training score (labelled as
@@ -8,7 +8,7 @@ value.jsonl). The per-run α̂ histogram (alpha_hist.json / .png) is drawn in tr
 
 The final score of a run is its last evaluation (summary.json), or with ``last=N`` the mean of its last N
 evaluations (eval.jsonl). With rliable installed (the ``stats`` extra), the report adds the statistics of
-Agarwal et al. (2021) that DESIGN §2.9 asks for: per task and over all tasks, the mean and the IQM of the final
+Agarwal et al. (2021) that docs/design.md §2.9 asks for: per task and over all tasks, the mean and the IQM of the final
 scores with stratified-bootstrap 95 % CIs, the probability of improvement of one label over another, and their
 plots (stats.csv, improvement.csv, intervals.png, profiles.png, improvement.png).
 

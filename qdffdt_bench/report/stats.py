@@ -1,4 +1,4 @@
-"""The statistics of Agarwal et al. (2021) that DESIGN §2.9 asks for, with rliable (the ``stats`` extra;
+"""The statistics of Agarwal et al. (2021) that docs/design.md §2.9 asks for, with rliable (the ``stats`` extra;
 docs/statistics.md): the mean and the IQM of the final scores with stratified-bootstrap 95 % CIs, per task and
 over all tasks, the probability of improvement of one label over another, and their tables and plots."""
 

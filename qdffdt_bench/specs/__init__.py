@@ -1,4 +1,4 @@
-"""Task specs (DESIGN §4): the schema (:mod:`.schema`), loading and merging a suite's spec file
+"""Task specs (docs/design.md §4): the schema (:mod:`.schema`), loading and merging a suite's spec file
 (:mod:`.loader`), one-line error rendering (:mod:`.render`) and ``--set`` parsing (:mod:`.overrides`)."""
 
 from .loader import deep_merge, load_suite_file, resolve_spec, validate_file

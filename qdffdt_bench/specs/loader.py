@@ -1,4 +1,4 @@
-"""Loading a suite's spec file and merging its layers into one :class:`TaskSpec` (DESIGN §4).
+"""Loading a suite's spec file and merging its layers into one :class:`TaskSpec` (docs/design.md §4).
 
 A suite's spec file has four kinds of tables, merged in this order:
 

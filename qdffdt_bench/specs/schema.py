@@ -1,4 +1,4 @@
-"""The spec schema: frozen pydantic models with ``extra="forbid"`` and no defaults (DESIGN §4), except for the
+"""The spec schema: frozen pydantic models with ``extra="forbid"`` and no defaults (docs/design.md §4), except for the
 fields added after run directories existed: each defaults to the value every spec before it meant, only so that
 those run directories keep their spec hash (their spec.json still loads; :data:`HASH_STABLE_DEFAULTS` leaves a
 field at that default out of the hash). tests/unit/test_docs_contract.py keeps the docs' list of them in step.

@@ -1,4 +1,4 @@
-"""The stitching toy (paper §2, DESIGN §7): dynamics, rewards, data, and the Table 1 protocol."""
+"""The stitching toy (paper §2, docs/design.md §7): dynamics, rewards, data, and the Table 1 protocol."""
 
 import json
 

@@ -136,3 +136,28 @@ def test_plugins_md_gives_the_suite_methods_as_suite_defines_them():
             assert d is None or d == c, f"docs/plugins.md: {name}({args}): {n}={d} vs Suite's {c}"
         checked.add(name)
     assert {"make_env", "collect", "reward_units", "postprocess", "behavior_score"} <= checked
+
+
+def _tracked_text_files():
+    for base in ("qdffdt_bench", "plugins", "tests", "docs", "examples", "benchmarks"):
+        for p in (REPO / base).rglob("*"):
+            if p.suffix in (".py", ".md", ".toml") and p.is_file():
+                yield p
+    yield REPO / "README.md"
+
+
+def test_design_references_resolve_and_nothing_points_outside_the_repository():
+    """Comments cite the project's own docs/design.md by section (every "docs/design.md §N" is one of its
+    headings) and the paper by its title: no file names a design document or paper file outside the repo."""
+    design = (REPO / "docs" / "design.md").read_text()
+    sections = set(re.findall(r"^#{2,3} (\d+(?:\.\d+)?)\.? ", design, flags=re.M))
+    style = len(re.findall(r"^\d+\. ", design.split("## 6. Style", 1)[1].split("\n## ", 1)[0], flags=re.M))
+    outside = re.compile(r"\bDESIGN\b|paper\.txt|\.\./shared")
+    for path in _tracked_text_files():
+        text = path.read_text(errors="replace")
+        assert not outside.search(text) or path.name == "test_docs_contract.py", path
+        for ref in re.findall(r"docs/design\.md §(\d+(?:\.\d+)?)", text):
+            if ref.startswith("6."):
+                assert 1 <= int(ref.split(".")[1]) <= style, (path, ref)
+            else:
+                assert ref in sections, (path, ref)
