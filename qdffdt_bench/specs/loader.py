@@ -1,8 +1,9 @@
 """Loading a suite's spec file and merging its layers into one :class:`TaskSpec` (docs/design.md §4).
 
-A suite's spec file has four kinds of tables, merged in this order:
+A suite's spec file has four kinds of tables, merged in this order over the core's defaults
+(``specs/defaults.toml``: the paper's values and those most suites share, so a suite writes only what differs):
 
-    [defaults]            every key, written out (no field has a default in code)
+    [defaults]            the suite's values (every key the core does not give, and any it changes)
     [tasks.<task>]        per-task overrides (λ from Table 5, reference scores, ...)
     [variants.<variant>]  per-variant overrides (e.g. DFFDT's Table 6 hyperparameters)
     [presets.<preset>]    ``paper`` (the paper's values), ``smoke`` (minutes on 2 CPU cores), ...
@@ -89,6 +90,17 @@ def load_toml_model(path: str | Path, model: type[M]) -> M:
         raise SpecError(error_lines(path, exc, [("", raw)], known=field_paths(model))) from None
 
 
+CORE_DEFAULTS = Path(__file__).with_name("defaults.toml")
+"""The layer under every suite file's ``[defaults]`` (the same tables: data, model, value, train, eval)."""
+
+
+def core_defaults() -> dict:
+    """:data:`CORE_DEFAULTS` as plain data (a package file, read through the same bounded TOML reader)."""
+    from ..files import read_regular
+
+    return parse_toml(read_regular(CORE_DEFAULTS, TOML_MAX_BYTES, follow_links=True).decode(), str(CORE_DEFAULTS))
+
+
 def load_suite_file(path: str | Path) -> SuiteFile:
     return load_toml_model(path, SuiteFile)
 
@@ -102,7 +114,8 @@ def resolve_spec(
     variant_overrides: dict[str, Any] | None = None,
     options_model: type[BaseModel] | None = None,
 ) -> TaskSpec:
-    """Merge defaults ← task ← variant ← preset ← preset's variant ← forced ← CLI overrides and validate.
+    """Merge core defaults ← defaults ← task ← variant ← preset ← preset's variant ← forced ← CLI overrides and
+    validate.
 
     Args:
         variant: the variant's structure (``VariantSpec`` fields), from ``algo.variants``.
@@ -123,6 +136,7 @@ def resolve_spec(
     if not isinstance(preset_variants, dict):
         raise SpecError([f"{path}: presets.{preset}.variants: expected a table of variants (got {preset_variants!r})"])
     layers = [
+        ("core defaults", core_defaults()),
         ("defaults", sf.defaults),
         (f"tasks.{task}", sf.tasks[task]),
         (f"variants.{variant['name']}", sf.variants.get(variant["name"], {})),

@@ -47,14 +47,16 @@ def _models(tp: Any) -> list[type[BaseModel]]:
 def error_lines(path: Path, exc: ValidationError, layers: list[tuple[str, dict]], prefix: tuple[str, ...] = (),
                 known: list[str] | None = None) -> list[str]:
     """One line per error: ``file: layer.field.path: message (got value)``. The layer is the last one
-    that holds the field; a missing key belongs in the first layer (``[defaults]``). An unknown key gets
+    that holds the field; a missing key belongs in the suite's ``[defaults]`` (else the first layer), not in the
+    core's defaults under it. An unknown key gets
     "did you mean" from ``known``, the model's dotted field paths (:func:`field_paths`)."""
     lines = []
     for err in exc.errors(include_url=False):
         loc = prefix + tuple(str(p) for p in err["loc"])
         layer = next((name for name, d in reversed(layers) if _has_path(d, loc)), None)
         if layer is None:
-            layer = layers[0][0] if err["type"] == "missing" else ""
+            names = [name for name, _ in layers]
+            layer = ("defaults" if "defaults" in names else names[0]) if err["type"] == "missing" else ""
         where = ".".join(x for x in (layer, ".".join(loc)) if x)
         got = "" if err["type"] == "missing" else f" (got {_fmt_value(err.get('input'))})"
         close = []

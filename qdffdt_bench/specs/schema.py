@@ -3,8 +3,9 @@ fields added after run directories existed: each defaults to the value every spe
 those run directories keep their spec hash (their spec.json still loads; :data:`HASH_STABLE_DEFAULTS` leaves a
 field at that default out of the hash). tests/unit/test_docs_contract.py keeps the docs' list of them in step.
 
-Every key of a resolved :class:`TaskSpec` is written out in the suite's spec file; how the layers
-of that file are merged lives in :mod:`.loader`, how errors are rendered in :mod:`.render`.
+A resolved :class:`TaskSpec` has every key, from the suite's spec file merged over the core's defaults
+(``specs/defaults.toml``); how the layers are merged lives in :mod:`.loader`, how errors are rendered in
+:mod:`.render`.
 """
 
 from __future__ import annotations

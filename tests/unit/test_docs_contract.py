@@ -39,10 +39,14 @@ def test_the_only_defaults_in_code_keep_older_hashes():
         assert all(f.is_required() for n, f in model.model_fields.items() if n != "alpha_fixed"), model
 
 
-@pytest.mark.parametrize("path", [REPO / "README.md", PLUGINS_MD, TEMPLATE], ids=lambda p: p.name)
-def test_the_docs_name_exactly_the_fields_that_have_defaults(path):
-    """Each doc says "no defaults" and then lists the exceptions (the fields added after run directories
-    existed): that list is the schema's."""
+def test_the_docs_name_exactly_the_fields_that_have_defaults():
+    """The template's header lists the fields with defaults in the schema (those added after run directories
+    existed): that list is the schema's. The README and docs/plugins.md point to it and to the core's defaults
+    file rather than copy the list, so a new field is written down in one doc."""
+    for doc in (REPO / "README.md", PLUGINS_MD):
+        text = doc.read_text()
+        assert "spec-template.toml" in text and "specs/defaults.toml" in text, doc.name
+    path = TEMPLATE
     text = path.read_text()
     assert "no defaults in code" not in text and "No key has a default in code" not in text
     m = re.search(r"added\s+after\s+run\s+directories\s+existed\s*\(([^)]*)\)", text.replace("#", " "))

@@ -62,11 +62,25 @@ def test_bad_value_reports_file_layer_field_and_value(tmp_path):
 
 def test_unknown_key_and_missing_key(tmp_path):
     p = write(tmp_path, GOOD.replace("lr = 3e-4\ncritic_lr", "lr = 3e-4\nlearning_rate = 1\ncritic_lr")
-              .replace("grad_clip = 5.0\n", ""))
+              .replace("eval_every = 100\n", ""))
     with pytest.raises(SpecError) as e:
         resolve_spec(p, "fork", variant_structure("qdffdt")[0], "paper")
-    assert f"{p}: defaults.train.grad_clip: Field required" in e.value.lines
+    assert f"{p}: defaults.train.eval_every: Field required" in e.value.lines
     assert f"{p}: defaults.train.learning_rate: Extra inputs are not permitted (got 1)" in e.value.lines
+
+
+def test_the_core_defaults_lie_under_a_suites_own(tmp_path):
+    """specs/defaults.toml is the layer under [defaults]: a key the suite leaves out takes the core's value, one
+    it writes is its own."""
+    from qdffdt_bench.specs.loader import core_defaults
+
+    core = core_defaults()
+    assert core["train"]["grad_clip"] == 5.0 and "steps" not in core["train"]
+    left_out = write(tmp_path, GOOD.replace("grad_clip = 5.0\n", ""))
+    spec = resolve_spec(left_out, "fork", variant_structure("qdffdt")[0], "paper")
+    assert spec.train.grad_clip == 5.0
+    own = write(tmp_path, GOOD.replace("grad_clip = 5.0\n", "grad_clip = 0.25\n"))
+    assert resolve_spec(own, "fork", variant_structure("qdffdt")[0], "paper").train.grad_clip == 0.25
 
 
 def test_options_validated_by_the_suite_model(tmp_path, fake):
