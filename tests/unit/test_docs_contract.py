@@ -55,11 +55,16 @@ def test_the_docs_name_exactly_the_fields_that_have_defaults():
     assert named == set(defaults_in_code()), path.name
 
 
-def test_the_template_writes_out_every_key_of_the_schema():
-    d = tomllib.loads(TEMPLATE.read_text())["defaults"]
+def test_the_template_and_the_core_defaults_name_every_key_once():
+    """docs/spec-template.toml (what a suite chooses) and specs/defaults.toml (the core's values) together hold
+    every key of the schema, each in one of them."""
+    from qdffdt_bench.specs.loader import core_defaults
+
+    d, core = tomllib.loads(TEMPLATE.read_text())["defaults"], core_defaults()
     assert "seeds" in d
     for sec, model in SECTIONS.items():
-        assert set(d[sec]) == set(model.model_fields), sec
+        assert set(d[sec]) | set(core.get(sec, {})) == set(model.model_fields), sec
+        assert not set(d[sec]) & set(core.get(sec, {})), sec
     for name, default in defaults_in_code().items():  # at the default: the template changes no one's hash
         sec, key = name.split(".")
         assert d[sec][key] == default, name
