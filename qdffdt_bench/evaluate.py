@@ -42,10 +42,6 @@ def candidate_rtgs(eval_spec: EvalSpec, rtg_scale: float, m: int, gen: torch.Gen
     return rows
 
 
-QT_CANDIDATES = 50
-"""The candidates of QT's official inference (rule ``qt``)."""
-
-
 def qt_candidate_rows(hist: torch.Tensor, length: torch.Tensor, m: int, gen: torch.Generator,
                       critic_rtg: torch.Tensor | None = None, has_prev: torch.Tensor | None = None) -> torch.Tensor:
     """QT's candidate set at one step (``eval.candidates = "qt"``), (E, m, K) scaled RTG histories from the T
@@ -322,7 +318,7 @@ def _rules(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer
                          "return_mean": float(np.mean([r["return_mean"] for r in rows])), "per_target": rows}
         elif rule == "qt":
             if q:
-                qt = _with_eval(spec, candidates="qt", n_candidates=max(QT_CANDIDATES, len(es.targets)),
+                qt = _with_eval(spec, candidates="qt", n_candidates=max(es.qt_candidates, len(es.targets)),
                                 selection="softmax")
                 r = _evaluate(learner, suite, qt, normalizer, seed, episodes, progress, None)
                 out[rule] = {"score_mean": r["score_mean"], "return_mean": r["return_mean"]}

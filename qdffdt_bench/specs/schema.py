@@ -187,17 +187,19 @@ class EvalSpec(_Spec):
     episode (Algorithm 1); ``qt``: QT's official inference, rebuilt at every step from the targets' histories —
     each target ⌊m / T⌋ times, the rest fresh N(0, 1) histories, N(0, 0.1²) on the current RTG of every row past
     the first T, and the last row's current RTG the critic's estimate min-Q'(s_{t-1}, a_{t-1}) − r_{t-1}
-    (:func:`qdffdt_bench.evaluate.qt_candidate_rows`). Rule ``qt`` scores this set at m = 50 with softmax
-    selection, as QT evaluates."""
+    (:func:`qdffdt_bench.evaluate.qt_candidate_rows`). Rule ``qt`` scores this set at m = ``qt_candidates``
+    with softmax selection, as QT evaluates."""
+    qt_candidates: int = Field(50, ge=1, le=4096)
+    """m of rule ``qt`` (QT's code: 50), raised to the number of targets where there are more."""
     rules: list[Rule] = []
     """More rules to score the same weights under in the same evaluation (same env seeds), each recorded beside
     the headline score (eval.jsonl's and the summary's ``rules``): a selection rule, or ``per_target``: every
     target of ``targets`` alone (one candidate), which variants without Q are always scored by, or
     ``data_targets``: the targets replaced by quantiles of the dataset's own returns (``target_quantiles``; a Q
     variant selects among them with ``selection``, one without Q takes each alone, its score the first's), or
-    ``qt``: QT's whole inference (``candidates = "qt"``, 50 candidates, softmax at ``softmax_temperature``). Rules
-    that need Q are left out for variants without it. The headline stays ``selection``'s, so a run's score does
-    not change when rules are added."""
+    ``qt``: QT's whole inference (``candidates = "qt"``, ``qt_candidates`` rows, softmax at
+    ``softmax_temperature``). Rules that need Q are left out for variants without it. The headline stays
+    ``selection``'s, so a run's score does not change when rules are added."""
     target_quantiles: list[Annotated[float, Field(ge=0, le=1)]] = Field([1.0, 0.9, 0.75, 0.5], min_length=1,
                                                                         max_length=64)
     """The quantiles of the dataset's episode returns (its start states' RTG, in the agent's reward units) that
@@ -304,7 +306,7 @@ HASH_STABLE_DEFAULTS = {("train", "q_source"): "learned", ("train", "window_star
                         ("eval", "softmax_temperature"): 1.0, ("eval", "rules"): [], ("train", "q_warmup_steps"): 0,
                         ("train", "q_ramp_steps"): 0, ("train", "keep_checkpoints"): False,
                         ("eval", "target_quantiles"): [1.0, 0.9, 0.75, 0.5],
-                        ("eval", "candidates"): "paper"}
+                        ("eval", "candidates"): "paper", ("eval", "qt_candidates"): 50}
 
 
 def spec_hash(spec: BaseModel) -> str:

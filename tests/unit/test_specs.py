@@ -163,8 +163,8 @@ variants.dt = { train = { steps = 75 } }''')
 def test_fields_added_later_leave_older_hashes_alone(fake):
     """train.q_source / train.window_start / eval.vector / eval.precision / eval.compile / data.check_task /
     eval.protocol / eval.selection / eval.softmax_temperature / eval.rules / train.q_warmup_steps /
-    train.q_ramp_steps / eval.candidates at their defaults are not hashed: a run directory whose spec.json predates
-    them still matches its spec; set to anything else, they change the hash."""
+    train.q_ramp_steps / eval.candidates / eval.qt_candidates at their defaults are not hashed: a run directory
+    whose spec.json predates them still matches its spec; set to anything else, they change the hash."""
     import hashlib
     import json
 
@@ -174,13 +174,14 @@ def test_fields_added_later_leave_older_hashes_alone(fake):
                          ("eval", "compile"), ("data", "check_task"), ("eval", "protocol"), ("eval", "selection"),
                          ("eval", "softmax_temperature"), ("eval", "rules"), ("train", "q_warmup_steps"),
                          ("train", "q_ramp_steps"), ("train", "keep_checkpoints"), ("eval", "target_quantiles"),
-                         ("eval", "candidates")):
+                         ("eval", "candidates"), ("eval", "qt_candidates")):
         del old[section][key]
     assert spec.hash() == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:16]
     assert make_spec(fake, sets=["train.window_start=full"]).hash() != spec.hash()
     assert make_spec(fake, sets=['eval.rules=["first"]']).hash() != spec.hash()
     assert make_spec(fake, sets=["eval.target_quantiles=[0.5]"]).hash() != spec.hash()
     assert make_spec(fake, sets=['eval.candidates="qt"', "eval.n_candidates=50"]).hash() != spec.hash()
+    assert make_spec(fake, sets=["eval.qt_candidates=20"]).hash() != spec.hash()
     assert make_spec(fake, sets=['eval.vector="async"']).hash() != spec.hash()
     assert make_spec(fake, sets=['eval.precision="bf16"']).hash() != spec.hash()
     assert make_spec(fake, sets=["eval.compile=true"]).hash() != spec.hash()
