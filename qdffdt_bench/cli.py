@@ -435,7 +435,8 @@ def report(
     layout: str | None = typer.Option(None, help="A paper layout: table2, table3, table8, table9 (ours beside the "
                                       "paper's numbers), fig4, fig5 (a table and a PNG), fig7 (per run with a learned "
                                       "α̂: statistics and a PNG each); rules (every evaluation rule per step), "
-                                      "critic (the critic's diagnostics per step)."),
+                                      "critic (the critic's diagnostics per step), targets (the targets against the "
+                                      "data's returns)."),
     out: Path | None = typer.Option(None, help="Where the report's (or the layout's) files go, e.g. "
                                     "docs/results/NAME; default: ROOT."),
     last: int = typer.Option(1, min=1, help="The final score of a run: the mean of its last N evaluations "

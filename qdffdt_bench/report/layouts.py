@@ -20,7 +20,7 @@ from ..registry import default_registry
 from ..scores import seed_spread
 from ..suite import Suite
 from .analysis import fig7_rows
-from .protocol import critic_rows, rules_rows
+from .protocol import critic_rows, rules_rows, targets_rows
 from .stats import ci_cell as _ci_cell
 from .stats import seed_ci as _seed_ci
 from .tables import _spec, aggregate, collect_summaries, markdown_table, provenance, to_csv
@@ -294,6 +294,8 @@ LAYOUTS = {
              "Fig. 7: α̂ against the RTG distribution around fixed states, per run with a learned α̂"),
     "rules": (rules_rows, "The same weights under each evaluation rule: score per step, mean and 95 % bootstrap CI "
                           "over seeds, and each rule's paired difference from argmax"),
+    "targets": (_tables(targets_rows), "Where the evaluation's targets lie against each dataset's own episode "
+                                       "returns (its quantiles; q1 is the best episode)"),
     "critic": (critic_rows, "What the critic did in evaluation: min-Q′ at the start states against the return "
                             "collected, the candidates' Q spread against the TD error, the picks, the gradients"),
 }

@@ -199,6 +199,29 @@ def _num(values) -> float:
     return float(np.mean(xs)) if xs else float("nan")
 
 
+def targets_rows(summaries: list[dict]) -> list[dict]:
+    """``--layout targets``: per dataset, the evaluation's targets (``eval.targets``, the agent's reward units)
+    beside the dataset's own episode returns at ``eval.target_quantiles`` (the summary's
+    ``data_return_quantiles``; ``q1`` is the best episode), and how many targets lie above that best episode:
+    a target no episode reached asks the policy to extrapolate its RTG conditioning."""
+    rows: dict[tuple[str, str, str], dict] = {}
+    for s in summaries:
+        q = s.get("data_return_quantiles")
+        key = (s["suite"], s["task"], str(s.get("dataset_id")))
+        if not q or key in rows:
+            continue
+        targets = [float(t) for t in _spec(s)["eval"]["targets"]]
+        best = q.get("q1")
+        rows[key] = {"suite": s["suite"], "task": s["task"],
+                     "dataset": f"{s.get('dataset_id')}{' (stand-in)' if s.get('stand_in') else ''}",
+                     "targets": ", ".join(f"{t:g}" for t in targets),
+                     "data returns (quantile: return)": ", ".join(f"{k[1:]}: {v:.4g}" for k, v in q.items()),
+                     "targets above the best episode": "—" if best is None else
+                     f"{sum(t > best for t in targets)} of {len(targets)}",
+                     "first target / best episode": f"{targets[0] / best:.2f}" if best and best > 0 else "—"}
+    return [rows[k] for k in sorted(rows)]
+
+
 def _plot_critic(curves: dict, out: Path) -> list[Path]:
     plt = _pyplot()
     paths = []
@@ -228,4 +251,4 @@ def _mean(values, digits: int = 2) -> str:
     return "—" if np.isnan(m) else f"{m:.{digits}f}"
 
 
-__all__ = ["RULE_ORDER", "critic_rows", "method_name", "rule_scores", "rules_rows", "step_scores"]
+__all__ = ["RULE_ORDER", "critic_rows", "method_name", "rule_scores", "rules_rows", "step_scores", "targets_rows"]

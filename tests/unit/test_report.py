@@ -513,6 +513,31 @@ def test_critic_layout_sets_q_beside_the_return_and_the_spread_beside_the_td_err
     assert (out / "critic_maze2d_umaze.png").read_bytes().startswith(PNG)
 
 
+def test_targets_layout_sets_the_targets_beside_the_datas_returns(tmp_path):
+    """One row per dataset (seeds and variants of it count once): the targets, the data's return quantiles, how
+    many targets lie above the best episode, and the first target against it."""
+    runs_dir, out = tmp_path / "runs", tmp_path / "out"
+    for seed, label in ((0, "qdffdt_x"), (1, "qdffdt_x"), (0, "dt_x")):
+        rules_run(runs_dir, seed, label, label.split("_")[0], [(1000, {"argmax": 1.0, "first": 1.0,
+                                                                        "targets": {1.0: 1.0}})])
+        d = runs_dir / "maze2d" / "umaze" / label / f"seed{seed}"
+        s = json.loads((d / "summary.json").read_text())
+        s.update(data_return_quantiles={"q1": 47.0, "q0.9": 40.0, "q0.75": 1.0, "q0.5": 0.0},
+                 dataset_id="qdffdt/maze2d/umaze-v0", stand_in=True)
+        (d / "summary.json").write_text(json.dumps(s))
+        sp = json.loads((d / "spec.json").read_text())
+        sp["eval"]["targets"] = [300.0, 100.0, 20.0]
+        (d / "spec.json").write_text(json.dumps(sp))
+    res = CliRunner().invoke(app, ["report", str(runs_dir), "--layout", "targets", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader((out / "targets.csv").open()))
+    assert len(rows) == 1
+    r = rows[0]
+    assert r["dataset"] == "qdffdt/maze2d/umaze-v0 (stand-in)" and r["targets"] == "300, 100, 20"
+    assert r["data returns (quantile: return)"] == "1: 47, 0.9: 40, 0.75: 1, 0.5: 0"
+    assert (r["targets above the best episode"], r["first target / best episode"]) == ("2 of 3", "6.38")
+
+
 def test_one_seed_has_no_spread_and_a_missing_score_is_no_nan(tmp_path):
     """`report` once printed one seed as "43.6 ± 0.0" (a sample std of one value is undefined) and a run whose
     summary has no final score as "nan ± 0.0": one seed shows its mean and "(1 seed)", a missing score is left out
