@@ -40,7 +40,7 @@ ENV = {"OMP_NUM_THREADS": "1"}  # two 2-thread torch jobs side by side run ~4x s
 # module-scoped fixture (a finished toy run, a collected dataset) is still made once. Every worker has its
 # own private Minari store (tests/conftest.py). `nox -s tests -- -n 0` runs in one process.
 PARALLEL = ("-n", "auto", "--dist", "loadscope")
-# The slow session's 16 tests are few and long (AntMaze's six tasks alone ~6.5 min; nine pixel cells of one
+# The slow session's tests are few and long (AntMaze's six tasks alone ~6.5 min; nine pixel cells of one
 # module ~6 min): tests, not modules, are spread (--dist worksteal), at the price of a small fixture twice.
 PARALLEL_SLOW = ("-n", "auto", "--dist", "worksteal")
 

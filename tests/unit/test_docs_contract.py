@@ -170,3 +170,20 @@ def test_design_references_resolve_and_nothing_points_outside_the_repository():
                 assert 1 <= int(ref.split(".")[1]) <= style, (path, ref)
             else:
                 assert ref in sections, (path, ref)
+
+
+def test_architecture_md_names_every_module_of_the_package():
+    """docs/architecture.md's table holds every module of qdffdt_bench (by its path, or by its file name in its
+    package's row), and every module path it names exists."""
+    text = (REPO / "docs" / "architecture.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| `")]
+    pkg = REPO / "qdffdt_bench"
+    for p in sorted(pkg.rglob("*.py")):
+        if p.name == "__init__.py":
+            continue
+        rel = p.relative_to(pkg).as_posix()
+        parent = rel.rsplit("/", 1)[0] + "/" if "/" in rel else None
+        in_own_row = parent is not None and any(f"`{parent}`" in r.split("|")[1] and p.name in r for r in rows)
+        assert f"`{rel}`" in text or in_own_row, f"docs/architecture.md does not name {rel}"
+    for named in re.findall(r"`((?:[a-z_]+/)*[a-z_0-9]+\.py)`", "\n".join(rows)):
+        assert (pkg / named).exists() or any((pkg / d / named).exists() for d in ("specs", "report", "nn")), named
