@@ -342,7 +342,7 @@ def load(run_dir: str | Path, device: str = "cpu", registry: Registry | None = N
 def rescore(run_dir: str | Path, rules: Iterable[str], episodes: int | None = None, device: str = "cpu",
             registry: Registry | None = None, progress: ProgressDisplay | None = None) -> list[dict]:
     """Score a run's kept checkpoints (``train.keep_checkpoints``) under further evaluation ``rules`` without
-    retraining (issue 45): each with the env seeds its original evaluation used (:func:`eval_seed`), so the
+    retraining: each with the env seeds its original evaluation used (:func:`eval_seed`), so the
     run's own rule reproduces eval.jsonl's score. Appends ``{"step", "score_mean", "return_mean", "rules"}``
     rows (the headline: the run's own rule) to the run's ``rescore.jsonl`` and returns them."""
     from .specs.schema import RULES

@@ -215,7 +215,7 @@ def evaluate_cmd(
     try:
         if episodes is not None and episodes < 1:
             raise BenchError(f"--episodes: expected a number of episodes >= 1 (got {episodes})")
-        if video is not None:  # before loading anything: the MP4 writer is an extra (issue 47, item 4)
+        if video is not None:  # before loading anything: the MP4 writer is an extra
             try:
                 import imageio  # noqa: F401
                 import imageio_ffmpeg  # noqa: F401
@@ -223,7 +223,7 @@ def evaluate_cmd(
                 raise BenchError(f"--video needs the video extra ({exc.name} is not installed): "
                                  "pip install -e '.[video]'") from None
         agent = load(run_dir, device=device)
-        if not agent.finished:  # issue 47, item 1: a mid-training checkpoint is never scored silently
+        if not agent.finished:  # a mid-training checkpoint is never scored silently
             console.print(f"[yellow]warning: {run_dir} is unfinished: evaluating its checkpoint at stage "
                           f"{agent.stage}, policy step {agent.step} of {agent.spec.train.steps}[/yellow]",
                           highlight=False, soft_wrap=True)

@@ -400,7 +400,7 @@ def _evaluate(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normali
 
 
 class CriticDiagnostics:
-    """What the critic did in a Q variant's evaluation (issue 45, item 2): how often each candidate was picked,
+    """What the critic did in a Q variant's evaluation: how often each candidate was picked,
     how far apart the candidates' min-Q′ were (to set beside the critic's TD error, √critic_loss in
     metrics.jsonl), and the calibration at the start states: min-Q′(s₀, a₀) of the action taken against the
     discounted return the episode then collected (Σ γᵗ rₜ · reward_scale: the units the critic learned in)."""

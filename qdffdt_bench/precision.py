@@ -5,13 +5,12 @@ bf16 autocast pays only where the hardware computes bf16 natively. On an x86 CPU
 EPYC (torch 2.13, 2 threads), a 2048² matmul runs at 0.3 GFLOP/s in bf16 against 170 in fp32 — a run would
 take hundreds of times longer. So an explicit ``bf16`` there is refused in one line.
 
-``auto`` means fp32 on every machine, for now. It once meant "bf16 where native", which made one command
-train in bf16 on an AVX-512-bf16 EPYC or an AMX Xeon and in fp32 on an AVX2 EPYC, under the same label and
-spec hash — while bf16's effect on what a run *learns* has not been measured (issue 43: hopper- and
-walker2d-medium-replay, fp32 against bf16, 5 seeds; a job for a bf16-native machine). Until such a study
-shows bf16 harmless, ``auto`` resolves to fp32, so a label means one arithmetic everywhere; bf16 stays one
-explicit ``--set train.precision="bf16"`` away where it is native. Every run records the resolved
-precision beside the CPU's kernel level (:func:`kernels`) in its provenance.
+``auto`` means fp32 on every machine. Picking bf16 where it is native would make one command train in bf16
+on an AVX-512-bf16 EPYC or an AMX Xeon and in fp32 on an AVX2 EPYC, under one label and spec hash, while
+bf16's effect on what a run *learns* is unmeasured (the study that would settle it: hopper- and
+walker2d-medium-replay, fp32 against bf16, 5 seeds, on a bf16-native machine). So a label means one
+arithmetic everywhere, and bf16 is one explicit ``--set train.precision="bf16"`` away where it is native.
+Every run records the resolved precision beside the CPU's kernel level (:func:`kernels`) in its provenance.
 """
 
 from __future__ import annotations

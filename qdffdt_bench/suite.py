@@ -57,7 +57,7 @@ class Suite:
     dataset_options: tuple[str, ...] | None = None
     """The fields of ``options`` the collected data depend on (the behaviour policy, its noise, the env):
     ``collect`` records them with the dataset, and a run whose spec names other values is refused rather than
-    trained on data made otherwise (issue 44, item 6). None: every field (declare fewer to let evaluation-only
+    trained on data made otherwise. None: every field (declare fewer to let evaluation-only
     options, such as an episode count for the behaviour score, change without a new dataset)."""
     hdf5_terminals_end_episodes: bool = True
     """D4RL HDF5 files: whether ``terminals`` end episodes (as ``timeouts`` always do). D4RL's AntMaze files

@@ -70,12 +70,12 @@ class RunSummary(BaseModel):
     """The env's own success flag at the end of each final episode, as a fraction."""
     final_rules: dict[str, dict[str, Any]] | None = None
     """``eval.rules``: the final evaluation's ``score_mean`` / ``return_mean`` (and ``per_target``) under each
-    further rule, the same weights and env seeds as the headline (issue 45)."""
+    further rule, the same weights and env seeds as the headline."""
     paper: dict[str, str | bool] | None = None
     """The suite's names for the paper's tables (``dataset``, ``domain``, ``in_table2``): report reads them here."""
     data_return_quantiles: dict[str, float] | None = None
     """The dataset's episode returns at eval.target_quantiles (``q1``: the best episode), in the agent's reward
-    units: rule data_targets' targets, and where eval.targets lie against the data (issue 45)."""
+    units: rule data_targets' targets, and where eval.targets lie against the data."""
     best_score_during_training: float | None = None
     best_step: int | None = None
     steps: int | None = None
@@ -125,7 +125,7 @@ def check(summary: dict[str, Any], path: Path) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------ the run's other records
-# Every record a run writes is read back through a model (issue 44, item 7): a malformed row or checkpoint field
+# Every record a run writes is read back through a model: a malformed row or checkpoint field
 # is one line naming the file, the line or field and the value, not a traceback wherever it is first used.
 class _Row(BaseModel):
     model_config = ConfigDict(extra="allow")

@@ -1,4 +1,4 @@
-"""What a trained toy policy does at D (issue 14's probe of Table 1).
+"""What a trained toy policy does at D (a probe of Table 1).
 
 At D the two data trajectories disagree: after B, C (A-B-C-D-K) the data go down with R̂_D = 1; after
 I, J (A-I-J-D-E) they go up with R̂_D = 10. A rollout conditioned on 20 that went A-B-C reaches D with

@@ -86,8 +86,8 @@ def policy_loss(bc: torch.Tensor, q_term: torch.Tensor | None, lam: float, q_wei
 
 
 def q_weight(step: int, warmup: int, ramp: int) -> float:
-    """w(step) of the Q term (issue 45's options; the paper: 1 always): 0 for the first ``warmup`` policy steps,
-    then rising linearly to 1 over ``ramp`` steps: w = clip((step − warmup + 1) / ramp, 0, 1) for 0-based
+    """w(step) of the Q term (its warm-up and ramp options; the paper: 1 always): 0 for the first ``warmup``
+    policy steps, then rising linearly to 1 over ``ramp`` steps: w = clip((step − warmup + 1) / ramp, 0, 1) for 0-based
     ``step`` (the first ramp step already pushes a little), 1 when ``ramp`` = 0 past the warm-up."""
     if step < warmup:
         return 0.0

@@ -74,7 +74,7 @@ def check_contained(f: Any, where: Any) -> None:
 
 def _check_size(f: Any, path: Any) -> None:
     """Refuse a file whose arrays, as declared, would not fit in memory (a header can declare 10¹² rows in a few
-    bytes): their declared bytes against what the machine has free, before any is read (issue 44, item 5)."""
+    bytes): their declared bytes against what the machine has free, before any is read."""
     from ..memory import refuse_beyond_free
 
     need = sum(int(np.prod(f[k].shape, dtype=np.float64)) * f[k].dtype.itemsize

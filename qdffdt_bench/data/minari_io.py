@@ -110,7 +110,7 @@ def store_lock(dataset_id: str, wait: Callable[[str], object] | None = None):
 
 @contextlib.contextmanager
 def version_lock(dataset_id: str, exclusive: bool = False, root: Path | None = None):
-    """The lock that keeps a read whole (issue 44, item 4): a reader holds ``<store>/.locks/<id>.read`` shared
+    """The lock that keeps a read whole: a reader holds ``<store>/.locks/<id>.read`` shared
     for the whole read (metadata, episodes, fingerprint), and :func:`install` exclusive for the swap of a
     replaced dataset, so a read sees one version of a dataset and never half of each (a read reopens the
     file every ``READ_CHUNK`` episodes). A collection itself takes none: only its last rename waits. ``root``:
@@ -227,7 +227,7 @@ def _swap(new: Path, final: Path, root: Path) -> None:
 class MinariMetadata(BaseModel):
     """What a Minari dataset's ``data/metadata.json`` must hold before Minari is let read it. Its spaces are
     required: without them ``MinariStorage.read`` calls ``gymnasium.make`` on the file's ``env_spec``, which
-    imports and calls whatever ``entry_point`` the file names (issue 44) — a dataset is data, never code.
+    imports and calls whatever ``entry_point`` the file names — a dataset is data, never code.
     Other keys are kept as they are (strings, never imported or called)."""
 
     model_config = ConfigDict(extra="allow")

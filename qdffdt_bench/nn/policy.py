@@ -29,7 +29,7 @@ def gpt_init(m: nn.Module) -> None:
     biases 0 (LayerNorms keep 1 / 0). Applied to the sequence branch (token embeddings and blocks); the local
     MLP, the head and the critics keep PyTorch's defaults.
 
-    Why (issue 28): with nn.Embedding's N(0, 1) the timestep rows (norm ≈ √d) swamp the RTG and state
+    Why: with nn.Embedding's N(0, 1) the timestep rows (norm ≈ √d) swamp the RTG and state
     embeddings they are added to (≈ 0.6 per dimension) before the embedding LayerNorm, and the rows of timesteps
     the data rarely reach stay large random offsets at evaluation; at 3k steps on hopper-medium-replay our
     ``dt`` scored 3.9 / 22.3 (seeds 0 / 1) against d3rlpy's 86.5. The paper leaves the initialisation open

@@ -1,4 +1,4 @@
-"""The evaluation protocol's layouts (issue 45): the same weights scored under every rule, and what the critic did.
+"""The evaluation protocol's layouts: the same weights scored under every rule, and what the critic did.
 
 ``report DIR --layout rules`` reads each run's eval.jsonl (its headline score and ``rules``: ``eval.rules``, or
 ``rescore``'s rescore.jsonl for a kept checkpoint) and lays out, per dataset, method and rule, the score at every
@@ -33,7 +33,7 @@ RULE_ORDER = RULES
 
 
 def method_name(spec: dict) -> str:
-    """The variant and the Q-term deviations of issue 45 it runs with (off = the paper's objective)."""
+    """The variant and the Q-term deviations it runs with (off = the paper's objective)."""
     tr, name = spec["train"], spec["variant"]["name"]
     extra = []
     if tr.get("q_warmup_steps"):

@@ -162,7 +162,7 @@ DATA_KIND = {True: "local stand-in", False: "not a stand-in", None: "source not 
 
 
 def provenance(summaries: list[dict], command: str | None = None, last: int = 1, layout: bool = False) -> str:
-    """The lines a generated table opens with (issue 30: a result names its command, budget and data in the file
+    """The lines a generated table opens with (a result names its command, budget and data in the file
     itself): the command that wrote it, how many runs, each label's budget (:func:`_budget`, labels with the same
     budget together), each dataset (a local stand-in or not) and what a run's final score is (``last``). ``layout``:
     the table is a paper layout, which takes only the runs its rows name (the budgets are those of every run under

@@ -23,7 +23,7 @@ DATASET_ID_PATTERN = r"^([A-Za-z0-9_\-]+/)*[A-Za-z0-9_\-]+-v\d+$"
 
 
 class _Spec(BaseModel):
-    # no float field takes inf or NaN (issue 44, item 8): `eval.targets=[inf]` or `data.rtg_scale=inf` would pass
+    # no float field takes inf or NaN: `eval.targets=[inf]` or `data.rtg_scale=inf` would pass
     # every bound and fail at the first evaluation, and again on every re-run
     model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True, allow_inf_nan=False)
 
@@ -115,7 +115,7 @@ class TrainSpec(_Spec):
     lambda_bc: float = Field(ge=0)
     """λ of Eq. 8 (weights the BC term; Table 5)."""
     q_warmup_steps: int = Field(0, ge=0)
-    """Deviation, off by default (issue 45's critic-maturity hypothesis): for the first N policy-stage steps the
+    """Deviation, off by default (the critic-maturity hypothesis): for the first N policy-stage steps the
     critics train and the policy's loss is λ·BC alone; the paper applies the Q term from step 0."""
     q_ramp_steps: int = Field(0, ge=0)
     """Deviation, off by default: after ``q_warmup_steps`` the Q term's weight rises linearly from 0 to 1 over N
@@ -142,7 +142,7 @@ class TrainSpec(_Spec):
     checkpoint_every: int = Field(ge=1)
     keep_checkpoints: bool = False
     """Also keep the checkpoint of every evaluation (``checkpoints/step_<N>.pt``), so ``qdffdt-bench rescore``
-    can score those weights under other evaluation rules without retraining (issue 45)."""
+    can score those weights under other evaluation rules without retraining."""
 
 
 Rule = Literal["argmax", "softmax", "first", "per_target", "data_targets", "qt"]  # eval.rules' names (EvalSpec.rules)
@@ -151,7 +151,7 @@ RULES: tuple[str, ...] = get_args(Rule)
 
 class EvalSpec(_Spec):
     episodes: int = Field(ge=1, le=1_000_000)
-    n_envs: int = Field(ge=1, le=4096)  # bounded, as every size a spec.json may carry (issue 44, item 5)
+    n_envs: int = Field(ge=1, le=4096)  # bounded, as every size a spec.json may carry
     """Parallel environments, batched into one policy forward with the candidates."""
     vector: Literal["sync", "async"] = "sync"
     """How the n_envs environments step: in this process one after another (``sync``), or each in a worker
@@ -176,7 +176,7 @@ class EvalSpec(_Spec):
     n_candidates: int = Field(ge=1, le=4096)
     """m of Algorithm 1; variants without Q use the first target only."""
     selection: Literal["argmax", "softmax", "first"] = "argmax"
-    """How a Q variant picks among its candidates at each step (issue 45): ``argmax`` of min-Q' (Algorithm 1,
+    """How a Q variant picks among its candidates at each step: ``argmax`` of min-Q' (Algorithm 1,
     the paper's), ``softmax``: a draw from softmax(min-Q' / ``softmax_temperature``) (QT's kind of rule), or
     ``first``: the first candidate, no selection. Variants without Q always take the first."""
     softmax_temperature: float = Field(1.0, gt=0)
@@ -203,7 +203,7 @@ class EvalSpec(_Spec):
     target_quantiles: list[Annotated[float, Field(ge=0, le=1)]] = Field([1.0, 0.9, 0.75, 0.5], min_length=1,
                                                                         max_length=64)
     """The quantiles of the dataset's episode returns (its start states' RTG, in the agent's reward units) that
-    rule ``data_targets`` conditions on, highest first (issue 45: the paper's targets can lie far outside the
+    rule ``data_targets`` conditions on, highest first (the paper's targets can lie far outside the
     data, e.g. Maze2D's 300…20 against umaze stand-in returns of at most ~50)."""
     candidate_noise: float = Field(ge=0)
     """Std of Gaussian noise on the scaled RTG of candidates beyond len(targets)."""

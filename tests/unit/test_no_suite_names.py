@@ -85,10 +85,11 @@ def test_the_core_names_no_in_tree_suite():
 
 def test_the_core_ships_no_file_of_a_suite():
     """Spec files, sweeps and behaviour assets live in their plugin's package; the core's package data is the
-    paper's own tables."""
+    paper's own tables and the spec defaults every suite shares."""
     data = sorted(p.relative_to(CORE).as_posix() for p in CORE.rglob("*") if p.is_file()
                   and p.suffix not in (".py", ".pyc"))
-    assert data == ["paper/table2.csv", "paper/table3.csv", "paper/table8.csv", "paper/table9.csv"]
+    assert data == ["paper/table2.csv", "paper/table3.csv", "paper/table8.csv", "paper/table9.csv",
+                    "specs/defaults.toml"]
 
 
 def test_a_suite_the_paper_did_not_run_gets_names_of_its_own(fake):
