@@ -16,8 +16,8 @@ import json
 import statistics
 from pathlib import Path
 
-from qdffdt_bench.registry import default_registry
-from qdffdt_bench.sweep import expand, load_sweep
+from qdffdt_bench.contract.registry import default_registry
+from qdffdt_bench.run.sweep import expand, load_sweep
 
 LEARNED = Path(__file__).resolve().parents[1] / "plugins" / "qdffdt_toy" / "sweeps" / "alpha_study_toy.toml"
 

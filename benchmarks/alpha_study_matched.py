@@ -18,9 +18,9 @@ from pathlib import Path
 import torch
 from rich.console import Console
 
-from qdffdt_bench import runs as rundirs
-from qdffdt_bench.api import resolve, train_one
-from qdffdt_bench.registry import default_registry
+from qdffdt_bench.contract.registry import default_registry
+from qdffdt_bench.run.api import resolve, train_one
+from qdffdt_bench.store import runs as rundirs
 
 SUITE, TASK, VARIANT = "toy", "stitch-paper", "qdffdt"
 

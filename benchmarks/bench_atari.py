@@ -14,9 +14,9 @@ import numpy as np
 import torch
 
 from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.contract.registry import default_registry
 from qdffdt_bench.data.trajectories import Batch
 from qdffdt_bench.nn.encoders import NatureCNN
-from qdffdt_bench.registry import default_registry
 
 
 def batch(B: int, K: int, n_actions: int, rng) -> Batch:

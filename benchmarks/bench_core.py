@@ -27,11 +27,11 @@ import numpy as np
 import torch
 
 from qdffdt_bench.algo.learner import QDFFDT
-from qdffdt_bench.algo.variants import variant_structure
 from qdffdt_bench.data.trajectories import Batch
 from qdffdt_bench.nn.encoders import VectorEncoder
-from qdffdt_bench.precision import bf16_native
 from qdffdt_bench.specs import resolve_spec
+from qdffdt_bench.specs.variants import variant_structure
+from qdffdt_bench.util.precision import bf16_native
 
 SPEC = Path(__file__).resolve().parents[1] / "plugins" / "qdffdt_toy" / "toy.toml"  # benchmarks run from a checkout
 

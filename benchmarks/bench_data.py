@@ -30,10 +30,10 @@ def main() -> None:
     torch.set_num_threads(a.threads)
     os.environ["MINARI_DATASETS_PATH"] = tempfile.mkdtemp(prefix="bench-minari-")
     from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.contract.registry import default_registry
     from qdffdt_bench.data.sources import load_dataset
     from qdffdt_bench.data.trajectories import FlatData, WindowSampler
-    from qdffdt_bench.evaluate import evaluate
-    from qdffdt_bench.registry import default_registry
+    from qdffdt_bench.run.evaluate import evaluate
 
     reg = default_registry()
     suite = reg.suite(a.suite)

@@ -57,7 +57,7 @@ def learner_for(suite, spec, spaces, mode: str):
     from gymnasium import spaces as gspaces
 
     from qdffdt_bench.algo.learner import QDFFDT
-    from qdffdt_bench.registry import default_registry
+    from qdffdt_bench.contract.registry import default_registry
 
     obs_space, act_space = spaces
     discrete = isinstance(act_space, gspaces.Discrete)
@@ -74,8 +74,8 @@ def learner_for(suite, spec, spaces, mode: str):
 
 
 def normalizer_for(spec, obs_space):
+    from qdffdt_bench.contract.registry import default_registry
     from qdffdt_bench.data.normalizers import StandardNormalizer
-    from qdffdt_bench.registry import default_registry
 
     norm = default_registry().normalizers.get(spec.data.obs_normalizer)()
     if isinstance(norm, StandardNormalizer):  # no dataset here: unit statistics
@@ -85,7 +85,7 @@ def normalizer_for(spec, obs_space):
 
 def start_contexts(ln, spec, env, norm, seed: int):
     """The evaluation's contexts for ``env``'s E envs, reset with seeds seed·1000 + i."""
-    from qdffdt_bench.evaluate import Contexts, n_candidates
+    from qdffdt_bench.run.evaluate import Contexts, n_candidates
 
     E = env.num_envs
     obs_np, _ = env.reset(seed=[seed * 1000 + i for i in range(E)])
@@ -135,9 +135,9 @@ def main() -> None:
                     "suite without it is skipped)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    from qdffdt_bench.evaluate import make_vector_env, n_candidates
-    from qdffdt_bench.precision import bf16_native, cpu_name
-    from qdffdt_bench.registry import default_registry
+    from qdffdt_bench.contract.registry import default_registry
+    from qdffdt_bench.run.evaluate import make_vector_env, n_candidates
+    from qdffdt_bench.util.precision import bf16_native, cpu_name
 
     registry = default_registry()
     ms = modes(bf16_native("cpu"))

@@ -21,7 +21,7 @@ import time
 import numpy as np
 import torch
 
-from qdffdt_bench.precision import cpu_name
+from qdffdt_bench.util.precision import cpu_name
 
 DEFAULT = ["toy:stitch:smoke", "maze2d:umaze:cpu", "atari:breakout:smoke"]
 
@@ -30,8 +30,8 @@ def synthetic_flat(spec, obs_space, act_space, n_steps: int, rng: np.random.Gene
     """FlatData over random trajectories of 50-400 steps in the spaces' shapes (frames when the spec stacks)."""
     from gymnasium import spaces as gspaces
 
+    from qdffdt_bench.contract.registry import default_registry
     from qdffdt_bench.data.trajectories import Dataset, DatasetInfo, FlatData, Trajectory
-    from qdffdt_bench.registry import default_registry
 
     S = spec.data.frame_stack
     shape = obs_space.shape[1:] if S > 1 else obs_space.shape
@@ -92,8 +92,8 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.contract.registry import default_registry
     from qdffdt_bench.data.trajectories import WindowSampler
-    from qdffdt_bench.registry import default_registry
 
     registry = default_registry()
     print(f"{cpu_name()}; torch {torch.__version__}, {a.threads} thread(s); {a.rounds} rounds of two interleaved "

@@ -111,7 +111,7 @@ def main() -> None:
     me = str(Path(__file__).resolve())
     kinds = {"d3rlpy DT (fp32)": (a.peer_python, "d3rlpy"), "our dt fp32": (sys.executable, "ours:dt:fp32"),
              "QDFFDT fp32": (sys.executable, "ours:qdffdt:fp32"), "QDFFDT bf16": (sys.executable, "ours:qdffdt:bf16")}
-    from qdffdt_bench.precision import bf16_native
+    from qdffdt_bench.util.precision import bf16_native
 
     if not bf16_native("cpu"):  # an AVX2-only CPU runs bf16 hundreds of times slower: no row to compare
         del kinds["QDFFDT bf16"]
@@ -136,7 +136,7 @@ def main() -> None:
         for p in procs.values():
             p.stdin.close()
             p.wait()
-    from qdffdt_bench.precision import cpu_name
+    from qdffdt_bench.util.precision import cpu_name
 
     med = {n: statistics.median(t) for n, t in times.items()}
     peer = med["d3rlpy DT (fp32)"]

@@ -84,9 +84,9 @@ def _measure_one(name: str) -> dict:
 
     import numpy as np
 
+    from qdffdt_bench.contract.registry import default_registry
     from qdffdt_bench.data.sources import load_dataset
     from qdffdt_bench.data.trajectories import FlatData
-    from qdffdt_bench.registry import default_registry
 
     suite_name, task, *rest = name.split(":")
     registry = default_registry()

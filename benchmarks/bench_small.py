@@ -57,7 +57,7 @@ def worker(kind: str, task: str, threads: int) -> None:
 
     sys.path.insert(0, str(HERE))
     import qdffdt_bench
-    from qdffdt_bench.registry import default_registry
+    from qdffdt_bench.contract.registry import default_registry
 
     torch.set_num_threads(threads)
     suite_name, name, preset = task.split(":")
@@ -89,7 +89,7 @@ def worker(kind: str, task: str, threads: int) -> None:
     else:
         from bench_eval import learner_for, loop_step, normalizer_for, start_contexts
 
-        from qdffdt_bench.evaluate import make_vector_env, n_candidates
+        from qdffdt_bench.run.evaluate import make_vector_env, n_candidates
 
         spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": "sync"})})
         spaces = suite.env_spaces(spec)
@@ -202,7 +202,7 @@ def main() -> None:
         return worker(*a.worker, a.threads)
     import torch
 
-    from qdffdt_bench.precision import cpu_name
+    from qdffdt_bench.util.precision import cpu_name
 
     with tempfile.TemporaryDirectory(prefix="bench-small-") as tmp:
         archive = subprocess.run(["git", "-C", str(ROOT), "archive", a.baseline], capture_output=True)

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import torch
 
-from qdffdt_bench.api import load
+from qdffdt_bench.run.api import load
 
 
 def main() -> None:

@@ -29,7 +29,7 @@ from bench_core import batch_for, spec_for, timed  # noqa: E402
 
 from qdffdt_bench.algo.learner import QDFFDT  # noqa: E402
 from qdffdt_bench.nn.encoders import VectorEncoder  # noqa: E402
-from qdffdt_bench.precision import bf16_native  # noqa: E402
+from qdffdt_bench.util.precision import bf16_native  # noqa: E402
 
 
 def step_ms(device: str, precision: str, rounds: int, steps: int) -> list[float]:

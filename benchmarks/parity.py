@@ -128,10 +128,10 @@ def export(task: str, work: Path) -> tuple[Path, dict]:
     """The task's dataset (collected if absent) as the plain arrays d3rlpy's MDPDataset takes."""
     import numpy as np
 
-    from qdffdt_bench.api import resolve
+    from qdffdt_bench.contract.registry import default_registry
     from qdffdt_bench.data.minari_io import read_minari
     from qdffdt_bench.data.sources import prepare_dataset
-    from qdffdt_bench.registry import default_registry
+    from qdffdt_bench.run.api import resolve
 
     suite = default_registry().suite("mujoco")
     spec, _ = resolve(suite, task, "dt", "cpu", dict(SETTINGS))
@@ -144,7 +144,7 @@ def export(task: str, work: Path) -> tuple[Path, dict]:
     last = np.cumsum(ends) - 1
     terminals[last] = [t.terminated for t in ds.trajectories]
     timeouts[last] = [not t.terminated for t in ds.trajectories]
-    from qdffdt_bench.runs import atomic_save
+    from qdffdt_bench.util.files import atomic_save
 
     arrays = dict(observations=np.concatenate([t.observations[:-1] for t in ds.trajectories]).astype(np.float32),
                   actions=np.concatenate([t.actions for t in ds.trajectories]).astype(np.float32),
@@ -213,7 +213,7 @@ def run_peer(a, npz: Path, info: dict, seed: int, algo: str = "dt") -> dict:
     if res.returncode != 0:
         raise SystemExit(f"d3rlpy {algo} seed {seed} failed:\n{res.stderr[-3000:]}")
     r = json.loads(res.stdout.strip().splitlines()[-1])
-    from qdffdt_bench.runs import atomic_write_text, make_dir
+    from qdffdt_bench.util.files import atomic_write_text, make_dir
 
     make_dir(done.parent)
     atomic_write_text(done, json.dumps(r))
@@ -339,10 +339,10 @@ def write_outputs(out: Path, rows: list[dict], curves: dict, walls: dict, a, inf
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from qdffdt_bench.runs import atomic_write_text, make_dir
+    from qdffdt_bench.util.files import atomic_write_text, make_dir
 
     make_dir(out)
-    from qdffdt_bench.precision import cpu_name
+    from qdffdt_bench.util.precision import cpu_name
 
     cpu = cpu_name()
     # runs at a time, as the runs were made (the record says; a --report-only's own --jobs does not)
@@ -468,7 +468,7 @@ def main() -> None:
 
     def save_record() -> None:
         """The record, rewritten whole (atomically): the runs at other budgets as they were, then this budget's."""
-        from qdffdt_bench.runs import atomic_write_text, make_dir
+        from qdffdt_bench.util.files import atomic_write_text, make_dir
 
         make_dir(a.out)
         atomic_write_text(a.out / RECORD, "".join(other_budgets) + "".join(

@@ -1,4 +1,4 @@
-"""The ``qdffdt-bench`` command line (Typer). Commands stay thin: parse, then call :mod:`qdffdt_bench.api`.
+"""The ``qdffdt-bench`` command line (Typer). Commands stay thin: parse, then call :mod:`qdffdt_bench.run.api`.
 
 Plugins may add a command group of their own (``registry.commands``), mounted as
 ``qdffdt-bench <plugin> ...`` by :func:`app_with_plugins` when the program starts; importing this
@@ -18,15 +18,15 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from .algo.variants import VARIANTS, all_structures
-from .errors import BenchError, PluginError, SpecError
-from .progress import num
-from .registry import default_registry, quiet_third_party
+from .contract.registry import default_registry, quiet_third_party
 from .specs import flatten, load_suite_file, parse_set, validate_file
+from .specs.variants import VARIANTS, all_structures
+from .util.errors import BenchError, PluginError, SpecError
+from .util.progress import num
 
 if TYPE_CHECKING:
-    from .registry import Registry
-    from .suite import Suite
+    from .contract.registry import Registry
+    from .contract.suite import Suite
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Train, evaluate and compare QDFFDT and its ablations on offline-RL suites.")
@@ -46,7 +46,7 @@ def fail(exc: BenchError) -> None:
 def stopped(exc: KeyboardInterrupt) -> None:
     """Ctrl-C (or SIGTERM, SIGHUP): say what was kept and how to go on (exit code 128 + the signal's number, as a
     shell reports it: 130 for SIGINT, 143 for SIGTERM, 129 for SIGHUP)."""
-    from .interrupt import last_signal
+    from .util.interrupt import last_signal
 
     err_console.print(f"[yellow]stopped:[/yellow] {escape(str(exc) or 'interrupted')}; the same command resumes",
                       highlight=False, soft_wrap=True)
@@ -86,8 +86,8 @@ def run(
     First, before any collection or training, the plan: tasks × seeds, each dataset's source (found, or to
     collect: a local stand-in), training steps, model size, and the whole job's estimated time on this device
     from a probe of a few seconds."""
-    from .api import train
-    from .scores import seeds_cell
+    from .run.api import train
+    from .run.scores import seeds_cell
 
     def line(s: dict, run_dir: Path) -> None:
         console.print(summary_text(s, run_dir), highlight=False, soft_wrap=True)
@@ -175,9 +175,9 @@ def sweep_cmd(
 ) -> None:
     """Run a grid of suites × tasks × variants × options × presets × seeds; every cell is an ordinary run
     directory (finished cells are skipped, killed ones resume), one line per finished cell."""
-    from .registry import default_registry
+    from .contract.registry import default_registry
+    from .run.sweep import Grid, narrow, sweep, sweep_grids
     from .specs import flatten
-    from .sweep import Grid, narrow, sweep, sweep_grids
 
     try:
         if sweep_file is not None:
@@ -209,8 +209,8 @@ def evaluate_cmd(
     device: str = typer.Option("cpu", help="cpu | cuda | auto."),
 ) -> None:
     """Re-evaluate a finished or checkpointed run; prints its score (and writes videos with --video)."""
-    from .api import load
-    from .progress import make_progress
+    from .run.api import load
+    from .util.progress import make_progress
 
     try:
         if episodes is not None and episodes < 1:
@@ -249,8 +249,8 @@ def rescore_cmd(
 ) -> None:
     """Score a run's kept checkpoints under other evaluation rules, without retraining, into its rescore.jsonl
     (each with its original evaluation's env seeds: the run's own rule gives back eval.jsonl's scores)."""
-    from .api import rescore
-    from .progress import make_progress
+    from .run.api import rescore
+    from .util.progress import make_progress
 
     try:
         if episodes is not None and episodes < 1:
@@ -275,7 +275,7 @@ def trust_checkpoint_cmd(
 
     This unpickles the file fully, which runs whatever code it holds: only for files whose origin you trust.
     Every other command reads checkpoints with torch's weights-only loader and refuses such files."""
-    from . import runs
+    from .store import runs
 
     try:
         p = path / runs.RunDir.CHECKPOINT if path.is_dir() else path
@@ -300,7 +300,7 @@ def collect(
     """Generate a suite's dataset(s) locally, as Minari datasets marked as local stand-ins."""
     from .data import minari_io
     from .data.sources import collect_dataset
-    from .progress import make_progress
+    from .util.progress import make_progress
 
     try:
         s = _suite(suite)
@@ -326,7 +326,7 @@ def suites() -> None:
     from rich.measure import Measurement
 
     from .data.sources import dataset_status
-    from .sweep import plugin_sweeps
+    from .run.sweep import plugin_sweeps
 
     try:
         reg = default_registry()
@@ -401,8 +401,8 @@ def spec_validate(paths: list[Path] = typer.Argument(..., help="Spec files (a pl
 
 def suite_check_lines(suite: Suite, path: str | Path) -> list[str]:
     """``Suite.check`` on every task × preset of ``path`` (qdffdt's structure), one line per problem."""
-    from .algo.variants import variant_structure
     from .specs import resolve_spec
+    from .specs.variants import variant_structure
 
     sf, lines = load_suite_file(path), []
     structure, forced = variant_structure("qdffdt")

@@ -24,18 +24,14 @@ from __future__ import annotations
 
 from typing import NoReturn
 
+from .contract.registry import Registry
+from .contract.suite import Suite, paper_abbreviation
 from .data.chunks import collect_in_chunks, joined
 from .data.declared import env_name
 from .data.minari_io import write_minari
 from .data.npy_io import read_npy_stream, read_npz
 from .data.rollouts import record_episodes
-from .data.sources import Source
-from .data.trajectories import Dataset, DatasetInfo, Trajectory
-from .errors import BenchError, DatasetError, PluginError, SpecError
-from .progress import make_progress
-from .registry import Registry
-from .runs import atomic_save, atomic_write_text, contained_tempdir, read_summary
-from .sb3_state import (
+from .data.sb3_state import (
     checkpoint_counters,
     quiet_logger,
     read_buffer,
@@ -44,9 +40,14 @@ from .sb3_state import (
     save_buffer,
     save_vecnormalize,
 )
-from .scores import normalized_score
+from .data.sources import Source
+from .data.trajectories import Dataset, DatasetInfo, Trajectory
+from .run.scores import normalized_score
 from .specs import load_suite_file
-from .suite import Suite, paper_abbreviation
+from .store.runs import read_summary
+from .util.errors import BenchError, DatasetError, PluginError, SpecError
+from .util.files import atomic_save, atomic_write_text, contained_tempdir
+from .util.progress import make_progress
 
 
 def fail(exc: BenchError) -> NoReturn:

@@ -1,5 +1,5 @@
 """A plugin's conformance checker, after gymnasium's ``check_env``: :func:`check_suite` exercises the contract
-of :class:`qdffdt_bench.suite.Suite` (docs/plugins.md) the way the core uses it, and names every breach in one
+of :class:`qdffdt_bench.contract.suite.Suite` (docs/plugins.md) the way the core uses it, and names every breach in one
 line, all of them at once.
 
     from qdffdt_bench.testing import check_suite
@@ -27,9 +27,9 @@ What it checks, in order (a phase whose inputs failed is skipped, and the messag
    scores the data from the rewards it was given); ``episode_successes`` gives one bool per episode
    (``eval.score = "success"``); then the core's own :func:`~qdffdt_bench.data.sources.load_dataset` with
    its validation against ``env_spaces`` (finite values, action bounds, episode ends).
-4. **train** (``train=True``): :func:`qdffdt_bench.api.train` at the preset with tiny overrides (``steps``
+4. **train** (``train=True``): :func:`qdffdt_bench.run.api.train` at the preset with tiny overrides (``steps``
    updates of each stage, one evaluation episode of at most ``horizon`` steps, one env) gives a finite
-   score, and the run loads back (:func:`qdffdt_bench.api.load`) and acts in its env.
+   score, and the run loads back (:func:`qdffdt_bench.run.api.load`) and acts in its env.
 
 The checks use the suite as the core does, through its public members only; they prove the contract, not
 the suite's numbers (a smoke preset that learns is the plugin author's check, docs/plugins.md §4).
@@ -52,14 +52,14 @@ from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
-from .errors import BenchError, SpecError, UnknownNameError
-from .suite import Suite
+from .contract.suite import Suite
+from .util.errors import BenchError, SpecError, UnknownNameError
 
 if TYPE_CHECKING:
     import gymnasium as gym
 
+    from .contract.registry import Registry
     from .data.trajectories import Dataset
-    from .registry import Registry
     from .specs.schema import TaskSpec
 
 ENV_STEPS = 5
@@ -96,7 +96,7 @@ def check_suite(suite: Suite | type[Suite] | str, task: str | None = None, *, re
         task: the task the env, data and training checks use (default: the first of ``default_tasks``); the
             spec checks cover every task.
         registry: where a suite name, and the encoders and normalizers its specs name, are looked up (default:
-            :func:`~qdffdt_bench.registry.default_registry` for a name, the built-ins for a suite object).
+            :func:`~qdffdt_bench.contract.registry.default_registry` for a name, the built-ins for a suite object).
         store: the Minari store the tiny dataset goes to and is read from (default: a temporary one, removed
             afterwards). Give a scratch directory to reuse a collection between checks; never a store of real
             data, where a tiny dataset would take the preset's id.
@@ -108,7 +108,7 @@ def check_suite(suite: Suite | type[Suite] | str, task: str | None = None, *, re
         overrides: further spec overrides for the dynamic checks (dotted keys, e.g.
             ``{"options.behavior_episodes": 1}``), applied after the checker's own.
     """
-    from .registry import Registry, default_registry
+    from .contract.registry import Registry, default_registry
 
     if isinstance(suite, str):
         source_registry = registry or default_registry()
@@ -209,8 +209,8 @@ class _Check:
 
     # ------------------------------------------------------------------ spec
     def spec_phase(self, preset: str) -> None:
-        from .algo.variants import all_structures
         from .specs import load_suite_file, validate_file
+        from .specs.variants import all_structures
 
         s = self.suite
         if not isinstance(s.name, str) or not s.name:
@@ -560,9 +560,9 @@ class _Check:
         import torch
         from rich.console import Console
 
-        from .api import load
-        from .api import train as run_train
-        from .registry import Registry
+        from .contract.registry import Registry
+        from .run.api import load
+        from .run.api import train as run_train
 
         reg = Registry()
         for table, name in ((reg.encoders, spec.model.encoder), (reg.normalizers, spec.data.obs_normalizer)):

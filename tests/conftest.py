@@ -30,7 +30,7 @@ SUITE_TEST_DIRS = {"maze2d": "maze2d", "antmaze": "antmaze", "mujoco_suite": "mu
 def pytest_ignore_collect(collection_path: Path, config) -> bool | None:
     rel = collection_path.relative_to(REPO / "tests").parts if collection_path.is_relative_to(REPO / "tests") else ()
     if rel and rel[0] in SUITE_TEST_DIRS:
-        from qdffdt_bench.registry import default_registry
+        from qdffdt_bench.contract.registry import default_registry
 
         return True if default_registry().missing(SUITE_TEST_DIRS[rel[0]]) else None
     return None
@@ -38,7 +38,7 @@ def pytest_ignore_collect(collection_path: Path, config) -> bool | None:
 
 @pytest.fixture(scope="session")
 def registry():
-    from qdffdt_bench.registry import default_registry
+    from qdffdt_bench.contract.registry import default_registry
 
     return default_registry()
 
@@ -52,7 +52,7 @@ def toy(registry):
 def fake_registry():
     """A fresh registry holding only the core tests' own suite (tests/fake), registered as a plugin."""
     import fake
-    from qdffdt_bench.registry import Registry
+    from qdffdt_bench.contract.registry import Registry
 
     reg = Registry()
     reg.register_plugin("fake", fake.register, "tests/fake")
@@ -68,7 +68,7 @@ def fake(fake_registry):
 def bf16_anywhere(monkeypatch):
     """Let bf16 run on a CPU without native bf16 (the learner refuses it there, as a run would take hundreds of
     times longer): the bf16 tests check numerics, not speed, and stay small enough to run emulated (~30 s)."""
-    from qdffdt_bench import precision
+    from qdffdt_bench.util import precision
 
     monkeypatch.setattr(precision, "bf16_native", lambda device: True)
 

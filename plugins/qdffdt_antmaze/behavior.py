@@ -116,7 +116,7 @@ def train(algo: str, steps: int, out: Path, every: int, seed: int = 0, device: s
                 "noise_0.2: the same with N(0, 0.2²) action noise",
         "note": "a locally trained stand-in for D4RL's goal-reaching ant, not D4RL's"}
     # A resume builds the model afresh with these settings and takes from the checkpoint only data (tensors,
-    # counters, the buffer or the normaliser's statistics), never unpickling it (qdffdt_bench.sb3_state).
+    # counters, the buffer or the normaliser's statistics), never unpickling it (qdffdt_bench.data.sb3_state).
     vecnorm = None
     if algo == "ppo":
         venv = DummyVecEnv([lambda: WaypointAntEnv(action_noise=action_noise) for _ in range(n_envs)])

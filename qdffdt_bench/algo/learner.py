@@ -4,7 +4,7 @@ Algorithm 1, App. A.1. Stage 1 fits V (Eq. 2), stage 2 fits α (Eq. 3) against t
 are then frozen. Stage 3, per step: the twin critics on the n-step or 1-step target (Eq. 7), then
 the policy on λ·BC − Q/mean|Q| (Eq. 8), then Polyak averaging of the target policy and target
 critics. :meth:`QDFFDT.act` is Algorithm 1's inference step over E envs × M RTG candidates. The
-trainer (:mod:`qdffdt_bench.trainer`) decides when each runs.
+trainer (:mod:`qdffdt_bench.run.trainer`) decides when each runs.
 
 α̂ has one owner, :meth:`QDFFDT.alpha_hat`: the frozen alpha network (or the variant's constant)
 applied to the observations of a batch in training and of the context at evaluation. Its output for
@@ -36,21 +36,21 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .. import precision
 from ..data.trajectories import Batch, StateBatch
-from ..errors import BenchError
 from ..nn.policy import Policy
 from ..nn.value import AlphaNetwork, TwinCritic, VNetwork
+from ..util import precision
+from ..util.errors import BenchError
 from . import losses
 
 if TYPE_CHECKING:
     import gymnasium as gym
 
+    from ..contract.registry import Registry
+    from ..contract.suite import Suite
     from ..data.trajectories import Dataset, FlatData
     from ..nn.encoders import Encoder
-    from ..registry import Registry
     from ..specs.schema import TaskSpec
-    from ..suite import Suite
 
 
 def _lr_lambda(warmup: int, total: int, schedule: str, floor: float = 0.0):
@@ -409,8 +409,8 @@ class QDFFDT:
         """The learner of a run directory's latest checkpoint (``checkpoint``: one it kept), and that checkpoint
         (which also holds the normaliser's state). ``registry`` resolves the spec's encoder (default: every
         installed plugin)."""
-        from ..registry import default_registry
-        from ..runs import RunDir, restoring
+        from ..contract.registry import default_registry
+        from ..store.runs import RunDir, restoring
 
         run = RunDir(run_dir)
         spec, ck = run.read_spec(), run.load_checkpoint(checkpoint)

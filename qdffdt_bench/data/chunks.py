@@ -26,12 +26,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..runs import atomic_write_text, make_dir, under
+from ..util.files import atomic_write_text, make_dir, under
 from .trajectories import Trajectory
 
 if TYPE_CHECKING:
-    from ..progress import ProgressDisplay
     from ..specs.schema import TaskSpec
+    from ..util.progress import ProgressDisplay
 
 _partial: contextvars.ContextVar[Path | None] = contextvars.ContextVar("partial", default=None)
 
@@ -62,7 +62,7 @@ def collect_in_chunks(spec: TaskSpec, steps: int, seed: int, chunk_steps: int,
     if root is not None:
         key = {"suite": spec.suite, "task": spec.task, "data": spec.data.model_dump(mode="json"),
                "options": spec.options, "steps": steps, "seed": seed, "chunk_steps": chunk_steps}
-        # every component checked for a planted link, not only .partial/<id> (runs.under); key.json replaced, not
+        # every component checked for a planted link, not only .partial/<id> (files.under); key.json replaced, not
         # written through whatever is there
         where = under(root, hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16])
         make_dir(where)
@@ -84,7 +84,7 @@ def collect_in_chunks(spec: TaskSpec, steps: int, seed: int, chunk_steps: int,
             if progress is not None and task is not None:
                 progress.update(task, completed=c + 1, info=f"{kept} read back" if kept else "")
     except KeyboardInterrupt:
-        from ..interrupt import Interrupted
+        from ..util.interrupt import Interrupted
 
         done = len(out)
         if where is None:

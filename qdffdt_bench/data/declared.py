@@ -15,12 +15,12 @@ from __future__ import annotations
 import json
 from typing import TYPE_CHECKING, Any
 
-from ..errors import DatasetError
+from ..util.errors import DatasetError
 from .minari_io import declared, env_name, read_declared  # noqa: F401 - env_name: the plugins' import
 
 if TYPE_CHECKING:
+    from ..contract.suite import Suite
     from ..specs.schema import TaskSpec
-    from ..suite import Suite
     from .trajectories import DatasetInfo
 
 

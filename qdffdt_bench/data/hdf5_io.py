@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DatasetError
+from ..util.errors import DatasetError
 from .trajectories import Dataset, DatasetInfo, Trajectory
 from .validate import real_dtype
 
@@ -75,7 +75,7 @@ def check_contained(f: Any, where: Any) -> None:
 def _check_size(f: Any, path: Any) -> None:
     """Refuse a file whose arrays, as declared, would not fit in memory (a header can declare 10¹² rows in a few
     bytes): their declared bytes against what the machine has free, before any is read."""
-    from ..memory import refuse_beyond_free
+    from ..util.memory import refuse_beyond_free
 
     need = sum(int(np.prod(f[k].shape, dtype=np.float64)) * f[k].dtype.itemsize
                for k in (*REQUIRED, "next_observations") if k in f and hasattr(f[k], "shape"))

@@ -20,9 +20,10 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ..errors import BenchError, DatasetError
-from ..runs import JSON_MAX_BYTES, contained_tempdir, parse_json, read_regular
 from ..specs.schema import DATASET_ID_PATTERN
+from ..store.runs import read_regular
+from ..util.errors import BenchError, DatasetError
+from ..util.files import JSON_MAX_BYTES, contained_tempdir, parse_json
 from .hdf5_io import check_contained, check_links, check_storage
 from .trajectories import Dataset, DatasetInfo, Trajectory
 
@@ -99,7 +100,7 @@ def store_lock(dataset_id: str, wait: Callable[[str], object] | None = None):
     """Hold the store-level lock of ``dataset_id`` (an flock on ``<store>/.locks/<id>.lock``, released when the
     process exits however it exits): one process collects or replaces a dataset, the others wait. ``wait(pid)``
     is called once if another process holds it. The lock file is opened without following symbolic links."""
-    from ..runs import pid_lock
+    from ..util.files import pid_lock
 
     root = store_root()
     locks = inside(root / ".locks", root)
@@ -115,7 +116,7 @@ def version_lock(dataset_id: str, exclusive: bool = False, root: Path | None = N
     replaced dataset, so a read sees one version of a dataset and never half of each (a read reopens the
     file every ``READ_CHUNK`` episodes). A collection itself takes none: only its last rename waits. ``root``:
     the store (default :func:`store_root`; a collector names it, its own ``$MINARI_DATASETS_PATH`` being private)."""
-    from ..runs import shared_lock
+    from ..util.files import shared_lock
 
     root = store_root() if root is None else root
     locks = inside(root / ".locks", root)
@@ -540,7 +541,7 @@ class _Packer:
     def _check_fits(self, obs: np.ndarray, act: np.ndarray) -> None:
         """The buffers the dataset's declared totals ask for, against the memory free now, before they are
         allocated: ``total_steps`` is a number in a file (10⁹ rows of a 17-d float64 observation: 127 GiB)."""
-        from ..memory import refuse_beyond_free
+        from ..util.memory import refuse_beyond_free
 
         row = int(np.prod(obs.shape[1:], dtype=np.float64)) * obs.dtype.itemsize + \
             int(np.prod(act.shape[1:], dtype=np.float64)) * act.dtype.itemsize + 4

@@ -10,7 +10,7 @@ from typing import Protocol
 
 import numpy as np
 
-from ..errors import BenchError
+from ..util.errors import BenchError
 
 
 class Normalizer(Protocol):

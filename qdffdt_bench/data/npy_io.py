@@ -15,7 +15,7 @@ from typing import IO
 
 import numpy as np
 
-from ..errors import DatasetError
+from ..util.errors import DatasetError
 
 MAX_MEMBERS = 100_000  # arrays an .npz may hold (a collector's chunk: 4 per episode, ≤ ~25k episodes)
 HEADER_MAX = 1 << 16  # numpy writes headers of a few hundred bytes; version 2's length field allows 4 GiB
@@ -42,7 +42,7 @@ def _nbytes(shape: tuple[int, ...], dtype: np.dtype) -> int:
 
 
 def _check_memory(need: float, where: str) -> None:
-    from ..memory import refuse_beyond_free
+    from ..util.memory import refuse_beyond_free
 
     refuse_beyond_free(need, f"{where}: its arrays declare")
 

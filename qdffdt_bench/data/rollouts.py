@@ -13,7 +13,7 @@ if TYPE_CHECKING:
     import gymnasium as gym
     from numpy.typing import DTypeLike
 
-    from ..progress import ProgressDisplay
+    from ..util.progress import ProgressDisplay
 
 
 def record_episodes(env: gym.Env, act: Callable[[Any, int], Any], steps: int | None, seed: int, *,

@@ -27,8 +27,8 @@ from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
-from .. import runs
-from ..errors import DatasetError
+from ..util import files
+from ..util.errors import DatasetError
 from . import minari_io
 from .trajectories import Dataset, Trajectory
 
@@ -36,9 +36,9 @@ if TYPE_CHECKING:
     import gymnasium as gym
     from rich.console import Console
 
-    from ..progress import ProgressDisplay
+    from ..contract.suite import Suite
     from ..specs.schema import TaskSpec
-    from ..suite import Suite
+    from ..util.progress import ProgressDisplay
     from .trajectories import DatasetInfo
 
 OWN_NAMESPACE = "qdffdt/"
@@ -116,10 +116,10 @@ def collect_dataset(spec: TaskSpec, suite: Suite, progress: ProgressDisplay | No
             console.print(f"{did}: another process (pid {pid}) is collecting it; waiting for it", highlight=False,
                           soft_wrap=True)
 
-    from ..interrupt import sigterm_as_interrupt
+    from ..util.interrupt import sigterm_as_interrupt
     from .chunks import partial_dir, remove_partial
 
-    partial = runs.under(root, ".partial", *did.split("/"), what="dataset id")  # chunks kept across a stop (.chunks)
+    partial = files.under(root, ".partial", *did.split("/"), what="dataset id")  # chunks kept across a stop (.chunks)
     steps = spec.data.collect_steps if steps is None else steps
     seed = spec.data.collect_seed if seed is None else seed
     with minari_io.store_lock(did, waiting):
@@ -131,7 +131,7 @@ def collect_dataset(spec: TaskSpec, suite: Suite, progress: ProgressDisplay | No
                 if not (store / did / "data" / "metadata.json").exists():
                     raise DatasetError(f"{spec.suite}/{spec.task}: the suite's collector wrote no dataset '{did}'")
                 record = collector_record(spec, suite, steps, seed)
-                runs.atomic_write_text(runs.under(store, *did.split("/"), minari_io.COLLECTOR_RECORD,
+                files.atomic_write_text(files.under(store, *did.split("/"), minari_io.COLLECTOR_RECORD,
                                                   what="dataset id"), json.dumps(record, sort_keys=True, indent=1))
                 minari_io.install(store / did, final, root, did)
             remove_partial(partial)

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from gymnasium import spaces
 
-from ..errors import DatasetError
+from ..util.errors import DatasetError
 from .trajectories import Dataset
 
 if TYPE_CHECKING:

@@ -4,7 +4,7 @@
 mean ± sample std over seeds of the final score and of the best-during-training score (labelled as
 such), as Markdown and CSV, plus per (suite, task) one learning-curve plot (score against
 training steps) and one loss plot (BC, critic, q_mean from metrics.jsonl; V and alpha losses from
-value.jsonl). The per-run α̂ histogram (alpha_hist.json / .png) is drawn in training, by :mod:`qdffdt_bench.plots`.
+value.jsonl). The per-run α̂ histogram (alpha_hist.json / .png) is drawn in training, by :mod:`qdffdt_bench.util.plots`.
 
 The final score of a run is its last evaluation (summary.json), or with ``last=N`` the mean of its last N
 evaluations (eval.jsonl). With rliable installed (the ``stats`` extra), the report adds the statistics of
@@ -18,7 +18,7 @@ The package, by job (each module imports only those before it, so the graph stay
 - :mod:`.stats`: rliable's CIs and P(X > Y), their tables and plots;
 - :mod:`.analysis`: Fig. 7's α̂-against-RTG view of a trained run (:func:`alpha_rtg_view`, :func:`spearman`);
 - :mod:`.layouts`: the paper's layouts (``--layout table2/3/8/9``, ``fig4/5/7``); the paper's names and domain
-  headings for our tasks come from each suite (:meth:`qdffdt_bench.suite.Suite.paper_dataset_name`,
+  headings for our tasks come from each suite (:meth:`qdffdt_bench.contract.suite.Suite.paper_dataset_name`,
   ``Suite.paper_domain``, ``Suite.in_table2``), never from a list of suites here;
 - this module: ``report DIR`` itself (:func:`write_report`) with its curve and loss plots, and every public name
   of the package, so ``from qdffdt_bench.report import X`` works whichever module holds X. The plots that
@@ -33,12 +33,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import runs
-from ..errors import BenchError
-from ..plots import MARKED_UP_TO, alpha_histogram, draw_curve
-from ..plots import png as _png
-from ..plots import pyplot as _pyplot
-from ..scores import mean_std
+from ..run.scores import mean_std
+from ..store import runs
+from ..util import files
+from ..util.errors import BenchError
+from ..util.plots import MARKED_UP_TO, alpha_histogram, draw_curve
+from ..util.plots import png as _png
+from ..util.plots import pyplot as _pyplot
 from .analysis import alpha_rtg_view, fig7_rows, spearman
 from .layouts import (
     FIG4_VARIANTS,
@@ -121,8 +122,8 @@ def plot_curves(summaries: list[dict], out_dir: Path) -> list[Path]:
         ax.set(xlabel="training step", ylabel=ylabel, title=f"{suite}/{task}: score vs training steps")
         ax.legend(fontsize=7)
         fig.tight_layout()
-        path = runs.under(out_dir, f"curves_{suite}_{task}.png", what="plot name (from summary.json's suite/task)")
-        runs.atomic_write_bytes(path, _png(fig, 110))
+        path = files.under(out_dir, f"curves_{suite}_{task}.png", what="plot name (from summary.json's suite/task)")
+        files.atomic_write_bytes(path, _png(fig, 110))
         paths.append(path)
     return paths
 
@@ -173,8 +174,8 @@ def plot_losses(summaries: list[dict], out_dir: Path) -> list[Path]:
         axes[0][0].legend(fontsize=6)
         fig.suptitle(f"{suite}/{task}: losses (mean over seeds)")
         fig.tight_layout()
-        path = runs.under(out_dir, f"losses_{suite}_{task}.png", what="plot name (from summary.json's suite/task)")
-        runs.atomic_write_bytes(path, _png(fig, 100))
+        path = files.under(out_dir, f"losses_{suite}_{task}.png", what="plot name (from summary.json's suite/task)")
+        files.atomic_write_bytes(path, _png(fig, 100))
         paths.append(path)
     return paths
 
@@ -201,7 +202,7 @@ def write_report(root: Path, last: int = 1, stats: bool | None = None, compare: 
     if unfinished:  # partial runs are in no table: say so, and where each stopped
         md += f"\n{len(unfinished)} unfinished run{'s' * (len(unfinished) != 1)} (no summary.json), not in the " \
               "tables above:\n\n" + "".join(f"- {line}\n" for line in unfinished)
-    out = runs.make_dir(Path(out or root))
+    out = files.make_dir(Path(out or root))
     paths: list[Path] = []
     if summaries and stats is not False:
         try:
@@ -213,8 +214,8 @@ def write_report(root: Path, last: int = 1, stats: bool | None = None, compare: 
         else:
             section, paths = write_stats(summaries, out, pairs, reps, last)
             md += section
-    runs.atomic_write_text(out / "report.md", md)
-    runs.atomic_write_text(out / "report.csv", to_csv(rows))
+    files.atomic_write_text(out / "report.md", md)
+    files.atomic_write_text(out / "report.csv", to_csv(rows))
     if not summaries:
         return md, []
     return md, paths + plot_curves(summaries, out) + plot_losses(summaries, out)

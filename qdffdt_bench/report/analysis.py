@@ -8,16 +8,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .. import runs
-from ..plots import png as _png
-from ..plots import pyplot as _pyplot
+from ..util import files
+from ..util.plots import png as _png
+from ..util.plots import pyplot as _pyplot
 from .tables import _spec
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
-    from ..api import Agent
     from ..data.trajectories import Dataset
+    from ..run.api import Agent
 
 
 def _ranks(x: np.ndarray) -> np.ndarray:
@@ -113,8 +113,8 @@ def fig7_rows(summaries: list[dict], out: Path) -> tuple[list[dict], list[Path]]
     """Fig. 7 for every run of ``summaries`` (``collect_summaries``) with a learned α̂ (qdffdt, dffdt; one figure
     per run, from its checkpoint and its dataset, which must be present locally): a row of
     :func:`alpha_rtg_view`'s statistics per run and ``fig7_<suite>_<task>_<label>_seed<k>.png``."""
-    from ..api import load
     from ..data.sources import load_dataset
+    from ..run.api import load
 
     rows, paths = [], []
     for sm in summaries:
@@ -122,9 +122,9 @@ def fig7_rows(summaries: list[dict], out: Path) -> tuple[list[dict], list[Path]]
             continue
         agent = load(sm["_dir"])
         stats, png = alpha_rtg_view(agent, load_dataset(agent.spec, agent.suite, allow_collect=False))
-        path = runs.under(out, f"fig7_{sm['suite']}_{sm['task']}_{sm['label']}_seed{sm['seed']}.png".replace("/", "-"),
+        path = files.under(out, f"fig7_{sm['suite']}_{sm['task']}_{sm['label']}_seed{sm['seed']}.png".replace("/", "-"),
                           what="plot name (from summary.json)")
-        runs.atomic_write_bytes(path, png)
+        files.atomic_write_bytes(path, png)
         paths.append(path)
         rows.append({"suite": sm["suite"], "task": sm["task"], "run": sm["label"], "seed": str(sm["seed"]),
                      "α̂ mean": f"{stats['alpha_mean']:.4f}", "α̂ std": f"{stats['alpha_std']:.4f}",

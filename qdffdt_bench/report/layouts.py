@@ -1,7 +1,7 @@
 """The paper's layouts of our runs (``report DIR --layout``, docs/sweeps.md): Table 2 beside the paper's numbers,
 the ablation Tables 3, 8 and 9-10, Figs. 4, 5 and 7, each as Markdown, CSV and LaTeX (and a bar chart for the
 figures). What the paper calls a suite's datasets, the domain heading over them and whether its runs are Table 2's
-are the suite's to say (:class:`qdffdt_bench.suite.Suite`'s ``paper_*`` hooks): the layouts name no suite."""
+are the suite's to say (:class:`qdffdt_bench.contract.suite.Suite`'s ``paper_*`` hooks): the layouts name no suite."""
 
 from __future__ import annotations
 
@@ -12,13 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import runs
-from ..errors import PluginError, UnknownNameError
-from ..plots import png as _png
-from ..plots import pyplot as _pyplot
-from ..registry import default_registry
-from ..scores import seed_spread
-from ..suite import Suite
+from ..contract.registry import default_registry
+from ..contract.suite import Suite
+from ..run.scores import seed_spread
+from ..util import files
+from ..util.errors import PluginError, UnknownNameError
+from ..util.plots import png as _png
+from ..util.plots import pyplot as _pyplot
 from .analysis import fig7_rows
 from .protocol import critic_rows, rules_rows, targets_rows
 from .stats import ci_cell as _ci_cell
@@ -32,7 +32,7 @@ def suite_of(name: str) -> Suite:
     """The installed suite ``name`` (the registry's), which says what the paper calls its datasets and where its
     runs go. Runs of a suite no installed plugin provides (kept after their plugin was removed, or whose suite
     cannot be imported without its simulator's extra) still lay out, with the defaults of
-    :class:`~qdffdt_bench.suite.Suite`: a run tree is data, whatever made it."""
+    :class:`~qdffdt_bench.contract.suite.Suite`: a run tree is data, whatever made it."""
     registry = default_registry()
     if name in registry.suites:
         try:
@@ -312,16 +312,16 @@ def write_layout(root: Path, layout: str, out: Path | None = None, last: int = 1
     build, caption = LAYOUTS[layout]
     if last > 1:
         caption += f"; final score: the mean of each run's last {last} evaluations"
-    out = runs.make_dir(Path(out or root))
+    out = files.make_dir(Path(out or root))
     summaries = collect_summaries(root, last)  # once: the layout's rows and its first line read the same runs
     rows, figures = build(summaries, out)
     md = provenance(summaries, command, last, layout=True) + markdown_table(rows)
     paths = [out / f"{layout}.md", out / f"{layout}.csv", out / f"{layout}.tex"] + figures
-    runs.atomic_write_text(paths[0], md)
-    runs.atomic_write_text(paths[1], to_csv(rows))
-    runs.atomic_write_text(paths[2], _latex(rows, caption))
+    files.atomic_write_text(paths[0], md)
+    files.atomic_write_text(paths[1], to_csv(rows))
+    files.atomic_write_text(paths[2], _latex(rows, caption))
     if layout in FIGURES and rows:
         paths.append(out / f"{layout}.png")
         png = bar_figure(rows, caption.split(":")[0], FIGURES[layout])
-        runs.atomic_write_bytes(paths[-1], png)
+        files.atomic_write_bytes(paths[-1], png)
     return md, paths

@@ -19,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import runs
-from ..plots import draw_curve
-from ..plots import png as _png
-from ..plots import pyplot as _pyplot
-from ..scores import mean_std
+from ..run.scores import mean_std
 from ..specs.schema import RULES
+from ..store import runs
+from ..util import files
+from ..util.plots import draw_curve
+from ..util.plots import png as _png
+from ..util.plots import pyplot as _pyplot
 from .stats import seed_ci
 from .tables import _spec
 
@@ -150,8 +151,8 @@ def _plot_rules(table: dict, out: Path) -> list[Path]:
         fig.suptitle(f"{dataset}: the same weights under each evaluation rule")
         fig.tight_layout()
         name = "rules_" + dataset.replace("/", "_") + ".png"
-        path = runs.under(out, name, what="plot name (from summary.json's suite/task)")
-        runs.atomic_write_bytes(path, _png(fig, 110))
+        path = files.under(out, name, what="plot name (from summary.json's suite/task)")
+        files.atomic_write_bytes(path, _png(fig, 110))
         paths.append(path)
     return paths
 
@@ -240,8 +241,8 @@ def _plot_critic(curves: dict, out: Path) -> list[Path]:
             ax.legend(fontsize=6)
         fig.suptitle(f"{dataset}: the critic in evaluation (means over seeds)")
         fig.tight_layout()
-        path = runs.under(out, "critic_" + dataset.replace("/", "_") + ".png", what="plot name (from suite/task)")
-        runs.atomic_write_bytes(path, _png(fig, 110))
+        path = files.under(out, "critic_" + dataset.replace("/", "_") + ".png", what="plot name (from suite/task)")
+        files.atomic_write_bytes(path, _png(fig, 110))
         paths.append(path)
     return paths
 

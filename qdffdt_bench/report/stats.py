@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import runs
-from ..errors import BenchError, UnknownNameError
-from ..plots import png as _png
-from ..plots import pyplot as _pyplot
+from ..util import files
+from ..util.errors import BenchError, UnknownNameError
+from ..util.plots import png as _png
+from ..util.plots import pyplot as _pyplot
 from .tables import to_csv
 
 STATS_EXTRA = 'pip install -e ".[stats]"'
@@ -198,7 +198,7 @@ def plot_intervals(rows: list[dict], path: Path) -> Path | None:
     scope = "over all tasks of one unit" if rows[0]["task"] == "" else "per task"
     fig.suptitle(f"{scope} (tasks × runs): 95 % stratified-bootstrap CIs, {rows[0]['reps']} resamples", fontsize=9)
     fig.tight_layout()
-    runs.atomic_write_bytes(path, _png(fig, 110))
+    files.atomic_write_bytes(path, _png(fig, 110))
     return path
 
 
@@ -220,7 +220,7 @@ def plot_profiles(summaries: list[dict], path: Path, reps: int = REPS) -> Path:
            title=f"score distributions over all tasks (95 % bootstrap bands, {reps} resamples)")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    runs.atomic_write_bytes(path, _png(fig, 110))
+    files.atomic_write_bytes(path, _png(fig, 110))
     return path
 
 
@@ -239,7 +239,7 @@ def plot_improvement(rows: list[dict], path: Path) -> Path:
     ax.set(xlim=(0, 1), xlabel="P(X > Y)", title="probability of improvement, 95 % stratified-bootstrap CIs")
     ax.invert_yaxis()
     fig.tight_layout()
-    runs.atomic_write_bytes(path, _png(fig, 110))
+    files.atomic_write_bytes(path, _png(fig, 110))
     return path
 
 
@@ -288,12 +288,12 @@ def write_stats(summaries: list[dict], root: Path, pairs: list[tuple[str, str]],
     poi = improvement_rows(summaries, pairs, reps) if pairs else []
     short_runs = sum(1 for s in summaries if s.get("final_evals", last) < last)
     root = Path(root)
-    runs.atomic_write_text(root / "stats.csv", to_csv(rows))
+    files.atomic_write_text(root / "stats.csv", to_csv(rows))
     intervals = plot_intervals(rows, root / "intervals.png")
     paths = [root / "stats.csv", *([intervals] if intervals else []),
              plot_profiles(summaries, root / "profiles.png", reps)]
     if poi:
-        runs.atomic_write_text(root / "improvement.csv", to_csv(poi))
+        files.atomic_write_text(root / "improvement.csv", to_csv(poi))
         paths += [root / "improvement.csv", plot_improvement(poi, root / "improvement.png")]
     return stats_markdown(rows, poi, last, short_runs), paths
 

@@ -11,29 +11,30 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import runs
-from ..errors import BenchError
-from ..scores import seed_spread, seeds_cell
+from ..run.scores import seed_spread, seeds_cell
+from ..store import runs
+from ..util import files
+from ..util.errors import BenchError
 
 
 def _walk(root: Path):
     """(directory, its file names) under ``root``, following symbolic links, each real directory once (a link
     cycle, or two links to one run, is walked once)."""
     seen = set()
-    for d, dirs, files in os.walk(root, followlinks=True):
+    for d, dirs, names in os.walk(root, followlinks=True):
         real = os.path.realpath(d)
         if real in seen:
             dirs[:] = []
             continue
         seen.add(real)
-        yield Path(d), files
+        yield Path(d), names
 
 
 def collect_summaries(root: Path, last: int = 1) -> list[dict]:
     """Every run's summary under ``root``, following symbolic links: a directory of links to several sweeps'
     outputs reports them together (e.g. Table 2 over each suite's cpu sweep). With ``last`` > 1 each summary's
     ``final_score`` becomes :func:`mean_of_last` of its eval.jsonl (``final_evals``: how many it averaged)."""
-    found = [d / "summary.json" for d, files in _walk(root) if "summary.json" in files]
+    found = [d / "summary.json" for d, names in _walk(root) if "summary.json" in names]
     rows, ids = [], set()
     for p in sorted(found):
         s = runs.read_summary(p)
@@ -54,10 +55,10 @@ def unfinished_runs(root: Path) -> list[str]:
     """Run directories under ``root`` without a summary.json (stopped or still training): one line each, with
     the last step evaluated of the spec's train.steps, so a table's runs are never silently fewer."""
     out = []
-    for p, files in _walk(root):
-        if "spec.json" in files and "summary.json" not in files:
+    for p, names in _walk(root):
+        if "spec.json" in names and "summary.json" not in names:
             try:
-                total = runs.read_json(p / "spec.json", dict).get("train", {}).get("steps")
+                total = files.read_json(p / "spec.json", dict).get("train", {}).get("steps")
                 evals = runs.read_jsonl(p / runs.RunDir.EVAL)
             except BenchError:
                 total, evals = None, []
@@ -137,7 +138,7 @@ def markdown_table(rows: list[dict]) -> str:
 
 def _spec(summary: dict) -> dict:
     """The resolved spec a run was trained from (its ``spec.json``): layouts read structure from it, not labels."""
-    return runs.read_json(Path(summary["_dir"]) / "spec.json", dict)
+    return files.read_json(Path(summary["_dir"]) / "spec.json", dict)
 
 
 def _budget(spec: dict) -> str:

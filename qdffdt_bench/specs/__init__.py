@@ -3,17 +3,7 @@
 
 from .loader import deep_merge, load_suite_file, resolve_spec, validate_file
 from .overrides import flatten, nest, parse_set
-from .schema import (
-    DataSpec,
-    EvalSpec,
-    ModelSpec,
-    SuiteFile,
-    TaskSpec,
-    TrainSpec,
-    ValueSpec,
-    VariantSpec,
-    spec_hash,
-)
+from .schema import DataSpec, EvalSpec, ModelSpec, SuiteFile, TaskSpec, TrainSpec, ValueSpec, VariantSpec, spec_hash
 
 __all__ = [
     "DataSpec", "EvalSpec", "ModelSpec", "SuiteFile", "TaskSpec", "TrainSpec", "ValueSpec", "VariantSpec",

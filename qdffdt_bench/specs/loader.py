@@ -24,7 +24,7 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from ..errors import BenchError, SpecError, UnknownNameError
+from ..util.errors import BenchError, SpecError, UnknownNameError
 from .render import error_lines, field_paths
 from .schema import SuiteFile, TaskSpec
 
@@ -69,8 +69,8 @@ def parse_toml(text: str, where: str) -> dict:
 def load_toml_model(path: str | Path, model: type[M]) -> M:
     """A TOML file validated by ``model``; one line per problem (file not found, not a regular file or too
     large — a FIFO would hang the read —, invalid TOML or too deep, each field)."""
-    from ..errors import BenchError
-    from ..files import read_regular
+    from ..util.errors import BenchError
+    from ..util.files import read_regular
 
     path = Path(path)
     if not (path.exists() or path.is_symlink()):
@@ -96,7 +96,7 @@ CORE_DEFAULTS = Path(__file__).with_name("defaults.toml")
 
 def core_defaults() -> dict:
     """:data:`CORE_DEFAULTS` as plain data (a package file, read through the same bounded TOML reader)."""
-    from ..files import read_regular
+    from ..util.files import read_regular
 
     return parse_toml(read_regular(CORE_DEFAULTS, TOML_MAX_BYTES, follow_links=True).decode(), str(CORE_DEFAULTS))
 
@@ -123,7 +123,7 @@ def resolve_spec(
         options_model: the suite's model of ``options``; the validated instance stays on the spec
             (``spec.suite_options``).
     """
-    from ..algo.variants import with_fused_alpha
+    from .variants import with_fused_alpha
 
     path = Path(path)
     sf = load_suite_file(path)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import tomllib
 from typing import Any
 
-from ..errors import SpecError
+from ..util.errors import SpecError
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:

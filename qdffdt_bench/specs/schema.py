@@ -187,7 +187,7 @@ class EvalSpec(_Spec):
     episode (Algorithm 1); ``qt``: QT's official inference, rebuilt at every step from the targets' histories —
     each target ⌊m / T⌋ times, the rest fresh N(0, 1) histories, N(0, 0.1²) on the current RTG of every row past
     the first T, and the last row's current RTG the critic's estimate min-Q'(s_{t-1}, a_{t-1}) − r_{t-1}
-    (:func:`qdffdt_bench.evaluate.qt_candidate_rows`). Rule ``qt`` scores this set at m = ``qt_candidates``
+    (:func:`qdffdt_bench.run.evaluate.qt_candidate_rows`). Rule ``qt`` scores this set at m = ``qt_candidates``
     with softmax selection, as QT evaluates."""
     qt_candidates: int = Field(50, ge=1, le=4096)
     """m of rule ``qt`` (QT's code: 50), raised to the number of targets where there are more."""
@@ -230,7 +230,7 @@ class EvalSpec(_Spec):
 
 
 class VariantSpec(_Spec):
-    """Structure of a variant; see :mod:`qdffdt_bench.algo.variants`."""
+    """Structure of a variant; see :mod:`qdffdt_bench.specs.variants`."""
 
     name: str
     use_global: bool

@@ -139,7 +139,7 @@ def test_a_minari_dataset_in_d4rls_pen_layout_loads_by_id(adroit, tmp_path, monk
 
 
 def test_d4rls_hdf5_pen_layout_loads_and_a_wrong_width_is_refused(adroit, tmp_path):
-    from qdffdt_bench.errors import DatasetError
+    from qdffdt_bench.util.errors import DatasetError
 
     path = write_d4rl_hdf5(tmp_path / "pen-human-v1.hdf5", 45, 24)
     ds = load_dataset(make_spec(adroit, task="pen-human", sets=[f'data.hdf5_path="{path}"']), adroit)
@@ -191,7 +191,7 @@ def test_the_planners_model_of_the_reward_is_the_envs(adroit):
 
 
 def test_a_missing_demonstration_file_is_named_in_one_line(adroit, tmp_path):
-    from qdffdt_bench.errors import DatasetError
+    from qdffdt_bench.util.errors import DatasetError
 
     spec = make_spec(adroit, task="pen-human", sets=[f'options.demo_file="{tmp_path / "none.npz"}"'])
     with pytest.raises(DatasetError, match=r"^no demonstrations at .*none\.npz; make them with `qdffdt-bench adroit "
@@ -234,7 +234,7 @@ def test_the_datasets_own_horizon_and_references_when_asked(adroit, tmp_path, mo
     import gymnasium as gym
     import gymnasium_robotics
 
-    from qdffdt_bench.api import resolve
+    from qdffdt_bench.run.api import resolve
 
     gym.register_envs(gymnasium_robotics)
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))

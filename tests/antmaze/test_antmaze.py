@@ -147,7 +147,7 @@ def test_collection_refuses_an_ungated_maze(antmaze, tmp_path, monkeypatch):
     """No gate measured for the maze, or one below ``options.gate``: collection refuses, saying what to do."""
     import shutil
 
-    from qdffdt_bench.errors import DatasetError
+    from qdffdt_bench.util.errors import DatasetError
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     shutil.copyfile(COMMITTED / "actor.pt", tmp_path / "actor.pt")
@@ -234,7 +234,7 @@ def test_the_mission_command_runs_all_six_at_the_smoke_preset(tmp_path, monkeypa
 
 def test_a_d4rl_file_of_the_wrong_width_is_named_in_the_error(antmaze, tmp_path):
     """AntMaze reads 29-d states; a 28-d HDF5 is refused in one line that names the file and the width."""
-    from qdffdt_bench.errors import DatasetError
+    from qdffdt_bench.util.errors import DatasetError
 
     path = write_d4rl_hdf5(tmp_path / "antmaze-umaze-v2.hdf5", 28, 8)
     spec = make_spec(antmaze, sets=[f'data.hdf5_path="{path}"'])
@@ -263,7 +263,7 @@ def test_minaris_umaze_data_with_its_own_start_and_goal_are_refused_for_d4rls_ta
     ``--set`` it names makes the task the data's own, which then loads; ``data.check_task = false`` trains on it
     anyway and records the mismatch."""
     from qdffdt_bench.data.sources import dataset_record
-    from qdffdt_bench.errors import DatasetError
+    from qdffdt_bench.util.errors import DatasetError
 
     _minari_umaze(tmp_path, monkeypatch, [[1, 1, 1, 1, 1], [1, "g", 0, 0, 1], [1, 1, 1, 0, 1], [1, "r", 0, 0, 1],
                                           [1, 1, 1, 1, 1]])
@@ -287,7 +287,7 @@ def test_minaris_umaze_data_with_its_own_start_and_goal_are_refused_for_d4rls_ta
 
 def test_data_on_another_maze_are_refused(antmaze, tmp_path, monkeypatch):
     """Data of the medium maze given to the umaze task: refused at the agent-independent check, the walls."""
-    from qdffdt_bench.errors import DatasetError
+    from qdffdt_bench.util.errors import DatasetError
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     write_minari_layout("D4RL/antmaze/medium-play-v1",
@@ -372,7 +372,7 @@ def test_gymnasiums_v4_notice_is_silenced_knowingly():
                   "e = gym.make('AntMaze_UMaze-v4'); e.close()\n"
                   "import os; os.remove(e.unwrapped.tmp_xml_file_path)")  # the file gymnasium-robotics leaves
     assert "AntMaze_UMaze-v4 is out of date" in bare  # the notice exists, so the check below can fail
-    ours = stderr("from qdffdt_bench.registry import default_registry\n"
+    ours = stderr("from qdffdt_bench.contract.registry import default_registry\n"
                   "from qdffdt_antmaze.ant import WaypointAntEnv\n"
                   "s = default_registry().suite('antmaze')\n"
                   "s.raw_eval_env(s.spec('umaze', preset='smoke')).close()\n"
@@ -386,8 +386,8 @@ def test_gymnasiums_v4_notice_is_silenced_knowingly():
 def test_minaris_umaze_eval_map_of_other_walls_cannot_become_the_task(antmaze, tmp_path, monkeypatch):
     """``eval.protocol = dataset`` on Minari's umaze-v1 layout: its eval env spec puts the U on other walls
     (D4RL's eval map, the maze mirrored left to right), which the umaze task cannot become: one line says so."""
-    from qdffdt_bench.api import resolve
-    from qdffdt_bench.errors import DatasetError
+    from qdffdt_bench.run.api import resolve
+    from qdffdt_bench.util.errors import DatasetError
 
     _minari_umaze(tmp_path, monkeypatch, [[1, 1, 1, 1, 1], [1, "g", 0, 0, 1], [1, 1, 1, 0, 1], [1, "r", 0, 0, 1],
                                           [1, 1, 1, 1, 1]], steps=5)
@@ -468,7 +468,7 @@ def test_behaviour_training_resumes_without_unpickling_and_writes_nothing_to_tmp
     assert [s["from_steps"] for s in manifest["sessions"]] == [0, 512]
     assert list((tmp_path / "tmp").glob("SB3-*")) == []  # no SB3-<date> log directory
     (out / "vecnormalize.npz").unlink()  # as a checkpoint of the versions that saved only vecnormalize.pkl
-    from qdffdt_bench.errors import BenchError
+    from qdffdt_bench.util.errors import BenchError
 
     with pytest.raises(BenchError, match="last.zip has no vecnormalize.npz beside it .* never unpickled"):
         train("ppo", 1536, out, every=512, n_envs=2)

@@ -15,7 +15,7 @@ from qdffdt_bench.cli import app
 from qdffdt_bench.data.normalizers import ImageNormalizer
 from qdffdt_bench.data.sources import dataset_status, load_dataset
 from qdffdt_bench.data.trajectories import FlatData
-from qdffdt_bench.errors import SpecError
+from qdffdt_bench.util.errors import SpecError
 
 pytestmark = pytest.mark.atari
 
@@ -140,7 +140,7 @@ def test_short_train_and_eval_through_the_cli(variant, store, tmp_path, monkeypa
 
 def test_a_named_dqn_replay_directory_that_is_missing_is_an_error(atari, tmp_path):
     """options.dqn_replay_dir names the user's source: without its logs the run stops, it is not collected."""
-    from qdffdt_bench.errors import DatasetError
+    from qdffdt_bench.util.errors import DatasetError
 
     spec = make_spec(atari, task="pong", sets=[f'options.dqn_replay_dir="{tmp_path}"',
                                                 "options.dqn_replay_checkpoints=[3]"])

@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 
 import qdffdt_bench
 from qdffdt_bench.cli import app
-from qdffdt_bench.runs import RunDir
+from qdffdt_bench.store.runs import RunDir
 
 FAST = {"train.steps": 60, "train.eval_every": 30, "value.v_steps": 20, "value.alpha_steps": 20,
         "eval.episodes": 20}
@@ -82,8 +82,8 @@ def test_a_resume_appends_a_provenance_record(trained, tmp_path):
     shutil.copytree(src, d)
     (d / "summary.json").unlink()  # as if killed after its last checkpoint
     spec = qdffdt_bench.load(d).spec
-    from qdffdt_bench.api import train_one
-    from qdffdt_bench.registry import default_registry
+    from qdffdt_bench.contract.registry import default_registry
+    from qdffdt_bench.run.api import train_one
 
     reg = default_registry()
     train_one(spec, reg.suite("toy"), reg, d, seed=0)
@@ -94,8 +94,8 @@ def test_a_resume_appends_a_provenance_record(trained, tmp_path):
 
 def test_labels_keep_the_whole_key():
     """Two overrides with the same last segment land in different run directories."""
-    from qdffdt_bench.api import resolve
-    from qdffdt_bench.registry import default_registry
+    from qdffdt_bench.contract.registry import default_registry
+    from qdffdt_bench.run.api import resolve
 
     toy = default_registry().suite("toy")
     _, a = resolve(toy, "stitch", "qdffdt", "smoke", ["train.lr=0.001"])
@@ -109,9 +109,9 @@ def test_a_run_directory_holds_one_spec(trained):
     """Re-running into a finished run's directory with another spec is an error, not a silent overwrite."""
     out, _ = trained
     d = next(out.glob("toy/stitch/*/seed0"))
-    from qdffdt_bench.api import train_one
-    from qdffdt_bench.errors import BenchError
-    from qdffdt_bench.registry import default_registry
+    from qdffdt_bench.contract.registry import default_registry
+    from qdffdt_bench.run.api import train_one
+    from qdffdt_bench.util.errors import BenchError
 
     reg = default_registry()
     toy = reg.suite("toy")

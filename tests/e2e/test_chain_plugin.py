@@ -20,9 +20,9 @@ if str(PLUGIN_DIR) not in sys.path:
 from qdffdt_chain import register  # noqa: E402
 from qdffdt_chain.suite import N_STATES, ChainEnv  # noqa: E402
 
-from qdffdt_bench.algo.variants import VARIANTS, all_structures  # noqa: E402
-from qdffdt_bench.registry import Registry  # noqa: E402
+from qdffdt_bench.contract.registry import Registry  # noqa: E402
 from qdffdt_bench.specs import validate_file  # noqa: E402
+from qdffdt_bench.specs.variants import VARIANTS, all_structures  # noqa: E402
 
 RUN_FILES = ["spec.json", "provenance.json", "metrics.jsonl", "eval.jsonl", "alpha_hist.json",
              "alpha_hist.png", "checkpoint.pt", "summary.json"]

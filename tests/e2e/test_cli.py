@@ -113,7 +113,8 @@ def test_spec_show_and_validate(tmp_path):
 
     assert invoke("spec", "validate", REPO / "plugins" / "qdffdt_toy" / "toy.toml").exit_code == 0
     bad = tmp_path / "toy.toml"
-    bad.write_text((REPO / "plugins" / "qdffdt_toy" / "toy.toml").read_text().replace("sigma = 0.7", "sigma = 1.5"))
+    bad.write_text((REPO / "plugins" / "qdffdt_toy" / "toy.toml").read_text()
+                   .replace("[defaults.value]\n", "[defaults.value]\nsigma = 1.5\n"))
     res = invoke("spec", "validate", bad)
     assert res.exit_code == 2
     assert res.output.strip().splitlines() == [f"{bad}: defaults.value.sigma: Input should be less than 1 (got 1.5)"]
@@ -190,8 +191,9 @@ SUMMARY_SHAPES = [
 def test_run_prints_every_summary_shape(tmp_path, toy):
     """Finished runs are skipped and their summary.json printed: one run directory per seed, each holding one
     shape; every shape prints its lines, and none ends in a traceback (pen-cloned's None behaviour score)."""
-    from qdffdt_bench.api import resolve
-    from qdffdt_bench.runs import RunDir, make_dir, run_dir
+    from qdffdt_bench.run.api import resolve
+    from qdffdt_bench.store.runs import RunDir, run_dir
+    from qdffdt_bench.util.files import make_dir
 
     _, label = resolve(toy, "stitch", "qdffdt", "smoke")
     dirs = []
@@ -215,7 +217,7 @@ def test_metrics_keep_full_precision_and_provenance_says_why_steps_differ(tmp_pa
     α-loss plot); a suite's postprocess that drops steps (AntMaze's goal segments) is named in provenance.json
     beside dataset_steps."""
     from qdffdt_bench.algo.learner import QDFFDT
-    from qdffdt_bench.runs import read_jsonl
+    from qdffdt_bench.store.runs import read_jsonl
 
     tiny = 7.1e-07
     update_alpha, update, postprocess = QDFFDT.update_alpha, QDFFDT.update, type(toy).postprocess

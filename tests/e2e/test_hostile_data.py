@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from conftest import make_spec
 from qdffdt_bench.cli import app_with_plugins
-from qdffdt_bench.errors import DatasetError
+from qdffdt_bench.util.errors import DatasetError
 
 app = app_with_plugins()
 DID = "qdffdt/toy/handed-v0"
@@ -234,7 +234,7 @@ def test_a_minari_dataset_declaring_more_steps_than_memory_is_refused_before_its
     """metadata.json's totals size the reader's buffers (allocated once, at the first episode): 10⁹ steps and
     10⁹ episodes of the toy's rows (≈ 40 GiB) are refused against the free memory, naming the file."""
     from qdffdt_bench.data.minari_io import read_minari
-    from qdffdt_bench.memory import available
+    from qdffdt_bench.util.memory import available
 
     path = write_minari(toy, tmp_path / "store", monkeypatch) / "metadata.json"
     meta = json.loads(path.read_text())

@@ -1,6 +1,6 @@
 """Every path the harness writes stays inside its run directory, its --out or its store, whatever name it was
 built from (issue 44, item 2): names read from files are one plain component each, and no link planted on the
-way is written through (runs.under). Each test plants a decoy outside and checks it is untouched."""
+way is written through (files.under). Each test plants a decoy outside and checks it is untouched."""
 
 import json
 import shutil
@@ -11,12 +11,12 @@ from test_reliability import finished_toy_run, one_error_line  # noqa: F401
 from typer.testing import CliRunner
 
 from conftest import make_spec
-from qdffdt_bench.api import train_one
 from qdffdt_bench.cli import app_with_plugins
 from qdffdt_bench.data.chunks import collect_in_chunks, partial_dir
 from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.errors import BenchError
-from qdffdt_bench.runs import check_name, under
+from qdffdt_bench.run.api import train_one
+from qdffdt_bench.util.errors import BenchError
+from qdffdt_bench.util.files import check_name, under
 
 app = app_with_plugins()
 

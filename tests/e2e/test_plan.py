@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from qdffdt_bench import cli
-from qdffdt_bench.plan import human
+from qdffdt_bench.run.plan import human
 
 runner = CliRunner()
 TOY_SMOKE = ["run", "--suite", "toy", "--task", "stitch", "--variant", "qdffdt", "--preset", "smoke"]

@@ -11,10 +11,10 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import make_spec
-from qdffdt_bench.api import train_one
 from qdffdt_bench.cli import app
-from qdffdt_bench.errors import BenchError, DatasetError, PluginError
-from qdffdt_bench.runs import RunDir, run_label
+from qdffdt_bench.run.api import train_one
+from qdffdt_bench.store.runs import RunDir, run_label
+from qdffdt_bench.util.errors import BenchError, DatasetError, PluginError
 
 TOY = ["run", "--suite", "toy", "--task", "stitch", "--variant", "qdffdt", "--preset", "smoke",
        "--set", "train.steps=20", "--set", "train.eval_every=20", "--set", "value.v_steps=5",
@@ -158,7 +158,7 @@ def test_corrupt_summary_and_spec_are_one_line(finished_toy_run, tmp_path):
 
 
 def test_a_full_disk_names_the_file_and_keeps_the_old_one(tmp_path):
-    from qdffdt_bench.runs import atomic_save
+    from qdffdt_bench.util.files import atomic_save
 
     path = tmp_path / "checkpoint.pt"
     path.write_bytes(b"old")
@@ -189,7 +189,7 @@ def test_out_of_range_options_are_one_line(tmp_path, args, want):
 def test_a_broken_plugin_does_not_take_the_others_down():
     import importlib.metadata as md
 
-    from qdffdt_bench.registry import Registry, load_plugins
+    from qdffdt_bench.contract.registry import Registry, load_plugins
 
     eps = [md.EntryPoint(name="ghost", value="no_such_module:register", group="qdffdt_bench.plugins"),
            md.EntryPoint(name="toy", value="qdffdt_toy:register", group="qdffdt_bench.plugins")]
@@ -229,7 +229,7 @@ def test_a_long_stage_prints_its_estimated_duration_up_front():
 
     from rich.console import Console
 
-    from qdffdt_bench.trainer import StageClock
+    from qdffdt_bench.run.trainer import StageClock
 
     for total, expect in ((1_000_000, True), (40, False)):
         console = Console(record=True, width=200)
@@ -249,8 +249,9 @@ def test_summary_json_is_validated_on_every_write_and_read(tmp_path):
     on write; a field the model does not know is refused on write, and nothing is written."""
     import json
 
-    from qdffdt_bench.errors import BenchError
-    from qdffdt_bench.runs import RunDir, make_dir, read_summary
+    from qdffdt_bench.store.runs import RunDir, read_summary
+    from qdffdt_bench.util.errors import BenchError
+    from qdffdt_bench.util.files import make_dir
 
     alpha = {"mean": 0.5, "std": 0.1, "min": 0.3, "max": 0.9, "quantiles": {"q50": 0.5}, "frac_below_0.9": 0.9}
     v1 = {"suite": "toy", "task": "stitch", "variant": "qdffdt", "seed": 0, "final_score": 50.0,

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from qdffdt_bench.runs import read_jsonl
+from qdffdt_bench.store.runs import read_jsonl
 
 CLI = [sys.executable, "-m", "qdffdt_bench.cli", "run", "--suite", "toy", "--task", "stitch", "--variant", "qdffdt",
        "--preset", "smoke", "--set", "train.steps=500", "--set", "train.checkpoint_every=100",
@@ -55,7 +55,7 @@ def test_kill_and_resume_matches_uninterrupted(tmp_path):
 
 
 def test_atomic_save_keeps_the_old_file_when_the_writer_fails(tmp_path):
-    from qdffdt_bench.runs import atomic_save
+    from qdffdt_bench.util.files import atomic_save
 
     path = tmp_path / "replay.npz"
     path.write_bytes(b"old")

@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 
 from conftest import make_spec
 from qdffdt_bench.cli import app_with_plugins
-from qdffdt_bench.errors import BenchError, DatasetError
+from qdffdt_bench.util.errors import BenchError, DatasetError
 
 app = app_with_plugins()  # `toy probe` is a plugin command
 
@@ -150,7 +150,7 @@ def test_a_checkpoint_missing_a_part_or_of_another_spec_is_one_line(toy_run, tmp
 def test_a_resume_under_another_spec_is_refused_whatever_else_is_missing(fake, fake_registry, tmp_path):
     """provenance.json gone (it held the spec hash): the checkpoint's own hash still refuses the resume, and
     spec.json is not rewritten to claim the new spec."""
-    from qdffdt_bench.api import train_one
+    from qdffdt_bench.run.api import train_one
 
     sets = ["train.steps=20", "train.checkpoint_every=10", "value.v_steps=5", "value.alpha_steps=5"]
     train_one(make_spec(fake, sets=[*sets, "train.lr=3e-4"]), fake, fake_registry, tmp_path, seed=0)
@@ -205,9 +205,9 @@ def _collect_cmd():
 def test_two_collectors_of_one_dataset_wait_for_each_other(tmp_path, tmp_path_factory):
     """Both start while a third process holds the dataset's store lock: one collects, the other waits and then
     uses what it wrote; both succeed and the dataset is whole."""
+    from qdffdt_bench.contract.registry import default_registry
     from qdffdt_bench.data import minari_io
     from qdffdt_bench.data.sources import load_dataset
-    from qdffdt_bench.registry import default_registry
 
     env = dict(os.environ, MINARI_DATASETS_PATH=str(tmp_path), OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     os.environ["MINARI_DATASETS_PATH"], previous = str(tmp_path), os.environ["MINARI_DATASETS_PATH"]
@@ -265,7 +265,7 @@ def test_a_cell_whose_copy_of_the_data_differs_fails_in_one_line(toy, tmp_path, 
     """What a Ray worker runs (run_cell) with the fingerprint the driver sent: another file at the same path is
     refused before training (the sweep test on a real cluster covers the store location)."""
     from qdffdt_bench.data.sources import fingerprint, prepare_dataset
-    from qdffdt_bench.sweep import Cell, run_cell
+    from qdffdt_bench.run.sweep import Cell, run_cell
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
     spec = make_spec(toy, sets=["train.steps=5", "value.v_steps=2", "value.alpha_steps=2", "eval.episodes=2"])
@@ -287,9 +287,9 @@ def test_a_cell_whose_copy_of_the_data_differs_fails_in_one_line(toy, tmp_path, 
 def test_an_interrupted_run_checkpoints_and_resumes_exactly(fake, fake_registry, tmp_path, monkeypatch):
     """The first Ctrl-C stops the policy stage between two updates with a checkpoint there; the resumed run
     ends with the same weights and metrics as one never interrupted."""
-    from qdffdt_bench import interrupt
     from qdffdt_bench.algo.learner import QDFFDT
-    from qdffdt_bench.api import train_one
+    from qdffdt_bench.run.api import train_one
+    from qdffdt_bench.util import interrupt
 
     spec = make_spec(fake, sets=["train.steps=30", "train.checkpoint_every=100", "train.eval_every=30",
                                  "train.log_every=1", "value.v_steps=5", "value.alpha_steps=5"])
@@ -409,7 +409,7 @@ def test_a_spec_that_cannot_fit_is_refused_with_its_estimate(tmp_path):
 def test_every_in_tree_preset_fits_the_estimate(registry):
     """The estimate never refuses what the suites ship: each task × preset of every suite, for the variants with
     the most memory, needs under 8 GiB at its own dataset size (Atari's paper preset is the largest, ~5 GiB)."""
-    from qdffdt_bench import memory
+    from qdffdt_bench.util import memory
 
     for name in registry.suites.names():
         suite = registry.suite(name)
@@ -455,7 +455,7 @@ def test_minari_episodes_with_no_end_marked_anywhere_are_refused(toy, tmp_path, 
 
 # ------------------------------------------------------------------------------ 11. smaller
 def test_a_sweep_rerun_appends_to_its_cells_logs(registry, tmp_path):
-    from qdffdt_bench.sweep import Grid, sweep
+    from qdffdt_bench.run.sweep import Grid, sweep
 
     grid = [Grid(suites=["toy"], tasks=["stitch"], variants=["qrc-mlp"], presets=["smoke"], seeds=1,
                  options=[{"train.steps": 10, "train.eval_every": 10, "eval.episodes": 2}])]
@@ -500,8 +500,8 @@ def test_evaluate_needs_at_least_one_episode(toy_run, n):
 
 
 def test_a_plugin_that_exits_is_an_error_not_the_end_of_the_program():
-    from qdffdt_bench.errors import PluginError
-    from qdffdt_bench.registry import Registry
+    from qdffdt_bench.contract.registry import Registry
+    from qdffdt_bench.util.errors import PluginError
 
     def register(reg):
         sys.exit(3)

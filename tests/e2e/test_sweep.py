@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
-from qdffdt_bench.errors import BenchError, SpecError
-from qdffdt_bench.runs import read_jsonl
-from qdffdt_bench.sweep import Grid, expand, load_sweep, sweep, sweep_grids
+from qdffdt_bench.run.sweep import Grid, expand, load_sweep, sweep, sweep_grids
+from qdffdt_bench.store.runs import read_jsonl
+from qdffdt_bench.util.errors import BenchError, SpecError
 
 TINY = {"train.steps": 20, "train.eval_every": 10, "train.checkpoint_every": 10, "value.v_steps": 5,
         "value.alpha_steps": 5, "eval.episodes": 5}

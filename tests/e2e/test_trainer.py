@@ -8,12 +8,13 @@ import pytest
 import torch
 
 from conftest import make_spec
-from qdffdt_bench import api, interrupt
 from qdffdt_bench.algo.learner import QDFFDT
-from qdffdt_bench.api import train_one
 from qdffdt_bench.data.trajectories import Dataset, DatasetInfo, FlatData, Trajectory, WindowSampler
-from qdffdt_bench.errors import BenchError
-from qdffdt_bench.runs import read_jsonl
+from qdffdt_bench.run import build
+from qdffdt_bench.run.api import train_one
+from qdffdt_bench.store.runs import read_jsonl
+from qdffdt_bench.util import interrupt
+from qdffdt_bench.util.errors import BenchError
 
 # every test here compares two computations of floats: `nox -s kernels` reruns them at lower kernel levels
 pytestmark = pytest.mark.kernels
@@ -121,7 +122,7 @@ def test_the_table_path_updates_as_the_per_batch_network_did(fake, fake_registry
     with monkeypatch.context() as m:
         m.setattr(QDFFDT, "dataset_alpha_hat", perturbed)
         train_one(spec, fake, fake_registry, tmp_path / "table", seed=0)
-    monkeypatch.setattr(api, "FlatData", UncachedFlatData)
+    monkeypatch.setattr(build, "FlatData", UncachedFlatData)
     train_one(spec, fake, fake_registry, tmp_path / "network", seed=0)
     rows = {d: read_jsonl(tmp_path / d / "metrics.jsonl") for d in ("table", "network")}
     assert len(rows["table"]) == 50 and [r["step"] for r in rows["table"]] == [r["step"] for r in rows["network"]]
@@ -226,7 +227,7 @@ def test_rescore_of_kept_checkpoints_gives_back_their_evaluations_and_scores_oth
     with the original env seeds, which gives back eval.jsonl's scores exactly (same weights, same seeds, same
     machine), and under other rules beside it, into rescore.jsonl."""
 
-    from qdffdt_bench.api import rescore
+    from qdffdt_bench.run.api import rescore
 
     sets = SETS[:1] + SETS[3:] + ["train.eval_every=100", "eval.n_candidates=3", "eval.candidate_noise=0.1",
                                   "train.keep_checkpoints=true"]

@@ -11,11 +11,11 @@ import torch
 from conftest import make_spec
 from qdffdt_bench.algo import losses
 from qdffdt_bench.algo.learner import QDFFDT
-from qdffdt_bench.algo.variants import VARIANTS
-from qdffdt_bench.api import train_one
 from qdffdt_bench.data.sources import load_dataset
 from qdffdt_bench.data.trajectories import FlatData, WindowSampler
-from qdffdt_bench.runs import read_jsonl
+from qdffdt_bench.run.api import train_one
+from qdffdt_bench.specs.variants import VARIANTS
+from qdffdt_bench.store.runs import read_jsonl
 
 SETS = {
     "fork": ["train.steps=200", "value.v_steps=100", "value.alpha_steps=100", "train.eval_every=100",

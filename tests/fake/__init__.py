@@ -22,9 +22,9 @@ import numpy as np
 from gymnasium import spaces
 from pydantic import BaseModel, ConfigDict, Field
 
+from qdffdt_bench.contract.suite import Suite
 from qdffdt_bench.data.minari_io import write_minari
 from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.suite import Suite
 
 ENV_ID = "qdffdt_fake/Fork-v0"
 

@@ -11,7 +11,7 @@ from conftest import make_spec, write_d4rl_hdf5, write_minari_layout
 from qdffdt_bench.cli import app
 from qdffdt_bench.data.sources import load_dataset
 from qdffdt_bench.data.trajectories import Trajectory
-from qdffdt_bench.errors import DatasetError
+from qdffdt_bench.util.errors import DatasetError
 from qdffdt_kitchen.control import PLANS, SUBTASKS
 from qdffdt_kitchen.suite import completion_steps, relabel, sequences
 
@@ -204,7 +204,7 @@ def test_a_minari_dataset_in_d4rls_layout_loads_by_id(kitchen, tmp_path, monkeyp
 
 
 def test_d4rls_hdf5_layout_is_refused_naming_the_file(kitchen, tmp_path):
-    from qdffdt_bench.errors import DatasetError
+    from qdffdt_bench.util.errors import DatasetError
 
     path = write_d4rl_hdf5(tmp_path / "kitchen-mixed-v0.hdf5", 60, 9)
     spec = make_spec(kitchen, task="mixed", sets=[f'data.hdf5_path="{path}"'])
@@ -260,8 +260,8 @@ def test_the_datasets_own_eval_env_scores_the_run_when_asked(kitchen, tmp_path, 
     """``eval.protocol = dataset``: the task takes the targets (and horizon) of the dataset's own eval env
     spec, so partial-v2 data given to the mixed task are scored on partial's four targets, and provenance says
     which protocol scored the run."""
-    from qdffdt_bench.api import resolve
     from qdffdt_bench.data.sources import dataset_record
+    from qdffdt_bench.run.api import resolve
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     partial = ["microwave", "kettle", "light switch", "slide cabinet"]

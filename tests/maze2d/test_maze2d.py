@@ -177,7 +177,7 @@ def test_a_stopped_collection_keeps_its_chunks_and_resumes_to_the_same_dataset(m
     import minari
 
     from qdffdt_bench.data.sources import collect_dataset
-    from qdffdt_bench.interrupt import Interrupted
+    from qdffdt_bench.util.interrupt import Interrupted
 
     monkeypatch.setattr(type(maze), "collect_chunk_steps", 2000)
     spec = make_spec(maze, task="umaze", sets=['data.dataset_id="qdffdt/maze2d/chunks-v0"'])
@@ -217,7 +217,7 @@ def test_minaris_pointmaze_layout_loads_and_a_goal_elsewhere_is_refused(maze, tm
     declares, with the ``--set`` that evaluates the data's own goal."""
 
     from conftest import write_minari_layout
-    from qdffdt_bench.errors import DatasetError
+    from qdffdt_bench.util.errors import DatasetError
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     write_minari_layout("D4RL/pointmaze/umaze-v2", make_maze_env("PointMaze_UMaze-v3", continuing_task=True), steps=10)

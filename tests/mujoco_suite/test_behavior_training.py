@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from conftest import make_spec
 from qdffdt_bench.cli import app_with_plugins
 from qdffdt_bench.data.sources import load_dataset
-from qdffdt_bench.errors import DatasetError
+from qdffdt_bench.util.errors import DatasetError
 from qdffdt_mujoco.behavior import load_replay
 from qdffdt_mujoco.policy import SACActor
 

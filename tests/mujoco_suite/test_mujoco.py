@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from conftest import make_spec, write_minari_layout
 from qdffdt_bench.cli import app
 from qdffdt_bench.data.sources import load_dataset
-from qdffdt_bench.errors import DatasetError
+from qdffdt_bench.util.errors import DatasetError
 
 pytestmark = pytest.mark.mujoco
 

@@ -7,8 +7,8 @@ import json
 import pytest
 from typer.testing import CliRunner
 
-from qdffdt_bench import headless
 from qdffdt_bench.cli import app
+from qdffdt_bench.util import headless
 
 pytestmark = pytest.mark.mujoco
 

@@ -136,8 +136,8 @@ def test_probe_separates_history_from_rtg_on_a_trained_dt(tmp_path):
 
 def test_exact_q_needs_a_suite_that_has_it(fake_registry):
     from qdffdt_bench.algo.learner import QDFFDT
-    from qdffdt_bench.errors import BenchError
     from qdffdt_bench.nn.encoders import VectorEncoder
+    from qdffdt_bench.util.errors import BenchError
 
     spec = make_spec(fake_registry.suite("fake"), variant="qrc-mlp", sets=["train.q_source=exact"])
     with pytest.raises(BenchError, match="exact_q"):

@@ -6,15 +6,8 @@ import pytest
 from qdffdt_bench.data import minari_io
 from qdffdt_bench.data.hdf5_io import read_d4rl_hdf5
 from qdffdt_bench.data.normalizers import StandardNormalizer
-from qdffdt_bench.data.trajectories import (
-    Dataset,
-    DatasetInfo,
-    FlatData,
-    Trajectory,
-    WindowSampler,
-    returns_to_go,
-)
-from qdffdt_bench.errors import DatasetError
+from qdffdt_bench.data.trajectories import Dataset, DatasetInfo, FlatData, Trajectory, WindowSampler, returns_to_go
+from qdffdt_bench.util.errors import DatasetError
 
 
 def test_returns_to_go():
@@ -249,8 +242,8 @@ def test_reward_units_apply_to_training_data_but_not_to_the_data_score(fake):
     """Suite.reward_units (Atari's clipping) changes the rewards the agent trains on; the data's score is
     computed from the env's own returns, as an agent's episodes are."""
     from conftest import make_spec
-    from qdffdt_bench.api import data_score
     from qdffdt_bench.data.sources import load_dataset
+    from qdffdt_bench.run.api import data_score
 
     class Doubled(type(fake)):
         def reward_units(self, spec, reward):

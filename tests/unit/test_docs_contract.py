@@ -1,5 +1,5 @@
 """The docs agree with the code they describe: docs/spec-template.toml, docs/plugins.md and the README against
-the spec schema and the Suite contract (:class:`qdffdt_bench.suite.Suite`), and the worked plugins
+the spec schema and the Suite contract (:class:`qdffdt_bench.contract.suite.Suite`), and the worked plugins
 (examples/corridor_plugin, tests/chain_plugin) against the same contract, by the signatures of the methods they
 define (inspect)."""
 
@@ -12,8 +12,8 @@ import tomllib
 import pytest
 
 from conftest import REPO
+from qdffdt_bench.contract.suite import Suite
 from qdffdt_bench.specs import schema
-from qdffdt_bench.suite import Suite
 
 TEMPLATE = REPO / "docs" / "spec-template.toml"
 PLUGINS_MD = REPO / "docs" / "plugins.md"
@@ -78,8 +78,8 @@ def test_the_templates_smoke_preset_is_about_a_minutes_work(tmp_path, monkeypatc
     counts, not the seconds (a timing is a benchmark's job): its steps, batch, context, width and episodes."""
     import gymnasium as gym
 
-    from qdffdt_bench.plan import make_plan
-    from qdffdt_bench.runs import run_dir
+    from qdffdt_bench.run.plan import make_plan
+    from qdffdt_bench.store.runs import run_dir
 
     class Template(Suite):
         name, spec_path = "mysuite", TEMPLATE

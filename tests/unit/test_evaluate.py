@@ -10,8 +10,8 @@ import torch
 from conftest import make_spec
 from qdffdt_bench.algo.learner import QDFFDT, select_candidates
 from qdffdt_bench.data.normalizers import IdentityNormalizer
-from qdffdt_bench.evaluate import candidate_rtgs, evaluate
 from qdffdt_bench.nn.encoders import VectorEncoder
+from qdffdt_bench.run.evaluate import candidate_rtgs, evaluate
 
 # every test here compares two computations of floats: `nox -s kernels` reruns them at lower kernel levels
 pytestmark = pytest.mark.kernels
@@ -98,7 +98,7 @@ def test_async_envs_give_the_episodes_of_sync_ones(fake):
 
     from rich.console import Console
 
-    from qdffdt_bench.progress import make_progress
+    from qdffdt_bench.util.progress import make_progress
 
     method = multiprocessing.get_start_method()
     multiprocessing.set_start_method("spawn", force=True)
@@ -111,7 +111,7 @@ def test_async_envs_give_the_episodes_of_sync_ones(fake):
     assert shown["returns"] == res["sync"]["returns"]
     for key in ("returns", "scores", "successes"):
         assert res["async"][key] == res["sync"][key]
-    from qdffdt_bench.evaluate import make_vector_env
+    from qdffdt_bench.run.evaluate import make_vector_env
 
     for mode, kind in (("sync", gym.vector.SyncVectorEnv), ("async", gym.vector.AsyncVectorEnv)):
         env = make_vector_env(fake, spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": mode})}), 3)
@@ -167,7 +167,7 @@ def test_data_targets_condition_on_the_datas_own_return_quantiles(fake):
     """Rule data_targets: the targets become eval.target_quantiles of the dataset's episode returns (numpy's
     linear quantiles, highest first); on fixed weights its score is that of an evaluation with those targets as
     eval.targets (a Q variant selecting among them, a variant without Q scored by the first alone)."""
-    from qdffdt_bench.evaluate import data_targets
+    from qdffdt_bench.run.evaluate import data_targets
 
     spec = _rollout_spec(fake, "qdffdt", 'eval.rules=["data_targets"]', "eval.target_quantiles=[0.5, 1.0]")
     returns = np.array([0.0, 0.0, 1.0, 1.0, 1.0])
@@ -214,7 +214,7 @@ def test_qt_candidate_rows_are_built_as_qts_inference_builds_them():
     """QT's set at one step: each target's history ⌊m/T⌋ times (target-major), the rest fresh N(0, 1) histories,
     N(0, 0.1²) on the current RTG of every row past the first T only, the last row's current RTG the critic's
     where the episode has a previous step; the histories before the current position untouched."""
-    from qdffdt_bench.evaluate import qt_candidate_rows
+    from qdffdt_bench.run.evaluate import qt_candidate_rows
 
     E, T, K, m = 2, 3, 4, 11
     hist = torch.arange(E * T * K, dtype=torch.float32).view(E, T, K)
@@ -256,7 +256,7 @@ def test_rule_qt_is_qts_inference_and_its_first_row_the_first_target(fake):
 
 
 def test_qt_candidates_need_a_row_for_every_target(fake):
-    from qdffdt_bench.errors import BenchError
+    from qdffdt_bench.util.errors import BenchError
 
     with pytest.raises((BenchError, ValueError), match="n_candidates"):
         make_spec(fake, sets=['eval.candidates="qt"', "eval.n_candidates=1", "eval.targets=[1.0, 0.5]"])

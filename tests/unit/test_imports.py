@@ -1,5 +1,6 @@
 """The package's import graph, from its source with ``ast`` (every import, at module level or inside a
-function): no module of qdffdt_bench reaches itself again. Imports under ``if TYPE_CHECKING:`` are left out:
+function): no module of qdffdt_bench reaches itself again, and every import points down the layers its folders
+are (:data:`LAYERS`). Imports under ``if TYPE_CHECKING:`` are left out:
 they never run, so annotations may name a type whose runtime import would close a cycle."""
 
 import ast
@@ -53,10 +54,8 @@ def import_graph() -> dict[str, set[str]]:
                 targets = [a.name for a in node.names]
             else:
                 continue
-            for t in targets:
-                if t in modules and t != m:
-                    graph[m].add(t)
-                    break
+            named = [t for t in targets[:-1] if t in modules and t != m]  # `from . import a, b`: modules a, b
+            graph[m].update(named or ([targets[-1]] if targets[-1] in modules and targets[-1] != m else []))
     return graph
 
 
@@ -82,7 +81,8 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_graph_is_read_from_the_source():
     g = import_graph()
-    assert "qdffdt_bench.plots" in g["qdffdt_bench.trainer"] and "qdffdt_bench.trainer" in g["qdffdt_bench.api"]
+    assert "qdffdt_bench.util.plots" in g["qdffdt_bench.run.trainer"]
+    assert "qdffdt_bench.run.trainer" in g["qdffdt_bench.run.api"]
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]  # the finder finds one
 
 
@@ -132,3 +132,29 @@ def test_the_front_door_names_only_what_it_holds():
             for node in ast.walk(ast.parse(f.read_text()))
             if isinstance(node, ast.ImportFrom) and node.module == "qdffdt_bench.plugin" for alias in node.names}
     assert used <= set(door.__all__)
+
+
+# The package's folders are its layers, ground floor first; a module may import its own layer and those below.
+# The modules at the package's root (the CLI, the plugins' front door, the conformance check, the package's
+# lazy API) are the top floor.
+LAYERS = ("util", "specs", "store", "data", "contract", "nn", "algo", "run", "report")
+
+
+def layer(module: str) -> int:
+    parts = module.split(".")
+    if len(parts) > 2 or (len(parts) == 2 and parts[1] in LAYERS):
+        return LAYERS.index(parts[1])
+    return len(LAYERS)  # qdffdt_bench itself, cli, plugin, testing
+
+
+def test_every_import_points_down_the_layers():
+    g = import_graph()
+    folders = {m.split(".")[1] for m in g if len(m.split(".")) > 2 or (PKG / m.split(".")[-1]).is_dir()}
+    assert folders <= set(LAYERS), f"folders that are not layers: {folders - set(LAYERS)}"
+    up = sorted(f"{m} -> {t}" for m, ts in g.items() for t in ts if layer(t) > layer(m))
+    assert up == []
+
+
+def test_the_layer_check_sees_an_arrow_up():
+    assert layer("qdffdt_bench.util.files") < layer("qdffdt_bench.store.runs") < layer("qdffdt_bench.run.api")
+    assert layer("qdffdt_bench.cli") == len(LAYERS)

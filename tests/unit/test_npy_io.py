@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from qdffdt_bench.data.npy_io import read_npy_stream, read_npz
-from qdffdt_bench.errors import DatasetError
+from qdffdt_bench.util.errors import DatasetError
 
 
 def header_only(shape, dtype=np.float32) -> bytes:

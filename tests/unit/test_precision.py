@@ -9,11 +9,11 @@ import torch
 from typer.testing import CliRunner
 
 from conftest import make_spec
-from qdffdt_bench import precision
 from qdffdt_bench.algo.learner import QDFFDT
 from qdffdt_bench.cli import app
-from qdffdt_bench.errors import BenchError
 from qdffdt_bench.nn.encoders import VectorEncoder
+from qdffdt_bench.util import precision
+from qdffdt_bench.util.errors import BenchError
 
 
 @pytest.fixture(params=[True, False], ids=["native", "not-native"])

@@ -5,7 +5,7 @@ import io
 import pytest
 from rich.console import Console
 
-from qdffdt_bench.progress import EtaColumn, make_progress
+from qdffdt_bench.util.progress import EtaColumn, make_progress
 
 
 @pytest.mark.parametrize("started_at", [0, 50])

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from qdffdt_bench.errors import PluginError, UnknownNameError
-from qdffdt_bench.registry import Registry, load_plugins
+from qdffdt_bench.contract.registry import Registry, load_plugins
+from qdffdt_bench.util.errors import PluginError, UnknownNameError
 
 
 def ep(name, value):

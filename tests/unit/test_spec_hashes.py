@@ -16,8 +16,8 @@ SPEC_FILES = sorted(
 
 
 def current_hashes() -> dict[str, str]:
-    from qdffdt_bench.algo.variants import all_structures
     from qdffdt_bench.specs.loader import load_suite_file, resolve_spec
+    from qdffdt_bench.specs.variants import all_structures
 
     out = {}
     for path in SPEC_FILES:

@@ -4,9 +4,9 @@ import pytest
 from pydantic import ValidationError
 
 from conftest import REPO, make_spec
-from qdffdt_bench.algo.variants import all_structures, variant_structure
-from qdffdt_bench.errors import BenchError, SpecError, UnknownNameError
 from qdffdt_bench.specs import SuiteFile, parse_set, resolve_spec, validate_file
+from qdffdt_bench.specs.variants import all_structures, variant_structure
+from qdffdt_bench.util.errors import BenchError, SpecError, UnknownNameError
 
 FAKE = REPO / "tests" / "fake" / "fake.toml"  # the core tests' own suite (tests/fake)
 GOOD = FAKE.read_text()

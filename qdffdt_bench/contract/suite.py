@@ -18,12 +18,12 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel
 
-from .errors import BenchError, DatasetError
-from .specs import TaskSpec, load_suite_file, nest, resolve_spec
+from ..specs import TaskSpec, load_suite_file, nest, resolve_spec
+from ..util.errors import BenchError, DatasetError
 
 if TYPE_CHECKING:
-    from .data.trajectories import Dataset
-    from .progress import ProgressDisplay
+    from ..data.trajectories import Dataset
+    from ..util.progress import ProgressDisplay
 
 PAPER_ABBREV = {"medium": "m", "replay": "r", "expert": "e", "umaze": "u", "large": "l", "diverse": "d", "play": "p"}
 
@@ -103,7 +103,7 @@ class Suite:
              alpha_fixed: float | None = None) -> TaskSpec:
         """The resolved spec of ``task`` for ``variant`` under ``preset`` (what ``run`` trains); ``overrides``
         as a nested dict or with dotted keys (``{"train.steps": 500}``)."""
-        from .algo.variants import variant_structure
+        from ..specs.variants import variant_structure
 
         structure, forced = variant_structure(variant, alpha_fixed)
         return resolve_spec(self.spec_path, task, structure, preset, nest(overrides or {}), forced,

@@ -12,8 +12,9 @@ from __future__ import annotations
 import csv
 import io
 
-from .errors import BenchError
-from .runs import RunDir, atomic_write_text
+from ..store.runs import RunDir
+from ..util.errors import BenchError
+from ..util.files import atomic_write_text
 
 LOGGERS = ("csv", "tensorboard")
 

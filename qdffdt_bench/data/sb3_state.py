@@ -48,7 +48,7 @@ def save_buffer(buf: Any, path: Any) -> None:
 
 def read_buffer(path: Path) -> dict[str, np.ndarray]:
     """A saved replay buffer's arrays (:func:`~qdffdt_bench.data.npy_io.read_npz`: headers checked, no pickles)."""
-    from .data.npy_io import read_npz
+    from .npy_io import read_npz
 
     return read_npz(path)
 
@@ -63,8 +63,8 @@ def check_zip(zip_path: Path) -> None:
     """Refuse an SB3 zip before any of it is read: a member SB3 does not write (a planted pickle, a path), or
     members whose declared sizes exceed the memory free (their decompression is bounded by what they declare,
     so the declaration is what is checked). One line naming the file and member."""
-    from .errors import BenchError
-    from .memory import refuse_beyond_free
+    from ..util.errors import BenchError
+    from ..util.memory import refuse_beyond_free
 
     try:
         with zipfile.ZipFile(zip_path) as z:
@@ -82,8 +82,8 @@ def check_zip(zip_path: Path) -> None:
 
 def checkpoint_counters(zip_path: Path) -> dict[str, Any]:
     """``last.zip``'s ``data`` entry as plain JSON (never decoded: its serialised objects stay strings)."""
-    from .errors import BenchError
-    from .runs import parse_json
+    from ..util.errors import BenchError
+    from ..util.files import parse_json
 
     check_zip(zip_path)
     with zipfile.ZipFile(zip_path) as z:
@@ -103,7 +103,7 @@ def resume(model: Any, out: Path) -> None:
     import stable_baselines3
     from stable_baselines3.common.save_util import load_from_zip_file
 
-    from .errors import BenchError
+    from ..util.errors import BenchError
 
     # what safety rests on, checked in the code itself: older releases torch.load these tensors without
     # weights_only (a full unpickle where torch's default is not weights-only, before torch 2.6)

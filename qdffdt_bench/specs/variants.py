@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..errors import BenchError, UnknownNameError
+from ..util.errors import BenchError, UnknownNameError
 
 
 def _v(*, branches: str, action_tokens: bool = False, q_learning: bool, alpha: float | None) -> dict[str, Any]:

@@ -23,24 +23,25 @@ import numpy as np
 import torch
 from rich.console import Console
 
-from . import memory, precision, runs
-from .algo.learner import QDFFDT, build_learner  # noqa: F401 - build_learner: part of the API
-from .data.sources import dataset_location, dataset_record, load_dataset
-from .data.trajectories import FlatData, WindowSampler
-from .errors import BenchError
+from ..algo.learner import QDFFDT, build_learner  # noqa: F401 - build_learner: part of the API
+from ..contract.registry import Registry, default_registry
+from ..data.sources import dataset_location, dataset_record, load_dataset
+from ..specs import deep_merge, flatten, nest, parse_set
+from ..store import runs
+from ..util import precision
+from ..util.errors import BenchError
+from .build import build_run
 from .evaluate import Contexts, data_targets, evaluate, n_candidates
 from .loggers import Loggers
-from .registry import Registry, default_registry
 from .scores import episode_scores
-from .specs import deep_merge, flatten, nest, parse_set
 from .trainer import Trainer, eval_seed, set_seed
 
 if TYPE_CHECKING:
-    from .data.normalizers import Normalizer
-    from .data.trajectories import Dataset
-    from .progress import ProgressDisplay
-    from .specs.schema import TaskSpec
-    from .suite import Suite
+    from ..contract.suite import Suite
+    from ..data.normalizers import Normalizer
+    from ..data.trajectories import Dataset
+    from ..specs.schema import TaskSpec
+    from ..util.progress import ProgressDisplay
 
 
 def resolve_device(device: str) -> str:
@@ -68,7 +69,7 @@ def resolve(suite: Suite, task: str, variant: str = "qdffdt", preset: str = "pap
     nested = _overrides(overrides)
     spec = suite.spec(task, variant, preset, nested, alpha_fixed)
     if spec.eval.protocol == "dataset":  # the dataset's own eval env, as its metadata declares it
-        from .data.declared import dataset_protocol
+        from ..data.declared import dataset_protocol
 
         spec = suite.spec(task, variant, preset, deep_merge(nested, dataset_protocol(spec, suite)), alpha_fixed)
     problems = suite.check(spec)
@@ -117,7 +118,7 @@ def train_one(spec: TaskSpec, suite: Suite, registry: Registry, out_dir: Path, s
               progress: ProgressDisplay | None = None, console: Console | None = None, allow_collect: bool = True,
               loggers: tuple[str, ...] = ("csv",)) -> dict:
     """Train and evaluate one (suite, task, variant, seed) into ``out_dir``; resume or skip if the run exists.
-    ``loggers``: metric sinks besides the JSONL files (:mod:`qdffdt_bench.loggers`). Returns the run's
+    ``loggers``: metric sinks besides the JSONL files (:mod:`qdffdt_bench.run.loggers`). Returns the run's
     summary (also in summary.json)."""
     console = console or Console()
     run = runs.RunDir(out_dir, spec=spec)
@@ -149,23 +150,16 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
                         f"{spec.data.collect_steps}; `qdffdt-bench collect --force` regenerates it")
     for line in warnings:
         console.print(f"[yellow]warning: {line}[/yellow]", highlight=False, soft_wrap=True)
-    shape = tuple(ds.trajectories[0].observations.shape[1:])
-    memory.check(spec, (spec.data.frame_stack, *shape) if spec.data.frame_stack > 1 else shape, ds.action_dim,
-                 ds.n_steps, device, f"{spec.suite}/{spec.task} {spec.variant.name}")  # before anything is allocated
-    normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
-    # what the summary and provenance need of the trajectories, before FlatData consumes them (normalises their
-    # observations in place and drops the list: the dataset's memory is not held twice)
+    # what the summary and provenance need of the trajectories, before FlatData consumes them
     data_mean, data_max = data_score(spec, suite, ds)
     n_steps, n_episodes = ds.n_steps, len(ds.trajectories)
     from_data = data_targets(spec, episode_returns(ds))
-    flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
-                    fit_normalizer=True, consume=True)
-    learner = build_learner(spec, suite, ds, flat, registry, device, spaces[1])
+    built = build_run(spec, suite, ds, registry, device, spaces[1], consume=True)
+    learner = built.learner
     if "auto" in (spec.train.precision, spec.eval.precision):  # say what it resolved to
         console.print(f"precision (auto): training {learner.precision['train']}, inference "
                       f"{learner.precision['eval']} on {device}", highlight=False)
-    sampler = WindowSampler(flat, spec.model.context_len, spec.train.window_start)
-    trainer = Trainer(spec, suite, learner, sampler, normalizer, run, seed, progress, console, loggers,
+    trainer = Trainer(spec, suite, learner, built.sampler, built.normalizer, run, seed, progress, console, loggers,
                       targets_from_data=from_data)
     resumed = trainer.resume()
     commit = runs.git_commit()
@@ -225,9 +219,9 @@ def train(suite: str, task: str | None = None, variant: str = "qdffdt", seeds: i
     resume. ``overrides``: spec keys, as ``{"train.steps": 500}``, a nested dict or ``["train.steps=500"]``.
     ``on_result(summary, run_dir)`` is called after each run; ``loggers``: ``("csv",)`` or
     ``("csv", "tensorboard")``. ``plan``: first print the plan and its estimated time on this device
-    (:mod:`qdffdt_bench.plan`: a probe of a few seconds, nothing written); ``dry_run``: only that, then return
+    (:mod:`qdffdt_bench.run.plan`: a probe of a few seconds, nothing written); ``dry_run``: only that, then return
     ``[]``. Returns every run's summary."""
-    from .progress import make_progress, num
+    from ..util.progress import make_progress, num
 
     registry = registry or default_registry()
     console = console or Console()
@@ -345,7 +339,7 @@ def rescore(run_dir: str | Path, rules: Iterable[str], episodes: int | None = No
     retraining: each with the env seeds its original evaluation used (:func:`eval_seed`), so the
     run's own rule reproduces eval.jsonl's score. Appends ``{"step", "score_mean", "return_mean", "rules"}``
     rows (the headline: the run's own rule) to the run's ``rescore.jsonl`` and returns them."""
-    from .specs.schema import RULES
+    from ..specs.schema import RULES
 
     registry = registry or default_registry()
     run = runs.RunDir(run_dir)

@@ -19,216 +19,35 @@ killed run never leaves a half-written file.
 from __future__ import annotations
 
 import contextlib
-import errno
 import hashlib
 import io
 import json
-import os
 import re
-import shutil
 import stat
 import subprocess
-import tempfile
-import threading
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..util.errors import BenchError
+from ..util.files import (
+    atomic_write_bytes,
+    make_dir,
+    parse_json,
+    pid_lock,
+    read_json,
+    read_regular,
+    under,
+    write_json,
+    write_jsonl,
+)
 from . import summary as run_summary
-from .errors import BenchError
-from .files import read_regular  # the one bounded read of a file (files.py), which the readers here use
 
 if TYPE_CHECKING:
-    from .specs.schema import TaskSpec
-
-
-def atomic_save(path: Path, save: Callable[[Path], object]) -> None:
-    """Write ``path`` by ``save(tmp)`` on a temporary file beside it, then rename it over ``path``: a
-    reader (or a resumed run) sees the old file or the new one, never a torn one. The temporary name
-    ends in ``path``'s suffix, for writers that add or check one (numpy, stable-baselines3)."""
-    path = Path(path)
-    tmp = None
-    make_dir(path.parent)
-    try:
-        # mkstemp creates the file exclusively (never through a symbolic link), mode 0600: give it the mode any
-        # other file gets (0666 less the umask), so results stay readable by the people they are shared with
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
-        os.fchmod(fd, 0o666 & ~_umask())
-        os.close(fd)
-        save(Path(tmp))
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        if tmp is not None:
-            Path(tmp).unlink(missing_ok=True)
-        if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
-            raise BenchError(f"{path}: disk full while writing it; the previous version of the file (if any) is "
-                             "intact") from None
-        if isinstance(exc, OSError) and exc.errno == errno.EISDIR:
-            raise BenchError(f"{path}: is a directory, not a file; delete it (or the run directory) to start "
-                             "over") from None
-        if isinstance(exc, OSError) and exc.errno in UNWRITABLE:
-            raise unwritable(path, exc) from None
-        raise
-
-
-UNWRITABLE = (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOTDIR, errno.EEXIST)
-
-
-def unwritable(path: Path, exc: OSError) -> BenchError:
-    return BenchError(f"{path}: cannot write it ({exc.strerror}); choose another --out or fix the directory's "
-                      "permissions")
-
-
-def check_name(part: str, what: str = "name") -> str:
-    """``part`` if it is one plain path component (:func:`qdffdt_bench.summary.plain_name`), else a one-line
-    refusal: a name read from a file (a summary's task, a dataset id, a label) never becomes a path outside
-    the directory it is joined under."""
-    try:
-        return run_summary.plain_name(part)
-    except ValueError:
-        raise BenchError(f"{what} {str(part)[:80]!r}: not a plain file name (one path component of at most "
-                         f"{run_summary.NAME_MAX_BYTES} bytes, no '/', not '.' or '..'); refusing to build a path "
-                         "from it") from None
-
-
-def under(root: str | Path, *parts: str, what: str = "name") -> Path:
-    """``root / part / …``: the one way the harness builds a path it writes from names. Each part is checked
-    (:func:`check_name`) and no component below ``root`` may be a symbolic link (checked on each that exists;
-    ``root`` itself is the user's choice and may be one). A planted link anywhere on the way — a run's ``tb/``,
-    a collector's chunk folder — is refused in one line instead of written through."""
-    path = Path(root)
-    for part in parts:
-        path = path / check_name(part, what)
-        if path.is_symlink():
-            raise BenchError(f"{path}: is a symbolic link; refusing to write through it (delete it)")
-    return path
-
-
-def make_dir(path: Path) -> Path:
-    """``path`` as a directory (made with its parents), or a one-line error saying it cannot be written."""
-    try:
-        Path(path).mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise unwritable(path, exc) from None
-    return Path(path)
-
-
-_TEMPDIR_LOCK = threading.RLock()  # re-entrant: a block inside a block (each restores the one outside)
-
-
-@contextlib.contextmanager
-def contained_tempdir():
-    """Within the block, the temp dir (``tempfile.gettempdir()``) is a private one, removed with all it holds on
-    exit: for library code that leaves files there. gymnasium-robotics 1.4's ``Maze.make_maze`` writes every maze
-    env's MJCF to ``dirname(TemporaryDirectory())``, the system temp dir itself (``ant_maze<time>.xml``, PointMaze's
-    too), and never deletes it: one file per env made, by us or by Minari writing a dataset. The model is read
-    from the file in the env's constructor and never again. ``tempfile.tempdir`` is process-wide: one block at a
-    time (a lock; one may nest in another), and other threads' temp files made meanwhile land in it too, so keep
-    the block to the call."""
-    with _TEMPDIR_LOCK:
-        private, before = tempfile.mkdtemp(prefix="qdffdt-tmp-"), tempfile.tempdir
-        tempfile.tempdir = private
-        try:
-            yield Path(private)
-        finally:
-            tempfile.tempdir = before
-            shutil.rmtree(private, ignore_errors=True)
-
-
-@contextlib.contextmanager
-def pid_lock(path: Path, busy: Callable[[str], object]):
-    """Hold an exclusive flock on ``path`` (released when the process exits, however it exits, so never stale),
-    with this process's pid written in it. The file is opened without following a symbolic link (one is refused
-    in one line). If another process holds the lock, ``busy(its pid)`` is called first: raise to give up, return
-    to wait for it. The run directory's lock and the dataset store's locks."""
-    import fcntl
-
-    with os.fdopen(_lock_file(path), "r+") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            busy(f.read().strip() or "unknown")
-            fcntl.flock(f, fcntl.LOCK_EX)
-        f.seek(0)
-        f.truncate()
-        f.write(f"{os.getpid()}\n")
-        f.flush()
-        yield
-
-
-@contextlib.contextmanager
-def shared_lock(path: Path, exclusive: bool = False):
-    """Hold an flock on ``path``, shared (readers: many at once) or ``exclusive`` (a writer: alone, after every
-    reader is done), released with the process however it ends. Opened without following a symbolic link."""
-    import fcntl
-
-    with os.fdopen(_lock_file(path), "r+") as f:
-        fcntl.flock(f, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
-        yield
-
-
-def _lock_file(path: Path) -> int:
-    """A lock file's descriptor, opened (made if absent) without following a symbolic link: one is refused."""
-    try:
-        return os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
-    except OSError as exc:
-        if exc.errno == errno.ELOOP:
-            raise BenchError(f"{path}: is a symbolic link; refusing to follow it (delete it)") from None
-        raise unwritable(path, exc) from None
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    atomic_save(path, lambda tmp: tmp.write_bytes(data))
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
-
-
-def write_json(path: Path, obj: Any) -> None:
-    """Strict JSON (a NaN or inf is an error here, never an invalid file)."""
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n")
-
-
-JSON_NAMES = {dict: "an object", list: "an array"}
-
-
-JSON_MAX_BYTES = 64 << 20  # no JSON file the harness reads is near this (a maze2d-large metadata.json: ~10 kB)
-
-
-def parse_json(data: bytes, where: str, error: type[BenchError] = BenchError) -> Any:
-    """JSON from bytes, or a one-line ``error`` naming ``where`` (also for nesting too deep to parse)."""
-    try:
-        return json.loads(data)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise error(f"{where}: not valid JSON ({exc})") from None
-    except RecursionError:
-        raise error(f"{where}: not valid JSON (nested too deep)") from None
-
-
-def read_json(path: Path, expect: type | None = None) -> Any:
-    """A JSON file (of type ``expect``, when given), or a one-line error naming it."""
-    try:
-        obj = parse_json(read_regular(Path(path), JSON_MAX_BYTES), str(path))
-    except BenchError as exc:
-        raise BenchError(f"{exc}; delete it (or the run directory) to start over") from None
-    if expect is not None and not isinstance(obj, expect):
-        want = JSON_NAMES.get(expect, expect.__name__)
-        raise BenchError(f"{path}: holds a JSON {type(obj).__name__}, not {want}; delete it (or the run directory) "
-                         "to start over")
-    return obj
+    from ..specs.schema import TaskSpec
 
 
 def read_summary(path: Path) -> dict:
-    """A run's summary.json, validated (:mod:`qdffdt_bench.summary`; an older version migrated)."""
+    """A run's summary.json, validated (:mod:`qdffdt_bench.store.summary`; an older version migrated)."""
     return run_summary.parse(read_json(path, dict), path)
 
 
@@ -237,7 +56,7 @@ JSONL_MAX_BYTES = 1 << 30  # a run's eval.jsonl at the paper's settings: a few M
 
 def read_jsonl(path: Path) -> list[dict]:
     """The rows of a JSONL file (none if it is absent), each a JSON object fitting its file's row model
-    (:data:`qdffdt_bench.summary.ROWS`: eval, metrics and value rows), or one line naming file, line and field."""
+    (:data:`qdffdt_bench.store.summary.ROWS`: eval, metrics and value rows), or one line naming file, line and field."""
     if not Path(path).exists() and not Path(path).is_symlink():
         return []
     rows = []
@@ -250,10 +69,6 @@ def read_jsonl(path: Path) -> list[dict]:
                 raise BenchError(f"{exc}; delete the file (or the run directory) to start over") from None
             rows.append(run_summary.check_row(row, Path(path).name, f"{path}: line {n}"))
     return rows
-
-
-def write_jsonl(path: Path, rows: list[dict]) -> None:
-    atomic_write_text(path, "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rows))
 
 
 CHECKPOINT_FORMAT = 2  # 2: plain data only (tensors, numbers, strings, lists, dicts), loadable with weights_only
@@ -431,7 +246,7 @@ class RunDir:
 
     def _differences(self, spec: TaskSpec) -> str:
         """``; differs in a.b: old → new, …`` between this directory's spec.json and ``spec`` (the first few)."""
-        from .specs.overrides import flatten
+        from ..specs.overrides import flatten
 
         try:
             held = flatten(read_json(self.file(self.SPEC), dict))
@@ -464,7 +279,7 @@ class RunDir:
         """The run's resolved spec (a TaskSpec; suite options are revalidated by the suite when used)."""
         from pydantic import ValidationError
 
-        from .specs import TaskSpec
+        from ..specs import TaskSpec
 
         p = self.file(self.SPEC)
         if not p.exists():
@@ -560,7 +375,7 @@ class RunDir:
         atomic_write_bytes(self.file(self.ALPHA_HIST + ".png"), png)
 
     def write_summary(self, summary: dict) -> dict:
-        """Validated against :class:`qdffdt_bench.summary.RunSummary`; returns what was written."""
+        """Validated against :class:`qdffdt_bench.store.summary.RunSummary`; returns what was written."""
         path = self.file(self.SUMMARY)
         out = run_summary.check(summary, path)
         write_json(path, out)

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 from .errors import BenchError
 
 if TYPE_CHECKING:
-    from .specs.schema import TaskSpec
+    from ..specs.schema import TaskSpec
 
 FLOAT = 4  # bytes: estimates are for fp32, the default
 

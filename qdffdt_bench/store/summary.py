@@ -16,7 +16,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .errors import BenchError
+from ..util.errors import BenchError
+from ..util.files import NAME_MAX_BYTES, plain_name  # noqa: F401 - the summary's Name rule
 
 VERSION = 2
 
@@ -31,19 +32,6 @@ class AlphaHat(BaseModel):
     max: float
     quantiles: dict[str, float]
     frac_below_0_9: float = Field(alias="frac_below_0.9")
-
-
-NAME_MAX_BYTES = 255  # a file name's limit on Linux filesystems
-
-
-def plain_name(v: str) -> str:
-    """``v`` if it is one plain path component (not empty, not ``.`` or ``..``, no ``/`` or NUL, at most 255
-    bytes), else ValueError: the one rule for every name a path is built from (``runs.check_name``) and for the
-    names report joins into file names (``curves_<suite>_<task>.png``), read from a summary."""
-    if (not isinstance(v, str) or v in ("", ".", "..") or "/" in v or "\0" in v
-            or len(v.encode(errors="replace")) > NAME_MAX_BYTES):
-        raise ValueError("not a plain file name (one path component of at most 255 bytes, no '/', not '.' or '..')")
-    return v
 
 
 Name = Annotated[str, AfterValidator(plain_name)]

@@ -8,7 +8,7 @@ the argmax per environment. Variants without Q use the first target only (M = 1)
 
 Contexts (:class:`Contexts`) are right-padded buffers of K positions, read at each row's last valid
 position — the same layout training uses, so the causal mask hides the padding. The same class
-serves a loaded run acting one step at a time (:class:`qdffdt_bench.api.Agent`).
+serves a loaded run acting one step at a time (:class:`qdffdt_bench.run.api.Agent`).
 """
 
 from __future__ import annotations
@@ -22,15 +22,15 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from .errors import BenchError
+from ..util.errors import BenchError
 from .scores import episode_scores
 
 if TYPE_CHECKING:
-    from .algo.learner import QDFFDT
-    from .data.normalizers import Normalizer
-    from .progress import ProgressDisplay
-    from .specs.schema import EvalSpec, TaskSpec
-    from .suite import Suite
+    from ..algo.learner import QDFFDT
+    from ..contract.suite import Suite
+    from ..data.normalizers import Normalizer
+    from ..specs.schema import EvalSpec, TaskSpec
+    from ..util.progress import ProgressDisplay
 
 
 def candidate_rtgs(eval_spec: EvalSpec, rtg_scale: float, m: int, gen: torch.Generator) -> torch.Tensor:
@@ -200,7 +200,7 @@ class VideoRecorder(gym.Wrapper):
     def _write(self) -> None:
         import imageio.v2 as imageio
 
-        from .runs import atomic_save
+        from ..util.files import atomic_save
 
         path = self.out_dir / f"{self.prefix}-episode{self.episode}.mp4"
         atomic_save(path, lambda tmp: imageio.mimwrite(tmp, self.frames, fps=self.fps, format="FFMPEG"))
@@ -211,7 +211,7 @@ def make_vector_env(suite: Suite, spec: TaskSpec, n_envs: int, video_dir: Path |
                     quota: list[int] | None = None,
                     say: Callable[[str], object] = print) -> gym.vector.SyncVectorEnv | gym.vector.AsyncVectorEnv:
     """``say``: where the one line naming a headless OpenGL backend goes (video of a MuJoCo env, no display)."""
-    from .headless import use_headless_gl, uses_mujoco
+    from ..util.headless import use_headless_gl, uses_mujoco
 
     def make(i: int):
         def thunk():

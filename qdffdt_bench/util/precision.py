@@ -25,7 +25,7 @@ import torch
 from .errors import BenchError
 
 if TYPE_CHECKING:
-    from .specs.schema import TaskSpec
+    from ..specs.schema import TaskSpec
 
 
 def cpu_name() -> str:

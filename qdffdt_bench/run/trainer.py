@@ -27,21 +27,21 @@ import numpy as np
 import torch
 from rich.console import Console
 
-from . import interrupt
-from .errors import BenchError, PluginError
+from ..store.runs import RunDir, restoring
+from ..util import interrupt
+from ..util.errors import BenchError, PluginError
+from ..util.plots import alpha_histogram
+from ..util.progress import hms, make_progress
 from .evaluate import evaluate
 from .loggers import Loggers
-from .plots import alpha_histogram
-from .progress import hms, make_progress
-from .runs import RunDir, restoring
 
 if TYPE_CHECKING:
-    from .algo.learner import QDFFDT
-    from .data.normalizers import Normalizer
-    from .data.trajectories import WindowSampler
-    from .progress import ProgressDisplay
-    from .specs.schema import TaskSpec, TrainSpec
-    from .suite import Suite
+    from ..algo.learner import QDFFDT
+    from ..contract.suite import Suite
+    from ..data.normalizers import Normalizer
+    from ..data.trajectories import WindowSampler
+    from ..specs.schema import TaskSpec, TrainSpec
+    from ..util.progress import ProgressDisplay
 
 
 def set_seed(seed: int) -> None:

@@ -14,7 +14,7 @@ by name; validated like the specs: frozen pydantic models, ``extra="forbid"``, o
     [[grid]]
     ...
 
-Every cell runs through :func:`qdffdt_bench.api.train_one` into
+Every cell runs through :func:`qdffdt_bench.run.api.train_one` into
 ``<out>/<suite>/<task>/<label>/seed<k>``, so a finished cell is skipped, a killed one resumes, and two
 workers can never write one cell (RunDir's lock). Each task's dataset is prepared once, in the
 driver, before any cell is dispatched. Backends:
@@ -42,12 +42,13 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from .errors import BenchError
+from ..util import files
+from ..util.errors import BenchError
 
 if TYPE_CHECKING:
     from rich.console import Console
 
-    from .registry import Registry
+    from ..contract.registry import Registry
 
 
 class Grid(BaseModel):
@@ -72,7 +73,7 @@ class SweepFile(BaseModel):
 
 
 def load_sweep(path: Path) -> SweepFile:
-    from .specs.loader import load_toml_model
+    from ..specs.loader import load_toml_model
 
     return load_toml_model(path, SweepFile)
 
@@ -83,7 +84,7 @@ def plugin_sweeps(registry: Registry) -> dict[str, dict[str, Path]]:
     imports without one), and one that cannot be built at all is left out."""
     import importlib.util
 
-    from .suite import sweeps_in
+    from ..contract.suite import sweeps_in
 
     out = {}
     for suite_name in registry.suites.names():
@@ -109,15 +110,15 @@ def find_sweep(name: str, registry: Registry) -> list[Path]:
     (its simulator's extra missing) is named in the error, so such a study never runs half of itself."""
     found: dict[Path, None] = {}
     by_suite = plugin_sweeps(registry)
-    for files in by_suite.values():
-        if name in files:
-            found[files[name].resolve()] = None
+    for sweep_files in by_suite.values():
+        if name in sweep_files:
+            found[sweep_files[name].resolve()] = None
     absent = sorted({why for s in registry.suites.names() if (why := registry.missing(registry.suites.owner[s]))
                      and (s not in by_suite or name in by_suite[s])})
     if absent:
         raise BenchError(f"sweep {name!r}: " + "; ".join(absent))
     if not found:
-        known = sorted({n for files in by_suite.values() for n in files})
+        known = sorted({n for sweep_files in by_suite.values() for n in sweep_files})
         raise BenchError(f"sweep {name!r}: not a file, and no installed plugin ships a sweep of that name "
                          f"(plugins' sweeps: {', '.join(known) or 'none'})")
     return list(found)
@@ -177,7 +178,7 @@ class Cell:
 
 def expand(grids: list[Grid], out: Path, registry: Registry) -> list[Cell]:
     """Every cell of the grids, in order, without duplicates (a cell named twice runs once)."""
-    from . import runs
+    from ..store import runs
     from .api import resolve
 
     cells: dict[str, Cell] = {}
@@ -203,8 +204,8 @@ def prepare_datasets(cells: list[Cell], registry: Registry, console: Console, fi
     cell also carries where its dataset lies and its hash, which the worker checks (Ray)."""
     import dataclasses
 
-    from .data.sources import fingerprint, prepare_dataset
-    from .progress import make_progress
+    from ..data.sources import fingerprint, prepare_dataset
+    from ..util.progress import make_progress
 
     seen: dict[tuple, dict | None] = {}
     for cell in cells:
@@ -225,12 +226,11 @@ def log_path(out: Path, cell: Cell) -> Path:
     whole (cut to a prefix alone, two seeds of a long label shared one log)."""
     import hashlib
 
-    from . import runs
 
     flat = f"{cell.suite}-{cell.task}-{cell.label}-seed{cell.seed}".replace("/", "-")
     if len(flat.encode()) > 200:
         flat = flat.encode()[:187].decode(errors="ignore") + "~" + hashlib.sha256(flat.encode()).hexdigest()[:12]
-    return runs.under(out, "logs", f"{flat}.log", what="cell log name")
+    return files.under(out, "logs", f"{flat}.log", what="cell log name")
 
 
 def run_cell(cell: Cell, out: str, threads: int) -> dict:
@@ -240,9 +240,9 @@ def run_cell(cell: Cell, out: str, threads: int) -> dict:
     import torch
     from rich.console import Console
 
+    from ..contract.registry import default_registry
+    from ..data.sources import check_fingerprint
     from .api import train_one
-    from .data.sources import check_fingerprint
-    from .registry import default_registry
 
     if threads:
         torch.set_num_threads(threads)
@@ -277,8 +277,8 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
     ``log``). Finished cells are skipped by the run directories themselves."""
     from rich.console import Console
 
-    from .progress import make_progress, num
-    from .registry import default_registry
+    from ..contract.registry import default_registry
+    from ..util.progress import make_progress, num
 
     registry = registry or default_registry()
     console = console or Console()
@@ -286,9 +286,8 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
         raise BenchError(f"--backend: expected local or ray (got {backend!r})")
     if threads < 1 or (jobs is not None and jobs < 1):
         raise BenchError(f"--jobs and --threads: expected >= 1 (got jobs={jobs}, threads={threads})")
-    from . import runs
 
-    runs.make_dir(Path(out) / "logs")  # an unwritable --out is one line now, not a failure in every cell
+    files.make_dir(Path(out) / "logs")  # an unwritable --out is one line now, not a failure in every cell
     cells = prepare_datasets(expand(grids, Path(out), registry), registry, console, fingerprints=backend == "ray")
     results: list[dict] = []
     t0 = time.time()
@@ -350,7 +349,7 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished: Calla
         if cell is not None:
             running.add(pool.submit(run_cell, cell, out, threads))
 
-    from .interrupt import sigterm_as_interrupt
+    from ..util.interrupt import sigterm_as_interrupt
 
     # SIGTERM / SIGHUP to the driver act as its Ctrl-C: each running cell gets a SIGINT and checkpoints
     with sigterm_as_interrupt():

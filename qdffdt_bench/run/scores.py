@@ -15,7 +15,7 @@ import numpy as np
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
-    from .specs.schema import EvalSpec
+    from ..specs.schema import EvalSpec
 
 
 def normalized_score(returns: ArrayLike, ref_min: float, ref_max: float) -> np.ndarray:

@@ -35,17 +35,17 @@ from typing import TYPE_CHECKING, cast
 import numpy as np
 import torch
 
-from . import memory, runs
-from .data import minari_io
-from .data.sources import dataset_status
+from ..data import minari_io
+from ..data.sources import dataset_status
+from ..store import runs
 from .evaluate import n_candidates, n_eval_envs
 
 if TYPE_CHECKING:
     import gymnasium as gym
 
-    from .registry import Registry
-    from .specs.schema import TaskSpec
-    from .suite import Suite
+    from ..contract.registry import Registry
+    from ..contract.suite import Suite
+    from ..specs.schema import TaskSpec
 
 PROBE_S = {"v": 0.25, "alpha": 0.25, "policy": 0.6, "act": 0.3, "env": 0.3}
 """Seconds of timed calls per part of a probe (after one warm-up call each)."""
@@ -117,7 +117,7 @@ def _random_dataset(spec: TaskSpec, obs_space: gym.Space, action_space: gym.Spac
     """Four trajectories of random data in the env's spaces (stored frames when ``data.frame_stack`` > 1)."""
     from gymnasium import spaces
 
-    from .data.trajectories import Dataset, DatasetInfo, Trajectory
+    from ..data.trajectories import Dataset, DatasetInfo, Trajectory
 
     discrete = isinstance(action_space, spaces.Discrete)
     obs_shape = cast(tuple[int, ...], obs_space.shape)  # a Box, or what a suite's obs_transform makes of one
@@ -165,10 +165,9 @@ def probe_env(spec: TaskSpec, suite: Suite) -> EnvProbe:
 def probe(spec: TaskSpec, suite: Suite, registry: Registry, device: str, env: EnvProbe) -> Probe:
     """Time the updates of each stage, the evaluation's inference step and a checkpoint of one run of ``spec``
     on ``device``, on random data in ``env``'s spaces (see the module docstring); a few seconds at most."""
-    from .algo.learner import build_learner
-    from .data.trajectories import FlatData, WindowSampler
+    from ..util.plots import alpha_histogram
+    from .build import build_run
     from .evaluate import Contexts
-    from .plots import alpha_histogram
 
     if spec.train.threads:  # as the run will
         torch.set_num_threads(spec.train.threads)
@@ -176,23 +175,17 @@ def probe(spec: TaskSpec, suite: Suite, registry: Registry, device: str, env: En
     spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={"compile": False})})
     rng = np.random.default_rng(0)
     ds = _random_dataset(spec, env.obs_space, env.action_space, rng)
-    # the run's own memory check, before the probe allocates anything of the spec's size: a spec that cannot fit
-    # is refused here in the same line as the run would refuse it (a probe of batch 65536 × K 1024 × width 8192
-    # took the machine's 23 GB before the check was here)
-    shape = tuple(ds.trajectories[0].observations.shape[1:])
-    memory.check(spec, (spec.data.frame_stack, *shape) if spec.data.frame_stack > 1 else shape, ds.action_dim,
-                 ds.n_steps, device, f"{spec.suite}/{spec.task} {spec.variant.name}")
-    normalizer = registry.normalizers.get(spec.data.obs_normalizer)()
-    flat = FlatData(ds, normalizer, spec.data.rtg_scale, spec.data.reward_scale, spec.data.frame_stack,
-                    fit_normalizer=True)
+    # built as the run builds it, the memory check first: a spec that cannot fit is refused here in the same line
+    # as the run would refuse it, before the probe allocates anything of its size (a probe of batch 65536 ×
+    # K 1024 × width 8192 would take a 23 GB machine's memory)
     t = time.perf_counter()
-    learner = build_learner(spec, suite, ds, flat, registry, device, env.action_space)
+    built = build_run(spec, suite, ds, registry, device, env.action_space)
+    flat, learner, sampler = built.flat, built.learner, built.sampler
     out = Probe(params={}, build_s=time.perf_counter() - t)
     out.params = {name: sum(p.numel() for p in module.parameters())
                   for name, module in (("policy", learner.policy), ("critics", getattr(learner, "critic", None)),
                                        ("V", getattr(learner, "vnet", None)), ("α", getattr(learner, "alphanet", None)))
                   if isinstance(module, torch.nn.Module)}
-    sampler = WindowSampler(flat, spec.model.context_len, spec.train.window_start)
     vs, tr = spec.value, spec.train
     if spec.variant.alpha == "learned":
         out.v_s = _per_call(lambda: learner.update_v(sampler.sample_states(vs.batch_size, rng)), PROBE_S["v"])
@@ -459,7 +452,7 @@ def make_plan(suite: Suite, cells: list[tuple[str, TaskSpec, Path]], variant: st
             t.runs += 1
     for t in by_task.values():  # data that cannot be had: refused now, before the probe and before any run is made
         if t.runs and t.source in ("missing", "collect-off"):
-            from .data.sources import refuse_missing
+            from ..data.sources import refuse_missing
 
             refuse_missing(t.spec, suite, allow_collect)
     return Plan(suite, variant, preset, device, list(by_task.values()))

@@ -25,10 +25,10 @@ import sys
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
-from .errors import PluginError, UnknownNameError
+from ..util.errors import PluginError, UnknownNameError
 
 if TYPE_CHECKING:
-    from .data.normalizers import Normalizer
+    from ..data.normalizers import Normalizer
     from .suite import Suite
 
 GROUP = "qdffdt_bench.plugins"

@@ -1,0 +1,1 @@
+"""Running a run: the API, the trainer, evaluation, the plan, sweeps, loggers and scores."""

@@ -1,0 +1,1 @@
+"""Ground floor: errors, file reads and writes, signals, progress, plots, memory, precision."""
