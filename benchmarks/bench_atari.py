@@ -13,7 +13,7 @@ import time
 import numpy as np
 import torch
 
-from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.algo.learner import Learner
 from qdffdt_bench.contract.registry import default_registry
 from qdffdt_bench.data.trajectories import Batch
 from qdffdt_bench.nn.encoders import NatureCNN
@@ -46,7 +46,7 @@ def main() -> None:
             for variant in ("qrc-transformer", "qrc-mlp", "qdffdt"):
                 spec = suite.spec(task, variant, preset)
                 B, K = spec.train.batch_size, spec.model.context_len
-                ln = QDFFDT(spec, (4, 84, 84), 6, True, NatureCNN, a.device)
+                ln = Learner(spec, (4, 84, 84), 6, True, NatureCNN, a.device)
                 b = batch(B, K, 6, rng)
                 ln.update(b)  # warm-up
                 if a.device.startswith("cuda"):

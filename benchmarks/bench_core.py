@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.algo.learner import Learner
 from qdffdt_bench.data.trajectories import Batch
 from qdffdt_bench.nn.encoders import VectorEncoder
 from qdffdt_bench.specs import resolve_spec
@@ -99,7 +99,7 @@ def main() -> None:
     learners = {}
     for v, p in configs:
         torch.manual_seed(0)
-        learners[(v, p)] = QDFFDT(spec_for(v, a.K, a.batch, a.embed, p), (a.state,), a.action, False,
+        learners[(v, p)] = Learner(spec_for(v, a.K, a.batch, a.embed, p), (a.state,), a.action, False,
                                   VectorEncoder, a.device)
         learners[(v, p)].update(batch)  # warm-up
     times: dict[tuple, list[float]] = {c: [] for c in configs}
@@ -142,7 +142,7 @@ def main() -> None:
           "eval.precision = bf16")
     print("| E envs | m | fp32 ms per env-step | bf16 ms per env-step | bf16 speed-up |\n|---|---|---|---|---|")
     ev = "bf16" if native else "fp32"  # the fastest native inference precision: eval.compile goes on top of it
-    ln16 = QDFFDT(spec_for("qdffdt", a.K, a.batch, a.embed, "fp32", eval_precision=ev), (a.state,), a.action,
+    ln16 = Learner(spec_for("qdffdt", a.K, a.batch, a.embed, "fp32", eval_precision=ev), (a.state,), a.action,
                   False, VectorEncoder, a.device)
     ln16.load_state_dict(learners[("qdffdt", "fp32")].state_dict())
     for E in (1, 10):
@@ -162,7 +162,7 @@ def main() -> None:
             print(f"| {E} | {m} | {ms['fp32']:.2f} | {cell(ms, 'bf16', '.2f')} | {cell(up, 'x', '.2f', 'x')} |{target}")
     # eval.compile on top of bf16 (fp32 where bf16 is not native), at the target's shape only (each shape
     # compiles anew, ~15 s)
-    lnc = QDFFDT(spec_for("qdffdt", a.K, a.batch, a.embed, "fp32", eval_precision=ev, eval_compile=True),
+    lnc = Learner(spec_for("qdffdt", a.K, a.batch, a.embed, "fp32", eval_precision=ev, eval_compile=True),
                  (a.state,), a.action, False, VectorEncoder, a.device)
     lnc.load_state_dict(learners[("qdffdt", "fp32")].state_dict())
     E, m = 10, 50
@@ -238,7 +238,7 @@ def main() -> None:
         print("| precision | eager ms | compiled ms | compiled / eager | compile s |\n|---|---|---|---|---|")
         for p in precs:
             torch.manual_seed(0)
-            lrn = QDFFDT(spec_for("qdffdt", a.K, a.batch, a.embed, p), (a.state,), a.action, False, VectorEncoder,
+            lrn = Learner(spec_for("qdffdt", a.K, a.batch, a.embed, p), (a.state,), a.action, False, VectorEncoder,
                          a.device)
             for name in ("policy", "policy_target", "critic", "critic_target"):
                 setattr(lrn, name, torch.compile(getattr(lrn, name)))

@@ -29,7 +29,7 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     os.environ["MINARI_DATASETS_PATH"] = tempfile.mkdtemp(prefix="bench-minari-")
-    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.algo.learner import Learner
     from qdffdt_bench.contract.registry import default_registry
     from qdffdt_bench.data.sources import load_dataset
     from qdffdt_bench.data.trajectories import FlatData, WindowSampler
@@ -70,7 +70,7 @@ def main() -> None:
     low, high = env.action_space.low, env.action_space.high
     env.close()
     torch.manual_seed(0)
-    ln = QDFFDT(spec, ds.obs_shape, ds.action_dim, ds.discrete, reg.encoders.get(spec.model.encoder),
+    ln = Learner(spec, ds.obs_shape, ds.action_dim, ds.discrete, reg.encoders.get(spec.model.encoder),
                 action_low=low, action_high=high)
     m = spec.eval.n_candidates
     print(f"3. evaluation with the policy in the loop ({spec.variant.name}, m = {m} candidates, "

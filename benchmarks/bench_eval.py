@@ -56,7 +56,7 @@ def full_recompute(policy) -> None:
 def learner_for(suite, spec, spaces, mode: str):
     from gymnasium import spaces as gspaces
 
-    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.algo.learner import Learner
     from qdffdt_bench.contract.registry import default_registry
 
     obs_space, act_space = spaces
@@ -65,7 +65,7 @@ def learner_for(suite, spec, spaces, mode: str):
         spec = spec.model_copy(update={"eval": spec.eval.model_copy(update={
             "precision": mode.split("+")[0], "compile": mode.endswith("+compile")})})
     torch.manual_seed(0)
-    ln = QDFFDT(spec, obs_space.shape, int(act_space.n) if discrete else int(np.prod(act_space.shape)), discrete,
+    ln = Learner(spec, obs_space.shape, int(act_space.n) if discrete else int(np.prod(act_space.shape)), discrete,
                 default_registry().encoders.get(spec.model.encoder), "cpu",
                 action_low=None if discrete else act_space.low, action_high=None if discrete else act_space.high)
     if mode == "full":

@@ -91,7 +91,7 @@ def main() -> None:
     ap.add_argument("--data-steps", type=int, default=20000)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.algo.learner import Learner
     from qdffdt_bench.contract.registry import default_registry
     from qdffdt_bench.data.trajectories import WindowSampler
 
@@ -113,7 +113,7 @@ def main() -> None:
         rng = np.random.default_rng(0)
         flat, ds = synthetic_flat(spec, obs_space, act_space, a.data_steps, rng)
         torch.manual_seed(0)
-        ln = QDFFDT(spec, flat.obs_shape, ds.action_dim, ds.discrete, registry.encoders.get(spec.model.encoder))
+        ln = Learner(spec, flat.obs_shape, ds.action_dim, ds.discrete, registry.encoders.get(spec.model.encoder))
         torch.nn.init.normal_(ln.alphanet.net[-1].weight)  # an α̂ that varies (its cost does not depend on it)
         t = time.perf_counter()
         table = ln.dataset_alpha_hat(flat)

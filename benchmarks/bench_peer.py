@@ -44,12 +44,12 @@ def _ours(s: dict, variant: str, precision: str):
     import torch
     from bench_core import batch_for, spec_for
 
-    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.algo.learner import Learner
     from qdffdt_bench.nn.encoders import VectorEncoder
 
     torch.manual_seed(0)
     spec = spec_for(variant, s["K"], s["batch"], s["embed"], precision, hidden=s["hidden"])
-    ln = QDFFDT(spec, (s["state"],), s["action"], False, VectorEncoder, "cpu")
+    ln = Learner(spec, (s["state"],), s["action"], False, VectorEncoder, "cpu")
     batch = batch_for(s["K"], s["batch"], s["state"], s["action"])
     return lambda: ln.update(batch)
 

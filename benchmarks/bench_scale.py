@@ -32,7 +32,7 @@ def steps(a) -> None:
     sys.path.insert(0, str(HERE))
     from bench_core import batch_for, spec_for
 
-    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.algo.learner import Learner
     from qdffdt_bench.nn.encoders import VectorEncoder
 
     torch.set_num_threads(a.threads)
@@ -40,7 +40,7 @@ def steps(a) -> None:
     learners, batches = {}, {}
     for K, B in cells:
         torch.manual_seed(0)
-        learners[(K, B)] = QDFFDT(spec_for("qdffdt", K, B, 256, a.precision), (17,), 6, False, VectorEncoder, "cpu")
+        learners[(K, B)] = Learner(spec_for("qdffdt", K, B, 256, a.precision), (17,), 6, False, VectorEncoder, "cpu")
         batches[(K, B)] = batch_for(K, B, 17, 6)
         learners[(K, B)].update(batches[(K, B)])  # warm-up
     times: dict[tuple, list[float]] = {c: [] for c in cells}

@@ -69,13 +69,13 @@ def worker(kind: str, task: str, threads: int) -> None:
     if kind == "train":
         from bench_frozen import synthetic_flat
 
-        from qdffdt_bench.algo.learner import QDFFDT
+        from qdffdt_bench.algo.learner import Learner
         from qdffdt_bench.data.trajectories import WindowSampler
 
         obs_space, act_space = suite.env_spaces(spec)
         flat, ds = synthetic_flat(spec, obs_space, act_space, 20000, rng)
         torch.manual_seed(0)
-        ln = QDFFDT(spec, flat.obs_shape, ds.action_dim, ds.discrete, registry.encoders.get(spec.model.encoder))
+        ln = Learner(spec, flat.obs_shape, ds.action_dim, ds.discrete, registry.encoders.get(spec.model.encoder))
         if spec.variant.alpha == "learned":
             flat.alpha = ln.dataset_alpha_hat(flat)  # stage 3 reads the frozen α̂ from the sampler (item 1)
         sampler = WindowSampler(flat, spec.model.context_len, spec.train.window_start)

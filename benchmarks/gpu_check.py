@@ -27,14 +27,14 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_core import batch_for, spec_for, timed  # noqa: E402
 
-from qdffdt_bench.algo.learner import QDFFDT  # noqa: E402
+from qdffdt_bench.algo.learner import Learner  # noqa: E402
 from qdffdt_bench.nn.encoders import VectorEncoder  # noqa: E402
 from qdffdt_bench.util.precision import bf16_native  # noqa: E402
 
 
 def step_ms(device: str, precision: str, rounds: int, steps: int) -> list[float]:
     torch.manual_seed(0)
-    ln = QDFFDT(spec_for("qdffdt", 20, 256, 256, precision), (17,), 6, False, VectorEncoder, device)
+    ln = Learner(spec_for("qdffdt", 20, 256, 256, precision), (17,), 6, False, VectorEncoder, device)
     batch = batch_for(20, 256, 17, 6)
 
     def one():

@@ -27,7 +27,6 @@ from typing import NoReturn
 from .contract.registry import Registry
 from .contract.suite import Suite, paper_abbreviation
 from .data.chunks import collect_in_chunks, joined
-from .data.declared import env_name
 from .data.minari_io import write_minari
 from .data.npy_io import read_npy_stream, read_npz
 from .data.rollouts import record_episodes
@@ -41,6 +40,7 @@ from .data.sb3_state import (
     save_vecnormalize,
 )
 from .data.sources import Source
+from .data.task_check import env_name
 from .data.trajectories import Dataset, DatasetInfo, Trajectory
 from .run.scores import normalized_score
 from .specs import load_suite_file

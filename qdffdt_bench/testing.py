@@ -22,7 +22,7 @@ What it checks, in order (a phase whose inputs failed is skipped, and the messag
    observations (after ``obs_transform``) have the env's per-step shape (stacked ``data.frame_stack`` deep)
    and dtype, its actions fit the action space; what it declares passes the suite's own
    ``declared_fields`` (a dataset the suite collects must pass its own task check, as
-   :func:`qdffdt_bench.data.declared.check_task` applies it); ``postprocess`` keeps the shapes and dtypes;
+   :func:`qdffdt_bench.data.task_check.check_task` applies it); ``postprocess`` keeps the shapes and dtypes;
    ``reward_units`` keeps the shape, gives finite real numbers and leaves its argument alone (the core
    scores the data from the rewards it was given); ``episode_successes`` gives one bool per episode
    (``eval.score = "success"``); then the core's own :func:`~qdffdt_bench.data.sources.load_dataset` with
@@ -436,7 +436,7 @@ class _Check:
             self.fail("data", f"{what}: observations of dtype {before['obs'][1]} (after obs_transform), the env's are "
                               f"{obs_space.dtype}")
         self.actions_fit(raw, act_space, what)
-        self.declared(spec, raw, what, made)
+        self.check_metadata(spec, raw, what, made)
         if not self.data_broken():
             ds = s.postprocess(spec, raw)
             if not isinstance(ds, Dataset) or not ds.trajectories:
@@ -497,7 +497,7 @@ class _Check:
                 self.fail("data", f"{what}: actions of shape {kinds.shape[1:]} per step (discrete {ds.discrete}, "
                                   f"action_dim {ds.action_dim}), but the env's action space is {_space(act_space)}")
 
-    def declared(self, spec: TaskSpec, raw: Dataset, what: str, made: bool) -> None:
+    def check_metadata(self, spec: TaskSpec, raw: Dataset, what: str, made: bool) -> None:
         decl = raw.info.metadata.get("declared")
         if not decl or not decl.get("env_spec"):
             if made:

@@ -3,13 +3,13 @@
 Algorithm 1, App. A.1. Stage 1 fits V (Eq. 2), stage 2 fits α (Eq. 3) against the frozen V; both
 are then frozen. Stage 3, per step: the twin critics on the n-step or 1-step target (Eq. 7), then
 the policy on λ·BC − Q/mean|Q| (Eq. 8), then Polyak averaging of the target policy and target
-critics. :meth:`QDFFDT.act` is Algorithm 1's inference step over E envs × M RTG candidates. The
+critics. :meth:`Learner.act` is Algorithm 1's inference step over E envs × M RTG candidates. The
 trainer (:mod:`qdffdt_bench.run.trainer`) decides when each runs.
 
-α̂ has one owner, :meth:`QDFFDT.alpha_hat`: the frozen alpha network (or the variant's constant)
+α̂ has one owner, :meth:`Learner.alpha_hat`: the frozen alpha network (or the variant's constant)
 applied to the observations of a batch in training and of the context at evaluation. Its output for
-every dataset observation is computed once when α̂ freezes (:meth:`QDFFDT.dataset_alpha_hat`, the
-trainer's call); stage-3 batches then carry those values (``Batch.alpha``) and :meth:`QDFFDT.update`
+every dataset observation is computed once when α̂ freezes (:meth:`Learner.dataset_alpha_hat`, the
+trainer's call); stage-3 batches then carry those values (``Batch.alpha``) and :meth:`Learner.update`
 runs the alpha network only on batches that do not. The V network takes no part in stage 3.
 
 Choices the paper leaves open, and deviations (also in docs/method.md):
@@ -111,7 +111,11 @@ def frozen(parameters: Iterable[torch.nn.Parameter]):
             p.requires_grad_(True)
 
 
-class QDFFDT:
+class Learner:
+    """The learner of every variant, DT included (the variant's structure says which networks it has): the
+    networks and optimisers, one update of each stage (Eq. 2, 3, 6-8), ``alpha_hat``, ``act`` over E envs × M
+    candidates, and save/load. The trainer decides when each runs."""
+
     def __init__(self, spec: TaskSpec, obs_shape: Sequence[int], action_dim: int, discrete: bool,
                  encoder_factory: Callable[[tuple[int, ...], int], Encoder], device: str | torch.device = "cpu",
                  action_low: Sequence[float] | np.ndarray | None = None,
@@ -405,7 +409,7 @@ class QDFFDT:
 
     @classmethod
     def load(cls, run_dir: str | Path, registry: Registry | None = None, device: str = "cpu",
-             checkpoint: Path | None = None) -> tuple[QDFFDT, dict]:
+             checkpoint: Path | None = None) -> tuple[Learner, dict]:
         """The learner of a run directory's latest checkpoint (``checkpoint``: one it kept), and that checkpoint
         (which also holds the normaliser's state). ``registry`` resolves the spec's encoder (default: every
         installed plugin)."""
@@ -465,7 +469,7 @@ def select_candidates(actions: torch.Tensor, q: torch.Tensor | None, selection: 
 
 
 def build_learner(spec: TaskSpec, suite: Suite, dataset: Dataset, flat: FlatData, registry: Registry, device: str,
-                  action_space: gym.Space) -> QDFFDT:
+                  action_space: gym.Space) -> Learner:
     """The learner a run trains (and ``plan`` probes): the spec's networks for ``flat``'s observation shape and
     the dataset's actions, the tanh head scaled to the env's action bounds, the suite's exact Q where the spec
     asks for it (``train.q_source = "exact"``), the encoder from ``registry``."""
@@ -474,6 +478,6 @@ def build_learner(spec: TaskSpec, suite: Suite, dataset: Dataset, flat: FlatData
         box = cast("gym.spaces.Box", action_space)  # continuous actions: a Box (the dataset's checks)
         low, high = box.low, box.high
     exact_q = suite.exact_q(spec) if spec.train.q_source == "exact" else None
-    return QDFFDT(spec, flat.obs_shape, dataset.action_dim, dataset.discrete,
+    return Learner(spec, flat.obs_shape, dataset.action_dim, dataset.discrete,
                   registry.encoders.get(spec.model.encoder), device, action_low=low, action_high=high,
                   exact_q=exact_q)

@@ -159,7 +159,7 @@ class Suite:
 
     def declared_fields(self, spec: TaskSpec, declared: dict) -> list[tuple[str, Any, Any]]:
         """(field, what the dataset declares, what ``spec``'s task evaluates) for every field of a dataset's own
-        description (:func:`qdffdt_bench.data.declared.declared`: its Minari ``env_spec``, ``eval_env_spec``,
+        description (:func:`qdffdt_bench.data.minari_io.metadata_claims`: its Minari ``env_spec``, ``eval_env_spec``,
         reference scores) that this task depends on, as comparable plain values (lists, not arrays). The core
         refuses a dataset when any pair differs (``data.check_task``). Default: nothing is compared."""
         return []

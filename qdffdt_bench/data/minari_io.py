@@ -474,7 +474,7 @@ def _read_minari(dataset_id: str, obs_transform: Callable[[Any], np.ndarray] | N
         source=source,
         stand_in=bool(prov.get("stand_in", False)),
         metadata={"provenance": prov, "total_steps": int(ds.total_steps), "total_episodes": int(ds.total_episodes),
-                  "declared": declared(meta)},
+                  "declared": metadata_claims(meta)},
     )
     return Dataset(trajectories=packer.trajectories, discrete=discrete, action_dim=action_dim, info=info)
 
@@ -484,14 +484,14 @@ def _h5_readable(ds: MinariDataset) -> bool:
     Dict-of-Box observations, Box or Discrete actions."""
     from gymnasium import spaces
 
-    def plain(space: spaces.Space) -> bool:
+    def only_boxes(space: spaces.Space) -> bool:
         if isinstance(space, spaces.Dict):
-            return all(plain(s) for s in space.spaces.values())
+            return all(only_boxes(s) for s in space.spaces.values())
         return isinstance(space, spaces.Box)
 
     meta = ds.storage.metadata
     return (meta.get("data_format") == "hdf5" and not meta.get("jpeg_encoding", False)
-            and hasattr(ds.storage, "_file_path") and plain(ds.observation_space)
+            and hasattr(ds.storage, "_file_path") and only_boxes(ds.observation_space)
             and isinstance(ds.action_space, (spaces.Box, spaces.Discrete)))
 
 
@@ -605,7 +605,7 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def declared(meta: dict) -> dict:
+def metadata_claims(meta: dict) -> dict:
     """The dataset's own description from Minari's metadata: ``env_spec`` and ``eval_env_spec`` as
     ``{"id", "max_episode_steps", "kwargs"}`` (None when absent) and the plain keys of :data:`PLAIN_KEYS`."""
     out = {k: _env_spec(meta.get(k)) for k in ("env_spec", "eval_env_spec")}
@@ -613,7 +613,7 @@ def declared(meta: dict) -> dict:
     return out
 
 
-def read_declared(dataset_id: str) -> dict:
+def read_metadata_claims(dataset_id: str) -> dict:
     """What a Minari dataset in the local store declares, from its ``data/metadata.json`` alone (no episode is
     read; the file checked as :func:`read_metadata` checks it); reference scores as numbers (Minari writes them
     as strings there)."""
@@ -628,4 +628,4 @@ def read_declared(dataset_id: str) -> dict:
                 meta[k] = float(meta[k]) if "score" in k else int(meta[k])
             except ValueError:
                 meta.pop(k)
-    return declared(meta)
+    return metadata_claims(meta)

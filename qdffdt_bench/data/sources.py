@@ -228,7 +228,7 @@ def load_dataset(spec: TaskSpec, suite: Suite, allow_collect: bool = True, progr
                  spaces: tuple[gym.Space, gym.Space] | None = None) -> Dataset:
     """The task's dataset from the first source present, then ``postprocess``, ``reward_units`` and the checks
     of :mod:`.validate` against the env's ``spaces`` (``Suite.env_spaces``, computed here when not given)."""
-    from .declared import check_task
+    from .task_check import check_task
     from .validate import validate_dataset
 
     src = _source(spec, suite, allow_collect, progress)

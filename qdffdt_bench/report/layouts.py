@@ -138,7 +138,7 @@ def label_keys(label: str, variant: str) -> set[str]:
     return set(re.findall(r"(?:^|_)([A-Za-z][\w.]*?)=", label[len(variant):]))
 
 
-def _only(spec: dict, summary: dict, keys: set[str]) -> bool:
+def _differs_only_in(spec: dict, summary: dict, keys: set[str]) -> bool:
     """The run differs from its spec's defaults in ``keys`` (and its preset) at most."""
     return label_keys(summary["label"], spec["variant"]["name"]) <= keys | {"preset"}
 
@@ -174,7 +174,7 @@ def setting_rows(summaries: list[dict], setting: Callable[[dict], str | None], k
     groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for sm in summaries:
         spec = _spec(sm)
-        name = setting(spec) if _only(spec, sm, keys) else None
+        name = setting(spec) if _differs_only_in(spec, sm, keys) else None
         if name is not None:
             groups[(paper_of(sm)["dataset"], name)].append(sm)
     paper = paper_rows(table)
@@ -218,7 +218,7 @@ def variant_rows(summaries: list[dict], variants: tuple[str, ...], group: str) -
     for sm in summaries:
         spec = _spec(sm)
         name = spec["variant"]["name"]
-        if name not in variants or not _only(spec, sm, set()):
+        if name not in variants or not _differs_only_in(spec, sm, set()):
             continue
         dataset = paper_of(sm)["dataset"]
         per[(sm["suite"] if group == "suite" else dataset, dataset, name)].append(sm["final_score"])

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from rich.console import Console
 
-from ..algo.learner import QDFFDT, build_learner  # noqa: F401 - build_learner: part of the API
+from ..algo.learner import Learner, build_learner  # noqa: F401 - build_learner: part of the API
 from ..contract.registry import Registry, default_registry
 from ..data.sources import dataset_location, dataset_record, load_dataset
 from ..specs import deep_merge, flatten, nest, parse_set
@@ -69,7 +69,7 @@ def resolve(suite: Suite, task: str, variant: str = "qdffdt", preset: str = "pap
     nested = _overrides(overrides)
     spec = suite.spec(task, variant, preset, nested, alpha_fixed)
     if spec.eval.protocol == "dataset":  # the dataset's own eval env, as its metadata declares it
-        from ..data.declared import dataset_protocol
+        from ..data.task_check import dataset_protocol
 
         spec = suite.spec(task, variant, preset, deep_merge(nested, dataset_protocol(spec, suite)), alpha_fixed)
     problems = suite.check(spec)
@@ -276,7 +276,7 @@ class Agent:
     and the M RTG candidates of Algorithm 1, decremented by ``reward``, the reward received on arriving at
     ``obs``); ``reset()`` before each episode; ``evaluate()`` runs the run's evaluation protocol."""
 
-    def __init__(self, path: Path, spec: TaskSpec, suite: Suite, learner: QDFFDT, normalizer: Normalizer,
+    def __init__(self, path: Path, spec: TaskSpec, suite: Suite, learner: Learner, normalizer: Normalizer,
                  seed: int = 0, trained: tuple[str, int] | None = None):
         self.path, self.spec, self.suite, self.learner, self.normalizer = Path(path), spec, suite, learner, normalizer
         self.seed = seed
@@ -322,7 +322,7 @@ class Agent:
 def load(run_dir: str | Path, device: str = "cpu", registry: Registry | None = None) -> Agent:
     """The policy of a finished or checkpointed run directory, ready to act (see :class:`Agent`)."""
     registry = registry or default_registry()
-    learner, ck = QDFFDT.load(run_dir, registry, resolve_device(device))
+    learner, ck = Learner.load(run_dir, registry, resolve_device(device))
     spec = learner.spec
     suite = registry.suite(spec.suite)
     spec.with_options_model(suite.options_model)
@@ -362,7 +362,7 @@ def rescore(run_dir: str | Path, rules: Iterable[str], episodes: int | None = No
         from_data = data_targets(spec0, episode_returns(load_dataset(spec0, suite0, allow_collect=False)))
     rows = []
     for path in kept:
-        learner, ck = QDFFDT.load(run_dir, registry, resolve_device(device), checkpoint=path)
+        learner, ck = Learner.load(run_dir, registry, resolve_device(device), checkpoint=path)
         spec = learner.spec
         suite = registry.suite(spec.suite)
         spec.with_options_model(suite.options_model)

@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from ..algo.learner import QDFFDT, build_learner
+from ..algo.learner import Learner, build_learner
 from ..data.trajectories import FlatData, WindowSampler
 from ..util import memory
 
@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 class Built:
     normalizer: Normalizer
     flat: FlatData
-    learner: QDFFDT
+    learner: Learner
     sampler: WindowSampler
 
 

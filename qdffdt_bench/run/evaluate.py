@@ -26,7 +26,7 @@ from ..util.errors import BenchError
 from .scores import episode_scores
 
 if TYPE_CHECKING:
-    from ..algo.learner import QDFFDT
+    from ..algo.learner import Learner
     from ..contract.suite import Suite
     from ..data.normalizers import Normalizer
     from ..specs.schema import EvalSpec, TaskSpec
@@ -86,7 +86,7 @@ class Contexts:
     """Algorithm 1's inference state for E environments: right-padded K-step contexts of (normalised)
     observations, timesteps and past actions, and M RTG histories (the candidates) per environment."""
 
-    def __init__(self, learner: QDFFDT, spec: TaskSpec, n_envs: int, n_cand: int, obs_example: torch.Tensor,
+    def __init__(self, learner: Learner, spec: TaskSpec, n_envs: int, n_cand: int, obs_example: torch.Tensor,
                  generator: torch.Generator):
         E, M, K, dev = n_envs, n_cand, learner.K, learner.device
         self.learner, self.spec, self.gen, self.K, self.M = learner, spec, generator, K, M
@@ -123,7 +123,7 @@ class Contexts:
         self.length[i], self.t[i] = 1, 0
 
     def act(self) -> torch.Tensor:
-        """(E, ...) actions for the current contexts (see ``QDFFDT.act``)."""
+        """(E, ...) actions for the current contexts (see ``Learner.act``)."""
         es = self.spec.eval
         rtg = self.rtg
         if self.qt:
@@ -252,7 +252,7 @@ def data_targets(spec: TaskSpec, episode_returns: np.ndarray) -> list[float]:
     return [float(x) for x in np.quantile(np.asarray(episode_returns, np.float64), qs)]
 
 
-def evaluate(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int,
+def evaluate(learner: Learner, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int,
              episodes: int | None = None, progress: ProgressDisplay | None = None,
              video_dir: Path | None = None, targets_from_data: list[float] | None = None) -> dict:
     """Run ``episodes`` episodes; returns per-episode returns, successes and scores. ``video_dir``: also
@@ -273,7 +273,7 @@ def _with_eval(spec: TaskSpec, **update: Any) -> TaskSpec:
     return spec.model_copy(update={"eval": spec.eval.model_copy(update=update)})
 
 
-def _headline(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int, episodes: int | None,
+def _headline(learner: Learner, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int, episodes: int | None,
               progress: ProgressDisplay | None, video_dir: Path | None) -> dict:
     targets = spec.eval.targets
     if spec.variant.q_learning or len(targets) == 1:
@@ -282,7 +282,7 @@ def _headline(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normali
     return {**per[0][1], "per_target": [row for row, _ in per]}
 
 
-def _per_target(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int,
+def _per_target(learner: Learner, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int,
                 episodes: int | None, progress: ProgressDisplay | None, video_dir: Path | None = None
                 ) -> list[tuple[dict, dict]]:
     """Each target of ``eval.targets`` alone (one candidate, same seeds): its row and its whole result."""
@@ -294,7 +294,7 @@ def _per_target(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Norma
     return out
 
 
-def _rules(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int, episodes: int | None,
+def _rules(learner: Learner, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int, episodes: int | None,
            progress: ProgressDisplay | None, headline: dict, targets_from_data: list[float] | None = None
            ) -> dict[str, dict]:
     """``eval.rules``: the same weights under each further rule, with the headline's env seeds. A rule that is
@@ -331,7 +331,7 @@ def _rules(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer
 
 
 @torch.no_grad()
-def _evaluate(learner: QDFFDT, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int, episodes: int | None,
+def _evaluate(learner: Learner, suite: Suite, spec: TaskSpec, normalizer: Normalizer, seed: int, episodes: int | None,
               progress: ProgressDisplay | None, video_dir: Path | None) -> dict:
     es = spec.eval
     episodes = es.episodes if episodes is None else episodes

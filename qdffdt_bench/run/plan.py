@@ -57,7 +57,7 @@ def plural(n: int, word: str) -> str:
     return f"{n:,} {word}{'s' * (n != 1)}"
 
 
-def human(seconds: float) -> str:
+def duration(seconds: float) -> str:
     """A duration as a person reads it: 45 s, 7 min, 2 h 10 min, 3.2 days."""
     s = max(0.0, float(seconds))
     if s < 90:
@@ -79,7 +79,7 @@ class Probe:
     alpha_s: float = 0.0
     policy_s: float = 0.0
     act_s: float = 0.0
-    """One evaluation step of the policy: E × M rows through ``QDFFDT.act`` and the context update."""
+    """One evaluation step of the policy: E × M rows through ``Learner.act`` and the context update."""
     build_s: float = 0.0
     """Building the learner (every network and optimiser)."""
     checkpoint_s: float = 0.0
@@ -340,7 +340,7 @@ class Plan:
         for t in self.tasks:
             sp, m, v = t.spec, t.spec.model, t.spec.variant
             n = t.runs + t.done
-            each = (f", about {human(sum(t.run_s().values()))}" + (" each" if t.runs > 1 else "")
+            each = (f", about {duration(sum(t.run_s().values()))}" + (" each" if t.runs > 1 else "")
                     + (" (training and evaluation; the collection is in the estimate below)"
                        if t.collect_steps else "") if t.runs and t.probe else "")
             out.append(f"  {t.task}: {n} run{'s' * (n != 1)}" + (f" ({t.done} complete)" if t.done else "") + each)
@@ -369,8 +369,8 @@ class Plan:
         load = getattr(self, "load", None)
         under = "" if load is None else (f", measured under a load of {load[0]:.1f} on {load[1]} cores (work that "
                                          "runs beside the job slows it as much)")
-        out = [f"estimate: about {human(self.total_s)} on this {self.device}{least}, from a {self.probe_s:.1f} s probe "
-               f"of the real model and env here{under}; the parts:"]
+        out = [f"estimate: about {duration(self.total_s)} on this {self.device}{least}, from a {self.probe_s:.1f} s "
+               f"probe of the real model and env here{under}; the parts:"]
 
         def rate(k: str):
             r = cnt[k] / tot[k] if tot[k] > 0 else 0.0
@@ -379,20 +379,21 @@ class Plan:
         if cnt["collection"]:
             how = ("the suite's stated rate" if self.collect_stated else "the env's own rate with random actions: "
                    "a lower bound, the collector's behaviour policy comes on top")
-            out.append(f"  collection  {human(tot['collection'])}: {cnt['collection']:,} env steps at "
+            out.append(f"  collection  {duration(tot['collection'])}: {cnt['collection']:,} env steps at "
                        f"{rate('collection')} ({how})")
-        train = [f"{k} {human(tot[k])} ({cnt[k]:,} updates at {rate(k)})" for k in ("V", "α", "policy") if cnt[k]]
+        train = [f"{k} {duration(tot[k])} ({cnt[k]:,} updates at {rate(k)})"
+                 for k in ("V", "α", "policy") if cnt[k]]
         out.append("  training    " + ", ".join(train))
-        out.append(f"  evaluation  {human(tot['evaluation'])}: ≤ {cnt['evaluation']:,} steps of the vector env at "
-                   f"{rate('evaluation')} (every episode counted at the full horizon)")
-        out.append(f"  other       {human(tot['other'])} (checkpoints, building envs and networks, plots); not "
+        out.append(f"  evaluation  {duration(tot['evaluation'])}: ≤ {cnt['evaluation']:,} steps of the vector env "
+                   f"at {rate('evaluation')} (every episode counted at the full horizon)")
+        out.append(f"  other       {duration(tot['other'])} (checkpoints, building envs and networks, plots); not "
                    "counted: reading the data, behaviour-policy scores, what other processes take of this machine")
         if self.device == "cpu" and self.preset == "paper" and self.total_s > GPU_SCALE_S:
             small = [p for p in ("smoke", "cpu") if p in self.suite.presets()]
             alt = (" On a CPU, run " + " or ".join(f"--preset {p}" for p in small) + " instead"
                    + (" (smoke: an end-to-end check in minutes)" if "smoke" in small else "") + ";") if small else ""
-            out.append(f"note: this is a GPU-scale job: the paper's settings, about {human(self.total_s)} on this CPU."
-                       f"{alt} on a machine with a CUDA GPU, --device auto (the default) uses it.")
+            out.append(f"note: this is a GPU-scale job: the paper's settings, about {duration(self.total_s)} on this "
+                       f"CPU.{alt} on a machine with a CUDA GPU, --device auto (the default) uses it.")
         return out
 
 

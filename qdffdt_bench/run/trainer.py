@@ -36,7 +36,7 @@ from .evaluate import evaluate
 from .loggers import Loggers
 
 if TYPE_CHECKING:
-    from ..algo.learner import QDFFDT
+    from ..algo.learner import Learner
     from ..contract.suite import Suite
     from ..data.normalizers import Normalizer
     from ..data.trajectories import WindowSampler
@@ -107,7 +107,7 @@ def eval_seed(seed: int, step: int) -> int:
 class Trainer:
     """Runs the stages of Algorithm 1 for one (spec, seed) into one :class:`RunDir`."""
 
-    def __init__(self, spec: TaskSpec, suite: Suite, learner: QDFFDT, sampler: WindowSampler, normalizer: Normalizer,
+    def __init__(self, spec: TaskSpec, suite: Suite, learner: Learner, sampler: WindowSampler, normalizer: Normalizer,
                  run: RunDir, seed: int, progress: ProgressDisplay | None = None, console: Console | None = None,
                  loggers: tuple[str, ...] = ("csv",), targets_from_data: list[float] | None = None):
         self.spec, self.suite, self.learner, self.sampler, self.normalizer = spec, suite, learner, sampler, normalizer

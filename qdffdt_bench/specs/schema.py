@@ -164,7 +164,7 @@ class EvalSpec(_Spec):
     protocol: Literal["task", "dataset"] = "task"
     """Which env scores the run: the task's (``task``: D4RL's protocol as our specs give it), or the one the
     dataset declares for its own evaluation (``dataset``: its Minari ``eval_env_spec``'s maze cells, targets and
-    horizon, and its reference scores; ``qdffdt_bench.data.declared.dataset_protocol``). A default only so that
+    horizon, and its reference scores; ``qdffdt_bench.data.task_check.dataset_protocol``). A default only so that
     older run directories keep their hash (``HASH_STABLE_DEFAULTS``)."""
     compile: bool = False
     """Run the policy's inference forward through ``torch.compile`` (inductor: bias, GELU, LayerNorm and casts

@@ -31,7 +31,7 @@ from typing import Any
 from ..util.errors import BenchError, UnknownNameError
 
 
-def _v(*, branches: str, action_tokens: bool = False, q_learning: bool, alpha: float | None) -> dict[str, Any]:
+def _variant(*, branches: str, action_tokens: bool = False, q_learning: bool, alpha: float | None) -> dict[str, Any]:
     """A variant's structure: ``branches`` "global", "local" or "both"; ``alpha=None``: α̂ is learned (Eq. 3),
     else fixed at that value."""
     return dict(use_global=branches in ("global", "both"), use_local=branches in ("local", "both"),
@@ -40,16 +40,16 @@ def _v(*, branches: str, action_tokens: bool = False, q_learning: bool, alpha: f
 
 
 VARIANTS: dict[str, dict[str, Any]] = {
-    "qdffdt": _v(branches="both", q_learning=True, alpha=None),
-    "dffdt": _v(branches="both", q_learning=False, alpha=None),
+    "qdffdt": _variant(branches="both", q_learning=True, alpha=None),
+    "dffdt": _variant(branches="both", q_learning=False, alpha=None),
     # single branch: the fusion weight is moot
-    "qrc-transformer": _v(branches="global", q_learning=True, alpha=1.0),
-    "qrc-mlp": _v(branches="local", q_learning=True, alpha=0.0),
-    "rc-mlp": _v(branches="local", q_learning=False, alpha=0.0),
-    "dt": _v(branches="global", action_tokens=True, q_learning=False, alpha=1.0),
-    "dt-noact": _v(branches="global", q_learning=False, alpha=1.0),  # App. C.1: the fair baseline of SSDT
-    "ssdt": _v(branches="global", action_tokens=True, q_learning=False, alpha=1.0),
-    "qt": _v(branches="global", action_tokens=True, q_learning=True, alpha=1.0),  # QT's tokens: (R̂, s, a)
+    "qrc-transformer": _variant(branches="global", q_learning=True, alpha=1.0),
+    "qrc-mlp": _variant(branches="local", q_learning=True, alpha=0.0),
+    "rc-mlp": _variant(branches="local", q_learning=False, alpha=0.0),
+    "dt": _variant(branches="global", action_tokens=True, q_learning=False, alpha=1.0),
+    "dt-noact": _variant(branches="global", q_learning=False, alpha=1.0),  # App. C.1: the fair baseline of SSDT
+    "ssdt": _variant(branches="global", action_tokens=True, q_learning=False, alpha=1.0),
+    "qt": _variant(branches="global", action_tokens=True, q_learning=True, alpha=1.0),  # QT's tokens: (R̂, s, a)
 }
 
 # Spec values a variant forces, applied after the presets (a preset's K does not undo what defines SSDT)

@@ -75,7 +75,7 @@ CHECKPOINT_FORMAT = 2  # 2: plain data only (tensors, numbers, strings, lists, d
 CHECKPOINT_KEYS = ("learner", "learner_init", "normalizer", "rng", "torch_rng", "state", "spec_hash")
 
 
-def plain(obj: Any) -> Any:
+def plain_data(obj: Any) -> Any:
     """``obj`` with every numpy array made a tensor and every numpy scalar a Python number, so that
     ``torch.load(weights_only=True)`` reads it back: a checkpoint then holds only data, never code."""
     import numpy as np
@@ -86,9 +86,9 @@ def plain(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, dict):
-        return {k: plain(v) for k, v in obj.items()}
+        return {k: plain_data(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return type(obj)(plain(v) for v in obj)
+        return type(obj)(plain_data(v) for v in obj)
     return obj
 
 
@@ -96,7 +96,7 @@ def save_checkpoint(path: Path, state: dict) -> None:
     import torch  # here, not at import: the CLI's --help and spec commands need no torch
 
     buf = io.BytesIO()
-    torch.save(plain({**state, "format": CHECKPOINT_FORMAT}), buf)
+    torch.save(plain_data({**state, "format": CHECKPOINT_FORMAT}), buf)
     atomic_write_bytes(path, buf.getvalue())
 
 

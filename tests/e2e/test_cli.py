@@ -216,13 +216,13 @@ def test_metrics_keep_full_precision_and_provenance_says_why_steps_differ(tmp_pa
     """value.jsonl, metrics.jsonl and their CSVs store losses as computed (7.1e-07 was stored as 1e-06: a flat
     α-loss plot); a suite's postprocess that drops steps (AntMaze's goal segments) is named in provenance.json
     beside dataset_steps."""
-    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.algo.learner import Learner
     from qdffdt_bench.store.runs import read_jsonl
 
     tiny = 7.1e-07
-    update_alpha, update, postprocess = QDFFDT.update_alpha, QDFFDT.update, type(toy).postprocess
-    monkeypatch.setattr(QDFFDT, "update_alpha", lambda self, batch: (update_alpha(self, batch), tiny)[1])
-    monkeypatch.setattr(QDFFDT, "update", lambda self, batch, **kw: {**update(self, batch, **kw), "tiny": tiny})
+    update_alpha, update, postprocess = Learner.update_alpha, Learner.update, type(toy).postprocess
+    monkeypatch.setattr(Learner, "update_alpha", lambda self, batch: (update_alpha(self, batch), tiny)[1])
+    monkeypatch.setattr(Learner, "update", lambda self, batch, **kw: {**update(self, batch, **kw), "tiny": tiny})
 
     def drop_first(self, spec, dataset):
         """Drop the first episode. Then the toy's own checks."""

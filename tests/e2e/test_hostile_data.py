@@ -65,13 +65,13 @@ def test_the_planted_entry_point_runs_under_minari_alone(toy, tmp_path, monkeypa
 
 
 def test_a_minari_dataset_without_its_spaces_is_refused_before_minari_reads_it(toy, tmp_path, monkeypatch):
-    from qdffdt_bench.data.minari_io import read_declared, read_minari
+    from qdffdt_bench.data.minari_io import read_metadata_claims, read_minari
 
     marker = tmp_path / "ran"
     data = write_minari(toy, tmp_path / "store", monkeypatch)
     assert len(read_minari(DID).trajectories) == 5  # the dataset as written reads
     plant_entry_point(data, marker)
-    for read in (read_minari, read_declared):
+    for read in (read_minari, read_metadata_claims):
         with pytest.raises(DatasetError, match="metadata.json: field observation_space: missing"):
             read(DID)
     res = CliRunner().invoke(app, [*TOY, "--out", str(tmp_path / "runs"), "--set", f'data.dataset_id="{DID}"'])

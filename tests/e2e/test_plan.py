@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from qdffdt_bench import cli
-from qdffdt_bench.run.plan import human
+from qdffdt_bench.run.plan import duration
 
 runner = CliRunner()
 TOY_SMOKE = ["run", "--suite", "toy", "--task", "stitch", "--variant", "qdffdt", "--preset", "smoke"]
@@ -27,7 +27,7 @@ def invoke(*args):
 
 
 def seconds(text: str) -> float:
-    """The inverse of plan.human for what it prints below two days: "45 s", "7 min", "2 h 10 min", "3 h"."""
+    """The inverse of plan.duration for what it prints below two days: "45 s", "7 min", "2 h 10 min", "3 h"."""
     m = re.fullmatch(r"(\d+) s|(\d+) min|(\d+) h(?: (\d+) min)?", text)
     assert m, text
     s, mins, h, hm = m.groups()
@@ -38,10 +38,10 @@ def estimate_of(output: str) -> float:
     return seconds(re.search(r"^estimate: about (.+?) on this", output, re.M).group(1))
 
 
-def test_human_durations_read_back():
+def test_durations_read_back():
     for s in (3, 45, 300, 7260, 10800):
-        assert abs(seconds(human(s)) - s) <= 30
-    assert human(5 * 86400) == "5.0 days"
+        assert abs(seconds(duration(s)) - s) <= 30
+    assert duration(5 * 86400) == "5.0 days"
 
 
 def test_dry_run_prints_the_plan_and_writes_nothing(tmp_path, empty_store):

@@ -287,14 +287,14 @@ def test_a_cell_whose_copy_of_the_data_differs_fails_in_one_line(toy, tmp_path, 
 def test_an_interrupted_run_checkpoints_and_resumes_exactly(fake, fake_registry, tmp_path, monkeypatch):
     """The first Ctrl-C stops the policy stage between two updates with a checkpoint there; the resumed run
     ends with the same weights and metrics as one never interrupted."""
-    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.algo.learner import Learner
     from qdffdt_bench.run.api import train_one
     from qdffdt_bench.util import interrupt
 
     spec = make_spec(fake, sets=["train.steps=30", "train.checkpoint_every=100", "train.eval_every=30",
                                  "train.log_every=1", "value.v_steps=5", "value.alpha_steps=5"])
     train_one(spec, fake, fake_registry, tmp_path / "a", seed=0)
-    real, calls = QDFFDT.update, []
+    real, calls = Learner.update, []
 
     def update(self, batch, **kw):
         calls.append(1)
@@ -302,10 +302,10 @@ def test_an_interrupted_run_checkpoints_and_resumes_exactly(fake, fake_registry,
             interrupt._requested.set()  # what the SIGINT handler does
         return real(self, batch, **kw)
 
-    monkeypatch.setattr(QDFFDT, "update", update)
+    monkeypatch.setattr(Learner, "update", update)
     with pytest.raises(interrupt.Interrupted, match="stopped at step 13 \\(checkpointed\\)"):
         train_one(spec, fake, fake_registry, tmp_path / "b", seed=0)
-    monkeypatch.setattr(QDFFDT, "update", real)
+    monkeypatch.setattr(Learner, "update", real)
     assert torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["state"]["step"] == 13
     train_one(spec, fake, fake_registry, tmp_path / "b", seed=0)
     pa, pb = (torch.load(tmp_path / d / "checkpoint.pt", weights_only=True)["learner"]["policy"] for d in "ab")

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from conftest import make_spec
-from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.algo.learner import Learner
 from qdffdt_bench.data.trajectories import Dataset, DatasetInfo, FlatData, Trajectory, WindowSampler
 from qdffdt_bench.run import build
 from qdffdt_bench.run.api import train_one
@@ -70,8 +70,8 @@ def test_frozen_alpha_is_read_from_the_table_and_a_resume_reads_the_same_table(f
     runs' losses at every step, final weights and optimiser states are the same bit for bit — exact by
     construction, on any CPU: the same table, the same RNG states, the same shapes."""
     spec = make_spec(fake, sets=SETS)
-    real, calls, gaps = QDFFDT.update, [], []
-    real_table, tables = QDFFDT.dataset_alpha_hat, []
+    real, calls, gaps = Learner.update, [], []
+    real_table, tables = Learner.dataset_alpha_hat, []
 
     def update(self, batch, **kw):
         calls.append(1)
@@ -85,8 +85,8 @@ def test_frozen_alpha_is_read_from_the_table_and_a_resume_reads_the_same_table(f
         tables.append(real_table(self, flat, chunk))
         return tables[-1]
 
-    monkeypatch.setattr(QDFFDT, "update", update)
-    monkeypatch.setattr(QDFFDT, "dataset_alpha_hat", dataset_alpha_hat)
+    monkeypatch.setattr(Learner, "update", update)
+    monkeypatch.setattr(Learner, "dataset_alpha_hat", dataset_alpha_hat)
     train_one(spec, fake, fake_registry, tmp_path / "a", seed=0)
     assert len(tables) == 1 and max(gaps) <= ALPHA_ATOL, max(gaps)
     hist = json.loads((tmp_path / "a" / "alpha_hist.json").read_text())
@@ -113,14 +113,14 @@ def test_the_table_path_updates_as_the_per_batch_network_did(fake, fake_registry
     EPYC; a wrong α̂ per state moves them by far more), so the check holds on every CPU, not only on the
     rounding of this one's kernels."""
     spec = make_spec(fake, sets=["train.steps=50", "train.eval_every=50", "train.checkpoint_every=50", *SETS[3:]])
-    real_table = QDFFDT.dataset_alpha_hat
+    real_table = Learner.dataset_alpha_hat
 
     def perturbed(self, flat, chunk=4096):
         table = real_table(self, flat, chunk)
         return table + np.random.default_rng(0).uniform(-ALPHA_ATOL, ALPHA_ATOL, table.shape).astype(np.float32)
 
     with monkeypatch.context() as m:
-        m.setattr(QDFFDT, "dataset_alpha_hat", perturbed)
+        m.setattr(Learner, "dataset_alpha_hat", perturbed)
         train_one(spec, fake, fake_registry, tmp_path / "table", seed=0)
     monkeypatch.setattr(build, "FlatData", UncachedFlatData)
     train_one(spec, fake, fake_registry, tmp_path / "network", seed=0)
@@ -135,7 +135,7 @@ def test_a_tampered_alpha_table_is_refused_in_one_line(fake, fake_registry, tmp_
     """A checkpoint's α̂ table is data like any other: one of another length, or outside [α_min, 1], is refused
     on resume with the file and field named."""
     spec = make_spec(fake, sets=SETS[:1] + SETS[3:] + ["train.checkpoint_every=100", "train.eval_every=200"])
-    real, calls = QDFFDT.update, []
+    real, calls = Learner.update, []
 
     def update(self, batch, **kw):
         calls.append(1)
@@ -144,7 +144,7 @@ def test_a_tampered_alpha_table_is_refused_in_one_line(fake, fake_registry, tmp_
         return real(self, batch, **kw)
 
     with monkeypatch.context() as m, pytest.raises(interrupt.Interrupted):
-        m.setattr(QDFFDT, "update", update)
+        m.setattr(Learner, "update", update)
         train_one(spec, fake, fake_registry, tmp_path, seed=0)
     path = tmp_path / "checkpoint.pt"
     ck = torch.load(path, weights_only=True)
@@ -161,13 +161,13 @@ def test_a_constant_alpha_keeps_no_table(fake, fake_registry, tmp_path, monkeypa
     """Variants without a learned α̂ (DT's ≡ 1, the local branch's ≡ 0) compute their constant per batch, as
     before: no table, and their α̂ report is the constant."""
     spec = make_spec(fake, variant=variant, sets=SETS[:1] + SETS[-4:] + ["train.eval_every=200", "eval.episodes=2"])
-    real, tables = QDFFDT.update, []
+    real, tables = Learner.update, []
 
     def update(self, batch, **kw):
         tables.append(batch.alpha)
         return real(self, batch, **kw)
 
-    monkeypatch.setattr(QDFFDT, "update", update)
+    monkeypatch.setattr(Learner, "update", update)
     train_one(spec, fake, fake_registry, tmp_path, seed=0)
     assert len(tables) == 200 and all(t is None for t in tables)
     hist = json.loads((tmp_path / "alpha_hist.json").read_text())
@@ -191,7 +191,7 @@ def test_frame_stacked_alpha_is_that_of_the_stacked_observation(fake, fake_regis
     spec = make_spec(fake, task="fork-pixels", sets=["model.embed_dim=16", "model.alpha_hidden=16",
                                                      "train.batch_size=4"])
     torch.manual_seed(0)
-    ln = QDFFDT(spec, flat.obs_shape, 2, True, fake_registry.encoders.get("nature_cnn"))
+    ln = Learner(spec, flat.obs_shape, 2, True, fake_registry.encoders.get("nature_cnn"))
     torch.nn.init.normal_(ln.alphanet.net[-1].weight, std=5.0)  # α̂ varies from state to state (zero: constant)
     torch.nn.init.zeros_(ln.alphanet.net[-1].bias)  # off the sigmoid's flat end
     for chunk in (16, 4096):

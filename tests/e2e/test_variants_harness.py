@@ -10,7 +10,7 @@ import torch
 
 from conftest import make_spec
 from qdffdt_bench.algo import losses
-from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.algo.learner import Learner
 from qdffdt_bench.data.sources import load_dataset
 from qdffdt_bench.data.trajectories import FlatData, WindowSampler
 from qdffdt_bench.run.api import train_one
@@ -28,7 +28,7 @@ SETS = {
 
 def build_learner(spec, registry, dataset):
     obs_shape = dataset.obs_shape
-    return QDFFDT(spec, obs_shape, 2, True, registry.encoders.get(spec.model.encoder))
+    return Learner(spec, obs_shape, 2, True, registry.encoders.get(spec.model.encoder))
 
 
 @torch.no_grad()

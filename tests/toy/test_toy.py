@@ -135,13 +135,13 @@ def test_probe_separates_history_from_rtg_on_a_trained_dt(tmp_path):
 
 
 def test_exact_q_needs_a_suite_that_has_it(fake_registry):
-    from qdffdt_bench.algo.learner import QDFFDT
+    from qdffdt_bench.algo.learner import Learner
     from qdffdt_bench.nn.encoders import VectorEncoder
     from qdffdt_bench.util.errors import BenchError
 
     spec = make_spec(fake_registry.suite("fake"), variant="qrc-mlp", sets=["train.q_source=exact"])
     with pytest.raises(BenchError, match="exact_q"):
-        QDFFDT(spec, (4,), 2, True, VectorEncoder)
+        Learner(spec, (4,), 2, True, VectorEncoder)
     with pytest.raises(BenchError, match="no exact Q"):
         fake_registry.suite("fake").exact_q(spec)
 

@@ -257,15 +257,15 @@ def test_reward_units_apply_to_training_data_but_not_to_the_data_score(fake):
 
 
 def test_what_a_minari_dataset_declares_is_read_from_its_metadata():
-    """``declared`` reads Minari's metadata as Minari stores it (env specs as JSON strings, the author as a set)
+    """``metadata_claims`` reads Minari's metadata as Minari stores it (env specs as JSON strings, the author as a set)
     into plain values; ``env_name`` drops namespace and version."""
     import json
 
-    from qdffdt_bench.data.declared import declared, env_name
+    from qdffdt_bench.data.task_check import env_name, metadata_claims
 
     spec = {"id": "AntMaze_UMaze-v4", "entry_point": "x:Y", "max_episode_steps": 700,
             "kwargs": {"maze_map": [[1, "g", 0], [1, "r", 1]], "continuing_task": True}}
-    d = declared({"env_spec": json.dumps(spec), "eval_env_spec": None, "ref_min_score": np.float64(0.0),
+    d = metadata_claims({"env_spec": json.dumps(spec), "eval_env_spec": None, "ref_min_score": np.float64(0.0),
                   "ref_max_score": 1.0, "author": {"b", "a"}, "total_steps": 10, "unrelated": "x"})
     assert d["env_spec"] == {"id": "AntMaze_UMaze-v4", "max_episode_steps": 700, "kwargs": spec["kwargs"]}
     assert d["eval_env_spec"] is None and d["author"] == ["a", "b"] and d["total_steps"] == 10

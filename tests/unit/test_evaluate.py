@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from conftest import make_spec
-from qdffdt_bench.algo.learner import QDFFDT, select_candidates
+from qdffdt_bench.algo.learner import Learner, select_candidates
 from qdffdt_bench.data.normalizers import IdentityNormalizer
 from qdffdt_bench.nn.encoders import VectorEncoder
 from qdffdt_bench.run.evaluate import candidate_rtgs, evaluate
@@ -34,11 +34,11 @@ def test_candidate_rtgs_tile_targets_and_noise_only_extra_rows(fake):
 def test_candidates_scored_by_min_of_target_critics(fake):
     spec = make_spec(fake, variant="qdffdt")
     torch.manual_seed(0)
-    ln = QDFFDT(spec, (4,), 2, False, VectorEncoder)
+    ln = Learner(spec, (4,), 2, False, VectorEncoder)
     s, a = torch.randn(7, 4), torch.rand(7, 2)
     q1, q2 = ln.critic_target(s, a)
     assert torch.equal(ln.candidate_values(s, a), torch.minimum(q1, q2))
-    ld = QDFFDT(spec, (4,), 3, True, VectorEncoder)
+    ld = Learner(spec, (4,), 3, True, VectorEncoder)
     acts = torch.tensor([0, 2, 1, 1, 0, 2, 2])
     q1, q2 = ld.critic_target(s)
     assert torch.equal(ld.candidate_values(s, acts), torch.minimum(q1, q2).gather(1, acts[:, None])[:, 0])
@@ -53,7 +53,7 @@ def test_batched_evaluation_matches_one_env_at_a_time(fake):
                                                       "eval.targets=[1.0, 0.5]", "eval.candidate_noise=0.3",
                                                       "options.branch_len=3"])
         torch.manual_seed(0)
-        ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+        ln = Learner(spec, (9,), 2, True, VectorEncoder)
         one = evaluate(ln, fake, spec.model_copy(update={"eval": spec.eval.model_copy(update={"n_envs": 1})}),
                        IdentityNormalizer(), seed=0, episodes=6)
         many = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6)
@@ -70,7 +70,7 @@ def test_variants_without_q_are_evaluated_once_per_target(fake):
     sets = ["eval.targets=[1.0, 0.0]", "eval.sample_discrete=false"]
     spec = make_spec(fake, variant="dt", sets=sets)
     torch.manual_seed(0)
-    ln = QDFFDT(spec, (7,), 2, True, VectorEncoder)
+    ln = Learner(spec, (7,), 2, True, VectorEncoder)
     res = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=4)
     assert [r["target"] for r in res["per_target"]] == [1.0, 0.0]
     first = evaluate(ln, fake, spec.model_copy(update={"eval": spec.eval.model_copy(update={"targets": [1.0]})}),
@@ -78,7 +78,7 @@ def test_variants_without_q_are_evaluated_once_per_target(fake):
     assert res["per_target"][0]["score_mean"] == res["score_mean"] == first["score_mean"]
     assert res["returns"] == first["returns"]
     q = make_spec(fake, variant="qdffdt", sets=sets)
-    assert "per_target" not in evaluate(QDFFDT(q, (7,), 2, True, VectorEncoder), fake, q, IdentityNormalizer(),
+    assert "per_target" not in evaluate(Learner(q, (7,), 2, True, VectorEncoder), fake, q, IdentityNormalizer(),
                                         seed=0, episodes=4)
 
 
@@ -88,7 +88,7 @@ def test_async_envs_give_the_episodes_of_sync_ones(fake):
     spec = make_spec(fake, variant="qdffdt", sets=["eval.sample_discrete=true", "eval.n_candidates=3",
                                                    "eval.n_envs=3", "options.branch_len=3"])
     torch.manual_seed(0)
-    ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+    ln = Learner(spec, (9,), 2, True, VectorEncoder)
     res = {mode: evaluate(ln, fake, spec.model_copy(update={"eval": spec.eval.model_copy(update={"vector": mode})}),
                           IdentityNormalizer(), seed=4, episodes=7) for mode in ("sync", "async")}
     assert len(res["sync"]["returns"]) == 7
@@ -147,7 +147,7 @@ def test_a_rule_scores_what_the_same_weights_do_under_it_alone(fake):
     headline's own rule is the headline; rules that need Q are left out for a variant without it."""
     torch.manual_seed(0)
     spec = _rollout_spec(fake, "qdffdt", 'eval.rules=["first", "per_target", "argmax", "softmax"]')
-    ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+    ln = Learner(spec, (9,), 2, True, VectorEncoder)
     res = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6)
     alone = [evaluate(ln, fake, _rollout_spec(fake, "qdffdt", f"eval.targets=[{t}]", "eval.n_candidates=1"),
                       IdentityNormalizer(), seed=0, episodes=6) for t in (1.0, 0.5)]
@@ -157,7 +157,7 @@ def test_a_rule_scores_what_the_same_weights_do_under_it_alone(fake):
     assert rules["first"]["return_mean"] == alone[0]["return_mean"]
     assert [r["score_mean"] for r in rules["per_target"]["per_target"]] == [a["score_mean"] for a in alone]
     dt = _rollout_spec(fake, "dt", 'eval.rules=["argmax", "first", "per_target"]')
-    res = evaluate(QDFFDT(dt, (9,), 2, True, VectorEncoder), fake, dt, IdentityNormalizer(), seed=0, episodes=6)
+    res = evaluate(Learner(dt, (9,), 2, True, VectorEncoder), fake, dt, IdentityNormalizer(), seed=0, episodes=6)
     assert set(res["rules"]) == {"first", "per_target"}  # no Q: no argmax
     assert res["rules"]["first"]["score_mean"] == res["score_mean"] == res["per_target"][0]["score_mean"]
     assert res["rules"]["per_target"]["per_target"] == res["per_target"]
@@ -174,7 +174,7 @@ def test_data_targets_condition_on_the_datas_own_return_quantiles(fake):
     assert data_targets(spec, returns) == [1.0, 1.0]  # max first, then the median
     assert data_targets(spec, np.array([0.0, 1.0, 2.0, 4.0])) == [4.0, 1.5]
     torch.manual_seed(0)
-    ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+    ln = Learner(spec, (9,), 2, True, VectorEncoder)
     targets = [0.8, 0.2]
     res = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6, targets_from_data=targets)
     same = evaluate(ln, fake, _rollout_spec(fake, "qdffdt", "eval.targets=[0.8, 0.2]"), IdentityNormalizer(),
@@ -183,7 +183,7 @@ def test_data_targets_condition_on_the_datas_own_return_quantiles(fake):
     assert res["rules"]["data_targets"]["targets"] == targets
     assert "data_targets" not in evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6)["rules"]
     dt = _rollout_spec(fake, "dt", 'eval.rules=["data_targets"]')
-    ln = QDFFDT(dt, (9,), 2, True, VectorEncoder)
+    ln = Learner(dt, (9,), 2, True, VectorEncoder)
     res = evaluate(ln, fake, dt, IdentityNormalizer(), seed=0, episodes=6, targets_from_data=targets)
     first = evaluate(ln, fake, _rollout_spec(fake, "dt", "eval.targets=[0.8]"), IdentityNormalizer(), seed=0,
                      episodes=6)
@@ -197,7 +197,7 @@ def test_a_q_evaluation_records_the_critics_picks_spread_and_calibration(fake):
     rule picks nothing, so it records nothing; neither does a variant without Q."""
     torch.manual_seed(0)
     spec = _rollout_spec(fake, "qdffdt", "train.gamma=1.0", "data.reward_scale=2.0")
-    ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+    ln = Learner(spec, (9,), 2, True, VectorEncoder)
     res = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6)
     c = res["critic"]
     assert len(c["picks"]) == 4 and sum(c["picks"]) == c["steps"] >= 6 and c["starts"] == 6
@@ -206,7 +206,7 @@ def test_a_q_evaluation_records_the_critics_picks_spread_and_calibration(fake):
     first = _rollout_spec(fake, "qdffdt", 'eval.selection="first"')
     assert "critic" not in evaluate(ln, fake, first, IdentityNormalizer(), seed=0, episodes=6)
     dt = _rollout_spec(fake, "dt")
-    assert "critic" not in evaluate(QDFFDT(dt, (9,), 2, True, VectorEncoder), fake, dt, IdentityNormalizer(), seed=0,
+    assert "critic" not in evaluate(Learner(dt, (9,), 2, True, VectorEncoder), fake, dt, IdentityNormalizer(), seed=0,
                                     episodes=6)
 
 
@@ -242,7 +242,7 @@ def test_rule_qt_is_qts_inference_and_its_first_row_the_first_target(fake):
     (the first row), a Q variant does exactly what it does conditioned on the first target alone."""
     torch.manual_seed(0)
     spec = _rollout_spec(fake, "qdffdt", 'eval.rules=["qt"]')
-    ln = QDFFDT(spec, (9,), 2, True, VectorEncoder)
+    ln = Learner(spec, (9,), 2, True, VectorEncoder)
     res = evaluate(ln, fake, spec, IdentityNormalizer(), seed=0, episodes=6)
     assert set(res["rules"]) == {"qt"} and np.isfinite(res["rules"]["qt"]["score_mean"])
     first_row = evaluate(ln, fake, _rollout_spec(fake, "qdffdt", 'eval.candidates="qt"', 'eval.selection="first"'),
@@ -251,7 +251,7 @@ def test_rule_qt_is_qts_inference_and_its_first_row_the_first_target(fake):
                      IdentityNormalizer(), seed=0, episodes=6)
     assert first_row["return_mean"] == alone["return_mean"]
     dt = _rollout_spec(fake, "dt", 'eval.rules=["qt"]')
-    assert evaluate(QDFFDT(dt, (9,), 2, True, VectorEncoder), fake, dt, IdentityNormalizer(), seed=0,
+    assert evaluate(Learner(dt, (9,), 2, True, VectorEncoder), fake, dt, IdentityNormalizer(), seed=0,
                     episodes=6)["rules"] == {}
 
 

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from conftest import make_spec
-from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.algo.learner import Learner
 from qdffdt_bench.data.normalizers import IdentityNormalizer
 from qdffdt_bench.data.trajectories import Batch, FlatData, WindowSampler
 from qdffdt_bench.nn.encoders import VectorEncoder
@@ -20,7 +20,7 @@ def continuous_learner(fake, bellman, variant="qdffdt"):
     spec = make_spec(fake, variant=variant, sets=[f"train.bellman={bellman!r}".replace("'", '"'),
                                                  "train.gamma=0.9", "train.target_rho=0.5"])
     torch.manual_seed(0)
-    return QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
+    return Learner(spec, (OBS,), ACT, False, VectorEncoder)
 
 
 def random_batch(K, B=4, seed=0, lengths=None):
@@ -130,7 +130,7 @@ def test_alpha_stage_lowers_alpha_where_data_is_suboptimal(fake, fake_dataset):
     vanishes)."""
     spec = make_spec(fake, sets=["value.v_steps=400", "value.alpha_steps=400", "value.lr=1e-3"])
     torch.manual_seed(0)
-    ln = QDFFDT(spec, fake_dataset.obs_shape, 2, True, VectorEncoder)
+    ln = Learner(spec, fake_dataset.obs_shape, 2, True, VectorEncoder)
     flat = FlatData(fake_dataset, IdentityNormalizer(), spec.data.rtg_scale, 1.0)
     sampler = WindowSampler(flat, spec.model.context_len)
     rng = np.random.default_rng(0)
@@ -179,7 +179,7 @@ def test_bf16_inference_stays_close_to_fp32(fake, bf16_anywhere):
     spec16 = make_spec(fake, sets=["model.embed_dim=64", 'eval.precision="bf16"'])
     assert spec32.eval.precision == "fp32"
     torch.manual_seed(0)
-    a, b = QDFFDT(spec32, (OBS,), ACT, False, VectorEncoder), QDFFDT(spec16, (OBS,), ACT, False, VectorEncoder)
+    a, b = Learner(spec32, (OBS,), ACT, False, VectorEncoder), Learner(spec16, (OBS,), ACT, False, VectorEncoder)
     b.load_state_dict(a.state_dict())
     E, M, K = 3, 4, a.K
     obs, rtg, ts, acts = contexts(E, M, K, seed=1)
@@ -201,7 +201,7 @@ def test_act_equals_the_full_recomputation(fake):
     shapes round differently), the same candidate chosen."""
     spec = make_spec(fake, sets=["model.embed_dim=64"])
     torch.manual_seed(0)
-    ln = QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
+    ln = Learner(spec, (OBS,), ACT, False, VectorEncoder)
     E, M, K = 3, 5, ln.K
     obs, rtg, ts, acts = contexts(E, M, K, seed=2)
     ln.policy.eval()
@@ -220,8 +220,8 @@ def test_compiled_inference_acts_as_eager(fake):
     after an update it acts with the new weights (the wrapper shares the parameters)."""
     spec = make_spec(fake, sets=["model.embed_dim=32", "eval.compile=true"])
     torch.manual_seed(0)
-    ln = QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
-    eager = QDFFDT(make_spec(fake, sets=["model.embed_dim=32"]), (OBS,), ACT, False, VectorEncoder)
+    ln = Learner(spec, (OBS,), ACT, False, VectorEncoder)
+    eager = Learner(make_spec(fake, sets=["model.embed_dim=32"]), (OBS,), ACT, False, VectorEncoder)
     E, M, K = 2, 3, ln.K
     obs, rtg, ts, acts = contexts(E, M, K, seed=4)
     length = torch.full((E,), K)
@@ -259,7 +259,7 @@ def test_q_warm_up_and_ramp_weight_the_policys_q_term(fake):
     and give the policy λ·BC alone (no Q term computed), the next two weigh the Q term by 0.5 and 1.0."""
     torch.manual_seed(0)
     spec = make_spec(fake, sets=["train.q_warmup_steps=2", "train.q_ramp_steps=2", "train.lambda_bc=0.5"])
-    ln = QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
+    ln = Learner(spec, (OBS,), ACT, False, VectorEncoder)
     rows = [ln.update(random_batch(ln.K, B=8, seed=i)) for i in range(5)]
     assert [r["q_weight"] for r in rows] == [0.0, 0.0, 0.5, 1.0, 1.0]
     assert all("critic_loss" in r for r in rows) and ["q_term" in r for r in rows] == [False, False, True, True, True]
@@ -274,7 +274,7 @@ def test_diagnosed_updates_measure_both_terms_gradients_and_update_alike(fake):
     out = []
     for diagnose in (False, True):
         torch.manual_seed(0)
-        ln = QDFFDT(spec, (OBS,), ACT, False, VectorEncoder)
+        ln = Learner(spec, (OBS,), ACT, False, VectorEncoder)
         rows = [ln.update(random_batch(ln.K, B=8, seed=i), diagnose=diagnose) for i in range(3)]
         out.append((rows, [p.detach().clone() for p in ln.policy.parameters()]))
     (plain, a), (diagnosed, b) = out

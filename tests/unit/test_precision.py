@@ -9,7 +9,7 @@ import torch
 from typer.testing import CliRunner
 
 from conftest import make_spec
-from qdffdt_bench.algo.learner import QDFFDT
+from qdffdt_bench.algo.learner import Learner
 from qdffdt_bench.cli import app
 from qdffdt_bench.nn.encoders import VectorEncoder
 from qdffdt_bench.util import precision
@@ -44,15 +44,15 @@ def test_explicit_bf16_without_native_support_fails_in_one_line(native):
 
 def test_the_learner_uses_the_resolved_precision(fake, native):
     spec = make_spec(fake, sets=['train.precision="auto"', 'eval.precision="auto"'])
-    ln = QDFFDT(spec, (5,), 2, False, VectorEncoder)
+    ln = Learner(spec, (5,), 2, False, VectorEncoder)
     assert ln.precision == {"train": "fp32", "eval": "fp32"}  # auto: fp32 everywhere for now
     assert ln.autocast_dtype is None and ln.eval_autocast_dtype is None
     if native:
-        ln = QDFFDT(make_spec(fake, sets=['train.precision="bf16"']), (5,), 2, False, VectorEncoder)
+        ln = Learner(make_spec(fake, sets=['train.precision="bf16"']), (5,), 2, False, VectorEncoder)
         assert ln.precision["train"] == "bf16" and ln.autocast_dtype is torch.bfloat16
     if not native:
         with pytest.raises(BenchError, match='train.precision = "bf16"'):
-            QDFFDT(make_spec(fake, sets=['train.precision="bf16"']), (5,), 2, False, VectorEncoder)
+            Learner(make_spec(fake, sets=['train.precision="bf16"']), (5,), 2, False, VectorEncoder)
 
 
 def test_the_cli_refuses_bf16_before_touching_a_dataset(tmp_path, monkeypatch):

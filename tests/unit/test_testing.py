@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from fake import FakeSuite, ForkEnv
-from qdffdt_bench.data.declared import env_name
+from qdffdt_bench.data.task_check import env_name
 from qdffdt_bench.data.trajectories import Dataset, Trajectory
 from qdffdt_bench.testing import SuiteCheckError, check_suite
 

@@ -2,7 +2,7 @@
 
 A Minari dataset carries its own description: the env it was collected in (``env_spec``: id, kwargs such as
 ``maze_map`` or ``tasks_to_complete``, ``max_episode_steps``), the env it should be evaluated in
-(``eval_env_spec``), reference scores, author and algorithm. ``minari_io.declared`` reads that block from the
+(``eval_env_spec``), reference scores, author and algorithm. ``minari_io.metadata_claims`` reads that block from the
 metadata; each suite names the fields its tasks depend on (``Suite.declared_fields``: a maze's walls and
 goal cell, a kitchen's target subtasks, a locomotion env's name) as (field, what the dataset declares, what
 the task evaluates), and :func:`check_task` refuses any pair that differs in one line naming both values,
@@ -16,7 +16,7 @@ import json
 from typing import TYPE_CHECKING, Any
 
 from ..util.errors import DatasetError
-from .minari_io import declared, env_name, read_declared  # noqa: F401 - env_name: the plugins' import
+from .minari_io import env_name, metadata_claims, read_metadata_claims  # noqa: F401 - the plugins' imports
 
 if TYPE_CHECKING:
     from ..contract.suite import Suite
@@ -66,7 +66,7 @@ def dataset_protocol(spec: TaskSpec, suite: Suite) -> dict:
     if spec.data.hdf5_path:
         raise DatasetError(f"eval.protocol = dataset: {spec.data.hdf5_path} is a D4RL HDF5 file, which declares no "
                            "eval env; use eval.protocol = task")
-    decl = read_declared(spec.data.dataset_id)
+    decl = read_metadata_claims(spec.data.dataset_id)
     env = decl.get("eval_env_spec") or decl.get("env_spec")
     if env is None:
         raise DatasetError(f"eval.protocol = dataset: '{spec.data.dataset_id}' declares no env spec")
