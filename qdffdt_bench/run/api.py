@@ -28,6 +28,7 @@ from ..contract.registry import Registry, default_registry
 from ..data.sources import dataset_location, dataset_record, load_dataset
 from ..specs import deep_merge, flatten, nest, parse_set
 from ..store import runs
+from ..store import summary as run_summary
 from ..util import precision
 from ..util.errors import BenchError
 from .build import build_run
@@ -177,16 +178,10 @@ def _train_one(spec: TaskSpec, suite: Suite, registry: Registry, run: runs.RunDi
         "resumed_from": {"stage": trainer.state["stage"], "step": trainer.state["step"]} if resumed else None,
     })
     result = trainer.fit()
-    evals = result["evals"]
-    final, best = evals[-1], max(evals, key=lambda e: e["score"])
     summary = {
         "suite": spec.suite, "task": spec.task, "variant": spec.variant.name, "label": run.path.parent.name,
-        "seed": seed, "spec_hash": spec.hash(), "final_score": final["score"], "final_return": final["return"],
-        "best_score_during_training": best["score"], "best_step": best["step"], "steps": spec.train.steps,
-        "final_per_target": final.get("per_target"),
-        "final_rules": final.get("rules"),  # eval.rules: the same weights' final score under each further rule
-        # the env's own success flag at each final episode's end (D4RL's goal-achieved rate for Adroit)
-        "final_success_rate": final.get("success_rate"),
+        "seed": seed, "spec_hash": spec.hash(), "steps": spec.train.steps,
+        **run_summary.evaluation_fields(result["evals"]),  # final, best, per target, further rules, success rate
         "episodes": spec.eval.episodes, "metric": spec.eval.score, "data_score_mean": data_mean,
         "data_score_max": data_max, "dataset_id": ds.info.dataset_id,
         "stand_in": ds.info.stand_in,

@@ -28,6 +28,7 @@ import torch
 from rich.console import Console
 
 from ..store.runs import RunDir, restoring
+from ..store.summary import evaluation_record
 from ..util import interrupt
 from ..util.errors import BenchError, PluginError
 from ..util.plots import alpha_histogram
@@ -283,10 +284,7 @@ class Trainer:
                               f"checkpointed at step {step}, re-run to resume (the evaluation is run again "
                               "first)") from exc
         clock.evaluated(step, time.perf_counter() - t_eval, (tr.steps - 1) // tr.eval_every - step // tr.eval_every + 1)
-        state["evals"].append({"step": step, "score": res["score_mean"], "return": res["return_mean"],
-                               "success_rate": sum(res["successes"]) / max(len(res["successes"]), 1),
-                               **({"per_target": res["per_target"]} if "per_target" in res else {}),
-                               **({"rules": res["rules"]} if "rules" in res else {})})
+        state["evals"].append(evaluation_record(step, res))
         state["eval_due"] = None
         run.append(run.EVAL, [{"step": step, **res}])
         if tr.keep_checkpoints:

@@ -112,6 +112,29 @@ def check(summary: dict[str, Any], path: Path) -> dict[str, Any]:
     return m.model_dump(by_alias=True)
 
 
+# ------------------------------------------------------------------------------ evaluations → the summary
+# An evaluation's numbers take their summary names here and nowhere else: the trainer keeps each evaluation as
+# :func:`evaluation_record` makes it (in its checkpoint's state, so a resumed run's summary counts every one),
+# and the run's summary takes its score fields from those records through :func:`evaluation_fields`.
+def evaluation_record(step: int, result: dict[str, Any]) -> dict[str, Any]:
+    """What the run keeps of one evaluation (``run.evaluate.evaluate``'s result at policy step ``step``)."""
+    successes = result.get("successes") or []
+    return {"step": step, "score": result["score_mean"], "return": result["return_mean"],
+            "success_rate": sum(successes) / max(len(successes), 1),
+            **({"per_target": result["per_target"]} if "per_target" in result else {}),
+            **({"rules": result["rules"]} if "rules" in result else {})}
+
+
+def evaluation_fields(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """The summary's score fields from the run's evaluation records: the final evaluation's score, return,
+    per-target scores, further rules and success rate, and the best score during training and its step."""
+    final, best = records[-1], max(records, key=lambda e: e["score"])
+    return {"final_score": final["score"], "final_return": final["return"],
+            "best_score_during_training": best["score"], "best_step": best["step"],
+            "final_per_target": final.get("per_target"), "final_rules": final.get("rules"),
+            "final_success_rate": final.get("success_rate")}
+
+
 # ------------------------------------------------------------------------------ the run's other records
 # Every record a run writes is read back through a model: a malformed row or checkpoint field
 # is one line naming the file, the line or field and the value, not a traceback wherever it is first used.

@@ -605,3 +605,18 @@ def test_a_run_lays_out_by_the_paper_names_its_summary_records(tmp_path):
     ours = [r for r in rows if r["source"] == "ours"]
     assert [(r["dataset"], r["domain"], r["final score"]) for r in ours] == [("hopper-m-r", "Gym", "42.0")]
     assert any(r["dataset"] == "hopper-m-r" and r["source"] == "paper, Table 2" for r in rows)
+
+
+def test_an_evaluations_numbers_take_their_summary_names_in_one_place():
+    """evaluate's score_mean / return_mean become the run's evaluation record, and those records the summary's
+    final and best fields, in store/summary.py alone."""
+    from qdffdt_bench.store.summary import evaluation_fields, evaluation_record
+
+    recs = [evaluation_record(1000, {"score_mean": 40.0, "return_mean": 4.0, "successes": [True, False]}),
+            evaluation_record(2000, {"score_mean": 30.0, "return_mean": 3.0, "successes": [],
+                                     "rules": {"first": {"score_mean": 50.0, "return_mean": 5.0}}})]
+    assert recs[0]["success_rate"] == 0.5 and recs[1]["success_rate"] == 0.0
+    f = evaluation_fields(recs)
+    assert (f["final_score"], f["final_return"], f["best_score_during_training"], f["best_step"]) == (30.0, 3.0,
+                                                                                                       40.0, 1000)
+    assert f["final_rules"] == {"first": {"score_mean": 50.0, "return_mean": 5.0}} and f["final_per_target"] is None
