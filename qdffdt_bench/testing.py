@@ -119,12 +119,12 @@ def check_suite(suite: Suite | type[Suite] | str, task: str | None = None, *, re
             suite = suite()
     run = _Check(suite, source_registry, task)
     with _store(store):
-        run.phase("spec", run.spec_phase, preset)
-        spec = run.phase("setup", run.tiny_spec, variant, preset, collect_steps, steps, horizon, overrides)
-        run.phase("env", run.env_phase, spec, needs=("setup",))
-        run.phase("data", run.data_phase, spec, needs=("setup", "spaces"))
+        run.phase("spec", check_specs, preset)
+        spec = run.phase("setup", tiny_spec, variant, preset, collect_steps, steps, horizon, overrides)
+        run.phase("env", check_env, spec, needs=("setup",))
+        run.phase("data", check_data, spec, needs=("setup", "spaces"))
         if train:
-            run.phase("train", run.train_phase, spec, variant, preset,
+            run.phase("train", check_training, spec, variant, preset,
                       needs=("spec", "setup", "env", "data", "declared"))
     if run.failures:
         raise SuiteCheckError(f"check_suite({suite.name!r}, task {run.task!r}, preset {preset!r})", run.failures,
@@ -169,6 +169,10 @@ class _Failed(Exception):
 
 
 class _Check:
+    """What a check_suite run has found so far: its failures and skipped phases, the phases broken (so those that
+    need them are skipped), each phase's seconds. Each phase is a function of it below (``check_specs``,
+    ``tiny_spec``, ``check_env``, ``check_data``, ``check_training``), as gymnasium's env checker's are."""
+
     def __init__(self, suite: Suite, registry: Registry, task: str | None) -> None:
         self.suite, self.registry, self.task = suite, registry, task
         self.failures: list[str] = []
@@ -187,6 +191,7 @@ class _Check:
             self.broken.add(phase)
 
     def phase(self, name: str, fn: Callable[..., Any], *args: Any, needs: tuple[str, ...] = ()):
+        """``fn(self, *args)`` as phase ``name``, unless a phase it ``needs`` is broken; a failure is recorded."""
         if any(n in self.broken for n in needs):
             if name != "setup":
                 self.skipped.append(name)
@@ -195,7 +200,7 @@ class _Check:
         t0 = time.perf_counter()
         n_before = len(self.failures)
         try:
-            return fn(*args)
+            return fn(self, *args)
         except _Failed:
             self.broken.add(name)
             return None
@@ -207,402 +212,415 @@ class _Check:
             if len(self.failures) > n_before:
                 self.broken.add(name)
 
-    # ------------------------------------------------------------------ spec
-    def spec_phase(self, preset: str) -> None:
-        from .specs import load_suite_file, validate_file
-        from .specs.variants import all_structures
 
-        s = self.suite
-        if not isinstance(s.name, str) or not s.name:
-            self.fail("spec", f"Suite.name: expected the suite's name, a non-empty string (got {s.name!r})")
-        for attr, ok, want in (
-            ("collect_chunk_steps", lambda v: v is None or (isinstance(v, int) and v > 0), "None or an int > 0"),
-            ("collect_steps_per_s", lambda v: v is None or (isinstance(v, (int, float)) and v > 0),
-             "None or a number > 0"),
-            ("hdf5_terminals_end_episodes", lambda v: isinstance(v, bool), "a bool"),
-            ("options_model", lambda v: v is None or (isinstance(v, type) and hasattr(v, "model_validate")),
-             "None or a pydantic model class"),
-        ):
-            value = getattr(s, attr, None)
-            if not ok(value):
-                self.fail("spec", f"Suite.{attr}: expected {want} (got {value!r})")
-        path = getattr(s, "spec_path", None)
-        if path is None:
-            self.fail("spec", "Suite.spec_path: not set (the suite's TOML spec file, a pathlib.Path)")
+# ------------------------------------------------------------------ spec
+def check_specs(chk: _Check, preset: str) -> None:
+    from .specs import load_suite_file, validate_file
+    from .specs.variants import all_structures
+
+    s = chk.suite
+    if not isinstance(s.name, str) or not s.name:
+        chk.fail("spec", f"Suite.name: expected the suite's name, a non-empty string (got {s.name!r})")
+    for attr, ok, want in (
+        ("collect_chunk_steps", lambda v: v is None or (isinstance(v, int) and v > 0), "None or an int > 0"),
+        ("collect_steps_per_s", lambda v: v is None or (isinstance(v, (int, float)) and v > 0),
+         "None or a number > 0"),
+        ("hdf5_terminals_end_episodes", lambda v: isinstance(v, bool), "a bool"),
+        ("options_model", lambda v: v is None or (isinstance(v, type) and hasattr(v, "model_validate")),
+         "None or a pydantic model class"),
+    ):
+        value = getattr(s, attr, None)
+        if not ok(value):
+            chk.fail("spec", f"Suite.{attr}: expected {want} (got {value!r})")
+    path = getattr(s, "spec_path", None)
+    if path is None:
+        chk.fail("spec", "Suite.spec_path: not set (the suite's TOML spec file, a pathlib.Path)")
+        raise _Failed
+    try:
+        sf = load_suite_file(path)
+    except SpecError as exc:
+        for line in exc.lines:
+            chk.fail("spec", line)
+        raise _Failed from None
+    if sf.suite != s.name:
+        chk.fail("spec", f"{path}: suite = {sf.suite!r}, but Suite.name is {s.name!r} (one name: the entry "
+                          "point's, Suite.name and the spec file's)")
+    chk.task = chk.task or sf.default_tasks[0]
+    if chk.task not in sf.tasks:
+        chk.fail("spec", f"task {chk.task!r}: not a task of {path} (tasks: {', '.join(sf.tasks)})")
+    for needed in dict.fromkeys(("paper", preset)):
+        if needed not in sf.presets:
+            chk.fail("spec", f"{path}: no [presets.{needed}] (presets: {', '.join(sf.presets) or 'none'})")
+    for line in validate_file(path, all_structures(), s.options_model):
+        chk.fail("spec", line)
+    where: dict[str, dict[str, list[str]]] = {}  # problem -> task -> presets, so each problem is one line
+    for t in sf.tasks:
+        for p in sf.presets:
+            try:
+                spec = s.spec(t, "qdffdt", p)
+            except SpecError:
+                continue  # validate_file named it
+            chk.check_problems[(t, p)] = s.check(spec)
+            found = [f"Suite.check: {problem}" for problem in chk.check_problems[(t, p)]]
+            found += _unregistered(chk, spec)
+            for problem in found:
+                where.setdefault(problem, {}).setdefault(t, []).append(p)
+    for problem, tasks in where.items():
+        chk.fail("spec", f"{path}: {_places(tasks)}: {problem}")
+
+
+def _unregistered(chk: _Check, spec: TaskSpec) -> list[str]:
+    """The spec's encoder and normaliser, where the registry has no such name."""
+    out = []
+    for kind, table, name, key in (("encoder", chk.registry.encoders, spec.model.encoder, "model.encoder"),
+                                   ("normalizer", chk.registry.normalizers, spec.data.obs_normalizer,
+                                    "data.obs_normalizer")):
+        if name not in table:
+            out.append(f"{key} = {name!r} is not a registered {kind} (known: {', '.join(table.names())}; a "
+                       "plugin's own: pass check_suite its registry)")
+    return out
+
+
+def tiny_spec(chk: _Check, variant: str, preset: str, collect_steps: int | None, steps: int, horizon: int | None,
+              overrides: Mapping[str, Any] | None):
+    from .specs import nest
+
+    if chk.task is None:
+        raise _Failed  # the spec phase said why
+    try:
+        base = chk.suite.spec(chk.task, variant, preset)
+    except (SpecError, UnknownNameError):
+        if "spec" in chk.broken:
+            raise _Failed from None  # the spec phase named it
+        raise
+    tiny: dict[str, Any] = {
+        "train.steps": steps, "train.eval_every": steps, "train.checkpoint_every": steps,
+        "train.log_every": steps, "value.v_steps": steps, "value.alpha_steps": steps,
+        "eval.episodes": 1, "eval.n_envs": 1, "seeds": 1, "train.batch_size": min(BATCH, base.train.batch_size),
+        "value.batch_size": min(BATCH, base.value.batch_size),
+    }
+    if collect_steps is not None:
+        tiny["data.collect_steps"] = collect_steps
+    if horizon is not None:
+        tiny["eval.horizon"] = min(horizon, base.eval.horizon)
+    tiny.update(overrides or {})
+    chk.overrides = tiny
+    spec = chk.suite.spec(chk.task, variant, preset, nest(dict(tiny)))
+    problems = chk.suite.check(spec)
+    for problem in (p for p in problems if p not in chk.check_problems.get((chk.task, preset), [])):
+        chk.fail("spec", f"tasks.{chk.task} with the checker's overrides {tiny}: Suite.check: {problem}")
+    if problems:
+        raise _Failed
+    return spec
+
+
+# ------------------------------------------------------------------ env
+def check_env(chk: _Check, spec: TaskSpec):
+    import gymnasium as gym
+
+    s = chk.suite
+    try:
+        spaces = s.env_spaces(spec)
+        obs_space, act_space = spaces
+    except Exception as exc:  # noqa: BLE001
+        chk.fail("env", f"env_spaces(spec): {_one_line(exc)} (expected (observation space, action space))")
+        raise _Failed from None
+    chk.spaces = (obs_space, act_space)
+    ok = True
+    if not isinstance(obs_space, gym.spaces.Box):
+        chk.fail("env", f"observation space {_space(obs_space)}: the core reads arrays, expected a Box "
+                         "(make_env returns what the agent sees; stored dicts go through obs_transform)")
+        ok = False
+    if isinstance(act_space, gym.spaces.Discrete):
+        if int(act_space.start) != 0:
+            chk.fail("env", f"action space {_space(act_space)}: discrete actions start at 0 in the core")
+    elif isinstance(act_space, gym.spaces.Box):
+        if not (np.all(np.isfinite(act_space.low)) and np.all(np.isfinite(act_space.high))):
+            chk.fail("env", f"action space {_space(act_space)}: bounds must be finite (the policy's tanh head "
+                             "is scaled to them)")
+    else:
+        chk.fail("env", f"action space {_space(act_space)}: expected Discrete or Box")
+        ok = False
+    if ok:  # the data can be checked against them
+        chk.broken.discard("spaces")
+    params = inspect.signature(s.make_env).parameters
+    if "render_mode" not in params and not any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        chk.fail("env", "make_env(spec, render_mode=None): takes no render_mode, so `evaluate --video` cannot "
+                         "film it (pass it on to the env: 'rgb_array' is asked for only when filming)")
+    env = s.make_env(spec)
+    try:
+        if not isinstance(env, gym.Env):
+            chk.fail("env", f"make_env(spec): returned {type(env).__name__}, expected a gymnasium.Env")
             raise _Failed
-        try:
-            sf = load_suite_file(path)
-        except SpecError as exc:
-            for line in exc.lines:
-                self.fail("spec", line)
-            raise _Failed from None
-        if sf.suite != s.name:
-            self.fail("spec", f"{path}: suite = {sf.suite!r}, but Suite.name is {s.name!r} (one name: the entry "
-                              "point's, Suite.name and the spec file's)")
-        self.task = self.task or sf.default_tasks[0]
-        if self.task not in sf.tasks:
-            self.fail("spec", f"task {self.task!r}: not a task of {path} (tasks: {', '.join(sf.tasks)})")
-        for needed in dict.fromkeys(("paper", preset)):
-            if needed not in sf.presets:
-                self.fail("spec", f"{path}: no [presets.{needed}] (presets: {', '.join(sf.presets) or 'none'})")
-        for line in validate_file(path, all_structures(), s.options_model):
-            self.fail("spec", line)
-        where: dict[str, dict[str, list[str]]] = {}  # problem -> task -> presets, so each problem is one line
-        for t in sf.tasks:
-            for p in sf.presets:
-                try:
-                    spec = s.spec(t, "qdffdt", p)
-                except SpecError:
-                    continue  # validate_file named it
-                self.check_problems[(t, p)] = s.check(spec)
-                found = [f"Suite.check: {problem}" for problem in self.check_problems[(t, p)]]
-                found += self.unregistered(spec)
-                for problem in found:
-                    where.setdefault(problem, {}).setdefault(t, []).append(p)
-        for problem, tasks in where.items():
-            self.fail("spec", f"{path}: {_places(tasks)}: {problem}")
+        for what, mine, theirs in (("observation", env.observation_space, obs_space),
+                                   ("action", env.action_space, act_space)):
+            if mine != theirs:
+                chk.fail("env", f"env_spaces(spec)'s {what} space {_space(theirs)} is not make_env(spec)'s "
+                                 f"{_space(mine)}")
+        if isinstance(env.observation_space, gym.spaces.Box) and isinstance(
+                env.action_space, (gym.spaces.Box, gym.spaces.Discrete)):
+            check_rollout(chk, env)
+    finally:
+        env.close()
 
-    def unregistered(self, spec: TaskSpec) -> list[str]:
-        """The spec's encoder and normaliser, where the registry has no such name."""
-        out = []
-        for kind, table, name, key in (("encoder", self.registry.encoders, spec.model.encoder, "model.encoder"),
-                                       ("normalizer", self.registry.normalizers, spec.data.obs_normalizer,
-                                        "data.obs_normalizer")):
-            if name not in table:
-                out.append(f"{key} = {name!r} is not a registered {kind} (known: {', '.join(table.names())}; a "
-                           "plugin's own: pass check_suite its registry)")
-        return out
 
-    def tiny_spec(self, variant: str, preset: str, collect_steps: int | None, steps: int, horizon: int | None,
-                  overrides: Mapping[str, Any] | None):
-        from .specs import nest
+def check_rollout(chk: _Check, env: gym.Env) -> None:
+    """Reset and a few random steps, checked against the env's own spaces (whether those are ``env_spaces``'
+    is its own line)."""
+    space, act_space = env.observation_space, env.action_space
 
-        if self.task is None:
-            raise _Failed  # the spec phase said why
-        try:
-            base = self.suite.spec(self.task, variant, preset)
-        except (SpecError, UnknownNameError):
-            if "spec" in self.broken:
-                raise _Failed from None  # the spec phase named it
-            raise
-        tiny: dict[str, Any] = {
-            "train.steps": steps, "train.eval_every": steps, "train.checkpoint_every": steps,
-            "train.log_every": steps, "value.v_steps": steps, "value.alpha_steps": steps,
-            "eval.episodes": 1, "eval.n_envs": 1, "seeds": 1, "train.batch_size": min(BATCH, base.train.batch_size),
-            "value.batch_size": min(BATCH, base.value.batch_size),
-        }
-        if collect_steps is not None:
-            tiny["data.collect_steps"] = collect_steps
-        if horizon is not None:
-            tiny["eval.horizon"] = min(horizon, base.eval.horizon)
-        tiny.update(overrides or {})
-        self.overrides = tiny
-        spec = self.suite.spec(self.task, variant, preset, nest(dict(tiny)))
-        problems = self.suite.check(spec)
-        for problem in (p for p in problems if p not in self.check_problems.get((self.task, preset), [])):
-            self.fail("spec", f"tasks.{self.task} with the checker's overrides {tiny}: Suite.check: {problem}")
-        if problems:
-            raise _Failed
-        return spec
+    def bad_obs(obs: Any, where: str) -> str | None:
+        a = np.asarray(obs)
+        if a.shape != space.shape:
+            return f"{where} returns an observation of shape {a.shape}; its observation space's is {space.shape}"
+        if a.dtype != space.dtype:
+            return f"{where} returns an observation of dtype {a.dtype}; its observation space's is {space.dtype}"
+        return None
 
-    # ------------------------------------------------------------------ env
-    def env_phase(self, spec: TaskSpec):
-        import gymnasium as gym
-
-        s = self.suite
-        try:
-            spaces = s.env_spaces(spec)
-            obs_space, act_space = spaces
-        except Exception as exc:  # noqa: BLE001
-            self.fail("env", f"env_spaces(spec): {_one_line(exc)} (expected (observation space, action space))")
-            raise _Failed from None
-        self.spaces = (obs_space, act_space)
-        ok = True
-        if not isinstance(obs_space, gym.spaces.Box):
-            self.fail("env", f"observation space {_space(obs_space)}: the core reads arrays, expected a Box "
-                             "(make_env returns what the agent sees; stored dicts go through obs_transform)")
-            ok = False
-        if isinstance(act_space, gym.spaces.Discrete):
-            if int(act_space.start) != 0:
-                self.fail("env", f"action space {_space(act_space)}: discrete actions start at 0 in the core")
-        elif isinstance(act_space, gym.spaces.Box):
-            if not (np.all(np.isfinite(act_space.low)) and np.all(np.isfinite(act_space.high))):
-                self.fail("env", f"action space {_space(act_space)}: bounds must be finite (the policy's tanh head "
-                                 "is scaled to them)")
-        else:
-            self.fail("env", f"action space {_space(act_space)}: expected Discrete or Box")
-            ok = False
-        if ok:  # the data can be checked against them
-            self.broken.discard("spaces")
-        params = inspect.signature(s.make_env).parameters
-        if "render_mode" not in params and not any(p.kind is p.VAR_KEYWORD for p in params.values()):
-            self.fail("env", "make_env(spec, render_mode=None): takes no render_mode, so `evaluate --video` cannot "
-                             "film it (pass it on to the env: 'rgb_array' is asked for only when filming)")
-        env = s.make_env(spec)
-        try:
-            if not isinstance(env, gym.Env):
-                self.fail("env", f"make_env(spec): returned {type(env).__name__}, expected a gymnasium.Env")
-                raise _Failed
-            for what, mine, theirs in (("observation", env.observation_space, obs_space),
-                                       ("action", env.action_space, act_space)):
-                if mine != theirs:
-                    self.fail("env", f"env_spaces(spec)'s {what} space {_space(theirs)} is not make_env(spec)'s "
-                                     f"{_space(mine)}")
-            if isinstance(env.observation_space, gym.spaces.Box) and isinstance(
-                    env.action_space, (gym.spaces.Box, gym.spaces.Discrete)):
-                self.rollout(env)
-        finally:
-            env.close()
-
-    def rollout(self, env: gym.Env) -> None:
-        """Reset and a few random steps, checked against the env's own spaces (whether those are ``env_spaces``'
-        is its own line)."""
-        space, act_space = env.observation_space, env.action_space
-
-        def bad_obs(obs: Any, where: str) -> str | None:
-            a = np.asarray(obs)
-            if a.shape != space.shape:
-                return f"{where} returns an observation of shape {a.shape}; its observation space's is {space.shape}"
-            if a.dtype != space.dtype:
-                return f"{where} returns an observation of dtype {a.dtype}; its observation space's is {space.dtype}"
-            return None
-
-        out = env.reset(seed=0)
-        if not (isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], dict)):
-            self.fail("env", f"reset(seed=0): expected (observation, info dict), got {type(out).__name__} "
+    out = env.reset(seed=0)
+    if not (isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], dict)):
+        chk.fail("env", f"reset(seed=0): expected (observation, info dict), got {type(out).__name__} "
+                         f"{_short(out)}")
+        return
+    obs_problem = bad_obs(out[0], "reset()")
+    act_space.seed(0)
+    for _ in range(ENV_STEPS):
+        out = env.step(act_space.sample())
+        if not (isinstance(out, tuple) and len(out) == 5):
+            chk.fail("env", f"step(action): expected (observation, reward, terminated, truncated, info), got "
                              f"{_short(out)}")
             return
-        obs_problem = bad_obs(out[0], "reset()")
-        act_space.seed(0)
-        for _ in range(ENV_STEPS):
-            out = env.step(act_space.sample())
-            if not (isinstance(out, tuple) and len(out) == 5):
-                self.fail("env", f"step(action): expected (observation, reward, terminated, truncated, info), got "
-                                 f"{_short(out)}")
-                return
-            obs, reward, terminated, truncated, info = out
-            obs_problem = obs_problem or bad_obs(obs, "step()")
-            # numpy's stubs take no SupportsFloat (gymnasium's reward type); np.ndim takes any object
-            if not (np.ndim(reward) == 0  # pyright: ignore[reportArgumentType]
-                    and np.issubdtype(np.asarray(reward).dtype, np.number) and math.isfinite(float(reward))):
-                self.fail("env", f"step(): reward {reward!r}: expected a finite real number")
-            for flag, v in (("terminated", terminated), ("truncated", truncated)):
-                if not isinstance(v, (bool, np.bool_)):
-                    self.fail("env", f"step(): {flag} {v!r}: expected a bool")
-            if not isinstance(info, dict):
-                self.fail("env", f"step(): info {type(info).__name__}: expected a dict")
-            if terminated or truncated:
-                break
-        if obs_problem:
-            self.fail("env", obs_problem)
+        obs, reward, terminated, truncated, info = out
+        obs_problem = obs_problem or bad_obs(obs, "step()")
+        # numpy's stubs take no SupportsFloat (gymnasium's reward type); np.ndim takes any object
+        if not (np.ndim(reward) == 0  # pyright: ignore[reportArgumentType]
+                and np.issubdtype(np.asarray(reward).dtype, np.number) and math.isfinite(float(reward))):
+            chk.fail("env", f"step(): reward {reward!r}: expected a finite real number")
+        for flag, v in (("terminated", terminated), ("truncated", truncated)):
+            if not isinstance(v, (bool, np.bool_)):
+                chk.fail("env", f"step(): {flag} {v!r}: expected a bool")
+        if not isinstance(info, dict):
+            chk.fail("env", f"step(): info {type(info).__name__}: expected a dict")
+        if terminated or truncated:
+            break
+    if obs_problem:
+        chk.fail("env", obs_problem)
 
-    # ------------------------------------------------------------------ data
-    def data_phase(self, spec: TaskSpec) -> None:
-        from .data.sources import dataset_status, load_dataset, prepare_dataset, source_chain
-        from .data.trajectories import Dataset
 
-        s = self.suite
-        transform = s.obs_transform(spec)
-        if transform is not None and not callable(transform):
-            self.fail("data", f"obs_transform(spec): returned {type(transform).__name__}, expected None or a function")
-            raise _Failed
-        try:
-            made = prepare_dataset(spec, s) == "collect"
-        except Exception as exc:  # noqa: BLE001
-            self.fail("data", f"collect/find {spec.data.dataset_id}: {_one_line(exc)}")
-            raise _Failed from None
-        name = dataset_status(spec, s)
-        src = next((x for x in source_chain(spec, s, allow_collect=False) if x.name == name), None)
-        if src is None:
-            self.fail("data", f"{spec.data.dataset_id}: no source holds it after collection (status {name!r})")
-            raise _Failed
-        raw = src.load()
-        if not isinstance(raw, Dataset) or not raw.trajectories:
-            self.fail("data", f"source {name!r}: loaded {type(raw).__name__} with no episodes; expected a Dataset")
-            raise _Failed
-        what = "the collected dataset" if made else f"the {name} dataset"
-        before = self.data_shapes(raw, f"{what} (after obs_transform)")
-        if before is None:
-            raise _Failed
-        obs_space, act_space = spaces = cast(tuple, self.spaces)  # set by env_phase (this phase needs "spaces")
-        stacked = (spec.data.frame_stack, *before["obs"][0]) if spec.data.frame_stack > 1 else before["obs"][0]
-        if stacked != tuple(obs_space.shape):
-            stack = f" stacked {spec.data.frame_stack} deep" if spec.data.frame_stack > 1 else ""
-            self.fail("data", f"{what}: observations {before['obs'][0]} per step{stack} (after obs_transform), but "
-                              f"the env's observation space is {obs_space.shape}")
-        elif before["obs"][1] != obs_space.dtype and not all(np.issubdtype(d, np.floating)
-                                                             for d in (before["obs"][1], obs_space.dtype)):
-            # floats of another width are the normaliser's to convert (D4RL stores float32 of float64 envs)
-            self.fail("data", f"{what}: observations of dtype {before['obs'][1]} (after obs_transform), the env's are "
-                              f"{obs_space.dtype}")
-        self.actions_fit(raw, act_space, what)
-        self.check_metadata(spec, raw, what, made)
-        if not self.data_broken():
-            ds = s.postprocess(spec, raw)
-            if not isinstance(ds, Dataset) or not ds.trajectories:
-                self.fail("data", f"postprocess(spec, dataset): returned {type(ds).__name__} with no episodes; "
-                                  "expected a Dataset")
-                raise _Failed
-            after = self.data_shapes(ds, "postprocess's dataset")
-            if after is not None:
-                for key, label in LABELS.items():
-                    if after[key] != before[key]:
-                        self.fail("data", f"postprocess changes the {label} from {_fmt(before[key])} per step to "
-                                          f"{_fmt(after[key])}")
-                if (ds.discrete, ds.action_dim) != (raw.discrete, raw.action_dim):
-                    self.fail("data", "postprocess changes (discrete, action_dim) from "
-                                      f"{(raw.discrete, raw.action_dim)} to {(ds.discrete, ds.action_dim)}")
-            self.reward_units(spec, ds)
-            self.successes(spec, ds)
-        if not self.data_broken():  # the core's own path: source, postprocess, reward units, validation
-            load_dataset(spec, s, allow_collect=False, spaces=spaces)
+# ------------------------------------------------------------------ data
+def check_data(chk: _Check, spec: TaskSpec) -> None:
+    from .data.sources import dataset_status, load_dataset, prepare_dataset, source_chain
+    from .data.trajectories import Dataset
 
-    def data_broken(self) -> bool:
-        return "data" in self.broken or "declared" in self.broken
+    s = chk.suite
+    transform = s.obs_transform(spec)
+    if transform is not None and not callable(transform):
+        chk.fail("data", f"obs_transform(spec): returned {type(transform).__name__}, expected None or a function")
+        raise _Failed
+    try:
+        made = prepare_dataset(spec, s) == "collect"
+    except Exception as exc:  # noqa: BLE001
+        chk.fail("data", f"collect/find {spec.data.dataset_id}: {_one_line(exc)}")
+        raise _Failed from None
+    name = dataset_status(spec, s)
+    src = next((x for x in source_chain(spec, s, allow_collect=False) if x.name == name), None)
+    if src is None:
+        chk.fail("data", f"{spec.data.dataset_id}: no source holds it after collection (status {name!r})")
+        raise _Failed
+    raw = src.load()
+    if not isinstance(raw, Dataset) or not raw.trajectories:
+        chk.fail("data", f"source {name!r}: loaded {type(raw).__name__} with no episodes; expected a Dataset")
+        raise _Failed
+    what = "the collected dataset" if made else f"the {name} dataset"
+    before = _data_shapes(chk, raw, f"{what} (after obs_transform)")
+    if before is None:
+        raise _Failed
+    obs_space, act_space = spaces = cast(tuple, chk.spaces)  # set by env_phase (this phase needs "spaces")
+    stacked = (spec.data.frame_stack, *before["obs"][0]) if spec.data.frame_stack > 1 else before["obs"][0]
+    if stacked != tuple(obs_space.shape):
+        stack = f" stacked {spec.data.frame_stack} deep" if spec.data.frame_stack > 1 else ""
+        chk.fail("data", f"{what}: observations {before['obs'][0]} per step{stack} (after obs_transform), but "
+                          f"the env's observation space is {obs_space.shape}")
+    elif before["obs"][1] != obs_space.dtype and not all(np.issubdtype(d, np.floating)
+                                                         for d in (before["obs"][1], obs_space.dtype)):
+        # floats of another width are the normaliser's to convert (D4RL stores float32 of float64 envs)
+        chk.fail("data", f"{what}: observations of dtype {before['obs'][1]} (after obs_transform), the env's are "
+                          f"{obs_space.dtype}")
+    _actions_fit(chk, raw, act_space, what)
+    check_metadata(chk, spec, raw, what, made)
+    if not _data_broken(chk):
+        ds = s.postprocess(spec, raw)
+        if not isinstance(ds, Dataset) or not ds.trajectories:
+            chk.fail("data", f"postprocess(spec, dataset): returned {type(ds).__name__} with no episodes; "
+                              "expected a Dataset")
+            raise _Failed
+        after = _data_shapes(chk, ds, "postprocess's dataset")
+        if after is not None:
+            for key, label in LABELS.items():
+                if after[key] != before[key]:
+                    chk.fail("data", f"postprocess changes the {label} from {_fmt(before[key])} per step to "
+                                      f"{_fmt(after[key])}")
+            if (ds.discrete, ds.action_dim) != (raw.discrete, raw.action_dim):
+                chk.fail("data", "postprocess changes (discrete, action_dim) from "
+                                  f"{(raw.discrete, raw.action_dim)} to {(ds.discrete, ds.action_dim)}")
+        check_reward_units(chk, spec, ds)
+        check_successes(chk, spec, ds)
+    if not _data_broken(chk):  # the core's own path: source, postprocess, reward units, validation
+        load_dataset(spec, s, allow_collect=False, spaces=spaces)
 
-    def data_shapes(self, ds: Dataset, what: str) -> dict | None:
-        """Per-step (shape, dtype) of observations, actions and rewards, the same in every episode."""
-        found: dict[str, tuple] = {}
-        for e, t in enumerate(ds.trajectories):
-            if isinstance(t.observations, dict):
-                self.fail("data", f"{what}: observations are a dict (keys {sorted(t.observations)}): "
-                                  "obs_transform(spec) must give the array the agent sees")
+
+def _data_broken(chk: _Check) -> bool:
+    return "data" in chk.broken or "declared" in chk.broken
+
+
+def _data_shapes(chk: _Check, ds: Dataset, what: str) -> dict | None:
+    """Per-step (shape, dtype) of observations, actions and rewards, the same in every episode."""
+    found: dict[str, tuple] = {}
+    for e, t in enumerate(ds.trajectories):
+        if isinstance(t.observations, dict):
+            chk.fail("data", f"{what}: observations are a dict (keys {sorted(t.observations)}): "
+                              "obs_transform(spec) must give the array the agent sees")
+            return None
+        T = len(t.actions)
+        if len(t.observations) != T + 1 or np.shape(t.rewards) != (T,):
+            chk.fail("data", f"{what}: episode {e}: {len(t.observations)} observations, {np.shape(t.rewards)} "
+                              f"rewards for {T} actions (expected T+1 and (T,))")
+            return None
+        here = {"obs": (tuple(t.observations.shape[1:]), t.observations.dtype),
+                "act": (tuple(np.shape(t.actions)[1:]), np.asarray(t.actions).dtype),
+                "rew": ((), np.asarray(t.rewards).dtype)}
+        for key, value in here.items():
+            if found.setdefault(key, value) != value:
+                chk.fail("data", f"{what}: episode {e}'s {LABELS[key]} are {_fmt(value)} per step, episode 0's "
+                                  f"{_fmt(found[key])}")
                 return None
-            T = len(t.actions)
-            if len(t.observations) != T + 1 or np.shape(t.rewards) != (T,):
-                self.fail("data", f"{what}: episode {e}: {len(t.observations)} observations, {np.shape(t.rewards)} "
-                                  f"rewards for {T} actions (expected T+1 and (T,))")
-                return None
-            here = {"obs": (tuple(t.observations.shape[1:]), t.observations.dtype),
-                    "act": (tuple(np.shape(t.actions)[1:]), np.asarray(t.actions).dtype),
-                    "rew": ((), np.asarray(t.rewards).dtype)}
-            for key, value in here.items():
-                if found.setdefault(key, value) != value:
-                    self.fail("data", f"{what}: episode {e}'s {LABELS[key]} are {_fmt(value)} per step, episode 0's "
-                                      f"{_fmt(found[key])}")
-                    return None
-        return found
+    return found
 
-    def actions_fit(self, ds: Dataset, act_space: gym.Space, what: str) -> None:
-        import gymnasium as gym
 
-        kinds = np.asarray(ds.trajectories[0].actions)
-        if isinstance(act_space, gym.spaces.Discrete):
-            if not ds.discrete or not np.issubdtype(kinds.dtype, np.integer) or kinds.ndim != 1:
-                self.fail("data", f"{what}: actions of shape {kinds.shape[1:]} and dtype {kinds.dtype} (discrete "
-                                  f"{ds.discrete}), but the env's action space is {_space(act_space)}: expected (T,) "
-                                  "integers")
-        elif isinstance(act_space, gym.spaces.Box):
-            if ds.discrete or kinds.shape[1:] != act_space.shape or ds.action_dim != int(np.prod(act_space.shape)):
-                self.fail("data", f"{what}: actions of shape {kinds.shape[1:]} per step (discrete {ds.discrete}, "
-                                  f"action_dim {ds.action_dim}), but the env's action space is {_space(act_space)}")
+def _actions_fit(chk: _Check, ds: Dataset, act_space: gym.Space, what: str) -> None:
+    import gymnasium as gym
 
-    def check_metadata(self, spec: TaskSpec, raw: Dataset, what: str, made: bool) -> None:
-        decl = raw.info.metadata.get("declared")
-        if not decl or not decl.get("env_spec"):
-            if made:
-                self.fail("declared", f"{what} declares no env_spec: write it with write_minari and an env made by "
-                                      "gym.make of a registered id")
-            return
-        fields = self.suite.declared_fields(spec, decl)
-        if not isinstance(fields, list) or not all(isinstance(f, tuple) and len(f) == 3 and isinstance(f[0], str)
-                                                   for f in fields):
-            self.fail("declared", f"declared_fields(spec, declared): expected a list of (field, dataset's, task's) "
-                                  f"tuples, got {_short(fields)}")
-            return
-        for name, got, want in fields:
-            try:
-                json.dumps([got, want])
-            except (TypeError, ValueError):
-                self.fail("declared", f"declared_fields: {name}: ({_short(got)}, {_short(want)}) are not plain values "
-                                      "(lists, numbers, strings: they go to provenance.json)")
-                continue
-            if got != want:
-                self.suite.declared_hint(spec, decl, name)  # run as the core runs it on a mismatch (its words are
-                # for a user holding other data; a collector's own data must simply match)
-                whose = "the suite's own collected dataset" if made else what
-                self.fail("declared", f"{whose} declares {name} = {_short(got)}, but task {spec.suite}/{spec.task} "
-                                      f"evaluates {_short(want)}; a dataset the suite collects must pass its own task "
-                                      "check")
+    kinds = np.asarray(ds.trajectories[0].actions)
+    if isinstance(act_space, gym.spaces.Discrete):
+        if not ds.discrete or not np.issubdtype(kinds.dtype, np.integer) or kinds.ndim != 1:
+            chk.fail("data", f"{what}: actions of shape {kinds.shape[1:]} and dtype {kinds.dtype} (discrete "
+                              f"{ds.discrete}), but the env's action space is {_space(act_space)}: expected (T,) "
+                              "integers")
+    elif isinstance(act_space, gym.spaces.Box):
+        if ds.discrete or kinds.shape[1:] != act_space.shape or ds.action_dim != int(np.prod(act_space.shape)):
+            chk.fail("data", f"{what}: actions of shape {kinds.shape[1:]} per step (discrete {ds.discrete}, "
+                              f"action_dim {ds.action_dim}), but the env's action space is {_space(act_space)}")
 
-    def reward_units(self, spec: TaskSpec, ds: Dataset) -> None:
-        env_like = np.array([1.0, -2.5, 0.0], np.float64)  # one reward per env at evaluation
-        for label, r in (("a trajectory's rewards", ds.trajectories[0].rewards), ("the envs' rewards", env_like)):
-            r = np.asarray(r)
-            kept = r.copy()
-            out = np.asarray(self.suite.reward_units(spec, r))
-            if out.shape != kept.shape:
-                self.fail("data", f"reward_units(spec, reward): shape {out.shape} for {label} of shape {kept.shape}; "
-                                  "expected the same shape")
-                return
-            if not (np.issubdtype(out.dtype, np.number) and np.all(np.isfinite(out))):
-                self.fail("data", f"reward_units(spec, reward): {label} gave non-finite or non-real values "
-                                  f"({out.dtype})")
-                return
-            if not np.array_equal(r, kept):
-                self.fail("data", "reward_units(spec, reward) modifies reward in place; return a new array (the core "
-                                  "scores the data from the rewards it passed)")
-                return
 
-    def successes(self, spec: TaskSpec, ds: Dataset) -> None:
-        if spec.eval.score != "success":
-            return
-        got = self.suite.episode_successes(spec, ds)
-        if got is None:
-            return
-        a = np.asarray(got)
-        if a.shape != (len(ds.trajectories),) or a.dtype.kind not in "bui":
-            self.fail("data", f"episode_successes(spec, dataset): shape {a.shape} dtype {a.dtype} for "
-                              f"{len(ds.trajectories)} episodes; expected one bool per episode")
-
-    # ------------------------------------------------------------------ train
-    def train_phase(self, spec: TaskSpec, variant: str, preset: str) -> None:
-        import torch
-        from rich.console import Console
-
-        from .contract.registry import Registry
-        from .run.api import load
-        from .run.api import train as run_train
-
-        reg = Registry()
-        for table, name in ((reg.encoders, spec.model.encoder), (reg.normalizers, spec.data.obs_normalizer)):
-            source = getattr(self.registry, table.kind + "s")
-            if name not in table:
-                table.add(name, source.get(name))
-        reg.suites.add(self.suite.name, lambda: self.suite)
-        out = Path(tempfile.mkdtemp(prefix="qdffdt-check-runs-"))
-        threads = torch.get_num_threads()
-        log = io.StringIO()
+def check_metadata(chk: _Check, spec: TaskSpec, raw: Dataset, what: str, made: bool) -> None:
+    decl = raw.info.metadata.get("declared")
+    if not decl or not decl.get("env_spec"):
+        if made:
+            chk.fail("declared", f"{what} declares no env_spec: write it with write_minari and an env made by "
+                                  "gym.make of a registered id")
+        return
+    fields = chk.suite.declared_fields(spec, decl)
+    if not isinstance(fields, list) or not all(isinstance(f, tuple) and len(f) == 3 and isinstance(f[0], str)
+                                               for f in fields):
+        chk.fail("declared", f"declared_fields(spec, declared): expected a list of (field, dataset's, task's) "
+                              f"tuples, got {_short(fields)}")
+        return
+    for name, got, want in fields:
         try:
-            dirs: list[Path] = []
-            (result,) = run_train(self.suite.name, self.task, variant, seeds=1, preset=preset, out=out,
-                                   overrides=self.overrides, allow_collect=False, registry=reg,
-                                   console=Console(file=log, width=200), on_result=lambda s, d: dirs.append(d))
-            summary = result if isinstance(result, Mapping) else result.model_dump(by_alias=True)
-            score = summary.get("final_score")
-            if not (isinstance(score, (int, float)) and math.isfinite(score)):
-                self.fail("train", f"final_score {score!r} after {spec.train.steps} steps and one evaluation: expected "
-                                   "a finite number")
-            want = (spec.eval.episodes, spec.train.steps)
-            if (summary.get("episodes"), summary.get("steps")) != want:
-                self.fail("train", f"the run evaluated {summary.get('episodes')} episodes after {summary.get('steps')}"
-                                   f" steps; the checker asked for {want[0]} after {want[1]}")
-            agent = load(dirs[0], registry=reg)
-            env = agent.make_env()
-            try:
-                obs, _ = env.reset(seed=0)
-                agent.reset()
-                action = agent.predict(obs)
-                if not env.action_space.contains(np.asarray(action, dtype=env.action_space.dtype)
-                                                 if not isinstance(action, int) else action):
-                    self.fail("train", f"the loaded agent's action {_short(action)} is not in "
-                                       f"{_space(env.action_space)}")
-                env.step(action)
-            finally:
-                env.close()
+            json.dumps([got, want])
+        except (TypeError, ValueError):
+            chk.fail("declared", f"declared_fields: {name}: ({_short(got)}, {_short(want)}) are not plain values "
+                                  "(lists, numbers, strings: they go to provenance.json)")
+            continue
+        if got != want:
+            chk.suite.declared_hint(spec, decl, name)  # run as the core runs it on a mismatch (its words are
+            # for a user holding other data; a collector's own data must simply match)
+            whose = "the suite's own collected dataset" if made else what
+            chk.fail("declared", f"{whose} declares {name} = {_short(got)}, but task {spec.suite}/{spec.task} "
+                                  f"evaluates {_short(want)}; a dataset the suite collects must pass its own task "
+                                  "check")
+
+
+def check_reward_units(chk: _Check, spec: TaskSpec, ds: Dataset) -> None:
+    env_like = np.array([1.0, -2.5, 0.0], np.float64)  # one reward per env at evaluation
+    for label, r in (("a trajectory's rewards", ds.trajectories[0].rewards), ("the envs' rewards", env_like)):
+        r = np.asarray(r)
+        kept = r.copy()
+        out = np.asarray(chk.suite.reward_units(spec, r))
+        if out.shape != kept.shape:
+            chk.fail("data", f"reward_units(spec, reward): shape {out.shape} for {label} of shape {kept.shape}; "
+                              "expected the same shape")
+            return
+        if not (np.issubdtype(out.dtype, np.number) and np.all(np.isfinite(out))):
+            chk.fail("data", f"reward_units(spec, reward): {label} gave non-finite or non-real values "
+                              f"({out.dtype})")
+            return
+        if not np.array_equal(r, kept):
+            chk.fail("data", "reward_units(spec, reward) modifies reward in place; return a new array (the core "
+                              "scores the data from the rewards it passed)")
+            return
+
+
+def check_successes(chk: _Check, spec: TaskSpec, ds: Dataset) -> None:
+    if spec.eval.score != "success":
+        return
+    got = chk.suite.episode_successes(spec, ds)
+    if got is None:
+        return
+    a = np.asarray(got)
+    if a.shape != (len(ds.trajectories),) or a.dtype.kind not in "bui":
+        chk.fail("data", f"episode_successes(spec, dataset): shape {a.shape} dtype {a.dtype} for "
+                          f"{len(ds.trajectories)} episodes; expected one bool per episode")
+
+
+# ------------------------------------------------------------------ train
+def check_training(chk: _Check, spec: TaskSpec, variant: str, preset: str) -> None:
+    import torch
+    from rich.console import Console
+
+    from .contract.registry import Registry
+    from .run.api import load
+    from .run.api import train as run_train
+
+    reg = Registry()
+    for table, name in ((reg.encoders, spec.model.encoder), (reg.normalizers, spec.data.obs_normalizer)):
+        source = getattr(chk.registry, table.kind + "s")
+        if name not in table:
+            table.add(name, source.get(name))
+    reg.suites.add(chk.suite.name, lambda: chk.suite)
+    out = Path(tempfile.mkdtemp(prefix="qdffdt-check-runs-"))
+    threads = torch.get_num_threads()
+    log = io.StringIO()
+    try:
+        dirs: list[Path] = []
+        (result,) = run_train(chk.suite.name, chk.task, variant, seeds=1, preset=preset, out=out,
+                               overrides=chk.overrides, allow_collect=False, registry=reg,
+                               console=Console(file=log, width=200), on_result=lambda s, d: dirs.append(d))
+        summary = result if isinstance(result, Mapping) else result.model_dump(by_alias=True)
+        score = summary.get("final_score")
+        if not (isinstance(score, (int, float)) and math.isfinite(score)):
+            chk.fail("train", f"final_score {score!r} after {spec.train.steps} steps and one evaluation: expected "
+                               "a finite number")
+        want = (spec.eval.episodes, spec.train.steps)
+        if (summary.get("episodes"), summary.get("steps")) != want:
+            chk.fail("train", f"the run evaluated {summary.get('episodes')} episodes after {summary.get('steps')}"
+                               f" steps; the checker asked for {want[0]} after {want[1]}")
+        agent = load(dirs[0], registry=reg)
+        env = agent.make_env()
+        try:
+            obs, _ = env.reset(seed=0)
+            agent.reset()
+            action = agent.predict(obs)
+            if not env.action_space.contains(np.asarray(action, dtype=env.action_space.dtype)
+                                             if not isinstance(action, int) else action):
+                chk.fail("train", f"the loaded agent's action {_short(action)} is not in "
+                                   f"{_space(env.action_space)}")
+            env.step(action)
         finally:
-            torch.set_num_threads(threads)
-            shutil.rmtree(out, ignore_errors=True)
+            env.close()
+    finally:
+        torch.set_num_threads(threads)
+        shutil.rmtree(out, ignore_errors=True)
 
 
 def _places(tasks: dict[str, list[str]]) -> str:
