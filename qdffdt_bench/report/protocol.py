@@ -216,7 +216,8 @@ def targets_rows(summaries: list[dict]) -> list[dict]:
         rows[key] = {"suite": s["suite"], "task": s["task"],
                      "dataset": f"{s.get('dataset_id')}{' (stand-in)' if s.get('stand_in') else ''}",
                      "targets": ", ".join(f"{t:g}" for t in targets),
-                     "data returns (quantile: return)": ", ".join(f"{k[1:]}: {v:.4g}" for k, v in q.items()),
+                     "data returns (quantile: return)": ", ".join(
+                         f"{k[1:]}: {v:.4g}" for k, v in sorted(q.items(), key=lambda kv: -float(kv[0][1:]))),
                      "targets above the best episode": "—" if best is None else
                      f"{sum(t > best for t in targets)} of {len(targets)}",
                      "first target / best episode": f"{targets[0] / best:.2f}" if best and best > 0 else "—"}

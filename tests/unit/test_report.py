@@ -522,7 +522,7 @@ def test_targets_layout_sets_the_targets_beside_the_datas_returns(tmp_path):
                                                                         "targets": {1.0: 1.0}})])
         d = runs_dir / "maze2d" / "umaze" / label / f"seed{seed}"
         s = json.loads((d / "summary.json").read_text())
-        s.update(data_return_quantiles={"q1": 47.0, "q0.9": 40.0, "q0.75": 1.0, "q0.5": 0.0},
+        s.update(data_return_quantiles={"q0.5": 0.0, "q0.75": 1.0, "q0.9": 40.0, "q1": 47.0},  # as JSON sorts them
                  dataset_id="qdffdt/maze2d/umaze-v0", stand_in=True)
         (d / "summary.json").write_text(json.dumps(s))
         sp = json.loads((d / "spec.json").read_text())
