@@ -155,6 +155,13 @@ def _csv(value: str | None) -> list[str] | None:
     return [v.strip() for v in value.split(",") if v.strip()] if value else None
 
 
+def _int(value: str, flag: str) -> int:
+    try:
+        return int(value.strip())
+    except ValueError:
+        raise BenchError(f"{flag}: expected whole numbers (got {value.strip()!r})") from None
+
+
 @app.command("sweep")
 def sweep_cmd(
     sweep_file: str | None = typer.Argument(None, help="A sweep file, or the name of sweep files the plugins "
@@ -245,6 +252,8 @@ def rescore_cmd(
     rules: str = typer.Option(..., help="Comma-separated: argmax, softmax, first, per_target, data_targets, "
                                         "qt (eval.rules)."),
     episodes: int | None = typer.Option(None, help="Episodes; default: the run's eval.episodes."),
+    steps: str | None = typer.Option(None, help="Comma-separated policy steps: only the checkpoints kept at "
+                                     "these (default: every one)."),
     device: str = typer.Option("cpu", help="cpu | cuda | auto."),
 ) -> None:
     """Score a run's kept checkpoints under other evaluation rules, without retraining, into its rescore.jsonl
@@ -256,8 +265,9 @@ def rescore_cmd(
         if episodes is not None and episodes < 1:
             raise BenchError(f"--episodes: expected a number of episodes >= 1 (got {episodes})")
         with make_progress(console, every=0) as progress:
+            at = None if steps is None else [_int(v, "--steps") for v in steps.split(",") if v.strip()]
             rows = rescore(run_dir, [r.strip() for r in rules.split(",") if r.strip()], episodes, device,
-                           progress=progress)
+                           progress=progress, steps=at)
     except BenchError as exc:
         fail(exc)
     for row in rows:

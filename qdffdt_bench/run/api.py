@@ -329,11 +329,13 @@ def load(run_dir: str | Path, device: str = "cpu", registry: Registry | None = N
 
 
 def rescore(run_dir: str | Path, rules: Iterable[str], episodes: int | None = None, device: str = "cpu",
-            registry: Registry | None = None, progress: ProgressDisplay | None = None) -> list[dict]:
+            registry: Registry | None = None, progress: ProgressDisplay | None = None,
+            steps: Iterable[int] | None = None) -> list[dict]:
     """Score a run's kept checkpoints (``train.keep_checkpoints``) under further evaluation ``rules`` without
     retraining: each with the env seeds its original evaluation used (:func:`eval_seed`), so the
     run's own rule reproduces eval.jsonl's score. Appends ``{"step", "score_mean", "return_mean", "rules"}``
-    rows (the headline: the run's own rule) to the run's ``rescore.jsonl`` and returns them."""
+    rows (the headline: the run's own rule) to the run's ``rescore.jsonl`` and returns them. ``steps``: only the
+    checkpoints kept at these policy steps (default: every one)."""
     from ..specs.schema import RULES
 
     registry = registry or default_registry()
@@ -342,6 +344,12 @@ def rescore(run_dir: str | Path, rules: Iterable[str], episodes: int | None = No
     if not kept:
         raise BenchError(f"{run.path}: keeps no checkpoints to rescore; train it with `--set "
                          "train.keep_checkpoints=true`")
+    if steps is not None:
+        want, have = set(steps), {run.kept_step(p) for p in kept}
+        if want - have:
+            raise BenchError(f"--steps: {', '.join(map(str, sorted(want - have)))} not kept in {run.path} (kept: "
+                             f"{', '.join(map(str, sorted(have)))})")
+        kept = [p for p in kept if run.kept_step(p) in want]
     rules = list(rules)
     bad = [r for r in rules if r not in RULES]
     if bad or not rules:

@@ -336,7 +336,15 @@ class RunDir:
     def kept(self) -> list[Path]:
         """The kept checkpoints, by step."""
         d = under(self.path, self.KEPT)
-        return sorted(p for p in d.glob("step_*.pt") if not p.is_symlink()) if d.is_dir() else []
+        if not d.is_dir():
+            return []
+        found = [p for p in d.glob("step_*.pt") if not p.is_symlink() and p.stem[5:].isdigit()]
+        return sorted(found, key=lambda p: int(p.stem[5:]))  # step_10000 after step_2000
+
+    @staticmethod
+    def kept_step(path: Path) -> int:
+        """The policy step a kept checkpoint's name gives (``step_<N>.pt``)."""
+        return int(Path(path).stem[5:])
 
     def load_checkpoint(self, path: Path | None = None) -> dict | None:
         """The checkpoint (``path``: a kept one instead), if any. It must belong to this run's spec: the hash it

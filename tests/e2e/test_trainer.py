@@ -246,3 +246,7 @@ def test_rescore_of_kept_checkpoints_gives_back_their_evaluations_and_scores_oth
     assert more["rules"]["data_targets"]["targets"] == [quantiles[f"q{q:g}"] for q in (1, 0.9, 0.75, 0.5)]
     with pytest.raises(BenchError, match="--rules: 'best' is not a rule"):
         rescore(tmp_path, ["best"], registry=fake_registry)
+    (last,) = rescore(tmp_path, ["first"], registry=fake_registry, steps=[200])  # one kept checkpoint only
+    assert last["step"] == 200 and last["score_mean"] == evals[1]["score_mean"]
+    with pytest.raises(BenchError, match="--steps: 300 not kept in .* \\(kept: 100, 200\\)"):
+        rescore(tmp_path, ["first"], registry=fake_registry, steps=[300])
