@@ -144,11 +144,9 @@ def _spec(summary: dict) -> dict:
 def _budget(spec: dict) -> str:
     """A run's training and evaluation budget in one phrase, read from its spec.json."""
     t, m, v, e = spec["train"], spec["model"], spec["value"], spec["eval"]
-    stages = ""  # the V (and α̂) stages before the policy's: a learned α̂ needs both, a critic the V network
+    stages = ""  # the V and α stages before the policy's: only a learned α̂ has them (the trainer runs no V else)
     if spec["variant"]["alpha"] == "learned":
         stages = f", V {v['v_steps']} / α̂ {v['alpha_steps']} steps"
-    elif spec["variant"]["q_learning"]:
-        stages = f", V {v['v_steps']} steps"
     warmup = f" ({t['warmup_steps']} of them warm-up)" if t.get("warmup_steps") else ""
     every = f" every {t['eval_every']} steps" if t["eval_every"] < t["steps"] else " at the end"
     return (f"{t['steps']} steps{warmup}, batch {t['batch_size']}, lr {t.get('lr', '?'):g}, K {m['context_len']}, "

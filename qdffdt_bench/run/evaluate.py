@@ -77,6 +77,23 @@ def n_eval_envs(spec: TaskSpec, episodes: int | None = None) -> int:
     return min(spec.eval.n_envs, spec.eval.episodes if episodes is None else episodes)
 
 
+def rollouts_per_evaluation(spec: TaskSpec) -> int:
+    """How many sets of ``eval.episodes`` one evaluation plays (what :func:`evaluate` runs): the headline (each
+    target alone for a variant without Q and several targets), then each further rule of ``eval.rules`` that is
+    not the headline's own and applies to the variant. The plan's estimate counts evaluations by it."""
+    es, q = spec.eval, spec.variant.q_learning
+    n = 1 if q or len(es.targets) == 1 else len(es.targets)
+    own = es.selection if q else "first"
+    for rule in es.rules:
+        if rule == "data_targets":
+            n += 1 if q else len(es.target_quantiles)
+        elif rule == "per_target":
+            n += len(es.targets) if q else 0
+        elif rule != own and q:
+            n += 1
+    return n
+
+
 def n_candidates(spec: TaskSpec) -> int:
     """m of Algorithm 1 for this variant: the spec's for Q-augmented variants, else 1 (the first target)."""
     return spec.eval.n_candidates if spec.variant.q_learning else 1

@@ -246,13 +246,18 @@ class TaskPlan:
 
         return n_evaluations(self.spec.train)
 
+    def rollouts(self) -> int:
+        """Sets of evaluation episodes one run plays: its evaluations × those each plays (targets alone, rules)."""
+        from .evaluate import rollouts_per_evaluation
+
+        return self.evaluations() * rollouts_per_evaluation(self.spec)
+
     def eval_env_steps(self) -> tuple[int, int]:
-        """(vector-env steps of one evaluation, envs per step): every batch of E envs at the full horizon, once
-        per target for variants without Q and several targets (evaluate.evaluate)."""
-        es, v = self.spec.eval, self.spec.variant
+        """(vector-env steps of one set of evaluation episodes, envs per step): every batch of E envs at the full
+        horizon; :meth:`rollouts` counts the sets (each target alone, each further rule)."""
+        es = self.spec.eval
         E = n_eval_envs(self.spec)
-        passes = len(es.targets) if not v.q_learning and len(es.targets) > 1 else 1
-        return passes * math.ceil(es.episodes / E) * es.horizon, E
+        return math.ceil(es.episodes / E) * es.horizon, E
 
     def run_s(self) -> dict[str, float]:
         """Seconds of one run, by part."""
@@ -265,14 +270,14 @@ class TaskPlan:
         return {"V": sp.value.v_steps * p.v_s if learned else 0.0,
                 "α": sp.value.alpha_steps * p.alpha_s if learned else 0.0,
                 "policy": tr.steps * p.policy_s,
-                "evaluation": self.evaluations() * (steps * (p.act_s + step_s) + E * env.make_s),
+                "evaluation": self.rollouts() * (steps * (p.act_s + step_s) + E * env.make_s),
                 "other": ckpts * p.checkpoint_s + p.build_s + env.make_s + p.histogram_s}
 
     def run_steps(self) -> dict[str, int]:
         """What one run counts of each part (updates; vector-env steps of the evaluations)."""
         sp, learned = self.spec, self.spec.variant.alpha == "learned"
         return {"V": sp.value.v_steps * learned, "α": sp.value.alpha_steps * learned, "policy": sp.train.steps,
-                "evaluation": self.evaluations() * self.eval_env_steps()[0]}
+                "evaluation": self.rollouts() * self.eval_env_steps()[0]}
 
 
 @dataclass
@@ -347,8 +352,10 @@ class Plan:
             out.append(f"    data   {sp.data.dataset_id}: {_source_text(sp, t.source)}")
             stages = f"V {sp.value.v_steps:,} + α {sp.value.alpha_steps:,} + " if v.alpha == "learned" else ""
             evals, E = t.evaluations(), n_eval_envs(sp)
+            each = t.rollouts() // max(evals, 1)
             out.append(f"    train  {stages}policy {sp.train.steps:,} steps, batch {sp.train.batch_size}; "
-                       f"{evals} evaluation{'s' * (evals != 1)} × {sp.eval.episodes} episodes "
+                       f"{evals} evaluation{'s' * (evals != 1)} × {sp.eval.episodes} episodes"
+                       f"{f' × {each} (targets alone, eval.rules)' if each > 1 else ''} "
                        f"(≤ {sp.eval.horizon} steps; {E} envs × {plural(n_candidates(sp), 'candidate')})")
             branches = " + ".join(b for b, on in (("transformer", v.use_global), ("local MLP", v.use_local)) if on)
             size = ""

@@ -260,3 +260,23 @@ def test_qt_candidates_need_a_row_for_every_target(fake):
 
     with pytest.raises((BenchError, ValueError), match="n_candidates"):
         make_spec(fake, sets=['eval.candidates="qt"', "eval.n_candidates=1", "eval.targets=[1.0, 0.5]"])
+
+
+@pytest.mark.parametrize("variant,extra", [
+    ("qdffdt", []), ("dt", []), ("dt", ["eval.targets=[1.0]"]),
+    ("qdffdt", ['eval.rules=["first", "softmax", "argmax", "per_target", "data_targets", "qt"]']),
+    ("dt", ['eval.rules=["first", "softmax", "per_target", "data_targets", "qt"]']),
+])
+def test_the_plan_counts_the_rollouts_an_evaluation_plays(fake, monkeypatch, variant, extra):
+    """rollouts_per_evaluation (what the plan's estimate multiplies by) is the number of episode sets evaluate
+    plays: the headline, each target alone without Q, and every further rule that applies."""
+    from qdffdt_bench.run import evaluate as ev
+
+    spec = _rollout_spec(fake, variant, *extra)
+    played = []
+    real = ev._evaluate
+    monkeypatch.setattr(ev, "_evaluate", lambda *a, **k: (played.append(1), real(*a, **k))[1])
+    torch.manual_seed(0)
+    ev.evaluate(Learner(spec, (9,), 2, True, VectorEncoder), fake, spec, IdentityNormalizer(), seed=0, episodes=2,
+                targets_from_data=[0.8, 0.2, 0.1, 0.0])
+    assert len(played) == ev.rollouts_per_evaluation(spec)

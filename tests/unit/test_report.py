@@ -148,7 +148,8 @@ def test_ablation_tables_read_each_runs_spec(tmp_path):
         "end (qdffdt, qdffdt_model.fusion=cat)." in head
     assert "Budget: 100 steps, batch 64, lr 0.0003, K 5, width 64, V 20 / α̂ 10 steps; 10 evaluation episodes at the " \
         "end (dffdt, qdffdt, qdffdt_model.context_len=5)." in head
-    assert "V 20 steps; 10 evaluation episodes at the end (qdffdt_alpha=0, qdffdt_alpha=0.5)." in head  # α̂ fixed
+    # α̂ fixed: no V or α stage runs (the trainer's stages 1-2 are a learned α̂'s), so the budget names none
+    assert "width 64; 10 evaluation episodes at the end (qdffdt_alpha=0, qdffdt_alpha=0.5)." in head
     from qdffdt_bench.report.tables import _budget
 
     warm = spec("dt")
