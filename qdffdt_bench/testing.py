@@ -362,6 +362,43 @@ def check_env(chk: _Check, spec: TaskSpec):
             check_rollout(chk, env)
     finally:
         env.close()
+    if spec.eval.vector == "async":
+        why = _make_env_in_a_worker(s, spec)
+        if why:
+            chk.fail("env", f"make_env(spec) in an async evaluation's worker (a fresh process that receives the "
+                             f"suite pickled, its __init__ not run): {why}; make the env's own needs (e.g. "
+                             "gym.register_envs) part of make_env")
+
+
+def _make_env_in_a_worker(suite: Suite, spec: TaskSpec) -> str | None:
+    """What ``eval.vector = "async"`` asks of a suite: (suite, spec) sent to a spawned process as gymnasium's
+    AsyncVectorEnv sends its env functions (cloudpickle), and an env made and reset there. None if it works, else
+    the one line it failed with."""
+    import multiprocessing
+
+    import cloudpickle
+
+    try:
+        payload = cloudpickle.dumps((suite, spec))
+    except Exception as exc:  # noqa: BLE001
+        return f"the suite cannot be pickled ({_one_line(exc)})"
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.apply(_make_and_reset, (payload,))
+
+
+def _make_and_reset(payload: bytes) -> str | None:
+    import cloudpickle
+
+    try:
+        suite, spec = cloudpickle.loads(payload)
+        env = suite.make_env(spec)
+        try:
+            env.reset(seed=0)
+        finally:
+            env.close()
+    except Exception as exc:  # noqa: BLE001 - a plugin's exception is a failure to report
+        return _one_line(exc)
+    return None
 
 
 def check_rollout(chk: _Check, env: gym.Env) -> None:

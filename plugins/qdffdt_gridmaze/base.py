@@ -11,7 +11,12 @@ from .planner import cell_errors
 
 def make_maze_env(env_id: str, **kwargs) -> gym.Env:
     """``gym.make(env_id, **kwargs)`` for a gymnasium-robotics maze, leaving no file in the system temp dir (its
-    maze builder writes one there per env and never deletes it: see ``contained_tempdir``)."""
+    maze builder writes one there per env and never deletes it: see ``contained_tempdir``). The ids are
+    registered here, not only when the suite is built: an env made in another process (an async evaluation's
+    worker, which receives the suite unpickled, its ``__init__`` not run) must find them too."""
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
     with contained_tempdir():
         return gym.make(env_id, **kwargs)
 

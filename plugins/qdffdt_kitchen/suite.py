@@ -168,6 +168,10 @@ class KitchenSuite(Suite):
 
     # -------------------------------------------------------------------- environments
     def raw_env(self, targets: list[str], steps: int, terminate: bool = True, render_mode: str | None = None):
+        import gymnasium_robotics
+
+        # registered here too: an async evaluation's worker gets the suite unpickled, its __init__ not run
+        gym.register_envs(gymnasium_robotics)
         kw = {"render_mode": render_mode} if render_mode else {}
         # disable_env_checker: the env hands out its (constant) desired_goal dict on every step, which the
         # passive checker warns about; nothing here writes to it

@@ -105,6 +105,28 @@ class BrokenBehaviour(FakeSuite):
         raise RuntimeError("boom")
 
 
+class RegistersItsEnvInInit(FakeSuite):
+    """The env id is registered when the suite is built, so a worker that gets the suite unpickled cannot make it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        gym.register("ForkOnlyHere-v0", entry_point=ForkEnv)
+
+    def make_env(self, spec, render_mode=None):
+        o = self.options(spec)
+        return gym.make("ForkOnlyHere-v0", branch_len=o.branch_len, reward_goal=o.reward_goal,
+                        observation=o.observation, disable_env_checker=True).unwrapped
+
+
+def test_an_env_an_async_worker_cannot_make_is_one_line():
+    """eval.vector = "async" sends (suite, spec) to fresh processes, where the suite's __init__ never ran."""
+    with pytest.raises(SuiteCheckError) as info:
+        check_suite(RegistersItsEnvInInit, train=False, overrides={**SMALL, "eval.vector": "async"})
+    assert len(info.value.failures) == 1, info.value.failures
+    assert re.search(r"^env: make_env\(spec\) in an async evaluation's worker .*: NameNotFound: Environment "
+                     r"`ForkOnlyHere` doesn't exist", info.value.failures[0]), info.value.failures[0]
+
+
 CASES = [
     (WiderEnv, r"^data: the collected dataset: observations \(7,\) per step \(after obs_transform\), but the env's "
                r"observation space is \(9,\)$"),
