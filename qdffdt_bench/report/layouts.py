@@ -87,6 +87,7 @@ def table2_rows(summaries: list[dict]) -> list[dict]:
     for s in mine:
         finals[(s["suite"], s["task"], s["label"])].append(s["final_score"])
     ours = aggregate(mine)
+    variant_of = {s["label"]: s["variant"] for s in mine}
     by_dataset: dict[str, list[dict]] = defaultdict(list)
     for r in ours:
         by_dataset[named[(r["suite"], r["task"])]["dataset"]].append(r)
@@ -98,7 +99,8 @@ def table2_rows(summaries: list[dict]) -> list[dict]:
         domain = next((p["domain"] for p in paper if p["dataset"] == dataset),
                       named[(first["suite"], first["task"])]["domain"] if first else "")
         for r in by_dataset.get(dataset, []):
-            rows.append({"dataset": dataset, "domain": domain, "method": r["variant"], "source": "ours",
+            rows.append({"dataset": dataset, "domain": domain,
+                         "method": method_label(r["variant"], variant_of[r["variant"]]), "source": "ours",
                          "final score": _cell(r["final_mean"], r["final_std"]),
                          "95 % CI": _seed_ci(finals[(r["suite"], r["task"], r["variant"])]),
                          "best during training": _cell(r["best_mean"], r["best_std"]), "seeds": str(r["seeds"]),
@@ -206,7 +208,25 @@ def setting_rows(summaries: list[dict], setting: Callable[[dict], str | None], k
 FIG4_VARIANTS = ("dt", "rc-mlp", "dffdt", "qrc-transformer", "qrc-mlp", "qdffdt")
 FIG5_VARIANTS = ("dt", "dt-noact", "ssdt")
 FIG_NAMES = {"dt": "DT", "rc-mlp": "RC-MLP", "dffdt": "DFFDT", "qrc-transformer": "QRC-Transformer",
-             "qrc-mlp": "QRC-MLP", "qdffdt": "QDFFDT", "dt-noact": "DT (remove actions)", "ssdt": "SSDT"}
+             "qrc-mlp": "QRC-MLP", "qdffdt": "QDFFDT", "dt-noact": "DT (remove actions)", "ssdt": "SSDT", "qt": "QT"}
+# label keys that say what a run records beside its headline (more rules scored, checkpoints kept), not what it
+# trains or how its headline is scored: a table's method name leaves them out (its provenance line names every label)
+RECORD_KEYS = {"eval.rules", "train.keep_checkpoints"}
+
+
+def method_label(label: str, variant: str) -> str:
+    """A run label as a table's method: the variant's paper name and the overrides that change what it trains
+    or how it is scored (``QDFFDT (preset=cpu)``, ``QDFFDT (preset=cpu, train.q_ramp_steps=2000)``), not
+    :data:`RECORD_KEYS`."""
+    import re
+
+    rest = label[len(variant) + 1:] if label.startswith(variant + "_") else ""
+    # a label's keys are dotted spec keys, "preset" and "alpha" (runs.run_label): split only before those, so the
+    # underscore inside train.lambda_bc=0.3 stays
+    parts = [p for p in re.split(r"_(?=(?:[a-z]+\.[\w.]+|preset|alpha)=)", rest)
+             if p and p.split("=")[0] not in RECORD_KEYS]
+    name = FIG_NAMES.get(variant, variant)
+    return f"{name} ({', '.join(parts)})" if parts else name
 
 
 def variant_rows(summaries: list[dict], variants: tuple[str, ...], group: str) -> list[dict]:

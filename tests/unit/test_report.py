@@ -62,6 +62,8 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
                       summary("antmaze", "large-play", "qdffdt", 0, 50.0, 55.0, stand_in=False),
                       summary("kitchen", "mixed", "dt_preset=cpu", 0, 20.0, 25.0),
                       summary("kitchen", "complete", "dt_preset=cpu", 0, 50.0, 50.0),
+                      summary("kitchen", "mixed", "qdffdt_eval.rules=['first']_preset=cpu_train.lambda_bc=0.3", 0,
+                              20.0, 25.0),
                       summary("toy", "stitch", "qdffdt", 0, 100.0, 100.0)])  # Table 1's, not Table 2's
     # the runs of several sweeps reported together through a directory of links to them
     (tmp_path / "together").mkdir()
@@ -75,28 +77,31 @@ def test_table2_layout_puts_our_cells_beside_the_papers(tmp_path):
                              "seeds", "data"]
     ours = {(r["dataset"], r["method"]): r for r in rows if r["source"] == "ours"}
     # two seeds, 4 and 6: the bootstrap means are 4, 5 or 6, so the mean's 95 % CI spans both seeds
-    assert ours[("hopper-m-r", "qdffdt_preset=cpu")] == {
-        "dataset": "hopper-m-r", "domain": "Gym", "method": "qdffdt_preset=cpu", "source": "ours",
+    # the method: the variant's paper name and the overrides that change the run (not eval.rules, which only adds
+    # scores beside the headline, or train.keep_checkpoints)
+    assert ("kitchen-mixed", "QDFFDT (preset=cpu, train.lambda_bc=0.3)") in ours
+    assert ours[("hopper-m-r", "QDFFDT (preset=cpu)")] == {
+        "dataset": "hopper-m-r", "domain": "Gym", "method": "QDFFDT (preset=cpu)", "source": "ours",
         "final score": "5.0 ± 1.4", "95 % CI": "[4.0, 6.0]", "best during training": "7.0 ± 1.4", "seeds": "2",
         "data": "local stand-in"}
-    assert ours[("antmaze-l-p", "qdffdt")]["95 % CI"] == "—"  # one seed: no interval
-    assert ours[("antmaze-l-p", "qdffdt")]["data"] == "Minari/D4RL"
+    assert ours[("antmaze-l-p", "QDFFDT")]["95 % CI"] == "—"  # one seed: no interval
+    assert ours[("antmaze-l-p", "QDFFDT")]["data"] == "Minari/D4RL"
     paper = [r for r in rows if r["source"] == "paper, Table 2"]
     assert {r["dataset"] for r in paper} == {"hopper-m-r", "maze2d-u", "antmaze-l-p", "kitchen-mixed"}  # where we ran
     assert len(paper) == 4 * 11
-    assert ours[("kitchen-mixed", "dt_preset=cpu")]["domain"] == "Kitchen"
-    assert ours[("kitchen-complete", "dt_preset=cpu")]["domain"] == "Kitchen"  # not in the paper's table
+    assert ours[("kitchen-mixed", "DT (preset=cpu)")]["domain"] == "Kitchen"
+    assert ours[("kitchen-complete", "DT (preset=cpu)")]["domain"] == "Kitchen"  # not in the paper's table
     assert not any(r["dataset"] == "stitch" for r in rows)
     assert next(r for r in paper if r["dataset"] == "hopper-m-r" and r["method"] == "QDFFDT")["final score"] == \
         "102.7 ± 0.5"
     assert next(r for r in paper if r["dataset"] == "antmaze-l-p" and r["method"] == "LSDT")["final score"] == "—"
     assert [r["dataset"] for r in rows][0] == "hopper-m-r"  # the paper's order: Gym, Maze2D, AntMaze, ...
     md = (tmp_path / "tables" / "table2.md").read_text()
-    assert "| hopper-m-r | Gym | qdffdt_preset=cpu | ours | 5.0 ± 1.4 | [4.0, 6.0] | 7.0 ± 1.4 | 2 | local stand-in |" \
-        in md
+    assert ("| hopper-m-r | Gym | QDFFDT (preset=cpu) | ours | 5.0 ± 1.4 | [4.0, 6.0] | 7.0 ± 1.4 | 2 | "
+            "local stand-in |") in md
     tex = (tmp_path / "tables" / "table2.tex").read_text()
-    assert "\\begin{tabular}{lllllllll}" in tex and "5.0 $\\pm$ 1.4" in tex and "qdffdt\\_preset=cpu" in tex
-    assert "qdffdt_preset" not in tex  # underscores escaped
+    assert "\\begin{tabular}{lllllllll}" in tex and "5.0 $\\pm$ 1.4" in tex and "train.lambda\\_bc=0.3" in tex
+    assert "lambda_bc" not in tex  # underscores escaped
     bad = CliRunner().invoke(app, ["report", str(runs), "--layout", "tabel2"])
     assert bad.exit_code == 2 and "unknown report layout 'tabel2'. Did you mean: table2" in bad.output
 
