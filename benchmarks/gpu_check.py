@@ -8,6 +8,9 @@
 2. A ``--steps``-step qdffdt run on hopper-medium at the paper's model sizes through the CLI on the device
    (its dataset collected first with 100k steps: the timing does not depend on the data), end to end; part 1's
    step time gives what the paper's 100k steps would take, against the paper's 3.88 h.
+3. ``--table2``: the plan's estimate on the device (``run --dry-run``: a probe of a few seconds each) of every
+   Table 2 job a CPU budget cannot show (:data:`TABLE2_GPU_JOBS`: the domains whose cpu preset learns nothing
+   near its data, docs/results/table2_cpu/), at the paper's preset, so a session lent a GPU knows which fits.
 
 Prints numbers; never a test. On a machine without the device it says so and stops.
 """
@@ -46,6 +49,24 @@ def step_ms(device: str, precision: str, rounds: int, steps: int) -> list[float]
     return [timed(one, steps) for _ in range(rounds)]
 
 
+# Table 2's jobs that need a GPU (docs/results/table2_cpu/README.md): the cpu preset's scores stay far below the
+# stand-ins' own, so the paper's preset (its sizes and 100k policy steps) is the smallest budget known to test the
+# paper's numbers; each is `qdffdt-bench sweep --suites S --tasks T --variants dt,qt,qdffdt --preset paper`.
+TABLE2_GPU_JOBS = [("adroit", "pen-human"), ("antmaze", "umaze"), ("kitchen", "partial"), ("maze2d", "umaze"),
+                   ("mujoco", "hopper-medium-replay")]
+
+
+def table2_estimates(device: str) -> None:
+    cli = [sys.executable, "-m", "qdffdt_bench.cli"]
+    for suite, task in TABLE2_GPU_JOBS:
+        for variant in ("dt", "qt", "qdffdt"):
+            res = subprocess.run(cli + ["run", "--suite", suite, "--task", task, "--variant", variant, "--preset",
+                                        "paper", "--seeds", "5", "--device", device, "--dry-run"],
+                                 capture_output=True, text=True)
+            est = [line for line in res.stdout.splitlines() if line.startswith("estimate:")]
+            print(f"{suite}/{task} {variant}: {est[0] if est else res.stderr.strip()[-200:]}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--device", default="cuda")
@@ -53,11 +74,16 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2, help="CPU threads for part 1's CPU baseline")
     ap.add_argument("--out", default="runs/gpu-check")
     ap.add_argument("--skip-step", action="store_true", help="part 2 only")
+    ap.add_argument("--table2", action="store_true", help="part 3 only: Table 2's GPU jobs, estimated on the device")
     a = ap.parse_args()
     if a.device.startswith("cuda") and not torch.cuda.is_available():
         print(f"no CUDA device here (torch {torch.__version__}): nothing to check")
         return
     torch.set_num_threads(a.threads)
+    if a.table2:
+        print("\n3. Table 2's GPU jobs at the paper's preset, 5 seeds each: the plan's estimate on the device")
+        table2_estimates(a.device)
+        return
     name = torch.cuda.get_device_name() if a.device.startswith("cuda") else "cpu"
     print(f"torch {torch.__version__}, device {a.device} ({name}), CPU baseline {a.threads} threads")
     print("\n1. ms per paper-size qdffdt step (median of interleaved blocks)")
