@@ -39,6 +39,7 @@ from ..data import minari_io
 from ..data.sources import dataset_status
 from ..store import runs
 from .evaluate import n_candidates, n_eval_envs
+from .trainer import schedule
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -242,9 +243,7 @@ class TaskPlan:
     probe: Probe | None = None
 
     def evaluations(self) -> int:
-        from .trainer import n_evaluations
-
-        return n_evaluations(self.spec.train)
+        return schedule(self.spec).evaluations
 
     def rollouts(self) -> int:
         """Sets of evaluation episodes one run plays: its evaluations × those each plays (targets alone, rules)."""
@@ -262,21 +261,18 @@ class TaskPlan:
     def run_s(self) -> dict[str, float]:
         """Seconds of one run, by part."""
         # probed by Plan.estimate, which asks for this
-        p, env, sp, tr = cast(Probe, self.probe), cast(EnvProbe, self.env), self.spec, self.spec.train
+        p, env, sp = cast(Probe, self.probe), cast(EnvProbe, self.env), self.spec
         steps, E = self.eval_env_steps()
         step_s = env.step_s * E / (min(E, os.cpu_count() or 1) if sp.eval.vector == "async" else 1)
-        learned = sp.variant.alpha == "learned"
-        ckpts = tr.steps // tr.checkpoint_every + (tr.steps % tr.checkpoint_every != 0) + 2 * learned
-        return {"V": sp.value.v_steps * p.v_s if learned else 0.0,
-                "α": sp.value.alpha_steps * p.alpha_s if learned else 0.0,
-                "policy": tr.steps * p.policy_s,
+        run = schedule(sp)
+        return {"V": run.v_steps * p.v_s, "α": run.alpha_steps * p.alpha_s, "policy": run.policy_steps * p.policy_s,
                 "evaluation": self.rollouts() * (steps * (p.act_s + step_s) + E * env.make_s),
-                "other": ckpts * p.checkpoint_s + p.build_s + env.make_s + p.histogram_s}
+                "other": run.checkpoints * p.checkpoint_s + p.build_s + env.make_s + p.histogram_s}
 
     def run_steps(self) -> dict[str, int]:
         """What one run counts of each part (updates; vector-env steps of the evaluations)."""
-        sp, learned = self.spec, self.spec.variant.alpha == "learned"
-        return {"V": sp.value.v_steps * learned, "α": sp.value.alpha_steps * learned, "policy": sp.train.steps,
+        run = schedule(self.spec)
+        return {"V": run.v_steps, "α": run.alpha_steps, "policy": run.policy_steps,
                 "evaluation": self.rollouts() * self.eval_env_steps()[0]}
 
 

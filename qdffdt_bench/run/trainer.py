@@ -21,6 +21,7 @@ import contextlib
 import math
 import random
 import time
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -66,6 +67,32 @@ def evaluates_at(tr: TrainSpec, step: int) -> bool:
 def n_evaluations(tr: TrainSpec) -> int:
     """How many evaluations a run makes (:func:`evaluates_at` over steps 1..steps); the plan counts them so."""
     return tr.steps // tr.eval_every + (tr.steps % tr.eval_every != 0)
+
+
+def has_value_stages(spec: TaskSpec) -> bool:
+    """Whether stages 1-2 (V, then α) run: for a learned α̂ only (a fixed α̂ needs neither network)."""
+    return spec.variant.alpha == "learned"
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """What one run does, in the trainer's own counts (the plan's estimate multiplies its probe by these)."""
+
+    v_steps: int
+    alpha_steps: int
+    policy_steps: int
+    evaluations: int
+    checkpoints: int
+    """Written: every checkpoint_every policy steps and at the last, one after each value stage, and one kept per
+    evaluation with train.keep_checkpoints."""
+
+
+def schedule(spec: TaskSpec) -> Schedule:
+    tr, vs, value = spec.train, spec.value, has_value_stages(spec)
+    evals = n_evaluations(tr)
+    ckpts = tr.steps // tr.checkpoint_every + (tr.steps % tr.checkpoint_every != 0) + 2 * value
+    return Schedule(vs.v_steps * value, vs.alpha_steps * value, tr.steps, evals,
+                    ckpts + evals * tr.keep_checkpoints)
 
 
 class StageClock:
@@ -191,7 +218,7 @@ class Trainer:
         self.log = Loggers(self.run, self.logger_names, self.state["step"])
         try:
             with own if own is not None else contextlib.nullcontext(), interrupt.graceful_interrupt(self.console):
-                if self.spec.variant.alpha == "learned":
+                if has_value_stages(self.spec):
                     self._value_stages(progress)
                 self.state["stage"] = "policy"
                 alpha_stats = self._freeze_alpha()  # after the stages or after resuming past them
