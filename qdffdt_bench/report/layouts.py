@@ -6,6 +6,7 @@ are the suite's to say (:class:`qdffdt_bench.contract.suite.Suite`'s ``paper_*``
 from __future__ import annotations
 
 import csv
+import re
 from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
@@ -132,12 +133,21 @@ def _fmt(x: float) -> str:
     return f"{x:g}"
 
 
-def label_keys(label: str, variant: str) -> set[str]:
-    """The override keys a run label names (``runs.run_label``: ``variant_key=value_key=value``, keys
-    sorted, dotted, possibly with underscores, e.g. ``train.lambda_bc``)."""
-    import re
+_LABEL_KEY = re.compile(r"(?:^|_)([A-Za-z][\w.]*?)=")
 
-    return set(re.findall(r"(?:^|_)([A-Za-z][\w.]*?)=", label[len(variant):]))
+
+def label_parts(label: str, variant: str) -> list[tuple[str, str]]:
+    """The (key, value) overrides a run label names (``runs.run_label``: ``variant_key=value_key=value``, keys
+    sorted, dotted, possibly with underscores, e.g. ``train.lambda_bc``), each value up to the next key."""
+    rest = label[len(variant):]
+    found = list(_LABEL_KEY.finditer(rest))
+    ends = [m.start() for m in found[1:]] + [len(rest)] * bool(found)
+    return [(m.group(1), rest[m.end():end]) for m, end in zip(found, ends, strict=True)]
+
+
+def label_keys(label: str, variant: str) -> set[str]:
+    """The override keys a run label names (:func:`label_parts`)."""
+    return {k for k, _ in label_parts(label, variant)}
 
 
 def _differs_only_in(spec: dict, summary: dict, keys: set[str]) -> bool:
@@ -218,13 +228,7 @@ def method_label(label: str, variant: str) -> str:
     """A run label as a table's method: the variant's paper name and the overrides that change what it trains
     or how it is scored (``QDFFDT (preset=cpu)``, ``QDFFDT (preset=cpu, train.q_ramp_steps=2000)``), not
     :data:`RECORD_KEYS`."""
-    import re
-
-    rest = label[len(variant) + 1:] if label.startswith(variant + "_") else ""
-    # a label's keys are dotted spec keys, "preset" and "alpha" (runs.run_label): split only before those, so the
-    # underscore inside train.lambda_bc=0.3 stays
-    parts = [p for p in re.split(r"_(?=(?:[a-z]+\.[\w.]+|preset|alpha)=)", rest)
-             if p and p.split("=")[0] not in RECORD_KEYS]
+    parts = [f"{k}={v}" for k, v in label_parts(label, variant) if k not in RECORD_KEYS]
     name = FIG_NAMES.get(variant, variant)
     return f"{name} ({', '.join(parts)})" if parts else name
 

@@ -131,12 +131,11 @@ class Contexts:
         for buf in (self.obs, self.rtg, self.timestep, self.actions):
             buf[i].zero_()
         self.obs[i, 0] = obs
+        # the paper's M candidates, or QT's T target histories (candidate_rtgs of T rows: the targets, no noise)
+        self.rtg[i, :, 0] = candidate_rtgs(self.spec.eval, self.spec.data.rtg_scale, self.rtg.shape[1],
+                                           self.gen).to(obs.device)
         if self.qt:
-            self.rtg[i, :, 0] = torch.tensor(self.spec.eval.targets, device=obs.device) / self.spec.data.rtg_scale
             self.has_prev[i] = False
-        else:
-            self.rtg[i, :, 0] = candidate_rtgs(self.spec.eval, self.spec.data.rtg_scale, self.M,
-                                               self.gen).to(obs.device)
         self.length[i], self.t[i] = 1, 0
 
     def act(self) -> torch.Tensor:

@@ -143,7 +143,9 @@ def narrow(grids: list[Grid], registry: Registry, suites: list[str] | None = Non
     for g in grids:
         for s in g.suites:
             ts = g.tasks or registry.suite(s).default_tasks()
-            seen["suites"].add(s), seen["tasks"].update(ts), seen["variants"].update(g.variants)
+            seen["suites"].add(s)
+            seen["tasks"].update(ts)
+            seen["variants"].update(g.variants)
             if suites is not None and s not in suites:
                 continue
             ts = [t for t in ts if tasks is None or t in tasks]

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
-from qdffdt_bench.run.sweep import Grid, expand, load_sweep, sweep, sweep_grids
+from qdffdt_bench.run.sweep import Grid, expand, load_sweep, narrow, sweep, sweep_grids
 from qdffdt_bench.store.runs import read_jsonl
 from qdffdt_bench.util.errors import BenchError, SpecError
 
@@ -57,6 +57,23 @@ def test_shipped_sweep_files_resolve_to_their_cells(registry, tmp_path, monkeypa
     cells = expand(sweep_grids("table1", registry), tmp_path, registry)
     assert len(cells) == 2 * 10 + 2 * 4 * 10  # DT, SSDT; QT-style variants at four λ (η = 1/λ); 10 seeds each
     assert len({c.run_dir for c in cells}) == len(cells)
+
+
+def test_part_of_a_joined_sweep_file_runs_alone(registry, tmp_path):
+    """--suites / --tasks / --variants keep only a sweep file's cells on those (each grid split per suite); a
+    name the file does not hold, or names no cell holds together, is one line."""
+    grids = sweep_grids("table2_cpu", registry)
+    part = narrow(grids, registry, None, ["umaze", "partial"], ["dt"], "table2_cpu")
+    assert sorted((g.suites, g.tasks, g.variants) for g in part) == [
+        (["antmaze"], ["umaze"], ["dt"]), (["kitchen"], ["partial"], ["dt"]), (["maze2d"], ["umaze"], ["dt"])]
+    cells = expand(part, tmp_path, registry)
+    assert {(c.suite, c.task, c.variant) for c in cells} == {("maze2d", "umaze", "dt"), ("antmaze", "umaze", "dt"),
+                                                            ("kitchen", "partial", "dt")}
+    assert len(cells) == 3 * 5  # 5 seeds each, as the file says
+    with pytest.raises(BenchError, match=r"--tasks: umazex not in table2_cpu \(its tasks: .*partial"):
+        narrow(grids, registry, None, ["umazex"], None, "table2_cpu")
+    with pytest.raises(BenchError, match=r"table2_cpu: no cell has these --suites, --tasks and --variants together"):
+        narrow(grids, registry, ["kitchen"], ["umaze"], None, "table2_cpu")
 
 
 def test_a_bad_sweep_file_is_one_line_per_error(tmp_path):
