@@ -535,6 +535,8 @@ def test_rescore_through_the_cli_says_how_to_keep_checkpoints(toy_run):
     does not exist: one line naming the known ones."""
     one_error_line(CliRunner().invoke(app, ["rescore", str(toy_run), "--rules", "first"]),
                    "keeps no checkpoints to rescore", "train.keep_checkpoints=true")
+    one_error_line(CliRunner().invoke(app, ["rescore", str(toy_run), "--rules", "first", "--steps", "1000,last"]),
+                   "--steps: expected whole numbers (got 'last')")
 
 
 def test_evaluate_says_which_step_it_scores_and_warns_on_an_unfinished_run(toy_run, tmp_path):
