@@ -21,6 +21,7 @@ from rich.table import Table
 from .contract.registry import default_registry, quiet_third_party
 from .specs import flatten, load_suite_file, parse_set, validate_file
 from .specs.variants import VARIANTS, all_structures
+from .store.summary import BEHAVIOR, BEST, DATA_SCORE, FINAL, METRIC, METRICS, SEEDS
 from .util.errors import BenchError, PluginError, SpecError
 from .util.progress import num
 
@@ -109,40 +110,44 @@ def run(
     for s in summaries:
         groups[(s["task"], s["label"], s["metric"])].append(s)
     table = Table(title=f"{suite} — {variant}")
-    for col in ("task", "variant", "metric", "final score (mean ± std)", "seeds"):
+    for col in ("task", "variant", METRIC.header, f"{FINAL.header} (mean ± std)", SEEDS.header):
         table.add_column(col, overflow="fold")  # a long run label wraps, never ends in "…"
     for (t, label, metric), ss in groups.items():
-        scores = [s.get("final_score") for s in ss]
-        table.add_row(t, label, METRIC_NAMES.get(metric) or "—", seeds_cell(scores), str(len(scores)))
+        scores = [s.get(FINAL.field) for s in ss]
+        table.add_row(t, label, metric_name(metric), seeds_cell(scores), str(len(scores)))
     console.print(table)
 
 
-METRIC_NAMES = {"success": "success rate %", "normalized": "normalized score"}
+def metric_name(metric: str | None) -> str:
+    """A summary's ``metric`` as the run table names it (a success rate in %); "—" when unknown."""
+    name = METRICS.get(metric or "")
+    return "—" if name is None else name + (" %" if metric == "success" else "")
 
 
 def summary_text(s: dict[str, Any], run_dir: Path) -> str:
-    """What ``run`` prints for one finished run (summary.json's fields); any score may be missing (None, or
-    absent in an older summary): a task without a behaviour policy (pen-cloned) or a data score, a run with
-    per-target scores (variants without Q), a success rate instead of a normalised score."""
+    """What ``run`` prints for one finished run (summary.json's fields, named by their columns in
+    ``store.summary``); any score may be missing (None, or absent in an older summary): a task without a
+    behaviour policy (pen-cloned) or a data score, a run with per-target scores (variants without Q), a success
+    rate instead of a normalised score."""
     g = s.get
 
     def score(x: float | None) -> str:
-        return num(x) + (" %" if x is not None and g("metric") == "success" else "")
+        return num(x) + (" %" if x is not None and g(METRIC.field) == "success" else "")
 
-    name = {"success": "success rate", "normalized": "normalized score"}.get(g("metric") or "", "score")
+    name = METRICS.get(g(METRIC.field) or "", "score")
     best_at = f" at step {g('best_step')}" if g("best_step") is not None else ""
-    lines = [f"{g('suite')}/{g('task')} {g('label')} seed {g('seed')}: {name} {score(g('final_score'))} "
-             f"(best during training {score(g('best_score_during_training'))}{best_at})"]
+    lines = [f"{g('suite')}/{g('task')} {g('label')} seed {g('seed')}: {name} {score(g(FINAL.field))} "
+             f"({BEST.header} {score(g(BEST.field))}{best_at})"]
     if g("final_per_target"):
         lines.append("  per target: " + ", ".join(f"{num(p.get('target'), 'g')} → {num(p.get('score_mean'))}"
                                                   for p in s["final_per_target"]))
-    scores = dict(g("behavior") or {})
+    scores = dict(g(BEHAVIOR.field) or {})
     # "behavior" is the suite's behaviour policy itself, the others are related controllers (named)
     own = num(scores.pop("behavior")) if "behavior" in scores else ("" if scores else "—")
     others = ", ".join(f"{k} {num(v)}" for k, v in scores.items())
     behavior = f"{own} ({others})" if own and others else own or others
     # our own controller's score (the stand-in's behaviour policy), never the dataset's: real data have none here
-    lines.append(f"  data score {num(g('data_score_mean'))}; our behaviour controller {behavior}")
+    lines.append(f"  {DATA_SCORE.header} {num(g(DATA_SCORE.field))}; {BEHAVIOR.header} {behavior}")
     lines.append(f"  results in {run_dir}")
     return "\n".join(lines)
 

@@ -16,6 +16,7 @@ import numpy as np
 from ..contract.registry import default_registry
 from ..contract.suite import Suite
 from ..run.scores import seed_spread
+from ..store.summary import BEST, DATA_KINDS, FINAL, SEEDS, STAND_IN
 from ..util import files
 from ..util.errors import PluginError, UnknownNameError
 from ..util.plots import png as _png
@@ -24,7 +25,7 @@ from .analysis import fig7_rows
 from .protocol import critic_rows, rules_rows, targets_rows
 from .stats import ci_cell as _ci_cell
 from .stats import seed_ci as _seed_ci
-from .tables import _spec, aggregate, collect_summaries, markdown_table, provenance, to_csv
+from .tables import _spec, collect_summaries, markdown_table, provenance, to_csv
 
 PAPER_DIR = Path(__file__).resolve().parents[1] / "paper"  # the paper's own tables (package data)
 
@@ -77,6 +78,21 @@ def _cell(mean: float | str | None, std: float | str | None) -> str:
 
 
 
+def seed_cells(ss: list[dict]) -> dict[str, str]:
+    """A layout's cells for one of our settings over its seeds' summaries ``ss``: the final score (mean ± sample
+    std), its 95 % CI, the best during training, the seeds and the data kind, under their columns' headers."""
+    finals = [s[FINAL.field] for s in ss]
+    return {FINAL.header: _cell(*seed_spread(finals)), "95 % CI": _seed_ci(finals),
+            BEST.header: _cell(*seed_spread([s[BEST.field] for s in ss])), SEEDS.header: str(len(ss)),
+            STAND_IN.header: DATA_KINDS[bool(ss[0][STAND_IN.field])]}
+
+
+def paper_cells(p: dict, seeds: str) -> dict[str, str]:
+    """The same cells for one of the paper's rows ``p`` (its mean ± std on D4RL; no CI, no best-during-training)."""
+    return {FINAL.header: _cell(p["mean"], p["std"]), "95 % CI": "—", BEST.header: "—", SEEDS.header: seeds,
+            STAND_IN.header: "D4RL"}
+
+
 def table2_rows(summaries: list[dict]) -> list[dict]:
     """Table 2's layout, long form: per dataset (in the paper's order), our variants (final score mean ± std
     over seeds, best during training, seeds, data provenance), then the paper's methods (marked as such). Runs
@@ -84,34 +100,27 @@ def table2_rows(summaries: list[dict]) -> list[dict]:
     datasets the paper's table does not list go under their suite's ``paper_domain``."""
     named = {(s["suite"], s["task"]): paper_of(s) for s in summaries}
     mine = [s for s in summaries if named[(s["suite"], s["task"])]["in_table2"]]
-    finals: dict[tuple, list[float]] = defaultdict(list)
+    by_cell: dict[tuple, list[dict]] = defaultdict(list)
     for s in mine:
-        finals[(s["suite"], s["task"], s["label"])].append(s["final_score"])
-    ours = aggregate(mine)
+        by_cell[(s["suite"], s["task"], s["label"])].append(s)
     variant_of = {s["label"]: s["variant"] for s in mine}
-    by_dataset: dict[str, list[dict]] = defaultdict(list)
-    for r in ours:
-        by_dataset[named[(r["suite"], r["task"])]["dataset"]].append(r)
+    by_dataset: dict[str, list[tuple]] = defaultdict(list)
+    for cell in sorted(by_cell):
+        by_dataset[named[cell[:2]]["dataset"]].append(cell)
     paper = paper_rows("2")
     order = list(dict.fromkeys([p["dataset"] for p in paper] + sorted(by_dataset)))
     rows = []
     for dataset in order:
         first = by_dataset[dataset][0] if by_dataset.get(dataset) else None
         domain = next((p["domain"] for p in paper if p["dataset"] == dataset),
-                      named[(first["suite"], first["task"])]["domain"] if first else "")
-        for r in by_dataset.get(dataset, []):
-            rows.append({"dataset": dataset, "domain": domain,
-                         "method": method_label(r["variant"], variant_of[r["variant"]]), "source": "ours",
-                         "final score": _cell(r["final_mean"], r["final_std"]),
-                         "95 % CI": _seed_ci(finals[(r["suite"], r["task"], r["variant"])]),
-                         "best during training": _cell(r["best_mean"], r["best_std"]), "seeds": str(r["seeds"]),
-                         "data": "local stand-in" if r["stand_in"] else "Minari/D4RL"})
+                      named[first[:2]]["domain"] if first else "")
+        for cell in by_dataset.get(dataset, []):
+            rows.append({"dataset": dataset, "domain": domain, "method": method_label(cell[2], variant_of[cell[2]]),
+                         "source": "ours", **seed_cells(by_cell[cell])})
         if dataset in by_dataset:  # the paper's numbers beside ours, for the datasets we ran
             for p in (p for p in paper if p["dataset"] == dataset):
                 rows.append({"dataset": dataset, "domain": domain, "method": p["method"], "source": "paper, Table 2",
-                             "final score": _cell(p["mean"], p["std"]), "95 % CI": "—",
-                             "best during training": "—", "seeds": "5" if p["method"] == "QDFFDT" else "—",
-                             "data": "D4RL"})
+                             **paper_cells(p, "5" if p["method"] == "QDFFDT" else "—")})
     return rows
 
 
@@ -200,18 +209,11 @@ def setting_rows(summaries: list[dict], setting: Callable[[dict], str | None], k
         mine = sorted({n for d, n in groups if d == dataset},
                       key=lambda n: (paper_names.index(n) if n in paper_names else len(paper_names), n))
         for name in mine:
-            ss = groups[(dataset, name)]
-            fm, fs = seed_spread([x["final_score"] for x in ss])
-            bm, bs = seed_spread([x["best_score_during_training"] for x in ss])
             rows.append({"dataset": dataset, "domain": domain, "setting": name, "source": "ours",
-                         "final score": _cell(fm, fs), "95 % CI": _seed_ci([x["final_score"] for x in ss]),
-                         "best during training": _cell(bm, bs), "seeds": str(len(ss)),
-                         "data": "local stand-in" if ss[0]["stand_in"] else "Minari/D4RL"})
+                         **seed_cells(groups[(dataset, name)])})
         for p in (p for p in paper if p["dataset"] == dataset):
             rows.append({"dataset": dataset, "domain": domain, "setting": p["method"],
-                         "source": f"paper, Table {table}",
-                         "final score": _cell(p["mean"], p["std"]), "95 % CI": "—", "best during training": "—",
-                         "seeds": "5", "data": "D4RL"})
+                         "source": f"paper, Table {table}", **paper_cells(p, "5")})
     return rows
 
 
@@ -245,7 +247,7 @@ def variant_rows(summaries: list[dict], variants: tuple[str, ...], group: str) -
         if name not in variants or not _differs_only_in(spec, sm, set()):
             continue
         dataset = paper_of(sm)["dataset"]
-        per[(sm["suite"] if group == "suite" else dataset, dataset, name)].append(sm["final_score"])
+        per[(sm["suite"] if group == "suite" else dataset, dataset, name)].append(sm[FINAL.field])
     groups = sorted({g for g, _, _ in per})
     rows = []
     for g in groups:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ..store.summary import FINAL
 from ..util import files
 from ..util.errors import BenchError, UnknownNameError
 from ..util.plots import png as _png
@@ -71,7 +72,7 @@ def scores_by_label(summaries: list[dict]) -> dict[str, dict[tuple[str, str], li
     """label → (suite, task) → the final scores of its runs, in seed order."""
     out: dict[str, dict[tuple[str, str], list[float]]] = defaultdict(dict)
     for s in sorted(summaries, key=lambda s: s["seed"]):
-        out[s["label"]].setdefault((s["suite"], s["task"]), []).append(s["final_score"])
+        out[s["label"]].setdefault((s["suite"], s["task"]), []).append(s[FINAL.field])
     return out
 
 

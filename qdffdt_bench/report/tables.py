@@ -13,6 +13,7 @@ import numpy as np
 
 from ..run.scores import seed_spread, seeds_cell
 from ..store import runs
+from ..store.summary import BEHAVIOR, BEST, DATA_KINDS, DATA_SCORE, EPISODES, FINAL, SEEDS, STAND_IN, STEPS, behavior_of
 from ..util import files
 from ..util.errors import BenchError
 
@@ -46,7 +47,7 @@ def collect_summaries(root: Path, last: int = 1) -> list[dict]:
         ids.add(key)
         s["_dir"] = str(p.parent)
         if last > 1:
-            s["final_score"], s["final_evals"] = mean_of_last(p.parent / runs.RunDir.EVAL, last)
+            s[FINAL.field], s["final_evals"] = mean_of_last(p.parent / runs.RunDir.EVAL, last)
         rows.append(s)
     return rows
 
@@ -80,40 +81,42 @@ def mean_of_last(eval_path: Path, n: int) -> tuple[float, int]:
 
 
 def aggregate(summaries: list[dict]) -> list[dict]:
+    """report.csv's rows: per suite, task and label, the seeds' final and best scores (mean, sample std and the
+    "mean ± std" cell) and the cell's data score, behaviour score, steps, episodes and data kind (its first run's:
+    one spec, one dataset), each under its column's key (``store.summary``'s columns)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for s in summaries:
         groups[(s["suite"], s["task"], s["label"])].append(s)
     out = []
     for (suite, task, label), ss in sorted(groups.items()):
-        finals, bests = [s["final_score"] for s in ss], [s["best_score_during_training"] for s in ss]
-        fm, fs = seed_spread(finals)
-        bm, bs = seed_spread(bests)
-        out.append({"suite": suite, "task": task, "variant": label, "seeds": len(ss), "final_mean": fm,
-                    "final_std": fs, "best_mean": bm, "best_std": bs, "final": seeds_cell(finals),
-                    "best": seeds_cell(bests), "data_score": ss[0]["data_score_mean"],
-                    # the suite's behaviour score: "behavior" where it has one, else its first (kitchen's
-                    # demonstrator_to_targets, atari's tiers)
-                    "behavior_score": _behavior(ss[0].get("behavior") or {}),
-                    "steps": ss[0]["steps"], "episodes": ss[0]["episodes"], "stand_in": ss[0]["stand_in"]})
+        row = {"suite": suite, "task": task, "variant": label, SEEDS.key: len(ss)}
+        for col in (FINAL, BEST):
+            xs = [s[col.field] for s in ss]
+            row[f"{col.key}_mean"], row[f"{col.key}_std"] = seed_spread(xs)
+        for col in (FINAL, BEST):
+            row[col.key] = seeds_cell([s[col.field] for s in ss])
+        first = ss[0]
+        row |= {DATA_SCORE.key: first[DATA_SCORE.field], BEHAVIOR.key: behavior_of(first),
+                STEPS.key: first[STEPS.field], EPISODES.key: first[EPISODES.field],
+                STAND_IN.key: first[STAND_IN.field]}
+        out.append(row)
     return out
 
 
-def _behavior(scores: dict) -> float | None:
-    if "behavior" in scores:
-        return scores["behavior"]
-    return next(iter(scores.values()), None)
+def _num(x: float | None) -> str:
+    return "—" if x is None else f"{x:.1f}"
 
 
 def to_markdown(rows: list[dict], last: int = 1) -> str:
-    final = "final score" if last == 1 else f"final score (mean of the last {last} evaluations)"
-    lines = [f"| suite | task | variant | seeds | {final} | best during training | our behaviour controller "
-             "| data score | steps |", "|---|---|---|---|---|---|---|---|---|"]
+    final = FINAL.header if last == 1 else f"{FINAL.header} (mean of the last {last} evaluations)"
+    cols = ["suite", "task", "variant", SEEDS.header, final, BEST.header, BEHAVIOR.header, DATA_SCORE.header,
+            STEPS.header]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
-        task = r["task"] + (" (local stand-in data)" if r["stand_in"] else "")
-        beh = "—" if r["behavior_score"] is None else f"{r['behavior_score']:.1f}"
-        data = "—" if r["data_score"] is None else f"{r['data_score']:.1f}"
-        lines.append(f"| {r['suite']} | {task} | {r['variant']} | {r['seeds']} | {r['final']} | {r['best']} | {beh} | "
-                     f"{data} | {r['steps']} |")
+        task = r["task"] + (f" ({DATA_KINDS[True]} data)" if r[STAND_IN.key] else "")
+        cells = [r["suite"], task, r["variant"], str(r[SEEDS.key]), r[FINAL.key], r[BEST.key],
+                 _num(r[BEHAVIOR.key]), _num(r[DATA_SCORE.key]), str(r[STEPS.key])]
+        lines.append("| " + " | ".join(cells) + " |")
     lines.append("\n± is the sample std over seeds (ddof = 1); a cell of one seed has none, and a run without a "
                  "score is left out of its cell (counted beside it).")
     return "\n".join(lines) + "\n"
@@ -157,9 +160,6 @@ def _summary_budget(s: dict, why: str) -> str:
     return f"{s.get('steps', '?')} steps; {s.get('episodes', '?')} evaluation episodes ({why})"
 
 
-DATA_KIND = {True: "local stand-in", False: "not a stand-in", None: "source not recorded"}
-
-
 def provenance(summaries: list[dict], command: str | None = None, last: int = 1, layout: bool = False) -> str:
     """The lines a generated table opens with (a result names its command, budget and data in the file
     itself): the command that wrote it, how many runs, each label's budget (:func:`_budget`, labels with the same
@@ -180,11 +180,11 @@ def provenance(summaries: list[dict], command: str | None = None, last: int = 1,
             except (BenchError, KeyError, TypeError, ValueError):
                 budget = _summary_budget(s, "spec.json unreadable")
         budgets[budget].add(str(s.get("label")))
-    data = {(s.get("dataset_id") or f"{s['suite']}/{s['task']}", s.get("stand_in")) for s in summaries}
+    data = {(s.get("dataset_id") or f"{s['suite']}/{s['task']}", s.get(STAND_IN.field)) for s in summaries}
     lines.append(f"Its root holds {len(summaries)} runs (the layout takes those its rows name)." if layout
                  else f"{len(summaries)} runs.")
     lines += [f"Budget: {b} ({', '.join(sorted(labels))})." for b, labels in sorted(budgets.items())]
-    lines.append("Data: " + ", ".join(f"`{d}` ({DATA_KIND.get(kind, DATA_KIND[None])})"
+    lines.append("Data: " + ", ".join(f"`{d}` ({DATA_KINDS.get(kind, DATA_KINDS[None])})"
                                        for d, kind in sorted(data, key=str)) + ".")
     lines.append("Final score: each run's last evaluation." if last == 1
                  else f"Final score: the mean of each run's last {last} evaluations.")

@@ -12,7 +12,7 @@ by a later version) but checks the types of those it does; writing accepts exact
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, NamedTuple
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -79,6 +79,42 @@ class RunSummary(BaseModel):
     precision: dict[str, str] | None = None
     train_wall_s: float | None = None
     total_wall_s: float | None = None
+
+
+# ------------------------------------------------------------------------------ the summary's fields as columns
+# Every table that shows runs — report.md / report.csv, the paper layouts, the CLI's run table and `run`'s lines —
+# names a summary field by its column declared here, beside the field, so a field and its columns change together.
+class Column(NamedTuple):
+    field: str
+    """The RunSummary field the column reads."""
+    header: str
+    """Its name in a Markdown table, a layout's CSV and the CLI's lines."""
+    key: str
+    """report.csv's name for it (``key``, and for a score over seeds ``key_mean`` / ``key_std`` too)."""
+
+
+FINAL = Column("final_score", "final score", "final")
+BEST = Column("best_score_during_training", "best during training", "best")
+SEEDS = Column("seed", "seeds", "seeds")  # a cell's count of runs
+DATA_SCORE = Column("data_score_mean", "data score", "data_score")
+BEHAVIOR = Column("behavior", "our behaviour controller", "behavior_score")
+STEPS = Column("steps", "steps", "steps")
+EPISODES = Column("episodes", "evaluation episodes", "episodes")
+STAND_IN = Column("stand_in", "data", "stand_in")
+METRIC = Column("metric", "metric", "metric")
+COLUMNS = (FINAL, BEST, SEEDS, DATA_SCORE, BEHAVIOR, STEPS, EPISODES, STAND_IN, METRIC)
+
+METRICS = {"normalized": "normalized score", "success": "success rate"}
+"""``metric``'s values as a table names them (a success rate is in %)."""
+DATA_KINDS = {True: "local stand-in", False: "Minari/D4RL", None: "source not recorded"}
+"""``stand_in``'s values as a table names them: our generated stand-in, or a user's Minari / D4RL file."""
+
+
+def behavior_of(summary: dict[str, Any]) -> float | None:
+    """The behaviour score a table shows: ``behavior``'s "behavior" (the stand-in's behaviour policy itself) where
+    the suite has one, else its first (Kitchen's demonstrator_to_targets, Atari's tiers)."""
+    scores = summary.get(BEHAVIOR.field) or {}
+    return scores["behavior"] if "behavior" in scores else next(iter(scores.values()), None)
 
 
 def _one_line(path: Any, exc: ValidationError, then: str = "delete the run directory to start over") -> BenchError:

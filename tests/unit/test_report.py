@@ -17,6 +17,25 @@ def summary(suite, task, label, seed, final, best, stand_in=True):
             "steps": 100, "episodes": 10, "stand_in": stand_in, "metric": "normalized"}
 
 
+def test_every_column_of_a_runs_table_is_a_summary_field():
+    """The tables of runs (report.md / .csv, the layouts, the CLI) name summary fields by the columns declared
+    beside RunSummary: each column reads a field the summary has, no two share a header or a CSV key, every
+    ``eval.score`` a spec may choose has a metric name, and report.csv's columns are the declared keys."""
+    from typing import get_args
+
+    from qdffdt_bench.report import aggregate
+    from qdffdt_bench.specs.schema import EvalSpec
+    from qdffdt_bench.store.summary import BEST, COLUMNS, FINAL, METRICS, RunSummary
+
+    assert {c.field for c in COLUMNS} <= set(RunSummary.model_fields)
+    assert len({c.header for c in COLUMNS}) == len({c.key for c in COLUMNS}) == len(COLUMNS)
+    assert set(get_args(EvalSpec.model_fields["score"].annotation)) == set(METRICS)
+    row = aggregate([summary("mujoco", "hopper-medium", "dt", k, 10.0 * k, 20.0) for k in range(3)])[0]
+    assert set(row) == {"suite", "task", "variant"} | {c.key for c in COLUMNS if c.field not in ("metric",)} | {
+        f"{c.key}_{m}" for c in (FINAL, BEST) for m in ("mean", "std")}
+    assert row[FINAL.key] == "10.0 ± 10.0" and row[BEST.key] == "20.0 ± 0.0"
+
+
 def spec(name, alpha_fixed=None, fusion="add", K=5, bellman="nstep"):
     """The fields of a run's spec.json the ablation layouts read (single-branch variants fix α̂, as ours do)."""
     fixed = alpha_fixed if alpha_fixed is not None else {"dt": 1.0, "dt-noact": 1.0, "ssdt": 1.0, "rc-mlp": 0.0,
