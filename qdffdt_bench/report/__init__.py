@@ -44,12 +44,10 @@ from .analysis import alpha_rtg_view, fig7_rows, spearman
 from .layouts import (
     FIG4_VARIANTS,
     FIG5_VARIANTS,
-    FIG_NAMES,
     FIGURES,
     LAYOUTS,
     PAPER_DIR,
     bar_figure,
-    label_keys,
     paper_dataset_name,
     paper_rows,
     setting_rows,
@@ -58,6 +56,7 @@ from .layouts import (
     variant_rows,
     write_layout,
 )
+from .names import FIG_NAMES, RECORD_KEYS, display_names, label_keys, label_parts, method_label
 from .stats import (
     BOOTSTRAP_SEED,
     REPS,
@@ -88,13 +87,14 @@ from .tables import (
 )
 
 __all__ = [
-    "BOOTSTRAP_SEED", "FIG4_VARIANTS", "FIG5_VARIANTS", "FIG_NAMES", "FIGURES", "LAYOUTS", "LOSS_PANELS",
-    "MARKED_UP_TO", "PAPER_DIR", "REPS", "STATS_EXTRA", "aggregate", "alpha_histogram", "alpha_rtg_view",
-    "bar_figure", "collect_summaries", "compare_pair", "draw_curve", "fig7_rows", "improvement_rows",
-    "interval_rows", "label_keys", "markdown_table", "mean_of_last", "paper_dataset_name", "paper_rows",
-    "plot_curves", "plot_improvement", "plot_intervals", "plot_losses", "plot_profiles", "provenance", "resolve_label",
-    "rliable_modules", "score_matrix", "scores_by_label", "setting_rows", "spearman", "stats_markdown", "suite_of",
-    "table2_rows", "to_csv", "to_markdown", "variant_rows", "write_layout", "write_report", "write_stats",
+    "BOOTSTRAP_SEED", "FIG4_VARIANTS", "FIG5_VARIANTS", "FIGURES", "FIG_NAMES", "LAYOUTS", "LOSS_PANELS",
+    "MARKED_UP_TO", "PAPER_DIR", "RECORD_KEYS", "REPS", "STATS_EXTRA", "aggregate", "alpha_histogram",
+    "alpha_rtg_view", "bar_figure", "collect_summaries", "compare_pair", "display_names", "draw_curve", "fig7_rows",
+    "improvement_rows", "interval_rows", "label_keys", "label_parts", "markdown_table", "mean_of_last",
+    "method_label", "paper_dataset_name", "paper_rows", "plot_curves", "plot_improvement", "plot_intervals",
+    "plot_losses", "plot_profiles", "provenance", "resolve_label", "rliable_modules", "score_matrix",
+    "scores_by_label", "setting_rows", "spearman", "stats_markdown", "suite_of", "table2_rows", "to_csv",
+    "to_markdown", "variant_rows", "write_layout", "write_report", "write_stats",
 ]
 
 
@@ -197,7 +197,8 @@ def write_report(root: Path, last: int = 1, stats: bool | None = None, compare: 
     summaries = collect_summaries(root, last)
     pairs = [compare_pair(c, summaries) for c in compare]  # a wrong name fails before any work
     rows = aggregate(summaries)
-    md = provenance(summaries, command, last) + to_markdown(rows, last)
+    names = display_names(summaries)
+    md = provenance(summaries, command, last) + to_markdown(rows, last, names)
     unfinished = unfinished_runs(Path(root))
     if unfinished:  # partial runs are in no table: say so, and where each stopped
         md += f"\n{len(unfinished)} unfinished run{'s' * (len(unfinished) != 1)} (no summary.json), not in the " \
@@ -212,7 +213,7 @@ def write_report(root: Path, last: int = 1, stats: bool | None = None, compare: 
                 raise
             md += f"\n{exc}\n"
         else:
-            section, paths = write_stats(summaries, out, pairs, reps, last)
+            section, paths = write_stats(summaries, out, pairs, reps, last, names)
             md += section
     files.atomic_write_text(out / "report.md", md)
     files.atomic_write_text(out / "report.csv", to_csv(rows))

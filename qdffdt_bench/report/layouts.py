@@ -6,7 +6,6 @@ are the suite's to say (:class:`qdffdt_bench.contract.suite.Suite`'s ``paper_*``
 from __future__ import annotations
 
 import csv
-import re
 from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
@@ -22,6 +21,7 @@ from ..util.errors import PluginError, UnknownNameError
 from ..util.plots import png as _png
 from ..util.plots import pyplot as _pyplot
 from .analysis import fig7_rows
+from .names import FIG_NAMES, display_names, label_keys
 from .protocol import critic_rows, rules_rows, targets_rows
 from .stats import ci_cell as _ci_cell
 from .stats import seed_ci as _seed_ci
@@ -103,7 +103,7 @@ def table2_rows(summaries: list[dict]) -> list[dict]:
     by_cell: dict[tuple, list[dict]] = defaultdict(list)
     for s in mine:
         by_cell[(s["suite"], s["task"], s["label"])].append(s)
-    variant_of = {s["label"]: s["variant"] for s in mine}
+    names = display_names(mine)
     by_dataset: dict[str, list[tuple]] = defaultdict(list)
     for cell in sorted(by_cell):
         by_dataset[named[cell[:2]]["dataset"]].append(cell)
@@ -115,7 +115,7 @@ def table2_rows(summaries: list[dict]) -> list[dict]:
         domain = next((p["domain"] for p in paper if p["dataset"] == dataset),
                       named[first[:2]]["domain"] if first else "")
         for cell in by_dataset.get(dataset, []):
-            rows.append({"dataset": dataset, "domain": domain, "method": method_label(cell[2], variant_of[cell[2]]),
+            rows.append({"dataset": dataset, "domain": domain, "method": names[cell[2]],
                          "source": "ours", **seed_cells(by_cell[cell])})
         if dataset in by_dataset:  # the paper's numbers beside ours, for the datasets we ran
             for p in (p for p in paper if p["dataset"] == dataset):
@@ -140,23 +140,6 @@ def _latex(rows: list[dict], caption: str) -> str:
 
 def _fmt(x: float) -> str:
     return f"{x:g}"
-
-
-_LABEL_KEY = re.compile(r"(?:^|_)([A-Za-z][\w.]*?)=")
-
-
-def label_parts(label: str, variant: str) -> list[tuple[str, str]]:
-    """The (key, value) overrides a run label names (``runs.run_label``: ``variant_key=value_key=value``, keys
-    sorted, dotted, possibly with underscores, e.g. ``train.lambda_bc``), each value up to the next key."""
-    rest = label[len(variant):]
-    found = list(_LABEL_KEY.finditer(rest))
-    ends = [m.start() for m in found[1:]] + [len(rest)] * bool(found)
-    return [(m.group(1), rest[m.end():end]) for m, end in zip(found, ends, strict=True)]
-
-
-def label_keys(label: str, variant: str) -> set[str]:
-    """The override keys a run label names (:func:`label_parts`)."""
-    return {k for k, _ in label_parts(label, variant)}
 
 
 def _differs_only_in(spec: dict, summary: dict, keys: set[str]) -> bool:
@@ -219,20 +202,6 @@ def setting_rows(summaries: list[dict], setting: Callable[[dict], str | None], k
 
 FIG4_VARIANTS = ("dt", "rc-mlp", "dffdt", "qrc-transformer", "qrc-mlp", "qdffdt")
 FIG5_VARIANTS = ("dt", "dt-noact", "ssdt")
-FIG_NAMES = {"dt": "DT", "rc-mlp": "RC-MLP", "dffdt": "DFFDT", "qrc-transformer": "QRC-Transformer",
-             "qrc-mlp": "QRC-MLP", "qdffdt": "QDFFDT", "dt-noact": "DT (remove actions)", "ssdt": "SSDT", "qt": "QT"}
-# label keys that say what a run records beside its headline (more rules scored, checkpoints kept), not what it
-# trains or how its headline is scored: a table's method name leaves them out (its provenance line names every label)
-RECORD_KEYS = {"eval.rules", "train.keep_checkpoints"}
-
-
-def method_label(label: str, variant: str) -> str:
-    """A run label as a table's method: the variant's paper name and the overrides that change what it trains
-    or how it is scored (``QDFFDT (preset=cpu)``, ``QDFFDT (preset=cpu, train.q_ramp_steps=2000)``), not
-    :data:`RECORD_KEYS`."""
-    parts = [f"{k}={v}" for k, v in label_parts(label, variant) if k not in RECORD_KEYS]
-    name = FIG_NAMES.get(variant, variant)
-    return f"{name} ({', '.join(parts)})" if parts else name
 
 
 def variant_rows(summaries: list[dict], variants: tuple[str, ...], group: str) -> list[dict]:

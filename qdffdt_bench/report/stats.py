@@ -166,6 +166,11 @@ def improvement_rows(summaries: list[dict], pairs: list[tuple[str, str]], reps: 
     return rows
 
 
+def _namer(names: dict[str, str] | None) -> Callable[[str], str]:
+    """label → the name a table or plot shows for it (``names``, else the label)."""
+    return lambda label: (names or {}).get(label, label)
+
+
 def _short(label: str, width: int = 48) -> str:
     return label if len(label) <= width else label[:width - 1] + "…"
 
@@ -177,9 +182,11 @@ def _ci(point: float, low: float, high: float, digits: int = 1, runs: int = 2) -
     return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
-def plot_intervals(rows: list[dict], path: Path) -> Path | None:
+def plot_intervals(rows: list[dict], path: Path, names: dict[str, str] | None = None) -> Path | None:
     """intervals.png: per label over all its tasks of one unit (else per task), the mean and the IQM (black ticks)
-    with their 95 % CIs (bars); rows of one seed have no interval and are left out (None if none is left)."""
+    with their 95 % CIs (bars); rows of one seed have no interval and are left out (None if none is left). ``names``:
+    label → the name shown (``names.display_names``)."""
+    show = _namer(names)
     plt = _pyplot()
     rows = [r for r in rows if r["task"] == ""] or rows
     rows = [r for r in rows if r["runs_per_task"] > 1]
@@ -193,7 +200,7 @@ def plot_intervals(rows: list[dict], path: Path) -> Path | None:
             ax.vlines(r[key], i - 0.3, i + 0.3, color="black")
         ax.set(title=title, xlabel="final score")
         ax.grid(True, axis="x", alpha=0.3)
-    axes[0][0].set_yticks(range(len(rows)), [f"{_short(r['variant'])} ({r['tasks']} × {r['runs_per_task']})"
+    axes[0][0].set_yticks(range(len(rows)), [f"{_short(show(r['variant']))} ({r['tasks']} × {r['runs_per_task']})"
                                              for r in rows], fontsize=7)
     axes[0][0].invert_yaxis()  # the table's order, top down
     scope = "over all tasks of one unit" if rows[0]["task"] == "" else "per task"
@@ -203,10 +210,11 @@ def plot_intervals(rows: list[dict], path: Path) -> Path | None:
     return path
 
 
-def plot_profiles(summaries: list[dict], path: Path, reps: int = REPS) -> Path:
+def plot_profiles(summaries: list[dict], path: Path, reps: int = REPS, names: dict[str, str] | None = None) -> Path:
     """profiles.png: per label over all its tasks, the score distribution (rliable's performance profile)
     F(τ) = (1/RM) Σ_rm 1[x_rm > τ], the fraction of runs whose final score exceeds τ, with 95 %
     stratified-bootstrap bands."""
+    show = _namer(names)
     library, _ = rliable_modules()
     plt = _pyplot()
     mats = {label: score_matrix(by_task, sorted(by_task)) for label, by_task in scores_by_label(summaries).items()}
@@ -215,7 +223,7 @@ def plot_profiles(summaries: list[dict], path: Path, reps: int = REPS) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, (label, m) in enumerate(sorted(mats.items())):
         profile, ci = _bootstrap(library, m, lambda x: (x.reshape(-1, 1) > taus).mean(0), reps)
-        ax.plot(taus, profile, color=f"C{i % 10}", label=_short(label))
+        ax.plot(taus, profile, color=f"C{i % 10}", label=_short(show(label)))
         ax.fill_between(taus, ci[0], ci[1], color=f"C{i % 10}", alpha=0.15)
     ax.set(xlabel="final score τ", ylabel="fraction of runs with score > τ",
            title=f"score distributions over all tasks (95 % bootstrap bands, {reps} resamples)")
@@ -225,8 +233,9 @@ def plot_profiles(summaries: list[dict], path: Path, reps: int = REPS) -> Path:
     return path
 
 
-def plot_improvement(rows: list[dict], path: Path) -> Path:
+def plot_improvement(rows: list[dict], path: Path, names: dict[str, str] | None = None) -> Path:
     """improvement.png: P(X > Y) over the tasks both ran (black ticks) with its 95 % CI (bars), one row per pair."""
+    show = _namer(names)
     plt = _pyplot()
     rows = [r for r in rows if r["task"] == ""]
     fig, ax = plt.subplots(figsize=(7, 1.2 + 0.45 * len(rows)))
@@ -235,7 +244,7 @@ def plot_improvement(rows: list[dict], path: Path) -> Path:
                 color=f"C{i % 10}")
         ax.vlines(r["p"], i - 0.3, i + 0.3, color="black")
     ax.axvline(0.5, color="grey", linestyle="--", linewidth=0.8)
-    ax.set_yticks(range(len(rows)), [f"{_short(r['x'], 30)} > {_short(r['y'], 30)} ({r['tasks']} tasks)"
+    ax.set_yticks(range(len(rows)), [f"{_short(show(r['x']), 30)} > {_short(show(r['y']), 30)} ({r['tasks']} tasks)"
                                      for r in rows], fontsize=7)
     ax.set(xlim=(0, 1), xlabel="P(X > Y)", title="probability of improvement, 95 % stratified-bootstrap CIs")
     ax.invert_yaxis()
@@ -247,9 +256,11 @@ def plot_improvement(rows: list[dict], path: Path) -> Path:
 UNITS = {"normalized": "normalised scores", "success": "success rates"}
 
 
-def stats_markdown(rows: list[dict], poi: list[dict], last: int, short_runs: int) -> str:
+def stats_markdown(rows: list[dict], poi: list[dict], last: int, short_runs: int,
+                   names: dict[str, str] | None = None) -> str:
     """The report's statistics section: the CIs' method, then a table of mean and IQM per task and over all tasks
-    (that one only where the runs span several tasks), then P(X > Y) per pair."""
+    (that one only where the runs span several tasks), then P(X > Y) per pair; ``names``: label → the name shown."""
+    show = _namer(names)
     final = "the last evaluation of each run (`--last 1`)" if last == 1 else \
         f"the mean of each run's last {last} evaluations (`--last {last}`" + \
         (f"; runs with fewer average all theirs: {short_runs})" if short_runs else ")")
@@ -264,7 +275,7 @@ def stats_markdown(rows: list[dict], poi: list[dict], last: int, short_runs: int
     for r in rows:
         task = r["task"] or f"all {UNITS.get(r['metric'], r['metric'])} ({r['scope']})"
         n = r["runs_per_task"]
-        lines.append(f"| {r['suite'] or 'all'} | {task} | {r['variant']} | {r['tasks']} | "
+        lines.append(f"| {r['suite'] or 'all'} | {task} | {show(r['variant'])} | {r['tasks']} | "
                      f"{n} | {_ci(r['mean'], r['mean_ci_low'], r['mean_ci_high'], runs=n)} | "
                      f"{_ci(r['iqm'], r['iqm_ci_low'], r['iqm_ci_high'], runs=n)} |")
     if poi:
@@ -276,25 +287,26 @@ def stats_markdown(rows: list[dict], poi: list[dict], last: int, short_runs: int
         for r in poi:
             if r["task"] == "" and r["tasks"] == 1:
                 continue
-            lines.append(f"| {r['x']} | {r['y']} | {r['suite'] or 'all'} | {r['task'] or 'all'} | {r['tasks']} | "
+            lines.append(f"| {show(r['x'])} | {show(r['y'])} | {r['suite'] or 'all'} | {r['task'] or 'all'} | "
+                         f"{r['tasks']} | "
                          f"{r['runs_per_task_x']} / {r['runs_per_task_y']} | "
                          f"{_ci(r['p'], r['p_ci_low'], r['p_ci_high'], 2)} |")
     return "\n".join(lines) + "\n"
 
 
 def write_stats(summaries: list[dict], root: Path, pairs: list[tuple[str, str]], reps: int,
-                last: int) -> tuple[str, list[Path]]:
+                last: int, names: dict[str, str] | None = None) -> tuple[str, list[Path]]:
     """The statistics section of report.md, stats.csv (and improvement.csv with ``pairs``) and their plots."""
     rows = interval_rows(summaries, reps)
     poi = improvement_rows(summaries, pairs, reps) if pairs else []
     short_runs = sum(1 for s in summaries if s.get("final_evals", last) < last)
     root = Path(root)
     files.atomic_write_text(root / "stats.csv", to_csv(rows))
-    intervals = plot_intervals(rows, root / "intervals.png")
+    intervals = plot_intervals(rows, root / "intervals.png", names)
     paths = [root / "stats.csv", *([intervals] if intervals else []),
-             plot_profiles(summaries, root / "profiles.png", reps)]
+             plot_profiles(summaries, root / "profiles.png", reps, names)]
     if poi:
         files.atomic_write_text(root / "improvement.csv", to_csv(poi))
-        paths += [root / "improvement.csv", plot_improvement(poi, root / "improvement.png")]
-    return stats_markdown(rows, poi, last, short_runs), paths
+        paths += [root / "improvement.csv", plot_improvement(poi, root / "improvement.png", names)]
+    return stats_markdown(rows, poi, last, short_runs, names), paths
 

@@ -107,19 +107,29 @@ def _num(x: float | None) -> str:
     return "—" if x is None else f"{x:.1f}"
 
 
-def to_markdown(rows: list[dict], last: int = 1) -> str:
+def to_markdown(rows: list[dict], last: int = 1, names: dict[str, str] | None = None) -> str:
+    """report.md's table of :func:`aggregate`'s rows; ``names``: label → the name its row shows
+    (``names.display_names``; the label itself where absent), each named with its label below the table."""
+    names = names or {}
     final = FINAL.header if last == 1 else f"{FINAL.header} (mean of the last {last} evaluations)"
     cols = ["suite", "task", "variant", SEEDS.header, final, BEST.header, BEHAVIOR.header, DATA_SCORE.header,
             STEPS.header]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
         task = r["task"] + (f" ({DATA_KINDS[True]} data)" if r[STAND_IN.key] else "")
-        cells = [r["suite"], task, r["variant"], str(r[SEEDS.key]), r[FINAL.key], r[BEST.key],
+        cells = [r["suite"], task, names.get(r["variant"], r["variant"]), str(r[SEEDS.key]), r[FINAL.key], r[BEST.key],
                  _num(r[BEHAVIOR.key]), _num(r[DATA_SCORE.key]), str(r[STEPS.key])]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("\n± is the sample std over seeds (ddof = 1); a cell of one seed has none, and a run without a "
                  "score is left out of its cell (counted beside it).")
+    lines += label_legend({r["variant"] for r in rows}, names)
     return "\n".join(lines) + "\n"
+
+
+def label_legend(labels: set[str], names: dict[str, str]) -> list[str]:
+    """The lines that name each shown method's run label (report.csv's ``variant``, what ``--compare`` takes)."""
+    named = sorted((names[lb], lb) for lb in labels if names.get(lb, lb) != lb and "=" in lb)  # overrides only
+    return ["", "Run labels: " + "; ".join(f"{n} = `{lb}`" for n, lb in named) + "."] if named else []
 
 
 def to_csv(rows: list[dict]) -> str:

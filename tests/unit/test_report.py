@@ -191,6 +191,20 @@ def test_ablation_tables_read_each_runs_spec(tmp_path):
                                                                                        "train.lambda_bc"}
 
 
+def test_a_table_shows_method_names_and_falls_back_to_labels_where_two_would_read_alike():
+    """Markdown tables show a label as its method (paper name + the overrides that change training or scoring);
+    two labels that differ only in what they record (eval.rules, kept checkpoints) keep their labels."""
+    from qdffdt_bench.report import display_names
+
+    runs = [{"label": "qt_eval.rules=['first']_preset=cpu_train.keep_checkpoints=True", "variant": "qt"},
+            {"label": "dt_preset=cpu_train.lr=0.001", "variant": "dt"},
+            {"label": "qdffdt_eval.rules=['first']_preset=cpu", "variant": "qdffdt"},
+            {"label": "qdffdt_preset=cpu", "variant": "qdffdt"}]
+    labels = [r["label"] for r in runs]
+    assert display_names(runs) == {labels[0]: "QT (preset=cpu)", labels[1]: "DT (preset=cpu, train.lr=0.001)",
+                                   labels[2]: labels[2], labels[3]: labels[3]}
+
+
 def test_figure_layouts_average_each_domain_and_draw_bars(tmp_path):
     """fig4: per domain, the mean over its datasets of each variant at its own settings (runs with --set or
     --alpha-fixed are left out), missing variants as "—"; fig5 per dataset; each with a PNG."""
@@ -308,11 +322,13 @@ def test_report_bootstrap_cis_hold_the_true_mean_and_the_iqm_is_the_hand_value(t
     assert float(rows[("", "dt_preset=cpu")]["mean"]) == pytest.approx((1210 + 320) / 16)
     md = (root / "report.md").read_text()
     assert "stratified bootstrap" in md and "2000 resamples" in md and "last evaluation of each run" in md
-    dt_line = next(line for line in md.splitlines() if line.startswith("| mujoco | hopper-medium-replay | dt_preset"))
-    assert dt_line.startswith("| mujoco | hopper-medium-replay | dt_preset=cpu | 1 | 8 | 151.2 [")
+    # the Markdown shows each label's method name (its CSVs the label), every label named once below the table
+    dt_line = next(line for line in md.splitlines() if line.startswith("| mujoco | hopper-medium-replay | DT ("))
+    assert dt_line.startswith("| mujoco | hopper-medium-replay | DT (preset=cpu) | 1 | 8 | 151.2 [")
+    assert "Run labels: DT (preset=cpu) = `dt_preset=cpu`; QDFFDT (preset=cpu) = `qdffdt_preset=cpu`." in md
     assert "| 35.0 [" in dt_line
     pooled = next(line for line in md.splitlines() if line.startswith("| all | all normalised scores (mujoco/"))
-    assert "| dt_preset=cpu | 2 | 8 |" in pooled  # pooled over tasks of one unit, each named
+    assert "| DT (preset=cpu) | 2 | 8 |" in pooled  # pooled over tasks of one unit, each named
     for name in ("intervals.png", "profiles.png"):
         assert (root / name).read_bytes()[:8] == PNG and f"plot: {root / name}" in res.output.replace("\n", "")
     # the same tree, the same CIs: each cell's bootstrap starts from its own fixed seed
@@ -343,7 +359,7 @@ def test_probability_of_improvement_is_near_one_for_a_clearly_better_variant_and
     for task in TASKS:
         assert float(poi[("qdffdt_preset=cpu", "dffdt_preset=cpu", task)]["p"]) == 1.0
     md = (root / "report.md").read_text()
-    assert "### Probability of improvement" in md and "| qdffdt_preset=cpu | dffdt_preset=cpu | all | all | 3 | " \
+    assert "### Probability of improvement" in md and "| QDFFDT (preset=cpu) | DFFDT (preset=cpu) | all | all | 3 | " \
         "8 / 8 | 1.00 [1.00, 1.00] |" in md
     assert (root / "improvement.png").read_bytes()[:8] == PNG
     bad = CliRunner().invoke(app, ["report", str(root), "--compare", "qdfdt,dt"])
@@ -422,7 +438,7 @@ def test_report_without_rliable_keeps_the_plain_tables_and_says_so_in_one_line(t
     res = CliRunner().invoke(app, ["report", str(root)])
     assert res.exit_code == 0, res.output
     md = (root / "report.md").read_text()
-    assert "| mujoco | hopper-medium-replay (local stand-in data) | qdffdt | 1 | 20.0 (1 seed) |" in md
+    assert "| mujoco | hopper-medium-replay (local stand-in data) | QDFFDT | 1 | 20.0 (1 seed) |" in md
     assert md.count(hint) == 1 and not (root / "stats.csv").exists() and not (root / "intervals.png").exists()
     for ask in (["--compare", "qdffdt,dt"], ["--stats"]):
         bad = CliRunner().invoke(app, ["report", str(root), *ask])
@@ -576,9 +592,9 @@ def test_one_seed_has_no_spread_and_a_missing_score_is_no_nan(tmp_path):
     md = (tmp_path / "report.md").read_text()
     assert "nan" not in md and "± 0.0" not in md
     line = {r.split("|")[3].strip(): r for r in md.splitlines() if r.startswith("| toy")}
-    assert "| 43.6 (1 seed) | 50.0 (1 seed) |" in line["dt"]
-    assert "| 15.0 ± 7.1 (2 of 3 seeds) | 30.0 ± 10.0 |" in line["qdffdt"]
-    assert "| — | — |" in line["rc-mlp"]
+    assert "| 43.6 (1 seed) | 50.0 (1 seed) |" in line["DT"]
+    assert "| 15.0 ± 7.1 (2 of 3 seeds) | 30.0 ± 10.0 |" in line["QDFFDT"]
+    assert "| — | — |" in line["RC-MLP"]
 
 
 def test_statistics_never_pool_units_and_give_one_seed_no_interval(tmp_path):
@@ -597,8 +613,8 @@ def test_statistics_never_pool_units_and_give_one_seed_no_interval(tmp_path):
     md = (tmp_path / "report.md").read_text()
     pooled = [line for line in md.splitlines() if line.startswith("| all |")]
     assert pooled == [next(x for x in pooled if "all normalised scores (mujoco/hopper-medium-replay "
-                                                "mujoco/walker2d-medium-replay) | qdffdt | 2 | 2 |" in x)]
-    dt = next(line for line in md.splitlines() if line.startswith("| mujoco | hopper-medium-replay | dt |"))
+                                                "mujoco/walker2d-medium-replay) | QDFFDT | 2 | 2 |" in x)]
+    dt = next(line for line in md.splitlines() if line.startswith("| mujoco | hopper-medium-replay | DT |"))
     assert "43.6 (1 seed)" in dt and "[43.6, 43.6]" not in dt
 
 
