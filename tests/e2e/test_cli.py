@@ -33,8 +33,10 @@ def test_run_prints_success_rate_writes_run_dir_and_skips_when_done(tmp_path):
     assert again.exit_code == 0 and "already complete, skipping" in again.output
 
     rep = invoke("report", tmp_path)
-    assert rep.exit_code == 0 and "| toy | stitch (local stand-in data) | qdffdt_" in rep.output
+    assert rep.exit_code == 0, rep.output
+    assert "| toy | stitch (local stand-in data) | QDFFDT (" in (tmp_path / "report.md").read_text()
     assert (tmp_path / "report.csv").read_text().startswith("suite,task,variant")
+    assert "\ntoy,stitch,qdffdt_" in (tmp_path / "report.csv").read_text()  # the CSV keeps the run label
     assert (tmp_path / "curves_toy_stitch.png").stat().st_size > 1000
 
 
