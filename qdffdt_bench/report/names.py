@@ -5,7 +5,8 @@ Markdown table and plot of runs shows; the CSVs keep the labels themselves (what
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable
+from collections import Counter
+from collections.abc import Callable, Iterable
 
 _LABEL_KEY = re.compile(r"(?:^|_)([A-Za-z][\w.]*?)=")
 
@@ -46,7 +47,10 @@ def display_names(runs: Iterable[dict]) -> dict[str, str]:
     :data:`RECORD_KEYS`), so no two rows of a table read alike."""
     variant_of = {r["label"]: r["variant"] for r in runs}
     named = {label: method_label(label, v) for label, v in variant_of.items()}
-    counts: dict[str, int] = {}
-    for n in named.values():
-        counts[n] = counts.get(n, 0) + 1
+    counts = Counter(named.values())
     return {label: n if counts[n] == 1 else label for label, n in named.items()}
+
+
+def namer(names: dict[str, str] | None) -> Callable[[str], str]:
+    """label → the name a table or plot shows for it: ``names``' (:func:`display_names`), else the label."""
+    return lambda label: (names or {}).get(label, label)

@@ -17,6 +17,7 @@ from ..util import files
 from ..util.errors import BenchError, UnknownNameError
 from ..util.plots import png as _png
 from ..util.plots import pyplot as _pyplot
+from .names import namer
 from .tables import to_csv
 
 STATS_EXTRA = 'pip install -e ".[stats]"'
@@ -166,11 +167,6 @@ def improvement_rows(summaries: list[dict], pairs: list[tuple[str, str]], reps: 
     return rows
 
 
-def _namer(names: dict[str, str] | None) -> Callable[[str], str]:
-    """label → the name a table or plot shows for it (``names``, else the label)."""
-    return lambda label: (names or {}).get(label, label)
-
-
 def _short(label: str, width: int = 48) -> str:
     return label if len(label) <= width else label[:width - 1] + "…"
 
@@ -186,7 +182,7 @@ def plot_intervals(rows: list[dict], path: Path, names: dict[str, str] | None = 
     """intervals.png: per label over all its tasks of one unit (else per task), the mean and the IQM (black ticks)
     with their 95 % CIs (bars); rows of one seed have no interval and are left out (None if none is left). ``names``:
     label → the name shown (``names.display_names``)."""
-    show = _namer(names)
+    show = namer(names)
     plt = _pyplot()
     rows = [r for r in rows if r["task"] == ""] or rows
     rows = [r for r in rows if r["runs_per_task"] > 1]
@@ -214,7 +210,7 @@ def plot_profiles(summaries: list[dict], path: Path, reps: int = REPS, names: di
     """profiles.png: per label over all its tasks, the score distribution (rliable's performance profile)
     F(τ) = (1/RM) Σ_rm 1[x_rm > τ], the fraction of runs whose final score exceeds τ, with 95 %
     stratified-bootstrap bands."""
-    show = _namer(names)
+    show = namer(names)
     library, _ = rliable_modules()
     plt = _pyplot()
     mats = {label: score_matrix(by_task, sorted(by_task)) for label, by_task in scores_by_label(summaries).items()}
@@ -235,7 +231,7 @@ def plot_profiles(summaries: list[dict], path: Path, reps: int = REPS, names: di
 
 def plot_improvement(rows: list[dict], path: Path, names: dict[str, str] | None = None) -> Path:
     """improvement.png: P(X > Y) over the tasks both ran (black ticks) with its 95 % CI (bars), one row per pair."""
-    show = _namer(names)
+    show = namer(names)
     plt = _pyplot()
     rows = [r for r in rows if r["task"] == ""]
     fig, ax = plt.subplots(figsize=(7, 1.2 + 0.45 * len(rows)))
@@ -260,7 +256,7 @@ def stats_markdown(rows: list[dict], poi: list[dict], last: int, short_runs: int
                    names: dict[str, str] | None = None) -> str:
     """The report's statistics section: the CIs' method, then a table of mean and IQM per task and over all tasks
     (that one only where the runs span several tasks), then P(X > Y) per pair; ``names``: label → the name shown."""
-    show = _namer(names)
+    show = namer(names)
     final = "the last evaluation of each run (`--last 1`)" if last == 1 else \
         f"the mean of each run's last {last} evaluations (`--last {last}`" + \
         (f"; runs with fewer average all theirs: {short_runs})" if short_runs else ")")

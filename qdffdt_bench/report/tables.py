@@ -16,6 +16,8 @@ from ..store import runs
 from ..store.summary import BEHAVIOR, BEST, DATA_KINDS, DATA_SCORE, EPISODES, FINAL, SEEDS, STAND_IN, STEPS, behavior_of
 from ..util import files
 from ..util.errors import BenchError
+from ..util.progress import num
+from .names import namer
 
 
 def _walk(root: Path):
@@ -90,11 +92,10 @@ def aggregate(summaries: list[dict]) -> list[dict]:
     out = []
     for (suite, task, label), ss in sorted(groups.items()):
         row = {"suite": suite, "task": task, "variant": label, SEEDS.key: len(ss)}
-        for col in (FINAL, BEST):
-            xs = [s[col.field] for s in ss]
+        scores = {col: [s[col.field] for s in ss] for col in (FINAL, BEST)}
+        for col, xs in scores.items():  # the CSV's order: every mean and std, then the cells
             row[f"{col.key}_mean"], row[f"{col.key}_std"] = seed_spread(xs)
-        for col in (FINAL, BEST):
-            row[col.key] = seeds_cell([s[col.field] for s in ss])
+        row |= {col.key: seeds_cell(xs) for col, xs in scores.items()}
         first = ss[0]
         row |= {DATA_SCORE.key: first[DATA_SCORE.field], BEHAVIOR.key: behavior_of(first),
                 STEPS.key: first[STEPS.field], EPISODES.key: first[EPISODES.field],
@@ -103,26 +104,22 @@ def aggregate(summaries: list[dict]) -> list[dict]:
     return out
 
 
-def _num(x: float | None) -> str:
-    return "—" if x is None else f"{x:.1f}"
-
-
 def to_markdown(rows: list[dict], last: int = 1, names: dict[str, str] | None = None) -> str:
     """report.md's table of :func:`aggregate`'s rows; ``names``: label → the name its row shows
     (``names.display_names``; the label itself where absent), each named with its label below the table."""
-    names = names or {}
+    show = namer(names)
     final = FINAL.header if last == 1 else f"{FINAL.header} (mean of the last {last} evaluations)"
     cols = ["suite", "task", "variant", SEEDS.header, final, BEST.header, BEHAVIOR.header, DATA_SCORE.header,
             STEPS.header]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
         task = r["task"] + (f" ({DATA_KINDS[True]} data)" if r[STAND_IN.key] else "")
-        cells = [r["suite"], task, names.get(r["variant"], r["variant"]), str(r[SEEDS.key]), r[FINAL.key], r[BEST.key],
-                 _num(r[BEHAVIOR.key]), _num(r[DATA_SCORE.key]), str(r[STEPS.key])]
+        cells = [r["suite"], task, show(r["variant"]), str(r[SEEDS.key]), r[FINAL.key], r[BEST.key],
+                 num(r[BEHAVIOR.key]), num(r[DATA_SCORE.key]), str(r[STEPS.key])]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("\n± is the sample std over seeds (ddof = 1); a cell of one seed has none, and a run without a "
                  "score is left out of its cell (counted beside it).")
-    lines += label_legend({r["variant"] for r in rows}, names)
+    lines += label_legend({r["variant"] for r in rows}, names or {})
     return "\n".join(lines) + "\n"
 
 
