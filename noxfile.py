@@ -150,10 +150,11 @@ def bench(session: nox.Session) -> None:
     at the cpu preset's; d3rlpy pins gymnasium 1.0.0, so it gets a venv of its own), bench_small (each suite's
     small preset: the training step and the evaluation loop against the code at bench_small.BASELINE, 1 thread),
     bench_eval (evaluation at the paper settings against the pre-issue-18 inference, and where the cpu preset's
-    evaluation time goes), bench_frozen (α̂ read from the sampler's table against the alpha network per batch)
-    and bench_scale (step time against K and batch, with the plot; peak memory loading maze2d-large, a 2M-step
-    hopper-medium-expert and a 500k-frame Atari set, which must have been collected: `qdffdt-bench collect
-    --suite maze2d --task large`, `--suite mujoco --task hopper-medium-expert`, `--suite atari --task breakout`;
+    evaluation time goes), bench_frozen (α̂ read from the sampler's table against the alpha network per batch),
+    bench_plan (run's printed estimate against the job it describes) and bench_scale (step time against K and
+    batch, with the plot; peak memory loading maze2d-large, a 2M-step hopper-medium-expert and a 500k-frame Atari
+    set, which must have been collected: `qdffdt-bench collect --suite maze2d --task large`, `--suite mujoco
+    --task hopper-medium-expert`, `--suite atari --task breakout`;
     a missing one prints a row saying so)."""
     install(session)
     session.run("python", "benchmarks/bench_core.py", *session.posargs)
@@ -165,6 +166,7 @@ def bench(session: nox.Session) -> None:
     session.run("python", "benchmarks/bench_eval.py")
     session.run("python", "benchmarks/bench_eval.py", "--preset", "cpu", "--threads", "1")  # and where its time goes
     session.run("python", "benchmarks/bench_frozen.py")  # 1 thread, the small presets: α̂ read from its table
+    session.run("python", "benchmarks/bench_plan.py")  # run's printed estimate against the job: within 2×
     session.run("python", "benchmarks/bench_scale.py", "steps", "--plot", "docs/img/step_time_vs_K.png")
     session.run("python", "benchmarks/bench_scale.py", "memory", "maze2d:large", "mujoco:hopper-medium-expert",
                 "atari:breakout")
