@@ -8,8 +8,9 @@ Algorithm 1's argmax on the same seeds (so a rule's gain is measured on the same
 return those episodes then collected (calibration), the spread of min-Q′ over the candidates beside the
 critic's TD error (√ of its loss), how the picks spread over the candidates, and ‖∇(λ·BC)‖ / ‖∇(w·Q)‖.
 
-A method is named by its spec, not its label: the variant, and the Q-term deviations it runs with
-(``train.q_warmup_steps``, ``train.q_ramp_steps``), e.g. ``qdffdt (Q ramp 2000)``.
+A method is named by its spec, not its label: the variant's paper name (``names.FIG_NAMES``, as every other
+table names it), and the Q-term deviations it runs with (``train.q_warmup_steps``, ``train.q_ramp_steps``),
+e.g. ``QDFFDT (Q ramp 2000)``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from ..util import files
 from ..util.plots import draw_curve
 from ..util.plots import png as _png
 from ..util.plots import pyplot as _pyplot
+from .names import FIG_NAMES
 from .stats import seed_ci
 from .tables import _spec
 
@@ -34,8 +36,9 @@ RULE_ORDER = RULES
 
 
 def method_name(spec: dict) -> str:
-    """The variant and the Q-term deviations it runs with (off = the paper's objective)."""
-    tr, name = spec["train"], spec["variant"]["name"]
+    """The variant's paper name and the Q-term deviations it runs with (off = the paper's objective)."""
+    tr, variant = spec["train"], spec["variant"]["name"]
+    name = FIG_NAMES.get(variant, variant)
     extra = []
     if tr.get("q_warmup_steps"):
         extra.append(f"Q warm-up {tr['q_warmup_steps']}")

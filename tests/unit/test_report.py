@@ -523,17 +523,17 @@ def test_rules_layout_scores_each_rule_per_step_and_pairs_it_with_argmax(tmp_pat
     res = CliRunner().invoke(app, ["report", str(runs_dir), "--layout", "rules", "--out", str(out)])
     assert res.exit_code == 0, res.output
     rows = {(r["method"], r["rule"]): r for r in csv.DictReader((out / "rules.csv").open())}
-    assert set(m for m, _ in rows) == {"qdffdt", "qdffdt (Q ramp 500)", "dt"}
-    assert rows[("qdffdt", "argmax")]["step 2000"].startswith("15.0 [")
-    assert rows[("qdffdt", "first")]["step 2000"].startswith("60.0 [")
-    assert rows[("qdffdt", "target 20")]["step 1000"].startswith("70.0 [")
-    assert rows[("qdffdt", "per_target")]["step 2000"].startswith("70.0 [")
-    assert rows[("qdffdt", "first")]["last step − argmax (paired)"].startswith("45.0 [")
-    assert rows[("qdffdt", "argmax")]["last step − argmax (paired)"] == "—"
-    assert ("dt", "argmax") not in rows and rows[("dt", "first")]["seeds"] == "2"
+    assert set(m for m, _ in rows) == {"QDFFDT", "QDFFDT (Q ramp 500)", "DT"}
+    assert rows[("QDFFDT", "argmax")]["step 2000"].startswith("15.0 [")
+    assert rows[("QDFFDT", "first")]["step 2000"].startswith("60.0 [")
+    assert rows[("QDFFDT", "target 20")]["step 1000"].startswith("70.0 [")
+    assert rows[("QDFFDT", "per_target")]["step 2000"].startswith("70.0 [")
+    assert rows[("QDFFDT", "first")]["last step − argmax (paired)"].startswith("45.0 [")
+    assert rows[("QDFFDT", "argmax")]["last step − argmax (paired)"] == "—"
+    assert ("DT", "argmax") not in rows and rows[("DT", "first")]["seeds"] == "2"
     assert (out / "rules_maze2d_umaze.png").read_bytes().startswith(PNG)
     # the order a reader scans: the rules, then each target alone from the highest
-    order = [r["rule"] for r in csv.DictReader((out / "rules.csv").open()) if r["method"] == "qdffdt"]
+    order = [r["rule"] for r in csv.DictReader((out / "rules.csv").open()) if r["method"] == "QDFFDT"]
     assert order == ["argmax", "softmax", "first", "per_target", "target 300", "target 20"]
 
 
@@ -545,7 +545,7 @@ def test_critic_layout_sets_q_beside_the_return_and_the_spread_beside_the_td_err
     res = CliRunner().invoke(app, ["report", str(runs_dir), "--layout", "critic", "--out", str(out)])
     assert res.exit_code == 0, res.output
     rows = list(csv.DictReader((out / "critic.csv").open()))
-    assert [r["method"] for r in rows] == ["qdffdt"]  # DT has no critic to diagnose
+    assert [r["method"] for r in rows] == ["QDFFDT"]  # DT has no critic to diagnose
     r = rows[0]
     assert (r["min-Q′(s₀, a₀)"], r["discounted return"], r["seeds"]) == ("1.50", "10.00", "2")
     assert (r["candidates' Q spread"], r["critic TD error (√loss)"]) == ("0.250", "2.000")
