@@ -37,7 +37,7 @@ RULE_ORDER = RULES
 
 def method_name(spec: dict) -> str:
     """The variant's paper name and the Q-term deviations it runs with (off = the paper's objective)."""
-    tr, variant = spec["train"], spec["variant"]["name"]
+    tr, variant = spec["train"], str(spec["variant"]["name"])
     name = FIG_NAMES.get(variant, variant)
     extra = []
     if tr.get("q_warmup_steps"):

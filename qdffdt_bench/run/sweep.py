@@ -17,7 +17,7 @@ by name; validated like the specs: frozen pydantic models, ``extra="forbid"``, o
 Every cell runs through :func:`qdffdt_bench.run.api.train_one` into
 ``<out>/<suite>/<task>/<label>/seed<k>``, so a finished cell is skipped, a killed one resumes, and two
 workers can never write one cell (RunDir's lock). Each task's dataset is prepared once, in the
-driver, before any cell is dispatched. Backends:
+driver (:class:`Datasets`): by the local backend just before its first cell starts, by Ray before any. Backends:
 
 - ``local``: a process pool here (``jobs`` workers, ``threads`` torch threads each; by default as many
   1-thread workers as there are cores: two 2-thread jobs on 2 cores run 4× slower each);
@@ -200,27 +200,62 @@ def expand(grids: list[Grid], out: Path, registry: Registry) -> list[Cell]:
     return list(cells.values())
 
 
+class Datasets:
+    """Each distinct dataset of a sweep made sure of once, by the driver (collected where that is its source), so
+    no two workers ever collect the same one; workers load (and validate) their own. ``fingerprints``: a prepared
+    cell also carries where its dataset lies and its hash, which the worker checks (Ray).
+
+    The local backend prepares a dataset when the first cell that needs it is about to start, so a sweep from an
+    empty store trains its first task while the others are still to collect (collecting all of Table 2's 22 before
+    the first cell took hours); :meth:`check` first refuses, before anything runs, a dataset no source can give."""
+
+    def __init__(self, registry: Registry, console: Console, fingerprints: bool = False) -> None:
+        self.registry, self.console, self.fingerprints = registry, console, fingerprints
+        self.done: dict[tuple, dict | None] = {}  # dataset key → its fingerprint (None: not asked for)
+        self.failed: dict[tuple, str] = {}  # dataset key → why it could not be prepared (its cells fail with it)
+
+    @staticmethod
+    def key(cell: Cell) -> tuple:
+        return cell.suite, cell.spec.data.dataset_id, cell.spec.data.hdf5_path
+
+    def check(self, cells: list[Cell]) -> None:
+        """The one-line error of the first cell whose dataset no source can give (a named file or id that is absent),
+        before any collection or training."""
+        from ..data.sources import refuse_missing
+
+        for cell in {self.key(c): c for c in cells}.values():
+            refuse_missing(cell.spec, self.registry.suite(cell.suite), allow_collect=True)
+
+    def prepare(self, cell: Cell, progress: Any = None) -> Cell:
+        """``cell`` with its dataset made sure of (once per dataset; a collection shows a bar in ``progress``);
+        raises the preparation's error, again for every later cell of that dataset."""
+        import dataclasses
+
+        from ..data.sources import fingerprint, prepare_dataset
+        from ..util.progress import make_progress
+
+        key, spec = self.key(cell), cell.spec
+        if key in self.failed:
+            raise BenchError(self.failed[key])
+        if key not in self.done:
+            suite = self.registry.suite(cell.suite)
+            try:
+                with contextlib.nullcontext(progress) if progress is not None else make_progress(self.console) as bars:
+                    source = prepare_dataset(spec, suite, bars, self.console)
+            except Exception as exc:  # noqa: BLE001 - its cells fail with it; Ctrl-C is not caught
+                self.failed[key] = f"dataset {spec.data.dataset_id}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
+                raise BenchError(self.failed[key]) from exc
+            self.console.print(f"dataset {spec.data.dataset_id}: {'collected' if source == 'collect' else source}",
+                               highlight=False, soft_wrap=True)
+            self.done[key] = fingerprint(spec, suite) if self.fingerprints else None
+        return dataclasses.replace(cell, dataset=self.done[key])
+
+
 def prepare_datasets(cells: list[Cell], registry: Registry, console: Console, fingerprints: bool = False) -> list[Cell]:
-    """Each distinct dataset made sure of once (collected where that is its source), before any worker starts,
-    so no two workers ever collect the same one; workers load (and validate) their own. ``fingerprints``: each
-    cell also carries where its dataset lies and its hash, which the worker checks (Ray)."""
-    import dataclasses
-
-    from ..data.sources import fingerprint, prepare_dataset
-    from ..util.progress import make_progress
-
-    seen: dict[tuple, dict | None] = {}
-    for cell in cells:
-        spec = cell.spec
-        key = (cell.suite, spec.data.dataset_id, spec.data.hdf5_path)
-        if key not in seen:
-            with make_progress(console) as progress:  # a collection takes minutes: show it
-                source = prepare_dataset(spec, registry.suite(cell.suite), progress, console)
-            console.print(f"dataset {spec.data.dataset_id}: {'collected' if source == 'collect' else source}",
-                          highlight=False, soft_wrap=True)
-            seen[key] = fingerprint(spec, registry.suite(cell.suite)) if fingerprints else None
-    return [dataclasses.replace(c, dataset=seen[(c.suite, c.spec.data.dataset_id, c.spec.data.hdf5_path)])
-            for c in cells]
+    """Every cell's dataset made sure of, before any worker starts (Ray: every worker is sent its dataset's
+    location and hash)."""
+    datasets = Datasets(registry, console, fingerprints)
+    return [datasets.prepare(c) for c in cells]
 
 
 def log_path(out: Path, cell: Cell) -> Path:
@@ -290,7 +325,12 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
         raise BenchError(f"--jobs and --threads: expected >= 1 (got jobs={jobs}, threads={threads})")
 
     files.make_dir(Path(out) / "logs")  # an unwritable --out is one line now, not a failure in every cell
-    cells = prepare_datasets(expand(grids, Path(out), registry), registry, console, fingerprints=backend == "ray")
+    cells = expand(grids, Path(out), registry)
+    datasets = Datasets(registry, console)
+    if backend == "ray":
+        cells = prepare_datasets(cells, registry, console, fingerprints=True)
+    else:
+        datasets.check(cells)  # a missing file is one line now; collections wait for their first cell
     results: list[dict] = []
     t0 = time.time()
     with make_progress(console) as progress:
@@ -307,7 +347,18 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
             progress.update(task, advance=1, info=f"{sum(not r['ok'] for r in results)} failed")
 
         if backend == "local":
-            _local(cells, str(out), jobs or default_jobs(threads), threads, finished)
+            def ready(cell: Cell) -> Cell | dict:
+                """The cell with its dataset prepared, or its failed result (the dataset's error, in its log)."""
+                try:
+                    return datasets.prepare(cell, progress)
+                except BenchError as exc:
+                    log = log_path(Path(out), cell)
+                    with open(log, "a") as f:
+                        f.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} pid {os.getpid()} (the sweep's driver)\n"
+                                f"{exc}\n")
+                    return {"ok": False, "error": str(exc), "cell": cell.name, "log": str(log)}
+
+            _local(cells, str(out), jobs or default_jobs(threads), threads, finished, ready)
         else:
             _ray(cells, str(out), threads, address, finished)
         progress.remove_task(task)
@@ -331,10 +382,14 @@ def _worker_init() -> None:
         pass
 
 
-def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished: Callable[[dict], None]) -> None:
+def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished: Callable[[dict], None],
+           ready: Callable[[Cell], Cell | dict]) -> None:
+    """``ready`` prepares a cell's dataset just before the cell starts (in this process, while the workers go on),
+    or answers the cell's failed result."""
     if jobs == 1:
         for cell in cells:
-            finished(run_cell(cell, out, threads))
+            prepared = ready(cell)
+            finished(prepared if isinstance(prepared, dict) else run_cell(prepared, out, threads))
         return
     import concurrent.futures as cf
     import multiprocessing as mp
@@ -347,9 +402,13 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished: Calla
     todo, running = iter(cells), set()
 
     def submit_next() -> None:
-        cell = next(todo, None)
-        if cell is not None:
-            running.add(pool.submit(run_cell, cell, out, threads))
+        for cell in todo:  # the next cell whose dataset is ready (one that cannot be prepared is reported failed)
+            prepared = ready(cell)
+            if isinstance(prepared, dict):
+                finished(prepared)
+                continue
+            running.add(pool.submit(run_cell, prepared, out, threads))
+            return
 
     from ..util.interrupt import sigterm_as_interrupt
 

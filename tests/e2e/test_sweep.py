@@ -131,6 +131,28 @@ def test_a_failed_cell_is_reported_with_its_log_and_the_others_go_on(tmp_path, r
     assert f"(log: {bad[0]['log']})" in out and "sweep: 1 of 2 cells done, 1 failed" in out
 
 
+def test_a_local_sweep_collects_each_dataset_when_its_first_cell_starts(tmp_path, registry, capsys, monkeypatch):
+    """From an empty store, the first task trains before the second task's dataset is collected (collecting all of
+    a sweep's datasets first kept Table 2's first cell waiting for hours); a dataset no source can give is refused
+    in one line before anything is collected or trained."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "store"))
+    grids = [Grid(suites=["toy"], tasks=["stitch", "stitch-fixed"], variants=["dt"], presets=["smoke"], seeds=1,
+                  options=[TINY])]
+    results = sweep(grids, tmp_path / "runs", jobs=1, registry=registry)
+    assert [r["ok"] for r in results] == [True, True]
+    out = capsys.readouterr().out
+    order = ["dataset qdffdt/toy/stitch-v0: collected", "done toy/stitch dt", "dataset qdffdt/toy/stitch-fixed-v0: "
+             "collected", "done toy/stitch-fixed dt"]
+    assert [out.index(line) for line in order] == sorted(out.index(line) for line in order), out
+
+    missing = tmp_path / "absent.hdf5"
+    bad = [Grid(suites=["toy"], tasks=["stitch-fixed"], variants=["dt"], presets=["smoke"], seeds=1,
+                options=[TINY, {**TINY, "data.hdf5_path": str(missing)}])]
+    with pytest.raises(BenchError, match="absent.hdf5"):
+        sweep(bad, tmp_path / "runs2", jobs=1, registry=registry)
+    assert not list((tmp_path / "runs2").glob("toy/*"))  # nothing ran, not even the good cell
+
+
 RAY_SCRIPT = """
 set -u
 ip link set lo up
