@@ -33,30 +33,32 @@ def record_episodes(env: gym.Env, act: Callable[[Any, int], Any], steps: int | N
     def more() -> bool:
         return (steps is None or n < steps) and (episodes is None or ep < episodes)
 
-    while more():
-        obs, _ = env.reset(seed=seed + ep)
-        if on_reset is not None:
-            on_reset()
-        ob, ac, rw, terminated, info = [obs], [], [], False, {}
-        while steps is None or n < steps:
-            a = act(obs, n)
-            obs, r, term, trunc, info = env.step(a)
-            ob.append(obs)
-            ac.append(a)
-            rw.append(r)
-            n += 1
-            if term or trunc:
-                terminated = bool(term)
-                break
-        trajs.append(Trajectory(np.asarray(np.stack(ob), dtype=obs_dtype), np.asarray(ac, dtype=act_dtype),
-                                np.array(rw, np.float32), terminated))
-        if infos is not None:
-            infos.append(info)
-        ep += 1
+    try:  # a failed collection removes its bar too (a sweep goes on past it)
+        while more():
+            obs, _ = env.reset(seed=seed + ep)
+            if on_reset is not None:
+                on_reset()
+            ob, ac, rw, terminated, info = [obs], [], [], False, {}
+            while steps is None or n < steps:
+                a = act(obs, n)
+                obs, r, term, trunc, info = env.step(a)
+                ob.append(obs)
+                ac.append(a)
+                rw.append(r)
+                n += 1
+                if term or trunc:
+                    terminated = bool(term)
+                    break
+            trajs.append(Trajectory(np.asarray(np.stack(ob), dtype=obs_dtype), np.asarray(ac, dtype=act_dtype),
+                                    np.array(rw, np.float32), terminated))
+            if infos is not None:
+                infos.append(info)
+            ep += 1
+            if progress is not None and task is not None:
+                progress.update(task, completed=n if steps else ep, info=f"{ep} episodes, last return {sum(rw):.0f}")
+    finally:
         if progress is not None and task is not None:
-            progress.update(task, completed=n if steps else ep, info=f"{ep} episodes, last return {sum(rw):.0f}")
+            progress.remove_task(task)
     if close:
         env.close()
-    if progress is not None and task is not None:
-        progress.remove_task(task)
     return trajs

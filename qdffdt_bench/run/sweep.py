@@ -49,6 +49,7 @@ if TYPE_CHECKING:
     from rich.console import Console
 
     from ..contract.registry import Registry
+    from ..util.progress import ProgressDisplay
 
 
 class Grid(BaseModel):
@@ -200,6 +201,10 @@ def expand(grids: list[Grid], out: Path, registry: Registry) -> list[Cell]:
     return list(cells.values())
 
 
+class FailedBefore(BenchError):
+    """A cell's dataset whose preparation failed for an earlier cell (whose log holds the traceback)."""
+
+
 class Datasets:
     """Each distinct dataset of a sweep made sure of once, by the driver (collected where that is its source), so
     no two workers ever collect the same one; workers load (and validate) their own. ``fingerprints``: a prepared
@@ -226,9 +231,9 @@ class Datasets:
         for cell in {self.key(c): c for c in cells}.values():
             refuse_missing(cell.spec, self.registry.suite(cell.suite), allow_collect=True)
 
-    def prepare(self, cell: Cell, progress: Any = None) -> Cell:
-        """``cell`` with its dataset made sure of (once per dataset; a collection shows a bar in ``progress``);
-        raises the preparation's error, again for every later cell of that dataset."""
+    def prepare(self, cell: Cell, progress: ProgressDisplay | None = None) -> Cell:
+        """``cell`` with its dataset made sure of (once per dataset; a collection shows a bar in ``progress``).
+        A preparation's error is raised as it is, and for every later cell of that dataset as one line."""
         import dataclasses
 
         from ..data.sources import fingerprint, prepare_dataset
@@ -236,26 +241,19 @@ class Datasets:
 
         key, spec = self.key(cell), cell.spec
         if key in self.failed:
-            raise BenchError(self.failed[key])
+            raise FailedBefore(self.failed[key])
         if key not in self.done:
             suite = self.registry.suite(cell.suite)
             try:
                 with contextlib.nullcontext(progress) if progress is not None else make_progress(self.console) as bars:
                     source = prepare_dataset(spec, suite, bars, self.console)
-            except Exception as exc:  # noqa: BLE001 - its cells fail with it; Ctrl-C is not caught
+            except Exception as exc:  # its later cells fail with its first line; Ctrl-C is not caught
                 self.failed[key] = f"dataset {spec.data.dataset_id}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
-                raise BenchError(self.failed[key]) from exc
+                raise
             self.console.print(f"dataset {spec.data.dataset_id}: {'collected' if source == 'collect' else source}",
                                highlight=False, soft_wrap=True)
             self.done[key] = fingerprint(spec, suite) if self.fingerprints else None
         return dataclasses.replace(cell, dataset=self.done[key])
-
-
-def prepare_datasets(cells: list[Cell], registry: Registry, console: Console, fingerprints: bool = False) -> list[Cell]:
-    """Every cell's dataset made sure of, before any worker starts (Ray: every worker is sent its dataset's
-    location and hash)."""
-    datasets = Datasets(registry, console, fingerprints)
-    return [datasets.prepare(c) for c in cells]
 
 
 def log_path(out: Path, cell: Cell) -> Path:
@@ -272,6 +270,14 @@ def log_path(out: Path, cell: Cell) -> Path:
 
 def run_cell(cell: Cell, out: str, threads: int) -> dict:
     """One cell in this process (a local worker or a Ray task): its summary, or its error and log path."""
+    _busy[0] = True  # a Ctrl-C now stops the cell (:func:`_sigint_unless_idle`)
+    try:
+        return _run_cell(cell, out, threads)
+    finally:
+        _busy[0] = False
+
+
+def _run_cell(cell: Cell, out: str, threads: int) -> dict:
     import io
 
     import torch
@@ -326,11 +332,14 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
 
     files.make_dir(Path(out) / "logs")  # an unwritable --out is one line now, not a failure in every cell
     cells = expand(grids, Path(out), registry)
-    datasets = Datasets(registry, console)
-    if backend == "ray":
-        cells = prepare_datasets(cells, registry, console, fingerprints=True)
+    datasets = Datasets(registry, console, fingerprints=backend == "ray")
+    datasets.check(cells)  # a missing file is one line now, whichever dataset it is
+    if backend == "ray":  # every Ray task is sent its dataset's location and hash: all are made sure of first
+        cells = [datasets.prepare(c) for c in cells]
     else:
-        datasets.check(cells)  # a missing file is one line now; collections wait for their first cell
+        import torch
+
+        torch.set_num_threads(threads)  # a collection in this process beside the workers takes a worker's share
     results: list[dict] = []
     t0 = time.time()
     with make_progress(console) as progress:
@@ -348,15 +357,19 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
 
         if backend == "local":
             def ready(cell: Cell) -> Cell | dict:
-                """The cell with its dataset prepared, or its failed result (the dataset's error, in its log)."""
+                """The cell with its dataset prepared, or its failed result (the dataset's error in its log: the
+                first cell of that dataset gets its traceback)."""
                 try:
                     return datasets.prepare(cell, progress)
-                except BenchError as exc:
-                    log = log_path(Path(out), cell)
-                    with open(log, "a") as f:
-                        f.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} pid {os.getpid()} (the sweep's driver)\n"
-                                f"{exc}\n")
-                    return {"ok": False, "error": str(exc), "cell": cell.name, "log": str(log)}
+                except FailedBefore as exc:
+                    why = detail = str(exc)
+                except Exception:  # noqa: BLE001 - its cells fail, the sweep goes on (Ctrl-C is not caught)
+                    why, detail = datasets.failed[Datasets.key(cell)], traceback.format_exc()
+                log = log_path(Path(out), cell)
+                with open(log, "a") as f:
+                    f.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} pid {os.getpid()} (the sweep's driver)\n"
+                            f"{detail.rstrip()}\n")
+                return {"ok": False, "error": why, "cell": cell.name, "log": str(log)}
 
             _local(cells, str(out), jobs or default_jobs(threads), threads, finished, ready)
         else:
@@ -380,6 +393,19 @@ def _worker_init() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
     except (OSError, AttributeError):  # not Linux: orphans finish their cell, and the run lock keeps it safe
         pass
+    signal.signal(signal.SIGINT, _sigint_unless_idle)
+
+
+_busy = [False]  # a worker is running a cell (run_cell)
+
+
+def _sigint_unless_idle(signum: int, frame: object) -> None:
+    """A worker's SIGINT outside a run's own handler: Ctrl-C as usual while it runs a cell, nothing while it waits
+    for one. The driver passes a Ctrl-C to every worker; an idle one that died of it broke the pool, which then
+    sent SIGTERM to the others — a second stop signal, which stopped each running cell at once instead of at its
+    next step, checkpointed."""
+    if _busy[0]:
+        raise KeyboardInterrupt
 
 
 def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished: Callable[[dict], None],
@@ -410,7 +436,7 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished: Calla
             running.add(pool.submit(run_cell, prepared, out, threads))
             return
 
-    from ..util.interrupt import sigterm_as_interrupt
+    from ..util.interrupt import Interrupted, sigterm_as_interrupt
 
     # SIGTERM / SIGHUP to the driver act as its Ctrl-C: each running cell gets a SIGINT and checkpoints
     with sigterm_as_interrupt():
@@ -419,10 +445,11 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished: Calla
                 submit_next()
             while running:
                 done, running = cf.wait(running, return_when=cf.FIRST_COMPLETED)
-                for f in done:
-                    finished(f.result())
+                for f in done:  # every finished cell reported before the next starts: a Ctrl-C in a collection
+                    finished(f.result())  # of submit_next's loses none of them
+                for _ in done:
                     submit_next()
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as stop:
             # no new cell starts; each running one gets one SIGINT (it checkpoints at its next step and stops)
             def signal_workers(sig: int) -> None:
                 for p in list((pool._processes or {}).values()):  # noqa: SLF001 - no public handle on the workers
@@ -438,7 +465,9 @@ def _local(cells: list[Cell], out: str, jobs: int, threads: int, finished: Calla
                 signal_workers(signal.SIGKILL)
                 raise KeyboardInterrupt("sweep stopped at once (second Ctrl-C); running cells resume from their last "
                                         "checkpoint") from None
-            raise KeyboardInterrupt("sweep stopped; running cells checkpointed") from None
+            # a collection the driver was making when it came says what it kept (data/chunks.py)
+            kept = f" ({stop})" if isinstance(stop, Interrupted) and str(stop) else ""
+            raise KeyboardInterrupt(f"sweep stopped; running cells checkpointed{kept}") from None
     pool.shutdown(wait=True)
 
 

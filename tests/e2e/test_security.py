@@ -353,6 +353,32 @@ def test_a_stop_signal_stops_a_sweep_and_starts_no_new_cell(tmp_path, sig, code)
         assert 0 < ck["state"]["step"] < 100_000  # checkpointed where it stopped, not at a stage's end
 
 
+IDLE_WORKER = """
+import concurrent.futures as cf, multiprocessing as mp, os, signal, time
+from qdffdt_bench.run.sweep import _worker_init
+if __name__ == "__main__":
+    with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"), initializer=_worker_init) as pool:
+        pid = pool.submit(os.getpid).result(timeout=60)  # the worker, started
+        time.sleep(1)  # and now idle, waiting for its next task (just after a task, the signal may land in its
+        os.kill(pid, signal.SIGINT)  # sending the result back, whose errors the pool catches and sends instead)
+        time.sleep(1)
+        print("alive" if pool.submit(os.getpid).result(timeout=60) == pid else "another worker")
+"""
+
+
+def test_ctrl_c_leaves_an_idle_sweep_worker_alive(tmp_path):
+    """A sweep's Ctrl-C is passed to every worker of its pool, idle ones included (a sweep's tail, or the driver
+    collecting the next dataset). An idle worker died of it, the broken pool then sent SIGTERM to the others — a
+    second stop signal, which stops a running cell at once instead of at its next step, checkpointed — and no
+    further cell could run. Now an idle worker ignores it: the same pool runs the next task. (A script of its own:
+    under pytest the spawned worker did not die of the signal even before the fix.)"""
+    script = tmp_path / "idle_worker.py"
+    script.write_text(IDLE_WORKER)
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert res.returncode == 0 and res.stdout.strip() == "alive", res.stdout + res.stderr[-2000:]
+
+
 @pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)], ids=["SIGTERM", "SIGHUP"])
 def test_sigterm_and_sighup_stop_a_run_as_ctrl_c_does(tmp_path, sig, code):
     """`kill` or a closed terminal mid-run (issue 44, item 9): the run checkpoints at its next step, says how
