@@ -321,6 +321,7 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
     from rich.console import Console
 
     from ..contract.registry import default_registry
+    from ..store import runs
     from ..util.progress import make_progress, num
 
     registry = registry or default_registry()
@@ -358,7 +359,11 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
         if backend == "local":
             def ready(cell: Cell) -> Cell | dict:
                 """The cell with its dataset prepared, or its failed result (the dataset's error in its log: the
-                first cell of that dataset gets its traceback)."""
+                first cell of that dataset gets its traceback). A finished cell needs no dataset (its worker skips it).
+                """
+                with contextlib.suppress(BenchError):  # a directory of another spec: the worker says so
+                    if runs.RunDir(cell.run_dir, spec=cell.spec).done:
+                        return cell
                 try:
                     return datasets.prepare(cell, progress)
                 except FailedBefore as exc:

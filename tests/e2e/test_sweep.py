@@ -4,6 +4,7 @@ runs on a real local Ray cluster."""
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -144,6 +145,11 @@ def test_a_local_sweep_collects_each_dataset_when_its_first_cell_starts(tmp_path
     order = ["dataset qdffdt/toy/stitch-v0: collected", "done toy/stitch dt", "dataset qdffdt/toy/stitch-fixed-v0: "
              "collected", "done toy/stitch-fixed dt"]
     assert [out.index(line) for line in order] == sorted(out.index(line) for line in order), out
+    # finished cells need no data: with the store emptied, the same sweep collects nothing and skips them
+    shutil.rmtree(tmp_path / "store")
+    again = sweep(grids, tmp_path / "runs", jobs=1, registry=registry)
+    assert [r["ok"] for r in again] == [True, True] and "collected" not in capsys.readouterr().out
+    assert not (tmp_path / "store").exists() or not list((tmp_path / "store").rglob("*.json"))
 
     missing = tmp_path / "absent.hdf5"
     bad = [Grid(suites=["toy"], tasks=["stitch-fixed"], variants=["dt"], presets=["smoke"], seeds=1,
@@ -172,7 +178,6 @@ def test_ray_sweep_on_a_local_cluster(tmp_path, toy, monkeypatch):
     started with another dataset store than the driver's, holding another dataset at the same id: every cell
     trains on the driver's dataset (the driver sends its location and hash), and both cells finish."""
     pytest.importorskip("ray")
-    import shutil
     import tempfile
 
     from conftest import make_spec
