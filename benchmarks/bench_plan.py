@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import re
 import statistics
 import subprocess
@@ -22,6 +21,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from qdffdt_bench.util.precision import cpu_name
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT = ["toy:stitch:qdffdt:smoke", "toy:stitch:dt:smoke"]
@@ -31,16 +32,6 @@ UNITS = {"s": 1.0, "min": 60.0, "h": 3600.0, "days": 86400.0}
 def seconds(text: str) -> float:
     """plan.duration's text back to seconds: "45 s", "7 min", "2 h 10 min", "5.0 days"."""
     return sum(float(n) * UNITS[u] for n, u in re.findall(r"([\d.]+) (s|min|h|days)", text))
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def one(job: str) -> tuple[float, float, float]:
