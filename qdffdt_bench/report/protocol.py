@@ -8,9 +8,10 @@ Algorithm 1's argmax on the same seeds (so a rule's gain is measured on the same
 return those episodes then collected (calibration), the spread of min-Q′ over the candidates beside the
 critic's TD error (√ of its loss), how the picks spread over the candidates, and ‖∇(λ·BC)‖ / ‖∇(w·Q)‖.
 
-A method is named by its spec, not its label: the variant's paper name (``names.FIG_NAMES``, as every other
-table names it), and the Q-term deviations it runs with (``train.q_warmup_steps``, ``train.q_ramp_steps``),
-e.g. ``QDFFDT (Q ramp 2000)``.
+A method is named as every other table names it (``names.method_label``): the variant's paper name and the
+overrides of its run label that change what it trains or how it is scored, e.g. ``QDFFDT (preset=cpu,
+train.q_ramp_steps=2000)``; labels that differ only in what a run records beside its headline (``eval.rules``,
+kept checkpoints) are one method, their runs pooled by seed.
 """
 
 from __future__ import annotations
@@ -27,24 +28,12 @@ from ..util import files
 from ..util.plots import draw_curve
 from ..util.plots import png as _png
 from ..util.plots import pyplot as _pyplot
-from .names import FIG_NAMES
+from .names import method_label
 from .stats import seed_ci
 from .tables import _spec
 
 # the rules in the order the tables list them (the schema's); "target X" rows (each target alone) follow
 RULE_ORDER = RULES
-
-
-def method_name(spec: dict) -> str:
-    """The variant's paper name and the Q-term deviations it runs with (off = the paper's objective)."""
-    tr, variant = spec["train"], str(spec["variant"]["name"])
-    name = FIG_NAMES.get(variant, variant)
-    extra = []
-    if tr.get("q_warmup_steps"):
-        extra.append(f"Q warm-up {tr['q_warmup_steps']}")
-    if tr.get("q_ramp_steps"):
-        extra.append(f"Q ramp {tr['q_ramp_steps']}")
-    return name + (f" ({', '.join(extra)})" if extra else "")
 
 
 def rule_scores(eval_row: dict, headline: str) -> dict[str, float]:
@@ -69,7 +58,7 @@ def _runs_by_method(summaries: list[dict]) -> dict[tuple[str, str], list[tuple[d
     groups: dict[tuple[str, str], list[tuple[dict, dict]]] = defaultdict(list)
     for sm in sorted(summaries, key=lambda s: s["seed"]):
         spec = _spec(sm)
-        groups[(f"{sm['suite']}/{sm['task']}", method_name(spec))].append((sm, spec))
+        groups[(f"{sm['suite']}/{sm['task']}", method_label(sm["label"], sm["variant"]))].append((sm, spec))
     return dict(sorted(groups.items()))
 
 
@@ -256,4 +245,4 @@ def _mean(values, digits: int = 2) -> str:
     return "—" if np.isnan(m) else f"{m:.{digits}f}"
 
 
-__all__ = ["RULE_ORDER", "critic_rows", "method_name", "rule_scores", "rules_rows", "step_scores", "targets_rows"]
+__all__ = ["RULE_ORDER", "critic_rows", "rule_scores", "rules_rows", "step_scores", "targets_rows"]

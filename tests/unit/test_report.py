@@ -516,24 +516,26 @@ def test_rules_layout_scores_each_rule_per_step_and_pairs_it_with_argmax(tmp_pat
         ev = [(1000, {"argmax": 50.0, "softmax": 50.0, "first": 50.0, "targets": {300.0: 50.0, 20.0: 70.0}}),
               (2000, {"argmax": 10.0 + seed * 10, "softmax": 30.0, "first": 50.0 + seed * 20,
                       "targets": {300.0: 50.0 + seed * 20, 20.0: 80.0}})]
-        rules_run(runs_dir, seed, "qdffdt_x", "qdffdt", ev)
-        rules_run(runs_dir, seed, "qdffdt_y", "qdffdt", ev, ramp=500)
-        rules_run(runs_dir, seed, "dt_x", "dt", [(st, {k: v for k, v in r.items() if k not in ("argmax", "softmax")})
-                                                 for st, r in ev])
+        rules_run(runs_dir, seed, "qdffdt_eval.rules=['first']_preset=cpu", "qdffdt", ev)
+        rules_run(runs_dir, seed, "qdffdt_preset=cpu_train.q_ramp_steps=500", "qdffdt", ev, ramp=500)
+        rules_run(runs_dir, seed, "dt_preset=cpu", "dt",
+                  [(st, {k: v for k, v in r.items() if k not in ("argmax", "softmax")}) for st, r in ev])
     res = CliRunner().invoke(app, ["report", str(runs_dir), "--layout", "rules", "--out", str(out)])
     assert res.exit_code == 0, res.output
     rows = {(r["method"], r["rule"]): r for r in csv.DictReader((out / "rules.csv").open())}
-    assert set(m for m, _ in rows) == {"QDFFDT", "QDFFDT (Q ramp 500)", "DT"}
-    assert rows[("QDFFDT", "argmax")]["step 2000"].startswith("15.0 [")
-    assert rows[("QDFFDT", "first")]["step 2000"].startswith("60.0 [")
-    assert rows[("QDFFDT", "target 20")]["step 1000"].startswith("70.0 [")
-    assert rows[("QDFFDT", "per_target")]["step 2000"].startswith("70.0 [")
-    assert rows[("QDFFDT", "first")]["last step − argmax (paired)"].startswith("45.0 [")
-    assert rows[("QDFFDT", "argmax")]["last step − argmax (paired)"] == "—"
-    assert ("DT", "argmax") not in rows and rows[("DT", "first")]["seeds"] == "2"
+    # named as the other tables name them: eval.rules, a record key, is left out of the method
+    assert set(m for m, _ in rows) == {"QDFFDT (preset=cpu)", "QDFFDT (preset=cpu, train.q_ramp_steps=500)",
+                                       "DT (preset=cpu)"}
+    assert rows[("QDFFDT (preset=cpu)", "argmax")]["step 2000"].startswith("15.0 [")
+    assert rows[("QDFFDT (preset=cpu)", "first")]["step 2000"].startswith("60.0 [")
+    assert rows[("QDFFDT (preset=cpu)", "target 20")]["step 1000"].startswith("70.0 [")
+    assert rows[("QDFFDT (preset=cpu)", "per_target")]["step 2000"].startswith("70.0 [")
+    assert rows[("QDFFDT (preset=cpu)", "first")]["last step − argmax (paired)"].startswith("45.0 [")
+    assert rows[("QDFFDT (preset=cpu)", "argmax")]["last step − argmax (paired)"] == "—"
+    assert ("DT (preset=cpu)", "argmax") not in rows and rows[("DT (preset=cpu)", "first")]["seeds"] == "2"
     assert (out / "rules_maze2d_umaze.png").read_bytes().startswith(PNG)
     # the order a reader scans: the rules, then each target alone from the highest
-    order = [r["rule"] for r in csv.DictReader((out / "rules.csv").open()) if r["method"] == "QDFFDT"]
+    order = [r["rule"] for r in csv.DictReader((out / "rules.csv").open()) if r["method"] == "QDFFDT (preset=cpu)"]
     assert order == ["argmax", "softmax", "first", "per_target", "target 300", "target 20"]
 
 
@@ -541,7 +543,7 @@ def test_critic_layout_sets_q_beside_the_return_and_the_spread_beside_the_td_err
     runs_dir, out = tmp_path / "runs", tmp_path / "out"
     for seed in (0, 1):
         rules_run(runs_dir, seed, "qdffdt_x", "qdffdt", [(1000, {"argmax": 1.0, "first": 1.0, "targets": {1.0: 1.0}})])
-        rules_run(runs_dir, seed, "dt_x", "dt", [(1000, {"first": 1.0, "targets": {1.0: 1.0}})])
+        rules_run(runs_dir, seed, "dt_preset=cpu", "dt", [(1000, {"first": 1.0, "targets": {1.0: 1.0}})])
     res = CliRunner().invoke(app, ["report", str(runs_dir), "--layout", "critic", "--out", str(out)])
     assert res.exit_code == 0, res.output
     rows = list(csv.DictReader((out / "critic.csv").open()))
