@@ -332,11 +332,12 @@ def test_a_stop_signal_stops_a_sweep_and_starts_no_new_cell(tmp_path, sig, code)
     try:
         runs = tmp_path / "runs" / "toy" / "stitch"
         deadline = time.time() + 240
-        while time.time() < deadline and len(list(runs.glob("*/seed*/metrics.jsonl"))) < 2:
-            time.sleep(0.2)  # both running cells are in their policy stage (metrics are flushed at a checkpoint...)
-            if len(list(runs.glob("*/seed*/provenance.json"))) >= 2:
-                time.sleep(3)
-                break
+
+        while time.time() < deadline and len(list(runs.glob("*/seed*/provenance.json"))) < 2:
+            time.sleep(0.2)
+        # then into the policy stage (qrc-mlp has no value stages, and nothing is flushed before its first
+        # checkpoint): 3 s was too short under a load of ~5 on 2 cores, where the cells were still starting
+        time.sleep(8)
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=120)
     finally:  # a driver that did not stop is killed (its workers die with it: PR_SET_PDEATHSIG), not left training
