@@ -332,7 +332,6 @@ def test_a_stop_signal_stops_a_sweep_and_starts_no_new_cell(tmp_path, sig, code)
     try:
         runs = tmp_path / "runs" / "toy" / "stitch"
         deadline = time.time() + 240
-
         while time.time() < deadline and len(list(runs.glob("*/seed*/provenance.json"))) < 2:
             time.sleep(0.2)
         # then into the policy stage (qrc-mlp has no value stages, and nothing is flushed before its first
