@@ -303,10 +303,37 @@ def _run_cell(cell: Cell, out: str, threads: int) -> dict:
     except Exception as exc:  # noqa: BLE001 - reported, the sweep goes on (Ctrl-C is not caught: it stops it)
         console.print(traceback.format_exc())
         result = {"ok": False, "error": str(exc).splitlines()[0] if str(exc) else type(exc).__name__}
-    finally:  # appended: a re-run's "already complete" never hides an earlier attempt's log
-        with open(log, "a") as f:
-            f.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} pid {os.getpid()}\n{buf.getvalue()}")
+    finally:
+        append_log(log, buf.getvalue())
     return {**result, "cell": cell.name, "log": str(log)}
+
+
+def append_log(log: Path, text: str, who: str = "") -> None:
+    """One attempt's entry in a cell's log, under a header naming when and which process (``who``: the sweep's
+    driver, where it failed the cell itself). Appended: a re-run's "already complete" never hides an earlier
+    attempt's log."""
+    with open(log, "a") as f:
+        f.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} pid {os.getpid()}{who and f' ({who})'}\n{text}")
+
+
+def ready_cell(cell: Cell, datasets: Datasets, out: Path, progress: ProgressDisplay) -> Cell | dict:
+    """The local backend's step before a cell starts: the cell with its dataset prepared, or its failed result (the
+    dataset's error in its log: the first cell of that dataset gets its traceback). A finished cell needs no
+    dataset (its worker skips it)."""
+    from ..store import runs
+
+    with contextlib.suppress(BenchError):  # a directory of another spec: the worker says so
+        if runs.RunDir(cell.run_dir, spec=cell.spec).done:
+            return cell
+    try:
+        return datasets.prepare(cell, progress)
+    except FailedBefore as exc:
+        why = detail = str(exc)
+    except Exception:  # noqa: BLE001 - its cells fail, the sweep goes on (Ctrl-C is not caught)
+        why, detail = datasets.failed[Datasets.key(cell)], traceback.format_exc()
+    log = log_path(out, cell)
+    append_log(log, detail.rstrip() + "\n", who="the sweep's driver")
+    return {"ok": False, "error": why, "cell": cell.name, "log": str(log)}
 
 
 def default_jobs(threads: int) -> int:
@@ -321,7 +348,6 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
     from rich.console import Console
 
     from ..contract.registry import default_registry
-    from ..store import runs
     from ..util.progress import make_progress, num
 
     registry = registry or default_registry()
@@ -357,26 +383,8 @@ def sweep(grids: list[Grid], out: Path, backend: str = "local", jobs: int | None
             progress.update(task, advance=1, info=f"{sum(not r['ok'] for r in results)} failed")
 
         if backend == "local":
-            def ready(cell: Cell) -> Cell | dict:
-                """The cell with its dataset prepared, or its failed result (the dataset's error in its log: the
-                first cell of that dataset gets its traceback). A finished cell needs no dataset (its worker skips it).
-                """
-                with contextlib.suppress(BenchError):  # a directory of another spec: the worker says so
-                    if runs.RunDir(cell.run_dir, spec=cell.spec).done:
-                        return cell
-                try:
-                    return datasets.prepare(cell, progress)
-                except FailedBefore as exc:
-                    why = detail = str(exc)
-                except Exception:  # noqa: BLE001 - its cells fail, the sweep goes on (Ctrl-C is not caught)
-                    why, detail = datasets.failed[Datasets.key(cell)], traceback.format_exc()
-                log = log_path(Path(out), cell)
-                with open(log, "a") as f:
-                    f.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} pid {os.getpid()} (the sweep's driver)\n"
-                            f"{detail.rstrip()}\n")
-                return {"ok": False, "error": why, "cell": cell.name, "log": str(log)}
-
-            _local(cells, str(out), jobs or default_jobs(threads), threads, finished, ready)
+            _local(cells, str(out), jobs or default_jobs(threads), threads, finished,
+                   lambda cell: ready_cell(cell, datasets, Path(out), progress))
         else:
             _ray(cells, str(out), threads, address, finished)
         progress.remove_task(task)
